@@ -1,0 +1,150 @@
+"""The WHU camera file: exactly ten lines (spec/whu-format.md section 2).
+
+```
+extrinsic
+r11 r12 r13 Xs
+r21 r22 r23 Ys
+r31 r32 r33 Zs
+0 0 0 1
+
+f x0 y0
+
+DEPTH_MIN DEPTH_MAX DEPTH_INTERVAL
+IMAGE_INDEX XOFF YOFF ROW COL WIDTH HEIGHT
+```
+The matrix is camera-to-world [Rwc | C] in metres; f, x0, y0 are pixels (x0, y0 relative to the
+image's or tile's top-left pixel); the depth line is metres. Floats are written as Python's shortest
+round-trip representation, so a file read back gives bit-identical numbers.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import WhugenError
+from ..camera import Camera
+from .atomic import atomic_write_text
+
+
+@dataclass(frozen=True)
+class CamFile:
+    """A camera with the depth range and location line of its WHU camera file."""
+
+    camera: Camera
+    depth_min_m: float
+    depth_max_m: float
+    depth_interval_m: float = 0.1
+    image_index: int = 0
+    xoff_px: float = 0
+    yoff_px: float = 0
+    row: int = 0
+    col: int = 0
+
+
+def _num(x) -> str:
+    """Shortest round-trip text of a number; integral values of int type stay integers."""
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    x = float(x)
+    if x == 0.0:
+        return "0.0" if math.copysign(1.0, x) > 0 else "-0.0"
+    return repr(x)
+
+
+def format_camfile(cf: CamFile) -> str:
+    cam = cf.camera
+    T = cam.Twc
+    lines = ["extrinsic"]
+    for i in range(3):
+        lines.append(" ".join(_num(T[i, j]) for j in range(4)))
+    lines.append("0 0 0 1")
+    lines.append("")
+    lines.append(f"{_num(cam.f_px)} {_num(cam.x0_px)} {_num(cam.y0_px)}")
+    lines.append("")
+    lines.append(f"{_num(cf.depth_min_m)} {_num(cf.depth_max_m)} {_num(cf.depth_interval_m)}")
+    xoff = int(cf.xoff_px) if float(cf.xoff_px).is_integer() else float(cf.xoff_px)
+    yoff = int(cf.yoff_px) if float(cf.yoff_px).is_integer() else float(cf.yoff_px)
+    lines.append(f"{int(cf.image_index)} {_num(xoff)} {_num(yoff)} {int(cf.row)} {int(cf.col)} "
+                 f"{int(cam.width)} {int(cam.height)}")
+    return "\n".join(lines) + "\n"
+
+
+def write_camfile(path, cf: CamFile) -> Path:
+    return atomic_write_text(path, format_camfile(cf))
+
+
+def parse_camfile(text: str, source: str = "<camera file>", name: str = "") -> CamFile:
+    lines = text.splitlines()
+    while lines and lines[-1].strip() == "":
+        lines.pop()
+
+    def bad(msg):
+        return WhugenError(f"{source}: {msg}")
+
+    if len(lines) != 10:
+        raise bad(f"expected 10 lines, found {len(lines)}")
+    if lines[0].strip() != "extrinsic":
+        raise bad("line 1 must be 'extrinsic'")
+    try:
+        T = np.array([[float(t) for t in lines[1 + i].split()] for i in range(4)])
+    except ValueError as e:
+        raise bad(f"extrinsic matrix: {e}") from None
+    if T.shape != (4, 4):
+        raise bad("extrinsic matrix must be 4 rows of 4 numbers")
+    if not np.array_equal(T[3], [0, 0, 0, 1]):
+        raise bad("extrinsic row 4 must be '0 0 0 1'")
+    if lines[5].strip() or lines[7].strip():
+        raise bad("lines 6 and 8 must be blank")
+    intr = lines[6].split()
+    rng = lines[8].split()
+    loc = lines[9].split()
+    if len(intr) != 3:
+        raise bad("line 7 must be 'f x0 y0'")
+    if len(rng) != 3:
+        raise bad("line 9 must be 'DEPTH_MIN DEPTH_MAX DEPTH_INTERVAL'")
+    if len(loc) != 7:
+        raise bad("line 10 must be 'IMAGE_INDEX XOFF YOFF ROW COL WIDTH HEIGHT'")
+    try:
+        f, x0, y0 = (float(t) for t in intr)
+        dmin, dmax, dint = (float(t) for t in rng)
+        locf = [float(t) for t in loc]
+    except ValueError as e:
+        raise bad(str(e)) from None
+    for k in (0, 3, 4, 5, 6):
+        if not locf[k].is_integer():
+            raise bad(f"line 10 token {k + 1} must be an integer, got {loc[k]!r}")
+    try:
+        cam = Camera(T[:3, :3], T[:3, 3], f, x0, y0, int(locf[5]), int(locf[6]), name)
+    except ValueError as e:
+        raise bad(str(e)) from None
+    xoff = int(locf[1]) if locf[1].is_integer() else locf[1]
+    yoff = int(locf[2]) if locf[2].is_integer() else locf[2]
+    return CamFile(cam, dmin, dmax, dint, int(locf[0]), xoff, yoff, int(locf[3]), int(locf[4]))
+
+
+def read_camfile(path) -> CamFile:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot read camera file: {e.strerror or e}") from None
+    return parse_camfile(text, str(path), name=path.stem)
+
+
+def depth_range_m(depth_m: np.ndarray, interval_m: float = 0.1, margin_intervals: int = 2):
+    """(DEPTH_MIN, DEPTH_MAX) that bracket every valid (> 0) depth with a margin of whole intervals.
+
+    Loaders keep ground truth in (min + interval, min + (D - 2) * interval]; the min side gets
+    ``margin_intervals`` intervals below the floor of the smallest depth, the max side one more than that
+    above the ceiling of the largest, so either plane-count convention (D or D + 1) keeps every pixel.
+    Returns (0.0, 0.0) when nothing is valid.
+    """
+    valid = depth_m[depth_m > 0]
+    if valid.size == 0:
+        return 0.0, 0.0
+    lo = math.floor(float(valid.min()) / interval_m) - margin_intervals
+    hi = math.ceil(float(valid.max()) / interval_m) + margin_intervals + 1
+    return round(max(lo, 0) * interval_m, 9), round(hi * interval_m, 9)

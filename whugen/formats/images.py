@@ -1,0 +1,145 @@
+"""RGB images, 16-bit depth PNGs (round(depth_m * 64), 0 = invalid) and float32 PFMs.
+
+Images are 8-bit, 3-channel RGB arrays (H, W, 3) in memory and RGB PNGs on disk (OpenCV's BGR order is
+handled here and nowhere else). Depth maps are float metres in memory and uint16 "depth64" on disk.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .. import WhugenError
+from .atomic import atomic_write_bytes
+
+#: depth PNG encoding: stored value = round(depth_m * DEPTH_SCALE)
+DEPTH_SCALE = 64.0
+DEPTH_MAX_M = 65535 / DEPTH_SCALE  # 1023.984375 m
+#: PNG zlib level: 1 is several times faster than the default 3 for a few % larger files.
+PNG_COMPRESSION = 1
+
+
+def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map") -> np.ndarray:
+    """Metres -> uint16 round(depth * 64); 0, negative or non-finite depths become 0 (invalid)."""
+    d = np.asarray(depth_m, dtype=np.float64)
+    good = np.isfinite(d) & (d > 0)
+    if good.any():
+        dmax = float(d[good].max())
+        if np.round(dmax * DEPTH_SCALE) > 65535:
+            raise WhugenError(f"{source}: depth {dmax:.2f} m exceeds the 16-bit PNG range "
+                              f"(max {DEPTH_MAX_M:.2f} m); fly lower or write PFM")
+    out = np.zeros(d.shape, dtype=np.uint16)
+    out[good] = np.round(d[good] * DEPTH_SCALE).astype(np.uint16)
+    return out
+
+
+def depth_u16_to_m(depth_u16: np.ndarray) -> np.ndarray:
+    """uint16 depth64 -> float32 metres (exact: every value/64 is a float32); 0 stays 0 (invalid)."""
+    return np.asarray(depth_u16, dtype=np.float32) / np.float32(DEPTH_SCALE)
+
+
+def encode_png(array: np.ndarray, path_for_errors: str = "image") -> bytes:
+    ok, buf = cv2.imencode(".png", array, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+    if not ok:
+        raise WhugenError(f"{path_for_errors}: PNG encoding failed")
+    return buf.tobytes()
+
+
+def encode_rgb_png(rgb: np.ndarray, path_for_errors: str = "image") -> bytes:
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise WhugenError(f"{path_for_errors}: RGB images must be uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
+    return encode_png(np.ascontiguousarray(rgb[:, :, ::-1]), path_for_errors)
+
+
+def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth") -> bytes:
+    return encode_png(depth_m_to_u16(depth_m, path_for_errors), path_for_errors)
+
+
+def write_rgb_png(path, rgb: np.ndarray) -> Path:
+    return atomic_write_bytes(path, encode_rgb_png(rgb, str(path)))
+
+
+def write_depth_png(path, depth_m: np.ndarray) -> Path:
+    """Write a depth map in metres as a 16-bit PNG of round(depth * 64); refuses depths over 1023.98 m."""
+    return atomic_write_bytes(path, encode_depth_png(depth_m, str(path)))
+
+
+def write_u16_png(path, values_u16: np.ndarray) -> Path:
+    values_u16 = np.asarray(values_u16)
+    if values_u16.dtype != np.uint16 or values_u16.ndim != 2:
+        raise WhugenError(f"{path}: expected a single-channel uint16 array")
+    return atomic_write_bytes(path, encode_png(values_u16, str(path)))
+
+
+def _read(path, flags) -> np.ndarray:
+    path = Path(path)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot read: {e.strerror or e}") from None
+    img = cv2.imdecode(data, flags) if data.size else None
+    if img is None:
+        raise WhugenError(f"{path}: not a readable image (truncated or corrupt)")
+    return img
+
+
+def read_png_raw(path) -> np.ndarray:
+    """The PNG's stored samples, unchanged (channel count and bit depth as in the file; BGR order)."""
+    return _read(path, cv2.IMREAD_UNCHANGED)
+
+
+def read_rgb_png(path) -> np.ndarray:
+    """An 8-bit 3-channel RGB image (H, W, 3); refuses grey, RGBA and 16-bit files."""
+    img = read_png_raw(path)
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+        kind = "grey" if img.ndim == 2 else f"{img.shape[2]}-channel"
+        raise WhugenError(f"{path}: expected an 8-bit RGB image, found {kind} {img.dtype}")
+    return np.ascontiguousarray(img[:, :, ::-1])
+
+
+def read_u16_png(path) -> np.ndarray:
+    img = read_png_raw(path)
+    if img.dtype != np.uint16 or img.ndim != 2:
+        raise WhugenError(f"{path}: expected a single-channel 16-bit PNG, found {img.dtype} {img.shape}")
+    return img
+
+
+def read_depth_png(path) -> np.ndarray:
+    """A depth PNG as float32 metres (0 = invalid)."""
+    return depth_u16_to_m(read_u16_png(path))
+
+
+def write_pfm(path, data: np.ndarray) -> Path:
+    """A single-channel float32 PFM (little-endian, rows stored bottom-up as the format requires)."""
+    a = np.asarray(data, dtype=np.float32)
+    if a.ndim != 2:
+        raise WhugenError(f"{path}: PFM writer takes a 2-D array")
+    header = f"Pf\n{a.shape[1]} {a.shape[0]}\n-1.0\n".encode("ascii")
+    body = np.ascontiguousarray(np.flipud(a)).astype("<f4").tobytes()
+    return atomic_write_bytes(path, header + body)
+
+
+def read_pfm(path) -> np.ndarray:
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot read: {e.strerror or e}") from None
+    parts = raw.split(b"\n", 3)
+    if len(parts) < 4 or parts[0] not in (b"Pf", b"PF"):
+        raise WhugenError(f"{path}: not a PFM file")
+    try:
+        w, h = (int(t) for t in parts[1].split())
+        scale = float(parts[2])
+    except ValueError:
+        raise WhugenError(f"{path}: bad PFM header") from None
+    ch = 3 if parts[0] == b"PF" else 1
+    dtype = "<f4" if scale < 0 else ">f4"
+    n = w * h * ch
+    if len(parts[3]) < 4 * n:
+        raise WhugenError(f"{path}: truncated PFM ({len(parts[3])} of {4 * n} data bytes)")
+    a = np.frombuffer(parts[3][: 4 * n], dtype=dtype).reshape(h, w, ch) if ch == 3 else \
+        np.frombuffer(parts[3][: 4 * n], dtype=dtype).reshape(h, w)
+    return np.flipud(a).astype(np.float32)
