@@ -1,0 +1,60 @@
+"""One camera + a scene -> RGB, z-depth and validity. Two renderers behind one interface.
+
+``render_frame(scene, camera, renderer="raster" | "raycast", antialias=1, background_rgb=(0, 0, 0))``
+returns a :class:`Frame`. Depth is z-depth in metres, 0 where the pixel sees nothing (those pixels get
+``background_rgb``). Depth is always point-sampled at pixel centres; ``antialias=N`` supersamples RGB only
+(N x N samples per pixel, box-filtered).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .. import WhugenError
+
+RENDERERS = ("raster", "raycast")
+
+
+@dataclass
+class Frame:
+    rgb: np.ndarray          # (H, W, 3) uint8 RGB
+    depth_m: np.ndarray      # (H, W) float32 z-depth, 0 = no surface
+    face_id: np.ndarray      # (H, W) int32, -1 = no surface
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.depth_m > 0
+
+
+def _render_once(scene, camera, renderer, background_rgb):
+    if renderer == "raster":
+        from .raster import rasterize, shade_rasterized
+
+        depth, face, screen, stats = rasterize(scene, camera)
+        rgb = shade_rasterized(scene, screen, face, background_rgb)
+        return rgb, depth, face, stats
+    if renderer == "raycast":
+        from .raycast import RayCaster
+
+        rgb, depth, face = RayCaster(scene).render(camera, background_rgb)
+        return rgb, depth, face, {}
+    raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
+
+
+def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
+                 background_rgb=(0, 0, 0)) -> Frame:
+    if renderer not in RENDERERS:
+        raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
+    if int(antialias) < 1:
+        raise WhugenError(f"antialias must be >= 1, got {antialias}")
+    rgb, depth, face, stats = _render_once(scene, camera, renderer, background_rgb)
+    if antialias > 1:
+        n = int(antialias)
+        big = camera.scale(n)
+        rgb_big, _, _, _ = _render_once(scene, big, renderer, background_rgb)
+        rgb = cv2.resize(rgb_big, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
+    stats["coverage"] = float((depth > 0).mean())
+    return Frame(rgb, depth, face, stats)

@@ -1,0 +1,264 @@
+"""Flight planning: an area, a flying height and overlaps -> strips of named nadir cameras.
+
+Strips run along world X (east); strip 1 is the southernmost and images are numbered from west to east,
+both from 1, so image ``SSS_N`` is the N-th image of strip SSS. The block is centred on the area.
+With the paper's defaults (550 m above ground, 0.1 m GSD, 5376 x 5376, 90 % / 80 % overlap):
+f = 5500 px, a forward base of 537.6 px (53.76 m) and a strip spacing of 1075.2 px (107.52 m).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from . import WhugenError
+from .camera import Camera
+from .formats.atomic import atomic_write_bytes, atomic_write_text
+
+
+@dataclass
+class FlightConfig:
+    """What to fly. Lengths in metres, image size in pixels, overlaps as fractions in (0, 1)."""
+
+    height_agl_m: float = 550.0
+    gsd_m: float = 0.1
+    width_px: int = 5376
+    height_px: int = 5376
+    forward_overlap: float = 0.9
+    side_overlap: float = 0.8
+    strips: int | None = None
+    images_per_strip: int | None = None
+    #: area to cover (xmin, ymin, xmax, ymax) in scene metres; None = the scene's bounds
+    area_xy: tuple[float, float, float, float] | None = None
+    #: ground height the flying height is measured from; None = the scene's ground height
+    ground_z_m: float | None = None
+
+    def validate(self) -> None:
+        def need(cond, msg):
+            if not cond:
+                raise WhugenError(msg)
+
+        need(self.height_agl_m > 0, f"flying height must be > 0 m, got {self.height_agl_m}")
+        need(self.gsd_m > 0, f"GSD must be > 0 m, got {self.gsd_m}")
+        for nm in ("forward_overlap", "side_overlap"):
+            val = getattr(self, nm)
+            need(0 < val < 1, f"{nm.replace('_', ' ')} must be in (0, 1), got {val}")
+        for nm in ("width_px", "height_px"):
+            val = getattr(self, nm)
+            need(isinstance(val, (int, np.integer)) and val > 0, f"{nm} must be a positive integer, got {val}")
+        for nm in ("strips", "images_per_strip"):
+            val = getattr(self, nm)
+            need(val is None or (isinstance(val, (int, np.integer)) and val >= 1),
+                 f"{nm.replace('_', ' ')} must be a positive integer, got {val}")
+        if self.area_xy is not None:
+            need(len(self.area_xy) == 4 and self.area_xy[2] > self.area_xy[0] and self.area_xy[3] > self.area_xy[1],
+                 f"area must be xmin,ymin,xmax,ymax with xmax > xmin and ymax > ymin, got {self.area_xy}")
+
+    @property
+    def f_px(self) -> float:
+        return self.height_agl_m / self.gsd_m
+
+    @property
+    def base_px(self) -> float:
+        return (1.0 - self.forward_overlap) * self.width_px
+
+    @property
+    def spacing_px(self) -> float:
+        return (1.0 - self.side_overlap) * self.height_px
+
+    @property
+    def base_m(self) -> float:
+        return self.base_px * self.gsd_m
+
+    @property
+    def spacing_m(self) -> float:
+        return self.spacing_px * self.gsd_m
+
+
+@dataclass
+class PlannedImage:
+    name: str
+    strip: int
+    index: int
+    C_world: tuple[float, float, float]
+
+
+@dataclass
+class FlightPlan:
+    config: FlightConfig
+    area_xy: tuple[float, float, float, float]
+    ground_z_m: float
+    images: list[PlannedImage] = field(default_factory=list)
+
+    @property
+    def n_strips(self) -> int:
+        return max(im.strip for im in self.images)
+
+    def camera(self, name_or_image) -> Camera:
+        im = name_or_image if isinstance(name_or_image, PlannedImage) else self.by_name(name_or_image)
+        c = self.config
+        return Camera.nadir(im.C_world, c.f_px, c.width_px, c.height_px, im.name)
+
+    def cameras(self) -> list[Camera]:
+        return [self.camera(im) for im in self.images]
+
+    def by_name(self, name: str) -> PlannedImage:
+        for im in self.images:
+            if im.name == name:
+                return im
+        raise WhugenError(f"no image named {name!r} in the flight plan")
+
+    def image_index(self, name: str) -> int:
+        """The 0-based position of ``name`` in the plan (written as IMAGE_INDEX in camera files)."""
+        for i, im in enumerate(self.images):
+            if im.name == name:
+                return i
+        raise WhugenError(f"no image named {name!r} in the flight plan")
+
+    # ------------------------------------------------------------------ neighbours / view selection
+    def overlap_share(self, a: PlannedImage, b: PlannedImage) -> float:
+        """The share of a's ground footprint (at ground height) that b's footprint covers."""
+        c = self.config
+        wx, wy = c.width_px * c.gsd_m, c.height_px * c.gsd_m
+        ox = max(0.0, wx - abs(a.C_world[0] - b.C_world[0]))
+        oy = max(0.0, wy - abs(a.C_world[1] - b.C_world[1]))
+        return (ox * oy) / (wx * wy)
+
+    def view_selection(self, name: str, n_sources: int) -> list[tuple[str, float]]:
+        """The n best source images for ``name``: highest footprint overlap first, then nearest."""
+        ref = self.by_name(name)
+        cands = []
+        for im in self.images:
+            if im.name == ref.name:
+                continue
+            share = self.overlap_share(ref, im)
+            if share <= 0:
+                continue
+            dist = math.dist(ref.C_world, im.C_world)
+            cands.append((-share, dist, im.name, share))
+        cands.sort()
+        return [(nm, share) for _, _, nm, share in cands[:n_sources]]
+
+    # ------------------------------------------------------------------ files
+    def to_dict(self) -> dict:
+        c = self.config
+        return {
+            "whugen_flight_plan": 1,
+            "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(c).items()},
+            "derived": {"f_px": c.f_px, "base_px": c.base_px, "base_m": c.base_m,
+                        "strip_spacing_px": c.spacing_px, "strip_spacing_m": c.spacing_m,
+                        "footprint_m": [c.width_px * c.gsd_m, c.height_px * c.gsd_m],
+                        "n_strips": self.n_strips, "n_images": len(self.images)},
+            "area_xy": list(self.area_xy),
+            "ground_z_m": self.ground_z_m,
+            "images": [{"name": im.name, "strip": im.strip, "index": im.index,
+                        "C_world": list(im.C_world), "phi_omega_kappa_rad": [0.0, 0.0, 0.0]}
+                       for im in self.images],
+        }
+
+    def save(self, path) -> Path:
+        text = "# whugen flight plan: nadir cameras, metres in the scene's local frame\n"
+        text += yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=120)
+        return atomic_write_text(path, text)
+
+    @classmethod
+    def load(cls, path) -> "FlightPlan":
+        path = Path(path)
+        try:
+            d = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as e:
+            raise WhugenError(f"{path}: cannot read flight plan: {str(e).splitlines()[0]}") from None
+        if not isinstance(d, dict) or d.get("whugen_flight_plan") != 1:
+            raise WhugenError(f"{path}: not a whugen flight plan")
+        cfgd = dict(d["config"])
+        if cfgd.get("area_xy") is not None:
+            cfgd["area_xy"] = tuple(cfgd["area_xy"])
+        cfg = FlightConfig(**cfgd)
+        images = [PlannedImage(im["name"], int(im["strip"]), int(im["index"]), tuple(float(x) for x in im["C_world"]))
+                  for im in d["images"]]
+        return cls(cfg, tuple(d["area_xy"]), float(d["ground_z_m"]), images)
+
+
+def strip_name(strip: int, index: int) -> str:
+    return f"{strip:03d}_{index}"
+
+
+def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: float | None = None) -> FlightPlan:
+    """Lay out strips of nadir cameras over ``config.area_xy`` (or the scene's bounds).
+
+    Without ``strips`` / ``images_per_strip`` the block is sized so the footprints cover the area.
+    Raises WhugenError when no image would see the scene.
+    """
+    config.validate()
+    area = config.area_xy if config.area_xy is not None else scene_bounds_xy
+    if area is None:
+        raise WhugenError("no area to plan: give an area or a scene")
+    area = tuple(float(a) for a in area)
+    ground = config.ground_z_m if config.ground_z_m is not None else scene_ground_z_m
+    if ground is None:
+        raise WhugenError("no ground height: give --ground-z or a scene")
+    fx, fy = config.width_px * config.gsd_m, config.height_px * config.gsd_m
+    aw, ah = area[2] - area[0], area[3] - area[1]
+    n_strips = config.strips or max(1, math.ceil((ah - fy) / config.spacing_m - 1e-9) + 1)
+    n_img = config.images_per_strip or max(1, math.ceil((aw - fx) / config.base_m - 1e-9) + 1)
+    cx, cy = (area[0] + area[2]) / 2.0, (area[1] + area[3]) / 2.0
+    z = float(ground) + config.height_agl_m
+    images = []
+    for s in range(1, n_strips + 1):
+        y = cy + (s - 1 - (n_strips - 1) / 2.0) * config.spacing_m
+        for j in range(1, n_img + 1):
+            x = cx + (j - 1 - (n_img - 1) / 2.0) * config.base_m
+            images.append(PlannedImage(strip_name(s, j), s, j, (x, y, z)))
+    plan = FlightPlan(config, area, float(ground), images)
+    if scene_bounds_xy is not None:
+        sb = scene_bounds_xy
+        seen = [im for im in images
+                if abs(im.C_world[0] - (sb[0] + sb[2]) / 2) < fx / 2 + (sb[2] - sb[0]) / 2
+                and abs(im.C_world[1] - (sb[1] + sb[3]) / 2) < fy / 2 + (sb[3] - sb[1]) / 2]
+        if not seen:
+            raise WhugenError(f"the flight over area {area} sees none of the scene (bounds {tuple(sb)})")
+    return plan
+
+
+def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label_every: int = 1) -> Path:
+    """A PNG of the image footprints (at ground height) over the scene's height map."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    c = plan.config
+    fx, fy = c.width_px * c.gsd_m, c.height_px * c.gsd_m
+    fig, ax = plt.subplots(figsize=(10, 8), dpi=110)
+    if height_map is not None:
+        im = ax.imshow(height_map, extent=height_extent, origin="upper", cmap="terrain", interpolation="nearest")
+        fig.colorbar(im, ax=ax, shrink=0.8, label="height (m)")
+    colours = plt.cm.tab10(np.linspace(0, 1, 10))
+    for k, pim in enumerate(plan.images):
+        col = colours[(pim.strip - 1) % 10]
+        x, y = pim.C_world[0], pim.C_world[1]
+        ax.add_patch(Rectangle((x - fx / 2, y - fy / 2), fx, fy, fill=False, lw=0.8, ec=col, alpha=0.8))
+        ax.plot(x, y, "o", ms=3, color=col)
+        if k % label_every == 0:
+            ax.annotate(pim.name, (x, y), xytext=(2, 3), textcoords="offset points", fontsize=7, color="k")
+    for s in range(1, plan.n_strips + 1):
+        pts = np.array([im.C_world[:2] for im in plan.images if im.strip == s])
+        ax.plot(pts[:, 0], pts[:, 1], "-", lw=1.2, color=colours[(s - 1) % 10], label=f"strip {s:03d}")
+    a = plan.area_xy
+    ax.add_patch(Rectangle((a[0], a[1]), a[2] - a[0], a[3] - a[1], fill=False, lw=1.5, ec="red", ls="--"))
+    ax.set_aspect("equal")
+    ax.set_xlabel("X east (m)")
+    ax.set_ylabel("Y north (m)")
+    ax.set_title(f"{len(plan.images)} images in {plan.n_strips} strips, {c.height_agl_m:g} m above ground, "
+                 f"GSD {c.gsd_m:g} m, overlap {c.forward_overlap:.0%}/{c.side_overlap:.0%}")
+    if plan.n_strips <= 12:
+        ax.legend(loc="upper right", fontsize=7)
+    ax.autoscale_view()
+    import io
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())

@@ -1,0 +1,226 @@
+"""The z-buffer rasteriser (the default renderer): exact, point-sampled, perspective-correct.
+
+* Every pixel is sampled once at its centre (integer coordinates): depth is the z-depth of the nearest
+  surface there, never a blend, so building edges have no flying pixels.
+* Coverage uses edge functions that are exactly antisymmetric in floating point plus a top-left tie
+  rule, so a mesh without cracks is rendered without cracks or double hits.
+* Depth is interpolated as 1/z (linear in screen space): exact for planar triangles.
+* The image is cut into square screen tiles; triangles are binned to tiles and each tile is rasterised by
+  one thread with its own z-buffer, in triangle order, so the result is deterministic with any number of
+  threads (ties in depth keep the first triangle).
+* Triangles with a vertex at or behind the near plane (depth <= 1 mm) are skipped: the rasteriser is for
+  cameras that look at the scene from outside it (aerial ones); the ray caster takes any camera.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from .shading import shade
+
+TILE_PX = 32
+NEAR_M = 1e-3
+
+
+@nb.njit(parallel=True, cache=True)
+def project_vertices(vertices, R_cw, C, f, x0, y0):
+    """Screen u, v (pixels) and z-depth (m) of every vertex, in float64."""
+    n = vertices.shape[0]
+    su = np.empty(n)
+    sv = np.empty(n)
+    sz = np.empty(n)
+    for i in nb.prange(n):
+        dx = np.float64(vertices[i, 0]) - C[0]
+        dy = np.float64(vertices[i, 1]) - C[1]
+        dz = np.float64(vertices[i, 2]) - C[2]
+        xc = R_cw[0, 0] * dx + R_cw[0, 1] * dy + R_cw[0, 2] * dz
+        yc = R_cw[1, 0] * dx + R_cw[1, 1] * dy + R_cw[1, 2] * dz
+        zc = R_cw[2, 0] * dx + R_cw[2, 1] * dy + R_cw[2, 2] * dz
+        d = -zc
+        sz[i] = d
+        if d > 0:
+            su[i] = x0 + f * xc / d
+            sv[i] = y0 - f * yc / d
+        else:
+            su[i] = np.nan
+            sv[i] = np.nan
+    return su, sv, sz
+
+
+@nb.njit(cache=True, inline="always")
+def _edge(xi, yi, xj, yj, px, py):
+    # exactly antisymmetric in (i, j): E_ji == -E_ij bit for bit
+    return (xi - px) * (yj - py) - (yi - py) * (xj - px)
+
+
+@nb.njit(cache=True, inline="always")
+def _top_left(xi, yi, xj, yj):
+    # for a direction d and its reverse -d exactly one is true
+    dy = yj - yi
+    return dy < 0.0 or (dy == 0.0 and xj - xi > 0.0)
+
+
+@nb.njit(cache=True)
+def bin_triangles(faces, su, sv, sz, width, height, tile):
+    """Screen bounding boxes of the drawable triangles and their lists per screen tile."""
+    m = faces.shape[0]
+    ntx = (width + tile - 1) // tile
+    nty = (height + tile - 1) // tile
+    bbox = np.empty((m, 4), np.int32)
+    counts = np.zeros(ntx * nty + 1, np.int64)
+    skipped_near = 0
+    for f in range(m):
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
+        bbox[f, 0] = 1
+        bbox[f, 1] = 0
+        if sz[a] <= NEAR_M or sz[b] <= NEAR_M or sz[c] <= NEAR_M:
+            if sz[a] > NEAR_M or sz[b] > NEAR_M or sz[c] > NEAR_M:
+                skipped_near += 1
+            continue
+        umin = min(su[a], su[b], su[c])
+        umax = max(su[a], su[b], su[c])
+        vmin = min(sv[a], sv[b], sv[c])
+        vmax = max(sv[a], sv[b], sv[c])
+        if umax < 0.0 or vmax < 0.0 or umin > width - 1.0 or vmin > height - 1.0:
+            continue
+        x0 = max(np.int64(np.ceil(umin)), 0)
+        x1 = min(np.int64(np.floor(umax)), width - 1)
+        y0 = max(np.int64(np.ceil(vmin)), 0)
+        y1 = min(np.int64(np.floor(vmax)), height - 1)
+        if x0 > x1 or y0 > y1:
+            continue
+        area2 = _edge(su[a], sv[a], su[b], sv[b], su[c], sv[c])
+        if area2 == 0.0 or not np.isfinite(area2):
+            continue
+        bbox[f, 0] = x0
+        bbox[f, 1] = x1
+        bbox[f, 2] = y0
+        bbox[f, 3] = y1
+        for ty in range(y0 // tile, y1 // tile + 1):
+            for tx in range(x0 // tile, x1 // tile + 1):
+                counts[ty * ntx + tx + 1] += 1
+    offsets = np.cumsum(counts)
+    fill = offsets[:-1].copy()
+    items = np.empty(offsets[-1], np.int32)
+    for f in range(m):
+        if bbox[f, 0] > bbox[f, 1]:
+            continue
+        for ty in range(bbox[f, 2] // tile, bbox[f, 3] // tile + 1):
+            for tx in range(bbox[f, 0] // tile, bbox[f, 1] // tile + 1):
+                t = ty * ntx + tx
+                items[fill[t]] = f
+                fill[t] += 1
+    return bbox, offsets, items, skipped_near
+
+
+@nb.njit(parallel=True, cache=True)
+def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out):
+    ntx = (width + tile - 1) // tile
+    nty = (height + tile - 1) // tile
+    for t in nb.prange(ntx * nty):
+        ty = t // ntx
+        tx = t - ty * ntx
+        X0 = tx * tile
+        Y0 = ty * tile
+        X1 = min(X0 + tile, width) - 1
+        Y1 = min(Y0 + tile, height) - 1
+        zb = np.full((tile, tile), np.inf)
+        fb = np.full((tile, tile), -1, np.int32)
+        for k in range(offsets[t], offsets[t + 1]):
+            f = items[k]
+            i0 = faces[f, 0]
+            i1 = faces[f, 1]
+            i2 = faces[f, 2]
+            ax = su[i0]
+            ay = sv[i0]
+            bx = su[i1]
+            by = sv[i1]
+            cx = su[i2]
+            cy = sv[i2]
+            za = sz[i0]
+            zb_ = sz[i1]
+            zc = sz[i2]
+            area2 = _edge(ax, ay, bx, by, cx, cy)
+            if area2 < 0.0:  # make it counter-clockwise (positive edge functions inside)
+                bx, cx = cx, bx
+                by, cy = cy, by
+                zb_, zc = zc, zb_
+                area2 = -area2
+            tl12 = _top_left(bx, by, cx, cy)
+            tl20 = _top_left(cx, cy, ax, ay)
+            tl01 = _top_left(ax, ay, bx, by)
+            ia = 1.0 / za
+            ib = 1.0 / zb_
+            ic = 1.0 / zc
+            inv_area = 1.0 / area2
+            for py in range(max(bbox[f, 2], Y0), min(bbox[f, 3], Y1) + 1):
+                fy = np.float64(py)
+                for px in range(max(bbox[f, 0], X0), min(bbox[f, 1], X1) + 1):
+                    fx = np.float64(px)
+                    e0 = _edge(bx, by, cx, cy, fx, fy)
+                    if e0 < 0.0 or (e0 == 0.0 and not tl12):
+                        continue
+                    e1 = _edge(cx, cy, ax, ay, fx, fy)
+                    if e1 < 0.0 or (e1 == 0.0 and not tl20):
+                        continue
+                    e2 = _edge(ax, ay, bx, by, fx, fy)
+                    if e2 < 0.0 or (e2 == 0.0 and not tl01):
+                        continue
+                    d = 1.0 / ((e0 * ia + e1 * ib + e2 * ic) * inv_area)
+                    if d < zb[py - Y0, px - X0]:
+                        zb[py - Y0, px - X0] = d
+                        fb[py - Y0, px - X0] = f
+        for py in range(Y0, Y1 + 1):
+            for px in range(X0, X1 + 1):
+                fid = fb[py - Y0, px - X0]
+                face_out[py, px] = fid
+                depth_out[py, px] = zb[py - Y0, px - X0] if fid >= 0 else 0.0
+
+
+@nb.njit(parallel=True, cache=True)
+def shade_screen(faces, su, sv, sz, face_id, vertices, uvs, face_material, face_tint, atlas, materials,
+                 bg, rgb_out):
+    """Colour every pixel from its face id (perspective-correct barycentrics at the pixel centre)."""
+    height, width = face_id.shape
+    for py in nb.prange(height):
+        row = rgb_out[py]
+        for px in range(width):
+            f = face_id[py, px]
+            if f < 0:
+                row[px, 0] = bg[0]
+                row[px, 1] = bg[1]
+                row[px, 2] = bg[2]
+                continue
+            i0 = faces[f, 0]
+            i1 = faces[f, 1]
+            i2 = faces[f, 2]
+            fx = np.float64(px)
+            fy = np.float64(py)
+            w0 = _edge(su[i1], sv[i1], su[i2], sv[i2], fx, fy) / sz[i0]
+            w1 = _edge(su[i2], sv[i2], su[i0], sv[i0], fx, fy) / sz[i1]
+            w2 = _edge(su[i0], sv[i0], su[i1], sv[i1], fx, fy) / sz[i2]
+            s = w0 + w1 + w2
+            shade(f, w0 / s, w1 / s, w2 / s, vertices, faces, uvs, face_material, face_tint, atlas,
+                  materials, row, px)
+
+
+def rasterize(scene, camera, tile: int = TILE_PX):
+    """Depth (float32 m, 0 = nothing) and face ids (int32, -1 = nothing) of one camera; plus stats."""
+    R_cw = np.ascontiguousarray(camera.Rwc.T)
+    su, sv, sz = project_vertices(scene.vertices, R_cw, camera.C_world, camera.f_px, camera.x0_px, camera.y0_px)
+    W, H = camera.width, camera.height
+    bbox, offsets, items, skipped = bin_triangles(scene.faces, su, sv, sz, W, H, tile)
+    depth = np.empty((H, W), np.float32)
+    face_id = np.empty((H, W), np.int32)
+    raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id)
+    return depth, face_id, (su, sv, sz), {"skipped_near_triangles": int(skipped)}
+
+
+def shade_rasterized(scene, screen, face_id, background_rgb=(0, 0, 0)) -> np.ndarray:
+    su, sv, sz = screen
+    rgb = np.empty(face_id.shape + (3,), np.uint8)
+    shade_screen(scene.faces, su, sv, sz, face_id, scene.vertices, scene.uvs, scene.face_material,
+                 scene.face_tint, scene.atlas, scene.materials, np.asarray(background_rgb, np.uint8), rgb)
+    return rgb

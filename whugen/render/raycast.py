@@ -1,0 +1,142 @@
+"""The Embree ray caster: any camera, the reference the rasteriser is tested against.
+
+Embree (float32) finds the first triangle along each ray; the hit is then recomputed in float64
+(Moeller-Trumbore against that triangle) for the depth and the barycentric weights, so colour and depth
+come from the same arithmetic as the rasteriser's. Rays are scaled so the ray parameter is z-depth.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from .shading import shade
+
+RAYS_PER_CHUNK = 1 << 21
+
+
+@nb.njit(parallel=True, cache=True)
+def refine_hits(prim, org, dirs, vertices, faces, t_out, b_out):
+    """float64 ray/triangle intersection for rays whose Embree hit is prim[i] (>= 0)."""
+    n = prim.shape[0]
+    for i in nb.prange(n):
+        f = prim[i]
+        if f < 0:
+            t_out[i] = np.inf
+            continue
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
+        e1x = np.float64(vertices[b, 0]) - vertices[a, 0]
+        e1y = np.float64(vertices[b, 1]) - vertices[a, 1]
+        e1z = np.float64(vertices[b, 2]) - vertices[a, 2]
+        e2x = np.float64(vertices[c, 0]) - vertices[a, 0]
+        e2y = np.float64(vertices[c, 1]) - vertices[a, 1]
+        e2z = np.float64(vertices[c, 2]) - vertices[a, 2]
+        dx = dirs[i, 0]
+        dy = dirs[i, 1]
+        dz = dirs[i, 2]
+        px = dy * e2z - dz * e2y
+        py = dz * e2x - dx * e2z
+        pz = dx * e2y - dy * e2x
+        det = e1x * px + e1y * py + e1z * pz
+        if det == 0.0:
+            t_out[i] = np.inf
+            continue
+        inv = 1.0 / det
+        sx = org[i, 0] - vertices[a, 0]
+        sy = org[i, 1] - vertices[a, 1]
+        sz = org[i, 2] - vertices[a, 2]
+        u = (sx * px + sy * py + sz * pz) * inv
+        qx = sy * e1z - sz * e1y
+        qy = sz * e1x - sx * e1z
+        qz = sx * e1y - sy * e1x
+        v = (dx * qx + dy * qy + dz * qz) * inv
+        t_out[i] = (e2x * qx + e2y * qy + e2z * qz) * inv
+        # Embree's float32 hit may sit a hair outside in float64: keep the weights on the triangle
+        u = min(max(u, 0.0), 1.0)
+        v = min(max(v, 0.0), 1.0)
+        if u + v > 1.0:
+            s = u + v
+            u /= s
+            v /= s
+        b_out[i, 0] = 1.0 - u - v
+        b_out[i, 1] = u
+        b_out[i, 2] = v
+
+
+@nb.njit(parallel=True, cache=True)
+def shade_hits(prim, bary, vertices, faces, uvs, face_material, face_tint, atlas, materials, bg, rgb_out):
+    for i in nb.prange(prim.shape[0]):
+        f = prim[i]
+        if f < 0:
+            rgb_out[i, 0] = bg[0]
+            rgb_out[i, 1] = bg[1]
+            rgb_out[i, 2] = bg[2]
+        else:
+            shade(f, bary[i, 0], bary[i, 1], bary[i, 2], vertices, faces, uvs, face_material, face_tint,
+                  atlas, materials, rgb_out, i)
+
+
+class RayCaster:
+    """Embree BVH over a scene; built once per scene and process (cached on the scene)."""
+
+    def __new__(cls, scene):
+        cached = scene._cache.get("raycaster")
+        if cached is not None:
+            return cached
+        self = super().__new__(cls)
+        from embreex import mesh_construction, rtcore_scene
+
+        self.scene = scene
+        self._embree = rtcore_scene.EmbreeScene()
+        mesh_construction.TriangleMesh(self._embree, np.ascontiguousarray(scene.vertices, np.float32),
+                                       np.ascontiguousarray(scene.faces, np.int32))
+        scene._cache["raycaster"] = self
+        return self
+
+    def __init__(self, scene):
+        pass
+
+    def cast(self, origins, directions):
+        """First hits of rays: (t float64 with inf for a miss, barycentrics (N,3)), and prim ids via .last_prim."""
+        org = np.ascontiguousarray(origins, np.float64)
+        dirs = np.ascontiguousarray(directions, np.float64)
+        n = len(org)
+        t = np.empty(n)
+        bary = np.zeros((n, 3))
+        prim = np.empty(n, np.int32)
+        for s in range(0, n, RAYS_PER_CHUNK):
+            e = min(n, s + RAYS_PER_CHUNK)
+            res = self._embree.run(org[s:e].astype(np.float32), dirs[s:e].astype(np.float32), output=1)
+            p = np.where(res["geomID"] >= 0, res["primID"], -1).astype(np.int32)
+            prim[s:e] = p
+            refine_hits(p, org[s:e], dirs[s:e], self.scene.vertices, self.scene.faces, t[s:e], bary[s:e])
+        prim[~np.isfinite(t)] = -1
+        self.last_prim = prim
+        return t, bary
+
+    def render(self, camera, background_rgb=(0, 0, 0)):
+        """(rgb uint8 (H, W, 3), depth float32 m (0 = nothing), face id int32 (-1 = nothing))."""
+        W, H = camera.width, camera.height
+        depth = np.zeros((H, W), np.float32)
+        face = np.full((H, W), -1, np.int32)
+        rgb = np.empty((H, W, 3), np.uint8)
+        rows = max(1, RAYS_PER_CHUNK // W)
+        sc = self.scene
+        bg = np.asarray(background_rgb, np.uint8)
+        us = np.arange(W, dtype=np.float64)
+        for r0 in range(0, H, rows):
+            r1 = min(H, r0 + rows)
+            uu, vv = np.meshgrid(us, np.arange(r0, r1, dtype=np.float64))
+            d = camera.rays(uu.ravel(), vv.ravel())
+            o = np.broadcast_to(camera.C_world, d.shape)
+            t, bary = self.cast(o, d)
+            prim = self.last_prim
+            hit = prim >= 0
+            depth[r0:r1] = np.where(hit, t, 0.0).reshape(r1 - r0, W)
+            face[r0:r1] = prim.reshape(r1 - r0, W)
+            out = np.empty((len(prim), 3), np.uint8)
+            shade_hits(prim, bary, sc.vertices, sc.faces, sc.uvs, sc.face_material, sc.face_tint, sc.atlas,
+                       sc.materials, bg, out)
+            rgb[r0:r1] = out.reshape(r1 - r0, W, 3)
+        return rgb, depth, face
