@@ -171,8 +171,15 @@ class FlightPlan:
             d = yaml.safe_load(path.read_text())
         except (OSError, yaml.YAMLError) as e:
             raise WhugenError(f"{path}: cannot read flight plan: {str(e).splitlines()[0]}") from None
+        try:
+            return cls.load_dict(d)
+        except (KeyError, TypeError, ValueError) as e:
+            raise WhugenError(f"{path}: not a valid whugen flight plan ({type(e).__name__}: {e})") from None
+
+    @classmethod
+    def load_dict(cls, d: dict) -> "FlightPlan":
         if not isinstance(d, dict) or d.get("whugen_flight_plan") != 1:
-            raise WhugenError(f"{path}: not a whugen flight plan")
+            raise ValueError("missing 'whugen_flight_plan: 1'")
         cfgd = dict(d["config"])
         if cfgd.get("area_xy") is not None:
             cfgd["area_xy"] = tuple(cfgd["area_xy"])

@@ -1,7 +1,7 @@
 """RGB images, 16-bit depth PNGs (round(depth_m * 64), 0 = invalid) and float32 PFMs.
 
-Images are 8-bit, 3-channel RGB arrays (H, W, 3) in memory and RGB PNGs on disk (OpenCV's BGR order is
-handled here and nowhere else). Depth maps are float metres in memory and uint16 "depth64" on disk.
+Images are 8-bit, 3-channel RGB arrays (H, W, 3) in memory and RGB PNGs on disk (OpenCV's BGR order on
+reading is handled here and nowhere else; writing uses whugen's own parallel encoder, formats/png.py). Depth maps are float metres in memory and uint16 "depth64" on disk.
 """
 from __future__ import annotations
 
@@ -12,12 +12,11 @@ import numpy as np
 
 from .. import WhugenError
 from .atomic import atomic_write_bytes
+from .png import encode_png_fast
 
 #: depth PNG encoding: stored value = round(depth_m * DEPTH_SCALE)
 DEPTH_SCALE = 64.0
 DEPTH_MAX_M = 65535 / DEPTH_SCALE  # 1023.984375 m
-#: PNG zlib level: 1 is several times faster than the default 3 for a few % larger files.
-PNG_COMPRESSION = 1
 
 
 def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map") -> np.ndarray:
@@ -40,17 +39,18 @@ def depth_u16_to_m(depth_u16: np.ndarray) -> np.ndarray:
 
 
 def encode_png(array: np.ndarray, path_for_errors: str = "image") -> bytes:
-    ok, buf = cv2.imencode(".png", array, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
-    if not ok:
-        raise WhugenError(f"{path_for_errors}: PNG encoding failed")
-    return buf.tobytes()
+    """PNG bytes of a uint8 (H, W, 3) RGB or uint16 (H, W) array (parallel encoder, RGB order)."""
+    try:
+        return encode_png_fast(array)
+    except ValueError as e:
+        raise WhugenError(f"{path_for_errors}: {e}") from None
 
 
 def encode_rgb_png(rgb: np.ndarray, path_for_errors: str = "image") -> bytes:
     rgb = np.asarray(rgb)
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise WhugenError(f"{path_for_errors}: RGB images must be uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
-    return encode_png(np.ascontiguousarray(rgb[:, :, ::-1]), path_for_errors)
+    return encode_png(rgb, path_for_errors)
 
 
 def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth") -> bytes:

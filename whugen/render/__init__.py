@@ -31,11 +31,9 @@ class Frame:
 
 def _render_once(scene, camera, renderer, background_rgb):
     if renderer == "raster":
-        from .raster import rasterize, shade_rasterized
+        from .raster import rasterize
 
-        depth, face, screen, stats = rasterize(scene, camera)
-        rgb = shade_rasterized(scene, screen, face, background_rgb)
-        return rgb, depth, face, stats
+        return rasterize(scene, camera, True, background_rgb)
     if renderer == "raycast":
         from .raycast import RayCaster
 

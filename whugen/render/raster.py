@@ -16,7 +16,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .shading import shade
+from .shading import shade, vertex_gain
 
 TILE_PX = 32
 NEAR_M = 1e-3
@@ -116,7 +116,10 @@ def bin_triangles(faces, su, sv, sz, width, height, tile):
 
 
 @nb.njit(parallel=True, cache=True)
-def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out):
+def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out,
+                 shade_rgb, vgain, uvs, face_material, face_tint, atlas, materials, bg, rgb_flat):
+    """Rasterise every screen tile (one thread each) and, if ``shade_rgb``, colour its pixels at once
+    while the tile's triangles are hot in cache. ``rgb_flat`` is the (H * W, 3) view of the RGB image."""
     ntx = (width + tile - 1) // tile
     nty = (height + tile - 1) // tile
     for t in nb.prange(ntx * nty):
@@ -174,53 +177,42 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                         fb[py - Y0, px - X0] = f
         for py in range(Y0, Y1 + 1):
             for px in range(X0, X1 + 1):
-                fid = fb[py - Y0, px - X0]
-                face_out[py, px] = fid
-                depth_out[py, px] = zb[py - Y0, px - X0] if fid >= 0 else 0.0
+                f = fb[py - Y0, px - X0]
+                face_out[py, px] = f
+                depth_out[py, px] = zb[py - Y0, px - X0] if f >= 0 else 0.0
+                if not shade_rgb:
+                    continue
+                o = py * width + px
+                if f < 0:
+                    rgb_flat[o, 0] = bg[0]
+                    rgb_flat[o, 1] = bg[1]
+                    rgb_flat[o, 2] = bg[2]
+                    continue
+                i0 = faces[f, 0]
+                i1 = faces[f, 1]
+                i2 = faces[f, 2]
+                fx = np.float64(px)
+                fy = np.float64(py)
+                # perspective-correct barycentrics in the face's own vertex order
+                w0 = _edge(su[i1], sv[i1], su[i2], sv[i2], fx, fy) / sz[i0]
+                w1 = _edge(su[i2], sv[i2], su[i0], sv[i0], fx, fy) / sz[i1]
+                w2 = _edge(su[i0], sv[i0], su[i1], sv[i1], fx, fy) / sz[i2]
+                sw = w0 + w1 + w2
+                shade(f, w0 / sw, w1 / sw, w2 / sw, vgain, faces, uvs, face_material, face_tint, atlas,
+                      materials, rgb_flat, o)
 
 
-@nb.njit(parallel=True, cache=True)
-def shade_screen(faces, su, sv, sz, face_id, vertices, uvs, face_material, face_tint, atlas, materials,
-                 bg, rgb_out):
-    """Colour every pixel from its face id (perspective-correct barycentrics at the pixel centre)."""
-    height, width = face_id.shape
-    for py in nb.prange(height):
-        row = rgb_out[py]
-        for px in range(width):
-            f = face_id[py, px]
-            if f < 0:
-                row[px, 0] = bg[0]
-                row[px, 1] = bg[1]
-                row[px, 2] = bg[2]
-                continue
-            i0 = faces[f, 0]
-            i1 = faces[f, 1]
-            i2 = faces[f, 2]
-            fx = np.float64(px)
-            fy = np.float64(py)
-            w0 = _edge(su[i1], sv[i1], su[i2], sv[i2], fx, fy) / sz[i0]
-            w1 = _edge(su[i2], sv[i2], su[i0], sv[i0], fx, fy) / sz[i1]
-            w2 = _edge(su[i0], sv[i0], su[i1], sv[i1], fx, fy) / sz[i2]
-            s = w0 + w1 + w2
-            shade(f, w0 / s, w1 / s, w2 / s, vertices, faces, uvs, face_material, face_tint, atlas,
-                  materials, row, px)
-
-
-def rasterize(scene, camera, tile: int = TILE_PX):
-    """Depth (float32 m, 0 = nothing) and face ids (int32, -1 = nothing) of one camera; plus stats."""
+def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX):
+    """Render one camera: (rgb uint8 (H, W, 3) or None, depth float32 m (0 = nothing),
+    face id int32 (-1 = nothing), stats)."""
     R_cw = np.ascontiguousarray(camera.Rwc.T)
     su, sv, sz = project_vertices(scene.vertices, R_cw, camera.C_world, camera.f_px, camera.x0_px, camera.y0_px)
     W, H = camera.width, camera.height
     bbox, offsets, items, skipped = bin_triangles(scene.faces, su, sv, sz, W, H, tile)
     depth = np.empty((H, W), np.float32)
     face_id = np.empty((H, W), np.int32)
-    raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id)
-    return depth, face_id, (su, sv, sz), {"skipped_near_triangles": int(skipped)}
-
-
-def shade_rasterized(scene, screen, face_id, background_rgb=(0, 0, 0)) -> np.ndarray:
-    su, sv, sz = screen
-    rgb = np.empty(face_id.shape + (3,), np.uint8)
-    shade_screen(scene.faces, su, sv, sz, face_id, scene.vertices, scene.uvs, scene.face_material,
-                 scene.face_tint, scene.atlas, scene.materials, np.asarray(background_rgb, np.uint8), rgb)
-    return rgb
+    rgb = np.empty((H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
+    raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, shade_rgb,
+                 vertex_gain(scene), scene.uvs, scene.face_material, scene.face_tint, scene.atlas, scene.materials,
+                 np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3))
+    return (rgb if shade_rgb else None), depth, face_id, {"skipped_near_triangles": int(skipped)}

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .shading import shade
+from .shading import shade, vertex_gain
 
 RAYS_PER_CHUNK = 1 << 21
 
@@ -65,7 +65,7 @@ def refine_hits(prim, org, dirs, vertices, faces, t_out, b_out):
 
 
 @nb.njit(parallel=True, cache=True)
-def shade_hits(prim, bary, vertices, faces, uvs, face_material, face_tint, atlas, materials, bg, rgb_out):
+def shade_hits(prim, bary, vgain, faces, uvs, face_material, face_tint, atlas, materials, bg, rgb_out):
     for i in nb.prange(prim.shape[0]):
         f = prim[i]
         if f < 0:
@@ -73,7 +73,7 @@ def shade_hits(prim, bary, vertices, faces, uvs, face_material, face_tint, atlas
             rgb_out[i, 1] = bg[1]
             rgb_out[i, 2] = bg[2]
         else:
-            shade(f, bary[i, 0], bary[i, 1], bary[i, 2], vertices, faces, uvs, face_material, face_tint,
+            shade(f, bary[i, 0], bary[i, 1], bary[i, 2], vgain, faces, uvs, face_material, face_tint,
                   atlas, materials, rgb_out, i)
 
 
@@ -136,7 +136,7 @@ class RayCaster:
             depth[r0:r1] = np.where(hit, t, 0.0).reshape(r1 - r0, W)
             face[r0:r1] = prim.reshape(r1 - r0, W)
             out = np.empty((len(prim), 3), np.uint8)
-            shade_hits(prim, bary, sc.vertices, sc.faces, sc.uvs, sc.face_material, sc.face_tint, sc.atlas,
+            shade_hits(prim, bary, vertex_gain(sc), sc.faces, sc.uvs, sc.face_material, sc.face_tint, sc.atlas,
                        sc.materials, bg, out)
             rgb[r0:r1] = out.reshape(r1 - r0, W, 3)
         return rgb, depth, face

@@ -2,53 +2,62 @@
 
 A hit is (face, b0, b1, b2) with barycentric weights of the face's three vertices (perspective-correct,
 summing to 1). Colour = atlas texture at the interpolated uv (bilinear; wrapped or clamped per material)
-x the face tint x (1 + world-space value noise of the material's amplitude).
+x the face tint x a per-vertex gain (1 + world-space value noise of the material's amplitude, evaluated
+at the vertices once per scene and interpolated, which costs a fraction of evaluating it per pixel).
 """
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
 
+#: lattice values of the world-space value noise (fixed: the noise is part of the renderer, not the seed)
+NOISE_TABLE = np.random.default_rng(20200614).random((256, 256)).astype(np.float64)
+
 
 @nb.njit(cache=True, inline="always")
-def _hash01(ix, iy, salt):
-    h = (ix * 374761393 + iy * 668265263 + salt * 2147483647) & 0xFFFFFFFF
-    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
-    h = h ^ (h >> 16)
-    return (h & 0xFFFFFF) / 16777216.0
-
-
-@nb.njit(cache=True)
-def value_noise(x, y, salt):
-    """Smooth value noise in [0, 1) on a unit lattice (deterministic, integer hashing)."""
+def value_noise(tab, x, y):
+    """Smooth value noise in [0, 1) on a unit lattice, periodic every 256 units."""
     fx = np.floor(x)
     fy = np.floor(y)
-    ix = np.int64(fx)
-    iy = np.int64(fy)
+    ix = np.int64(fx) & 255
+    iy = np.int64(fy) & 255
+    jx = (ix + 1) & 255
+    jy = (iy + 1) & 255
     tx = x - fx
     ty = y - fy
     tx = tx * tx * (3.0 - 2.0 * tx)
     ty = ty * ty * (3.0 - 2.0 * ty)
-    a = _hash01(ix, iy, salt)
-    b = _hash01(ix + 1, iy, salt)
-    c = _hash01(ix, iy + 1, salt)
-    d = _hash01(ix + 1, iy + 1, salt)
-    return (a * (1 - tx) + b * tx) * (1 - ty) + (c * (1 - tx) + d * tx) * ty
+    a = tab[iy, ix] * (1 - tx) + tab[iy, jx] * tx
+    b = tab[jy, ix] * (1 - tx) + tab[jy, jx] * tx
+    return a * (1 - ty) + b * ty
 
 
-@nb.njit(cache=True)
-def _texel(atlas, mx, my, mw, mh, wrap, ix, iy, c):
+@nb.njit(cache=True, inline="always")
+def _texel_pair(t, n, wrap):
+    """Texel indices (i0, i1) in [0, n) around texture coordinate t (repeat units) and the weight of i1.
+
+    Texel centres sit at (i + 0.5) / n. Wrapping is done in floating point first (no integer division).
+    """
     if wrap:
-        ix = ix % mw
-        iy = iy % mh
+        t = t - np.floor(t)
+    p = t * n - 0.5
+    fp = np.floor(p)
+    w = p - fp
+    i0 = np.int64(fp)
+    if wrap:
+        if i0 < 0:
+            i0 += n
+        i1 = i0 + 1
+        if i1 >= n:
+            i1 -= n
     else:
-        ix = min(max(ix, 0), mw - 1)
-        iy = min(max(iy, 0), mh - 1)
-    return np.float64(atlas[my + iy, mx + ix, c])
+        i1 = min(max(i0 + 1, 0), n - 1)
+        i0 = min(max(i0, 0), n - 1)
+    return i0, i1, w
 
 
-@nb.njit(cache=True)
-def shade(face, b0, b1, b2, vertices, faces, uvs, face_material, face_tint, atlas, materials, out, o):
+@nb.njit(cache=True, inline="always")
+def shade(face, b0, b1, b2, vertex_gain, faces, uvs, face_material, face_tint, atlas, materials, out, o):
     """Write the colour of hit (face, b0, b1, b2) into out[o, 0:3] (uint8)."""
     i0 = faces[face, 0]
     i1 = faces[face, 1]
@@ -60,31 +69,48 @@ def shade(face, b0, b1, b2, vertices, faces, uvs, face_material, face_tint, atla
     my = materials[m, 1]
     mw = materials[m, 2]
     mh = materials[m, 3]
-    noise_pct = materials[m, 4]
     wrap = materials[m, 5] != 0
-    px = u * mw - 0.5
-    py = v * mh - 0.5
-    fx = np.floor(px)
-    fy = np.floor(py)
-    tx = px - fx
-    ty = py - fy
-    ix = np.int64(fx)
-    iy = np.int64(fy)
-    gain = 1.0
-    if noise_pct != 0:
-        wx = b0 * vertices[i0, 0] + b1 * vertices[i1, 0] + b2 * vertices[i2, 0]
-        wy = b0 * vertices[i0, 1] + b1 * vertices[i1, 1] + b2 * vertices[i2, 1]
-        n = 0.6 * value_noise(wx / 7.3, wy / 7.3, 11) + 0.4 * value_noise(wx / 23.1, wy / 23.1, 29)
-        gain = 1.0 + noise_pct * 0.01 * (2.0 * n - 1.0)
+    x0, x1, tx = _texel_pair(u, mw, wrap)
+    y0, y1, ty = _texel_pair(v, mh, wrap)
+    x0 += mx
+    x1 += mx
+    y0 += my
+    y1 += my
+    gain = (b0 * vertex_gain[i0] + b1 * vertex_gain[i1] + b2 * vertex_gain[i2]) * (1.0 / 128.0)
+    w00 = (1 - tx) * (1 - ty)
+    w10 = tx * (1 - ty)
+    w01 = (1 - tx) * ty
+    w11 = tx * ty
     for c in range(3):
-        t00 = _texel(atlas, mx, my, mw, mh, wrap, ix, iy, c)
-        t10 = _texel(atlas, mx, my, mw, mh, wrap, ix + 1, iy, c)
-        t01 = _texel(atlas, mx, my, mw, mh, wrap, ix, iy + 1, c)
-        t11 = _texel(atlas, mx, my, mw, mh, wrap, ix + 1, iy + 1, c)
-        val = (t00 * (1 - tx) + t10 * tx) * (1 - ty) + (t01 * (1 - tx) + t11 * tx) * ty
-        val = val * (face_tint[face, c] / 128.0) * gain
+        val = (w00 * atlas[y0, x0, c] + w10 * atlas[y0, x1, c] + w01 * atlas[y1, x0, c]
+               + w11 * atlas[y1, x1, c])
+        val = val * (face_tint[face, c] * gain)
         if val < 0.0:
             val = 0.0
         elif val > 255.0:
             val = 255.0
         out[o, c] = np.uint8(val + 0.5)
+
+
+@nb.njit(parallel=True, cache=True)
+def _vertex_gain(vertices, faces, face_material, materials, noise_tab, out):
+    pct = np.zeros(vertices.shape[0])
+    for f in range(faces.shape[0]):
+        p = materials[face_material[f], 4]
+        for k in range(3):
+            pct[faces[f, k]] = p
+    for i in nb.prange(vertices.shape[0]):
+        wx = np.float64(vertices[i, 0])
+        wy = np.float64(vertices[i, 1])
+        n = 0.6 * value_noise(noise_tab, wx / 7.3, wy / 7.3) + 0.4 * value_noise(noise_tab, wx / 23.1 + 91.0, wy / 23.1)
+        out[i] = 1.0 + pct[i] * 0.01 * (2.0 * n - 1.0)
+
+
+def vertex_gain(scene) -> np.ndarray:
+    """Per-vertex brightness gain of the scene (cached on it): 1 + noise_pct% x world-space value noise."""
+    g = scene._cache.get("vertex_gain")
+    if g is None:
+        g = np.empty(len(scene.vertices))
+        _vertex_gain(scene.vertices, scene.faces, scene.face_material, scene.materials, NOISE_TABLE, g)
+        scene._cache["vertex_gain"] = g
+    return g

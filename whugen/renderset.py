@@ -1,0 +1,175 @@
+"""Render a flight plan into the full-size set (spec section 5).
+
+```
+OUT/Images/<name>.png     8-bit RGB
+OUT/Depths/<name>.png     16-bit round(depth_m * 64), 0 = no surface
+OUT/Cams/<name>.txt       WHU camera file, location line "IMAGE_INDEX 0 0 0 0 W H"
+OUT/orientations.txt      name, Xs Ys Zs, phi omega kappa (degrees), the nine entries of Rwc
+OUT/viewpair.txt          RED-Net predict layout: N refs, K views, per ref K "name score" pairs
+OUT/plan.yaml             the flight plan that was rendered
+OUT/render.json           scene, renderer and settings (a re-run with other settings is refused)
+```
+Every file is written atomically; a frame is complete when its camera file (written last) exists, so a
+re-run renders only the frames that are missing.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import WhugenError, __version__
+from .flight import FlightPlan
+from .formats.atomic import atomic_write_bytes, atomic_write_text, sweep_temporaries
+from .formats.camfile import CamFile, depth_range_m, write_camfile
+from .formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
+from .parallel import run_tasks
+
+
+@dataclass
+class RenderSettings:
+    renderer: str = "raster"
+    antialias: int = 1
+    depth_interval_m: float = 0.1
+    background_rgb: tuple[int, int, int] = (0, 0, 0)
+    n_views: int = 5
+
+
+def ensure_writable_dir(path) -> Path:
+    """Create ``path`` (and parents) and prove a file can be written there, else a one-line WhugenError."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = atomic_write_bytes(path / ".whugen-write-test", b"ok")
+        probe.unlink()
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot write output: {e.strerror or e}") from None
+    return path
+
+
+def frame_paths(out: Path, name: str) -> dict[str, Path]:
+    return {"image": out / "Images" / f"{name}.png", "depth": out / "Depths" / f"{name}.png",
+            "cam": out / "Cams" / f"{name}.txt"}
+
+
+def frame_complete(out: Path, name: str) -> bool:
+    p = frame_paths(out, name)
+    return all(q.is_file() for q in p.values())
+
+
+def check_depth_range(plan: FlightPlan, scene_zmin_m: float) -> None:
+    """Refuse a flight whose depths cannot be stored in a 16-bit depth PNG, before any work."""
+    top = max(im.C_world[2] for im in plan.images)
+    deepest = top - scene_zmin_m
+    if deepest > DEPTH_MAX_M:
+        raise WhugenError(f"flying height gives depths up to {deepest:.1f} m, beyond the 16-bit depth PNG "
+                          f"range ({DEPTH_MAX_M:.2f} m): fly lower than {plan.config.height_agl_m - (deepest - DEPTH_MAX_M):.0f} m")
+
+
+def format_orientations(plan: FlightPlan) -> str:
+    lines = ["# name Xs_m Ys_m Zs_m phi_deg omega_deg kappa_deg r11 r12 r13 r21 r22 r23 r31 r32 r33 "
+             "(Rwc camera-to-world, XrightYup; R = R_Y(phi) R_X(omega) R_Z(kappa))"]
+    for im in plan.images:
+        cam = plan.camera(im)
+        ang = [math.degrees(a) for a in cam.angles()]
+        vals = list(cam.C_world) + ang + list(cam.Rwc.ravel())
+        lines.append(im.name + " " + " ".join(repr(float(v)) for v in vals))
+    return "\n".join(lines) + "\n"
+
+
+def format_viewpair(plan: FlightPlan, n_views: int = 5) -> str:
+    """N, K, then per reference K 'name score' pairs: the reference first with score 0, then sources."""
+    k = min(n_views, len(plan.images))
+    out = [str(len(plan.images)), str(k)]
+    for im in plan.images:
+        srcs = plan.view_selection(im.name, k - 1)
+        while len(srcs) < k - 1:      # too few overlapping images: pad with the nearest ones
+            rest = sorted((math.dist(im.C_world, o.C_world), o.name) for o in plan.images
+                          if o.name != im.name and o.name not in {s for s, _ in srcs})
+            srcs.append((rest[0][1], 0.0))
+        out.append(" ".join([f"{im.name} 0"] + [f"{s} {sc:.4f}" for s, sc in srcs]))
+    return "\n".join(out) + "\n"
+
+
+# ------------------------------------------------------------------------------ workers
+def _load_scene(scene_ref):
+    from .scene.core import Scene
+    return scene_ref if isinstance(scene_ref, Scene) else Scene.load(scene_ref)
+
+
+def _init(scene_ref, plan_dict, out, settings_dict):
+    plan = FlightPlan.load_dict(plan_dict)
+    return {"scene": _load_scene(scene_ref), "plan": plan, "out": Path(out),
+            "settings": RenderSettings(**settings_dict)}
+
+
+def _render_one(ctx, name):
+    from .render import render_frame
+
+    t0 = time.perf_counter()
+    plan, out, st = ctx["plan"], ctx["out"], ctx["settings"]
+    cam = plan.camera(name)
+    fr = render_frame(ctx["scene"], cam, st.renderer, st.antialias, st.background_rgb)
+    t1 = time.perf_counter()
+    paths = frame_paths(out, name)
+    with ThreadPoolExecutor(2) as ex:   # both encoders release the GIL
+        rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]))
+        dep_f = ex.submit(encode_depth_png, fr.depth_m, str(paths["depth"]))
+        rgb_png, dep_png = rgb_f.result(), dep_f.result()
+    atomic_write_bytes(paths["image"], rgb_png)
+    atomic_write_bytes(paths["depth"], dep_png)
+    dmin, dmax = depth_range_m(fr.depth_m, st.depth_interval_m)
+    write_camfile(paths["cam"], CamFile(cam, dmin, dmax, st.depth_interval_m, plan.image_index(name)))
+    return {"name": name, "coverage": fr.stats["coverage"], "render_s": t1 - t0,
+            "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
+
+
+def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None = None, *, jobs: int = 1,
+                  quiet: bool = False, overwrite: bool = False, scene_zmin_m: float | None = None) -> dict:
+    """Render every planned camera into the full-size set at ``out``; returns a summary.
+
+    ``scene`` is a Scene or the path of a scene folder (needed for jobs > 1: workers load it themselves).
+    """
+    settings = settings or RenderSettings()
+    if jobs > 1 and not isinstance(scene, (str, Path)):
+        raise WhugenError("parallel rendering needs the scene as a folder path")
+    if settings.renderer not in ("raster", "raycast"):
+        raise WhugenError(f"unknown renderer {settings.renderer!r} (choose from raster, raycast)")
+    if scene_zmin_m is not None:
+        check_depth_range(plan, scene_zmin_m)
+    out = ensure_writable_dir(out)
+    info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",
+            "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}}
+    info_path = out / "render.json"
+    if info_path.exists() and not overwrite:
+        old = json.loads(info_path.read_text())
+        if old.get("settings") != info["settings"]:
+            raise WhugenError(f"{out}: already rendered with other settings {old.get('settings')}; "
+                              "use --overwrite or another output folder")
+    for sub in ("Images", "Depths", "Cams"):
+        (out / sub).mkdir(exist_ok=True)
+    swept = sweep_temporaries(out)
+    plan.save(out / "plan.yaml")
+    atomic_write_text(out / "orientations.txt", format_orientations(plan))
+    atomic_write_text(out / "viewpair.txt", format_viewpair(plan, settings.n_views))
+    atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
+    names = [im.name for im in plan.images]
+    todo = names if overwrite else [n for n in names if not frame_complete(out, n)]
+    t0 = time.perf_counter()
+    results = []
+    scene_ref = str(scene) if isinstance(scene, (str, Path)) else scene
+    for _, r in run_tasks(_render_one, todo, jobs=jobs, init=_init,
+                          init_args=(scene_ref, plan.to_dict(), str(out), asdict(settings)),
+                          desc="render", unit="frame", quiet=quiet):
+        results.append(r)
+    elapsed = time.perf_counter() - t0
+    empty = [r["name"] for r in results if r["coverage"] == 0]
+    return {"out": str(out), "frames": len(names), "rendered": len(results), "skipped": len(names) - len(todo),
+            "temporaries_swept": swept, "seconds": elapsed, "empty_frames": empty,
+            "mean_coverage": float(np.mean([r["coverage"] for r in results])) if results else None,
+            "frames_detail": sorted(results, key=lambda r: names.index(r["name"]))}
