@@ -230,8 +230,12 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
     return plan
 
 
-def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label_every: int = 1) -> Path:
-    """A PNG of the image footprints (at ground height) over the scene's height map."""
+def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label_every: int | None = None) -> Path:
+    """A PNG of the image footprints (at ground height) over the scene's height map.
+
+    Every strip is drawn in its own colour with its centre line; image names are written at their
+    projection centres, every ``label_every``-th image (default: as dense as the names fit).
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -244,13 +248,11 @@ def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label
         im = ax.imshow(height_map, extent=height_extent, origin="upper", cmap="terrain", interpolation="nearest")
         fig.colorbar(im, ax=ax, shrink=0.8, label="height (m)")
     colours = plt.cm.tab10(np.linspace(0, 1, 10))
-    for k, pim in enumerate(plan.images):
+    for pim in plan.images:
         col = colours[(pim.strip - 1) % 10]
         x, y = pim.C_world[0], pim.C_world[1]
         ax.add_patch(Rectangle((x - fx / 2, y - fy / 2), fx, fy, fill=False, lw=0.8, ec=col, alpha=0.8))
         ax.plot(x, y, "o", ms=3, color=col)
-        if k % label_every == 0:
-            ax.annotate(pim.name, (x, y), xytext=(2, 3), textcoords="offset points", fontsize=7, color="k")
     for s in range(1, plan.n_strips + 1):
         pts = np.array([im.C_world[:2] for im in plan.images if im.strip == s])
         ax.plot(pts[:, 0], pts[:, 1], "-", lw=1.2, color=colours[(s - 1) % 10], label=f"strip {s:03d}")
@@ -261,11 +263,24 @@ def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label
     ax.set_ylabel("Y north (m)")
     ax.set_title(f"{len(plan.images)} images in {plan.n_strips} strips, {c.height_agl_m:g} m above ground, "
                  f"GSD {c.gsd_m:g} m, overlap {c.forward_overlap:.0%}/{c.side_overlap:.0%}")
-    if plan.n_strips <= 12:
-        ax.legend(loc="upper right", fontsize=7)
+    if plan.n_strips <= 16:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.25, 1.0), fontsize=7)
     ax.autoscale_view()
+    fig.canvas.draw()   # settle the equal aspect, then space the names by the real scale
+    if label_every is None:
+        x_lo, x_hi = ax.get_xlim()
+        px_per_m = ax.get_window_extent().width / max(x_hi - x_lo, 1e-9)
+        label_every = max(1, math.ceil(42 / max(c.base_m * px_per_m, 1e-9)))
+    last = {}
+    for pim in plan.images:
+        last[pim.strip] = max(last.get(pim.strip, 0), pim.index)
+    for pim in plan.images:
+        k = (pim.index - 1) % label_every
+        if k == 0 or (pim.index == last[pim.strip] and 2 * k >= label_every):
+            ax.annotate(pim.name, pim.C_world[:2], xytext=(2, 3), textcoords="offset points", fontsize=7,
+                        color="k", bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none", alpha=0.7))
     import io
     buf = io.BytesIO()
-    fig.savefig(buf, format="png")
+    fig.savefig(buf, format="png", bbox_inches="tight")
     plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())

@@ -1,0 +1,222 @@
+"""The whugen command line: each command is a few lines over a library call.
+
+Errors are one line on stderr (``whugen: error: ...``) with exit code 2 for bad input; the library never
+prints or exits.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from . import WhugenError, __version__
+
+
+def _parse_area(ctx, param, value):
+    if value is None:
+        return None
+    try:
+        parts = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter(f"expected xmin,ymin,xmax,ymax in metres, got {value!r}") from None
+    if len(parts) != 4:
+        raise click.BadParameter(f"expected 4 numbers xmin,ymin,xmax,ymax, got {len(parts)}")
+    return parts
+
+
+def flight_options(fn):
+    """The flight options shared by `plan` and `render` (named the same everywhere)."""
+    opts = [
+        click.option("--height", "height_agl_m", type=float, default=550.0, show_default=True,
+                     help="Flying height above ground, metres."),
+        click.option("--gsd", "gsd_m", type=float, default=0.1, show_default=True, help="Ground sample distance, metres."),
+        click.option("--image-size", "image_size", type=(int, int), default=(5376, 5376), show_default=True,
+                     metavar="W H", help="Image size in pixels."),
+        click.option("--forward-overlap", type=float, default=0.9, show_default=True),
+        click.option("--side-overlap", type=float, default=0.8, show_default=True),
+        click.option("--strips", type=int, default=None, help="Number of strips (default: cover the area)."),
+        click.option("--images-per-strip", type=int, default=None, help="Images per strip (default: cover the area)."),
+        click.option("--area", callback=_parse_area, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+                     help="Area to cover in scene metres (default: the scene's bounds)."),
+        click.option("--ground-z", "ground_z_m", type=float, default=None,
+                     help="Ground height the flying height is measured from (default: the scene's)."),
+    ]
+    for o in reversed(opts):
+        fn = o(fn)
+    return fn
+
+
+def _flight_config(kw):
+    from .flight import FlightConfig
+
+    w, h = kw.pop("image_size")
+    return FlightConfig(height_agl_m=kw.pop("height_agl_m"), gsd_m=kw.pop("gsd_m"), width_px=w, height_px=h,
+                        forward_overlap=kw.pop("forward_overlap"), side_overlap=kw.pop("side_overlap"),
+                        strips=kw.pop("strips"), images_per_strip=kw.pop("images_per_strip"),
+                        area_xy=kw.pop("area"), ground_z_m=kw.pop("ground_z_m"))
+
+
+def _load_scene(path):
+    from .scene.core import Scene
+    return Scene.load(path)
+
+
+def _echo(quiet, msg):
+    if not quiet:
+        click.echo(msg, err=True)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="whugen")
+def cli():
+    """whugen: WHU-style synthetic aerial MVS and stereo datasets from textured 3D city models.
+
+    Steps: scene -> plan -> render -> (crop, stereo, check). `whugen demo` runs them on the built-in town.
+    """
+
+
+# --------------------------------------------------------------------------------------------- scene
+@cli.group()
+def scene():
+    """Build or inspect scenes."""
+
+
+@scene.command("synth")
+@click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Scene folder to write.")
+@click.option("--size", "size_m", type=float, default=800.0, show_default=True, help="Town size (square), metres.")
+@click.option("--size-x", type=float, default=None, help="Town size along X (overrides --size).")
+@click.option("--size-y", type=float, default=None, help="Town size along Y (overrides --size).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--detail", type=click.FloatRange(0.05, 1.0), default=1.0, show_default=True,
+              help="Share of buildings, trees and cars to place (1 = all).")
+@click.option("--quiet", is_flag=True)
+def scene_synth(output, size_m, size_x, size_y, seed, detail, quiet):
+    """Build the procedural WHU-like town (deterministic by seed)."""
+    from .renderset import ensure_writable_dir
+    from .scene.synth import SynthConfig, synth_town
+
+    out = ensure_writable_dir(output)
+    sc = synth_town(SynthConfig(size_x_m=size_x or size_m, size_y_m=size_y or size_m, seed=seed, detail=detail))
+    sc.save(out)
+    _echo(quiet, f"wrote {out}: {sc.n_faces} triangles, bounds {[round(v, 1) for v in sc.bounds_xy]}, "
+                 f"ground {sc.ground_z_m:.2f} m, seed {seed}")
+
+
+@scene.command("info")
+@click.argument("scene_dir", type=click.Path(exists=True, file_okay=False))
+def scene_info(scene_dir):
+    """Print a scene's metadata as JSON."""
+    sc = _load_scene(scene_dir)
+    meta = {k: v for k, v in sc.meta.items() if k != "materials"}
+    meta.update(n_faces=sc.n_faces, n_vertices=int(len(sc.vertices)), bounds_local_m=sc.bounds.tolist())
+    click.echo(json.dumps(meta, indent=1, sort_keys=True))
+
+
+# --------------------------------------------------------------------------------------------- plan
+@cli.command()
+@click.option("--scene", "scene_dir", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Scene folder (its bounds and ground height are the defaults).")
+@flight_options
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="Plan file (YAML).")
+@click.option("--plot", type=click.Path(dir_okay=False), default=None,
+              help="PNG of the footprints over the height map (default: beside the plan).")
+@click.option("--quiet", is_flag=True)
+def plan(scene_dir, output, plot, quiet, **kw):
+    """Plan a flight: strips of named nadir cameras (SSS_N)."""
+    from .flight import plan_flight, plot_plan
+
+    cfg = _flight_config(kw)
+    sc = _load_scene(scene_dir) if scene_dir else None
+    p = plan_flight(cfg, sc.bounds_xy if sc else None, sc.ground_z_m if sc else None)
+    out = Path(output)
+    _ensure_parent(out)
+    p.save(out)
+    plot = Path(plot) if plot else out.with_suffix(".png")
+    hm, ext = sc.height_map(max(1.0, (sc.bounds_xy[2] - sc.bounds_xy[0]) / 600)) if sc else (None, None)
+    plot_plan(p, plot, hm, ext)
+    c = p.config
+    _echo(quiet, f"wrote {out} and {plot}: {len(p.images)} images in {p.n_strips} strips, f = {c.f_px:g} px, "
+                 f"base {c.base_px:g} px ({c.base_m:g} m), strip spacing {c.spacing_px:g} px ({c.spacing_m:g} m)")
+
+
+def _ensure_parent(path: Path):
+    from .renderset import ensure_writable_dir
+    ensure_writable_dir(path.parent if str(path.parent) else Path("."))
+
+
+# --------------------------------------------------------------------------------------------- render
+@cli.command()
+@click.option("--scene", "scene_dir", type=click.Path(exists=True, file_okay=False), required=True)
+@click.option("--plan", "plan_file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Flight plan from `whugen plan` (else the flight options plan one).")
+@flight_options
+@click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Full-size set folder.")
+@click.option("--renderer", type=click.Choice(["raster", "raycast"]), default="raster", show_default=True)
+@click.option("--antialias", type=click.IntRange(1, 8), default=1, show_default=True,
+              help="RGB supersampling per axis (depth stays point-sampled).")
+@click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True,
+              help="DEPTH_INTERVAL written to camera files, metres.")
+@click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True, help="Frames in parallel processes.")
+@click.option("--overwrite", is_flag=True, help="Render every frame again.")
+@click.option("--quiet", is_flag=True)
+def render(scene_dir, plan_file, output, renderer, antialias, depth_interval_m, jobs, overwrite, quiet, **kw):
+    """Render RGB, 16-bit depth and camera files for every planned image (resumes by default)."""
+    from .flight import FlightPlan, plan_flight
+    from .renderset import RenderSettings, render_flight
+
+    if depth_interval_m <= 0:
+        raise WhugenError(f"--interval must be > 0, got {depth_interval_m}")
+    sc = _load_scene(scene_dir)
+    cfg = _flight_config(kw)
+    p = FlightPlan.load(plan_file) if plan_file else plan_flight(cfg, sc.bounds_xy, sc.ground_z_m)
+    res = render_flight(scene_dir if jobs > 1 else sc, p, output,
+                        RenderSettings(renderer, antialias, depth_interval_m), jobs=jobs, quiet=quiet,
+                        overwrite=overwrite, scene_zmin_m=float(sc.bounds[0, 2]))
+    _echo(quiet, f"{res['out']}: {res['rendered']} frames rendered, {res['skipped']} already complete, "
+                 f"{res['seconds']:.1f} s")
+    if res["empty_frames"]:
+        raise WhugenError(f"frames that see nothing of the scene: {', '.join(res['empty_frames'])}")
+
+
+# --------------------------------------------------------------------------------------------- demo
+@cli.command()
+@click.option("-o", "--output", type=click.Path(file_okay=False), default="whugen-demo", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--size", "size_m", type=float, default=800.0, show_default=True, help="Town size, metres.")
+@click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True)
+@click.option("--quiet", is_flag=True)
+def demo(output, seed, size_m, jobs, quiet):
+    """Build the default town, plan 3 strips of 5 full-size images, render them, draw a contact sheet."""
+    from .demo import run_demo
+
+    res = run_demo(output, seed=seed, size_m=size_m, jobs=jobs, quiet=quiet, log=lambda m: _echo(quiet, m))
+    _echo(quiet, f"demo done in {res['seconds']:.0f} s: {res['contact_sheet']}")
+
+
+def main(argv=None):
+    try:
+        rv = cli.main(args=argv, prog_name="whugen", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("whugen: aborted", err=True)
+        sys.exit(130)
+    except click.UsageError as e:
+        hint = f" (see 'whugen {e.ctx.command_path.split(' ', 1)[1]} --help')" if e.ctx and " " in e.ctx.command_path else ""
+        click.echo(f"whugen: error: {e.format_message()}{hint}", err=True)
+        sys.exit(2)
+    except click.ClickException as e:
+        click.echo(f"whugen: error: {e.format_message()}", err=True)
+        sys.exit(e.exit_code)
+    except WhugenError as e:
+        click.echo(f"whugen: error: {e}", err=True)
+        sys.exit(2)
+    except OSError as e:
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        click.echo(f"whugen: error: {where}{e.strerror or e}", err=True)
+        sys.exit(2)
+    sys.exit(rv if isinstance(rv, int) else 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,53 @@
+"""Pictures of what was written: a contact sheet of frames (RGB beside colour-mapped depth)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .formats.atomic import atomic_write_bytes
+from .formats.images import encode_rgb_png, read_depth_png, read_rgb_png
+
+
+def colour_depth(depth_m: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.ndarray:
+    """Turbo colour map of a depth map (near = red, far = blue); invalid (0) pixels are black. RGB uint8."""
+    valid = depth_m > 0
+    if not valid.any():
+        return np.zeros(depth_m.shape + (3,), np.uint8)
+    lo = float(np.percentile(depth_m[valid], 1)) if lo is None else lo
+    hi = float(np.percentile(depth_m[valid], 99)) if hi is None else hi
+    t = np.clip((hi - depth_m) / max(hi - lo, 1e-6), 0, 1)
+    bgr = cv2.applyColorMap((t * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+    rgb = bgr[:, :, ::-1].copy()
+    rgb[~valid] = 0
+    return rgb
+
+
+def _label(img, text):
+    cv2.putText(img, text, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 0), 4, cv2.LINE_AA)
+    cv2.putText(img, text, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def contact_sheet(fullsize_dir, names, out_png, thumb_px: int = 448) -> Path:
+    """One row per frame: the RGB image and its colour-mapped depth, side by side."""
+    root = Path(fullsize_dir)
+    rows = []
+    for nm in names:
+        rgb = read_rgb_png(root / "Images" / f"{nm}.png")
+        dep = read_depth_png(root / "Depths" / f"{nm}.png")
+        s = thumb_px / max(rgb.shape[:2])
+        size = (max(1, round(rgb.shape[1] * s)), max(1, round(rgb.shape[0] * s)))
+        a = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+        valid = dep > 0
+        lo, hi = (float(dep[valid].min()), float(dep[valid].max())) if valid.any() else (0.0, 1.0)
+        b = cv2.resize(colour_depth(dep), size, interpolation=cv2.INTER_NEAREST)
+        _label(a, f"{nm} RGB")
+        _label(b, f"{nm} depth {lo:.1f}-{hi:.1f} m")
+        gap = np.full((size[1], 6, 3), 255, np.uint8)
+        rows.append(np.concatenate([a, gap, b], axis=1))
+    width = max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, 6), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+    sheet = np.concatenate(rows, axis=0)
+    return atomic_write_bytes(out_png, encode_rgb_png(sheet, str(out_png)))
