@@ -128,7 +128,8 @@ class FlightPlan:
         return (ox * oy) / (wx * wy)
 
     def view_selection(self, name: str, n_sources: int) -> list[tuple[str, float]]:
-        """The n best source images for ``name``: highest footprint overlap first, then nearest."""
+        """The n best source images for ``name``: highest footprint overlap first; among equal overlaps an
+        image of another strip first (a baseline across the flight direction), then the nearest."""
         ref = self.by_name(name)
         cands = []
         for im in self.images:
@@ -138,9 +139,9 @@ class FlightPlan:
             if share <= 0:
                 continue
             dist = math.dist(ref.C_world, im.C_world)
-            cands.append((-share, dist, im.name, share))
+            cands.append((-round(share, 9), im.strip == ref.strip, dist, im.name, share))
         cands.sort()
-        return [(nm, share) for _, _, nm, share in cands[:n_sources]]
+        return [(c[3], c[4]) for c in cands[:n_sources]]
 
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict:

@@ -547,10 +547,11 @@ class TownBuilder:
             for _ in range(self._detail(rng.integers(3, 8))):
                 for _try in range(20):
                     sx, sy = rng.uniform(16, 40), rng.uniform(12, 30)
+                    if x1 - x0 <= sx + 8 or y1 - y0 <= sy + 8:
+                        continue
                     cx, cy = rng.uniform(x0 + sx / 2 + 4, x1 - sx / 2 - 4), rng.uniform(y0 + sy / 2 + 4, y1 - sy / 2 - 4)
                     r = max(sx, sy) / 2 * 1.5
-                    if all(math.hypot(cx - a, cy - b) > r + rb + 4 for a, b, rb in placed) and x1 - x0 > sx + 8 \
-                            and y1 - y0 > sy + 8:
+                    if all(math.hypot(cx - a, cy - b) > r + rb + 4 for a, b, rb in placed):
                         ang = rng.uniform(-0.5, 0.5)
                         if rng.random() < 0.6:
                             self.building(cx, cy, sx, sy, rng.uniform(10, 26), "flat",
