@@ -215,3 +215,25 @@ def test_rasteriser_is_deterministic_across_thread_counts(small_town):
     finally:
         numba.set_num_threads(n0)
     assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth_m, b.depth_m)
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.37])
+def test_tessellated_plane_has_no_cracks(jitter):
+    """A plane cut into many triangles (vertices on pixel centres, or jittered) is covered exactly once."""
+    from whugen.scene.core import single_texture_scene
+    rng = np.random.default_rng(5)
+    n = 41                                           # grid nodes every 1 m = 10 px at 0.1 m GSD
+    xs, ys = np.meshgrid(np.arange(n) - 20.0, np.arange(n) - 20.0)
+    V = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(n * n)])
+    inner = (np.abs(xs.ravel()) < 20) & (np.abs(ys.ravel()) < 20)
+    V[inner, :2] += rng.uniform(-jitter, jitter, (inner.sum(), 2))
+    F = []
+    for j in range(n - 1):
+        for i in range(n - 1):
+            a, b, c, d = j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i
+            F += [[a, b, c], [a, c, d]] if (i + j) % 2 else [[a, b, d], [b, c, d]]
+    sc = single_texture_scene(V, np.array(F), np.zeros((len(V), 2)), np.full((2, 2, 3), 200, np.uint8))
+    cam = Camera.nadir([0.0, 0.0, 55.0], 550.0, 380, 380)     # 0.1 m per pixel, pixel centres on the 1 m grid
+    fr = render_frame(sc, cam)
+    assert fr.valid.all()
+    assert np.abs(fr.depth_m - 55.0).max() <= 1e-9 + 1 / 64

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 
 from .. import WhugenError
@@ -134,6 +135,22 @@ def read_camfile(path) -> CamFile:
     return parse_camfile(text, str(path), name=path.stem)
 
 
+@nb.njit(cache=True)
+def valid_min_max(d):
+    """(min, max) of the finite depths > 0, or (-1, -1) if there are none; one pass, no copies."""
+    lo = np.inf
+    hi = -1.0
+    for x in d.ravel():
+        if x > 0 and x < np.inf:
+            if x < lo:
+                lo = x
+            if x > hi:
+                hi = x
+    if hi < 0:
+        return -1.0, -1.0
+    return np.float64(lo), np.float64(hi)
+
+
 def depth_range_m(depth_m: np.ndarray, interval_m: float = 0.1, margin_intervals: int = 2):
     """(DEPTH_MIN, DEPTH_MAX) that bracket every valid (> 0) depth with a margin of whole intervals.
 
@@ -142,9 +159,9 @@ def depth_range_m(depth_m: np.ndarray, interval_m: float = 0.1, margin_intervals
     above the ceiling of the largest, so either plane-count convention (D or D + 1) keeps every pixel.
     Returns (0.0, 0.0) when nothing is valid.
     """
-    valid = depth_m[depth_m > 0]
-    if valid.size == 0:
+    dmin, dmax = valid_min_max(np.ascontiguousarray(depth_m))
+    if dmax < 0:
         return 0.0, 0.0
-    lo = math.floor(float(valid.min()) / interval_m) - margin_intervals
-    hi = math.ceil(float(valid.max()) / interval_m) + margin_intervals + 1
+    lo = math.floor(dmin / interval_m) - margin_intervals
+    hi = math.ceil(dmax / interval_m) + margin_intervals + 1
     return round(max(lo, 0) * interval_m, 9), round(hi * interval_m, 9)

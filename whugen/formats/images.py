@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import numba as nb
 import numpy as np
 
 from .. import WhugenError
@@ -19,17 +20,44 @@ DEPTH_SCALE = 64.0
 DEPTH_MAX_M = 65535 / DEPTH_SCALE  # 1023.984375 m
 
 
+@nb.njit(parallel=True, cache=True)
+def _to_u16(d, out):
+    """round(d * 64) into out; 0 for d <= 0 or non-finite; returns the largest valid depth (or -1)."""
+    flat = d.ravel()
+    o = out.ravel()
+    n = flat.size
+    nchunk = 64
+    step = (n + nchunk - 1) // nchunk
+    mx = np.full(nchunk, -1.0)
+    for c in nb.prange(nchunk):
+        m = -1.0
+        for i in range(c * step, min(n, (c + 1) * step)):
+            x = np.float64(flat[i])
+            if x > 0.0 and x < np.inf:
+                if x > m:
+                    m = x
+                v = np.floor(x * DEPTH_SCALE + 0.5)
+                o[i] = np.uint16(v) if v <= 65535.0 else np.uint16(65535)
+            else:
+                o[i] = 0
+        mx[c] = m
+    return mx.max()
+
+
 def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map") -> np.ndarray:
-    """Metres -> uint16 round(depth * 64); 0, negative or non-finite depths become 0 (invalid)."""
-    d = np.asarray(depth_m, dtype=np.float64)
-    good = np.isfinite(d) & (d > 0)
-    if good.any():
-        dmax = float(d[good].max())
-        if np.round(dmax * DEPTH_SCALE) > 65535:
-            raise WhugenError(f"{source}: depth {dmax:.2f} m exceeds the 16-bit PNG range "
-                              f"(max {DEPTH_MAX_M:.2f} m); fly lower or write PFM")
-    out = np.zeros(d.shape, dtype=np.uint16)
-    out[good] = np.round(d[good] * DEPTH_SCALE).astype(np.uint16)
+    """Metres -> uint16 round(depth * 64); 0, negative or non-finite depths become 0 (invalid).
+
+    Refuses (WhugenError naming ``source``) a map whose largest depth does not fit in 16 bits. One pass,
+    no float64 copy of the map (a 5376 x 5376 frame would need 230 MB for each).
+    """
+    d = np.ascontiguousarray(depth_m)
+    if d.dtype not in (np.float32, np.float64):
+        d = d.astype(np.float64)
+    out = np.empty(d.shape, np.uint16)
+    dmax = _to_u16(d, out)
+    if np.floor(dmax * DEPTH_SCALE + 0.5) > 65535:
+        raise WhugenError(f"{source}: depth {dmax:.2f} m exceeds the 16-bit PNG range "
+                          f"(max {DEPTH_MAX_M:.2f} m); fly lower or write PFM")
     return out
 
 

@@ -22,7 +22,7 @@ def _chunk(tag: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)))
 
 
-def _band(rows: np.ndarray, above: np.ndarray | None, last: bool) -> tuple[bytes, int, int]:
+def _band(rows: np.ndarray, above: np.ndarray | None, last: bool, strategy: int) -> tuple[bytes, int, int]:
     """Filter rows with 'Up' (byte minus the byte above), prefix filter type 2, deflate one band."""
     h, n = rows.shape
     filt = np.empty((h, n + 1), np.uint8)
@@ -30,7 +30,7 @@ def _band(rows: np.ndarray, above: np.ndarray | None, last: bool) -> tuple[bytes
     filt[0, 1:] = rows[0] if above is None else rows[0] - above
     np.subtract(rows[1:], rows[:-1], out=filt[1:, 1:])
     raw = filt.tobytes()
-    comp = zlib.compressobj(LEVEL, zlib.DEFLATED, -15, 9, zlib.Z_DEFAULT_STRATEGY)
+    comp = zlib.compressobj(LEVEL, zlib.DEFLATED, -15, 9, strategy)
     out = comp.compress(raw) + comp.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
     return out, zlib.adler32(raw), len(raw)
 
@@ -45,8 +45,13 @@ def _adler32_combine(a1: int, a2: int, len2: int) -> int:
     return (s2 << 16) | s1
 
 
-def encode_png_fast(img: np.ndarray, threads: int = 2) -> bytes:
-    """PNG bytes of a uint8 (H, W, 3) RGB image or a uint16 (H, W) grey image (channel order as given)."""
+def encode_png_fast(img: np.ndarray, threads: int = 2, strategy: str | None = None) -> bytes:
+    """PNG bytes of a uint8 (H, W, 3) RGB image or a uint16 (H, W) grey image (channel order as given).
+
+    ``strategy``: zlib's "huffman" (no string matching: about 1.4x faster on photographic images for ~15 %
+    larger files) or "default". None picks huffman for 8-bit RGB and default for 16-bit maps, whose
+    smooth rows compress well with matching.
+    """
     img = np.ascontiguousarray(img)
     if img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3:
         h, w = img.shape[:2]
@@ -58,8 +63,12 @@ def encode_png_fast(img: np.ndarray, threads: int = 2) -> bytes:
         ihdr = struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0)
     else:
         raise ValueError(f"encode_png_fast takes uint8 (H, W, 3) or uint16 (H, W), got {img.dtype} {img.shape}")
+    if strategy is None:
+        strategy = "huffman" if img.ndim == 3 else "default"
+    strat = {"huffman": zlib.Z_HUFFMAN_ONLY, "default": zlib.Z_DEFAULT_STRATEGY}[strategy]
     starts = list(range(0, h, BAND_ROWS))
-    jobs = [(rows[s:s + BAND_ROWS], rows[s - 1] if s else None, i == len(starts) - 1) for i, s in enumerate(starts)]
+    jobs = [(rows[s:s + BAND_ROWS], rows[s - 1] if s else None, i == len(starts) - 1, strat)
+            for i, s in enumerate(starts)]
     if threads > 1 and len(jobs) > 1:
         with ThreadPoolExecutor(threads) as ex:
             parts = list(ex.map(lambda j: _band(*j), jobs))

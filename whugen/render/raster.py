@@ -4,7 +4,8 @@
   surface there, never a blend, so building edges have no flying pixels.
 * Coverage uses edge functions that are exactly antisymmetric in floating point plus a top-left tie
   rule, so a mesh without cracks is rendered without cracks or double hits.
-* Depth is interpolated as 1/z (linear in screen space): exact for planar triangles.
+* Depth is interpolated as 1/z (linear in screen space): exact for planar triangles. The z-buffer holds
+  1/z (larger is nearer), so a fragment costs no division.
 * The image is cut into square screen tiles; triangles are binned to tiles and each tile is rasterised by
   one thread with its own z-buffer, in triangle order, so the result is deterministic with any number of
   threads (ties in depth keep the first triangle).
@@ -58,6 +59,31 @@ def _top_left(xi, yi, xj, yj):
     # for a direction d and its reverse -d exactly one is true
     dy = yj - yi
     return dy < 0.0 or (dy == 0.0 and xj - xi > 0.0)
+
+
+@nb.njit(cache=True, inline="always")
+def _edge_span(xi, yi, xj, yj, fy, lo, hi):
+    # E_ij(x) = a + b x along the row y = fy; inside where E >= 0
+    a = xi * (yj - fy) - xj * (yi - fy)
+    b = yi - yj
+    if b > 0.0:
+        lo = max(lo, -a / b)
+    elif b < 0.0:
+        hi = min(hi, -a / b)
+    elif a < 0.0:
+        hi = -np.inf
+    return lo, hi
+
+
+@nb.njit(cache=True, inline="always")
+def _row_span(ax, ay, bx, by, cx, cy, fy):
+    """A bracket [lo, hi] of the x where a CCW triangle covers row fy (up to rounding; tests stay exact)."""
+    lo = -np.inf
+    hi = np.inf
+    lo, hi = _edge_span(bx, by, cx, cy, fy, lo, hi)
+    lo, hi = _edge_span(cx, cy, ax, ay, fy, lo, hi)
+    lo, hi = _edge_span(ax, ay, bx, by, fy, lo, hi)
+    return lo, hi
 
 
 @nb.njit(cache=True)
@@ -129,8 +155,11 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
         Y0 = ty * tile
         X1 = min(X0 + tile, width) - 1
         Y1 = min(Y0 + tile, height) - 1
-        zb = np.full((tile, tile), np.inf)
+        zb = np.zeros((tile, tile))          # 1 / depth: larger is nearer, 0 = nothing yet
         fb = np.full((tile, tile), -1, np.int32)
+        # the winner's perspective weights (edge value / vertex depth) of its vertices 1 and 2, as stored
+        wb1 = np.empty((tile, tile))
+        wb2 = np.empty((tile, tile))
         for k in range(offsets[t], offsets[t + 1]):
             f = items[k]
             i0 = faces[f, 0]
@@ -146,7 +175,8 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
             zb_ = sz[i1]
             zc = sz[i2]
             area2 = _edge(ax, ay, bx, by, cx, cy)
-            if area2 < 0.0:  # make it counter-clockwise (positive edge functions inside)
+            swapped = area2 < 0.0
+            if swapped:  # make it counter-clockwise (positive edge functions inside)
                 bx, cx = cx, bx
                 by, cy = cy, by
                 zb_, zc = zc, zb_
@@ -158,9 +188,22 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
             ib = 1.0 / zb_
             ic = 1.0 / zc
             inv_area = 1.0 / area2
+            bx0 = max(bbox[f, 0], X0)
+            bx1 = min(bbox[f, 1], X1)
+            wide = bx1 - bx0 > 6
             for py in range(max(bbox[f, 2], Y0), min(bbox[f, 3], Y1) + 1):
                 fy = np.float64(py)
-                for px in range(max(bbox[f, 0], X0), min(bbox[f, 1], X1) + 1):
+                x_lo = bx0
+                x_hi = bx1
+                if wide:   # the row's span from the three edge lines, widened by a pixel: exact tests below
+                    lo, hi = _row_span(ax, ay, bx, by, cx, cy, fy)
+                    if hi < x_lo - 1.0 or lo > x_hi + 1.0:
+                        continue
+                    if lo > x_lo + 1.0:
+                        x_lo = np.int64(np.ceil(lo)) - 1
+                    if hi < x_hi - 1.0:
+                        x_hi = np.int64(np.floor(hi)) + 1
+                for px in range(x_lo, x_hi + 1):
                     fx = np.float64(px)
                     e0 = _edge(bx, by, cx, cy, fx, fy)
                     if e0 < 0.0 or (e0 == 0.0 and not tl12):
@@ -171,15 +214,21 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                     e2 = _edge(ax, ay, bx, by, fx, fy)
                     if e2 < 0.0 or (e2 == 0.0 and not tl01):
                         continue
-                    d = 1.0 / ((e0 * ia + e1 * ib + e2 * ic) * inv_area)
-                    if d < zb[py - Y0, px - X0]:
-                        zb[py - Y0, px - X0] = d
+                    w1 = e1 * ib
+                    w2 = e2 * ic
+                    iz = (e0 * ia + w1 + w2) * inv_area
+                    if iz > zb[py - Y0, px - X0]:
+                        zb[py - Y0, px - X0] = iz
                         fb[py - Y0, px - X0] = f
+                        if swapped:
+                            w1, w2 = w2, w1
+                        wb1[py - Y0, px - X0] = w1 * inv_area
+                        wb2[py - Y0, px - X0] = w2 * inv_area
         for py in range(Y0, Y1 + 1):
             for px in range(X0, X1 + 1):
                 f = fb[py - Y0, px - X0]
                 face_out[py, px] = f
-                depth_out[py, px] = zb[py - Y0, px - X0] if f >= 0 else 0.0
+                depth_out[py, px] = 1.0 / zb[py - Y0, px - X0] if f >= 0 else 0.0
                 if not shade_rgb:
                     continue
                 o = py * width + px
@@ -188,17 +237,11 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                     rgb_flat[o, 1] = bg[1]
                     rgb_flat[o, 2] = bg[2]
                     continue
-                i0 = faces[f, 0]
-                i1 = faces[f, 1]
-                i2 = faces[f, 2]
-                fx = np.float64(px)
-                fy = np.float64(py)
-                # perspective-correct barycentrics in the face's own vertex order
-                w0 = _edge(su[i1], sv[i1], su[i2], sv[i2], fx, fy) / sz[i0]
-                w1 = _edge(su[i2], sv[i2], su[i0], sv[i0], fx, fy) / sz[i1]
-                w2 = _edge(su[i0], sv[i0], su[i1], sv[i1], fx, fy) / sz[i2]
-                sw = w0 + w1 + w2
-                shade(f, w0 / sw, w1 / sw, w2 / sw, vgain, faces, uvs, face_material, face_tint, atlas,
+                # perspective-correct barycentrics: the weights over their sum (= 1 / depth)
+                iz = zb[py - Y0, px - X0]
+                b1 = wb1[py - Y0, px - X0] / iz
+                b2 = wb2[py - Y0, px - X0] / iz
+                shade(f, 1.0 - b1 - b2, b1, b2, vgain, faces, uvs, face_material, face_tint, atlas,
                       materials, rgb_flat, o)
 
 
