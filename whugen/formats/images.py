@@ -36,7 +36,7 @@ def _to_u16(d, out):
             if x > 0.0 and x < np.inf:
                 if x > m:
                     m = x
-                v = np.floor(x * DEPTH_SCALE + 0.5)
+                v = np.rint(x * DEPTH_SCALE)   # round half to even, as numpy.round
                 o[i] = np.uint16(v) if v <= 65535.0 else np.uint16(65535)
             else:
                 o[i] = 0
@@ -55,7 +55,7 @@ def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map") -> np.ndarray
         d = d.astype(np.float64)
     out = np.empty(d.shape, np.uint16)
     dmax = _to_u16(d, out)
-    if np.floor(dmax * DEPTH_SCALE + 0.5) > 65535:
+    if np.rint(dmax * DEPTH_SCALE) > 65535:
         raise WhugenError(f"{source}: depth {dmax:.2f} m exceeds the 16-bit PNG range "
                           f"(max {DEPTH_MAX_M:.2f} m); fly lower or write PFM")
     return out
