@@ -109,3 +109,9 @@ def test_depth_range_brackets_with_margin():
     assert lo + 0.1 < 530.04 - 0.1 + 1e-9
     D = round((hi - lo) / 0.1)
     assert 541.77 <= lo + (D - 2) * 0.1
+
+
+def test_depth_rounding_is_half_to_even_like_numpy():
+    from whugen.formats.images import depth_m_to_u16
+    d = np.array([[0.5 / 64, 1.5 / 64, 2.5 / 64, 2.6 / 64]], np.float32)
+    assert depth_m_to_u16(d).tolist() == [[0, 2, 2, 3]] == np.round(d * 64).astype(int).tolist()

@@ -1,38 +1,39 @@
 """A parallel PNG encoder for large 8-bit RGB and 16-bit grey images.
 
 Rows are filtered with PNG's 'Up' filter and cut into fixed bands of rows; each band is deflated on its
-own (level 1) in a thread (zlib releases the GIL) and the raw deflate streams are joined with sync
-flushes into one valid zlib stream, as pigz does. The band size is fixed, not tied to the thread count,
+own in a thread (zlib-ng, about twice as fast as zlib, releases the GIL); the raw deflate streams are
+joined with sync flushes into one valid zlib stream, as pigz does. The band size is fixed, not tied to the thread count,
 so the bytes are the same whatever the number of threads. Any PNG reader decodes the result.
 """
 from __future__ import annotations
 
 import struct
-import zlib
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from zlib_ng import zlib_ng
 
 BAND_ROWS = 256
-LEVEL = 1
+#: (zlib strategy, level) per strategy name
+_STRATEGIES = {"huffman": (zlib_ng.Z_HUFFMAN_ONLY, 1), "default": (zlib_ng.Z_DEFAULT_STRATEGY, 2)}
 _SIG = b"\x89PNG\r\n\x1a\n"
 
 
 def _chunk(tag: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)))
+    return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib_ng.crc32(data, zlib_ng.crc32(tag)))
 
 
-def _band(rows: np.ndarray, above: np.ndarray | None, last: bool, strategy: int) -> tuple[bytes, int, int]:
+def _band(rows: np.ndarray, above: np.ndarray | None, last: bool, strategy: str) -> tuple[bytes, int, int]:
     """Filter rows with 'Up' (byte minus the byte above), prefix filter type 2, deflate one band."""
     h, n = rows.shape
     filt = np.empty((h, n + 1), np.uint8)
     filt[:, 0] = 2
     filt[0, 1:] = rows[0] if above is None else rows[0] - above
     np.subtract(rows[1:], rows[:-1], out=filt[1:, 1:])
-    raw = filt.tobytes()
-    comp = zlib.compressobj(LEVEL, zlib.DEFLATED, -15, 9, strategy)
-    out = comp.compress(raw) + comp.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
-    return out, zlib.adler32(raw), len(raw)
+    strat, level = _STRATEGIES[strategy]
+    comp = zlib_ng.compressobj(level, zlib_ng.DEFLATED, -15, 9, strat)
+    out = comp.compress(filt) + comp.flush(zlib_ng.Z_FINISH if last else zlib_ng.Z_SYNC_FLUSH)
+    return out, zlib_ng.adler32(filt), filt.size
 
 
 def _adler32_combine(a1: int, a2: int, len2: int) -> int:
@@ -48,9 +49,9 @@ def _adler32_combine(a1: int, a2: int, len2: int) -> int:
 def encode_png_fast(img: np.ndarray, threads: int = 2, strategy: str | None = None) -> bytes:
     """PNG bytes of a uint8 (H, W, 3) RGB image or a uint16 (H, W) grey image (channel order as given).
 
-    ``strategy``: zlib's "huffman" (no string matching: about 1.4x faster on photographic images for ~15 %
-    larger files) or "default". None picks huffman for 8-bit RGB and default for 16-bit maps, whose
-    smooth rows compress well with matching.
+    ``strategy``: "huffman" (no string matching, level 1: about 1.4x faster on photographic images for
+    ~15 % larger files) or "default" (level 2). None picks huffman for 8-bit RGB and default for 16-bit
+    maps, whose smooth rows compress well with matching.
     """
     img = np.ascontiguousarray(img)
     if img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3:
@@ -65,9 +66,10 @@ def encode_png_fast(img: np.ndarray, threads: int = 2, strategy: str | None = No
         raise ValueError(f"encode_png_fast takes uint8 (H, W, 3) or uint16 (H, W), got {img.dtype} {img.shape}")
     if strategy is None:
         strategy = "huffman" if img.ndim == 3 else "default"
-    strat = {"huffman": zlib.Z_HUFFMAN_ONLY, "default": zlib.Z_DEFAULT_STRATEGY}[strategy]
+    if strategy not in _STRATEGIES:
+        raise ValueError(f"unknown PNG strategy {strategy!r}")
     starts = list(range(0, h, BAND_ROWS))
-    jobs = [(rows[s:s + BAND_ROWS], rows[s - 1] if s else None, i == len(starts) - 1, strat)
+    jobs = [(rows[s:s + BAND_ROWS], rows[s - 1] if s else None, i == len(starts) - 1, strategy)
             for i, s in enumerate(starts)]
     if threads > 1 and len(jobs) > 1:
         with ThreadPoolExecutor(threads) as ex:
