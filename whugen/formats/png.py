@@ -79,5 +79,11 @@ def encode_png_fast(img: np.ndarray, threads: int = 2, strategy: str | None = No
     adler = 1
     for _, a, n in parts:
         adler = _adler32_combine(adler, a, n)
-    idat = b"".join([b"\x78\x01"] + [p for p, _, _ in parts] + [struct.pack(">I", adler)])
-    return _SIG + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", idat) + _chunk(b"IEND", b"")
+    # the IDAT chunk's pieces, its CRC computed over them in order: one copy of the data, in the join
+    idat = [b"\x78\x01"] + [p for p, _, _ in parts] + [struct.pack(">I", adler)]
+    crc = zlib_ng.crc32(b"IDAT")
+    for piece in idat:
+        crc = zlib_ng.crc32(piece, crc)
+    length = sum(len(piece) for piece in idat)
+    return b"".join([_SIG, _chunk(b"IHDR", ihdr), struct.pack(">I", length), b"IDAT", *idat,
+                     struct.pack(">I", crc), _chunk(b"IEND", b"")])
