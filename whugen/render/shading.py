@@ -1,7 +1,8 @@
 """Surface colour, shared by every renderer so they agree pixel for pixel.
 
 A hit is (face, b0, b1, b2) with barycentric weights of the face's three vertices (perspective-correct,
-summing to 1). Colour = atlas texture at the interpolated uv (bilinear; wrapped or clamped per material)
+summing to 1). Colour = atlas texture at the interpolated uv (bilinear, in integers with 1/64-texel
+weights; wrapped or clamped per material)
 x the face tint x a per-vertex gain (1 + world-space value noise of the material's amplitude, evaluated
 at the vertices once per scene and interpolated, which costs a fraction of evaluating it per pixel).
 """
@@ -77,20 +78,20 @@ def shade(face, b0, b1, b2, vertex_gain, faces, uvs, face_material, face_tint, a
     y0 += my
     y1 += my
     gain = (b0 * vertex_gain[i0] + b1 * vertex_gain[i1] + b2 * vertex_gain[i2]) * (1.0 / 128.0)
-    w00 = (1 - tx) * (1 - ty)
-    w10 = tx * (1 - ty)
-    w01 = (1 - tx) * ty
-    w11 = tx * ty
+    ax = np.int64(tx * 64.0)
+    ay = np.int64(ty * 64.0)
+    w00 = (64 - ax) * (64 - ay)
+    w10 = ax * (64 - ay)
+    w01 = (64 - ax) * ay
+    w11 = ax * ay
+    k = gain * (1.0 / 4096.0)
     for c in range(3):
-        val = (w00 * atlas[y0, x0, c] + w10 * atlas[y0, x1, c] + w01 * atlas[y1, x0, c]
-               + w11 * atlas[y1, x1, c])
-        val = val * (face_tint[face, c] * gain)
-        if val < 0.0:
-            val = 0.0
-        elif val > 255.0:
+        acc = (w00 * np.int64(atlas[y0, x0, c]) + w10 * np.int64(atlas[y0, x1, c])
+               + w01 * np.int64(atlas[y1, x0, c]) + w11 * np.int64(atlas[y1, x1, c]))
+        val = np.float64(acc) * (face_tint[face, c] * k)
+        if val > 255.0:
             val = 255.0
         out[o, c] = np.uint8(val + 0.5)
-
 
 @nb.njit(parallel=True, cache=True)
 def _vertex_gain(vertices, faces, face_material, materials, noise_tab, out):
@@ -114,3 +115,4 @@ def vertex_gain(scene) -> np.ndarray:
         _vertex_gain(scene.vertices, scene.faces, scene.face_material, scene.materials, NOISE_TABLE, g)
         scene._cache["vertex_gain"] = g
     return g
+
