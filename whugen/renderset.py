@@ -97,6 +97,21 @@ def format_viewpair(plan: FlightPlan, n_views: int = 5) -> str:
 
 
 # ------------------------------------------------------------------------------ workers
+SCENE_META_KEYS = ("crs", "origin", "regions", "seed", "ground_z_m", "generator")
+
+
+def _scene_meta(scene) -> dict:
+    """What later steps need to know of the scene (CRS, origin, named regions for the split, seed)."""
+    if isinstance(scene, (str, Path)):
+        try:
+            meta = json.loads((Path(scene) / "scene.json").read_text())
+        except (OSError, ValueError):
+            meta = {}
+    else:
+        meta = scene.meta
+    return {k: meta[k] for k in SCENE_META_KEYS if k in meta}
+
+
 def _load_scene(scene_ref):
     from .scene.core import Scene
     return scene_ref if isinstance(scene_ref, Scene) else Scene.load(scene_ref)
@@ -144,6 +159,7 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
         check_depth_range(plan, scene_zmin_m)
     out = ensure_writable_dir(out)
     info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",
+            "scene_meta": _scene_meta(scene),
             "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}}
     info_path = out / "render.json"
     if info_path.exists() and not overwrite:

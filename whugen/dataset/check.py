@@ -1,0 +1,437 @@
+"""`whugen check PATH`: validate a full-size set, a multi-view set or a stereo set against the spec, and
+measure its ground truth.
+
+Every file is checked (formats, sizes, the ten-line camera file, depth ranges, pair.txt in both grammars,
+index.txt, list files). The ground truth is measured, not trusted:
+
+* **reprojection agreement**: each reference depth back-projected into every source view lands on a
+  source pixel whose depth agrees within two depth intervals. Points the source sees something nearer in
+  front of are occluded and left out; the agreement is over the points visible in both.
+* **photometric check**: the source image warped into the reference with the ground truth matches the
+  reference far better than a control warped 3 px off (the ratio of the two mean errors is reported).
+* **stereo**: the right tile warped into the left by the stored disparity, against the same 3 px control.
+
+The report is printed, written as JSON and drawn as a PNG of a few tiles; any failed check fails the run.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .. import WhugenError
+from ..formats.atomic import atomic_write_bytes, atomic_write_text
+from ..formats.camfile import read_camfile
+from ..formats.images import encode_rgb_png, read_depth_png, read_png_raw, read_u16_png
+from ..formats.lists import read_index, read_pairs
+
+AGREEMENT_MIN = 0.95
+PHOTO_RATIO_MAX = 0.5
+CONTROL_SHIFT_PX = 3.0
+
+
+@dataclass
+class Report:
+    kind: str
+    path: str
+    checks: list[dict] = field(default_factory=list)
+    metrics: dict = field(default_factory=dict)
+    figures: list = field(default_factory=list, repr=False)
+
+    def add(self, name, ok, detail="", **metrics):
+        self.checks.append({"check": name, "ok": bool(ok), "detail": detail, **metrics})
+        return ok
+
+    @property
+    def ok(self) -> bool:
+        return all(c["ok"] for c in self.checks)
+
+    def failures(self):
+        return [c for c in self.checks if not c["ok"]]
+
+    def to_dict(self):
+        return {"kind": self.kind, "path": self.path, "ok": self.ok, "metrics": self.metrics,
+                "failures": self.failures(), "checks": self.checks}
+
+
+def detect_layout(path: Path) -> str:
+    if (path / "Cams").is_dir() and (path / "Images").is_dir() and (path / "Depths").is_dir() \
+            and (path / "viewpair.txt").exists():
+        return "fullsize"
+    if (path / "index.txt").exists() and (path / "pair.txt").exists():
+        return "mvs-split"
+    if any((path / s / "index.txt").exists() for s in ("train", "test")):
+        return "mvs"
+    if (path / "stereo.json").exists() or list(path.glob("*_list.txt")):
+        return "stereo"
+    raise WhugenError(f"{path}: not a whugen dataset (no full-size, multi-view or stereo layout found)")
+
+
+# ------------------------------------------------------------------------------------------- files
+def _check_rgb(rep, p, size=None):
+    try:
+        img = read_png_raw(p)
+    except WhugenError as e:
+        return rep.add("image readable", False, str(e)), None
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+        kind = "grey" if img.ndim == 2 else f"{img.shape[2]}-channel"
+        return rep.add("image is 8-bit RGB", False, f"{p}: {kind} {img.dtype}"), None
+    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
+        return rep.add("image size", False, f"{p}: {img.shape[1]} x {img.shape[0]}, expected {size[0]} x {size[1]}"), None
+    return True, np.ascontiguousarray(img[:, :, ::-1])
+
+
+def _check_depth(rep, p, cf, size=None):
+    try:
+        raw = read_u16_png(p)
+    except WhugenError as e:
+        return rep.add("depth is a single-channel 16-bit PNG", False, str(e)), None
+    if size is not None and (raw.shape[1], raw.shape[0]) != tuple(size):
+        return rep.add("depth size", False, f"{p}: {raw.shape[1]} x {raw.shape[0]}, expected {size}"), None
+    d = raw.astype(np.float32) / 64.0
+    valid = d > 0
+    if cf is not None and valid.any():
+        lo, hi, iv = cf.depth_min_m, cf.depth_max_m, cf.depth_interval_m
+        D = int(round((hi - lo) / iv))
+        dv = d[valid]
+        outside = ((dv <= lo + iv) | (dv > lo + (D - 2) * iv)).mean()
+        if outside > 0:
+            return rep.add("depth range brackets the ground truth", False,
+                           f"{p}: {outside:.1%} of valid depths ({dv.min():.2f}-{dv.max():.2f} m) are outside the "
+                           f"camera file's range ({lo:g}, {lo + (D - 2) * iv:g}] m"), d
+    return True, d
+
+
+def _read_cam(rep, p):
+    try:
+        return read_camfile(p)
+    except WhugenError as e:
+        rep.add("camera file", False, str(e))
+        return None
+
+
+# ------------------------------------------------------------------------------------------- geometry
+def reproject(ref_cam, ref_depth, src_cam, src_depth, interval_m, stride=1):
+    """Back-project the reference depth into the source: (agree, disagree, occluded, landed) counts, the
+    pixel coordinates in the source (float, for warping), and the per-pixel status map of the reference
+    (0 no data, 1 agree, 2 disagree, 3 occluded)."""
+    H, W = ref_depth.shape
+    vv, uu = np.mgrid[0:H:stride, 0:W:stride]
+    d = ref_depth[::stride, ::stride]
+    ok = d > 0
+    status = np.zeros(d.shape, np.uint8)
+    pts = ref_cam.backproject(uu[ok].astype(float), vv[ok].astype(float), d[ok].astype(float))
+    u, v, z = src_cam.project(pts)
+    ui, vi = np.round(u).astype(np.int64), np.round(v).astype(np.int64)
+    inside = (z > 0) & (ui >= 0) & (ui < src_depth.shape[1]) & (vi >= 0) & (vi < src_depth.shape[0])
+    ds = np.zeros(len(u), np.float32)
+    ds[inside] = src_depth[vi[inside], ui[inside]]
+    landed = inside & (ds > 0)
+    tol = 2 * interval_m
+    agree = landed & (np.abs(ds - z) <= tol)
+    occl = landed & (ds < z - tol)
+    dis = landed & ~agree & ~occl
+    st = np.zeros(len(u), np.uint8)
+    st[agree], st[dis], st[occl] = 1, 2, 3
+    status[ok] = st
+    umap = np.full(d.shape, -1e4, np.float32)
+    vmap = np.full(d.shape, -1e4, np.float32)
+    umap[ok], vmap[ok] = u, v
+    return int(agree.sum()), int(dis.sum()), int(occl.sum()), int(landed.sum()), umap, vmap, status
+
+
+def photometric(ref_img, src_img, umap, vmap, status, stride=1):
+    """Mean |ref - warped source| over the agreeing pixels, with the ground truth and with the control."""
+    use = status == 1
+    if use.sum() < 50:
+        return None, None
+    ref = ref_img[::stride, ::stride].astype(np.float32)
+    errs = []
+    for du in (0.0, CONTROL_SHIFT_PX):
+        warped = cv2.remap(src_img, umap + du, vmap, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        inside = (umap + du >= 0) & (umap + du <= src_img.shape[1] - 1) & (vmap >= 0) & (vmap <= src_img.shape[0] - 1)
+        m = use & inside
+        errs.append(float(np.abs(warped.astype(np.float32) - ref)[m].mean()) if m.sum() > 50 else None)
+    return errs[0], errs[1]
+
+
+class GeometryTally:
+    def __init__(self):
+        self.agree = self.dis = self.occl = self.landed = 0
+        self.photo = []
+        self.control = []
+
+    def add(self, res, photo):
+        a, d, o, landed = res[:4]
+        self.agree += a
+        self.dis += d
+        self.occl += o
+        self.landed += landed
+        if photo[0] is not None and photo[1] is not None:
+            self.photo.append(photo[0])
+            self.control.append(photo[1])
+
+    def summary(self):
+        vis = self.agree + self.dis
+        return {"agreement": self.agree / vis if vis else None, "visible_points": vis,
+                "occluded_share": self.occl / self.landed if self.landed else None,
+                "photometric_error": float(np.mean(self.photo)) if self.photo else None,
+                "control_error": float(np.mean(self.control)) if self.control else None,
+                "photometric_ratio": float(np.mean(self.photo) / max(np.mean(self.control), 1e-6))
+                if self.photo else None}
+
+
+def _judge(rep, label, summ):
+    ok_a = summ["agreement"] is not None and summ["agreement"] >= AGREEMENT_MIN
+    rep.add(f"{label}: reprojection agreement >= {AGREEMENT_MIN:.0%}", ok_a,
+            f"{summ['agreement']:.1%} of {summ['visible_points']} points visible in both" if summ["agreement"] is not None
+            else "no point lands in a source view", agreement=summ["agreement"])
+    ratio = summ["photometric_ratio"]
+    ok_p = ratio is not None and ratio <= PHOTO_RATIO_MAX
+    rep.add(f"{label}: photometric error far below a {CONTROL_SHIFT_PX:g} px control", ok_p,
+            f"error {summ['photometric_error']:.2f} vs control {summ['control_error']:.2f} (ratio {ratio:.2f}, "
+            f"max {PHOTO_RATIO_MAX})" if ratio is not None else "too few pixels to compare", ratio=ratio)
+
+
+def _status_rgb(status):
+    pal = np.array([[40, 40, 40], [60, 200, 60], [230, 40, 40], [90, 90, 200]], np.uint8)
+    return pal[status]
+
+
+# ------------------------------------------------------------------------------------------- layouts
+def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=2):
+    units = read_index(path / "index.txt")
+    if not units:
+        rep.add(f"{label}: index.txt lists units", False, f"{path / 'index.txt'} is empty")
+        return
+    views = sorted(int(p.name) for p in (path / "Images" / units[0]).iterdir() if p.name.isdigit()) \
+        if (path / "Images" / units[0]).is_dir() else []
+    n_views = len(views)
+    try:
+        records = read_pairs(path / "pair.txt", n_views)
+        rep.add(f"{label}: pair.txt (both grammars)", True)
+    except WhugenError as e:
+        rep.add(f"{label}: pair.txt (both grammars)", False, str(e))
+        records = []
+    if views != list(range(n_views)) or n_views not in (3, 5):
+        rep.add(f"{label}: view folders", False, f"{path / 'Images' / units[0]}: views {views}, expected 0..2 or 0..4")
+        return
+    tally = GeometryTally()
+    n_tiles = 0
+    for unit in units:
+        names = None
+        for sub, ext in (("Images", ".png"), ("Cams", ".txt"), ("Depths", ".png")):
+            for v in range(n_views):
+                d = path / sub / unit / str(v)
+                got = sorted(p.stem for p in d.glob("*" + ext)) if d.is_dir() else []
+                if names is None:
+                    names = got
+                if got != names or not got:
+                    rep.add(f"{label}: the same tiles in every view", False,
+                            f"{d}: {len(got)} tiles, view 0 of Images has {len(names)}")
+                    return
+        for t in names:
+            cams, imgs, deps = [], [], []
+            for v in range(n_views):
+                cf = _read_cam(rep, path / "Cams" / unit / str(v) / f"{t}.txt")
+                if cf is None:
+                    return
+                size = (cf.camera.width, cf.camera.height)
+                ok_i, img = _check_rgb(rep, path / "Images" / unit / str(v) / f"{t}.png", size)
+                ok_d, dep = _check_depth(rep, path / "Depths" / unit / str(v) / f"{t}.png", cf, size)
+                if not (ok_i and ok_d):
+                    return
+                cams.append(cf)
+                imgs.append(img)
+                deps.append(dep)
+            n_tiles += 1
+            for ref, srcs in records:
+                for s in srcs:
+                    res = reproject(cams[ref].camera, deps[ref], cams[s].camera, deps[s], cams[ref].depth_interval_m,
+                                    stride)
+                    ph = photometric(imgs[ref], imgs[s], res[4], res[5], res[6], stride)
+                    tally.add(res, ph)
+                    if len(rep.figures) < max_figs and s == srcs[0]:
+                        rep.figures.append((f"{label}/{unit}/{t} ref {ref}", imgs[ref][::stride, ::stride],
+                                            deps[ref][::stride, ::stride], res[6]))
+    summ = tally.summary()
+    rep.metrics[label] = {"units": len(units), "views": n_views, "tiles": n_tiles, **summ}
+    rep.add(f"{label}: files of {len(units)} units, {n_tiles} tiles x {n_views} views", True)
+    _judge(rep, label, summ)
+
+
+def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
+    cams = {}
+    for p in sorted((path / "Cams").glob("*.txt")):
+        cf = _read_cam(rep, p)
+        if cf is None:
+            return
+        if (cf.xoff_px, cf.yoff_px, cf.row, cf.col) != (0, 0, 0, 0):
+            rep.add("full-image location line 'IMAGE_INDEX 0 0 0 0 W H'", False, f"{p}")
+            return
+        cams[p.stem] = cf
+    lines = (path / "viewpair.txt").read_text().split("\n")
+    try:
+        n, k = int(lines[0]), int(lines[1])
+        pairs = {}
+        for ln in lines[2:2 + n]:
+            tok = ln.split()
+            if len(tok) != 2 * k:
+                raise ValueError(f"a line has {len(tok)} tokens, expected {2 * k}")
+            pairs[tok[0]] = [tok[2 * j] for j in range(1, k)]
+        rep.add("viewpair.txt", len(pairs) == n and set(pairs) <= set(cams), f"{n} references, {k} views")
+    except (ValueError, IndexError) as e:
+        rep.add("viewpair.txt", False, f"{path / 'viewpair.txt'}: {e}")
+        return
+    tally = GeometryTally()
+    imgs, deps = {}, {}
+
+    def load(nm):
+        if nm not in imgs:
+            size = (cams[nm].camera.width, cams[nm].camera.height)
+            _, imgs[nm] = _check_rgb(rep, path / "Images" / f"{nm}.png", size)
+            _, deps[nm] = _check_depth(rep, path / "Depths" / f"{nm}.png", cams[nm], size)
+        return imgs[nm] is not None and deps[nm] is not None
+
+    done = 0
+    for ref in list(pairs)[:max_pairs]:
+        src = pairs[ref][0] if pairs[ref] else None
+        if src is None or not (load(ref) and load(src)):
+            continue
+        res = reproject(cams[ref].camera, deps[ref], cams[src].camera, deps[src], cams[ref].depth_interval_m, stride)
+        ph = photometric(imgs[ref], imgs[src], res[4], res[5], res[6], stride)
+        tally.add(res, ph)
+        if len(rep.figures) < 2:
+            rep.figures.append((f"{ref} -> {src}", imgs[ref][::stride, ::stride], deps[ref][::stride, ::stride], res[6]))
+        done += 1
+        for nm in list(imgs):
+            if nm not in (ref, src):
+                imgs.pop(nm)
+                deps.pop(nm)
+    for nm in cams:
+        if nm not in imgs and done >= max_pairs:
+            ok_i = (path / "Images" / f"{nm}.png").is_file() and (path / "Depths" / f"{nm}.png").is_file()
+            if not ok_i:
+                rep.add("every camera has its image and depth", False, nm)
+    summ = tally.summary()
+    rep.metrics["fullsize"] = {"images": len(cams), "pairs_measured": done, **summ}
+    _judge(rep, "fullsize", summ)
+
+
+def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
+    lists = sorted(path.glob("*_list.txt"))
+    rep.add("list files", bool(lists), f"{len(lists)} comma-style lists")
+    photo, control, n_tiles, bad_range = [], [], 0, 0
+    for lst in lists:
+        split = lst.name[:-len("_list.txt")]
+        entries = [ln.split(",") for ln in lst.read_text().splitlines() if ln.strip()]
+        space = path / f"{split}_files.txt"
+        if not space.exists() or len(space.read_text().splitlines()) != len(entries):
+            rep.add("space-separated list matches the comma list", False, str(space))
+        by_unit = {}
+        for e in entries:
+            if len(e) != 3 or not all(x.startswith("/") for x in e):
+                rep.add("comma list entries", False, f"{lst}: {','.join(e)}")
+                return
+            by_unit.setdefault(e[0].split("/")[2], []).append(e)
+        for unit, es in by_unit.items():
+            shifts = {}
+            sfile = path / split / unit / "shifts.txt"
+            if sfile.exists():
+                for ln in sfile.read_text().splitlines():
+                    if ln and not ln.startswith("#"):
+                        tok = ln.split()
+                        shifts[tok[0]] = int(tok[1])
+            names = [Path(e[0]).stem for e in es]
+            if set(names) - set(shifts):
+                rep.add("shift file lists every tile", False, f"{sfile}")
+            for e in es[:max_tiles_per_pair]:
+                ok_l, left = _check_rgb(rep, path / e[0][1:])
+                ok_r, right = _check_rgb(rep, path / e[1][1:])
+                try:
+                    disp = read_u16_png(path / e[2][1:]).astype(np.float32) / 256.0
+                except WhugenError as err:
+                    rep.add("disparity is a single-channel 16-bit PNG", False, str(err))
+                    return
+                if not (ok_l and ok_r):
+                    return
+                valid = disp > 0
+                bad_range += int(((disp[valid] <= 0) | (disp[valid] >= 256)).sum())
+                H, W = disp.shape
+                vv, uu = np.mgrid[0:H, 0:W].astype(np.float32)
+                errs = []
+                for du in (0.0, CONTROL_SHIFT_PX):
+                    xs = uu - disp + du
+                    warped = cv2.remap(right, xs, vv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+                    m = valid & (xs >= 0) & (xs <= W - 1)
+                    errs.append(float(np.abs(warped.astype(np.float32) - left)[m].mean()) if m.sum() > 50 else None)
+                if errs[0] is not None and errs[1] is not None:
+                    photo.append(errs[0])
+                    control.append(errs[1])
+                if len(rep.figures) < 3:
+                    st = np.where(valid, 1, 0).astype(np.uint8)
+                    rep.figures.append((f"{split}/{unit}/{Path(e[0]).stem}", left, disp, st))
+                n_tiles += 1
+    rep.add("every stored disparity is in (0, 256)", bad_range == 0, f"{bad_range} outside")
+    ratio = float(np.mean(photo) / max(np.mean(control), 1e-6)) if photo else None
+    rep.metrics["stereo"] = {"tiles_measured": n_tiles, "photometric_error": float(np.mean(photo)) if photo else None,
+                             "control_error": float(np.mean(control)) if control else None, "photometric_ratio": ratio}
+    rep.add(f"stereo: right warped into left far below a {CONTROL_SHIFT_PX:g} px control",
+            ratio is not None and ratio <= PHOTO_RATIO_MAX,
+            f"error {np.mean(photo):.2f} vs control {np.mean(control):.2f} (ratio {ratio:.2f})" if photo else
+            "no tile to compare", ratio=ratio)
+
+
+def draw(rep: Report, path) -> Path | None:
+    from ..report import colour_depth
+
+    if not rep.figures:
+        return None
+    rows = []
+    for title, img, dep, status in rep.figures:
+        h = 240
+        s = h / img.shape[0]
+        size = (max(1, round(img.shape[1] * s)), h)
+        a = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        b = cv2.resize(colour_depth(dep), size, interpolation=cv2.INTER_NEAREST)
+        c = cv2.resize(_status_rgb(status), size, interpolation=cv2.INTER_NEAREST)
+        row = np.concatenate([a, np.full((h, 4, 3), 255, np.uint8), b, np.full((h, 4, 3), 255, np.uint8), c], 1)
+        cv2.putText(row, title, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        rows.append(row)
+    w = max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, 4), (0, w - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+    return atomic_write_bytes(path, encode_rgb_png(np.concatenate(rows, 0)))
+
+
+def check(path, report_json=None, report_png=None) -> Report:
+    """Check the dataset at ``path``; writes the JSON report and the PNG (default: inside ``path``)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise WhugenError(f"{path}: no such dataset folder")
+    kind = detect_layout(path)
+    rep = Report(kind, str(path))
+    if kind == "fullsize":
+        check_fullsize(path, rep)
+    elif kind == "mvs-split":
+        check_mvs_split(path, rep, path.name)
+    elif kind == "mvs":
+        for split in ("train", "test"):
+            if (path / split / "index.txt").exists():
+                check_mvs_split(path / split, rep, split)
+    else:
+        check_stereo(path, rep)
+    jp = Path(report_json) if report_json else path / "check_report.json"
+    pp = Path(report_png) if report_png else path / "check.png"
+    atomic_write_text(jp, json.dumps(rep.to_dict(), indent=1) + "\n")
+    draw(rep, pp)
+    return rep
+
+
+def format_report(rep: Report) -> str:
+    lines = [f"{rep.kind} set {rep.path}: {'PASS' if rep.ok else 'FAIL'}"]
+    for c in rep.checks:
+        lines.append(f"  [{'ok' if c['ok'] else 'FAIL'}] {c['check']}" + (f": {c['detail']}" if c["detail"] else ""))
+    return "\n".join(lines)
