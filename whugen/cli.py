@@ -180,19 +180,124 @@ def render(scene_dir, plan_file, output, renderer, antialias, depth_interval_m, 
         raise WhugenError(f"frames that see nothing of the scene: {', '.join(res['empty_frames'])}")
 
 
+# --------------------------------------------------------------------------------------------- datasets
+def _split_option(value):
+    if value is None:
+        return None
+    try:
+        out = {}
+        for part in value.split(";"):
+            name, ids = part.split("=")
+            out[name.strip()] = [int(i) for i in ids.split(",") if i.strip()]
+        return out
+    except ValueError:
+        raise WhugenError(f"--split must look like 'train=1,4,5,6;test=2,3', got {value!r}") from None
+
+
+@cli.command("crop")
+@click.argument("fullsize", type=click.Path(exists=True, file_okay=False))
+@click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Multi-view set folder.")
+@click.option("--views", type=click.Choice(["3", "5"]), default="5", show_default=True)
+@click.option("--tile-size", type=(int, int), default=(768, 384), show_default=True, metavar="W H")
+@click.option("--stride", type=(int, int), default=None, metavar="SX SY", help="Tile step (default: the tile size).")
+@click.option("--pairs", type=click.Choice(["default", "all"]), default="default", show_default=True,
+              help="pair.txt: one record with reference 1, or every view as a reference.")
+@click.option("--depth-range", type=click.Choice(["tile", "unit", "fixed"]), default="tile", show_default=True)
+@click.option("--fixed-range", type=(float, float), default=None, metavar="MIN MAX", help="For --depth-range fixed (m).")
+@click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True)
+@click.option("--split", "split", default=None, help="Region ids per split, e.g. 'train=1,4,5,6;test=2,3' "
+              "(default: the scene's regions, the paper's split).")
+@click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True)
+@click.option("--overwrite", is_flag=True)
+@click.option("--quiet", is_flag=True)
+def crop_cmd(fullsize, output, views, tile_size, stride, pairs, depth_range, fixed_range, depth_interval_m, split,
+             jobs, overwrite, quiet):
+    """Cut a full-size set into five-view or three-view MVS units of tiles."""
+    from .dataset.crop import CropConfig, crop
+
+    cfg = CropConfig(views=int(views), tile_w=tile_size[0], tile_h=tile_size[1],
+                     stride_x=stride[0] if stride else None, stride_y=stride[1] if stride else None,
+                     pairs=pairs, depth_range=depth_range, fixed_range_m=fixed_range,
+                     depth_interval_m=depth_interval_m, split=_split_option(split))
+    res = crop(fullsize, output, cfg, jobs=jobs, quiet=quiet, overwrite=overwrite)
+    for name, u in res["per_unit"].items():
+        _echo(quiet, f"  {name}: {u['split']:5s} region {u['region']}, {u['tiles']} tiles, valid depth "
+                     f"{u['valid_depth_share']:.1%}, depth {u['depth_range_m']} m")
+    _echo(quiet, f"{output}: {res['units']} units, {res['tiles']} tiles ("
+                 + ", ".join(f"{s}: {len(v['units'])} units, {v['tiles']} tiles" for s, v in res["splits"].items())
+                 + f"); {res['skipped']} units already complete")
+
+
+@cli.command("stereo")
+@click.argument("fullsize", type=click.Path(exists=True, file_okay=False))
+@click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Stereo set folder.")
+@click.option("--tile-size", type=(int, int), default=(768, 384), show_default=True, metavar="W H")
+@click.option("--stride", type=(int, int), default=None, metavar="SX SY")
+@click.option("--split", "split", default=None, help="Region ids per split, e.g. 'train=1,4,5,6;test=2,3'.")
+@click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True)
+@click.option("--overwrite", is_flag=True)
+@click.option("--quiet", is_flag=True)
+def stereo_cmd(fullsize, output, tile_size, stride, split, jobs, overwrite, quiet):
+    """Make full-size disparity maps and the stereo set from adjacent images of each strip."""
+    from .dataset.stereo import StereoConfig, stereo
+
+    cfg = StereoConfig(tile_w=tile_size[0], tile_h=tile_size[1], stride_x=stride[0] if stride else None,
+                       stride_y=stride[1] if stride else None, split=_split_option(split))
+    res = stereo(fullsize, output, cfg, jobs=jobs, quiet=quiet, overwrite=overwrite)
+    _echo(quiet, f"{output}: {res['pairs']} pairs, {res['tiles']} tiles, {res['dropped_pixels']} pixels outside "
+                 f"(0, 256) dropped; {res['skipped']} pairs already complete")
+
+
+@cli.command("check")
+@click.argument("path", type=click.Path(exists=True, file_okay=False))
+@click.option("--report", type=click.Path(dir_okay=False), default=None, help="JSON report (default: PATH/check_report.json).")
+@click.option("--png", type=click.Path(dir_okay=False), default=None, help="Picture of a few tiles (default: PATH/check.png).")
+@click.option("--quiet", is_flag=True, help="Print failures only.")
+def check_cmd(path, report, png, quiet):
+    """Check a full-size, multi-view or stereo set against the spec and measure its ground truth.
+
+    Exits 1 when a check fails."""
+    from .dataset.check import check, format_report
+
+    rep = check(path, report, png)
+    if not quiet or not rep.ok:
+        click.echo(format_report(rep))
+    if not rep.ok:
+        sys.exit(1)
+
+
+@cli.command("run")
+@click.argument("recipe", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(file_okay=False), required=True)
+@click.option("--jobs", type=click.IntRange(1, 256), default=None, help="Parallel processes (default: the recipe's).")
+@click.option("--quiet", is_flag=True)
+def run_cmd(recipe, output, jobs, quiet):
+    """Run every step of a YAML recipe (scene, plan, render, crop, stereo, check), resuming.
+
+    Recipes shipped with whugen (demo.yaml, whu.yaml) can be named without a path."""
+    from .recipe import load_recipe, run_recipe
+
+    res = run_recipe(load_recipe(recipe), output, jobs=jobs, quiet=quiet, log=lambda m: _echo(quiet, m))
+    _echo(quiet, f"{output}: done in {res['seconds']:.0f} s; checks " +
+          ", ".join(f"{k} {'pass' if v else 'FAIL'}" for k, v in res["checks"].items()))
+    if not res["ok"]:
+        sys.exit(1)
+
+
 # --------------------------------------------------------------------------------------------- demo
 @cli.command()
 @click.option("-o", "--output", type=click.Path(file_okay=False), default="whugen-demo", show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--size", "size_m", type=float, default=800.0, show_default=True, help="Town size, metres.")
+@click.option("--seed", type=int, default=None, help="Town seed (default: the recipe's, 0).")
 @click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True)
 @click.option("--quiet", is_flag=True)
-def demo(output, seed, size_m, jobs, quiet):
-    """Build the default town, plan 3 strips of 5 full-size images, render them, draw a contact sheet."""
+def demo(output, seed, jobs, quiet):
+    """Run recipes/demo.yaml: the default town, 3 strips of 5 full-size images, crop, stereo and check."""
     from .demo import run_demo
 
-    res = run_demo(output, seed=seed, size_m=size_m, jobs=jobs, quiet=quiet, log=lambda m: _echo(quiet, m))
-    _echo(quiet, f"demo done in {res['seconds']:.0f} s: {res['contact_sheet']}")
+    res = run_demo(output, seed=seed, jobs=jobs, quiet=quiet, log=lambda m: _echo(quiet, m))
+    _echo(quiet, f"demo done in {res['seconds']:.0f} s: {output}/mvs, {output}/stereo, {res['contact_sheet']}")
+    if not res["ok"]:
+        sys.exit(1)
 
 
 def main(argv=None):

@@ -30,6 +30,9 @@ from ..formats.lists import read_index, read_pairs
 
 AGREEMENT_MIN = 0.95
 PHOTO_RATIO_MAX = 0.5
+#: every (unit, reference, source) pair on its own, so one broken view cannot hide in the totals
+PAIR_AGREEMENT_MIN = 0.90
+PAIR_PHOTO_RATIO_MAX = 0.6
 CONTROL_SHIFT_PX = 3.0
 
 
@@ -196,6 +199,21 @@ def _judge(rep, label, summ):
             f"max {PHOTO_RATIO_MAX})" if ratio is not None else "too few pixels to compare", ratio=ratio)
 
 
+def _judge_pairs(rep, label, per_pair):
+    """Fail on the worst (unit, reference, source) pair when it is far off, whatever the totals say."""
+    bad_a, bad_p = [], []
+    for (unit, ref, src), t in sorted(per_pair.items()):
+        sm = t.summary()
+        if sm["agreement"] is not None and sm["agreement"] < PAIR_AGREEMENT_MIN:
+            bad_a.append(f"{unit} view {ref}->{src} {sm['agreement']:.1%}")
+        if sm["photometric_ratio"] is not None and sm["photometric_ratio"] > PAIR_PHOTO_RATIO_MAX:
+            bad_p.append(f"{unit} view {ref}->{src} ratio {sm['photometric_ratio']:.2f}")
+    rep.add(f"{label}: reprojection agreement >= {PAIR_AGREEMENT_MIN:.0%} for every view pair", not bad_a,
+            ", ".join(bad_a[:6]) + (f" and {len(bad_a) - 6} more" if len(bad_a) > 6 else ""))
+    rep.add(f"{label}: photometric error below the control for every view pair (ratio <= {PAIR_PHOTO_RATIO_MAX})",
+            not bad_p, ", ".join(bad_p[:6]) + (f" and {len(bad_p) - 6} more" if len(bad_p) > 6 else ""))
+
+
 def _status_rgb(status):
     pal = np.array([[40, 40, 40], [60, 200, 60], [230, 40, 40], [90, 90, 200]], np.uint8)
     return pal[status]
@@ -220,6 +238,7 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=2):
         rep.add(f"{label}: view folders", False, f"{path / 'Images' / units[0]}: views {views}, expected 0..2 or 0..4")
         return
     tally = GeometryTally()
+    per_pair: dict[tuple, GeometryTally] = {}
     n_tiles = 0
     for unit in units:
         names = None
@@ -254,6 +273,7 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=2):
                                     stride)
                     ph = photometric(imgs[ref], imgs[s], res[4], res[5], res[6], stride)
                     tally.add(res, ph)
+                    per_pair.setdefault((unit, ref, s), GeometryTally()).add(res, ph)
                     if len(rep.figures) < max_figs and s == srcs[0]:
                         rep.figures.append((f"{label}/{unit}/{t} ref {ref}", imgs[ref][::stride, ::stride],
                                             deps[ref][::stride, ::stride], res[6]))
@@ -261,6 +281,7 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=2):
     rep.metrics[label] = {"units": len(units), "views": n_views, "tiles": n_tiles, **summ}
     rep.add(f"{label}: files of {len(units)} units, {n_tiles} tiles x {n_views} views", True)
     _judge(rep, label, summ)
+    _judge_pairs(rep, label, per_pair)
 
 
 def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):

@@ -1,0 +1,233 @@
+"""Recipes: one YAML file names the scene, flight, renderer, crop, stereo, split and seed; `whugen run`
+performs every step, resuming where it stopped.
+
+```yaml
+seed: 0
+scene: {synth: {size_x_m: 800, size_y_m: 800}}     # or {path: SCENE_DIR}
+flight: {strips: 3, images_per_strip: 5}            # FlightConfig fields (defaults: the paper's)
+render: {renderer: raster, antialias: 1}            # RenderSettings fields
+crop: {views: 5, tile_w: 768, tile_h: 384}          # CropConfig fields; null = no multi-view set
+stereo: {tile_w: 768, tile_h: 384}                  # StereoConfig fields; null = no stereo set
+split: {train: [1, 4, 5, 6], test: [2, 3]}          # region ids per split
+check: true
+```
+Unknown keys and wrong types are refused with the key's path in the message.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+import typing
+from pathlib import Path
+
+import yaml
+
+from . import WhugenError
+from .dataset.crop import CropConfig
+from .dataset.stereo import StereoConfig
+from .flight import FlightConfig
+from .renderset import RenderSettings
+from .scene.synth import SynthConfig
+
+PACKAGE_RECIPES = Path(__file__).parent / "recipes"
+TOP_KEYS = {"seed": int, "scene": dict, "flight": dict, "render": dict, "crop": (dict, type(None)),
+            "stereo": (dict, type(None)), "split": (dict, type(None)), "check": bool, "jobs": int}
+
+
+def _type_ok(value, hint) -> bool:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if hint is typing.Any:
+        return True
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", typing.Union)):
+        return any(_type_ok(value, a) for a in args)
+    if hint is type(None):
+        return value is None
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_type_ok(v, args[0]) for v in value)
+        return len(value) == len(args) and all(_type_ok(v, a) for v, a in zip(value, args))
+    if origin is dict or hint is dict:
+        return isinstance(value, dict)
+    if origin is list:
+        return isinstance(value, list)
+    return isinstance(value, hint)
+
+
+def _hint_name(hint) -> str:
+    return str(hint).replace("typing.", "").replace("<class '", "").replace("'>", "")
+
+
+def build_dataclass(cls, data, where: str, source: str):
+    """cls(**data) with every key and type checked; errors name ``source: where.key``."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise WhugenError(f"{source}: {where}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if not f.name.startswith("_")}
+    kw = {}
+    for k, v in data.items():
+        if k not in names:
+            raise WhugenError(f"{source}: {where}.{k}: unknown key (known: {', '.join(sorted(names))})")
+        if not _type_ok(v, hints[k]):
+            raise WhugenError(f"{source}: {where}.{k}: expected {_hint_name(hints[k])}, got "
+                              f"{type(v).__name__} {v!r}")
+        kw[k] = tuple(v) if isinstance(v, list) and typing.get_origin(hints[k]) in (tuple, typing.Union) else v
+    return cls(**kw)
+
+
+@dataclasses.dataclass
+class Recipe:
+    seed: int = 0
+    scene_path: str | None = None
+    synth: SynthConfig | None = None
+    flight: FlightConfig = dataclasses.field(default_factory=FlightConfig)
+    render: RenderSettings = dataclasses.field(default_factory=RenderSettings)
+    crop: CropConfig | None = dataclasses.field(default_factory=CropConfig)
+    stereo: StereoConfig | None = dataclasses.field(default_factory=StereoConfig)
+    split: dict | None = None
+    check: bool = True
+    jobs: int = 1
+    source: str = "<recipe>"
+
+
+def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
+    if not isinstance(data, dict):
+        raise WhugenError(f"{source}: a recipe is a mapping of {', '.join(TOP_KEYS)}")
+    for k, v in data.items():
+        if k not in TOP_KEYS:
+            raise WhugenError(f"{source}: {k}: unknown key (known: {', '.join(sorted(TOP_KEYS))})")
+        want = TOP_KEYS[k]
+        if not isinstance(v, want) or (want is int and isinstance(v, bool)):
+            names = " or ".join(t.__name__ for t in (want if isinstance(want, tuple) else (want,)))
+            raise WhugenError(f"{source}: {k}: expected {names}, got {type(v).__name__} {v!r}")
+    seed = data.get("seed", 0)
+    r = Recipe(seed=seed, source=source, check=data.get("check", True), jobs=data.get("jobs", 1))
+    scene = data.get("scene", {"synth": {}})
+    for k in scene:
+        if k not in ("synth", "path"):
+            raise WhugenError(f"{source}: scene.{k}: unknown key (known: path, synth)")
+    if ("synth" in scene) == ("path" in scene):
+        raise WhugenError(f"{source}: scene: give exactly one of synth or path")
+    if "path" in scene:
+        if not isinstance(scene["path"], str):
+            raise WhugenError(f"{source}: scene.path: expected str, got {type(scene['path']).__name__}")
+        r.scene_path = scene["path"]
+    else:
+        syn = dict(scene["synth"] or {})
+        if "seed" in syn:
+            raise WhugenError(f"{source}: scene.synth.seed: the seed is the recipe's top-level 'seed'")
+        r.synth = build_dataclass(SynthConfig, {**syn, "seed": seed}, "scene.synth", source)
+    r.flight = build_dataclass(FlightConfig, data.get("flight"), "flight", source)
+    r.render = build_dataclass(RenderSettings, data.get("render"), "render", source)
+    split = data.get("split")
+    if split is not None:
+        for k, v in split.items():
+            if not isinstance(v, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in v):
+                raise WhugenError(f"{source}: split.{k}: expected a list of region ids, got {v!r}")
+    r.split = split
+    r.crop = None if "crop" in data and data["crop"] is None else \
+        build_dataclass(CropConfig, {**(data.get("crop") or {}), **({"split": split} if split else {})}, "crop", source)
+    r.stereo = None if "stereo" in data and data["stereo"] is None else \
+        build_dataclass(StereoConfig, {**(data.get("stereo") or {}), **({"split": split} if split else {})},
+                        "stereo", source)
+    r.flight.validate()
+    if r.crop:
+        r.crop.validate()
+    if r.stereo:
+        r.stereo.validate()
+    return r
+
+
+def load_recipe(path) -> Recipe:
+    path = Path(path)
+    if not path.exists() and (PACKAGE_RECIPES / path.name).exists() and path.parent == Path("."):
+        path = PACKAGE_RECIPES / path.name
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot read recipe: {e.strerror or e}") from None
+    except yaml.YAMLError as e:
+        raise WhugenError(f"{path}: not valid YAML: {str(e).splitlines()[0]}") from None
+    return parse_recipe(data or {}, str(path))
+
+
+def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = False, log=lambda m: None) -> dict:
+    """Scene -> plan -> render -> crop -> stereo -> check into ``out``; each step resumes."""
+    from .dataset.check import check, format_report
+    from .dataset.crop import crop
+    from .dataset.stereo import stereo
+    from .flight import plan_flight, plot_plan
+    from .renderset import ensure_writable_dir, render_flight
+    from .report import contact_sheet
+    from .scene.core import Scene
+    from .scene.synth import synth_town
+
+    t0 = time.perf_counter()
+    jobs = jobs or recipe.jobs
+    out = ensure_writable_dir(out)
+    summary = {"out": str(out), "steps": {}}
+    # scene
+    if recipe.scene_path:
+        scene_dir = Path(recipe.scene_path)
+        sc = Scene.load(scene_dir)
+    else:
+        scene_dir = out / "scene"
+        want = json.loads(json.dumps(dataclasses.asdict(recipe.synth)))
+        have = None
+        if (scene_dir / "scene.json").exists():
+            have = json.loads((scene_dir / "scene.json").read_text()).get("synth_config")
+        if have == want:
+            log(f"scene: reusing {scene_dir}")
+            sc = Scene.load(scene_dir)
+        else:
+            log(f"scene: building the {recipe.synth.size_x_m:g} x {recipe.synth.size_y_m:g} m town (seed {recipe.seed})")
+            sc = synth_town(recipe.synth)
+            sc.save(scene_dir)
+    summary["steps"]["scene"] = {"path": str(scene_dir), "triangles": sc.n_faces}
+    # plan
+    plan = plan_flight(recipe.flight, sc.bounds_xy, sc.ground_z_m)
+    plan.save(out / "plan.yaml")
+    hm, ext = sc.height_map(max(1.0, (sc.bounds_xy[2] - sc.bounds_xy[0]) / 600))
+    plot_plan(plan, out / "plan.png", hm, ext)
+    log(f"plan: {len(plan.images)} images in {plan.n_strips} strips")
+    # render
+    res = render_flight(scene_dir if jobs > 1 else sc, plan, out / "fullsize", recipe.render, jobs=jobs,
+                        quiet=quiet, scene_zmin_m=float(sc.bounds[0, 2]))
+    summary["steps"]["render"] = {k: res[k] for k in ("frames", "rendered", "skipped", "seconds")}
+    del sc
+    names = [im.name for im in plan.images]
+    picks = [names[0], names[len(names) // 2], names[-1]]
+    contact_sheet(out / "fullsize", picks, out / "contact_sheet.png")
+    checks = {}
+    if recipe.crop:
+        cr = crop(out / "fullsize", out / "mvs", recipe.crop, jobs=jobs, quiet=quiet)
+        summary["steps"]["crop"] = {k: cr[k] for k in ("units", "cropped", "skipped", "tiles")}
+        log(f"crop: {cr['units']} units, {cr['tiles']} tiles: " +
+            ", ".join(f"{s} {v['tiles']} tiles in {len(v['units'])} units" for s, v in cr["splits"].items()))
+        if recipe.check:
+            checks["mvs"] = check(out / "mvs")
+    if recipe.stereo:
+        st = stereo(out / "fullsize", out / "stereo", recipe.stereo, jobs=jobs, quiet=quiet)
+        summary["steps"]["stereo"] = {k: st[k] for k in ("pairs", "made", "skipped", "tiles", "dropped_pixels")}
+        log(f"stereo: {st['pairs']} pairs, {st['tiles']} tiles")
+        if recipe.check:
+            checks["stereo"] = check(out / "stereo")
+    if recipe.check:
+        checks["fullsize"] = check(out / "fullsize")
+        for k, rep in checks.items():
+            log(format_report(rep))
+    summary["checks"] = {k: rep.ok for k, rep in checks.items()}
+    summary["ok"] = all(summary["checks"].values())
+    summary["seconds"] = time.perf_counter() - t0
+    from .formats.atomic import atomic_write_text
+    atomic_write_text(out / "run_summary.json", json.dumps(summary, indent=1) + "\n")
+    return summary
