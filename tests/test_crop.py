@@ -233,3 +233,14 @@ def test_check_fails_on_each_corruption(tmp_path, small_mvs, corrupt, needle):
     assert not rep.ok
     text = " | ".join(f"{c['check']}: {c['detail']}" for c in rep.failures())
     assert needle in text, text
+
+
+def test_index_read_by_tokens_and_by_lines(small_mvs):
+    mvs, _ = small_mvs
+    for split in ("train", "test"):
+        p = mvs / split / "index.txt"
+        if p.exists():
+            text = p.read_text()
+            by_lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+            assert read_index(p) == text.split() == by_lines
+            assert all((mvs / split / "Images" / u).is_dir() for u in by_lines)

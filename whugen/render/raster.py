@@ -17,7 +17,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .shading import shade, vertex_gain
+from .shading import face_params, shade_params, vertex_gain
 
 TILE_PX = 32
 NEAR_M = 1e-3
@@ -62,27 +62,25 @@ def _top_left(xi, yi, xj, yj):
 
 
 @nb.njit(cache=True, inline="always")
-def _edge_span(xi, yi, xj, yj, fy, lo, hi):
-    # E_ij(x) = a + b x along the row y = fy; inside where E >= 0
-    a = xi * (yj - fy) - xj * (yi - fy)
-    b = yi - yj
-    if b > 0.0:
-        lo = max(lo, -a / b)
-    elif b < 0.0:
-        hi = min(hi, -a / b)
-    elif a < 0.0:
-        hi = -np.inf
-    return lo, hi
+def _edge_slope(xi, yi, xj, yj):
+    """dx/dy of edge i -> j (0 for a horizontal edge)."""
+    dy = yj - yi
+    return (xj - xi) / dy if dy != 0.0 else 0.0
 
 
 @nb.njit(cache=True, inline="always")
-def _row_span(ax, ay, bx, by, cx, cy, fy):
-    """A bracket [lo, hi] of the x where a CCW triangle covers row fy (up to rounding; tests stay exact)."""
-    lo = -np.inf
-    hi = np.inf
-    lo, hi = _edge_span(bx, by, cx, cy, fy, lo, hi)
-    lo, hi = _edge_span(cx, cy, ax, ay, fy, lo, hi)
-    lo, hi = _edge_span(ax, ay, bx, by, fy, lo, hi)
+def _edge_bound(xi, yi, xj, yj, slope, fy, lo, hi):
+    """Narrow [lo, hi] to where the row y = fy is on the inner side (E_ij >= 0) of edge i -> j.
+
+    E_ij(x) = a + (yi - yj) x: a lower bound where yi > yj, an upper bound where yi < yj; the crossing is
+    xi + (fy - yi) * slope. Only a bracket: the pixels in it are still tested exactly.
+    """
+    if yi > yj:
+        lo = max(lo, xi + (fy - yi) * slope)
+    elif yi < yj:
+        hi = min(hi, xi + (fy - yi) * slope)
+    elif (yi - fy) * (xi - xj) < 0.0:
+        hi = -np.inf
     return lo, hi
 
 
@@ -191,12 +189,17 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
             bx0 = max(bbox[f, 0], X0)
             bx1 = min(bbox[f, 1], X1)
             wide = bx1 - bx0 > 6
+            s12 = _edge_slope(bx, by, cx, cy)
+            s20 = _edge_slope(cx, cy, ax, ay)
+            s01 = _edge_slope(ax, ay, bx, by)
             for py in range(max(bbox[f, 2], Y0), min(bbox[f, 3], Y1) + 1):
                 fy = np.float64(py)
                 x_lo = bx0
                 x_hi = bx1
                 if wide:   # the row's span from the three edge lines, widened by a pixel: exact tests below
-                    lo, hi = _row_span(ax, ay, bx, by, cx, cy, fy)
+                    lo, hi = _edge_bound(bx, by, cx, cy, s12, fy, -np.inf, np.inf)
+                    lo, hi = _edge_bound(cx, cy, ax, ay, s20, fy, lo, hi)
+                    lo, hi = _edge_bound(ax, ay, bx, by, s01, fy, lo, hi)
                     if hi < x_lo - 1.0 or lo > x_hi + 1.0:
                         continue
                     if lo > x_lo + 1.0:
@@ -224,6 +227,8 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                             w1, w2 = w2, w1
                         wb1[py - Y0, px - X0] = w1 * inv_area
                         wb2[py - Y0, px - X0] = w2 * inv_area
+        last = -1
+        P = face_params(0, vgain, faces, uvs, face_material, face_tint, materials)
         for py in range(Y0, Y1 + 1):
             for px in range(X0, X1 + 1):
                 f = fb[py - Y0, px - X0]
@@ -241,8 +246,10 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                 iz = zb[py - Y0, px - X0]
                 b1 = wb1[py - Y0, px - X0] / iz
                 b2 = wb2[py - Y0, px - X0] / iz
-                shade(f, 1.0 - b1 - b2, b1, b2, vgain, faces, uvs, face_material, face_tint, atlas,
-                      materials, rgb_flat, o)
+                if f != last:
+                    P = face_params(f, vgain, faces, uvs, face_material, face_tint, materials)
+                    last = f
+                shade_params(P, 1.0 - b1 - b2, b1, b2, atlas, rgb_flat, o)
 
 
 def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX):
@@ -255,6 +262,11 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
     depth = np.empty((H, W), np.float32)
     face_id = np.empty((H, W), np.int32)
     rgb = np.empty((H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
+    if scene.n_faces == 0:      # nothing to draw (face_params needs a face to exist)
+        depth[:] = 0
+        face_id[:] = -1
+        rgb[:] = np.asarray(background_rgb, np.uint8)
+        return (rgb if shade_rgb else None), depth, face_id, {"skipped_near_triangles": 0}
     raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, shade_rgb,
                  vertex_gain(scene), scene.uvs, scene.face_material, scene.face_tint, scene.atlas, scene.materials,
                  np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3))

@@ -58,26 +58,31 @@ def _texel_pair(t, n, wrap):
 
 
 @nb.njit(cache=True, inline="always")
-def shade(face, b0, b1, b2, vertex_gain, faces, uvs, face_material, face_tint, atlas, materials, out, o):
-    """Write the colour of hit (face, b0, b1, b2) into out[o, 0:3] (uint8)."""
+def face_params(face, vertex_gain, faces, uvs, face_material, face_tint, materials):
+    """What shading needs of one face, gathered once: a renderer that shades many pixels of the same
+    face in a row reuses it (the arithmetic per pixel is the same either way)."""
     i0 = faces[face, 0]
     i1 = faces[face, 1]
     i2 = faces[face, 2]
-    u = b0 * uvs[i0, 0] + b1 * uvs[i1, 0] + b2 * uvs[i2, 0]
-    v = b0 * uvs[i0, 1] + b1 * uvs[i1, 1] + b2 * uvs[i2, 1]
     m = face_material[face]
-    mx = materials[m, 0]
-    my = materials[m, 1]
-    mw = materials[m, 2]
-    mh = materials[m, 3]
-    wrap = materials[m, 5] != 0
-    x0, x1, tx = _texel_pair(u, mw, wrap)
-    y0, y1, ty = _texel_pair(v, mh, wrap)
-    x0 += mx
-    x1 += mx
-    y0 += my
-    y1 += my
-    gain = (b0 * vertex_gain[i0] + b1 * vertex_gain[i1] + b2 * vertex_gain[i2]) * (1.0 / 128.0)
+    return (uvs[i0, 0], uvs[i1, 0], uvs[i2, 0], uvs[i0, 1], uvs[i1, 1], uvs[i2, 1],
+            vertex_gain[i0], vertex_gain[i1], vertex_gain[i2],
+            materials[m, 0], materials[m, 1], materials[m, 2], materials[m, 3], materials[m, 5] != 0,
+            face_tint[face, 0], face_tint[face, 1], face_tint[face, 2])
+
+
+@nb.njit(cache=True, inline="always")
+def shade_params(P, b0, b1, b2, atlas, out, o):
+    """Write the colour of a hit with barycentrics (b0, b1, b2) on the face of ``P`` into out[o, 0:3]."""
+    u = b0 * P[0] + b1 * P[1] + b2 * P[2]
+    v = b0 * P[3] + b1 * P[4] + b2 * P[5]
+    x0, x1, tx = _texel_pair(u, P[11], P[13])
+    y0, y1, ty = _texel_pair(v, P[12], P[13])
+    x0 += P[9]
+    x1 += P[9]
+    y0 += P[10]
+    y1 += P[10]
+    gain = (b0 * P[6] + b1 * P[7] + b2 * P[8]) * (1.0 / 128.0)
     ax = np.int64(tx * 64.0)
     ay = np.int64(ty * 64.0)
     w00 = (64 - ax) * (64 - ay)
@@ -85,13 +90,22 @@ def shade(face, b0, b1, b2, vertex_gain, faces, uvs, face_material, face_tint, a
     w01 = (64 - ax) * ay
     w11 = ax * ay
     k = gain * (1.0 / 4096.0)
+    tint = (P[14], P[15], P[16])
     for c in range(3):
         acc = (w00 * np.int64(atlas[y0, x0, c]) + w10 * np.int64(atlas[y0, x1, c])
                + w01 * np.int64(atlas[y1, x0, c]) + w11 * np.int64(atlas[y1, x1, c]))
-        val = np.float64(acc) * (face_tint[face, c] * k)
+        val = np.float64(acc) * (tint[c] * k)
         if val > 255.0:
             val = 255.0
         out[o, c] = np.uint8(val + 0.5)
+
+
+@nb.njit(cache=True, inline="always")
+def shade(face, b0, b1, b2, vertex_gain, faces, uvs, face_material, face_tint, atlas, materials, out, o):
+    """Write the colour of hit (face, b0, b1, b2) into out[o, 0:3] (uint8)."""
+    shade_params(face_params(face, vertex_gain, faces, uvs, face_material, face_tint, materials),
+                 b0, b1, b2, atlas, out, o)
+
 
 @nb.njit(parallel=True, cache=True)
 def _vertex_gain(vertices, faces, face_material, materials, noise_tab, out):
