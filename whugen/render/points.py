@@ -1,0 +1,382 @@
+"""The paper's method: the scene sampled into a 3D grid of coloured points, imaged with a point z-buffer.
+
+Sampling (``sample_scene``): the points are the surface's crossings with the grid lines of spacing s along
+X, Y and Z: the lines parallel to Z through (i s, j s), parallel to Y through (i s, k s) and parallel to X
+through (j s, k s). Finding the crossings of one family is rasterising every triangle, projected along the
+lines, onto the integer lattice, with exactly antisymmetric edge functions and a top-left rule, so a lattice
+line through a shared edge yields one point, never two or none. Roofs are sampled by the Z lines, façades
+by the X or Y lines, sloped surfaces by several families: every surface gets points at most s apart in its
+plane. Each point takes the texture colour at its place (the renderers' own shading function).
+
+Points are written per scene tile (square cells of ``tile_m`` of the XY plane, by triangle centroid), so
+memory follows one tile, not the scene: ``POINTS/points.json`` and ``POINTS/tiles/<tx>_<ty>.xyz.npy``
+(float32 local metres) + ``.rgb.npy`` (uint8) + ``.nrm.npy`` (the surface normal, int8 x 127), or ``.las``
+with ``--format las`` (laspy; no normals).
+
+Rendering (``render_points``), the footprint rule: every point is projected and covers the pixels whose
+centres lie within r = s f / (sqrt(2) depth) pixels of its projection.
+r is the radius of the largest circle that fits between the points of a square lattice of spacing s
+facing the camera, so no pixel centre on a sampled surface is left uncovered: no see-through holes, also
+on steep façades, which have their own lattice and are denser still in the image when seen obliquely.
+Within its footprint a point is a small disc in its surface's plane (a surfel): the depth it gives a pixel
+is where that pixel's ray meets the plane, so a steep façade, whose depth changes fast from pixel to
+pixel, gets the right depth at every covered pixel centre (without a normal, LAS, the point's own depth).
+The nearest wins each pixel.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+
+from .. import WhugenError
+from ..formats.atomic import atomic_write_bytes, atomic_write_text
+from .raster import _edge, _top_left
+from .shading import shade, vertex_gain
+
+#: refuse to sample when one scene tile would need more than this many bytes of points in memory
+TILE_BYTES_MAX = 3 * 1024 ** 3
+BYTES_PER_POINT = 15
+
+
+@nb.njit(cache=True)
+def _lattice_pass(vertices, faces, face_ids, axis, inv_s, count_only, out_xyz, out_bary, out_face, start):
+    """Crossings of the grid lines parallel to ``axis`` with the triangles ``face_ids``.
+
+    The triangle is projected onto the two other axes (p, q) in lattice units; the lattice points (i, j)
+    inside it, by the rasteriser's exact edge test, are the crossings. Returns the count (and, unless
+    count_only, writes the points from index ``start``).
+    """
+    pa = 1 if axis == 0 else 0
+    qa = 1 if axis == 2 else 2
+    n = start
+    for f in face_ids:
+        i0 = faces[f, 0]
+        i1 = faces[f, 1]
+        i2 = faces[f, 2]
+        ax = np.float64(vertices[i0, pa]) * inv_s
+        ay = np.float64(vertices[i0, qa]) * inv_s
+        bx = np.float64(vertices[i1, pa]) * inv_s
+        by = np.float64(vertices[i1, qa]) * inv_s
+        cx = np.float64(vertices[i2, pa]) * inv_s
+        cy = np.float64(vertices[i2, qa]) * inv_s
+        area2 = _edge(ax, ay, bx, by, cx, cy)
+        if area2 == 0.0:
+            continue
+        swapped = area2 < 0.0
+        if swapped:
+            bx, cx = cx, bx
+            by, cy = cy, by
+            area2 = -area2
+        tl12 = _top_left(bx, by, cx, cy)
+        tl20 = _top_left(cx, cy, ax, ay)
+        tl01 = _top_left(ax, ay, bx, by)
+        x0 = np.int64(np.ceil(min(ax, bx, cx)))
+        x1 = np.int64(np.floor(max(ax, bx, cx)))
+        y0 = np.int64(np.ceil(min(ay, by, cy)))
+        y1 = np.int64(np.floor(max(ay, by, cy)))
+        inv_area = 1.0 / area2
+        for jy in range(y0, y1 + 1):
+            fy = np.float64(jy)
+            for jx in range(x0, x1 + 1):
+                fx = np.float64(jx)
+                e0 = _edge(bx, by, cx, cy, fx, fy)
+                if e0 < 0.0 or (e0 == 0.0 and not tl12):
+                    continue
+                e1 = _edge(cx, cy, ax, ay, fx, fy)
+                if e1 < 0.0 or (e1 == 0.0 and not tl20):
+                    continue
+                e2 = _edge(ax, ay, bx, by, fx, fy)
+                if e2 < 0.0 or (e2 == 0.0 and not tl01):
+                    continue
+                if not count_only:
+                    w0 = e0 * inv_area
+                    w1 = e1 * inv_area
+                    w2 = e2 * inv_area
+                    if swapped:
+                        w1, w2 = w2, w1
+                    for k in range(3):
+                        if k == axis:
+                            out_xyz[n, k] = (w0 * vertices[i0, k] + w1 * vertices[i1, k] + w2 * vertices[i2, k])
+                        elif k == pa:
+                            out_xyz[n, k] = fx / inv_s
+                        else:
+                            out_xyz[n, k] = fy / inv_s
+                    out_bary[n, 0] = w0
+                    out_bary[n, 1] = w1
+                    out_bary[n, 2] = w2
+                    out_face[n] = f
+                n += 1
+    return n - start
+
+
+@nb.njit(parallel=True, cache=True)
+def _shade_points(face, bary, vgain, faces, uvs, face_material, face_tint, atlas, materials, rgb):
+    for i in nb.prange(face.shape[0]):
+        shade(face[i], bary[i, 0], bary[i, 1], bary[i, 2], vgain, faces, uvs, face_material, face_tint, atlas,
+              materials, rgb, i)
+
+
+def face_normals_i8(scene, face) -> np.ndarray:
+    """Unit normals of the faces, as int8 x 127."""
+    v = scene.vertices.astype(np.float64)
+    f = scene.faces[face]
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    return np.round(n * 127).astype(np.int8)
+
+
+def sample_faces(scene, face_ids, spacing_m: float):
+    """(xyz float64 (N, 3), rgb uint8 (N, 3), normal int8 (N, 3)) of the grid crossings of the faces."""
+    face_ids = np.ascontiguousarray(face_ids, np.int64)
+    inv = 1.0 / spacing_m
+    dummy3 = np.empty((0, 3))
+    dummy1 = np.empty(0, np.int64)
+    counts = [_lattice_pass(scene.vertices, scene.faces, face_ids, a, inv, True, dummy3, dummy3, dummy1, 0)
+              for a in range(3)]
+    n = sum(counts)
+    xyz = np.empty((n, 3))
+    bary = np.empty((n, 3))
+    face = np.empty(n, np.int64)
+    start = 0
+    for a in range(3):
+        start += _lattice_pass(scene.vertices, scene.faces, face_ids, a, inv, False, xyz, bary, face, start)
+    rgb = np.empty((n, 3), np.uint8)
+    if n:
+        _shade_points(face, bary, vertex_gain(scene), scene.faces, scene.uvs, scene.face_material, scene.face_tint,
+                      scene.atlas, scene.materials, rgb)
+    return xyz, rgb, face_normals_i8(scene, face)
+
+
+def _face_tiles(scene, tile_m):
+    v = scene.vertices
+    cen = (v[scene.faces[:, 0], :2].astype(np.float64) + v[scene.faces[:, 1], :2] + v[scene.faces[:, 2], :2]) / 3
+    b = scene.bounds
+    tx = np.floor((cen[:, 0] - b[0, 0]) / tile_m).astype(np.int64)
+    ty = np.floor((cen[:, 1] - b[0, 1]) / tile_m).astype(np.int64)
+    return tx, ty
+
+
+def estimate_points(scene, spacing_m: float, tile_m: float):
+    """Expected crossings per scene tile: sum over faces of |n_x| + |n_y| + |n_z| times area / s^2."""
+    v = scene.vertices.astype(np.float64)
+    f = scene.faces
+    nrm = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]) / 2.0       # |nrm| = area
+    per_face = np.abs(nrm).sum(axis=1) / spacing_m ** 2
+    tx, ty = _face_tiles(scene, tile_m)
+    keys = tx * 100003 + ty
+    uniq, inv = np.unique(keys, return_inverse=True)
+    est = np.bincount(inv, weights=per_face)
+    return {(int(k // 100003), int(k % 100003)): float(e) for k, e in zip(uniq, est)}, float(per_face.sum())
+
+
+def check_spacing(scene, spacing_m: float, tile_m: float):
+    if not (spacing_m > 0) or not math.isfinite(spacing_m):
+        raise WhugenError(f"point spacing must be > 0 m, got {spacing_m}")
+    per_tile, total = estimate_points(scene, spacing_m, tile_m)
+    worst = max(per_tile.values()) if per_tile else 0.0
+    if worst * BYTES_PER_POINT > TILE_BYTES_MAX:
+        raise WhugenError(f"a {spacing_m:g} m spacing gives about {total:.3g} points, {worst:.3g} in one "
+                          f"{tile_m:g} m scene tile ({worst * BYTES_PER_POINT / 2 ** 30:.1f} GiB): more than a tile "
+                          f"may hold ({TILE_BYTES_MAX / 2 ** 30:.0f} GiB); use a larger spacing or smaller tiles")
+    return per_tile, total
+
+
+def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt: str = "npy",
+                 quiet: bool = False) -> dict:
+    """Sample the scene into per-tile point files under ``out``; resumes (finished tiles are kept)."""
+    from ..parallel import run_tasks
+    from ..renderset import ensure_writable_dir
+
+    if fmt not in ("npy", "las"):
+        raise WhugenError(f"unknown point format {fmt!r} (choose npy or las)")
+    if fmt == "las":
+        try:
+            import laspy  # noqa: F401
+        except ImportError:
+            raise WhugenError("--format las needs laspy: pip install 'whugen[las]'") from None
+    if not tile_m > 0:
+        raise WhugenError(f"tile size must be > 0 m, got {tile_m}")
+    per_tile, total = check_spacing(scene, spacing_m, tile_m)
+    out = ensure_writable_dir(out)
+    (out / "tiles").mkdir(exist_ok=True)
+    tx, ty = _face_tiles(scene, tile_m)
+    order = np.lexsort((tx, ty))
+    keys = list(zip(tx[order].tolist(), ty[order].tolist()))
+    groups = {}
+    start = 0
+    for i in range(1, len(keys) + 1):
+        if i == len(keys) or keys[i] != keys[start]:
+            groups[keys[start]] = order[start:i]
+            start = i
+    tiles_meta = []
+    todo = []
+    for key in sorted(groups):
+        name = f"{key[0]:03d}_{key[1]:03d}"
+        meta_file = out / "tiles" / f"{name}.json"
+        if meta_file.exists():
+            tiles_meta.append(json.loads(meta_file.read_text()))
+        else:
+            todo.append((name, groups[key]))
+
+    def work(_, item):
+        name, faces = item
+        xyz, rgb, nrm = sample_faces(scene, faces, spacing_m)
+        write_tile(out / "tiles", name, xyz, rgb, nrm, fmt, scene)
+        meta = {"name": name, "points": int(len(xyz)), "file": f"{name}.{'las' if fmt == 'las' else 'xyz.npy'}",
+                "bounds": (np.concatenate([xyz.min(0), xyz.max(0)]).tolist() if len(xyz) else None)}
+        atomic_write_text(out / "tiles" / f"{name}.json", json.dumps(meta) + "\n")
+        return meta
+
+    for _, meta in run_tasks(work, todo, jobs=1, desc="sample", unit="tile", quiet=quiet):
+        tiles_meta.append(meta)
+    tiles_meta.sort(key=lambda m: m["name"])
+    info = {"whugen_points": 1, "spacing_m": spacing_m, "tile_m": tile_m, "format": fmt,
+            "points": sum(m["points"] for m in tiles_meta), "estimated_points": total, "tiles": tiles_meta,
+            "crs": scene.meta.get("crs"), "origin": scene.meta.get("origin"),
+            "scene_bounds_local_m": scene.bounds.tolist()}
+    atomic_write_text(out / "points.json", json.dumps(info, indent=1) + "\n")
+    return info
+
+
+def write_tile(folder: Path, name: str, xyz, rgb, nrm, fmt: str, scene=None):
+    import io
+    if fmt == "las":
+        import laspy
+        hdr = laspy.LasHeader(point_format=2, version="1.2")
+        origin = np.array((scene.meta.get("origin") if scene is not None else None) or [0.0, 0.0, 0.0])
+        world = xyz + origin
+        hdr.offsets = origin
+        hdr.scales = np.array([0.001, 0.001, 0.001])
+        las = laspy.LasData(hdr)
+        las.x, las.y, las.z = world[:, 0], world[:, 1], world[:, 2]
+        las.red, las.green, las.blue = (rgb[:, c].astype(np.uint16) * 257 for c in range(3))
+        buf = io.BytesIO()
+        las.write(buf)
+        atomic_write_bytes(folder / f"{name}.las", buf.getvalue())
+        return
+    for suffix, arr in (("xyz", xyz.astype(np.float32)), ("rgb", np.ascontiguousarray(rgb, np.uint8)),
+                        ("nrm", np.ascontiguousarray(nrm, np.int8))):
+        buf = io.BytesIO()
+        np.save(buf, arr, allow_pickle=False)
+        atomic_write_bytes(folder / f"{name}.{suffix}.npy", buf.getvalue())
+
+
+class PointCloud:
+    """A sampled scene on disk, read one tile at a time."""
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        f = self.folder / "points.json"
+        if not f.is_file():
+            raise WhugenError(f"{self.folder}: not a whugen point folder (no points.json)")
+        self.info = json.loads(f.read_text())
+        self.spacing_m = float(self.info["spacing_m"])
+
+    def tiles(self, xy_bounds=None):
+        """Yield (xyz float32, rgb uint8, normals int8 or None) of the tiles meeting ``xy_bounds`` (x0, y0, x1, y1)."""
+        for t in self.info["tiles"]:
+            b = t["bounds"]
+            if b is None:
+                continue
+            if xy_bounds is not None and (b[3] < xy_bounds[0] or b[0] > xy_bounds[2] or b[4] < xy_bounds[1]
+                                          or b[1] > xy_bounds[3]):
+                continue
+            yield self.read_tile(t)
+
+    def read_tile(self, t):
+        name = t["name"]
+        if self.info.get("format") == "las":
+            import laspy
+            las = laspy.read(self.folder / "tiles" / f"{name}.las")
+            origin = np.array(self.info.get("origin") or [0.0, 0.0, 0.0])
+            xyz = np.column_stack([las.x - origin[0], las.y - origin[1], las.z - origin[2]]).astype(np.float32)
+            rgb = np.column_stack([las.red >> 8, las.green >> 8, las.blue >> 8]).astype(np.uint8)
+            return xyz, rgb, None
+        base = self.folder / "tiles" / name
+        try:
+            return (np.load(f"{base}.xyz.npy"), np.load(f"{base}.rgb.npy"), np.load(f"{base}.nrm.npy"))
+        except (OSError, ValueError) as e:
+            raise WhugenError(f"{self.folder / 'tiles' / name}: cannot read point tile: {e}") from None
+
+
+@nb.njit(cache=True)
+def splat(xyz, rgb, nrm, use_nrm, R_cw, C, f, x0, y0, spacing, zbuf, rgb_out, near):
+    """Project points into the z-buffer; each covers the pixel centres within its footprint radius, at the
+    depth where the pixel's ray meets the point's surface plane (see the module docstring)."""
+    H, W = zbuf.shape
+    k = spacing * f / np.sqrt(2.0)
+    for i in range(xyz.shape[0]):
+        dx = np.float64(xyz[i, 0]) - C[0]
+        dy = np.float64(xyz[i, 1]) - C[1]
+        dz = np.float64(xyz[i, 2]) - C[2]
+        xc = R_cw[0, 0] * dx + R_cw[0, 1] * dy + R_cw[0, 2] * dz
+        yc = R_cw[1, 0] * dx + R_cw[1, 1] * dy + R_cw[1, 2] * dz
+        zc = R_cw[2, 0] * dx + R_cw[2, 1] * dy + R_cw[2, 2] * dz
+        d = -zc
+        if d <= near:
+            continue
+        u = x0 + f * xc / d
+        v = y0 - f * yc / d
+        # the surface normal in camera coordinates: depth at a pixel = (n . Xc) / (n . ray)
+        nx = 0.0
+        ny = 0.0
+        nz = 0.0
+        nd = 0.0
+        if use_nrm:
+            gx = np.float64(nrm[i, 0])
+            gy = np.float64(nrm[i, 1])
+            gz = np.float64(nrm[i, 2])
+            nx = R_cw[0, 0] * gx + R_cw[0, 1] * gy + R_cw[0, 2] * gz
+            ny = R_cw[1, 0] * gx + R_cw[1, 1] * gy + R_cw[1, 2] * gz
+            nz = R_cw[2, 0] * gx + R_cw[2, 1] * gy + R_cw[2, 2] * gz
+            nd = nx * xc + ny * yc + nz * zc
+        r = k / d
+        r2 = r * r
+        u0 = max(np.int64(np.ceil(u - r)), 0)
+        u1 = min(np.int64(np.floor(u + r)), W - 1)
+        v0 = max(np.int64(np.ceil(v - r)), 0)
+        v1 = min(np.int64(np.floor(v + r)), H - 1)
+        for py in range(v0, v1 + 1):
+            for px in range(u0, u1 + 1):
+                if (px - u) ** 2 + (py - v) ** 2 > r2:
+                    continue
+                dpx = d
+                if use_nrm:
+                    # ray through the pixel centre, camera frame, scaled to z = -1
+                    rx = (px - x0) / f
+                    ry = -(py - y0) / f
+                    den = nx * rx + ny * ry - nz
+                    if abs(den) > 1e-6:
+                        t = nd / den
+                        if abs(t - d) < 8.0 * spacing:   # grazing planes keep the point's own depth
+                            dpx = t
+                if dpx < zbuf[py, px]:
+                    zbuf[py, px] = dpx
+                    rgb_out[py, px, 0] = rgb[i, 0]
+                    rgb_out[py, px, 1] = rgb[i, 1]
+                    rgb_out[py, px, 2] = rgb[i, 2]
+
+
+def render_points(cloud: PointCloud, camera, background_rgb=(0, 0, 0)):
+    """(rgb uint8, depth float32 m with 0 = no point, stats) of a point cloud seen by ``camera``."""
+    H, W = camera.height, camera.width
+    zbuf = np.full((H, W), np.inf)
+    rgb = np.empty((H, W, 3), np.uint8)
+    rgb[:] = np.asarray(background_rgb, np.uint8)
+    R_cw = np.ascontiguousarray(camera.Rwc.T)
+    # the ground footprint of the view (with a margin for tall buildings) selects the tiles to read
+    zs = [cloud.info["scene_bounds_local_m"][0][2], cloud.info["scene_bounds_local_m"][1][2]]
+    fps = np.concatenate([camera.footprint(z) for z in zs])
+    xy = (fps[:, 0].min(), fps[:, 1].min(), fps[:, 0].max(), fps[:, 1].max())
+    n = 0
+    none = np.zeros((0, 3), np.int8)
+    for xyz, col, nrm in cloud.tiles(xy):
+        splat(xyz, col, none if nrm is None else nrm, nrm is not None, R_cw, camera.C_world, camera.f_px,
+              camera.x0_px, camera.y0_px, cloud.spacing_m, zbuf, rgb, 1e-3)
+        n += len(xyz)
+    depth = np.where(np.isfinite(zbuf), zbuf, 0.0).astype(np.float32)
+    return rgb, depth, {"points_projected": n}
