@@ -153,7 +153,10 @@ def _ensure_parent(path: Path):
               help="Flight plan from `whugen plan` (else the flight options plan one).")
 @flight_options
 @click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Full-size set folder.")
-@click.option("--renderer", type=click.Choice(["raster", "raycast"]), default="raster", show_default=True)
+@click.option("--renderer", type=click.Choice(["raster", "raycast", "points"]), default="raster", show_default=True,
+              help="raster: z-buffer (default); raycast: Embree; points: the paper's point grid (needs --points).")
+@click.option("--points", "points_dir", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Point folder from `whugen sample`, for --renderer points.")
 @click.option("--antialias", type=click.IntRange(1, 8), default=1, show_default=True,
               help="RGB supersampling per axis (depth stays point-sampled).")
 @click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True,
@@ -161,7 +164,8 @@ def _ensure_parent(path: Path):
 @click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True, help="Frames in parallel processes.")
 @click.option("--overwrite", is_flag=True, help="Render every frame again.")
 @click.option("--quiet", is_flag=True)
-def render(scene_dir, plan_file, output, renderer, antialias, depth_interval_m, jobs, overwrite, quiet, **kw):
+def render(scene_dir, plan_file, output, renderer, points_dir, antialias, depth_interval_m, jobs, overwrite, quiet,
+           **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default)."""
     from .flight import FlightPlan, plan_flight
     from .renderset import RenderSettings, render_flight
@@ -171,13 +175,32 @@ def render(scene_dir, plan_file, output, renderer, antialias, depth_interval_m, 
     sc = _load_scene(scene_dir)
     cfg = _flight_config(kw)
     p = FlightPlan.load(plan_file) if plan_file else plan_flight(cfg, sc.bounds_xy, sc.ground_z_m)
-    res = render_flight(scene_dir if jobs > 1 else sc, p, output,
-                        RenderSettings(renderer, antialias, depth_interval_m), jobs=jobs, quiet=quiet,
-                        overwrite=overwrite, scene_zmin_m=float(sc.bounds[0, 2]))
+    if renderer == "points" and points_dir is None:
+        raise WhugenError("--renderer points needs --points FOLDER (made by `whugen sample`)")
+    source = points_dir if renderer == "points" else (scene_dir if jobs > 1 else sc)
+    res = render_flight(source, p, output, RenderSettings(renderer, antialias, depth_interval_m), jobs=jobs,
+                        quiet=quiet, overwrite=overwrite, scene_zmin_m=float(sc.bounds[0, 2]), scene_meta=sc.meta)
+    empty = f", {res['mean_empty_share']:.3%} of pixels empty" if res["mean_empty_share"] is not None else ""
     _echo(quiet, f"{res['out']}: {res['rendered']} frames rendered, {res['skipped']} already complete, "
-                 f"{res['seconds']:.1f} s")
+                 f"{res['seconds']:.1f} s{empty}")
     if res["empty_frames"]:
         raise WhugenError(f"frames that see nothing of the scene: {', '.join(res['empty_frames'])}")
+
+
+@cli.command("sample")
+@click.option("--scene", "scene_dir", type=click.Path(exists=True, file_okay=False), required=True)
+@click.option("--spacing", "spacing_m", type=float, default=0.06, show_default=True, help="Grid spacing, metres.")
+@click.option("--tile", "tile_m", type=float, default=100.0, show_default=True, help="Scene tile size, metres.")
+@click.option("--format", "fmt", type=click.Choice(["npy", "las"]), default="npy", show_default=True,
+              help="npy: fast binary (.npy per tile, with normals); las: LAS 1.2 (needs laspy).")
+@click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Point folder.")
+@click.option("--quiet", is_flag=True)
+def sample_cmd(scene_dir, spacing_m, tile_m, fmt, output, quiet):
+    """Sample the scene into the paper's coloured point grid (crossings of X, Y and Z grid lines)."""
+    from .render.points import sample_scene
+
+    info = sample_scene(_load_scene(scene_dir), output, spacing_m, tile_m, fmt, quiet=quiet)
+    _echo(quiet, f"{output}: {info['points']} points at {spacing_m:g} m in {len(info['tiles'])} tiles")
 
 
 # --------------------------------------------------------------------------------------------- datasets

@@ -108,13 +108,19 @@ def _scene_meta(scene) -> dict:
         except (OSError, ValueError):
             meta = {}
     else:
-        meta = scene.meta
+        meta = getattr(scene, "meta", {})
     return {k: meta[k] for k in SCENE_META_KEYS if k in meta}
 
 
 def _load_scene(scene_ref):
+    """A Scene, or a PointCloud for the points renderer, from an object or a folder."""
+    from .render.points import PointCloud
     from .scene.core import Scene
-    return scene_ref if isinstance(scene_ref, Scene) else Scene.load(scene_ref)
+    if isinstance(scene_ref, (Scene, PointCloud)):
+        return scene_ref
+    if (Path(scene_ref) / "points.json").exists():
+        return PointCloud(scene_ref)
+    return Scene.load(scene_ref)
 
 
 def _init(scene_ref, plan_dict, out, settings_dict):
@@ -140,26 +146,31 @@ def _render_one(ctx, name):
     atomic_write_bytes(paths["depth"], dep_png)
     dmin, dmax = depth_range_m(fr.depth_m, st.depth_interval_m)
     write_camfile(paths["cam"], CamFile(cam, dmin, dmax, st.depth_interval_m, plan.image_index(name)))
-    return {"name": name, "coverage": fr.stats["coverage"], "render_s": t1 - t0,
+    return {"name": name, "coverage": fr.stats["coverage"], "empty_share": fr.stats["empty_share"], "render_s": t1 - t0,
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
 
 
 def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None = None, *, jobs: int = 1,
-                  quiet: bool = False, overwrite: bool = False, scene_zmin_m: float | None = None) -> dict:
+                  quiet: bool = False, overwrite: bool = False, scene_zmin_m: float | None = None,
+                  scene_meta: dict | None = None) -> dict:
     """Render every planned camera into the full-size set at ``out``; returns a summary.
 
-    ``scene`` is a Scene or the path of a scene folder (needed for jobs > 1: workers load it themselves).
+    ``scene`` is a Scene or the path of a scene folder (needed for jobs > 1: workers load it themselves),
+    or for the points renderer a PointCloud or point folder; ``scene_meta`` then gives the scene's CRS,
+    origin and regions to record.
     """
     settings = settings or RenderSettings()
+    from .render import RENDERERS
     if jobs > 1 and not isinstance(scene, (str, Path)):
         raise WhugenError("parallel rendering needs the scene as a folder path")
-    if settings.renderer not in ("raster", "raycast"):
-        raise WhugenError(f"unknown renderer {settings.renderer!r} (choose from raster, raycast)")
+    if settings.renderer not in RENDERERS:
+        raise WhugenError(f"unknown renderer {settings.renderer!r} (choose from {', '.join(RENDERERS)})")
     if scene_zmin_m is not None:
         check_depth_range(plan, scene_zmin_m)
     out = ensure_writable_dir(out)
     info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",
-            "scene_meta": _scene_meta(scene),
+            "scene_meta": _scene_meta(scene) if scene_meta is None else
+            {k: scene_meta[k] for k in SCENE_META_KEYS if k in scene_meta},
             "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}}
     info_path = out / "render.json"
     if info_path.exists() and not overwrite:
@@ -188,4 +199,5 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     return {"out": str(out), "frames": len(names), "rendered": len(results), "skipped": len(names) - len(todo),
             "temporaries_swept": swept, "seconds": elapsed, "empty_frames": empty,
             "mean_coverage": float(np.mean([r["coverage"] for r in results])) if results else None,
+            "mean_empty_share": float(np.mean([r["empty_share"] for r in results])) if results else None,
             "frames_detail": sorted(results, key=lambda r: names.index(r["name"]))}

@@ -1,7 +1,7 @@
 """One camera + a scene -> RGB, z-depth and validity. Two renderers behind one interface.
 
-``render_frame(scene, camera, renderer="raster" | "raycast", antialias=1, background_rgb=(0, 0, 0))``
-returns a :class:`Frame`. Depth is z-depth in metres, 0 where the pixel sees nothing (those pixels get
+``render_frame(scene, camera, renderer="raster" | "raycast" | "points", antialias=1, background_rgb=(0, 0, 0))``
+returns a :class:`Frame` (for "points", ``scene`` is a :class:`whugen.render.points.PointCloud`). Depth is z-depth in metres, 0 where the pixel sees nothing (those pixels get
 ``background_rgb``). Depth is always point-sampled at pixel centres; ``antialias=N`` supersamples RGB only
 (N x N samples per pixel, box-filtered).
 """
@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import WhugenError
 
-RENDERERS = ("raster", "raycast")
+RENDERERS = ("raster", "raycast", "points")
 
 
 @dataclass
@@ -39,6 +39,13 @@ def _render_once(scene, camera, renderer, background_rgb):
 
         rgb, depth, face = RayCaster(scene).render(camera, background_rgb)
         return rgb, depth, face, {}
+    if renderer == "points":
+        from .points import PointCloud, render_points
+
+        if not isinstance(scene, PointCloud):
+            raise WhugenError("the points renderer draws a point folder from `whugen sample` (--points)")
+        rgb, depth, stats = render_points(scene, camera, background_rgb)
+        return rgb, depth, np.where(depth > 0, 0, -1).astype(np.int32), stats
     raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
 
 
@@ -55,4 +62,5 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
         rgb_big, _, _, _ = _render_once(scene, big, renderer, background_rgb)
         rgb = cv2.resize(rgb_big, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
     stats["coverage"] = float((depth > 0).mean())
+    stats["empty_share"] = 1.0 - stats["coverage"]
     return Frame(rgb, depth, face, stats)
