@@ -34,7 +34,7 @@ import numpy as np
 
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
-from .raster import _edge, _top_left
+from .raster import _ccw, _inside
 from .shading import shade, vertex_gain
 
 #: refuse to sample when one scene tile would need more than this many bytes of points in memory
@@ -63,17 +63,9 @@ def _lattice_pass(vertices, faces, face_ids, axis, inv_s, count_only, out_xyz, o
         by = np.float64(vertices[i1, qa]) * inv_s
         cx = np.float64(vertices[i2, pa]) * inv_s
         cy = np.float64(vertices[i2, qa]) * inv_s
-        area2 = _edge(ax, ay, bx, by, cx, cy)
+        swapped, bx, by, cx, cy, area2, tl12, tl20, tl01 = _ccw(ax, ay, bx, by, cx, cy)
         if area2 == 0.0:
             continue
-        swapped = area2 < 0.0
-        if swapped:
-            bx, cx = cx, bx
-            by, cy = cy, by
-            area2 = -area2
-        tl12 = _top_left(bx, by, cx, cy)
-        tl20 = _top_left(cx, cy, ax, ay)
-        tl01 = _top_left(ax, ay, bx, by)
         x0 = np.int64(np.ceil(min(ax, bx, cx)))
         x1 = np.int64(np.floor(max(ax, bx, cx)))
         y0 = np.int64(np.ceil(min(ay, by, cy)))
@@ -83,14 +75,8 @@ def _lattice_pass(vertices, faces, face_ids, axis, inv_s, count_only, out_xyz, o
             fy = np.float64(jy)
             for jx in range(x0, x1 + 1):
                 fx = np.float64(jx)
-                e0 = _edge(bx, by, cx, cy, fx, fy)
-                if e0 < 0.0 or (e0 == 0.0 and not tl12):
-                    continue
-                e1 = _edge(cx, cy, ax, ay, fx, fy)
-                if e1 < 0.0 or (e1 == 0.0 and not tl20):
-                    continue
-                e2 = _edge(ax, ay, bx, by, fx, fy)
-                if e2 < 0.0 or (e2 == 0.0 and not tl01):
+                ok, e0, e1, e2 = _inside(ax, ay, bx, by, cx, cy, tl12, tl20, tl01, fx, fy)
+                if not ok:
                     continue
                 if not count_only:
                     w0 = e0 * inv_area

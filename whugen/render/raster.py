@@ -62,6 +62,36 @@ def _top_left(xi, yi, xj, yj):
 
 
 @nb.njit(cache=True, inline="always")
+def _ccw(ax, ay, bx, by, cx, cy):
+    """The triangle made counter-clockwise (edge functions positive inside) and its top-left flags:
+    (swapped, bx, by, cx, cy, area2, tl12, tl20, tl01); ``swapped`` says vertices 1 and 2 traded places."""
+    area2 = _edge(ax, ay, bx, by, cx, cy)
+    swapped = area2 < 0.0
+    if swapped:
+        bx, cx = cx, bx
+        by, cy = cy, by
+        area2 = -area2
+    return (swapped, bx, by, cx, cy, area2, _top_left(bx, by, cx, cy), _top_left(cx, cy, ax, ay),
+            _top_left(ax, ay, bx, by))
+
+
+@nb.njit(cache=True, inline="always")
+def _inside(ax, ay, bx, by, cx, cy, tl12, tl20, tl01, fx, fy):
+    """Whether (fx, fy) is covered by the CCW triangle under the top-left rule, and the edge values
+    (e0 opposite vertex 0, e1, e2) there."""
+    e0 = _edge(bx, by, cx, cy, fx, fy)
+    if e0 < 0.0 or (e0 == 0.0 and not tl12):
+        return False, e0, 0.0, 0.0
+    e1 = _edge(cx, cy, ax, ay, fx, fy)
+    if e1 < 0.0 or (e1 == 0.0 and not tl20):
+        return False, e0, e1, 0.0
+    e2 = _edge(ax, ay, bx, by, fx, fy)
+    if e2 < 0.0 or (e2 == 0.0 and not tl01):
+        return False, e0, e1, e2
+    return True, e0, e1, e2
+
+
+@nb.njit(cache=True, inline="always")
 def _edge_slope(xi, yi, xj, yj):
     """dx/dy of edge i -> j (0 for a horizontal edge)."""
     dy = yj - yi
@@ -172,16 +202,9 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
             za = sz[i0]
             zb_ = sz[i1]
             zc = sz[i2]
-            area2 = _edge(ax, ay, bx, by, cx, cy)
-            swapped = area2 < 0.0
-            if swapped:  # make it counter-clockwise (positive edge functions inside)
-                bx, cx = cx, bx
-                by, cy = cy, by
+            swapped, bx, by, cx, cy, area2, tl12, tl20, tl01 = _ccw(ax, ay, bx, by, cx, cy)
+            if swapped:
                 zb_, zc = zc, zb_
-                area2 = -area2
-            tl12 = _top_left(bx, by, cx, cy)
-            tl20 = _top_left(cx, cy, ax, ay)
-            tl01 = _top_left(ax, ay, bx, by)
             ia = 1.0 / za
             ib = 1.0 / zb_
             ic = 1.0 / zc
@@ -207,15 +230,8 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                     if hi < x_hi - 1.0:
                         x_hi = np.int64(np.floor(hi)) + 1
                 for px in range(x_lo, x_hi + 1):
-                    fx = np.float64(px)
-                    e0 = _edge(bx, by, cx, cy, fx, fy)
-                    if e0 < 0.0 or (e0 == 0.0 and not tl12):
-                        continue
-                    e1 = _edge(cx, cy, ax, ay, fx, fy)
-                    if e1 < 0.0 or (e1 == 0.0 and not tl20):
-                        continue
-                    e2 = _edge(ax, ay, bx, by, fx, fy)
-                    if e2 < 0.0 or (e2 == 0.0 and not tl01):
+                    ok, e0, e1, e2 = _inside(ax, ay, bx, by, cx, cy, tl12, tl20, tl01, np.float64(px), fy)
+                    if not ok:
                         continue
                     w1 = e1 * ib
                     w2 = e2 * ic
