@@ -289,6 +289,20 @@ def check_cmd(path, report, png, quiet):
         sys.exit(1)
 
 
+@cli.command("export")
+@click.argument("path", type=click.Path(exists=True, file_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["mvsnet", "colmap"]), required=True,
+              help="mvsnet: the BlendedMVS layout; colmap: a COLMAP text model with the known poses.")
+@click.option("-o", "--output", type=click.Path(file_okay=False), required=True)
+@click.option("--quiet", is_flag=True)
+def export_cmd(path, fmt, output, quiet):
+    """Export a full-size set (or, for mvsnet, a multi-view set) for other MVS tools."""
+    from .dataset.export import export
+
+    res = export(path, output, fmt)
+    _echo(quiet, f"{output}: {fmt} export, " + ", ".join(f"{k} {v}" for k, v in res.items()))
+
+
 @cli.command("run")
 @click.argument("recipe", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(file_okay=False), required=True)
