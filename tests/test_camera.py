@@ -156,3 +156,12 @@ def test_rejects_bad_rotation_and_focal():
         Camera(np.diag([1.0, 1.0, -1.0]), [0, 0, 0], 100, 0, 0, 10, 10)
     with pytest.raises(ValueError):
         Camera(np.eye(3), [0, 0, 0], 0, 0, 0, 10, 10)
+
+
+def test_look_at_points_the_optical_axis_at_the_target():
+    cam = Camera.look_at([100.0, -200.0, 300.0], [0.0, 0.0, 0.0], 1000.0, 801, 601)
+    u, v, d = cam.project(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 50.0]]))
+    assert u[0] == pytest.approx(400.0) and v[0] == pytest.approx(300.0)
+    assert d[0] == pytest.approx(np.sqrt(100 ** 2 + 200 ** 2 + 300 ** 2))
+    assert v[1] < v[0]                  # higher in the world is higher in the image
+    assert np.linalg.det(cam.Rwc) == pytest.approx(1.0)

@@ -105,6 +105,20 @@ class Camera:
         """A nadir camera (identity rotation) with the principal point at the image centre."""
         return cls(np.eye(3), C_world, f_px, (width - 1) / 2.0, (height - 1) / 2.0, width, height, name)
 
+    @classmethod
+    def look_at(cls, eye, target, f_px, width, height, up=(0.0, 0.0, 1.0), name=""):
+        """A camera at ``eye`` looking at ``target`` (world), image y as close to world ``up`` as it goes."""
+        eye = np.asarray(eye, np.float64)
+        fwd = np.asarray(target, np.float64) - eye
+        fwd /= np.linalg.norm(fwd)
+        right = np.cross(fwd, np.asarray(up, np.float64))
+        if np.linalg.norm(right) < 1e-9:
+            raise ValueError("look_at: the view direction is parallel to up")
+        right /= np.linalg.norm(right)
+        cam_up = np.cross(right, fwd)
+        Rwc = np.column_stack([right, cam_up, -fwd])      # columns: camera x, y, z in world
+        return cls(Rwc, eye, f_px, (width - 1) / 2.0, (height - 1) / 2.0, width, height, name)
+
     def angles(self) -> tuple[float, float, float]:
         """(phi, omega, kappa) in radians."""
         return angles_from_rotation(self.Rwc)

@@ -303,6 +303,24 @@ def export_cmd(path, fmt, output, quiet):
     _echo(quiet, f"{output}: {fmt} export, " + ", ".join(f"{k} {v}" for k, v in res.items()))
 
 
+@cli.command("preview")
+@click.argument("path", type=click.Path(exists=True))
+@click.option("--scene", "scene_dir", type=click.Path(exists=True, file_okay=False), default=None,
+              help="The scene, for a plan file (or a full-size set rendered from memory).")
+@click.option("--plan", "plan_file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Draw this flight's frustums over a scene.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="PNG to write.")
+@click.option("--quiet", is_flag=True)
+def preview_cmd(path, scene_dir, plan_file, output, quiet):
+    """Pictures of a scene (with a flight's camera frustums), a plan, or a dataset, as PNGs."""
+    from .preview import preview
+    from .renderset import ensure_writable_dir
+
+    ensure_writable_dir(Path(output).parent if str(Path(output).parent) else Path("."))
+    for p in preview(path, output, scene_dir, plan_file):
+        _echo(quiet, f"wrote {p}")
+
+
 @cli.command("run")
 @click.argument("recipe", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(file_okay=False), required=True)
