@@ -101,3 +101,17 @@ def test_missing_scene_and_bad_plan_file(tmp_path, capsys):
     synth_town(size_x_m=150, size_y_m=150, seed=1, detail=0.2).save(tmp_path / "s2")
     code, _, err = run(["render", "--scene", tmp_path / "s2", "--plan", bad, "-o", tmp_path / "o"], capsys)
     _assert_one_line_error(code, err, str(bad), "cannot read flight plan")
+
+
+def test_export_and_preview_errors_are_one_line(tmp_path, capsys, small_fullsize):
+    code, _, err = run(["export", small_fullsize, "--format", "openmvs", "-o", tmp_path / "x"], capsys)
+    _assert_one_line_error(code, err, "'openmvs' is not one of")
+    (tmp_path / "empty").mkdir()
+    code, _, err = run(["export", tmp_path / "empty", "--format", "mvsnet", "-o", tmp_path / "x"], capsys)
+    _assert_one_line_error(code, err, "not a whugen full-size or multi-view set")
+    code, _, err = run(["preview", tmp_path / "empty", "-o", tmp_path / "p.png"], capsys)
+    _assert_one_line_error(code, err, "not a whugen scene, plan or dataset")
+    code, _, err = run(["check", tmp_path / "empty"], capsys)
+    _assert_one_line_error(code, err, "not a whugen dataset")
+    code, _, err = run(["export", small_fullsize, "--format", "colmap", "-o", tmp_path / "c", "--quiet"], capsys)
+    assert code == 0 and (tmp_path / "c" / "sparse" / "images.txt").exists()

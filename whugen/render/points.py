@@ -34,7 +34,7 @@ import numpy as np
 
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
-from .raster import _ccw, _inside
+from .raster import _ccw, _inside, world_to_camera
 from .shading import shade, vertex_gain
 
 #: refuse to sample when one scene tile would need more than this many bytes of points in memory
@@ -296,12 +296,7 @@ def splat(xyz, rgb, nrm, use_nrm, R_cw, C, f, x0, y0, spacing, zbuf, rgb_out, ne
     H, W = zbuf.shape
     k = spacing * f / np.sqrt(2.0)
     for i in range(xyz.shape[0]):
-        dx = np.float64(xyz[i, 0]) - C[0]
-        dy = np.float64(xyz[i, 1]) - C[1]
-        dz = np.float64(xyz[i, 2]) - C[2]
-        xc = R_cw[0, 0] * dx + R_cw[0, 1] * dy + R_cw[0, 2] * dz
-        yc = R_cw[1, 0] * dx + R_cw[1, 1] * dy + R_cw[1, 2] * dz
-        zc = R_cw[2, 0] * dx + R_cw[2, 1] * dy + R_cw[2, 2] * dz
+        xc, yc, zc = world_to_camera(R_cw, C, xyz[i, 0], xyz[i, 1], xyz[i, 2])
         d = -zc
         if d <= near:
             continue

@@ -23,6 +23,17 @@ TILE_PX = 32
 NEAR_M = 1e-3
 
 
+@nb.njit(cache=True, inline="always")
+def world_to_camera(R_cw, C, x, y, z):
+    """Xc = R_cw (X - C) in float64 (R_cw = Rwc^T): the photogrammetric camera coordinates of a point."""
+    dx = np.float64(x) - C[0]
+    dy = np.float64(y) - C[1]
+    dz = np.float64(z) - C[2]
+    return (R_cw[0, 0] * dx + R_cw[0, 1] * dy + R_cw[0, 2] * dz,
+            R_cw[1, 0] * dx + R_cw[1, 1] * dy + R_cw[1, 2] * dz,
+            R_cw[2, 0] * dx + R_cw[2, 1] * dy + R_cw[2, 2] * dz)
+
+
 @nb.njit(parallel=True, cache=True)
 def project_vertices(vertices, R_cw, C, f, x0, y0):
     """Screen u, v (pixels) and z-depth (m) of every vertex, in float64."""
@@ -31,12 +42,7 @@ def project_vertices(vertices, R_cw, C, f, x0, y0):
     sv = np.empty(n)
     sz = np.empty(n)
     for i in nb.prange(n):
-        dx = np.float64(vertices[i, 0]) - C[0]
-        dy = np.float64(vertices[i, 1]) - C[1]
-        dz = np.float64(vertices[i, 2]) - C[2]
-        xc = R_cw[0, 0] * dx + R_cw[0, 1] * dy + R_cw[0, 2] * dz
-        yc = R_cw[1, 0] * dx + R_cw[1, 1] * dy + R_cw[1, 2] * dz
-        zc = R_cw[2, 0] * dx + R_cw[2, 1] * dy + R_cw[2, 2] * dz
+        xc, yc, zc = world_to_camera(R_cw, C, vertices[i, 0], vertices[i, 1], vertices[i, 2])
         d = -zc
         sz[i] = d
         if d > 0:
