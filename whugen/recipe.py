@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+import types
 import typing
 from pathlib import Path
 
@@ -40,7 +41,7 @@ def _type_ok(value, hint) -> bool:
     args = typing.get_args(hint)
     if hint is typing.Any:
         return True
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", typing.Union)):
+    if origin in (typing.Union, types.UnionType):
         return any(_type_ok(value, a) for a in args)
     if hint is type(None):
         return value is None

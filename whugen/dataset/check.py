@@ -332,11 +332,9 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
             if nm not in (ref, src):
                 imgs.pop(nm)
                 deps.pop(nm)
-    for nm in cams:
-        if nm not in imgs and done >= max_pairs:
-            ok_i = (path / "Images" / f"{nm}.png").is_file() and (path / "Depths" / f"{nm}.png").is_file()
-            if not ok_i:
-                rep.add("every camera has its image and depth", False, nm)
+    missing = [nm for nm in cams if not (path / "Images" / f"{nm}.png").is_file()
+               or not (path / "Depths" / f"{nm}.png").is_file()]
+    rep.add("every camera has its image and depth", not missing, ", ".join(missing[:10]))
     summ = tally.summary()
     rep.metrics["fullsize"] = {"images": len(cams), "pairs_measured": done, **summ}
     _judge(rep, "fullsize", summ)
