@@ -104,6 +104,26 @@ def scene_synth(output, size_m, size_x, size_y, seed, detail, quiet):
                  f"ground {sc.ground_z_m:.2f} m, seed {seed}")
 
 
+@scene.command("import")
+@click.argument("sources", nargs=-1, required=True, type=click.Path(exists=True))
+@click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Scene folder to write.")
+@click.option("--up", type=click.Choice(["z", "y"]), default="z", show_default=True, help="The model's up axis.")
+@click.option("--scale", type=float, default=1.0, show_default=True, help="Metres per model unit.")
+@click.option("--origin", type=(float, float, float), default=None, metavar="E N H",
+              help="CRS coordinates of the local origin (default: the model's centre, rounded).")
+@click.option("--crs", default=None, help="The model's CRS, e.g. EPSG:32650 (recorded in scene.json).")
+@click.option("--quiet", is_flag=True)
+def scene_import(sources, output, up, scale, origin, crs, quiet):
+    """Import OBJ (with MTL and textures), PLY, GLB/glTF, OFF meshes (files or folders of tiles)."""
+    from .renderset import ensure_writable_dir
+    from .scene.mesh import load_meshes
+
+    sc = load_meshes(sources, up=up, scale=scale, origin=origin, crs=crs)
+    sc.save(ensure_writable_dir(output))
+    _echo(quiet, f"wrote {output}: {sc.n_faces} triangles from {len(sc.meta['sources'])} files, origin "
+                 f"{sc.meta['origin']}, bounds {[round(v, 1) for v in sc.bounds_xy]}")
+
+
 @scene.command("info")
 @click.argument("scene_dir", type=click.Path(exists=True, file_okay=False))
 def scene_info(scene_dir):

@@ -1,0 +1,144 @@
+"""Meshes from files (OBJ + MTL + texture, GLB, PLY with vertex colours) rendered like the source geometry,
+and the same model at UTM-like coordinates rendered exactly like it at the origin."""
+import numpy as np
+import pytest
+
+from whugen import WhugenError
+from whugen.camera import Camera
+from whugen.render import render_frame
+from whugen.scene.core import single_texture_scene
+from whugen.scene.mesh import load_meshes
+
+
+def checker(n=64, k=8):
+    t = np.zeros((n, n, 3), np.uint8)
+    t[(np.add.outer(np.arange(n) // k, np.arange(n) // k) % 2) == 1] = (230, 200, 40)
+    t[(np.add.outer(np.arange(n) // k, np.arange(n) // k) % 2) == 0] = (20, 60, 160)
+    return t
+
+
+def write_obj(folder, offset=(0.0, 0.0, 0.0), texture=True):
+    """Two planes (ground and a raised roof), written by hand: OBJ, MTL and a PNG texture."""
+    import cv2
+    ox, oy, oz = offset
+    V = [(-50, -50, 0), (50, -50, 0), (50, 50, 0), (-50, 50, 0), (-10, -10, 12.5), (10, -10, 12.5), (10, 10, 12.5),
+         (-10, 10, 12.5)]
+    VT = [(0, 0), (1, 0), (1, 1), (0, 1)]
+    lines = ["mtllib m.mtl", "usemtl tex"] if texture else []
+    lines += [f"v {x + ox:.6f} {y + oy:.6f} {z + oz:.6f}" for x, y, z in V]
+    lines += [f"vt {u} {v}" for u, v in VT]
+    lines += ["f 1/1 2/2 3/3", "f 1/1 3/3 4/4", "f 5/1 6/2 7/3", "f 5/1 7/3 8/4"]
+    (folder / "m.obj").write_text("\n".join(lines) + "\n")
+    if texture:
+        (folder / "m.mtl").write_text("newmtl tex\nKd 1 1 1\nmap_Kd tex.png\n")
+        cv2.imwrite(str(folder / "tex.png"), checker()[:, :, ::-1])
+    F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    UV = np.array([[0, 1], [1, 1], [1, 0], [0, 0]] * 2, float)     # v flipped: image rows from the top
+    return np.array(V, float), F, UV
+
+
+def test_obj_with_texture_renders_like_the_source(tmp_path):
+    V, F, UV = write_obj(tmp_path)
+    sc = load_meshes([tmp_path / "m.obj"])
+    assert sc.meta["origin"] == [0.0, 0.0, 0.0] and sc.n_faces == 4
+    ref = single_texture_scene(V, F, UV, checker())
+    ref.materials[0, 5] = 1
+    cam = Camera.nadir([3.3, -2.1, 500.0], 5000.0, 480, 360)
+    a, b = render_frame(sc, cam), render_frame(ref, cam)
+    assert np.array_equal(a.depth_m, b.depth_m)
+    assert (np.abs(a.rgb.astype(int) - b.rgb).max(axis=-1) <= 1).mean() > 0.999
+    roof = np.abs(a.depth_m - (500.0 - 12.5)) <= 1 / 64
+    assert roof.sum() > 1000
+    # the roof shows the texture's two colours (blends only along the checker edges)
+    yellow = (np.abs(a.rgb[roof].astype(int) - (230, 200, 40)).max(axis=-1) <= 2).mean()
+    blue = (np.abs(a.rgb[roof].astype(int) - (20, 60, 160)).max(axis=-1) <= 2).mean()
+    assert yellow > 0.3 and blue > 0.3
+
+
+def test_utm_coordinates_render_identically_after_recentring(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    write_obj(tmp_path / "a")
+    write_obj(tmp_path / "b", offset=(500000.0, 3300000.0, 0.0))
+    at0 = load_meshes([tmp_path / "a" / "m.obj"], origin=(0.0, 0.0, 0.0))
+    utm = load_meshes([tmp_path / "b" / "m.obj"], crs="EPSG:32650")
+    assert utm.meta["origin"] == [500000.0, 3300000.0, 0.0] and utm.meta["crs"] == "EPSG:32650"
+    assert np.abs(utm.vertices).max() < 100          # float32 only after recentring
+    cam = Camera.nadir([1.7, 2.9, 550.0], 5500.0, 400, 400)
+    a, b = render_frame(at0, cam), render_frame(utm, cam)
+    assert a.valid.all() and np.abs(a.depth_m - b.depth_m).max() <= 1 / 64
+    assert np.array_equal(a.rgb, b.rgb)
+
+
+def test_glb_and_vertex_coloured_ply(tmp_path):
+    import trimesh
+    from PIL import Image
+    V, F, UV = write_obj(tmp_path)
+    tex = Image.fromarray(checker())
+    uv_gl = np.column_stack([UV[:, 0], 1 - UV[:, 1]])
+    m = trimesh.Trimesh(V, F, visual=trimesh.visual.TextureVisuals(uv=uv_gl, image=tex), process=False)
+    m.export(tmp_path / "m.glb")
+    glb = load_meshes([tmp_path / "m.glb"], origin=(0, 0, 0))
+    obj = load_meshes([tmp_path / "m.obj"], origin=(0, 0, 0))
+    cam = Camera.nadir([0.0, 0.0, 500.0], 5000.0, 300, 300)
+    a, b = render_frame(glb, cam), render_frame(obj, cam)
+    assert np.array_equal(a.depth_m, b.depth_m)
+    assert (np.abs(a.rgb.astype(int) - b.rgb).max(axis=-1) <= 2).mean() > 0.99
+    cols = np.tile([[200, 40, 40, 255]], (len(V), 1)).astype(np.uint8)
+    trimesh.Trimesh(V, F, vertex_colors=cols, process=False).export(tmp_path / "c.ply")
+    ply = load_meshes([tmp_path / "c.ply"], origin=(0, 0, 0))
+    c = render_frame(ply, cam)
+    assert np.array_equal(c.depth_m, b.depth_m)
+    assert np.abs(c.rgb[150, 150].astype(int) - [200, 40, 40]).max() <= 2
+
+
+def test_y_up_and_scale(tmp_path):
+    write_obj(tmp_path, texture=False)
+    text = (tmp_path / "m.obj").read_text().splitlines()
+    out = []
+    for ln in text:       # rewrite as Y-up, in centimetres
+        if ln.startswith("v "):
+            x, y, z = map(float, ln.split()[1:])
+            ln = f"v {x * 100} {z * 100} {-y * 100}"
+        out.append(ln)
+    (tmp_path / "y.obj").write_text("\n".join(out) + "\n")
+    a = load_meshes([tmp_path / "m.obj"], origin=(0, 0, 0))
+    b = load_meshes([tmp_path / "y.obj"], up="y", scale=0.01, origin=(0, 0, 0))
+    assert np.allclose(np.sort(a.vertices, axis=0), np.sort(b.vertices, axis=0), atol=1e-4)
+
+
+@pytest.mark.parametrize("content,msg", [
+    ("", "empty|cannot read"),
+    ("v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n", "NaN"),
+])
+def test_bad_meshes_are_refused(tmp_path, content, msg):
+    p = tmp_path / "bad.obj"
+    p.write_text(content)
+    with pytest.raises(WhugenError, match=msg) as e:
+        load_meshes([p])
+    assert str(p) in str(e.value)
+
+
+def test_missing_texture_is_refused(tmp_path):
+    write_obj(tmp_path)
+    (tmp_path / "tex.png").unlink()
+    with pytest.raises(WhugenError, match="texture") as e:
+        load_meshes([tmp_path / "m.obj"])
+    assert "m.obj" in str(e.value)
+
+
+def test_scene_import_command(tmp_path, capsys):
+    from whugen.cli import main
+    write_obj(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(["scene", "import", str(tmp_path / "m.obj"), "-o", str(tmp_path / "s"), "--crs", "EPSG:4547", "--quiet"])
+    assert e.value.code == 0
+    from whugen.scene.core import Scene
+    sc = Scene.load(tmp_path / "s")
+    assert sc.n_faces == 4 and sc.meta["crs"] == "EPSG:4547"
+    (tmp_path / "bad.obj").write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n")
+    with pytest.raises(SystemExit) as e:
+        main(["scene", "import", str(tmp_path / "bad.obj"), "-o", str(tmp_path / "s2")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and "bad.obj" in err[0] and "NaN" in err[0]
+    assert not (tmp_path / "s2").exists()

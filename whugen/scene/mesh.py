@@ -1,0 +1,166 @@
+"""Meshes (OBJ with MTL and textures, PLY with vertex colours or textures, GLB/glTF, OFF) through trimesh,
+into a whugen Scene: georeferenced, recentred, textures packed into one atlas.
+
+* ``up="y"`` turns a Y-up model into whugen's Z-up frame: (x, y, z) -> (x, -z, y).
+* Coordinates are float64 until recentred: ``origin`` (the CRS coordinates of the local origin) is kept in
+  the scene's metadata and subtracted before anything becomes float32, so a model at UTM coordinates
+  renders exactly like the same model at the origin.
+* Each texture becomes one material of the atlas (repeated: uv outside [0, 1] tiles, as in OpenGL);
+  trimesh's uv have v up from the bottom row, whugen's v down from the top row: v' = 1 - v. Vertex colours
+  become a per-face tint on a white material (the mean of the face's vertex colours). Faces with neither get
+  a neutral grey.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .. import WhugenError
+from .core import Scene
+
+MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
+MAX_TEXTURE_PX = 4096
+
+
+def _geometries(path: Path):
+    import trimesh
+
+    try:
+        loaded = trimesh.load(str(path), force="scene", process=False)
+    except Exception as e:  # noqa: BLE001 - trimesh raises many kinds for a bad file
+        raise WhugenError(f"{path}: cannot read mesh: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    out = []
+    for node in loaded.graph.nodes_geometry:
+        transform, name = loaded.graph[node]
+        geom = loaded.geometry[name]
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            continue
+        out.append((geom, np.asarray(transform, np.float64)))
+    return out
+
+
+def _texture_of(geom, path: Path):
+    """(rgb uint8 image or None, uv (N, 2) or None, vertex colours (N, 3) or None)."""
+    vis = geom.visual
+    kind = getattr(vis, "kind", None)
+    if kind == "texture":
+        uv = getattr(vis, "uv", None)
+        mat = getattr(vis, "material", None)
+        img = None
+        if mat is not None:
+            img = getattr(mat, "image", None)
+            if img is None:
+                img = getattr(mat, "baseColorTexture", None)
+        if uv is not None and img is None:
+            raise WhugenError(f"{path}: a material has texture coordinates but its texture image is missing")
+        if img is not None:
+            arr = np.asarray(img.convert("RGB"))
+            return arr, np.asarray(uv, np.float64), None
+        return None, None, None
+    if kind == "vertex":
+        c = np.asarray(vis.vertex_colors)[:, :3]
+        return None, None, c.astype(np.float64)
+    return None, None, None
+
+
+def _pack(images: list[np.ndarray]):
+    """Shelf-pack images into one atlas: (atlas, [(x, y, w, h)])."""
+    import cv2
+
+    imgs = []
+    for im in images:
+        h, w = im.shape[:2]
+        s = min(1.0, MAX_TEXTURE_PX / max(h, w))
+        if s < 1.0:
+            im = cv2.resize(im, (max(1, int(w * s)), max(1, int(h * s))), interpolation=cv2.INTER_AREA)
+        imgs.append(im)
+    width = max([im.shape[1] for im in imgs] + [8])
+    width = max(width, int(math.sqrt(sum(im.shape[0] * im.shape[1] for im in imgs))) + 1)
+    x = y = row_h = 0
+    rects = []
+    for im in imgs:
+        h, w = im.shape[:2]
+        if x + w > width:
+            x, y, row_h = 0, y + row_h, 0
+        rects.append((x, y, w, h))
+        x += w
+        row_h = max(row_h, h)
+    atlas = np.zeros((max(1, y + row_h), width, 3), np.uint8)
+    for im, (rx, ry, w, h) in zip(imgs, rects):
+        atlas[ry:ry + h, rx:rx + w] = im
+    return atlas, rects
+
+
+def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None) -> Scene:
+    """One Scene from mesh files (a folder stands for the mesh files in it)."""
+    if up not in ("y", "z"):
+        raise WhugenError(f"--up must be y or z, got {up!r}")
+    if not (scale > 0) or not math.isfinite(scale):
+        raise WhugenError(f"--scale must be > 0, got {scale}")
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files += sorted(q for q in p.iterdir() if q.suffix.lower() in MESH_SUFFIXES)
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise WhugenError(f"{p}: no such mesh file or folder")
+    if not files:
+        raise WhugenError(f"{', '.join(map(str, paths))}: no mesh files ({', '.join(MESH_SUFFIXES)})")
+    parts = []          # (V float64 world, F, uv or None, texture index or -1, face tint)
+    textures = []
+    for f in files:
+        geoms = _geometries(f)
+        if not geoms:
+            raise WhugenError(f"{f}: the mesh is empty (no triangles)")
+        for geom, T in geoms:
+            V = np.asarray(geom.vertices, np.float64)
+            V = V @ T[:3, :3].T + T[:3, 3]
+            if up == "y":
+                V = np.column_stack([V[:, 0], -V[:, 2], V[:, 1]])
+            V = V * scale
+            if not np.isfinite(V).all():
+                raise WhugenError(f"{f}: the mesh has NaN or infinite vertices")
+            F = np.asarray(geom.faces, np.int64)
+            img, uv, vcol = _texture_of(geom, f)
+            tint = np.full((len(F), 3), 128, np.uint8)
+            tex = -1
+            if img is not None:
+                textures.append(img)
+                tex = len(textures) - 1
+                uv = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
+            elif vcol is not None:
+                tint = np.clip(np.round(vcol[F].mean(axis=1) * (128.0 / 255.0)), 0, 255).astype(np.uint8)
+            parts.append((V, F, uv, tex, tint))
+    allV = np.concatenate([p[0] for p in parts])
+    if origin is None:
+        lo, hi = allV.min(0), allV.max(0)
+        origin = np.array([np.round((lo[0] + hi[0]) / 2), np.round((lo[1] + hi[1]) / 2), np.floor(lo[2])])
+    origin = np.asarray(origin, np.float64)
+    # materials: the textures, then white (vertex colours) and grey (nothing)
+    white = np.full((4, 4, 3), 255, np.uint8)
+    grey = np.full((4, 4, 3), 180, np.uint8)
+    atlas, rects = _pack(textures + [white, grey])
+    materials = np.array([[x, y, w, h, 0, 1] for (x, y, w, h) in rects], np.int32)
+    n_tex = len(textures)
+    V_out, F_out, UV_out, M_out, T_out = [], [], [], [], []
+    nv = 0
+    for V, F, uv, tex, tint in parts:
+        V_out.append(V - origin)
+        F_out.append(F + nv)
+        UV_out.append(uv if uv is not None else np.zeros((len(V), 2)))
+        if tex >= 0:
+            mat = tex
+        elif (tint != 128).any():
+            mat = n_tex
+        else:
+            mat = n_tex + 1
+        M_out.append(np.full(len(F), mat, np.int32))
+        T_out.append(tint)
+        nv += len(V)
+    meta = {"generator": "whugen.scene.mesh", "sources": [str(f) for f in files], "crs": crs,
+            "origin": origin.tolist(), "up": up, "scale": scale}
+    return Scene(np.concatenate(V_out).astype(np.float32), np.concatenate(F_out), np.concatenate(UV_out),
+                 np.concatenate(M_out), np.concatenate(T_out), atlas, materials, meta)
