@@ -112,13 +112,22 @@ def scene_synth(output, size_m, size_x, size_y, seed, detail, quiet):
 @click.option("--origin", type=(float, float, float), default=None, metavar="E N H",
               help="CRS coordinates of the local origin (default: the model's centre, rounded).")
 @click.option("--crs", default=None, help="The model's CRS, e.g. EPSG:32650 (recorded in scene.json).")
+@click.option("--ortho", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Orthophoto GeoTIFF texturing a DSM source.")
 @click.option("--quiet", is_flag=True)
-def scene_import(sources, output, up, scale, origin, crs, quiet):
-    """Import OBJ (with MTL and textures), PLY, GLB/glTF, OFF meshes (files or folders of tiles)."""
+def scene_import(sources, output, up, scale, origin, crs, ortho, quiet):
+    """Import OBJ (with MTL and textures), PLY, GLB/glTF, OFF meshes (files or folders of tiles), or a DSM
+    GeoTIFF (with --ortho)."""
     from .renderset import ensure_writable_dir
     from .scene.mesh import load_meshes
 
-    sc = load_meshes(sources, up=up, scale=scale, origin=origin, crs=crs)
+    if len(sources) == 1 and Path(sources[0]).suffix.lower() in (".tif", ".tiff"):
+        from .scene.dsm import load_dsm
+        sc = load_dsm(sources[0], ortho, origin)
+    elif ortho:
+        raise WhugenError("--ortho goes with a DSM GeoTIFF source")
+    else:
+        sc = load_meshes(sources, up=up, scale=scale, origin=origin, crs=crs)
     sc.save(ensure_writable_dir(output))
     _echo(quiet, f"wrote {output}: {sc.n_faces} triangles from {len(sc.meta['sources'])} files, origin "
                  f"{sc.meta['origin']}, bounds {[round(v, 1) for v in sc.bounds_xy]}")
