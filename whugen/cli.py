@@ -114,14 +114,22 @@ def scene_synth(output, size_m, size_x, size_y, seed, detail, quiet):
 @click.option("--crs", default=None, help="The model's CRS, e.g. EPSG:32650 (recorded in scene.json).")
 @click.option("--ortho", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Orthophoto GeoTIFF texturing a DSM source.")
+@click.option("--lod", type=click.IntRange(0, 64), default=None,
+              help="OSGB: take the files this many PagedLOD levels below each tile root (default: the finest).")
 @click.option("--quiet", is_flag=True)
-def scene_import(sources, output, up, scale, origin, crs, ortho, quiet):
-    """Import OBJ (with MTL and textures), PLY, GLB/glTF, OFF meshes (files or folders of tiles), or a DSM
-    GeoTIFF (with --ortho)."""
+def scene_import(sources, output, up, scale, origin, crs, ortho, lod, quiet):
+    """Import an OSGB production (a folder with metadata.xml and Data/), OBJ (with MTL and textures), PLY,
+    GLB/glTF, OFF meshes (files or folders of tiles), or a DSM GeoTIFF (with --ortho)."""
     from .renderset import ensure_writable_dir
     from .scene.mesh import load_meshes
 
-    if len(sources) == 1 and Path(sources[0]).suffix.lower() in (".tif", ".tiff"):
+    if len(sources) == 1 and (Path(sources[0]) / "metadata.xml").exists() or \
+            (len(sources) == 1 and (Path(sources[0]) / "Data").is_dir()):
+        from .scene.osgb import load_osgb
+        sc, failed = load_osgb(sources[0], lod=lod, warn=lambda m: _echo(quiet, f"warning: {m}"))
+        if failed:
+            _echo(quiet, f"{len(failed)} tiles skipped: " + "; ".join(failed))
+    elif len(sources) == 1 and Path(sources[0]).suffix.lower() in (".tif", ".tiff"):
         from .scene.dsm import load_dsm
         sc = load_dsm(sources[0], ortho, origin)
     elif ortho:
