@@ -59,8 +59,9 @@ def _flight_config(kw):
 
 
 def _load_scene(path):
-    from .scene.core import Scene
-    return Scene.load(path)
+    """A Scene, or for a tiled store a TiledScene (metadata now, geometry per camera)."""
+    from .scene.core import open_scene
+    return open_scene(path)
 
 
 def _echo(quiet, msg):
@@ -91,15 +92,17 @@ def scene():
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--detail", type=click.FloatRange(0.05, 1.0), default=1.0, show_default=True,
               help="Share of buildings, trees and cars to place (1 = all).")
+@click.option("--tile", "tile_m", type=float, default=None,
+              help="Store the scene in square tiles of this size (m); renders then load only what a camera sees.")
 @click.option("--quiet", is_flag=True)
-def scene_synth(output, size_m, size_x, size_y, seed, detail, quiet):
+def scene_synth(output, size_m, size_x, size_y, seed, detail, tile_m, quiet):
     """Build the procedural WHU-like town (deterministic by seed)."""
     from .renderset import ensure_writable_dir
     from .scene.synth import SynthConfig, synth_town
 
     out = ensure_writable_dir(output)
     sc = synth_town(SynthConfig(size_x_m=size_x or size_m, size_y_m=size_y or size_m, seed=seed, detail=detail))
-    sc.save(out)
+    sc.save(out, tile_m=tile_m)
     _echo(quiet, f"wrote {out}: {sc.n_faces} triangles, bounds {[round(v, 1) for v in sc.bounds_xy]}, "
                  f"ground {sc.ground_z_m:.2f} m, seed {seed}")
 
@@ -116,8 +119,10 @@ def scene_synth(output, size_m, size_x, size_y, seed, detail, quiet):
               help="Orthophoto GeoTIFF texturing a DSM source.")
 @click.option("--lod", type=click.IntRange(0, 64), default=None,
               help="OSGB: take the files this many PagedLOD levels below each tile root (default: the finest).")
+@click.option("--tile", "tile_m", type=float, default=None,
+              help="Store the scene in square tiles of this size (m); renders then load only what a camera sees.")
 @click.option("--quiet", is_flag=True)
-def scene_import(sources, output, up, scale, origin, crs, ortho, lod, quiet):
+def scene_import(sources, output, up, scale, origin, crs, ortho, lod, tile_m, quiet):
     """Import an OSGB production (a folder with metadata.xml and Data/), OBJ (with MTL and textures), PLY,
     GLB/glTF, OFF meshes (files or folders of tiles), or a DSM GeoTIFF (with --ortho)."""
     from .renderset import ensure_writable_dir
@@ -136,7 +141,7 @@ def scene_import(sources, output, up, scale, origin, crs, ortho, lod, quiet):
         raise WhugenError("--ortho goes with a DSM GeoTIFF source")
     else:
         sc = load_meshes(sources, up=up, scale=scale, origin=origin, crs=crs)
-    sc.save(ensure_writable_dir(output))
+    sc.save(ensure_writable_dir(output), tile_m=tile_m)
     _echo(quiet, f"wrote {output}: {sc.n_faces} triangles from {len(sc.meta['sources'])} files, origin "
                  f"{sc.meta['origin']}, bounds {[round(v, 1) for v in sc.bounds_xy]}")
 
@@ -147,7 +152,9 @@ def scene_info(scene_dir):
     """Print a scene's metadata as JSON."""
     sc = _load_scene(scene_dir)
     meta = {k: v for k, v in sc.meta.items() if k != "materials"}
-    meta.update(n_faces=sc.n_faces, n_vertices=int(len(sc.vertices)), bounds_local_m=sc.bounds.tolist())
+    meta.update(n_faces=sc.n_faces, bounds_local_m=sc.bounds.tolist())
+    if hasattr(sc, "tiles"):
+        meta.update(tiles=len(sc.tiles), tile_m=sc.tile_m)
     click.echo(json.dumps(meta, indent=1, sort_keys=True))
 
 
@@ -214,7 +221,8 @@ def render(scene_dir, plan_file, output, renderer, points_dir, antialias, depth_
     p = FlightPlan.load(plan_file) if plan_file else plan_flight(cfg, sc.bounds_xy, sc.ground_z_m)
     if renderer == "points" and points_dir is None:
         raise WhugenError("--renderer points needs --points FOLDER (made by `whugen sample`)")
-    source = points_dir if renderer == "points" else (scene_dir if jobs > 1 else sc)
+    tiled = hasattr(sc, "tiles")
+    source = points_dir if renderer == "points" else (scene_dir if jobs > 1 or tiled else sc)
     res = render_flight(source, p, output, RenderSettings(renderer, antialias, depth_interval_m), jobs=jobs,
                         quiet=quiet, overwrite=overwrite, scene_zmin_m=float(sc.bounds[0, 2]), scene_meta=sc.meta)
     empty = f", {res['mean_empty_share']:.3%} of pixels empty" if res["mean_empty_share"] is not None else ""
@@ -236,7 +244,8 @@ def sample_cmd(scene_dir, spacing_m, tile_m, fmt, output, quiet):
     """Sample the scene into the paper's coloured point grid (crossings of X, Y and Z grid lines)."""
     from .render.points import sample_scene
 
-    info = sample_scene(_load_scene(scene_dir), output, spacing_m, tile_m, fmt, quiet=quiet)
+    from .scene.core import Scene
+    info = sample_scene(Scene.load(scene_dir), output, spacing_m, tile_m, fmt, quiet=quiet)
     _echo(quiet, f"{output}: {info['points']} points at {spacing_m:g} m in {len(info['tiles'])} tiles")
 
 

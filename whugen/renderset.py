@@ -115,12 +115,12 @@ def _scene_meta(scene) -> dict:
 def _load_scene(scene_ref):
     """A Scene, or a PointCloud for the points renderer, from an object or a folder."""
     from .render.points import PointCloud
-    from .scene.core import Scene
-    if isinstance(scene_ref, (Scene, PointCloud)):
+    from .scene.core import Scene, TiledScene, open_scene
+    if isinstance(scene_ref, (Scene, PointCloud, TiledScene)):
         return scene_ref
     if (Path(scene_ref) / "points.json").exists():
         return PointCloud(scene_ref)
-    return Scene.load(scene_ref)
+    return open_scene(scene_ref)
 
 
 def _init(scene_ref, plan_dict, out, settings_dict):
@@ -131,11 +131,15 @@ def _init(scene_ref, plan_dict, out, settings_dict):
 
 def _render_one(ctx, name):
     from .render import render_frame
+    from .scene.core import TiledScene
 
     t0 = time.perf_counter()
     plan, out, st = ctx["plan"], ctx["out"], ctx["settings"]
     cam = plan.camera(name)
-    fr = render_frame(ctx["scene"], cam, st.renderer, st.antialias, st.background_rgb)
+    scene = ctx["scene"]
+    if isinstance(scene, TiledScene):          # only the tiles this camera can see
+        scene = scene.for_camera(cam)
+    fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb)
     t1 = time.perf_counter()
     paths = frame_paths(out, name)
     with ThreadPoolExecutor(2) as ex:   # both encoders release the GIL

@@ -102,44 +102,175 @@ class Scene:
         return h, (x0, x0 + nx * cell_m, y1 - ny * cell_m, y1)
 
     # ------------------------------------------------------------------ store
-    def save(self, folder) -> Path:
+    def save(self, folder, tile_m: float | None = None) -> Path:
+        """Write the store; with ``tile_m`` the faces go to square XY tiles (by centroid) that a renderer
+        loads one camera footprint at a time (see :class:`TiledScene`)."""
         folder = Path(folder)
-        (folder / "mesh").mkdir(parents=True, exist_ok=True)
-        import io
-        for nm in ARRAYS:
-            buf = io.BytesIO()
-            np.save(buf, getattr(self, nm), allow_pickle=False)
-            atomic_write_bytes(folder / "mesh" / f"{nm}.npy", buf.getvalue())
-        write_rgb_png(folder / "atlas.png", self.atlas)
         meta = dict(self.meta)
-        meta["whugen_scene"] = 1
-        meta["n_vertices"] = int(len(self.vertices))
-        meta["n_faces"] = self.n_faces
-        meta["bounds_local_m"] = self.bounds.tolist()
+        meta.update(whugen_scene=1, n_vertices=int(len(self.vertices)), n_faces=self.n_faces,
+                    bounds_local_m=self.bounds.tolist())
+        if tile_m is None:
+            _write_arrays(folder / "mesh", {nm: getattr(self, nm) for nm in ARRAYS})
+        else:
+            if not tile_m > 0:
+                raise WhugenError(f"scene tile size must be > 0 m, got {tile_m}")
+            (folder / "mesh").mkdir(parents=True, exist_ok=True)
+            _write_arrays(folder / "mesh", {"materials": self.materials})
+            meta["tile_m"] = float(tile_m)
+            meta["tiles"] = []
+            for name, part in split_tiles(self, tile_m):
+                _write_arrays(folder / "tiles" / name, {nm: getattr(part, nm) for nm in ARRAYS if nm != "materials"})
+                meta["tiles"].append({"name": name, "n_faces": part.n_faces, "bounds_local_m": part.bounds.tolist()})
+        write_rgb_png(folder / "atlas.png", self.atlas)
         # written last: a scene folder without scene.json is incomplete
         atomic_write_text(folder / "scene.json", json.dumps(meta, indent=1, sort_keys=True) + "\n")
         return folder
 
     @classmethod
     def load(cls, folder) -> "Scene":
+        """The whole scene (all tiles of a tiled store, merged)."""
         folder = Path(folder)
-        mfile = folder / "scene.json"
-        if not mfile.is_file():
-            raise WhugenError(f"{folder}: not a whugen scene (no scene.json)")
+        meta = read_scene_meta(folder)
+        if "tiles" in meta:
+            return TiledScene(folder).load_all()
+        arrays = _read_arrays(folder / "mesh", ARRAYS)
+        return cls(atlas=read_rgb_png(folder / "atlas.png"), meta=_public_meta(meta), **arrays)
+
+
+STORE_KEYS = ("whugen_scene", "n_vertices", "n_faces", "bounds_local_m", "tiles", "tile_m")
+
+
+def _public_meta(meta: dict) -> dict:
+    return {k: v for k, v in meta.items() if k not in STORE_KEYS}
+
+
+def read_scene_meta(folder: Path) -> dict:
+    mfile = Path(folder) / "scene.json"
+    if not mfile.is_file():
+        raise WhugenError(f"{folder}: not a whugen scene (no scene.json)")
+    try:
+        return json.loads(mfile.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise WhugenError(f"{mfile}: cannot read scene metadata: {e}") from None
+
+
+def _write_arrays(folder: Path, arrays: dict):
+    import io
+    folder.mkdir(parents=True, exist_ok=True)
+    for nm, a in arrays.items():
+        buf = io.BytesIO()
+        np.save(buf, a, allow_pickle=False)
+        atomic_write_bytes(folder / f"{nm}.npy", buf.getvalue())
+
+
+def _read_arrays(folder: Path, names) -> dict:
+    out = {}
+    for nm in names:
+        p = folder / f"{nm}.npy"
         try:
-            meta = json.loads(mfile.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise WhugenError(f"{mfile}: cannot read scene metadata: {e}") from None
-        arrays = {}
-        for nm in ARRAYS:
-            p = folder / "mesh" / f"{nm}.npy"
-            try:
-                arrays[nm] = np.load(p, allow_pickle=False)
-            except (OSError, ValueError, EOFError) as e:
-                raise WhugenError(f"{p}: cannot read scene array: {e}") from None
-        for k in ("whugen_scene", "n_vertices", "n_faces", "bounds_local_m"):
-            meta.pop(k, None)
-        return cls(atlas=read_rgb_png(folder / "atlas.png"), meta=meta, **arrays)
+            out[nm] = np.load(p, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as e:
+            raise WhugenError(f"{p}: cannot read scene array: {e}") from None
+    return out
+
+
+def split_tiles(scene: Scene, tile_m: float):
+    """(name, sub-scene) per square XY tile of ``tile_m``, faces assigned by centroid, in name order."""
+    v = scene.vertices
+    f = scene.faces
+    cen = (v[f[:, 0], :2].astype(np.float64) + v[f[:, 1], :2] + v[f[:, 2], :2]) / 3.0
+    b = scene.bounds
+    tx = np.floor((cen[:, 0] - b[0, 0]) / tile_m).astype(np.int64)
+    ty = np.floor((cen[:, 1] - b[0, 1]) / tile_m).astype(np.int64)
+    order = np.lexsort((np.arange(len(f)), tx, ty))
+    keys = ty[order] * 1_000_000 + tx[order]
+    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    ends = np.r_[starts[1:], len(order)]
+    for s0, s1 in zip(starts, ends):
+        faces_idx = np.sort(order[s0:s1])        # keep the scene's face order inside a tile
+        used, inv = np.unique(f[faces_idx].ravel(), return_inverse=True)
+        part = Scene(v[used], inv.reshape(-1, 3), scene.uvs[used], scene.face_material[faces_idx],
+                     scene.face_tint[faces_idx], scene.atlas, scene.materials, {})
+        yield f"{int(tx[order[s0]]):03d}_{int(ty[order[s0]]):03d}", part
+
+
+class TiledScene:
+    """A tiled scene store, read one camera footprint at a time: memory follows what a camera sees.
+
+    Offers what planning needs without loading geometry (bounds, ground height, metadata) and
+    ``for_camera(camera)``: the merged Scene of the tiles whose bounds meet the camera's view of the scene's
+    height range. Loaded tiles are kept in a cache bounded by ``cache_faces``.
+    """
+
+    def __init__(self, folder, cache_faces: int = 12_000_000):
+        self.folder = Path(folder)
+        raw = read_scene_meta(self.folder)
+        if "tiles" not in raw:
+            raise WhugenError(f"{self.folder}: not a tiled scene store")
+        self.tiles = raw["tiles"]
+        self.tile_m = raw.get("tile_m")
+        self.meta = _public_meta(raw)
+        self.bounds = np.array(raw["bounds_local_m"], np.float64)
+        self.n_faces = int(raw["n_faces"])
+        self.atlas = read_rgb_png(self.folder / "atlas.png")
+        self.materials = _read_arrays(self.folder / "mesh", ["materials"])["materials"]
+        self.cache_faces = cache_faces
+        self._tiles: dict[str, Scene] = {}
+        self._lru: list[str] = []
+
+    @property
+    def bounds_xy(self):
+        b = self.bounds
+        return (float(b[0, 0]), float(b[0, 1]), float(b[1, 0]), float(b[1, 1]))
+
+    @property
+    def ground_z_m(self) -> float:
+        if self.meta.get("ground_z_m") is not None:
+            return float(self.meta["ground_z_m"])
+        return float(self.bounds[0, 2])
+
+    def _tile(self, t) -> Scene:
+        name = t["name"]
+        if name not in self._tiles:
+            arr = _read_arrays(self.folder / "tiles" / name, [nm for nm in ARRAYS if nm != "materials"])
+            self._tiles[name] = Scene(atlas=self.atlas, materials=self.materials, meta={}, **arr)
+            while sum(s.n_faces for s in self._tiles.values()) > self.cache_faces and len(self._lru) > 0:
+                self._tiles.pop(self._lru.pop(0), None)
+        if name in self._lru:
+            self._lru.remove(name)
+        self._lru.append(name)
+        return self._tiles[name]
+
+    def tiles_for(self, camera, margin_m: float = 0.0) -> list[dict]:
+        zs = (self.bounds[0, 2], self.bounds[1, 2])
+        fp = np.concatenate([camera.footprint(z) for z in zs])
+        x0, y0 = fp.min(0) - margin_m
+        x1, y1 = fp.max(0) + margin_m
+        out = []
+        for t in self.tiles:
+            b = t["bounds_local_m"]
+            if b[1][0] >= x0 and b[0][0] <= x1 and b[1][1] >= y0 and b[0][1] <= y1:
+                out.append(t)
+        return out
+
+    def for_camera(self, camera, margin_m: float = 1.0) -> Scene:
+        picked = self.tiles_for(camera, margin_m)
+        if not picked:
+            return Scene(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 2)), np.zeros(0, np.int32),
+                         np.zeros((0, 3), np.uint8), self.atlas, self.materials, dict(self.meta))
+        return merge_scenes([self._tile(t) for t in picked], dict(self.meta))
+
+    def load_all(self) -> Scene:
+        return merge_scenes([self._tile(t) for t in self.tiles], dict(self.meta))
+
+    def height_map(self, cell_m: float = 2.0):
+        return self.load_all().height_map(cell_m)
+
+
+def open_scene(folder):
+    """A Scene, or a TiledScene for a tiled store (geometry loaded per camera)."""
+    meta = read_scene_meta(Path(folder))
+    return TiledScene(folder) if "tiles" in meta else Scene.load(folder)
 
 
 def merge_scenes(parts: list[Scene], meta: dict | None = None) -> Scene:

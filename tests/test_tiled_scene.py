@@ -1,0 +1,74 @@
+"""The tiled scene store: the same renders from only the tiles a camera sees."""
+import json
+
+import numpy as np
+import pytest
+
+from whugen import WhugenError
+from whugen.camera import Camera
+from whugen.render import render_frame
+from whugen.scene.core import Scene, TiledScene, open_scene
+
+
+@pytest.fixture(scope="module")
+def tiled(tmp_path_factory, small_town):
+    d = tmp_path_factory.mktemp("tiled") / "s"
+    small_town.save(d, tile_m=60.0)
+    return d
+
+
+def test_store_layout_and_full_load(tiled, small_town):
+    meta = json.loads((tiled / "scene.json").read_text())
+    assert meta["tile_m"] == 60.0 and len(meta["tiles"]) >= 36
+    assert sum(t["n_faces"] for t in meta["tiles"]) == small_town.n_faces
+    whole = Scene.load(tiled)
+    assert whole.n_faces == small_town.n_faces and whole.meta == small_town.meta
+    ts = open_scene(tiled)
+    assert isinstance(ts, TiledScene) and ts.bounds_xy == pytest.approx(small_town.bounds_xy)
+    assert ts.ground_z_m == small_town.ground_z_m
+
+
+def test_camera_footprint_loads_a_part_and_renders_the_same(tiled, small_town):
+    ts = TiledScene(tiled)
+    z = small_town.ground_z_m + 550.0
+    for cam in (Camera.nadir([30.0, -40.0, z], 5500.0, 700, 500),
+                Camera.from_angles(0.05, -0.04, 0.3, [-60.0, 20.0, z], 5500.0, 350.0, 250.0, 700, 500)):
+        part = ts.for_camera(cam)
+        assert 0 < part.n_faces < small_town.n_faces / 3
+        a, b = render_frame(small_town, cam), render_frame(part, cam)
+        assert np.array_equal(a.depth_m, b.depth_m)
+        assert (a.rgb == b.rgb).all(axis=-1).mean() > 0.9999
+    # far away: nothing to load
+    assert ts.for_camera(Camera.nadir([5000.0, 5000.0, z], 5500.0, 100, 100)).n_faces == 0
+
+
+def test_cache_stays_bounded(tiled, small_town):
+    ts = TiledScene(tiled, cache_faces=small_town.n_faces // 4)
+    z = small_town.ground_z_m + 550.0
+    for x in (-120.0, 0.0, 120.0):
+        for y in (-120.0, 0.0, 120.0):
+            ts.for_camera(Camera.nadir([x, y, z], 5500.0, 800, 800))
+            assert sum(s.n_faces for s in ts._tiles.values()) <= small_town.n_faces // 4 + max(
+                t["n_faces"] for t in ts.tiles)
+
+
+def test_render_command_uses_the_tiles(tmp_path, capsys, tiled, small_town):
+    from whugen.cli import main
+    from whugen.formats.images import read_depth_png
+    from whugen.flight import FlightConfig, plan_flight
+    from whugen.renderset import render_flight
+    args = ["--strips", "1", "--images-per-strip", "2", "--image-size", "400", "300", "--gsd", "0.5"]
+    with pytest.raises(SystemExit) as e:
+        main(["render", "--scene", str(tiled), "-o", str(tmp_path / "t"), "--quiet"] + args)
+    assert e.value.code == 0
+    plan = plan_flight(FlightConfig(strips=1, images_per_strip=2, width_px=400, height_px=300, gsd_m=0.5),
+                       small_town.bounds_xy, small_town.ground_z_m)
+    render_flight(small_town, plan, tmp_path / "w", quiet=True)
+    for nm in ("001_1", "001_2"):
+        assert np.array_equal(read_depth_png(tmp_path / "t" / "Depths" / f"{nm}.png"),
+                              read_depth_png(tmp_path / "w" / "Depths" / f"{nm}.png"))
+
+
+def test_bad_tile_size(tmp_path, small_town):
+    with pytest.raises(WhugenError, match="tile size must be > 0"):
+        small_town.save(tmp_path / "x", tile_m=0)
