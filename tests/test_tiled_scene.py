@@ -72,3 +72,22 @@ def test_render_command_uses_the_tiles(tmp_path, capsys, tiled, small_town):
 def test_bad_tile_size(tmp_path, small_town):
     with pytest.raises(WhugenError, match="tile size must be > 0"):
         small_town.save(tmp_path / "x", tile_m=0)
+
+
+def test_tiled_height_map_matches_the_whole_scene(tiled, small_town):
+    a, ea = TiledScene(tiled).height_map(4.0)
+    b, eb = small_town.height_map(4.0)
+    assert ea == eb and np.allclose(a, b, equal_nan=True, atol=1e-4)
+
+
+def test_recipe_with_a_tiled_scene(tmp_path):
+    from whugen.recipe import parse_recipe, run_recipe
+    r = parse_recipe({"seed": 5, "scene": {"synth": {"size_x_m": 200.0, "size_y_m": 200.0, "detail": 0.3},
+                                           "tile_m": 50.0},
+                      "flight": {"strips": 1, "images_per_strip": 2, "width_px": 320, "height_px": 256, "gsd_m": 0.5},
+                      "crop": None, "stereo": None, "check": False})
+    summ = run_recipe(r, tmp_path / "o", quiet=True)
+    assert summ["steps"]["render"]["rendered"] == 2
+    assert "tiles" in json.loads((tmp_path / "o" / "scene" / "scene.json").read_text())
+    with pytest.raises(WhugenError, match="scene.tile_m"):
+        parse_recipe({"scene": {"synth": {}, "tile_m": -1}})

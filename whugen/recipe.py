@@ -3,7 +3,7 @@ performs every step, resuming where it stopped.
 
 ```yaml
 seed: 0
-scene: {synth: {size_x_m: 800, size_y_m: 800}}     # or {path: SCENE_DIR}
+scene: {synth: {size_x_m: 800, size_y_m: 800}}     # or {path: SCENE_DIR}; tile_m: 100 stores it tiled
 flight: {strips: 3, images_per_strip: 5}            # FlightConfig fields (defaults: the paper's)
 render: {renderer: raster, antialias: 1}            # RenderSettings fields
 crop: {views: 5, tile_w: 768, tile_h: 384}          # CropConfig fields; null = no multi-view set
@@ -90,6 +90,8 @@ class Recipe:
     seed: int = 0
     scene_path: str | None = None
     synth: SynthConfig | None = None
+    #: store the built scene in square tiles of this size (m): renders load only what a camera sees
+    scene_tile_m: float | None = None
     flight: FlightConfig = dataclasses.field(default_factory=FlightConfig)
     render: RenderSettings = dataclasses.field(default_factory=RenderSettings)
     crop: CropConfig | None = dataclasses.field(default_factory=CropConfig)
@@ -114,8 +116,13 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
     r = Recipe(seed=seed, source=source, check=data.get("check", True), jobs=data.get("jobs", 1))
     scene = data.get("scene", {"synth": {}})
     for k in scene:
-        if k not in ("synth", "path"):
-            raise WhugenError(f"{source}: scene.{k}: unknown key (known: path, synth)")
+        if k not in ("synth", "path", "tile_m"):
+            raise WhugenError(f"{source}: scene.{k}: unknown key (known: path, synth, tile_m)")
+    if "tile_m" in scene:
+        tm = scene["tile_m"]
+        if isinstance(tm, bool) or not isinstance(tm, (int, float)) or not tm > 0:
+            raise WhugenError(f"{source}: scene.tile_m: expected a number > 0, got {tm!r}")
+        r.scene_tile_m = float(tm)
     if ("synth" in scene) == ("path" in scene):
         raise WhugenError(f"{source}: scene: give exactly one of synth or path")
     if "path" in scene:
@@ -169,7 +176,7 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
     from .flight import plan_flight, plot_plan
     from .renderset import ensure_writable_dir, render_flight
     from .report import contact_sheet
-    from .scene.core import Scene
+    from .scene.core import open_scene
     from .scene.synth import synth_town
 
     t0 = time.perf_counter()
@@ -179,20 +186,23 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
     # scene
     if recipe.scene_path:
         scene_dir = Path(recipe.scene_path)
-        sc = Scene.load(scene_dir)
+        sc = open_scene(scene_dir)
     else:
         scene_dir = out / "scene"
         want = json.loads(json.dumps(dataclasses.asdict(recipe.synth)))
         have = None
         if (scene_dir / "scene.json").exists():
-            have = json.loads((scene_dir / "scene.json").read_text()).get("synth_config")
-        if have == want:
+            stored = json.loads((scene_dir / "scene.json").read_text())
+            have = (stored.get("synth_config"), stored.get("tile_m"))
+        if have == (want, recipe.scene_tile_m):
             log(f"scene: reusing {scene_dir}")
-            sc = Scene.load(scene_dir)
+            sc = open_scene(scene_dir)
         else:
             log(f"scene: building the {recipe.synth.size_x_m:g} x {recipe.synth.size_y_m:g} m town (seed {recipe.seed})")
-            sc = synth_town(recipe.synth)
-            sc.save(scene_dir)
+            built = synth_town(recipe.synth)
+            built.save(scene_dir, tile_m=recipe.scene_tile_m)
+            del built
+            sc = open_scene(scene_dir)
     summary["steps"]["scene"] = {"path": str(scene_dir), "triangles": sc.n_faces}
     # plan
     plan = plan_flight(recipe.flight, sc.bounds_xy, sc.ground_z_m)
@@ -201,7 +211,8 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
     plot_plan(plan, out / "plan.png", hm, ext)
     log(f"plan: {len(plan.images)} images in {plan.n_strips} strips")
     # render
-    res = render_flight(scene_dir if jobs > 1 else sc, plan, out / "fullsize", recipe.render, jobs=jobs,
+    tiled = hasattr(sc, "tiles")
+    res = render_flight(scene_dir if jobs > 1 or tiled else sc, plan, out / "fullsize", recipe.render, jobs=jobs,
                         quiet=quiet, scene_zmin_m=float(sc.bounds[0, 2]))
     summary["steps"]["render"] = {k: res[k] for k in ("frames", "rendered", "skipped", "seconds")}
     del sc

@@ -4,6 +4,7 @@
 seed: 2020
 scene:
   synth: {size_x_m: 6700.0, size_y_m: 2200.0}
+  tile_m: 100.0       # renders load only the tiles a camera sees (about 0.8 GB per process)
 flight:
   height_agl_m: 550.0
   gsd_m: 0.1
