@@ -2,8 +2,8 @@
 
     python bench/memory.py [--tile 100] [--json bench/out/memory.json]
 
-For the demo town (0.8 x 0.8 km) and the WHU-sized town (6.7 x 2.2 km): build it (time, peak RSS of the
-build), save it as a tiled store, then in a fresh process plan the paper's flight over it and render and
+For the demo town (0.8 x 0.8 km) and the WHU-sized town (6.7 x 2.2 km): build it region by region into a
+tiled store (time, peak RSS of the build), then in a fresh process plan the paper's flight over it and render and
 write two 5376 x 5376 frames (`whugen render` with the tiled store: each frame loads only the tiles it can
 see). Peak RSS is the process's VmHWM.
 """
@@ -28,15 +28,13 @@ TOWNS = {"demo": (800.0, 800.0), "whu": (6700.0, 2200.0)}
 
 
 def build(kind, out, tile_m):
-    from whugen.scene.synth import SynthConfig, synth_town
+    """The town built region by region straight into a tiled store (`whugen scene synth --tile`)."""
+    from whugen.scene.synth import SynthConfig, synth_town_to_store
     sx, sy = TOWNS[kind]
     t = time.perf_counter()
-    sc = synth_town(SynthConfig(size_x_m=sx, size_y_m=sy, seed=0))
-    t_build = time.perf_counter() - t
-    t = time.perf_counter()
-    sc.save(out, tile_m=tile_m)
-    print(json.dumps({"triangles": sc.n_faces, "build_s": t_build, "save_s": time.perf_counter() - t,
-                      "build_peak_rss_mib": peak_rss_mib()}))
+    info = synth_town_to_store(out, SynthConfig(size_x_m=sx, size_y_m=sy, seed=0), tile_m=tile_m)
+    print(json.dumps({"triangles": info["n_faces"], "tile_pieces": len(info["tiles"]),
+                      "build_s": time.perf_counter() - t, "build_peak_rss_mib": peak_rss_mib()}))
 
 
 def render(scene_dir, out):
@@ -72,8 +70,8 @@ def main():
             r = run("build", kind, str(tmp / kind))
             r.update(run("render", str(tmp / kind), str(tmp / f"{kind}-out")))
             res[kind] = r
-            print(f"{kind}: {TOWNS[kind][0]:g} x {TOWNS[kind][1]:g} m, {r['triangles']} triangles; built in "
-                  f"{r['build_s']:.1f} s (peak {r['build_peak_rss_mib']:.0f} MiB), saved in {r['save_s']:.1f} s; "
+            print(f"{kind}: {TOWNS[kind][0]:g} x {TOWNS[kind][1]:g} m, {r['triangles']} triangles; built into "
+                  f"{r['tile_pieces']} tile pieces in {r['build_s']:.1f} s (peak {r['build_peak_rss_mib']:.0f} MiB); "
                   f"rendering and writing frames from the tiles: {r['frame_s']:.2f} s per frame, peak RSS "
                   f"{r['render_peak_rss_mib']:.0f} MiB")
             shutil.rmtree(tmp / kind, ignore_errors=True)

@@ -86,6 +86,8 @@ def scene():
 
 @scene.command("synth")
 @click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Scene folder to write.")
+@click.option("--preset", type=click.Choice(["demo", "whu"]), default=None,
+              help="demo: 0.8 x 0.8 km; whu: the paper's 6.7 x 2.2 km, built region by region into 100 m tiles.")
 @click.option("--size", "size_m", type=float, default=800.0, show_default=True, help="Town size (square), metres.")
 @click.option("--size-x", type=float, default=None, help="Town size along X (overrides --size).")
 @click.option("--size-y", type=float, default=None, help="Town size along Y (overrides --size).")
@@ -95,14 +97,27 @@ def scene():
 @click.option("--tile", "tile_m", type=float, default=None,
               help="Store the scene in square tiles of this size (m); renders then load only what a camera sees.")
 @click.option("--quiet", is_flag=True)
-def scene_synth(output, size_m, size_x, size_y, seed, detail, tile_m, quiet):
-    """Build the procedural WHU-like town (deterministic by seed)."""
-    from .renderset import ensure_writable_dir
-    from .scene.synth import SynthConfig, synth_town
+def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, quiet):
+    """Build the procedural WHU-like town (deterministic by seed).
 
+    With --tile (or --preset whu) the town is written region by region into a tiled store and never sits in
+    memory whole."""
+    from .renderset import ensure_writable_dir
+    from .scene.synth import SynthConfig, synth_town, synth_town_to_store
+
+    if preset == "whu":
+        size_x, size_y, tile_m = 6700.0, 2200.0, tile_m or 100.0
+    elif preset == "demo":
+        size_x = size_y = 800.0
     out = ensure_writable_dir(output)
-    sc = synth_town(SynthConfig(size_x_m=size_x or size_m, size_y_m=size_y or size_m, seed=seed, detail=detail))
-    sc.save(out, tile_m=tile_m)
+    cfg = SynthConfig(size_x_m=size_x or size_m, size_y_m=size_y or size_m, seed=seed, detail=detail)
+    if tile_m is not None:
+        info = synth_town_to_store(out, cfg, tile_m=tile_m)
+        _echo(quiet, f"wrote {out}: {info['n_faces']} triangles in {len(info['tiles'])} tile pieces of {tile_m:g} m, "
+                     f"ground {info['ground_z_m']:.2f} m, seed {seed}")
+        return
+    sc = synth_town(cfg)
+    sc.save(out)
     _echo(quiet, f"wrote {out}: {sc.n_faces} triangles, bounds {[round(v, 1) for v in sc.bounds_xy]}, "
                  f"ground {sc.ground_z_m:.2f} m, seed {seed}")
 

@@ -177,7 +177,7 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
     from .renderset import ensure_writable_dir, render_flight
     from .report import contact_sheet
     from .scene.core import open_scene
-    from .scene.synth import synth_town
+    from .scene.synth import synth_town, synth_town_to_store
 
     t0 = time.perf_counter()
     jobs = jobs or recipe.jobs
@@ -199,9 +199,10 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
             sc = open_scene(scene_dir)
         else:
             log(f"scene: building the {recipe.synth.size_x_m:g} x {recipe.synth.size_y_m:g} m town (seed {recipe.seed})")
-            built = synth_town(recipe.synth)
-            built.save(scene_dir, tile_m=recipe.scene_tile_m)
-            del built
+            if recipe.scene_tile_m:       # region by region into tiles: never in memory whole
+                synth_town_to_store(scene_dir, recipe.synth, tile_m=recipe.scene_tile_m)
+            else:
+                synth_town(recipe.synth).save(scene_dir)
             sc = open_scene(scene_dir)
     summary["steps"]["scene"] = {"path": str(scene_dir), "triangles": sc.n_faces}
     # plan

@@ -106,21 +106,15 @@ class Scene:
         """Write the store; with ``tile_m`` the faces go to square XY tiles (by centroid) that a renderer
         loads one camera footprint at a time (see :class:`TiledScene`)."""
         folder = Path(folder)
+        if tile_m is not None:
+            w = TiledStoreWriter(folder, self.atlas, self.materials, tuple(self.bounds[0, :2]), tile_m)
+            w.add(self)
+            w.close(self.meta)
+            return folder
         meta = dict(self.meta)
         meta.update(whugen_scene=1, n_vertices=int(len(self.vertices)), n_faces=self.n_faces,
                     bounds_local_m=self.bounds.tolist())
-        if tile_m is None:
-            _write_arrays(folder / "mesh", {nm: getattr(self, nm) for nm in ARRAYS})
-        else:
-            if not tile_m > 0:
-                raise WhugenError(f"scene tile size must be > 0 m, got {tile_m}")
-            (folder / "mesh").mkdir(parents=True, exist_ok=True)
-            _write_arrays(folder / "mesh", {"materials": self.materials})
-            meta["tile_m"] = float(tile_m)
-            meta["tiles"] = []
-            for name, part in split_tiles(self, tile_m):
-                _write_arrays(folder / "tiles" / name, {nm: getattr(part, nm) for nm in ARRAYS if nm != "materials"})
-                meta["tiles"].append({"name": name, "n_faces": part.n_faces, "bounds_local_m": part.bounds.tolist()})
+        _write_arrays(folder / "mesh", {nm: getattr(self, nm) for nm in ARRAYS})
         write_rgb_png(folder / "atlas.png", self.atlas)
         # written last: a scene folder without scene.json is incomplete
         atomic_write_text(folder / "scene.json", json.dumps(meta, indent=1, sort_keys=True) + "\n")
@@ -174,14 +168,17 @@ def _read_arrays(folder: Path, names) -> dict:
     return out
 
 
-def split_tiles(scene: Scene, tile_m: float):
-    """(name, sub-scene) per square XY tile of ``tile_m``, faces assigned by centroid, in name order."""
+def split_tiles(scene: Scene, tile_m: float, anchor_xy=None):
+    """(name, sub-scene) per square XY tile of ``tile_m`` counted from ``anchor_xy`` (default: the scene's
+    lower corner), faces assigned by centroid, in name order."""
     v = scene.vertices
     f = scene.faces
+    if len(f) == 0:
+        return
     cen = (v[f[:, 0], :2].astype(np.float64) + v[f[:, 1], :2] + v[f[:, 2], :2]) / 3.0
-    b = scene.bounds
-    tx = np.floor((cen[:, 0] - b[0, 0]) / tile_m).astype(np.int64)
-    ty = np.floor((cen[:, 1] - b[0, 1]) / tile_m).astype(np.int64)
+    ax, ay = scene.bounds[0, :2] if anchor_xy is None else anchor_xy
+    tx = np.floor((cen[:, 0] - ax) / tile_m).astype(np.int64)
+    ty = np.floor((cen[:, 1] - ay) / tile_m).astype(np.int64)
     order = np.lexsort((np.arange(len(f)), tx, ty))
     keys = ty[order] * 1_000_000 + tx[order]
     starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
@@ -192,6 +189,42 @@ def split_tiles(scene: Scene, tile_m: float):
         part = Scene(v[used], inv.reshape(-1, 3), scene.uvs[used], scene.face_material[faces_idx],
                      scene.face_tint[faces_idx], scene.atlas, scene.materials, {})
         yield f"{int(tx[order[s0]]):03d}_{int(ty[order[s0]]):03d}", part
+
+
+class TiledStoreWriter:
+    """Writes a tiled store piece by piece (e.g. one region of a town at a time); scene.json comes last."""
+
+    def __init__(self, folder, atlas, materials, anchor_xy, tile_m: float):
+        if not tile_m > 0:
+            raise WhugenError(f"scene tile size must be > 0 m, got {tile_m}")
+        self.folder = Path(folder)
+        self.anchor = tuple(float(a) for a in anchor_xy)
+        self.tile_m = float(tile_m)
+        self.tiles = []
+        self.n_faces = self.n_vertices = 0
+        self.lo = np.full(3, np.inf)
+        self.hi = np.full(3, -np.inf)
+        _write_arrays(self.folder / "mesh", {"materials": np.asarray(materials, np.int32)})
+        write_rgb_png(self.folder / "atlas.png", atlas)
+
+    def add(self, scene: Scene, suffix: str = ""):
+        for name, part in split_tiles(scene, self.tile_m, self.anchor):
+            pname = f"{name}-{suffix}" if suffix else name
+            _write_arrays(self.folder / "tiles" / pname, {nm: getattr(part, nm) for nm in ARRAYS if nm != "materials"})
+            b = part.bounds
+            self.tiles.append({"name": pname, "n_faces": part.n_faces, "bounds_local_m": b.tolist()})
+            self.n_faces += part.n_faces
+            self.n_vertices += int(len(part.vertices))
+            self.lo = np.minimum(self.lo, b[0])
+            self.hi = np.maximum(self.hi, b[1])
+
+    def close(self, meta: dict) -> dict:
+        info = dict(meta)
+        info.update(whugen_scene=1, n_vertices=self.n_vertices, n_faces=self.n_faces,
+                    bounds_local_m=[self.lo.tolist(), self.hi.tolist()], tile_m=self.tile_m,
+                    tiles=sorted(self.tiles, key=lambda t: t["name"]))
+        atomic_write_text(self.folder / "scene.json", json.dumps(info, indent=1, sort_keys=True) + "\n")
+        return info
 
 
 class TiledScene:

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .core import Scene
+from .core import Scene, TiledStoreWriter, merge_scenes
 from .textures import MATERIALS, build_atlas
 
 REGION_KINDS = {
@@ -98,7 +98,7 @@ class TownBuilder:
         self.cfg = cfg
         self.rng = np.random.default_rng([cfg.seed, 1])
         self.atlas, self.mi, self.materials = build_atlas(cfg.seed)
-        self.mb = MeshBuilder(self.mi)
+        self.mb = None
         sx, sy = _snap(cfg.size_x_m), _snap(cfg.size_y_m)
         self.x0, self.x1, self.y0, self.y1 = -sx / 2, sx / 2, -sy / 2, sy / 2
         self.xe = [self.x0, _snap(self.x0 + sx / 3), _snap(self.x0 + 2 * sx / 3), self.x1]
@@ -156,14 +156,17 @@ class TownBuilder:
         self.cuts = {}
         for rid in range(1, 7):
             self.cuts[rid] = self._region_cuts(rid)
+        self.road_region = []
         for rid, (xc, yc) in self.cuts.items():
             rx0, ry0, rx1, ry1 = self.regions[rid]
             for c, w in xc:
                 if w > 0:
                     self.roads.append((c - w / 2, ry0, c + w / 2, ry1, "y", c, w))
+                    self.road_region.append(rid)
             for c, w in yc:
                 if w > 0:
                     self.roads.append((rx0, c - w / 2, rx1, c + w / 2, "x", c, w))
+                    self.road_region.append(rid)
 
     def blocks(self, rid, sidewalk):
         xc, yc = self.cuts[rid]
@@ -195,7 +198,7 @@ class TownBuilder:
         coef[..., 0] = 1 / 12.8
         coef[..., 4] = -1 / 12.8
         tint = np.full((ny, nx, 3), 128, np.uint8)
-        rng = self.rng
+        rng = self.rng = np.random.default_rng([self.cfg.seed, 3])
 
         def cells(x0, y0, x1, y1):
             i0 = max(0, int(np.ceil((x0 - self.x0) / cm - 0.5)))
@@ -273,8 +276,17 @@ class TownBuilder:
         mat[inter] = self.mi["asphalt"]
         coef[inter] = [1 / 12.8, 0, 0, 0, -1 / 12.8, 0]
         self.road_axis = road_axis
-        # assemble cells: 4 vertices each (materials and uvs differ between cells)
-        J, I = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
+        self.g_mat, self.g_coef, self.g_tint = mat, coef, tint
+
+    def ground_cells(self, i0, i1, j0, j1):
+        """Add the ground cells [j0:j1, i0:i1] (4 vertices each: materials and uvs differ between cells)."""
+        mat = self.g_mat[j0:j1, i0:i1]
+        coef = self.g_coef[j0:j1, i0:i1]
+        tint = self.g_tint[j0:j1, i0:i1]
+        ny, nx = mat.shape
+        if nx == 0 or ny == 0:
+            return
+        J, I = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1), indexing="ij")
         corners = [(0, 0), (1, 0), (1, 1), (0, 1)]   # (di, dj) counter-clockwise seen from above
         V = np.empty((ny, nx, 4, 3))
         for k, (di, dj) in enumerate(corners):
@@ -688,9 +700,11 @@ class TownBuilder:
             xs = np.arange(rx0 + 20, rx1 - 20, 7.0)
             self.trees(np.column_stack([xs, np.full(len(xs), y) + rng.normal(0, 1, len(xs))]), (2, 3))
 
-    def place_cars(self):
+    def place_cars(self, rid):
         rng = self.rng
-        for (x0, y0, x1, y1, axis, c, w) in self.roads:
+        for (x0, y0, x1, y1, axis, c, w), owner in zip(self.roads, self.road_region):
+            if owner != rid:
+                continue
             L = (x1 - x0) if axis == "x" else (y1 - y0)
             n = self._detail(int(L / 30))
             for _ in range(n):
@@ -706,23 +720,37 @@ class TownBuilder:
                         and self.road_axis[cj, ci] != 3:
                     self.car(x, y, ang)
 
-    def build(self) -> Scene:
+    def prepare(self):
+        """Everything the regions share: roads, the ground's classification and height field."""
         self.layout_roads()
         self.build_ground()
-        self.region_factories(self.block_list[1])
-        self.region_open(self.block_list[2])
-        self.region_residential(self.block_list[3])
-        self.region_centre_a(self.block_list[4])
-        self.region_centre_b(self.block_list[5])
-        self.region_mountain()
-        self.place_cars()
+
+    def part(self, rid: int) -> Scene:
+        """Region ``rid``: its ground cells, buildings, trees and cars, from the region's own random stream
+        (so regions can be made one at a time, in any order, with the same result)."""
+        self.mb = MeshBuilder(self.mi)
+        self.rng = np.random.default_rng([self.cfg.seed, 100 + rid])
+        rx0, ry0, rx1, ry1 = self.regions[rid]
+        cm = self.cfg.cell_m
+        self.ground_cells(int(round((rx0 - self.x0) / cm)), int(round((rx1 - self.x0) / cm)),
+                          int(round((ry0 - self.y0) / cm)), int(round((ry1 - self.y0) / cm)))
+        makers = {1: lambda: self.region_factories(self.block_list[1]), 2: lambda: self.region_open(self.block_list[2]),
+                  3: lambda: self.region_residential(self.block_list[3]),
+                  4: lambda: self.region_centre_a(self.block_list[4]),
+                  5: lambda: self.region_centre_b(self.block_list[5]), 6: self.region_mountain}
+        makers[rid]()
+        self.place_cars(rid)
         V, F, UV, M, T = self.mb.arrays()
+        self.mb = None
+        return Scene(V, F, UV, M, T, self.atlas, self.materials, {})
+
+    def meta(self) -> dict:
         town = [self.regions[r] for r in range(1, 6)]
         gz = float(np.median(np.concatenate([self.height(np.linspace(b[0], b[2], 20)[:, None],
                                                          np.linspace(b[1], b[3], 20)[None, :]).ravel()
                                              for b in town])))
         cfg = self.cfg
-        meta = {
+        return {
             "generator": "whugen.scene.synth", "seed": int(cfg.seed), "synth_config": _jsonable(asdict(cfg)),
             "crs": cfg.crs, "origin": [float(v) for v in cfg.origin],
             "ground_z_m": round(gz, 3),
@@ -730,17 +758,39 @@ class TownBuilder:
                          "split": "train" if rid in PAPER_SPLIT["train"] else "test"} for rid in range(1, 7)],
             "materials": list(self.mi),
         }
-        return Scene(V, F, UV, M, T, self.atlas, self.materials, meta)
+
+    def build(self) -> Scene:
+        self.prepare()
+        return merge_scenes([self.part(rid) for rid in range(1, 7)], self.meta())
+
+    def build_to_store(self, folder, tile_m: float) -> dict:
+        """Write the town as a tiled store one region at a time: it never sits in memory whole."""
+        self.prepare()
+        store = TiledStoreWriter(folder, self.atlas, self.materials, (self.x0, self.y0), tile_m)
+        for rid in range(1, 7):
+            store.add(self.part(rid), suffix=f"r{rid}")
+        return store.close(self.meta())
 
 
 def _jsonable(d):
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
 
-def synth_town(config: SynthConfig | None = None, **kw) -> Scene:
-    """Build the procedural town (see the module docstring). Same config and seed -> identical arrays."""
+def synth_town_to_store(folder, config: SynthConfig | None = None, tile_m: float = 100.0, **kw) -> dict:
+    """Build the town straight into a tiled store at ``folder``, region by region (bounded memory)."""
     cfg = config or SynthConfig(**kw)
+    _check_size(cfg)
+    return TownBuilder(cfg).build_to_store(folder, tile_m)
+
+
+def _check_size(cfg):
     if cfg.size_x_m < 120 or cfg.size_y_m < 120:
         from .. import WhugenError
         raise WhugenError(f"the town must be at least 120 x 120 m, got {cfg.size_x_m} x {cfg.size_y_m}")
+
+
+def synth_town(config: SynthConfig | None = None, **kw) -> Scene:
+    """Build the procedural town (see the module docstring). Same config and seed -> identical arrays."""
+    cfg = config or SynthConfig(**kw)
+    _check_size(cfg)
     return TownBuilder(cfg).build()
