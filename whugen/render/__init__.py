@@ -21,7 +21,7 @@ RENDERERS = ("raster", "raycast", "points")
 class Frame:
     rgb: np.ndarray          # (H, W, 3) uint8 RGB
     depth_m: np.ndarray      # (H, W) float32 z-depth, 0 = no surface
-    face_id: np.ndarray      # (H, W) int32, -1 = no surface
+    face_id: np.ndarray | None   # (H, W) int32, -1 = no surface (None from the rasteriser unless asked)
     stats: dict = field(default_factory=dict)
 
     @property
@@ -61,6 +61,7 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
         big = camera.scale(n)
         rgb_big, _, _, _ = _render_once(scene, big, renderer, background_rgb)
         rgb = cv2.resize(rgb_big, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
-    stats["coverage"] = float((depth > 0).mean())
+    if "coverage" not in stats:
+        stats["coverage"] = float((depth > 0).mean())
     stats["empty_share"] = 1.0 - stats["coverage"]
     return Frame(rgb, depth, face, stats)

@@ -176,8 +176,8 @@ def bin_triangles(faces, su, sv, sz, width, height, tile):
 
 
 @nb.njit(parallel=True, cache=True)
-def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out,
-                 shade_rgb, vgain, uvs, face_material, face_tint, atlas, materials, bg, rgb_flat):
+def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out, want_face,
+                 covered, shade_rgb, vgain, uvs, face_material, face_tint, atlas, materials, bg, rgb_flat):
     """Rasterise every screen tile (one thread each) and, if ``shade_rgb``, colour its pixels at once
     while the tile's triangles are hot in cache. ``rgb_flat`` is the (H * W, 3) view of the RGB image."""
     ntx = (width + tile - 1) // tile
@@ -250,12 +250,18 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                         wb1[py - Y0, px - X0] = w1 * inv_area
                         wb2[py - Y0, px - X0] = w2 * inv_area
         last = -1
+        n_cov = 0
         P = face_params(0, vgain, faces, uvs, face_material, face_tint, materials)
         for py in range(Y0, Y1 + 1):
             for px in range(X0, X1 + 1):
                 f = fb[py - Y0, px - X0]
-                face_out[py, px] = f
-                depth_out[py, px] = 1.0 / zb[py - Y0, px - X0] if f >= 0 else 0.0
+                if want_face:
+                    face_out[py, px] = f
+                if f >= 0:
+                    depth_out[py, px] = 1.0 / zb[py - Y0, px - X0]
+                    n_cov += 1
+                else:
+                    depth_out[py, px] = 0.0
                 if not shade_rgb:
                     continue
                 o = py * width + px
@@ -272,24 +278,31 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                     P = face_params(f, vgain, faces, uvs, face_material, face_tint, materials)
                     last = f
                 shade_params(P, 1.0 - b1 - b2, b1, b2, atlas, rgb_flat, o)
+        covered[t] = n_cov
 
 
-def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX):
+def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX,
+              want_face_id: bool = False):
     """Render one camera: (rgb uint8 (H, W, 3) or None, depth float32 m (0 = nothing),
-    face id int32 (-1 = nothing), stats)."""
+    face id int32 (-1 = nothing; None unless ``want_face_id``), stats with the covered share)."""
     R_cw = np.ascontiguousarray(camera.Rwc.T)
     su, sv, sz = project_vertices(scene.vertices, R_cw, camera.C_world, camera.f_px, camera.x0_px, camera.y0_px)
     W, H = camera.width, camera.height
     bbox, offsets, items, skipped = bin_triangles(scene.faces, su, sv, sz, W, H, tile)
     depth = np.empty((H, W), np.float32)
-    face_id = np.empty((H, W), np.int32)
+    face_id = np.empty((H, W) if want_face_id else (1, 1), np.int32)
     rgb = np.empty((H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
     if scene.n_faces == 0:      # nothing to draw (face_params needs a face to exist)
         depth[:] = 0
         face_id[:] = -1
         rgb[:] = np.asarray(background_rgb, np.uint8)
-        return (rgb if shade_rgb else None), depth, face_id, {"skipped_near_triangles": 0}
-    raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, shade_rgb,
+        return (rgb if shade_rgb else None), depth, (face_id if want_face_id else None), \
+            {"skipped_near_triangles": 0, "coverage": 0.0}
+    ntiles = ((W + tile - 1) // tile) * ((H + tile - 1) // tile)
+    covered = np.zeros(ntiles, np.int64)
+    raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face_id, covered,
+                 shade_rgb,
                  vertex_gain(scene), scene.uvs, scene.face_material, scene.face_tint, scene.atlas, scene.materials,
                  np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3))
-    return (rgb if shade_rgb else None), depth, face_id, {"skipped_near_triangles": int(skipped)}
+    return (rgb if shade_rgb else None), depth, (face_id if want_face_id else None), \
+        {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}

@@ -99,6 +99,7 @@ class TownBuilder:
         self.rng = np.random.default_rng([cfg.seed, 1])
         self.atlas, self.mi, self.materials = build_atlas(cfg.seed)
         self.mb = None
+        self.footprints = []
         sx, sy = _snap(cfg.size_x_m), _snap(cfg.size_y_m)
         self.x0, self.x1, self.y0, self.y1 = -sx / 2, sx / 2, -sy / 2, sy / 2
         self.xe = [self.x0, _snap(self.x0 + sx / 3), _snap(self.x0 + 2 * sx / 3), self.x1]
@@ -278,8 +279,30 @@ class TownBuilder:
         self.road_axis = road_axis
         self.g_mat, self.g_coef, self.g_tint = mat, coef, tint
 
-    def ground_cells(self, i0, i1, j0, j1):
-        """Add the ground cells [j0:j1, i0:i1] (4 vertices each: materials and uvs differ between cells)."""
+    def hidden_cells(self, i0, i1, j0, j1):
+        """Cells [j0:j1, i0:i1] whose four corners lie inside a building footprint: walls reach below the
+        terrain all round, so no camera outside the building can see them."""
+        hidden = np.zeros((j1 - j0, i1 - i0), bool)
+        for fp in self.footprints:
+            lo, hi = fp.min(0), fp.max(0)
+            a0 = max(i0, int(np.floor((lo[0] - self.x0) / self.cfg.cell_m)))
+            a1 = min(i1, int(np.ceil((hi[0] - self.x0) / self.cfg.cell_m)))
+            b0 = max(j0, int(np.floor((lo[1] - self.y0) / self.cfg.cell_m)))
+            b1 = min(j1, int(np.ceil((hi[1] - self.y0) / self.cfg.cell_m)))
+            if a1 <= a0 or b1 <= b0:
+                continue
+            gx, gy = np.meshgrid(self.gx[a0:a1 + 1], self.gy[b0:b1 + 1])
+            inside = np.ones(gx.shape, bool)
+            for k in range(4):      # the footprint is convex and counter-clockwise
+                (x1_, y1_), (x2_, y2_) = fp[k], fp[(k + 1) % 4]
+                inside &= (x2_ - x1_) * (gy - y1_) - (y2_ - y1_) * (gx - x1_) > 0
+            cell_in = inside[:-1, :-1] & inside[:-1, 1:] & inside[1:, :-1] & inside[1:, 1:]
+            hidden[b0 - j0:b1 - j0, a0 - i0:a1 - i0] |= cell_in
+        return hidden
+
+    def ground_cells(self, i0, i1, j0, j1, keep=None):
+        """Add the ground cells [j0:j1, i0:i1] (4 vertices each: materials and uvs differ between cells),
+        those where ``keep`` (a mask of that shape) is true."""
         mat = self.g_mat[j0:j1, i0:i1]
         coef = self.g_coef[j0:j1, i0:i1]
         tint = self.g_tint[j0:j1, i0:i1]
@@ -298,11 +321,12 @@ class TownBuilder:
             xx, yy = V[:, :, k, 0], V[:, :, k, 1]
             UV[:, :, k, 0] = coef[..., 0] * xx + coef[..., 1] * yy + coef[..., 2]
             UV[:, :, k, 1] = coef[..., 3] * xx + coef[..., 4] * yy + coef[..., 5]
-        n = nx * ny
+        sel = np.ones(ny * nx, bool) if keep is None else keep.ravel()
+        n = int(sel.sum())
         base_idx = (np.arange(n) * 4)[:, None]
         faces = np.concatenate([base_idx + [0, 1, 2], base_idx + [0, 2, 3]], axis=1).reshape(-1, 3)
-        self.mb.add(V.reshape(-1, 3), UV.reshape(-1, 2), faces, np.repeat(mat.ravel(), 2),
-                    np.repeat(tint.reshape(-1, 3), 2, axis=0))
+        self.mb.add(V.reshape(-1, 4, 3)[sel].reshape(-1, 3), UV.reshape(-1, 4, 2)[sel].reshape(-1, 2), faces,
+                    np.repeat(mat.ravel()[sel], 2), np.repeat(tint.reshape(-1, 3)[sel], 2, axis=0))
 
     # ------------------------------------------------------------------ buildings
     def _place(self, pts_xy, cx, cy, ang):
@@ -325,6 +349,8 @@ class TownBuilder:
         z_ground = float(hg.max()) if base_z is None else base_z
         z_bot = float(hg.min()) - 1.0 if base_z is None else base_z - 0.5
         z_eave = z_ground + height
+        if base_z is None:
+            self.footprints.append(np.column_stack([X, Y]))
         su, sv = _uv_scale(facade)
         # walls (up to the parapet top)
         z_wall_top = z_eave + parapet
@@ -730,16 +756,18 @@ class TownBuilder:
         (so regions can be made one at a time, in any order, with the same result)."""
         self.mb = MeshBuilder(self.mi)
         self.rng = np.random.default_rng([self.cfg.seed, 100 + rid])
+        self.footprints = []
         rx0, ry0, rx1, ry1 = self.regions[rid]
         cm = self.cfg.cell_m
-        self.ground_cells(int(round((rx0 - self.x0) / cm)), int(round((rx1 - self.x0) / cm)),
-                          int(round((ry0 - self.y0) / cm)), int(round((ry1 - self.y0) / cm)))
         makers = {1: lambda: self.region_factories(self.block_list[1]), 2: lambda: self.region_open(self.block_list[2]),
                   3: lambda: self.region_residential(self.block_list[3]),
                   4: lambda: self.region_centre_a(self.block_list[4]),
                   5: lambda: self.region_centre_b(self.block_list[5]), 6: self.region_mountain}
         makers[rid]()
         self.place_cars(rid)
+        cells = (int(round((rx0 - self.x0) / cm)), int(round((rx1 - self.x0) / cm)),
+                 int(round((ry0 - self.y0) / cm)), int(round((ry1 - self.y0) / cm)))
+        self.ground_cells(*cells, keep=~self.hidden_cells(*cells))
         V, F, UV, M, T = self.mb.arrays()
         self.mb = None
         return Scene(V, F, UV, M, T, self.atlas, self.materials, {})
