@@ -142,3 +142,16 @@ def test_scene_import_command(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert e.value.code == 2 and len(err) == 1 and "bad.obj" in err[0] and "NaN" in err[0]
     assert not (tmp_path / "s2").exists()
+
+
+def test_off_file_and_a_folder_of_tiles(tmp_path):
+    import trimesh
+    V, F, _ = write_obj(tmp_path, texture=False)
+    (tmp_path / "tiles").mkdir()
+    trimesh.Trimesh(V[:4], F[:2], process=False).export(tmp_path / "tiles" / "ground.off")
+    trimesh.Trimesh(V[4:], F[2:] - 4, process=False).export(tmp_path / "tiles" / "roof.off")
+    sc = load_meshes([tmp_path / "tiles"], origin=(0, 0, 0))
+    assert sc.n_faces == 4 and len(sc.meta["sources"]) == 2
+    whole = load_meshes([tmp_path / "m.obj"], origin=(0, 0, 0))
+    cam = Camera.nadir([0.0, 0.0, 500.0], 5000.0, 300, 300)
+    assert np.array_equal(render_frame(sc, cam).depth_m, render_frame(whole, cam).depth_m)
