@@ -67,8 +67,7 @@ class Scene:
 
     @property
     def bounds_xy(self) -> tuple[float, float, float, float]:
-        b = self.bounds
-        return (float(b[0, 0]), float(b[0, 1]), float(b[1, 0]), float(b[1, 1]))
+        return xy_of_bounds(self.bounds)
 
     @property
     def ground_z_m(self) -> float:
@@ -129,6 +128,11 @@ class Scene:
             return TiledScene(folder).load_all()
         arrays = _read_arrays(folder / "mesh", ARRAYS)
         return cls(atlas=read_rgb_png(folder / "atlas.png"), meta=_public_meta(meta), **arrays)
+
+
+def xy_of_bounds(b) -> tuple[float, float, float, float]:
+    """(xmin, ymin, xmax, ymax) of (2, 3) [min, max] bounds."""
+    return (float(b[0, 0]), float(b[0, 1]), float(b[1, 0]), float(b[1, 1]))
 
 
 STORE_KEYS = ("whugen_scene", "n_vertices", "n_faces", "bounds_local_m", "tiles", "tile_m")
@@ -253,8 +257,7 @@ class TiledScene:
 
     @property
     def bounds_xy(self):
-        b = self.bounds
-        return (float(b[0, 0]), float(b[0, 1]), float(b[1, 0]), float(b[1, 1]))
+        return xy_of_bounds(self.bounds)
 
     @property
     def ground_z_m(self) -> float:
