@@ -39,7 +39,9 @@ from .shading import shade, vertex_gain
 
 #: refuse to sample when one scene tile would need more than this many bytes of points in memory
 TILE_BYTES_MAX = 3 * 1024 ** 3
-BYTES_PER_POINT = 15
+#: bytes a point takes while its tile is sampled: float64 position and barycentrics, int64 face, colour,
+#: normal, and the float32 copy written to disk
+BYTES_PER_POINT = 24 + 24 + 8 + 3 + 3 + 12
 
 
 @nb.njit(cache=True)
