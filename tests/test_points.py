@@ -6,7 +6,7 @@ import pytest
 from whugen import WhugenError
 from whugen.camera import Camera
 from whugen.render import render_frame
-from whugen.render.points import PointCloud, estimate_points, render_points, sample_faces, sample_scene
+from whugen.render.points import PointCloud, estimate_points, sample_faces, sample_scene
 from whugen.scene.core import single_texture_scene
 
 S = 0.06

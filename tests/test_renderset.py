@@ -1,5 +1,4 @@
 """The full-size set: real renders written and read back, resumed, and run in parallel processes."""
-import os
 
 import numpy as np
 import pytest

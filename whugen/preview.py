@@ -20,7 +20,7 @@ from . import WhugenError
 from .camera import Camera
 from .formats.atomic import atomic_write_bytes
 from .formats.images import encode_rgb_png, read_depth_png, read_rgb_png, read_u16_png
-from .report import colour_depth
+from .report import colour_depth, label
 
 FRUSTUM_RGB = (255, 0, 255)
 
@@ -72,9 +72,7 @@ def scene_view(scene, plan=None, width=1280, height=960) -> tuple[np.ndarray, li
 
 
 def _label(img, text):
-    cv2.putText(img, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(img, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
-    return img
+    return label(img, text, 0.5)
 
 
 def _stack(rows, gap=4):

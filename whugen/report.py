@@ -24,9 +24,11 @@ def colour_depth(depth_m: np.ndarray, lo: float | None = None, hi: float | None 
     return rgb
 
 
-def _label(img, text):
-    cv2.putText(img, text, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 0), 4, cv2.LINE_AA)
-    cv2.putText(img, text, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 1, cv2.LINE_AA)
+def label(img, text, scale: float = 0.7):
+    """White text with a dark outline at the image's top-left corner (in place; returns the image)."""
+    org = (int(round(11 * scale)), int(round(34 * scale)))
+    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 4 if scale >= 0.6 else 3, cv2.LINE_AA)
+    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
     return img
 
 
@@ -43,8 +45,8 @@ def contact_sheet(fullsize_dir, names, out_png, thumb_px: int = 448) -> Path:
         valid = dep > 0
         lo, hi = (float(dep[valid].min()), float(dep[valid].max())) if valid.any() else (0.0, 1.0)
         b = cv2.resize(colour_depth(dep), size, interpolation=cv2.INTER_NEAREST)
-        _label(a, f"{nm} RGB")
-        _label(b, f"{nm} depth {lo:.1f}-{hi:.1f} m")
+        label(a, f"{nm} RGB")
+        label(b, f"{nm} depth {lo:.1f}-{hi:.1f} m")
         gap = np.full((size[1], 6, 3), 255, np.uint8)
         rows.append(np.concatenate([a, gap, b], axis=1))
     width = max(r.shape[1] for r in rows)

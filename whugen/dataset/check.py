@@ -25,7 +25,7 @@ import numpy as np
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import read_camfile
-from ..formats.images import encode_rgb_png, read_depth_png, read_png_raw, read_u16_png
+from ..formats.images import encode_rgb_png, read_png_raw, read_u16_png
 from ..formats.lists import read_index, read_pairs
 
 AGREEMENT_MIN = 0.95

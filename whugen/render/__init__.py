@@ -46,7 +46,7 @@ def _render_once(scene, camera, renderer, background_rgb):
             raise WhugenError("the points renderer draws a point folder from `whugen sample` (--points)")
         rgb, depth, stats = render_points(scene, camera, background_rgb)
         return rgb, depth, np.where(depth > 0, 0, -1).astype(np.int32), stats
-    raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
+    raise AssertionError(renderer)      # render_frame has checked the name
 
 
 def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
