@@ -1,0 +1,180 @@
+"""Inference: the plane-by-plane loop, predictions as files, evaluation and dataset validation.
+
+:func:`sweep` never stores the per-plane activations: it keeps the GRU states, the running maximum logit
+with its plane and a running log-sum-exp, so memory is constant in the number of planes D and the
+softmax cannot overflow. Depth is the most probable plane's (winner-take-all); the probability map is that
+plane's softmax probability.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .. import WhugenError
+from ..formats.atomic import atomic_write_bytes, atomic_write_text
+from ..formats.images import encode_rgb_png, write_pfm
+from . import BUNDLED_CHECKPOINT, require_torch
+from .data import MVSDataset, standardise, valid_mask
+from .metrics import average, format_table, image_metrics
+from .model import RedNet, count_parameters
+
+torch = require_torch()
+
+#: `whugen validate` fails a dataset whose numbers are this bad (the bundled model on a sound whugen set
+#: reaches > 90 % below 0.6 m; corrupted cameras give well under half)
+VALIDATE_MIN_ACC = 0.6
+VALIDATE_MAX_MAE_M = 1.0
+
+
+def load_checkpoint(path=None, device="cpu") -> RedNet:
+    """A RedNet with the weights of ``path`` (default: the bundled checkpoint); one-line errors otherwise."""
+    path = Path(path) if path else BUNDLED_CHECKPOINT
+    if not path.is_file():
+        raise WhugenError(f"{path}: no such checkpoint")
+    try:
+        blob = torch.load(path, map_location=device, weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
+        raise WhugenError(f"{path}: not a PyTorch checkpoint ({type(e).__name__}: {e})".splitlines()[0]) from None
+    state = blob.get("state_dict", blob) if isinstance(blob, dict) else None
+    if not isinstance(state, dict):
+        raise WhugenError(f"{path}: expected a whugen RED-Net checkpoint (a dict with 'state_dict')")
+    model = RedNet(convention=blob.get("convention", "photo") if "state_dict" in blob else "photo")
+    own = model.state_dict()
+    missing = [k for k in own if k not in state]
+    extra = [k for k in state if k not in own]
+    wrong = [k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
+    if missing or extra or wrong:
+        what = []
+        if missing:
+            what.append(f"{len(missing)} missing (e.g. {missing[0]})")
+        if extra:
+            what.append(f"{len(extra)} unexpected (e.g. {extra[0]})")
+        if wrong:
+            k = wrong[0]
+            what.append(f"{len(wrong)} of the wrong shape (e.g. {k}: {tuple(state[k].shape)}, "
+                        f"expected {tuple(own[k].shape)})")
+        raise WhugenError(f"{path}: does not match RED-Net ({count_parameters(model)} parameters): tensors "
+                          + ", ".join(what))
+    model.load_state_dict(state)
+    return model.to(device).eval()
+
+
+@torch.no_grad()
+def sweep(model: RedNet, images, K, Rwc, C, depth_min_m, interval_m, n_planes: int):
+    """(depth_m, prob) maps (B, H, W) by the constant-memory loop over D planes."""
+    feats, plane_sweep = model.prepare(images, K, Rwc, C)
+    state = None
+    best = lse = best_k = None
+    for k in range(n_planes):
+        logit, state = model.plane(feats, plane_sweep, depth_min_m + k * interval_m, state)
+        logit = logit.float()
+        if best is None:
+            best, lse = logit.clone(), logit.clone()
+            best_k = torch.zeros_like(logit, dtype=torch.long)
+            continue
+        up = logit > best
+        best = torch.where(up, logit, best)
+        best_k = torch.where(up, torch.full_like(best_k, k), best_k)
+        lse = torch.logaddexp(lse, logit)
+    dmin = torch.as_tensor(depth_min_m, dtype=torch.float64, device=best.device).reshape(-1, 1, 1)
+    itv = torch.as_tensor(interval_m, dtype=torch.float64, device=best.device).reshape(-1, 1, 1)
+    depth = (dmin + best_k.double() * itv).float()
+    return depth, torch.exp(best - lse)
+
+
+def _batch(sample, device):
+    one = lambda k: sample[k].unsqueeze(0).to(device)   # noqa: E731
+    return (standardise(one("images")), one("K"), one("Rwc"), one("C"), one("depth_min_m"), one("interval_m"),
+            sample["n_planes"])
+
+
+def pick_samples(ds: MVSDataset, max_tiles: int | None) -> list[int]:
+    """All samples, or ``max_tiles`` of them spread evenly over the set (deterministic)."""
+    n = len(ds)
+    if not max_tiles or max_tiles >= n:
+        return list(range(n))
+    return sorted({int(round(i)) for i in np.linspace(0, n - 1, max_tiles)})
+
+
+def run(data, *, checkpoint=None, split=None, n_views=3, interval_scale=2.0, max_d=256, max_tiles=None,
+        output=None, device=None, progress=None, need_depth=True):
+    """Predict every (or ``max_tiles``) sample; yields (sample ref, loaded sample, depth_m, prob) as numpy.
+
+    With ``output``, writes ``<output>/<unit>/<view>/<tile>_depth.pfm``, ``_prob.pfm`` and ``_depth.png``
+    (colour) for each, atomically.
+    """
+    from ..report import colour_depth
+
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    model = load_checkpoint(checkpoint, device)
+    ds = MVSDataset(data, split, n_views, interval_scale=interval_scale, max_d=max_d, need_depth=need_depth)
+    for i in pick_samples(ds, max_tiles):
+        ref = ds.samples[i]
+        s = ds[i]
+        depth, prob = sweep(model, *_batch(s, device))
+        depth, prob = depth[0].cpu().numpy(), prob[0].cpu().numpy()
+        if output:
+            base = Path(output) / ref.unit / str(ref.views[0]) / ref.tile
+            base.parent.mkdir(parents=True, exist_ok=True)
+            write_pfm(f"{base}_depth.pfm", depth)
+            write_pfm(f"{base}_prob.pfm", prob)
+            atomic_write_bytes(f"{base}_depth.png", encode_rgb_png(colour_depth(depth), f"{base}_depth.png"))
+        if progress:
+            progress(1)
+        yield ref, s, depth, prob
+
+
+def evaluate(data, *, output=None, **kw) -> dict:
+    """The spec's metrics per tile, per unit and over all tiles; JSON-ready, with the worst tiles' maps."""
+    per_tile, per_unit, keep = [], {}, []
+    for ref, s, depth, prob in run(data, output=output, **kw):
+        gt = s["depth_m"].numpy()
+        itv_file = float(s["interval_m"]) / kw.get("interval_scale", 2.0)
+        mask = valid_mask(gt, float(s["depth_min_m"]), float(s["interval_m"]), s["n_planes"]) & (gt > 0)
+        m = image_metrics(depth, gt, itv_file, mask)
+        m["tile"] = ref.name
+        per_tile.append(m)
+        per_unit.setdefault(ref.unit, []).append(m)
+        keep.append((m.get("acc_0.6m", 1.0), ref.name, s["images"][0].permute(1, 2, 0).numpy(), gt, depth, mask))
+        keep = sorted(keep, key=lambda t: t[0])[:3]
+    rows = {u: average(ms) for u, ms in per_unit.items()}
+    rows["all"] = average(per_tile)
+    return {"rows": rows, "tiles": per_tile, "worst": keep}
+
+
+def error_map_png(worst, path) -> Path:
+    """One row per tile: the reference image, ground truth, prediction and |error| (0 .. 1 m, white = more)."""
+    import cv2
+
+    from ..report import colour_depth, label
+
+    rows = []
+    for acc, name, img, gt, pred, mask in worst:
+        lo, hi = float(np.percentile(gt[gt > 0], 1)), float(np.percentile(gt[gt > 0], 99))
+        err = np.clip(np.abs(pred - gt) / 1.0, 0, 1)
+        e = cv2.applyColorMap((err * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)[:, :, ::-1].copy()
+        e[~mask] = 0
+        tiles = [label((img * 255).clip(0, 255).astype(np.uint8).copy(), f"{name}"),
+                 label(colour_depth(gt, lo, hi), "ground truth"),
+                 label(colour_depth(np.where(pred > 0, pred, 0), lo, hi), "RED-Net"),
+                 label(e, f"|error| 0-1 m, <0.6 m {100 * acc:.1f}%")]
+        rows.append(np.concatenate(tiles, 1))
+    sheet = np.concatenate(rows, 0) if rows else np.zeros((8, 8, 3), np.uint8)
+    return atomic_write_bytes(path, encode_rgb_png(sheet, str(path)))
+
+
+def validate(data, *, report_dir=None, max_tiles=6, **kw) -> dict:
+    """Run the bundled checkpoint on a dataset; ``ok`` is False when the numbers say it is broken."""
+    res = evaluate(data, max_tiles=max_tiles, **kw)
+    allm = res["rows"]["all"]
+    ok = bool(allm["images"] > 0 and allm["acc_0.6m"] >= VALIDATE_MIN_ACC and allm["mae_m"] <= VALIDATE_MAX_MAE_M)
+    out = {"ok": ok, "rows": res["rows"], "tiles": res["tiles"],
+           "thresholds": {"acc_0.6m_min": VALIDATE_MIN_ACC, "mae_m_max": VALIDATE_MAX_MAE_M}}
+    root = Path(report_dir) if report_dir else Path(data)
+    out["report_json"] = str(root / "validate_report.json")
+    out["error_map_png"] = str(error_map_png(res["worst"], root / "validate_errors.png"))
+    atomic_write_text(out["report_json"], json.dumps({k: v for k, v in out.items()}, indent=1, default=float))
+    out["table"] = format_table(res["rows"], f"RED-Net on {data}")
+    return out

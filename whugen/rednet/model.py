@@ -1,0 +1,153 @@
+"""RED-Net: a recurrent encoder-decoder that regularises one 2D cost map per depth plane
+(Liu & Ji, CVPR 2020; the official TensorFlow code's choices, see ../shared/spec/rednet.md).
+
+Shapes for one 384 x 768 tile: features 16 x 192 x 384; per plane the cost (minus the variance of the
+warped features over all views), conv-GRUs with 8/16/32/64 channels at 1/2, 1/4, 1/8, 1/16 of the input, a
+decoder whose outputs are added to the GRU outputs of their scale, and a transposed conv to one full-size
+logit map. About 355 k parameters.
+"""
+from __future__ import annotations
+
+from . import require_torch
+from .geometry import PlaneSweep, sweep_cameras, warp
+
+torch = require_torch()
+nn = torch.nn
+
+
+def _gn(channels: int) -> nn.GroupNorm:
+    return nn.GroupNorm(max(1, channels // 8), channels)
+
+
+def conv_gn_relu(cin, cout, k=3, stride=1):
+    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), _gn(cout), nn.ReLU(inplace=True))
+
+
+class FeatureNet(nn.Module):
+    """3 -> 16 channels at half resolution, shared by all views."""
+
+    def __init__(self):
+        super().__init__()
+        self.body = nn.Sequential(conv_gn_relu(3, 8), conv_gn_relu(8, 8), conv_gn_relu(8, 16, 5, 2),
+                                  conv_gn_relu(16, 16), nn.Conv2d(16, 16, 3, 1, 1))
+
+    def forward(self, x):
+        return self.body(x)
+
+
+class ConvGRU(nn.Module):
+    """h' = u*h + (1-u)*c with [r, u] = sigmoid(norm(conv([x, h]))), c = tanh(norm(conv([x, r*h])))."""
+
+    def __init__(self, cin: int, hidden: int, groups: int):
+        super().__init__()
+        self.hidden = hidden
+        self.gates = nn.Conv2d(cin + hidden, 2 * hidden, 3, 1, 1, bias=False)
+        self.cand = nn.Conv2d(cin + hidden, hidden, 3, 1, 1, bias=False)
+        self.norm_r = nn.GroupNorm(groups, hidden)
+        self.norm_u = nn.GroupNorm(groups, hidden)
+        self.norm_c = nn.GroupNorm(groups, hidden)
+
+    def forward(self, x, h):
+        g = self.gates(torch.cat([x, h], 1))
+        r = torch.sigmoid(self.norm_r(g[:, :self.hidden]))
+        u = torch.sigmoid(self.norm_u(g[:, self.hidden:]))
+        c = torch.tanh(self.norm_c(self.cand(torch.cat([x, r * h], 1))))
+        return u * h + (1 - u) * c
+
+
+def _deconv(cin, cout):
+    return nn.ConvTranspose2d(cin, cout, 3, 2, padding=1, output_padding=1)
+
+
+class CostRegulariser(nn.Module):
+    """The recurrent encoder-decoder, one plane at a time; the state is the four GRU hidden maps."""
+
+    def __init__(self):
+        super().__init__()
+        # layer norm (one group) for the 8- and 16-channel cells, 2 and 4 groups for 32 and 64
+        self.gru1, self.gru2 = ConvGRU(16, 8, 1), ConvGRU(16, 16, 1)
+        self.gru3, self.gru4 = ConvGRU(32, 32, 2), ConvGRU(64, 64, 4)
+        self.enc1 = nn.Sequential(nn.Conv2d(16, 16, 3, 2, 1), nn.ReLU(inplace=True))
+        self.enc2 = nn.Sequential(nn.Conv2d(16, 32, 3, 2, 1), nn.ReLU(inplace=True))
+        self.enc3 = nn.Sequential(nn.Conv2d(32, 64, 3, 2, 1), nn.ReLU(inplace=True))
+        self.dec3, self.dec2, self.dec1 = _deconv(64, 32), _deconv(32, 16), _deconv(16, 8)
+        self.out = _deconv(8, 1)
+
+    def initial_state(self, cost):
+        b, _, h, w = cost.shape
+        z = lambda c, s: cost.new_zeros(b, c, h // s, w // s)   # noqa: E731
+        return (z(8, 1), z(16, 2), z(32, 4), z(64, 8))
+
+    def forward(self, cost, state):
+        h1, h2, h3, h4 = state
+        h1 = self.gru1(cost, h1)
+        e1 = self.enc1(cost)
+        h2 = self.gru2(e1, h2)
+        e2 = self.enc2(e1)
+        h3 = self.gru3(e2, h3)
+        e3 = self.enc3(e2)
+        h4 = self.gru4(e3, h4)
+        x = torch.relu(self.dec3(h4)) + h3
+        x = torch.relu(self.dec2(x)) + h2
+        x = torch.relu(self.dec1(x)) + h1
+        return self.out(x)[:, 0], (h1, h2, h3, h4)
+
+
+def variance_cost(ref_feat, warped):
+    """Minus the variance over views (the reference included) of the features: (B, C, H, W)."""
+    n = 1 + len(warped)
+    s = ref_feat.clone()
+    sq = ref_feat * ref_feat
+    for w in warped:
+        s = s + w
+        sq = sq + w * w
+    mean = s / n
+    return -(sq / n - mean * mean)
+
+
+class RedNet(nn.Module):
+    """Images (B, V, 3, H, W) (view 0 the reference, standardised RGB), cameras (photo K at full
+    resolution, Rwc, C) and depth planes -> one logit map per plane at full resolution.
+
+    ``forward`` unrolls every plane and returns the logits (B, D, H, W) (training; memory grows with D).
+    The inference loop that keeps only the running statistics is :func:`whugen.rednet.infer.sweep`.
+    """
+
+    feature_scale = 0.5
+
+    def __init__(self, convention: str = "photo"):
+        super().__init__()
+        self.features = FeatureNet()
+        self.regulariser = CostRegulariser()
+        self.convention = convention
+
+    def prepare(self, images, K, Rwc, C):
+        b, v, _, h, w = images.shape
+        if h % 16 or w % 16:
+            from .. import WhugenError
+            raise WhugenError(f"RED-Net needs image sizes divisible by 16, got {w} x {h}")
+        feats = self.features(images.reshape(b * v, *images.shape[2:]))
+        feats = feats.reshape(b, v, *feats.shape[1:])
+        sweep = PlaneSweep(*sweep_cameras(K, Rwc, C, self.convention, self.feature_scale),
+                           feats.shape[-2], feats.shape[-1])
+        return feats, sweep
+
+    def plane(self, feats, sweep, depth_m, state):
+        """One plane: the cost at ``depth_m`` ((B,) tensor), regularised; returns (logit map, state)."""
+        warped = [warp(feats[:, i + 1], g) for i, g in enumerate(sweep.grids(depth_m))]
+        cost = variance_cost(feats[:, 0], warped)
+        if state is None:
+            state = self.regulariser.initial_state(cost)
+        return self.regulariser(cost, state)
+
+    def forward(self, images, K, Rwc, C, depth_min_m, interval_m, n_planes: int):
+        feats, sweep = self.prepare(images, K, Rwc, C)
+        state, logits = None, []
+        for k in range(n_planes):
+            logit, state = self.plane(feats, sweep, depth_min_m + k * interval_m, state)
+            logits.append(logit)
+        return torch.stack(logits, 1)
+
+
+def count_parameters(model) -> int:
+    return sum(p.numel() for p in model.parameters())
