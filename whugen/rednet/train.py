@@ -147,8 +147,20 @@ def make_optimiser(model, cfg: TrainConfig):
     return opt, torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
 
 
+def export_weights(checkpoint, path) -> Path:
+    """The weights and training record of a run's checkpoint, without the optimiser: what gets bundled."""
+    blob = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    blob = {k: v for k, v in blob.items() if k not in ("optimiser", "scheduler")}
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(blob, tmp)
+    tmp.replace(path)
+    return path
+
+
 def train(cfg: TrainConfig, out_dir, *, resume: bool = True, device: str | None = None, progress=None,
-          log=lambda m: None) -> dict:
+          log=lambda m: None, start=lambda step: None) -> dict:
     """Train RED-Net; checkpoints ``out_dir/last.pt`` (resumable) and writes ``out_dir/history.json``."""
     cfg.validate()
     if cfg.threads:
@@ -171,6 +183,7 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = True, device: str | None 
         step, history = blob["step"], blob.get("history", [])
         gen.manual_seed(cfg.seed + step)
         log(f"resumed from {last} at step {step}")
+    start(step)
     order = np.random.default_rng([cfg.seed, step])
     model.train()
     t0, run_loss, n_loss = time.time(), 0.0, 0
