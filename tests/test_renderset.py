@@ -81,7 +81,7 @@ def test_parallel_jobs_give_identical_bytes(tmp_path, small_town, small_town_dir
     fb = sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*") if p.is_file())
     assert fa == fb
     for rel in fa:
-        if rel.name == "render.json":
+        if rel.name in ("render.json", "whugen.log", ".journal.jsonl"):   # times, completion order
             continue
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
 

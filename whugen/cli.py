@@ -48,6 +48,30 @@ def flight_options(fn):
     return fn
 
 
+def executor_options(fn):
+    """--jobs, --scheduler and --dask-local: where a step's tasks run (named the same everywhere)."""
+    opts = [
+        click.option("--jobs", type=click.IntRange(1, 256), default=None,
+                     help="Local worker processes (default 1, or the recipe's)."),
+        click.option("--scheduler", default=None, metavar="ADDRESS",
+                     help="Run the tasks on this Dask scheduler (tcp://host:8786); the output folder must be "
+                          "on a file system every worker shares."),
+        click.option("--dask-local", type=click.IntRange(1, 256), default=None, metavar="N",
+                     help="Start a Dask LocalCluster of N worker processes and run the tasks there."),
+    ]
+    for o in reversed(opts):
+        fn = o(fn)
+    return fn
+
+
+def _executor(jobs, scheduler, dask_local, default_jobs: int = 1):
+    from .parallel import ExecutorConfig
+
+    ex = ExecutorConfig(jobs=jobs or default_jobs, scheduler=scheduler, dask_local=dask_local)
+    ex.validate()
+    return ex
+
+
 def _flight_config(kw):
     from .flight import FlightConfig
 
@@ -220,11 +244,11 @@ def _ensure_parent(path: Path):
               help="RGB supersampling per axis (depth stays point-sampled).")
 @click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True,
               help="DEPTH_INTERVAL written to camera files, metres.")
-@click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True, help="Frames in parallel processes.")
+@executor_options
 @click.option("--overwrite", is_flag=True, help="Render every frame again.")
 @click.option("--quiet", is_flag=True)
-def render(scene_dir, plan_file, output, renderer, points_dir, antialias, depth_interval_m, jobs, overwrite, quiet,
-           **kw):
+def render(scene_dir, plan_file, output, renderer, points_dir, antialias, depth_interval_m, jobs, scheduler,
+           dask_local, overwrite, quiet, **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default)."""
     from .flight import FlightPlan, plan_flight
     from .renderset import RenderSettings, render_flight
@@ -236,9 +260,10 @@ def render(scene_dir, plan_file, output, renderer, points_dir, antialias, depth_
     p = FlightPlan.load(plan_file) if plan_file else plan_flight(cfg, sc.bounds_xy, sc.ground_z_m)
     if renderer == "points" and points_dir is None:
         raise WhugenError("--renderer points needs --points FOLDER (made by `whugen sample`)")
+    ex = _executor(jobs, scheduler, dask_local)
     tiled = hasattr(sc, "tiles")
-    source = points_dir if renderer == "points" else (scene_dir if jobs > 1 or tiled else sc)
-    res = render_flight(source, p, output, RenderSettings(renderer, antialias, depth_interval_m), jobs=jobs,
+    source = points_dir if renderer == "points" else (scene_dir if ex.parallel or tiled else sc)
+    res = render_flight(source, p, output, RenderSettings(renderer, antialias, depth_interval_m), executor=ex,
                         quiet=quiet, overwrite=overwrite, scene_zmin_m=float(sc.bounds[0, 2]), scene_meta=sc.meta)
     empty = f", {res['mean_empty_share']:.3%} of pixels empty" if res["mean_empty_share"] is not None else ""
     _echo(quiet, f"{res['out']}: {res['rendered']} frames rendered, {res['skipped']} already complete, "
@@ -254,13 +279,15 @@ def render(scene_dir, plan_file, output, renderer, points_dir, antialias, depth_
 @click.option("--format", "fmt", type=click.Choice(["npy", "las"]), default="npy", show_default=True,
               help="npy: fast binary (.npy per tile, with normals); las: LAS 1.2 (needs laspy).")
 @click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Point folder.")
+@executor_options
 @click.option("--quiet", is_flag=True)
-def sample_cmd(scene_dir, spacing_m, tile_m, fmt, output, quiet):
+def sample_cmd(scene_dir, spacing_m, tile_m, fmt, output, jobs, scheduler, dask_local, quiet):
     """Sample the scene into the paper's coloured point grid (crossings of X, Y and Z grid lines)."""
     from .render.points import sample_scene
 
     from .scene.core import Scene
-    info = sample_scene(Scene.load(scene_dir), output, spacing_m, tile_m, fmt, quiet=quiet)
+    info = sample_scene(Scene.load(scene_dir), output, spacing_m, tile_m, fmt, quiet=quiet,
+                        executor=_executor(jobs, scheduler, dask_local), scene_dir=scene_dir)
     _echo(quiet, f"{output}: {info['points']} points at {spacing_m:g} m in {len(info['tiles'])} tiles")
 
 
@@ -291,11 +318,11 @@ def _split_option(value):
 @click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True)
 @click.option("--split", "split", default=None, help="Region ids per split, e.g. 'train=1,4,5,6;test=2,3' "
               "(default: the scene's regions, the paper's split).")
-@click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True)
+@executor_options
 @click.option("--overwrite", is_flag=True)
 @click.option("--quiet", is_flag=True)
 def crop_cmd(fullsize, output, views, tile_size, stride, pairs, depth_range, fixed_range, depth_interval_m, split,
-             jobs, overwrite, quiet):
+             jobs, scheduler, dask_local, overwrite, quiet):
     """Cut a full-size set into five-view or three-view MVS units of tiles."""
     from .dataset.crop import CropConfig, crop
 
@@ -303,7 +330,8 @@ def crop_cmd(fullsize, output, views, tile_size, stride, pairs, depth_range, fix
                      stride_x=stride[0] if stride else None, stride_y=stride[1] if stride else None,
                      pairs=pairs, depth_range=depth_range, fixed_range_m=fixed_range,
                      depth_interval_m=depth_interval_m, split=_split_option(split))
-    res = crop(fullsize, output, cfg, jobs=jobs, quiet=quiet, overwrite=overwrite)
+    res = crop(fullsize, output, cfg, executor=_executor(jobs, scheduler, dask_local), quiet=quiet,
+               overwrite=overwrite)
     for name, u in res["per_unit"].items():
         _echo(quiet, f"  {name}: {u['split']:5s} region {u['region']}, {u['tiles']} tiles, valid depth "
                      f"{u['valid_depth_share']:.1%}, depth {u['depth_range_m']} m")
@@ -318,16 +346,17 @@ def crop_cmd(fullsize, output, views, tile_size, stride, pairs, depth_range, fix
 @click.option("--tile-size", type=(int, int), default=(768, 384), show_default=True, metavar="W H")
 @click.option("--stride", type=(int, int), default=None, metavar="SX SY")
 @click.option("--split", "split", default=None, help="Region ids per split, e.g. 'train=1,4,5,6;test=2,3'.")
-@click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True)
+@executor_options
 @click.option("--overwrite", is_flag=True)
 @click.option("--quiet", is_flag=True)
-def stereo_cmd(fullsize, output, tile_size, stride, split, jobs, overwrite, quiet):
+def stereo_cmd(fullsize, output, tile_size, stride, split, jobs, scheduler, dask_local, overwrite, quiet):
     """Make full-size disparity maps and the stereo set from adjacent images of each strip."""
     from .dataset.stereo import StereoConfig, stereo
 
     cfg = StereoConfig(tile_w=tile_size[0], tile_h=tile_size[1], stride_x=stride[0] if stride else None,
                        stride_y=stride[1] if stride else None, split=_split_option(split))
-    res = stereo(fullsize, output, cfg, jobs=jobs, quiet=quiet, overwrite=overwrite)
+    res = stereo(fullsize, output, cfg, executor=_executor(jobs, scheduler, dask_local), quiet=quiet,
+                 overwrite=overwrite)
     _echo(quiet, f"{output}: {res['pairs']} pairs, {res['tiles']} tiles, {res['dropped_pixels']} pixels outside "
                  f"(0, 256) dropped; {res['skipped']} pairs already complete")
 
@@ -336,12 +365,23 @@ def stereo_cmd(fullsize, output, tile_size, stride, split, jobs, overwrite, quie
 @click.argument("path", type=click.Path(exists=True, file_okay=False))
 @click.option("--report", type=click.Path(dir_okay=False), default=None, help="JSON report (default: PATH/check_report.json).")
 @click.option("--png", type=click.Path(dir_okay=False), default=None, help="Picture of a few tiles (default: PATH/check.png).")
+@click.option("--manifest", "manifest_only", is_flag=True,
+              help="Only verify PATH against its manifest.json (every file's size and SHA-256).")
 @click.option("--quiet", is_flag=True, help="Print failures only.")
-def check_cmd(path, report, png, quiet):
+def check_cmd(path, report, png, manifest_only, quiet):
     """Check a full-size, multi-view or stereo set against the spec and measure its ground truth.
 
     Exits 1 when a check fails."""
     from .dataset.check import check, format_report
+
+    if manifest_only:
+        from .manifest import format_verification, verify_manifest
+        v = verify_manifest(path)
+        if not quiet or not v["ok"]:
+            click.echo(format_verification(v))
+        if not v["ok"]:
+            sys.exit(1)
+        return
 
     rep = check(path, report, png)
     if not quiet or not rep.ok:
@@ -385,15 +425,17 @@ def preview_cmd(path, scene_dir, plan_file, output, quiet):
 @cli.command("run")
 @click.argument("recipe", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(file_okay=False), required=True)
-@click.option("--jobs", type=click.IntRange(1, 256), default=None, help="Parallel processes (default: the recipe's).")
+@executor_options
 @click.option("--quiet", is_flag=True)
-def run_cmd(recipe, output, jobs, quiet):
+def run_cmd(recipe, output, jobs, scheduler, dask_local, quiet):
     """Run every step of a YAML recipe (scene, plan, render, crop, stereo, check), resuming.
 
     Recipes shipped with whugen (demo.yaml, whu.yaml) can be named without a path."""
     from .recipe import load_recipe, run_recipe
 
-    res = run_recipe(load_recipe(recipe), output, jobs=jobs, quiet=quiet, log=lambda m: _echo(quiet, m))
+    rc = load_recipe(recipe)
+    res = run_recipe(rc, output, executor=_executor(jobs, scheduler, dask_local, rc.jobs), quiet=quiet,
+                     log=lambda m: _echo(quiet, m))
     _echo(quiet, f"{output}: done in {res['seconds']:.0f} s; checks " +
           ", ".join(f"{k} {'pass' if v else 'FAIL'}" for k, v in res["checks"].items()))
     if not res["ok"]:
@@ -537,13 +579,15 @@ def validate_cmd(data, checkpoint, split, n_views, interval_scale, max_d, max_ti
 @cli.command()
 @click.option("-o", "--output", type=click.Path(file_okay=False), default="whugen-demo", show_default=True)
 @click.option("--seed", type=int, default=None, help="Town seed (default: the recipe's, 0).")
-@click.option("--jobs", type=click.IntRange(1, 256), default=1, show_default=True)
+@executor_options
+@click.option("--no-validate", is_flag=True, help="Skip the closing `whugen validate` (RED-Net).")
 @click.option("--quiet", is_flag=True)
-def demo(output, seed, jobs, quiet):
+def demo(output, seed, jobs, scheduler, dask_local, no_validate, quiet):
     """Run recipes/demo.yaml: the default town, 3 strips of 5 full-size images, crop, stereo and check."""
     from .demo import run_demo
 
-    res = run_demo(output, seed=seed, jobs=jobs, quiet=quiet, log=lambda m: _echo(quiet, m))
+    res = run_demo(output, seed=seed, executor=_executor(jobs, scheduler, dask_local), quiet=quiet,
+                   validate=not no_validate, log=lambda m: _echo(quiet, m))
     _echo(quiet, f"demo done in {res['seconds']:.0f} s: {output}/mvs, {output}/stereo, {res['contact_sheet']}")
     if not res["ok"]:
         sys.exit(1)

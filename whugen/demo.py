@@ -2,19 +2,39 @@
 
 OUT/scene (the town), OUT/plan.yaml + plan.png (3 strips x 5 images), OUT/fullsize (the full-size set),
 OUT/mvs (five-view units), OUT/stereo (stereo tiles), OUT/contact_sheet.png, and `whugen check` reports
-in each set. Re-running resumes: the scene is reused when its config matches and finished work is kept.
+in each set; then `whugen validate` runs the bundled RED-Net on a few tiles of OUT/mvs (when PyTorch is
+installed). Re-running resumes: the scene is reused when its config matches and finished work is kept.
 """
 from __future__ import annotations
 
 from .recipe import PACKAGE_RECIPES, load_recipe, run_recipe
 
+#: tiles `whugen validate` runs on at the end of the demo (about half a minute each on two CPU cores)
+DEMO_VALIDATE_TILES = 3
+
 
 def run_demo(output="whugen-demo", seed: int | None = None, jobs: int = 1, quiet: bool = False,
-             log=lambda m: None) -> dict:
+             log=lambda m: None, executor=None, validate: bool = True) -> dict:
     recipe = load_recipe(PACKAGE_RECIPES / "demo.yaml")
     if seed is not None:
         recipe.seed = seed
         recipe.synth.seed = seed
-    res = run_recipe(recipe, output, jobs=jobs, quiet=quiet, log=log)
+        recipe.data["seed"] = seed
+    res = run_recipe(recipe, output, jobs=jobs, quiet=quiet, log=log, executor=executor)
     res["contact_sheet"] = f"{output}/contact_sheet.png"
+    if validate:
+        try:
+            from .rednet.infer import validate as run_validate
+        except Exception as e:  # noqa: BLE001 - torch missing: the dataset is still complete
+            log(f"validate: skipped ({e})")
+            return res
+        from tqdm import tqdm
+        with tqdm(desc="validate", unit="tile", total=DEMO_VALIDATE_TILES, disable=quiet, leave=False) as bar:
+            v = run_validate(f"{output}/mvs", max_tiles=DEMO_VALIDATE_TILES, progress=bar.update)
+        log(v["table"])
+        a = v["rows"]["all"]
+        log(f"validate: {'pass' if v['ok'] else 'FAIL'} ({100 * a['acc_0.6m']:.1f} % below 0.6 m, MAE "
+            f"{a['mae_m']:.3f} m; error maps {v['error_map_png']})")
+        res["checks"]["validate"] = v["ok"]
+        res["ok"] = res["ok"] and v["ok"]
     return res

@@ -1,7 +1,17 @@
-"""Running many independent tasks: in this process (jobs=1) or in local worker processes.
+"""Running many independent tasks: in this process, in local worker processes, or on a Dask cluster.
 
-Each worker process is started with ``spawn`` (numba's thread pools do not survive ``fork``), runs an
-initializer once (to load the scene) and then tasks. numba threads are split between the workers.
+One executor serves every step (frames for render, units for crop, pairs for stereo, tiles for sample):
+
+* ``jobs=1``: in this process; ``jobs=N``: N local worker processes started with ``spawn`` (numba's thread
+  pools do not survive ``fork``); numba threads are split between the workers;
+* ``scheduler="tcp://host:8786"``: a running Dask distributed cluster; ``dask_local=N``: a Dask
+  LocalCluster of N single-threaded worker processes on this machine.
+
+Every process runs the step's initializer once (to load the scene) and then tasks; a task writes its own
+files (on a cluster the output folder must be on a file system every worker shares). The same task gives
+the same bytes on every executor. A task that raises, or whose worker dies, is tried again up to
+``attempts`` times in all; a task that still fails is reported and the run goes on with the rest, then
+raises :class:`TaskFailures` with a summary. A :class:`whugen.WhugenError` (bad input) is not retried.
 Results come back in completion order; a progress bar (tqdm, on stderr) shows tasks done, rate and time
 left unless ``quiet``.
 """
@@ -9,27 +19,101 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import time
+import uuid
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
 from tqdm import tqdm
 
+from . import WhugenError
+from .formats.atomic import start_recording, stop_recording
+
 _STATE: dict[str, Any] = {}
 
 
-def _init_worker(threads: int, init: Callable | None, init_args: tuple):
+@dataclass
+class ExecutorConfig:
+    """Where tasks run: ``jobs`` local processes, or a Dask cluster (``scheduler`` or ``dask_local``)."""
+
+    jobs: int = 1
+    scheduler: str | None = None
+    dask_local: int | None = None
+    attempts: int = 3
+
+    def validate(self):
+        if self.jobs < 1:
+            raise WhugenError(f"jobs must be >= 1, got {self.jobs}")
+        if self.scheduler and self.dask_local:
+            raise WhugenError("give either a Dask scheduler address or --dask-local, not both")
+        if self.dask_local is not None and self.dask_local < 1:
+            raise WhugenError(f"--dask-local needs at least one worker, got {self.dask_local}")
+        if self.attempts < 1:
+            raise WhugenError(f"attempts must be >= 1, got {self.attempts}")
+
+    @property
+    def uses_dask(self) -> bool:
+        return bool(self.scheduler or self.dask_local)
+
+    @property
+    def parallel(self) -> bool:
+        return self.uses_dask or self.jobs > 1
+
+
+class TaskFailures(WhugenError):
+    """Tasks that failed every attempt; the message is one line naming them and their errors."""
+
+    def __init__(self, desc: str, unit: str, failures: list[tuple[str, str]], total: int):
+        self.failures = failures
+        shown = "; ".join(f"{k}: {e}" for k, e in failures[:3]) + ("; ..." if len(failures) > 3 else "")
+        super().__init__(f"{desc}: {len(failures)} of {total} {unit}s failed ({shown}); "
+                         f"the other {total - len(failures)} are complete: fix the cause and re-run to finish")
+
+
+def _set_threads(threads: int | None):
+    if not threads:
+        return
     try:
         import numba
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     except Exception:  # noqa: BLE001 - numba is optional for non-render tasks
         pass
+
+
+def _init_worker(threads: int, init: Callable | None, init_args: tuple):
+    _set_threads(threads)
     _STATE.clear()
     if init is not None:
         _STATE["ctx"] = init(*init_args)
 
 
+def _recorded(fn, ctx, task):
+    """fn(ctx, task) with every atomic write it makes noted: (result, [(path, size, sha256)])."""
+    start_recording()
+    try:
+        r = fn(ctx, task)
+    finally:
+        files = stop_recording()
+    return r, files
+
+
 def _call(fn, task):
-    return fn(_STATE.get("ctx"), task)
+    return _recorded(fn, _STATE.get("ctx"), task)
+
+
+_DASK_CTX: dict[str, Any] = {}
+
+
+def _dask_call(token: str, fn, init, init_args, threads, task):
+    """A task on a Dask worker; the step's context is built once per worker process and run."""
+    if token not in _DASK_CTX:
+        _set_threads(threads)
+        _DASK_CTX.clear()
+        _DASK_CTX[token] = init(*init_args) if init is not None else None
+    return _recorded(fn, _DASK_CTX[token], task)
 
 
 def cpu_count() -> int:
@@ -39,35 +123,171 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
-def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, init: Callable | None = None,
-              init_args: tuple = (), desc: str = "tasks", unit: str = "task", quiet: bool = False):
+def _error_text(e: BaseException) -> str:
+    msg = str(e).splitlines()[0] if str(e) else ""
+    return msg if isinstance(e, WhugenError) else f"{type(e).__name__}: {msg}" if msg else type(e).__name__
+
+
+def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: ExecutorConfig | None = None,
+              init: Callable | None = None, init_args: tuple = (), desc: str = "tasks", unit: str = "task",
+              quiet: bool = False, key: Callable = str, record=None):
     """Run ``fn(ctx, task)`` for every task, where ctx = init(*init_args) once per process.
 
-    Yields (task, result) pairs as they finish. Exceptions propagate (the pool is shut down).
+    Yields (task, result) pairs as they finish; with ``record`` (a :class:`whugen.manifest.StepRecord`)
+    each finished task's files go to the folder's journal and log. Raises :class:`TaskFailures` at the end
+    when some tasks failed every attempt.
     """
+    ex = executor or ExecutorConfig(jobs=jobs)
+    ex.validate()
     tasks = list(tasks)
     bar = tqdm(total=len(tasks), desc=desc, unit=unit, disable=quiet or not tasks, dynamic_ncols=True,
                mininterval=0.5)
+    failures: list[tuple[str, str]] = []
+    t0 = time.perf_counter()
+    if record is not None and tasks:
+        where = (f"Dask {ex.scheduler}" if ex.scheduler else f"Dask LocalCluster of {ex.dask_local}"
+                 if ex.dask_local else f"{ex.jobs} local process{'es' if ex.jobs > 1 else ''}")
+        record.log(f"{len(tasks)} {unit}s on {where}")
+
+    def finished(t, files):
+        bar.update(1)
+        if record is not None:
+            record.done(key(t), files)
+
+    def failed(t, e, attempt, final):
+        if record is not None:
+            record.log(f"{key(t)} failed (attempt {attempt} of {ex.attempts}): {_error_text(e)}")
+        if final:
+            failures.append((str(key(t)), _error_text(e)))
+
     try:
-        if jobs <= 1 or len(tasks) <= 1:
+        if ex.uses_dask:
+            yield from _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed)
+        elif ex.jobs <= 1 or len(tasks) <= 1:
             ctx = init(*init_args) if init is not None else None
             for t in tasks:
-                r = fn(ctx, t)
-                bar.update(1)
-                yield t, r
-            return
-        threads = max(1, cpu_count() // jobs)
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(threads, init, init_args)) as pool:
-            futs = {pool.submit(_call, fn, t): t for t in tasks}
-            try:
-                for fut in as_completed(futs):
-                    r = fut.result()
-                    bar.update(1)
-                    yield futs[fut], r
-            except BaseException:
-                for f in futs:
-                    f.cancel()
-                raise
+                for attempt in range(1, ex.attempts + 1):
+                    try:
+                        r, files = _recorded(fn, ctx, t)
+                    except (KeyboardInterrupt, SystemExit):
+                        raise
+                    except Exception as e:  # noqa: BLE001 - reported, retried
+                        final = isinstance(e, WhugenError) or attempt == ex.attempts
+                        failed(t, e, attempt, final)
+                        if final:
+                            break
+                        continue
+                    finished(t, files)
+                    yield t, r
+                    break
+        else:
+            yield from _run_local(fn, tasks, ex, init, init_args, finished, failed)
     finally:
         bar.close()
+        if record is not None and tasks:
+            record.log(f"{len(tasks) - len(failures)} of {len(tasks)} {unit}s in {time.perf_counter() - t0:.1f} s"
+                       + (f", {len(failures)} failed" if failures else ""))
+    if failures:
+        raise TaskFailures(desc, unit, failures, len(tasks))
+
+
+def _run_local(fn, tasks, ex, init, init_args, finished, failed):
+    """Local processes with at most ``jobs`` tasks in flight, so a dead worker costs only those an attempt."""
+    threads = max(1, cpu_count() // ex.jobs)
+    pending = deque(tasks)
+    attempts: dict[int, int] = {}
+
+    def pool():
+        return ProcessPoolExecutor(max_workers=ex.jobs, mp_context=mp.get_context("spawn"),
+                                   initializer=_init_worker, initargs=(threads, init, init_args))
+
+    p = pool()
+    inflight = {}
+    try:
+        while pending or inflight:
+            while pending and len(inflight) < ex.jobs:
+                t = pending.popleft()
+                inflight[p.submit(_call, fn, t)] = t
+            done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+            broken = False
+            for fut in done:
+                t = inflight.pop(fut)
+                try:
+                    r, files = fut.result()
+                except Exception as e:  # noqa: BLE001 - reported, retried
+                    broken |= isinstance(e, BrokenProcessPool)
+                    n = attempts[id(t)] = attempts.get(id(t), 0) + 1
+                    final = (isinstance(e, WhugenError) and not isinstance(e, BrokenProcessPool)) or n >= ex.attempts
+                    failed(t, e, n, final)
+                    if not final:
+                        pending.append(t)
+                    continue
+                finished(t, files)
+                yield t, r
+            if broken:          # a worker died: every task in flight failed with it; start a fresh pool
+                for fut, t in list(inflight.items()):
+                    inflight.pop(fut)
+                    n = attempts[id(t)] = attempts.get(id(t), 0) + 1
+                    failed(t, BrokenProcessPool("a worker process died"), n, n >= ex.attempts)
+                    if n < ex.attempts:
+                        pending.append(t)
+                p.shutdown(wait=False, cancel_futures=True)
+                p = pool()
+    except BaseException:
+        for f in inflight:
+            f.cancel()
+        p.shutdown(wait=False, cancel_futures=True)
+        raise
+    p.shutdown(wait=True)
+
+
+def dask_client(ex: ExecutorConfig):
+    """(client, cluster or None) for an executor config; one-line errors when Dask is missing or away."""
+    try:
+        import dask
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise WhugenError("a Dask cluster needs dask[distributed]: pip install 'whugen[dask]'") from None
+    import logging
+    # a worker that dies this many times under one task gets it marked failed (KilledWorker)
+    dask.config.set({"distributed.scheduler.allowed-failures": max(0, ex.attempts - 1)})
+    if ex.scheduler:
+        try:
+            return Client(ex.scheduler, timeout=20), None
+        except (OSError, TimeoutError) as e:
+            raise WhugenError(f"cannot reach the Dask scheduler at {ex.scheduler}: {e}") from None
+    cluster = LocalCluster(n_workers=ex.dask_local, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed):
+    from distributed import as_completed
+
+    client, cluster = dask_client(ex)
+    try:
+        n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (ex.dask_local or 1))
+        threads = max(1, cpu_count() // n_workers) if ex.dask_local else None
+        token = uuid.uuid4().hex
+        futs = {}
+        for i, t in enumerate(tasks):
+            f = client.submit(_dask_call, token, fn, init, init_args, threads, t, key=f"{desc}-{token}-{i}",
+                              retries=ex.attempts - 1, pure=False)
+            futs[f] = t
+        for fut in as_completed(list(futs)):
+            t = futs[fut]
+            if fut.status == "error":
+                e = fut.exception()
+                failed(t, e, ex.attempts, True)
+                continue
+            try:
+                r, files = fut.result()
+            except Exception as e:  # noqa: BLE001 - a cancelled or lost future
+                failed(t, e, ex.attempts, True)
+                continue
+            finished(t, files)
+            yield t, r
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -100,6 +100,8 @@ class Recipe:
     check: bool = True
     jobs: int = 1
     source: str = "<recipe>"
+    #: the recipe as it was read (for manifests)
+    data: dict = dataclasses.field(default_factory=dict)
 
 
 def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
@@ -113,7 +115,8 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
             names = " or ".join(t.__name__ for t in (want if isinstance(want, tuple) else (want,)))
             raise WhugenError(f"{source}: {k}: expected {names}, got {type(v).__name__} {v!r}")
     seed = data.get("seed", 0)
-    r = Recipe(seed=seed, source=source, check=data.get("check", True), jobs=data.get("jobs", 1))
+    r = Recipe(seed=seed, source=source, check=data.get("check", True), jobs=data.get("jobs", 1),
+               data=json.loads(json.dumps(data)))
     scene = data.get("scene", {"synth": {}})
     for k in scene:
         if k not in ("synth", "path", "tile_m"):
@@ -168,8 +171,13 @@ def load_recipe(path) -> Recipe:
     return parse_recipe(data or {}, str(path))
 
 
-def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = False, log=lambda m: None) -> dict:
-    """Scene -> plan -> render -> crop -> stereo -> check into ``out``; each step resumes."""
+def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = False, log=lambda m: None,
+               executor=None) -> dict:
+    """Scene -> plan -> render -> crop -> stereo -> check into ``out``; each step resumes.
+
+    ``executor`` (a :class:`whugen.parallel.ExecutorConfig`) says where the tasks of every step run;
+    by default ``jobs`` (or the recipe's) local processes."""
+    from .parallel import ExecutorConfig
     from .dataset.check import check, format_report
     from .dataset.crop import crop
     from .dataset.stereo import stereo
@@ -180,7 +188,9 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
     from .scene.synth import synth_town, synth_town_to_store
 
     t0 = time.perf_counter()
-    jobs = jobs or recipe.jobs
+    executor = executor or ExecutorConfig(jobs=jobs or recipe.jobs)
+    executor.validate()
+    prov = {"recipe": recipe.data, "seed": recipe.seed}
     out = ensure_writable_dir(out)
     summary = {"out": str(out), "steps": {}}
     # scene
@@ -213,8 +223,8 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
     log(f"plan: {len(plan.images)} images in {plan.n_strips} strips")
     # render
     tiled = hasattr(sc, "tiles")
-    res = render_flight(scene_dir if jobs > 1 or tiled else sc, plan, out / "fullsize", recipe.render, jobs=jobs,
-                        quiet=quiet, scene_zmin_m=float(sc.bounds[0, 2]))
+    res = render_flight(scene_dir if executor.parallel or tiled else sc, plan, out / "fullsize", recipe.render,
+                        executor=executor, quiet=quiet, scene_zmin_m=float(sc.bounds[0, 2]), provenance=prov)
     summary["steps"]["render"] = {k: res[k] for k in ("frames", "rendered", "skipped", "seconds")}
     del sc
     names = [im.name for im in plan.images]
@@ -222,14 +232,15 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
     contact_sheet(out / "fullsize", picks, out / "contact_sheet.png")
     checks = {}
     if recipe.crop:
-        cr = crop(out / "fullsize", out / "mvs", recipe.crop, jobs=jobs, quiet=quiet)
+        cr = crop(out / "fullsize", out / "mvs", recipe.crop, executor=executor, quiet=quiet, provenance=prov)
         summary["steps"]["crop"] = {k: cr[k] for k in ("units", "cropped", "skipped", "tiles")}
         log(f"crop: {cr['units']} units, {cr['tiles']} tiles: " +
             ", ".join(f"{s} {v['tiles']} tiles in {len(v['units'])} units" for s, v in cr["splits"].items()))
         if recipe.check:
             checks["mvs"] = check(out / "mvs")
     if recipe.stereo:
-        st = stereo(out / "fullsize", out / "stereo", recipe.stereo, jobs=jobs, quiet=quiet)
+        st = stereo(out / "fullsize", out / "stereo", recipe.stereo, executor=executor, quiet=quiet,
+                    provenance=prov)
         summary["steps"]["stereo"] = {k: st[k] for k in ("pairs", "made", "skipped", "tiles", "dropped_pixels")}
         log(f"stereo: {st['pairs']} pairs, {st['tiles']} tiles")
         if recipe.check:

@@ -28,7 +28,8 @@ from .flight import FlightPlan
 from .formats.atomic import atomic_write_bytes, atomic_write_text, sweep_temporaries
 from .formats.camfile import CamFile, depth_range_m, write_camfile
 from .formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
-from .parallel import run_tasks
+from .manifest import StepRecord
+from .parallel import ExecutorConfig, run_tasks
 
 
 @dataclass
@@ -154,9 +155,19 @@ def _render_one(ctx, name):
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
 
 
+def _provenance(info: dict, provenance: dict | None) -> dict:
+    """What a manifest records besides its files: settings, seed, recipe (no times, no paths of this run)."""
+    meta = {"settings": info.get("settings")}
+    seed = (info.get("scene_meta") or {}).get("seed")
+    meta["seed"] = seed
+    meta.update(provenance or {})
+    return meta
+
+
 def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None = None, *, jobs: int = 1,
                   quiet: bool = False, overwrite: bool = False, scene_zmin_m: float | None = None,
-                  scene_meta: dict | None = None) -> dict:
+                  scene_meta: dict | None = None, executor: ExecutorConfig | None = None,
+                  provenance: dict | None = None) -> dict:
     """Render every planned camera into the full-size set at ``out``; returns a summary.
 
     ``scene`` is a Scene or the path of a scene folder (needed for jobs > 1: workers load it themselves),
@@ -165,7 +176,9 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     """
     settings = settings or RenderSettings()
     from .render import RENDERERS
-    if jobs > 1 and not isinstance(scene, (str, Path)):
+    executor = executor or ExecutorConfig(jobs=jobs)
+    executor.validate()
+    if executor.parallel and not isinstance(scene, (str, Path)):
         raise WhugenError("parallel rendering needs the scene as a folder path")
     if settings.renderer not in RENDERERS:
         raise WhugenError(f"unknown renderer {settings.renderer!r} (choose from {', '.join(RENDERERS)})")
@@ -190,14 +203,20 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     atomic_write_text(out / "viewpair.txt", format_viewpair(plan, settings.n_views))
     atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     names = [im.name for im in plan.images]
-    todo = names if overwrite else [n for n in names if not frame_complete(out, n)]
+    record = StepRecord(out, "render", _provenance(info, provenance))
+    damaged = set() if overwrite else record.damaged()
+    todo = names if overwrite else [n for n in names if not frame_complete(out, n) or n in damaged]
     t0 = time.perf_counter()
     results = []
     scene_ref = str(scene) if isinstance(scene, (str, Path)) else scene
-    for _, r in run_tasks(_render_one, todo, jobs=jobs, init=_init,
-                          init_args=(scene_ref, plan.to_dict(), str(out), asdict(settings)),
-                          desc="render", unit="frame", quiet=quiet):
-        results.append(r)
+    try:
+        for _, r in run_tasks(_render_one, todo, executor=executor, init=_init,
+                              init_args=(scene_ref, plan.to_dict(), str(out), asdict(settings)),
+                              desc="render", unit="frame", quiet=quiet, record=record):
+            results.append(r)
+        record.finalise()
+    finally:
+        record.close()
     elapsed = time.perf_counter() - t0
     empty = [r["name"] for r in results if r["coverage"] == 0]
     return {"out": str(out), "frames": len(names), "rendered": len(results), "skipped": len(names) - len(todo),

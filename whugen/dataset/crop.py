@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -25,7 +24,8 @@ from ..formats.atomic import atomic_write_text, sweep_temporaries
 from ..formats.camfile import CamFile, depth_range_m, write_camfile
 from ..formats.images import write_depth_png, write_rgb_png
 from ..formats.lists import default_pairs, write_index, write_pairs
-from ..parallel import run_tasks
+from ..manifest import StepRecord
+from ..parallel import ExecutorConfig, run_tasks
 from .fullset import FullSet
 
 DEPTH_POLICIES = ("tile", "unit", "fixed")
@@ -192,7 +192,6 @@ def _init(root, cfg_dict, out):
 def _crop_unit(ctx, unit_dict):
     fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
     unit = Unit(**unit_dict)
-    t0 = time.perf_counter()
     base = out / unit.split
     per_view = []
     tiles_depth = {}
@@ -241,13 +240,13 @@ def _crop_unit(ctx, unit_dict):
               "valid_depth_share": float(np.mean([p["valid_share"] for p in per_view])) if unit.tiles else 0.0,
               "depth_range_m": [lo_all, hi_all] if unit.tiles else None,
               "tile_names": [t["name"] for t in unit.tiles], "per_view": per_view,
-              "pairs": pair_records(unit, fs, cfg), "seconds": time.perf_counter() - t0}
+              "pairs": pair_records(unit, fs, cfg)}
     atomic_write_text(out / "reports" / "units" / f"{unit.name}.json", json.dumps(report, indent=1) + "\n")
     return report
 
 
 def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, quiet: bool = False,
-         overwrite: bool = False) -> dict:
+         overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None) -> dict:
     """Cut the full-size set at ``fullsize`` into the multi-view layout at ``out``; returns the totals."""
     from ..renderset import ensure_writable_dir
 
@@ -273,15 +272,28 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, quiet: 
         assign_split(fs, u, cfg)
     reports = {}
     todo = []
+    record = StepRecord(out, "crop", {"settings": settings, "seed": fs.info.get("scene_meta", {}).get("seed"),
+                                      **(provenance or {})})
+    damaged = set() if overwrite else record.damaged()
     for u in units:
         rp = out / "reports" / "units" / f"{u.name}.json"
-        if rp.exists() and not overwrite:
+        if rp.exists() and not overwrite and u.name not in damaged:
             reports[u.name] = json.loads(rp.read_text())
         else:
             todo.append(asdict(u))
-    for _, rep in run_tasks(_crop_unit, todo, jobs=jobs, init=_init, init_args=(str(fs.root), settings, str(out)),
-                            desc="crop", unit="unit", quiet=quiet):
-        reports[rep["unit"]] = rep
+    try:
+        for _, rep in run_tasks(_crop_unit, todo, executor=executor or ExecutorConfig(jobs=jobs), init=_init,
+                                init_args=(str(fs.root), settings, str(out)), desc="crop", unit="unit", quiet=quiet,
+                                key=lambda u: u["name"], record=record):
+            reports[rep["unit"]] = rep
+        _crop_lists(out, cfg, units, reports, todo)
+        record.finalise()
+    finally:
+        record.close()
+    return json.loads((out / "crop_report.json").read_text())
+
+
+def _crop_lists(out, cfg, units, reports, todo):
     totals = {"units": len(units), "cropped": len(todo), "skipped": len(units) - len(todo), "splits": {}}
     for split in sorted({u.split for u in units}):
         names = [u.name for u in units if u.split == split and reports[u.name]["tiles"] > 0]
@@ -295,4 +307,3 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, quiet: 
     totals["per_unit"] = {n: {k: reports[n][k] for k in ("split", "region", "tiles", "valid_depth_share",
                                                           "depth_range_m")} for n in sorted(reports)}
     atomic_write_text(out / "crop_report.json", json.dumps(totals, indent=1) + "\n")
-    return totals

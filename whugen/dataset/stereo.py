@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -27,7 +26,8 @@ import numpy as np
 from .. import WhugenError
 from ..formats.atomic import atomic_write_text, sweep_temporaries
 from ..formats.images import write_rgb_png, write_u16_png
-from ..parallel import run_tasks
+from ..manifest import StepRecord
+from ..parallel import ExecutorConfig, run_tasks
 from .fullset import FullSet
 
 DISP_FULL_SCALE = 64.0
@@ -90,7 +90,6 @@ def _init(root, cfg_dict, out, splits):
 def _stereo_pair(ctx, pair):
     fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
     left_n, right_n = pair
-    t0 = time.perf_counter()
     L, R = fs.camera(left_n), fs.camera(right_n)
     B = epipolar_baseline(L, R)
     depth = fs.depth(left_n)
@@ -138,7 +137,7 @@ def _stereo_pair(ctx, pair):
     valid = disp > 0
     rep = {"unit": left_n, "left": left_n, "right": right_n, "split": split, "baseline_m": B, "tiles": len(tiles),
            "tile_names": tiles, "disparity_px": [float(disp[valid].min()), float(disp[valid].max())] if valid.any() else None,
-           "dropped_pixels": dropped, "seconds": time.perf_counter() - t0}
+           "dropped_pixels": dropped}
     atomic_write_text(out / "reports" / "pairs" / f"{left_n}.json", json.dumps(rep, indent=1) + "\n")
     return rep
 
@@ -156,7 +155,7 @@ def pair_split(fs: FullSet, left_n: str, cfg: StereoConfig) -> str:
 
 
 def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, quiet: bool = False,
-           overwrite: bool = False) -> dict:
+           overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None) -> dict:
     from ..renderset import ensure_writable_dir
 
     cfg = cfg or StereoConfig()
@@ -178,16 +177,28 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, qui
     (out / "full").mkdir(exist_ok=True)
     splits = {a: pair_split(fs, a, cfg) for a, _ in pairs}
     reports, todo = {}, []
+    record = StepRecord(out, "stereo", {"settings": settings, "seed": fs.info.get("scene_meta", {}).get("seed"),
+                                        **(provenance or {})})
+    damaged = set() if overwrite else record.damaged()
     for a, b in pairs:
         rp = out / "reports" / "pairs" / f"{a}.json"
-        if rp.exists() and not overwrite:
+        if rp.exists() and not overwrite and a not in damaged:
             reports[a] = json.loads(rp.read_text())
         else:
             todo.append((a, b))
-    for _, rep in run_tasks(_stereo_pair, todo, jobs=jobs, init=_init,
-                            init_args=(str(fs.root), settings, str(out), splits), desc="stereo", unit="pair",
-                            quiet=quiet):
-        reports[rep["unit"]] = rep
+    try:
+        for _, rep in run_tasks(_stereo_pair, todo, executor=executor or ExecutorConfig(jobs=jobs), init=_init,
+                                init_args=(str(fs.root), settings, str(out), splits), desc="stereo", unit="pair",
+                                quiet=quiet, key=lambda ab: ab[0], record=record):
+            reports[rep["unit"]] = rep
+        totals = _stereo_lists(out, pairs, splits, reports, todo)
+        record.finalise()
+    finally:
+        record.close()
+    return totals
+
+
+def _stereo_lists(out, pairs, splits, reports, todo):
     for split in sorted(set(splits.values())):
         comma, space = [], []
         for a, _ in pairs:

@@ -5,11 +5,27 @@ its final name. Temporary names start with '.' and contain '.tmp-', so they are 
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import uuid
 from pathlib import Path
 
 TMP_MARK = ".tmp-"
+
+#: while a task runs under :func:`whugen.parallel.run_tasks`, every atomic write is noted here as
+#: (absolute path, size, SHA-256 hex) so the step's manifest gets the hashes without reading files back
+_RECORDS: list | None = None
+
+
+def start_recording() -> None:
+    global _RECORDS
+    _RECORDS = []
+
+
+def stop_recording() -> list:
+    global _RECORDS
+    rec, _RECORDS = _RECORDS or [], None
+    return rec
 
 
 def temp_name(path: Path) -> Path:
@@ -25,6 +41,8 @@ def atomic_write_bytes(path, data: bytes) -> Path:
         with open(tmp, "wb") as fh:
             fh.write(data)
         os.replace(tmp, path)
+        if _RECORDS is not None:
+            _RECORDS.append((str(path.absolute()), len(data), hashlib.sha256(data).hexdigest()))
     except BaseException:
         try:
             tmp.unlink()

@@ -173,11 +173,37 @@ def check_spacing(scene, spacing_m: float, tile_m: float):
     return per_tile, total
 
 
+def _sample_init(scene_ref, out, spacing_m, fmt):
+    from ..scene.core import open_scene
+    scene = scene_ref if not isinstance(scene_ref, (str, Path)) else open_scene(scene_ref)
+    return {"scene": scene, "out": Path(out), "spacing_m": spacing_m, "fmt": fmt}
+
+
+def _sample_tile(ctx, item):
+    name, faces = item
+    scene, out, fmt = ctx["scene"], ctx["out"], ctx["fmt"]
+    xyz, rgb, nrm = sample_faces(scene, faces, ctx["spacing_m"])
+    write_tile(out / "tiles", name, xyz, rgb, nrm, fmt, scene)
+    meta = {"name": name, "points": int(len(xyz)), "file": f"{name}.{'las' if fmt == 'las' else 'xyz.npy'}",
+            "bounds": (np.concatenate([xyz.min(0), xyz.max(0)]).tolist() if len(xyz) else None)}
+    atomic_write_text(out / "tiles" / f"{name}.json", json.dumps(meta) + "\n")
+    return meta
+
+
 def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt: str = "npy",
-                 quiet: bool = False) -> dict:
-    """Sample the scene into per-tile point files under ``out``; resumes (finished tiles are kept)."""
-    from ..parallel import run_tasks
+                 quiet: bool = False, executor=None, scene_dir=None) -> dict:
+    """Sample the scene into per-tile point files under ``out``; resumes (finished tiles are kept).
+
+    With a parallel ``executor`` (local processes or Dask), ``scene_dir`` names the scene's folder, which
+    every worker loads."""
+    from ..manifest import StepRecord
+    from ..parallel import ExecutorConfig, run_tasks
     from ..renderset import ensure_writable_dir
+
+    executor = executor or ExecutorConfig()
+    executor.validate()
+    if executor.parallel and scene_dir is None:
+        raise WhugenError("parallel sampling needs the scene as a folder path")
 
     if fmt not in ("npy", "las"):
         raise WhugenError(f"unknown point format {fmt!r} (choose npy or las)")
@@ -202,31 +228,31 @@ def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt
             start = i
     tiles_meta = []
     todo = []
+    record = StepRecord(out, "sample", {"settings": {"spacing_m": spacing_m, "tile_m": tile_m, "format": fmt},
+                                        "seed": scene.meta.get("seed")})
+    damaged = record.damaged()
     for key in sorted(groups):
         name = f"{key[0]:03d}_{key[1]:03d}"
         meta_file = out / "tiles" / f"{name}.json"
-        if meta_file.exists():
+        if meta_file.exists() and name not in damaged:
             tiles_meta.append(json.loads(meta_file.read_text()))
         else:
             todo.append((name, groups[key]))
-
-    def work(_, item):
-        name, faces = item
-        xyz, rgb, nrm = sample_faces(scene, faces, spacing_m)
-        write_tile(out / "tiles", name, xyz, rgb, nrm, fmt, scene)
-        meta = {"name": name, "points": int(len(xyz)), "file": f"{name}.{'las' if fmt == 'las' else 'xyz.npy'}",
-                "bounds": (np.concatenate([xyz.min(0), xyz.max(0)]).tolist() if len(xyz) else None)}
-        atomic_write_text(out / "tiles" / f"{name}.json", json.dumps(meta) + "\n")
-        return meta
-
-    for _, meta in run_tasks(work, todo, jobs=1, desc="sample", unit="tile", quiet=quiet):
-        tiles_meta.append(meta)
-    tiles_meta.sort(key=lambda m: m["name"])
-    info = {"whugen_points": 1, "spacing_m": spacing_m, "tile_m": tile_m, "format": fmt,
-            "points": sum(m["points"] for m in tiles_meta), "estimated_points": total, "tiles": tiles_meta,
-            "crs": scene.meta.get("crs"), "origin": scene.meta.get("origin"),
-            "scene_bounds_local_m": scene.bounds.tolist()}
-    atomic_write_text(out / "points.json", json.dumps(info, indent=1) + "\n")
+    scene_ref = str(scene_dir) if executor.parallel else scene
+    try:
+        for _, meta in run_tasks(_sample_tile, todo, executor=executor, init=_sample_init,
+                                 init_args=(scene_ref, str(out), spacing_m, fmt), desc="sample", unit="tile",
+                                 quiet=quiet, key=lambda it: it[0], record=record):
+            tiles_meta.append(meta)
+        tiles_meta.sort(key=lambda m: m["name"])
+        info = {"whugen_points": 1, "spacing_m": spacing_m, "tile_m": tile_m, "format": fmt,
+                "points": sum(m["points"] for m in tiles_meta), "estimated_points": total, "tiles": tiles_meta,
+                "crs": scene.meta.get("crs"), "origin": scene.meta.get("origin"),
+                "scene_bounds_local_m": scene.bounds.tolist()}
+        atomic_write_text(out / "points.json", json.dumps(info, indent=1) + "\n")
+        record.finalise()
+    finally:
+        record.close()
     return info
 
 

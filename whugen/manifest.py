@@ -1,0 +1,193 @@
+"""Manifests, journals and logs of output folders: what was written, with its size and SHA-256.
+
+Every step (render, crop, stereo, sample) keeps three things in its output folder:
+
+* ``.journal.jsonl``: one line per finished task (its key and the files it wrote, with size and SHA-256),
+  appended as tasks finish, so a run killed part-way knows exactly what is complete;
+* ``manifest.json``: at the end of a step, every file in the folder with its size and SHA-256, the step,
+  its settings, the recipe, the seed and the whugen version (no times: the same recipe and seed give the
+  same manifest);
+* ``whugen.log``: a timestamped line per task and event (appended; times live only here).
+
+A re-run checks the journal's files against the disk (size and SHA-256) and redoes any task whose files
+are missing or changed; ``whugen check --manifest`` verifies a folder against its manifest.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+
+from . import WhugenError, __version__
+from .formats.atomic import TMP_MARK, atomic_write_text
+
+MANIFEST = "manifest.json"
+JOURNAL = ".journal.jsonl"
+LOG = "whugen.log"
+#: files a folder's manifest never lists: itself, the journal, the log, and what `whugen check` and
+#: `whugen validate` add afterwards
+UNLISTED = {MANIFEST, JOURNAL, LOG, "check_report.json", "check.png", "validate_report.json", "validate_errors.png"}
+
+
+def file_digest(path, chunk: int = 1 << 22) -> tuple[int, str]:
+    h = hashlib.sha256()
+    n = 0
+    with open(path, "rb") as fh:
+        while True:
+            b = fh.read(chunk)
+            if not b:
+                break
+            h.update(b)
+            n += len(b)
+    return n, h.hexdigest()
+
+
+def listed_files(root: Path) -> list[str]:
+    """Every file under ``root`` a manifest lists, as sorted POSIX paths relative to ``root``."""
+    out = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames.sort()
+        for fn in filenames:
+            if TMP_MARK in fn or (Path(dirpath) == root and fn in UNLISTED):
+                continue
+            out.append((Path(dirpath) / fn).relative_to(root).as_posix())
+    return sorted(out)
+
+
+class StepRecord:
+    """The journal, log and manifest of one step writing into ``out``."""
+
+    def __init__(self, out, step: str, meta: dict | None = None):
+        self.out = Path(out)
+        self.step = step
+        self.meta = dict(meta or {})
+        self.journal_path = self.out / JOURNAL
+        self.log_path = self.out / LOG
+        self._journal = None
+        self._logf = None
+
+    # ------------------------------------------------------------------ journal
+    def entries(self) -> dict[str, dict]:
+        """task key -> {relative path: [size, sha256]} of the journal (the last line of a key wins; a line
+        cut short by a crash is ignored)."""
+        found = {}
+        try:
+            lines = self.journal_path.read_text().splitlines()
+        except FileNotFoundError:
+            return found
+        for ln in lines:
+            try:
+                e = json.loads(ln)
+                found[str(e["task"])] = e["files"]
+            except (ValueError, KeyError, TypeError):
+                continue
+        return found
+
+    def damaged(self) -> set[str]:
+        """Keys of journaled tasks whose files are missing or differ (size, then SHA-256) from the journal."""
+        bad = set()
+        for key, files in self.entries().items():
+            for rel, (size, sha) in files.items():
+                p = self.out / rel
+                try:
+                    if p.stat().st_size != size or file_digest(p)[1] != sha:
+                        bad.add(key)
+                        break
+                except FileNotFoundError:
+                    bad.add(key)
+                    break
+        return bad
+
+    def done(self, key, files, info: str = "") -> None:
+        """Note a finished task: ``files`` are (absolute path, size, sha256) as atomic writes recorded them."""
+        rel = {}
+        for path, size, sha in files:
+            try:
+                rel[Path(path).relative_to(self.out.absolute()).as_posix()] = [size, sha]
+            except ValueError:
+                continue          # written outside this folder
+        if self._journal is None:
+            self._journal = open(self.journal_path, "a", encoding="utf-8")
+        self._journal.write(json.dumps({"task": str(key), "files": rel}, sort_keys=True) + "\n")
+        self._journal.flush()
+        os.fsync(self._journal.fileno())
+        self.log(f"{key} done" + (f" ({info})" if info else ""))
+
+    # ------------------------------------------------------------------ log
+    def log(self, msg: str) -> None:
+        if self._logf is None:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._logf = open(self.log_path, "a", encoding="utf-8")
+        self._logf.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {self.step}: {msg}\n")
+        self._logf.flush()
+
+    def close(self) -> None:
+        for f in (self._journal, self._logf):
+            if f is not None:
+                f.close()
+        self._journal = self._logf = None
+
+    # ------------------------------------------------------------------ manifest
+    def finalise(self) -> Path:
+        """Write ``manifest.json``: every file in the folder, hashed where the journal does not already
+        know it (same size)."""
+        known = {}
+        for files in self.entries().values():
+            known.update(files)
+        files = {}
+        for rel in listed_files(self.out):
+            p = self.out / rel
+            size = p.stat().st_size
+            k = known.get(rel)
+            files[rel] = {"size": size, "sha256": k[1] if k and k[0] == size else file_digest(p)[1]}
+        doc = {"whugen_manifest": 1, "whugen_version": __version__, "step": self.step, **self.meta,
+               "files": files}
+        path = atomic_write_text(self.out / MANIFEST, json.dumps(doc, indent=1, sort_keys=True) + "\n")
+        self.log(f"manifest: {len(files)} files")
+        return path
+
+
+def read_manifest(folder) -> dict:
+    p = Path(folder) / MANIFEST
+    try:
+        doc = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise WhugenError(f"{p}: no manifest (written when a render, crop, stereo or sample step finishes)") from None
+    except ValueError as e:
+        raise WhugenError(f"{p}: not a JSON manifest: {e}") from None
+    if not isinstance(doc, dict) or "files" not in doc:
+        raise WhugenError(f"{p}: not a whugen manifest (no 'files')")
+    return doc
+
+
+def verify_manifest(folder) -> dict:
+    """Every listed file present with its size and SHA-256; files the manifest does not list are named."""
+    folder = Path(folder)
+    doc = read_manifest(folder)
+    missing, changed = [], []
+    for rel, e in sorted(doc["files"].items()):
+        p = folder / rel
+        if not p.is_file():
+            missing.append(rel)
+            continue
+        size, sha = file_digest(p)
+        if size != e["size"] or sha != e["sha256"]:
+            changed.append(rel)
+    extra = [r for r in listed_files(folder) if r not in doc["files"]]
+    temporaries = [str(p.relative_to(folder)) for p in folder.rglob(f".*{TMP_MARK}*")]
+    return {"folder": str(folder), "step": doc.get("step"), "files": len(doc["files"]), "missing": missing,
+            "changed": changed, "extra": extra, "temporaries": temporaries,
+            "ok": not missing and not changed and not temporaries}
+
+
+def format_verification(v: dict) -> str:
+    head = (f"{v['folder']}: manifest of {v['step']}: {v['files']} files, {len(v['missing'])} missing, "
+            f"{len(v['changed'])} changed, {len(v['extra'])} not listed, {len(v['temporaries'])} temporary: "
+            + ("ok" if v["ok"] else "FAIL"))
+    lines = [head]
+    for k in ("missing", "changed", "temporaries"):
+        for rel in v[k][:10]:
+            lines.append(f"  {k}: {rel}")
+    return "\n".join(lines)
