@@ -155,3 +155,19 @@ def test_manifest_lists_every_file_and_check_manifest_finds_damage(tmp_path, sma
     res = render_flight(small_town, plan, out, quiet=True, provenance={"recipe": {"seed": 11}})
     assert res["rendered"] == 1 and res["skipped"] == len(plan.images) - 1
     assert verify_manifest(out)["ok"]
+
+
+def test_crop_and_stereo_on_dask_match_local_processes(tmp_path, small_fullsize):
+    from whugen.dataset.crop import CropConfig, crop
+    from whugen.dataset.stereo import StereoConfig, stereo
+    cfg = CropConfig(views=3, tile_w=256, tile_h=128)
+    crop(small_fullsize, tmp_path / "mvs1", cfg, jobs=1, quiet=True)
+    crop(small_fullsize, tmp_path / "mvs2", cfg, executor=ExecutorConfig(dask_local=2), quiet=True)
+    a, b = _data_files(tmp_path / "mvs1"), _data_files(tmp_path / "mvs2")
+    assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
+    scfg = StereoConfig(tile_w=256, tile_h=128)
+    stereo(small_fullsize, tmp_path / "st1", scfg, jobs=2, quiet=True)
+    stereo(small_fullsize, tmp_path / "st2", scfg, executor=ExecutorConfig(dask_local=2), quiet=True)
+    a, b = _data_files(tmp_path / "st1"), _data_files(tmp_path / "st2")
+    assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
+    assert verify_manifest(tmp_path / "mvs2")["ok"] and verify_manifest(tmp_path / "st2")["ok"]

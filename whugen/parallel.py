@@ -124,6 +124,8 @@ def cpu_count() -> int:
 
 
 def _error_text(e: BaseException) -> str:
+    if isinstance(e, OSError) and getattr(e, "filename", None) and e.strerror:
+        return f"{e.filename}: {e.strerror}"
     msg = str(e).splitlines()[0] if str(e) else ""
     return msg if isinstance(e, WhugenError) else f"{type(e).__name__}: {msg}" if msg else type(e).__name__
 

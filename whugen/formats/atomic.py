@@ -43,11 +43,13 @@ def atomic_write_bytes(path, data: bytes) -> Path:
         os.replace(tmp, path)
         if _RECORDS is not None:
             _RECORDS.append((str(path.absolute()), len(data), hashlib.sha256(data).hexdigest()))
-    except BaseException:
+    except BaseException as e:
         try:
             tmp.unlink()
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError) and e.errno is not None:
+            raise OSError(e.errno, e.strerror, str(path)) from None     # name the file, not its temporary
         raise
     return path
 
