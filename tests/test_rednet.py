@@ -1,6 +1,7 @@
 """RED-Net: parameter count, the warp's geometry, the constant-memory loop, training, metrics, errors."""
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -232,3 +233,76 @@ def test_bad_inputs_give_one_line_errors(tmp_path, small_mvs):
         load_checkpoint(ck)
     save_checkpoint(tmp_path / "ok.pt", RedNet(), TrainConfig(), 0, weights_only=True)
     assert isinstance(load_checkpoint(tmp_path / "ok.pt"), RedNet)
+
+
+@pytest.fixture(scope="module")
+def whu_like_mvs(tmp_path_factory, small_town):
+    """Three-view tiles of the small town at the paper's 550 m and 0.1 m GSD (the bundled model's domain)."""
+    from whugen.dataset.crop import CropConfig, crop
+    from whugen.flight import FlightConfig, plan_flight
+    from whugen.renderset import render_flight
+    root = tmp_path_factory.mktemp("whu_like")
+    plan = plan_flight(FlightConfig(strips=1, images_per_strip=3, width_px=1536, height_px=512),
+                       small_town.bounds_xy, small_town.ground_z_m)
+    render_flight(small_town, plan, root / "fs", quiet=True)
+    crop(root / "fs", root / "mvs", CropConfig(views=3, tile_w=256, tile_h=128), quiet=True)
+    return root / "mvs"
+
+
+def _corrupt_principal_points(src, dst):
+    """The classic tile-camera bug: the full image's principal point written into every tile's file."""
+    import dataclasses
+
+    from whugen.formats.camfile import read_camfile, write_camfile
+    shutil.copytree(src, dst)
+    for p in dst.rglob("Cams/*/*/*.txt"):
+        cf = read_camfile(p)
+        c = cf.camera
+        full = Camera(c.Rwc, c.C_world, c.f_px, 767.5, 255.5, c.width, c.height)
+        write_camfile(p, dataclasses.replace(cf, camera=full))
+
+
+def test_validate_passes_a_sound_set_and_fails_corrupted_cameras(whu_like_mvs, tmp_path, capsys):
+    from whugen.cli import main
+    from whugen.rednet import BUNDLED_CHECKPOINT
+    assert BUNDLED_CHECKPOINT.is_file() and BUNDLED_CHECKPOINT.stat().st_size < 4 << 20
+    with pytest.raises(SystemExit) as e:
+        main(["validate", str(whu_like_mvs), "--max-tiles", "2", "--quiet"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0, out
+    assert "validate: pass" in out
+    assert (whu_like_mvs / "validate_errors.png").is_file() and (whu_like_mvs / "validate_report.json").is_file()
+    bad = tmp_path / "bad"
+    _corrupt_principal_points(whu_like_mvs, bad)
+    with pytest.raises(SystemExit) as e:
+        main(["validate", str(bad), "--max-tiles", "2", "--quiet"])
+    out = capsys.readouterr().out
+    assert e.value.code == 1 and "validate: FAIL" in out
+
+
+def test_rednet_cli_predict_and_eval(whu_like_mvs, tmp_path, capsys):
+    from whugen.cli import main
+    from whugen.formats.images import read_pfm
+    with pytest.raises(SystemExit) as e:
+        main(["rednet", "predict", str(whu_like_mvs), "-o", str(tmp_path / "pred"), "--max-tiles", "1",
+              "--interval-scale", "10", "--quiet"])
+    assert e.value.code == 0
+    depth = list((tmp_path / "pred").rglob("*_depth.pfm"))
+    assert len(depth) == 1
+    d = read_pfm(depth[0])
+    p = read_pfm(str(depth[0]).replace("_depth.pfm", "_prob.pfm"))
+    assert d.shape == (128, 256) and (d > 400).all() and ((p > 0) & (p <= 1)).all()
+    assert Path(str(depth[0]).replace(".pfm", ".png")).is_file()
+    with pytest.raises(SystemExit) as e:
+        main(["rednet", "eval", str(whu_like_mvs), "--max-tiles", "1", "--interval-scale", "10", "--quiet",
+              "--report", str(tmp_path / "m.json")])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "MAE m" in out and "all" in out
+    import json
+    rows = json.loads((tmp_path / "m.json").read_text())["rows"]
+    assert rows["all"]["images"] == 1 and 0 <= rows["all"]["acc_0.6m"] <= 1
+    # a folder in the wrong layout is a one-line error
+    with pytest.raises(SystemExit) as e:
+        main(["rednet", "eval", str(tmp_path / "pred")])
+    assert e.value.code == 2
