@@ -306,3 +306,20 @@ def test_rednet_cli_predict_and_eval(whu_like_mvs, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["rednet", "eval", str(tmp_path / "pred")])
     assert e.value.code == 2
+
+
+def test_baselines_run_at_quarter_resolution():
+    from whugen.rednet.baselines import MVSNet, RMVSNet
+    images, K, R, C = _random_inputs()
+    dmin = torch.tensor([540.0], dtype=torch.float64)
+    itv = torch.tensor([0.5], dtype=torch.float64)
+    for cls in (MVSNet, RMVSNet):
+        torch.manual_seed(0)
+        depth, prob = cls().eval().infer(images, K, R, C, dmin, itv, 16)
+        assert depth.shape == (1, 16, 32) and prob.shape == (1, 16, 32)
+        assert ((depth >= 540.0 - 1e-3) & (depth <= 540.0 + 15 * 0.5 + 1e-3)).all()
+        assert ((prob > 0) & (prob <= 1 + 1e-5)).all()
+    # MVSNet's sizes: the 8-layer feature net ends in 32 channels, the volume has 32 channels
+    m = MVSNet()
+    assert m.features[-1].out_channels == 32 and m.c0[0].in_channels == 32
+    assert 300_000 < count_parameters(m) < 380_000

@@ -11,8 +11,8 @@ Both take the same inputs as :class:`whugen.rednet.model.RedNet` and share its w
 from __future__ import annotations
 
 from . import require_torch
-from .geometry import PlaneSweep, sweep_cameras, warp
-from .model import variance_cost
+from .geometry import PlaneSweep, sweep_cameras
+from .model import RunningWinner, plane_cost
 
 torch = require_torch()
 nn = torch.nn
@@ -74,7 +74,7 @@ class MVSNet(_Base):
         vol = []
         for k in range(n_planes):
             d = depth_min_m + k * interval_m
-            vol.append(variance_cost(feats[:, 0], [warp(feats[:, i + 1], g) for i, g in enumerate(sw.grids(d))]))
+            vol.append(plane_cost(feats, sw, d))
         vol = -torch.stack(vol, 2)           # B x 32 x D x h x w: the variance itself, as MVSNet uses it
         prob = torch.softmax(self.regularise(vol), 1)
         del vol
@@ -138,19 +138,11 @@ class RMVSNet(_Base):
         sw = self._sweep(feats, K, Rwc, C)
         b, _, h, w = feats[:, 0].shape
         s1, s2, s3 = (feats.new_zeros(b, c, h, w) for c in (16, 4, 2))
-        best = lse = best_k = None
+        win = RunningWinner()
         for k in range(n_planes):
             d = depth_min_m + k * interval_m
-            cost = variance_cost(feats[:, 0], [warp(feats[:, i + 1], g) for i, g in enumerate(sw.grids(d))])
-            s1 = self.g1(cost, s1)
+            s1 = self.g1(plane_cost(feats, sw, d), s1)
             s2 = self.g2(s1, s2)
             s3 = self.g3(s2, s3)
-            lg = self.logit(s3)[:, 0]
-            if best is None:
-                best, lse, best_k = lg.clone(), lg.clone(), torch.zeros_like(lg, dtype=torch.long)
-                continue
-            up = lg > best
-            best, best_k = torch.where(up, lg, best), torch.where(up, torch.full_like(best_k, k), best_k)
-            lse = torch.logaddexp(lse, lg)
-        depth = (depth_min_m.reshape(-1, 1, 1) + best_k.double() * interval_m.reshape(-1, 1, 1)).float()
-        return depth, torch.exp(best - lse)
+            win.add(k, self.logit(s3)[:, 0])
+        return win.result(depth_min_m, interval_m)

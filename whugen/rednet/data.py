@@ -131,6 +131,7 @@ class MVSDataset(torch.utils.data.Dataset):
             "C": torch.from_numpy(np.stack(Cs)),
             "depth_min_m": torch.tensor(ref_cf.depth_min_m, dtype=torch.float64),
             "interval_m": torch.tensor(interval, dtype=torch.float64),
+            "file_interval_m": float(ref_cf.depth_interval_m),
             "n_planes": n_planes,
         }
         dp = d / "Depths" / ref.unit / str(ref.views[0]) / f"{ref.tile}.png"

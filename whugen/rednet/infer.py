@@ -18,7 +18,7 @@ from ..formats.images import encode_rgb_png, write_pfm
 from . import BUNDLED_CHECKPOINT, require_torch
 from .data import MVSDataset, standardise, valid_mask
 from .metrics import average, format_table, image_metrics
-from .model import RedNet, count_parameters
+from .model import RedNet, RunningWinner, count_parameters
 
 torch = require_torch()
 
@@ -65,23 +65,11 @@ def load_checkpoint(path=None, device="cpu") -> RedNet:
 def sweep(model: RedNet, images, K, Rwc, C, depth_min_m, interval_m, n_planes: int):
     """(depth_m, prob) maps (B, H, W) by the constant-memory loop over D planes."""
     feats, plane_sweep = model.prepare(images, K, Rwc, C)
-    state = None
-    best = lse = best_k = None
+    state, win = None, RunningWinner()
     for k in range(n_planes):
         logit, state = model.plane(feats, plane_sweep, depth_min_m + k * interval_m, state)
-        logit = logit.float()
-        if best is None:
-            best, lse = logit.clone(), logit.clone()
-            best_k = torch.zeros_like(logit, dtype=torch.long)
-            continue
-        up = logit > best
-        best = torch.where(up, logit, best)
-        best_k = torch.where(up, torch.full_like(best_k, k), best_k)
-        lse = torch.logaddexp(lse, logit)
-    dmin = torch.as_tensor(depth_min_m, dtype=torch.float64, device=best.device).reshape(-1, 1, 1)
-    itv = torch.as_tensor(interval_m, dtype=torch.float64, device=best.device).reshape(-1, 1, 1)
-    depth = (dmin + best_k.double() * itv).float()
-    return depth, torch.exp(best - lse)
+        win.add(k, logit)
+    return win.result(depth_min_m, interval_m)
 
 
 def _batch(sample, device):
@@ -131,7 +119,7 @@ def evaluate(data, *, output=None, **kw) -> dict:
     per_tile, per_unit, keep = [], {}, []
     for ref, s, depth, prob in run(data, output=output, **kw):
         gt = s["depth_m"].numpy()
-        itv_file = float(s["interval_m"]) / kw.get("interval_scale", 2.0)
+        itv_file = s["file_interval_m"]          # the metrics count the camera file's intervals
         mask = valid_mask(gt, float(s["depth_min_m"]), float(s["interval_m"]), s["n_planes"]) & (gt > 0)
         m = image_metrics(depth, gt, itv_file, mask)
         m["tile"] = ref.name

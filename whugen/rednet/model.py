@@ -105,6 +105,11 @@ def variance_cost(ref_feat, warped):
     return -(sq / n - mean * mean)
 
 
+def plane_cost(feats, sweep, depth_m):
+    """The cost map of one depth plane: minus the variance of all views' features warped to it."""
+    return variance_cost(feats[:, 0], [warp(feats[:, i + 1], g) for i, g in enumerate(sweep.grids(depth_m))])
+
+
 class RedNet(nn.Module):
     """Images (B, V, 3, H, W) (view 0 the reference, standardised RGB), cameras (photo K at full
     resolution, Rwc, C) and depth planes -> one logit map per plane at full resolution.
@@ -134,8 +139,7 @@ class RedNet(nn.Module):
 
     def plane(self, feats, sweep, depth_m, state):
         """One plane: the cost at ``depth_m`` ((B,) tensor), regularised; returns (logit map, state)."""
-        warped = [warp(feats[:, i + 1], g) for i, g in enumerate(sweep.grids(depth_m))]
-        cost = variance_cost(feats[:, 0], warped)
+        cost = plane_cost(feats, sweep, depth_m)
         if state is None:
             state = self.regulariser.initial_state(cost)
         return self.regulariser(cost, state)
@@ -147,6 +151,32 @@ class RedNet(nn.Module):
             logit, state = self.plane(feats, sweep, depth_min_m + k * interval_m, state)
             logits.append(logit)
         return torch.stack(logits, 1)
+
+
+class RunningWinner:
+    """Winner-take-all over planes seen one at a time: the running maximum logit, its plane index and a
+    running log-sum-exp, so the winner's softmax probability comes out without storing the logits and
+    without a bare exp (which overflows)."""
+
+    def __init__(self):
+        self.best = self.lse = self.best_k = None
+
+    def add(self, k: int, logit):
+        logit = logit.float()
+        if self.best is None:
+            self.best, self.lse = logit.clone(), logit.clone()
+            self.best_k = torch.zeros_like(logit, dtype=torch.long)
+            return
+        up = logit > self.best
+        self.best = torch.where(up, logit, self.best)
+        self.best_k = torch.where(up, torch.full_like(self.best_k, k), self.best_k)
+        self.lse = torch.logaddexp(self.lse, logit)
+
+    def result(self, depth_min_m, interval_m):
+        """(depth_m, prob) (B, H, W): the winning plane's depth and softmax probability."""
+        dmin = torch.as_tensor(depth_min_m, dtype=torch.float64, device=self.best.device).reshape(-1, 1, 1)
+        itv = torch.as_tensor(interval_m, dtype=torch.float64, device=self.best.device).reshape(-1, 1, 1)
+        return (dmin + self.best_k.double() * itv).float(), torch.exp(self.best - self.lse)
 
 
 def count_parameters(model) -> int:
