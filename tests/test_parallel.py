@@ -171,3 +171,12 @@ def test_crop_and_stereo_on_dask_match_local_processes(tmp_path, small_fullsize)
     a, b = _data_files(tmp_path / "st1"), _data_files(tmp_path / "st2")
     assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
     assert verify_manifest(tmp_path / "mvs2")["ok"] and verify_manifest(tmp_path / "st2")["ok"]
+
+
+def test_sample_tiles_in_parallel_match_one_process(tmp_path, small_town, small_town_dir):
+    from whugen.render.points import sample_scene
+    sample_scene(small_town, tmp_path / "a", 1.0, 100.0, quiet=True)
+    sample_scene(small_town, tmp_path / "b", 1.0, 100.0, quiet=True, executor=ExecutorConfig(jobs=2),
+                 scene_dir=small_town_dir)
+    a, b = _data_files(tmp_path / "a"), _data_files(tmp_path / "b")
+    assert a.keys() == b.keys() and len(a) > 3 and [k for k in a if a[k] != b[k]] == []
