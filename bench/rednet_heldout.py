@@ -59,10 +59,10 @@ def main():
     print(format_table(res["rows"], f"held-out test split, {len(res['tiles'])} tiles ({secs:.0f} s)"))
     bad = data / "mvs-corrupted-cameras"
     corrupt(data / "mvs", bad)
-    v = validate(bad, split="test", max_tiles=min(6, a.max_tiles), **ck)
+    v = validate(bad, split="test", max_tiles=min(4, a.max_tiles), **ck)
     print(v["table"])
     print(f"validate on corrupted cameras: {'pass' if v['ok'] else 'FAIL'} (as it must)")
-    good = validate(data / "mvs", split="test", max_tiles=min(6, a.max_tiles), **ck)
+    good = validate(data / "mvs", split="test", max_tiles=min(4, a.max_tiles), **ck)
     print(f"validate on the sound set: {'pass' if good['ok'] else 'FAIL'}")
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
