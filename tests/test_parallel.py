@@ -120,6 +120,7 @@ def test_dask_render_is_byte_identical_to_local_and_survives_a_killed_worker(tmp
                             quiet=True)
         th.join()
     assert res["rendered"] == len(plan.images)
+    assert list(out.rglob("*.tmp-*")) == []
     a, b = _data_files(tmp_path / "local"), _data_files(out)
     assert a.keys() == b.keys() and MANIFEST in a
     assert [k for k in a if a[k] != b[k]] == []

@@ -208,11 +208,10 @@ def test_bad_inputs_give_one_line_errors(tmp_path, small_mvs):
     split = root / ("train" if (root / "train").is_dir() else "test")
     shutil.copytree(split, bad / "train")
     import cv2
-    p = next((bad / "train" / "Images").rglob("*.png"))
+    p = next((bad / "train" / "Images").glob("*/1/*.png"))        # a reference view's tile
     cv2.imwrite(str(p), cv2.imread(str(p))[:, :250])
     ds = MVSDataset(bad, n_views=3)
-    ref = next(s for s in ds.samples if str(p).endswith(f"{s.unit}/{s.views[0]}/{s.tile}.png")
-               or any(str(p).endswith(f"{s.unit}/{v}/{s.tile}.png") for v in s.views))
+    ref = next(s for s in ds.samples if s.unit == p.parent.parent.name and s.tile == p.stem)
     with pytest.raises(WhugenError, match="divisible by 16"):
         ds.load(ref)
     # a checkpoint that does not match the model

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from . import WhugenError, __version__
-from .formats.atomic import TMP_MARK, atomic_write_text
+from .formats.atomic import TMP_MARK, atomic_write_text, sweep_temporaries
 
 MANIFEST = "manifest.json"
 JOURNAL = ".journal.jsonl"
@@ -132,7 +132,12 @@ class StepRecord:
     # ------------------------------------------------------------------ manifest
     def finalise(self) -> Path:
         """Write ``manifest.json``: every file in the folder, hashed where the journal does not already
-        know it (same size)."""
+        know it (same size). Call it when every task of the step is done: it first removes the temporary
+        files of workers that died mid-write."""
+        # every task is done: what a worker killed mid-write left behind is garbage
+        swept = sweep_temporaries(self.out)
+        if swept:
+            self.log(f"removed {swept} temporary files left by killed workers")
         known = {}
         for files in self.entries().values():
             known.update(files)
