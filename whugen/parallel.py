@@ -207,11 +207,16 @@ def _run_local(fn, tasks, ex, init, init_args, finished, failed):
     inflight = {}
     try:
         while pending or inflight:
+            broken = False
             while pending and len(inflight) < ex.jobs:
                 t = pending.popleft()
-                inflight[p.submit(_call, fn, t)] = t
-            done, _ = wait(inflight, return_when=FIRST_COMPLETED)
-            broken = False
+                try:
+                    inflight[p.submit(_call, fn, t)] = t
+                except BrokenProcessPool:     # a worker died since the last wait: not this task's fault
+                    pending.appendleft(t)
+                    broken = True
+                    break
+            done, _ = wait(inflight, return_when=FIRST_COMPLETED) if inflight else (set(), set())
             for fut in done:
                 t = inflight.pop(fut)
                 try:
