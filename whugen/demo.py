@@ -7,6 +7,8 @@ installed). Re-running resumes: the scene is reused when its config matches and 
 """
 from __future__ import annotations
 
+import time
+
 from .recipe import PACKAGE_RECIPES, load_recipe, run_recipe
 
 #: tiles `whugen validate` runs on at the end of the demo (about half a minute each on two CPU cores)
@@ -15,6 +17,7 @@ DEMO_VALIDATE_TILES = 3
 
 def run_demo(output="whugen-demo", seed: int | None = None, jobs: int = 1, quiet: bool = False,
              log=lambda m: None, executor=None, validate: bool = True) -> dict:
+    t0 = time.perf_counter()
     recipe = load_recipe(PACKAGE_RECIPES / "demo.yaml")
     if seed is not None:
         recipe.seed = seed
@@ -37,4 +40,5 @@ def run_demo(output="whugen-demo", seed: int | None = None, jobs: int = 1, quiet
             f"{a['mae_m']:.3f} m; error maps {v['error_map_png']})")
         res["checks"]["validate"] = v["ok"]
         res["ok"] = res["ok"] and v["ok"]
+        res["seconds"] = time.perf_counter() - t0
     return res
