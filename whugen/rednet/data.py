@@ -57,9 +57,9 @@ class SampleRef:
 
 
 def camera_arrays(cf):
+    """(K_photo, Rwc, C_world) of a camera file, float64, at full resolution."""
     c = cf.camera
-    K = np.array([[-c.f_px, 0, c.x0_px], [0, c.f_px, c.y0_px], [0, 0, 1]], dtype=np.float64)
-    return K, np.asarray(c.Rwc, np.float64), np.asarray(c.C_world, np.float64)
+    return c.K_photo, c.Rwc, c.C_world
 
 
 def standardise(images):

@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from .. import WhugenError
+from ..camera import FLIP_YZ
 from . import require_torch
 
 torch = require_torch()
@@ -51,13 +52,9 @@ def camera_matrices(cam, convention: str = "photo", scale: float = 1.0):
     (0.5 for half-resolution features: f, x0 and y0 are halved, as the network's warp expects)."""
     if convention not in CONVENTIONS:
         raise WhugenError(f"camera convention must be one of {', '.join(CONVENTIONS)}, got {convention!r}")
-    f, x0, y0 = cam.f_px * scale, cam.x0_px * scale, cam.y0_px * scale
-    Rwc = np.asarray(cam.Rwc, dtype=np.float64)
-    if convention == "photo":
-        K = np.array([[-f, 0, x0], [0, f, y0], [0, 0, 1]], dtype=np.float64)
-    else:
-        K = np.array([[f, 0, x0], [0, f, y0], [0, 0, 1]], dtype=np.float64)
-        Rwc = Rwc @ np.diag([1.0, -1.0, -1.0])
+    K = (cam.K_photo if convention == "photo" else cam.K_opencv).copy()
+    K[:2] *= scale                  # f, x0 and y0 times scale, as the network's warp expects
+    Rwc = cam.Rwc if convention == "photo" else cam.Rwc @ FLIP_YZ
     return K, Rwc, np.asarray(cam.C_world, dtype=np.float64), CONVENTIONS[convention]
 
 
@@ -127,5 +124,5 @@ def sweep_cameras(K, Rwc, C, convention="photo", scale=0.5):
     K[..., :2, :] *= scale
     if convention == "opencv":
         K[..., 0, 0] = -K[..., 0, 0]
-        Rwc = Rwc @ torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64, device=Rwc.device))
+        Rwc = Rwc @ torch.as_tensor(FLIP_YZ, dtype=torch.float64, device=Rwc.device)
     return K, Rwc, C.to(torch.float64), CONVENTIONS[convention]
