@@ -56,6 +56,12 @@ def listed_files(root: Path) -> list[str]:
     return sorted(out)
 
 
+def step_meta(settings, seed, provenance: dict | None = None) -> dict:
+    """What a manifest records besides its files: the step's settings, the scene's seed and the caller's
+    provenance (the recipe, its seed); no times and no paths of this run."""
+    return {"settings": settings, "seed": seed, **(provenance or {})}
+
+
 class StepRecord:
     """The journal, log and manifest of one step writing into ``out``."""
 

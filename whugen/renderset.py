@@ -28,7 +28,7 @@ from .flight import FlightPlan
 from .formats.atomic import atomic_write_bytes, atomic_write_text, sweep_temporaries
 from .formats.camfile import CamFile, depth_range_m, write_camfile
 from .formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
-from .manifest import StepRecord
+from .manifest import StepRecord, step_meta
 from .parallel import ExecutorConfig, run_tasks
 
 
@@ -155,15 +155,6 @@ def _render_one(ctx, name):
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
 
 
-def _provenance(info: dict, provenance: dict | None) -> dict:
-    """What a manifest records besides its files: settings, seed, recipe (no times, no paths of this run)."""
-    meta = {"settings": info.get("settings")}
-    seed = (info.get("scene_meta") or {}).get("seed")
-    meta["seed"] = seed
-    meta.update(provenance or {})
-    return meta
-
-
 def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None = None, *, jobs: int = 1,
                   quiet: bool = False, overwrite: bool = False, scene_zmin_m: float | None = None,
                   scene_meta: dict | None = None, executor: ExecutorConfig | None = None,
@@ -203,7 +194,7 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     atomic_write_text(out / "viewpair.txt", format_viewpair(plan, settings.n_views))
     atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     names = [im.name for im in plan.images]
-    record = StepRecord(out, "render", _provenance(info, provenance))
+    record = StepRecord(out, "render", step_meta(info["settings"], info["scene_meta"].get("seed"), provenance))
     damaged = set() if overwrite else record.damaged()
     todo = names if overwrite else [n for n in names if not frame_complete(out, n) or n in damaged]
     t0 = time.perf_counter()

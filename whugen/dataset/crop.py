@@ -24,7 +24,7 @@ from ..formats.atomic import atomic_write_text, sweep_temporaries
 from ..formats.camfile import CamFile, depth_range_m, write_camfile
 from ..formats.images import write_depth_png, write_rgb_png
 from ..formats.lists import default_pairs, write_index, write_pairs
-from ..manifest import StepRecord
+from ..manifest import StepRecord, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 from .fullset import FullSet
 
@@ -272,8 +272,7 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, quiet: 
         assign_split(fs, u, cfg)
     reports = {}
     todo = []
-    record = StepRecord(out, "crop", {"settings": settings, "seed": fs.info.get("scene_meta", {}).get("seed"),
-                                      **(provenance or {})})
+    record = StepRecord(out, "crop", step_meta(settings, fs.info.get("scene_meta", {}).get("seed"), provenance))
     damaged = set() if overwrite else record.damaged()
     for u in units:
         rp = out / "reports" / "units" / f"{u.name}.json"
@@ -286,11 +285,11 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, quiet: 
                                 init_args=(str(fs.root), settings, str(out)), desc="crop", unit="unit", quiet=quiet,
                                 key=lambda u: u["name"], record=record):
             reports[rep["unit"]] = rep
-        _crop_lists(out, cfg, units, reports, todo)
+        totals = _crop_lists(out, cfg, units, reports, todo)
         record.finalise()
     finally:
         record.close()
-    return json.loads((out / "crop_report.json").read_text())
+    return totals
 
 
 def _crop_lists(out, cfg, units, reports, todo):
@@ -307,3 +306,4 @@ def _crop_lists(out, cfg, units, reports, todo):
     totals["per_unit"] = {n: {k: reports[n][k] for k in ("split", "region", "tiles", "valid_depth_share",
                                                           "depth_range_m")} for n in sorted(reports)}
     atomic_write_text(out / "crop_report.json", json.dumps(totals, indent=1) + "\n")
+    return totals

@@ -26,7 +26,7 @@ import numpy as np
 from .. import WhugenError
 from ..formats.atomic import atomic_write_text, sweep_temporaries
 from ..formats.images import write_rgb_png, write_u16_png
-from ..manifest import StepRecord
+from ..manifest import StepRecord, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 from .fullset import FullSet
 
@@ -177,8 +177,7 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, qui
     (out / "full").mkdir(exist_ok=True)
     splits = {a: pair_split(fs, a, cfg) for a, _ in pairs}
     reports, todo = {}, []
-    record = StepRecord(out, "stereo", {"settings": settings, "seed": fs.info.get("scene_meta", {}).get("seed"),
-                                        **(provenance or {})})
+    record = StepRecord(out, "stereo", step_meta(settings, fs.info.get("scene_meta", {}).get("seed"), provenance))
     damaged = set() if overwrite else record.damaged()
     for a, b in pairs:
         rp = out / "reports" / "pairs" / f"{a}.json"

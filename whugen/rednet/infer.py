@@ -163,6 +163,6 @@ def validate(data, *, report_dir=None, max_tiles=6, **kw) -> dict:
     root = Path(report_dir) if report_dir else Path(data)
     out["report_json"] = str(root / "validate_report.json")
     out["error_map_png"] = str(error_map_png(res["worst"], root / "validate_errors.png"))
-    atomic_write_text(out["report_json"], json.dumps({k: v for k, v in out.items()}, indent=1, default=float))
+    atomic_write_text(out["report_json"], json.dumps(out, indent=1, default=float))
     out["table"] = format_table(res["rows"], f"RED-Net on {data}")
     return out

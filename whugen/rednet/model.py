@@ -8,6 +8,7 @@ logit map. About 355 k parameters.
 """
 from __future__ import annotations
 
+from .. import WhugenError
 from . import require_torch
 from .geometry import PlaneSweep, sweep_cameras, warp
 
@@ -129,7 +130,6 @@ class RedNet(nn.Module):
     def prepare(self, images, K, Rwc, C):
         b, v, _, h, w = images.shape
         if h % 16 or w % 16:
-            from .. import WhugenError
             raise WhugenError(f"RED-Net needs image sizes divisible by 16, got {w} x {h}")
         feats = self.features(images.reshape(b * v, *images.shape[2:]))
         feats = feats.reshape(b, v, *feats.shape[1:])

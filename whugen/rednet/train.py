@@ -12,6 +12,7 @@ truth instead of from DEPTH_MIN ("window"); ``planes="camfile"`` is the paper's 
 """
 from __future__ import annotations
 
+import io
 import json
 import math
 import time
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import WhugenError
-from ..formats.atomic import atomic_write_text
+from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from . import require_torch
 from .data import MVSDataset, standardise, valid_mask
 from .model import RedNet, count_parameters
@@ -100,10 +101,9 @@ def crop_sample(s, crop, gen):
 
 def place_planes(s, cfg: TrainConfig, gen):
     """(DEPTH_MIN, interval, D) for one training sample."""
-    interval = float(s["interval_m"]) if cfg.planes == "camfile" else None
+    interval = float(s["interval_m"])
     if cfg.planes == "camfile":
         return float(s["depth_min_m"]), interval, cfg.n_planes
-    interval = float(s["interval_m"])
     gt = s["depth_m"][s["depth_m"] > 0]
     if gt.numel() == 0:
         return float(s["depth_min_m"]), interval, cfg.n_planes
@@ -126,7 +126,6 @@ def loss_fn(logits, depth_m, depth_min_m, interval_m, n_planes):
 
 def save_checkpoint(path, model, cfg: TrainConfig, step: int, optimiser=None, scheduler=None,
                     history=None, weights_only: bool = False):
-    path = Path(path)
     blob = {"format": CHECKPOINT_FORMAT, "arch": "rednet", "n_params": count_parameters(model),
             "convention": model.convention, "step": step, "config": asdict(cfg),
             "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}}
@@ -134,11 +133,16 @@ def save_checkpoint(path, model, cfg: TrainConfig, step: int, optimiser=None, sc
         blob["optimiser"] = optimiser.state_dict() if optimiser else None
         blob["scheduler"] = scheduler.state_dict() if scheduler else None
         blob["history"] = history or []
-    tmp = path.with_name(path.name + ".tmp")
+    return _save(blob, path)
+
+
+def _save(blob, path) -> Path:
+    """torch.save through the atomic writer: a killed run never leaves half a checkpoint under its name."""
+    buf = io.BytesIO()
+    torch.save(blob, buf)
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(blob, tmp)
-    tmp.replace(path)
-    return path
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def make_optimiser(model, cfg: TrainConfig):
@@ -151,12 +155,7 @@ def export_weights(checkpoint, path) -> Path:
     """The weights and training record of a run's checkpoint, without the optimiser: what gets bundled."""
     blob = torch.load(checkpoint, map_location="cpu", weights_only=False)
     blob = {k: v for k, v in blob.items() if k not in ("optimiser", "scheduler")}
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(blob, tmp)
-    tmp.replace(path)
-    return path
+    return _save(blob, path)
 
 
 def train(cfg: TrainConfig, out_dir, *, resume: bool = True, device: str | None = None, progress=None,

@@ -196,7 +196,7 @@ def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt
 
     With a parallel ``executor`` (local processes or Dask), ``scene_dir`` names the scene's folder, which
     every worker loads."""
-    from ..manifest import StepRecord
+    from ..manifest import StepRecord, step_meta
     from ..parallel import ExecutorConfig, run_tasks
     from ..renderset import ensure_writable_dir
 
@@ -228,8 +228,8 @@ def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt
             start = i
     tiles_meta = []
     todo = []
-    record = StepRecord(out, "sample", {"settings": {"spacing_m": spacing_m, "tile_m": tile_m, "format": fmt},
-                                        "seed": scene.meta.get("seed")})
+    record = StepRecord(out, "sample", step_meta({"spacing_m": spacing_m, "tile_m": tile_m, "format": fmt},
+                                                 scene.meta.get("seed")))
     damaged = record.damaged()
     for key in sorted(groups):
         name = f"{key[0]:03d}_{key[1]:03d}"
