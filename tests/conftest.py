@@ -67,7 +67,7 @@ def small_fullsize(tmp_path_factory, small_town):
     from whugen.renderset import render_flight
     plan = plan_flight(FlightConfig(**SMALL_FLIGHT), small_town.bounds_xy, small_town.ground_z_m)
     out = tmp_path_factory.mktemp("fullsize") / "fs"
-    render_flight(small_town, plan, out, quiet=True)
+    render_flight(small_town, plan, out)
     return out
 
 
@@ -75,5 +75,5 @@ def small_fullsize(tmp_path_factory, small_town):
 def small_mvs(tmp_path_factory, small_fullsize):
     from whugen.dataset.crop import CropConfig, crop
     out = tmp_path_factory.mktemp("mvs") / "mvs"
-    res = crop(small_fullsize, out, CropConfig(tile_w=256, tile_h=128), quiet=True)
+    res = crop(small_fullsize, out, CropConfig(tile_w=256, tile_h=128))
     return out, res

@@ -106,7 +106,7 @@ def test_depth_line_brackets_each_tile(small_mvs):
 
 def test_three_views_pairs_all_and_unit_range(tmp_path, small_fullsize):
     res = crop(small_fullsize, tmp_path / "m3", CropConfig(views=3, tile_w=256, tile_h=128, pairs="all",
-                                                          depth_range="unit"), quiet=True)
+                                                          depth_range="unit"))
     assert res["units"] == 9             # every image with both strip neighbours
     split = next(iter(res["splits"]))
     base = tmp_path / "m3" / split
@@ -121,12 +121,12 @@ def test_three_views_pairs_all_and_unit_range(tmp_path, small_fullsize):
 
 def test_crop_resumes(tmp_path, small_fullsize):
     cfg = CropConfig(tile_w=256, tile_h=128)
-    crop(small_fullsize, tmp_path / "m", cfg, quiet=True)
+    crop(small_fullsize, tmp_path / "m", cfg)
     (tmp_path / "m" / "reports" / "units" / "002_4.json").unlink()
-    res = crop(small_fullsize, tmp_path / "m", cfg, quiet=True)
+    res = crop(small_fullsize, tmp_path / "m", cfg)
     assert res["cropped"] == 1 and res["skipped"] == 2
     with pytest.raises(WhugenError, match="other settings"):
-        crop(small_fullsize, tmp_path / "m", CropConfig(tile_w=256, tile_h=128, views=3), quiet=True)
+        crop(small_fullsize, tmp_path / "m", CropConfig(tile_w=256, tile_h=128, views=3))
 
 
 def test_bad_crop_settings():

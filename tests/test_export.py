@@ -108,7 +108,7 @@ def test_colmap_triangulates_on_the_surface(tmp_path, small_town):
     from whugen.renderset import render_flight
     plan = plan_flight(FlightConfig(height_agl_m=150, strips=1, images_per_strip=3, width_px=1000, height_px=750,
                                     gsd_m=0.05, forward_overlap=0.6), small_town.bounds_xy, small_town.ground_z_m)
-    render_flight(small_town, plan, tmp_path / "fs", quiet=True)
+    render_flight(small_town, plan, tmp_path / "fs")
     export(tmp_path / "fs", tmp_path / "c", "colmap")
     model = pycolmap.Reconstruction(str(tmp_path / "c" / "sparse"))
     db = str(tmp_path / "db.db")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from whugen.formats.atomic import atomic_write_text
+from whugen.formats.atomic import LOCK_NAME, atomic_write_text
 from whugen.manifest import JOURNAL, LOG, MANIFEST, StepRecord, verify_manifest
 from whugen.parallel import ExecutorConfig, TaskFailures, run_tasks
 from whugen.renderset import render_flight
@@ -56,7 +56,7 @@ def _data_files(root):
 
 @pytest.mark.parametrize("ex", EXECUTORS, ids=["jobs1", "jobs2", "dask2"])
 def test_every_executor_runs_every_task(tmp_path, ex):
-    got = dict(run_tasks(_square, range(6), executor=ex, init=_init, init_args=(str(tmp_path),), quiet=True))
+    got = dict(run_tasks(_square, range(6), executor=ex, init=_init, init_args=(str(tmp_path),)))
     assert got == {i: i * i for i in range(6)}
     assert sorted(p.name for p in tmp_path.glob("*.txt")) == [f"{i}.txt" for i in range(6)]
 
@@ -64,7 +64,7 @@ def test_every_executor_runs_every_task(tmp_path, ex):
 @pytest.mark.parametrize("ex", EXECUTORS[1:], ids=["jobs2", "dask2"])
 def test_a_worker_killed_mid_task_is_retried(tmp_path, ex):
     rec = StepRecord(tmp_path, "test")
-    got = dict(run_tasks(_kill_once, range(5), executor=ex, init=_init, init_args=(str(tmp_path),), quiet=True,
+    got = dict(run_tasks(_kill_once, range(5), executor=ex, init=_init, init_args=(str(tmp_path),),
                          record=rec))
     rec.close()
     assert got == {i: i * i for i in range(5)}
@@ -79,7 +79,7 @@ def test_a_task_failing_three_times_is_reported_and_the_rest_finish(tmp_path, ex
     done = {}
     with pytest.raises(TaskFailures, match=r"1 of 5 tasks failed \(3: RuntimeError: task 3 always breaks\)") as e:
         for t, r in run_tasks(_fails_on_3, range(5), executor=ex, init=_init, init_args=(str(tmp_path),),
-                              quiet=True, record=rec):
+                              record=rec):
             done[t] = r
     rec.close()
     assert "\n" not in str(e.value)
@@ -98,7 +98,7 @@ def _plan(small_town):
 
 def test_dask_render_is_byte_identical_to_local_and_survives_a_killed_worker(tmp_path, small_town, small_town_dir):
     plan = _plan(small_town)
-    render_flight(str(small_town_dir), plan, tmp_path / "local", jobs=1, quiet=True)
+    render_flight(str(small_town_dir), plan, tmp_path / "local", jobs=1)
     # a two-worker LocalCluster of our own, so that the test can kill one of its workers mid-run
     from distributed import Client, LocalCluster
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
@@ -117,7 +117,7 @@ def test_dask_render_is_byte_identical_to_local_and_survives_a_killed_worker(tmp
         th = threading.Thread(target=killer)
         th.start()
         res = render_flight(str(small_town_dir), plan, out, executor=ExecutorConfig(scheduler=cluster.scheduler_address),
-                            quiet=True)
+                            )
         th.join()
     assert res["rendered"] == len(plan.images)
     assert list(out.rglob("*.tmp-*")) == []
@@ -130,12 +130,12 @@ def test_manifest_lists_every_file_and_check_manifest_finds_damage(tmp_path, sma
     from whugen.cli import main
     plan = _plan(small_town)
     out = tmp_path / "fs"
-    render_flight(small_town, plan, out, quiet=True, provenance={"recipe": {"seed": 11}})
+    render_flight(small_town, plan, out, provenance={"recipe": {"seed": 11}})
     doc = json.loads((out / MANIFEST).read_text())
     assert doc["step"] == "render" and doc["seed"] == 11 and doc["recipe"] == {"seed": 11}
     assert doc["whugen_version"]
     files = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()
-                   and p.name not in (MANIFEST, LOG, JOURNAL))
+                   and p.name not in (MANIFEST, LOG, JOURNAL, LOCK_NAME))
     assert sorted(doc["files"]) == files
     import hashlib
     p = out / "Cams" / f"{plan.images[1].name}.txt"
@@ -153,7 +153,7 @@ def test_manifest_lists_every_file_and_check_manifest_finds_damage(tmp_path, sma
     with pytest.raises(SystemExit) as e:
         main(["check", "--manifest", str(out)])
     assert e.value.code == 1 and f"changed: Depths/{dp.name}" in capsys.readouterr().out
-    res = render_flight(small_town, plan, out, quiet=True, provenance={"recipe": {"seed": 11}})
+    res = render_flight(small_town, plan, out, provenance={"recipe": {"seed": 11}})
     assert res["rendered"] == 1 and res["skipped"] == len(plan.images) - 1
     assert verify_manifest(out)["ok"]
 
@@ -162,13 +162,13 @@ def test_crop_and_stereo_on_dask_match_local_processes(tmp_path, small_fullsize)
     from whugen.dataset.crop import CropConfig, crop
     from whugen.dataset.stereo import StereoConfig, stereo
     cfg = CropConfig(views=3, tile_w=256, tile_h=128)
-    crop(small_fullsize, tmp_path / "mvs1", cfg, jobs=1, quiet=True)
-    crop(small_fullsize, tmp_path / "mvs2", cfg, executor=ExecutorConfig(dask_local=2), quiet=True)
+    crop(small_fullsize, tmp_path / "mvs1", cfg, jobs=1)
+    crop(small_fullsize, tmp_path / "mvs2", cfg, executor=ExecutorConfig(dask_local=2))
     a, b = _data_files(tmp_path / "mvs1"), _data_files(tmp_path / "mvs2")
     assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
     scfg = StereoConfig(tile_w=256, tile_h=128)
-    stereo(small_fullsize, tmp_path / "st1", scfg, jobs=2, quiet=True)
-    stereo(small_fullsize, tmp_path / "st2", scfg, executor=ExecutorConfig(dask_local=2), quiet=True)
+    stereo(small_fullsize, tmp_path / "st1", scfg, jobs=2)
+    stereo(small_fullsize, tmp_path / "st2", scfg, executor=ExecutorConfig(dask_local=2))
     a, b = _data_files(tmp_path / "st1"), _data_files(tmp_path / "st2")
     assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
     assert verify_manifest(tmp_path / "mvs2")["ok"] and verify_manifest(tmp_path / "st2")["ok"]
@@ -176,8 +176,8 @@ def test_crop_and_stereo_on_dask_match_local_processes(tmp_path, small_fullsize)
 
 def test_sample_tiles_in_parallel_match_one_process(tmp_path, small_town, small_town_dir):
     from whugen.render.points import sample_scene
-    sample_scene(small_town, tmp_path / "a", 1.0, 100.0, quiet=True)
-    sample_scene(small_town, tmp_path / "b", 1.0, 100.0, quiet=True, executor=ExecutorConfig(jobs=2),
+    sample_scene(small_town, tmp_path / "a", 1.0, 100.0)
+    sample_scene(small_town, tmp_path / "b", 1.0, 100.0, executor=ExecutorConfig(jobs=2),
                  scene_dir=small_town_dir)
     a, b = _data_files(tmp_path / "a"), _data_files(tmp_path / "b")
     assert a.keys() == b.keys() and len(a) > 3 and [k for k in a if a[k] != b[k]] == []

@@ -63,8 +63,8 @@ def test_box_points_count_and_surface():
 def test_sampling_is_deterministic_and_resumes(tmp_path):
     from whugen.scene.synth import SynthConfig, synth_town
     sc = synth_town(SynthConfig(size_x_m=130, size_y_m=130, seed=2, detail=0.3))
-    a = sample_scene(sc, tmp_path / "a", 0.25, 50.0, quiet=True)
-    b = sample_scene(sc, tmp_path / "b", 0.25, 50.0, quiet=True)
+    a = sample_scene(sc, tmp_path / "a", 0.25, 50.0)
+    b = sample_scene(sc, tmp_path / "b", 0.25, 50.0)
     assert a["points"] == b["points"] > 0
     for f in sorted((tmp_path / "a" / "tiles").iterdir()):
         assert f.read_bytes() == (tmp_path / "b" / "tiles" / f.name).read_bytes()
@@ -72,14 +72,14 @@ def test_sampling_is_deterministic_and_resumes(tmp_path):
     first = sorted((tmp_path / "a" / "tiles").glob("*.xyz.npy"))[0]
     mtime = first.stat().st_mtime_ns
     (tmp_path / "a" / "tiles" / first.name.replace(".xyz.npy", ".json")).unlink()
-    again = sample_scene(sc, tmp_path / "a", 0.25, 50.0, quiet=True)
+    again = sample_scene(sc, tmp_path / "a", 0.25, 50.0)
     assert again["points"] == a["points"] and first.stat().st_mtime_ns != mtime
 
 
 def test_point_render_agrees_with_exact_renderer_on_the_town(tmp_path):
     from whugen.scene.synth import SynthConfig, synth_town
     sc = synth_town(SynthConfig(size_x_m=150, size_y_m=150, seed=21))
-    sample_scene(sc, tmp_path / "p", S, 75.0, quiet=True)
+    sample_scene(sc, tmp_path / "p", S, 75.0)
     pc = PointCloud(tmp_path / "p")
     z = sc.ground_z_m + 550.0
     for cam in (Camera.nadir([10.0, -5.0, z], 5500.0, 640, 640),
@@ -101,16 +101,16 @@ def test_point_render_agrees_with_exact_renderer_on_the_town(tmp_path):
 def test_bad_spacing_is_refused_before_work(tmp_path):
     sc = box_scene((0.0, 0.0, 0.0), (1000.0, 1000.0, 10.0))
     with pytest.raises(WhugenError, match="spacing must be > 0"):
-        sample_scene(sc, tmp_path / "p", 0.0, quiet=True)
+        sample_scene(sc, tmp_path / "p", 0.0)
     with pytest.raises(WhugenError, match=r"about .* points"):
-        sample_scene(sc, tmp_path / "q", 0.001, quiet=True)
+        sample_scene(sc, tmp_path / "q", 0.001)
     assert not (tmp_path / "q").exists()
 
 
 def test_las_tiles_round_trip(tmp_path):
     pytest.importorskip("laspy")
     sc = box_scene((0.013, 0.027, 0.031), (2.413, 1.227, 0.931))
-    info = sample_scene(sc, tmp_path / "p", S, 10.0, fmt="las", quiet=True)
+    info = sample_scene(sc, tmp_path / "p", S, 10.0, fmt="las")
     xyz, rgb, nrm = next(PointCloud(tmp_path / "p").tiles())
     assert len(xyz) == info["points"] and nrm is None
     assert np.abs(np.sort(xyz[:, 0]) - np.sort(sample_faces(sc, np.arange(12), S)[0][:, 0])).max() <= 1e-3

@@ -56,6 +56,6 @@ def test_run_a_small_recipe_end_to_end_and_resume(tmp_path, capsys):
     for sub in ("mvs/check_report.json", "stereo/check_report.json", "fullsize/Images/002_2.png",
                 "contact_sheet.png", "plan.png"):
         assert (tmp_path / "out" / sub).exists(), sub
-    summ2 = run_recipe(load_recipe(rp), tmp_path / "out", quiet=True)
+    summ2 = run_recipe(load_recipe(rp), tmp_path / "out")
     assert summ2["steps"]["render"]["rendered"] == 0 and summ2["steps"]["crop"]["cropped"] == 0
     assert summ2["steps"]["stereo"]["made"] == 0 and summ2["ok"]

@@ -243,8 +243,8 @@ def whu_like_mvs(tmp_path_factory, small_town):
     root = tmp_path_factory.mktemp("whu_like")
     plan = plan_flight(FlightConfig(strips=1, images_per_strip=3, width_px=1536, height_px=512),
                        small_town.bounds_xy, small_town.ground_z_m)
-    render_flight(small_town, plan, root / "fs", quiet=True)
-    crop(root / "fs", root / "mvs", CropConfig(views=3, tile_w=256, tile_h=128), quiet=True)
+    render_flight(small_town, plan, root / "fs")
+    crop(root / "fs", root / "mvs", CropConfig(views=3, tile_w=256, tile_h=128))
     return root / "mvs"
 
 

@@ -18,7 +18,7 @@ def small_plan(scene, **kw):
 
 def test_full_size_layout_and_contents(tmp_path, small_town):
     plan = small_plan(small_town)
-    res = render_flight(small_town, plan, tmp_path / "fs", quiet=True)
+    res = render_flight(small_town, plan, tmp_path / "fs")
     out = tmp_path / "fs"
     assert res["rendered"] == 6 and res["skipped"] == 0
     names = [im.name for im in plan.images]
@@ -53,11 +53,11 @@ def test_full_size_layout_and_contents(tmp_path, small_town):
 def test_rerun_resumes_only_missing_frames(tmp_path, small_town):
     plan = small_plan(small_town)
     out = tmp_path / "fs"
-    render_flight(small_town, plan, out, quiet=True)
+    render_flight(small_town, plan, out)
     before = {p: p.stat().st_mtime_ns for p in out.rglob("*.png")}
     (out / "Cams" / "002_2.txt").unlink()                    # an interrupted frame: no camera file
     (out / "Images" / ".001_1.png.tmp-123-abcd").write_bytes(b"half")   # a stale temporary
-    res = render_flight(small_town, plan, out, quiet=True)
+    res = render_flight(small_town, plan, out)
     assert res["rendered"] == 1 and res["skipped"] == 5 and res["temporaries_swept"] == 1
     after = {p: p.stat().st_mtime_ns for p in out.rglob("*.png")}
     changed = {p.name for p in before if before[p] != after[p]}
@@ -68,15 +68,15 @@ def test_rerun_resumes_only_missing_frames(tmp_path, small_town):
 def test_rerun_with_other_settings_is_refused(tmp_path, small_town):
     from whugen import WhugenError
     plan = small_plan(small_town, strips=1, images_per_strip=1)
-    render_flight(small_town, plan, tmp_path / "fs", quiet=True)
+    render_flight(small_town, plan, tmp_path / "fs")
     with pytest.raises(WhugenError, match="other settings"):
-        render_flight(small_town, plan, tmp_path / "fs", RenderSettings(antialias=2), quiet=True)
+        render_flight(small_town, plan, tmp_path / "fs", RenderSettings(antialias=2))
 
 
 def test_parallel_jobs_give_identical_bytes(tmp_path, small_town, small_town_dir):
     plan = small_plan(small_town)
-    render_flight(str(small_town_dir), plan, tmp_path / "a", jobs=1, quiet=True)
-    render_flight(str(small_town_dir), plan, tmp_path / "b", jobs=2, quiet=True)
+    render_flight(str(small_town_dir), plan, tmp_path / "a", jobs=1)
+    render_flight(str(small_town_dir), plan, tmp_path / "b", jobs=2)
     fa = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
     fb = sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*") if p.is_file())
     assert fa == fb
@@ -88,8 +88,8 @@ def test_parallel_jobs_give_identical_bytes(tmp_path, small_town, small_town_dir
 
 def test_raycast_set_matches_raster_set(tmp_path, small_town):
     plan = small_plan(small_town, strips=1, images_per_strip=2)
-    render_flight(small_town, plan, tmp_path / "r", RenderSettings(renderer="raster"), quiet=True)
-    render_flight(small_town, plan, tmp_path / "c", RenderSettings(renderer="raycast"), quiet=True)
+    render_flight(small_town, plan, tmp_path / "r", RenderSettings(renderer="raster"))
+    render_flight(small_town, plan, tmp_path / "c", RenderSettings(renderer="raycast"))
     for nm in ("001_1", "001_2"):
         a = read_depth_png(tmp_path / "r" / "Depths" / f"{nm}.png")
         b = read_depth_png(tmp_path / "c" / "Depths" / f"{nm}.png")
@@ -111,8 +111,8 @@ def test_same_seed_gives_byte_identical_scene_and_images(tmp_path):
     assert not (len(other.faces) == len(a.faces) and np.array_equal(other.vertices, a.vertices))
     plan = plan_flight(FlightConfig(strips=1, images_per_strip=1, width_px=300, height_px=200, gsd_m=0.5),
                        a.bounds_xy, a.ground_z_m)
-    render_flight(tmp_path / "a", plan, tmp_path / "ra", quiet=True)
-    render_flight(tmp_path / "b", plan, tmp_path / "rb", quiet=True)
+    render_flight(tmp_path / "a", plan, tmp_path / "ra")
+    render_flight(tmp_path / "b", plan, tmp_path / "rb")
     for sub in ("Images/001_1.png", "Depths/001_1.png", "Cams/001_1.txt"):
         assert (tmp_path / "ra" / sub).read_bytes() == (tmp_path / "rb" / sub).read_bytes()
 

@@ -15,7 +15,7 @@ from whugen.formats.images import read_png_raw, read_u16_png
 @pytest.fixture(scope="module")
 def small_stereo(tmp_path_factory, small_fullsize):
     out = tmp_path_factory.mktemp("stereo") / "st"
-    res = stereo(small_fullsize, out, StereoConfig(tile_w=256, tile_h=128), quiet=True)
+    res = stereo(small_fullsize, out, StereoConfig(tile_w=256, tile_h=128))
     return out, res
 
 

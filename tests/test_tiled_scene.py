@@ -63,7 +63,7 @@ def test_render_command_uses_the_tiles(tmp_path, capsys, tiled, small_town):
     assert e.value.code == 0
     plan = plan_flight(FlightConfig(strips=1, images_per_strip=2, width_px=400, height_px=300, gsd_m=0.5),
                        small_town.bounds_xy, small_town.ground_z_m)
-    render_flight(small_town, plan, tmp_path / "w", quiet=True)
+    render_flight(small_town, plan, tmp_path / "w")
     for nm in ("001_1", "001_2"):
         assert np.array_equal(read_depth_png(tmp_path / "t" / "Depths" / f"{nm}.png"),
                               read_depth_png(tmp_path / "w" / "Depths" / f"{nm}.png"))
@@ -88,7 +88,7 @@ def test_recipe_with_a_tiled_scene(tmp_path):
                                            "tile_m": 50.0},
                       "flight": {"strips": 1, "images_per_strip": 2, "width_px": 320, "height_px": 256, "gsd_m": 0.5},
                       "crop": None, "stereo": None, "check": False})
-    summ = run_recipe(r, tmp_path / "o", quiet=True)
+    summ = run_recipe(r, tmp_path / "o")
     assert summ["steps"]["render"]["rendered"] == 2
     assert "tiles" in json.loads((tmp_path / "o" / "scene" / "scene.json").read_text())
     with pytest.raises(WhugenError, match="scene.tile_m"):

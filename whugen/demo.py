@@ -9,21 +9,23 @@ from __future__ import annotations
 
 import time
 
-from .recipe import PACKAGE_RECIPES, load_recipe, run_recipe
+from .recipe import LOG, PACKAGE_RECIPES, load_recipe, run_recipe
 
 #: tiles `whugen validate` runs on at the end of the demo (about half a minute each on two CPU cores)
 DEMO_VALIDATE_TILES = 3
 
 
-def run_demo(output="whugen-demo", seed: int | None = None, jobs: int = 1, quiet: bool = False,
-             log=lambda m: None, executor=None, validate: bool = True) -> dict:
+def run_demo(output="whugen-demo", seed: int | None = None, jobs: int = 1, progress=None, executor=None,
+             validate: bool = True) -> dict:
+    """The demo recipe, then `whugen validate` on a few tiles; messages go to the ``whugen.recipe`` logger."""
+    log = LOG.info
     t0 = time.perf_counter()
     recipe = load_recipe(PACKAGE_RECIPES / "demo.yaml")
     if seed is not None:
         recipe.seed = seed
         recipe.synth.seed = seed
         recipe.data["seed"] = seed
-    res = run_recipe(recipe, output, jobs=jobs, quiet=quiet, log=log, executor=executor)
+    res = run_recipe(recipe, output, jobs=jobs, progress=progress, executor=executor)
     res["contact_sheet"] = f"{output}/contact_sheet.png"
     if validate:
         try:
@@ -31,9 +33,7 @@ def run_demo(output="whugen-demo", seed: int | None = None, jobs: int = 1, quiet
         except Exception as e:  # noqa: BLE001 - torch missing: the dataset is still complete
             log(f"validate: skipped ({e})")
             return res
-        from tqdm import tqdm
-        with tqdm(desc="validate", unit="tile", total=DEMO_VALIDATE_TILES, disable=quiet, leave=False) as bar:
-            v = run_validate(f"{output}/mvs", max_tiles=DEMO_VALIDATE_TILES, progress=bar.update)
+        v = run_validate(f"{output}/mvs", max_tiles=DEMO_VALIDATE_TILES, progress=progress)
         log(v["table"])
         a = v["rows"]["all"]
         log(f"validate: {'pass' if v['ok'] else 'FAIL'} ({100 * a['acc_0.6m']:.1f} % below 0.6 m, MAE "

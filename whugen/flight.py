@@ -19,6 +19,22 @@ from .camera import Camera
 from .formats.atomic import atomic_write_bytes, atomic_write_text
 
 
+#: limits on what a flight may ask for, checked before any work (a plan or a frame beyond them would need
+#: more memory or time than any machine whugen runs on has to give)
+MAX_IMAGES = 100_000            # the paper's flight has 1,776
+MAX_SIDE_PX = 32_768
+MAX_FRAME_PX = 200_000_000      # 5376 x 5376 is 28.9 MP
+GSD_RANGE_M = (1e-3, 100.0)
+HEIGHT_RANGE_M = (1.0, 20_000.0)
+
+
+def _finite(x) -> bool:
+    try:
+        return math.isfinite(float(x))
+    except (TypeError, ValueError):
+        return False
+
+
 @dataclass
 class FlightConfig:
     """What to fly. Lengths in metres, image size in pixels, overlaps as fractions in (0, 1)."""
@@ -41,21 +57,32 @@ class FlightConfig:
             if not cond:
                 raise WhugenError(msg)
 
-        need(self.height_agl_m > 0, f"flying height must be > 0 m, got {self.height_agl_m}")
-        need(self.gsd_m > 0, f"GSD must be > 0 m, got {self.gsd_m}")
+        lo, hi = HEIGHT_RANGE_M
+        need(_finite(self.height_agl_m) and lo <= self.height_agl_m <= hi,
+             f"flying height must be a number in [{lo:g}, {hi:g}] m, got {self.height_agl_m}")
+        lo, hi = GSD_RANGE_M
+        need(_finite(self.gsd_m) and lo <= self.gsd_m <= hi, f"GSD must be a number in [{lo:g}, {hi:g}] m, got {self.gsd_m}")
         for nm in ("forward_overlap", "side_overlap"):
             val = getattr(self, nm)
-            need(0 < val < 1, f"{nm.replace('_', ' ')} must be in (0, 1), got {val}")
+            need(_finite(val) and 0 < val < 1, f"{nm.replace('_', ' ')} must be in (0, 1), got {val}")
         for nm in ("width_px", "height_px"):
             val = getattr(self, nm)
-            need(isinstance(val, (int, np.integer)) and val > 0, f"{nm} must be a positive integer, got {val}")
+            need(isinstance(val, (int, np.integer)) and not isinstance(val, bool) and 0 < val <= MAX_SIDE_PX,
+                 f"{nm} must be an integer in [1, {MAX_SIDE_PX}], got {val}")
+        need(self.width_px * self.height_px <= MAX_FRAME_PX,
+             f"image size {self.width_px} x {self.height_px} is {self.width_px * self.height_px / 1e6:.0f} MP, more "
+             f"than the {MAX_FRAME_PX / 1e6:.0f} MP a frame may have")
         for nm in ("strips", "images_per_strip"):
             val = getattr(self, nm)
-            need(val is None or (isinstance(val, (int, np.integer)) and val >= 1),
-                 f"{nm.replace('_', ' ')} must be a positive integer, got {val}")
+            need(val is None or (isinstance(val, (int, np.integer)) and not isinstance(val, bool)
+                                 and 1 <= val <= MAX_IMAGES),
+                 f"{nm.replace('_', ' ')} must be an integer in [1, {MAX_IMAGES}], got {val}")
         if self.area_xy is not None:
-            need(len(self.area_xy) == 4 and self.area_xy[2] > self.area_xy[0] and self.area_xy[3] > self.area_xy[1],
-                 f"area must be xmin,ymin,xmax,ymax with xmax > xmin and ymax > ymin, got {self.area_xy}")
+            need(len(self.area_xy) == 4 and all(_finite(a) for a in self.area_xy)
+                 and self.area_xy[2] > self.area_xy[0] and self.area_xy[3] > self.area_xy[1],
+                 f"area must be finite xmin,ymin,xmax,ymax with xmax > xmin and ymax > ymin, got {self.area_xy}")
+        need(self.ground_z_m is None or (_finite(self.ground_z_m) and abs(self.ground_z_m) < 1e5),
+             f"ground height must be a finite number of metres, got {self.ground_z_m}")
 
     @property
     def f_px(self) -> float:
@@ -160,6 +187,12 @@ class FlightPlan:
                        for im in self.images],
         }
 
+    def sha256(self) -> str:
+        """A digest of the flight (config, area, ground, every camera): folders remember what they hold."""
+        import hashlib
+        import json
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
     def save(self, path) -> Path:
         text = "# whugen flight plan: nadir cameras, metres in the scene's local frame\n"
         text += yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=120)
@@ -174,6 +207,8 @@ class FlightPlan:
             raise WhugenError(f"{path}: cannot read flight plan: {str(e).splitlines()[0]}") from None
         try:
             return cls.load_dict(d)
+        except WhugenError as e:
+            raise WhugenError(f"{path}: not a valid whugen flight plan ({e})") from None
         except (KeyError, TypeError, ValueError) as e:
             raise WhugenError(f"{path}: not a valid whugen flight plan ({type(e).__name__}: {e})") from None
 
@@ -185,8 +220,18 @@ class FlightPlan:
         if cfgd.get("area_xy") is not None:
             cfgd["area_xy"] = tuple(cfgd["area_xy"])
         cfg = FlightConfig(**cfgd)
-        images = [PlannedImage(im["name"], int(im["strip"]), int(im["index"]), tuple(float(x) for x in im["C_world"]))
-                  for im in d["images"]]
+        cfg.validate()
+        images = [PlannedImage(str(im["name"]), int(im["strip"]), int(im["index"]),
+                               tuple(float(x) for x in im["C_world"])) for im in d["images"]]
+        if not images:
+            raise ValueError("the plan has no images")
+        if len(images) > MAX_IMAGES:
+            raise ValueError(f"{len(images)} images, more than {MAX_IMAGES}")
+        for im in images:
+            if len(im.C_world) != 3 or not all(math.isfinite(x) for x in im.C_world):
+                raise ValueError(f"image {im.name}: C_world must be 3 finite numbers, got {im.C_world}")
+        if len({im.name for im in images}) != len(images):
+            raise ValueError("two images share a name")
         return cls(cfg, tuple(d["area_xy"]), float(d["ground_z_m"]), images)
 
 
@@ -205,6 +250,8 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
     if area is None:
         raise WhugenError("no area to plan: give an area or a scene")
     area = tuple(float(a) for a in area)
+    if not all(math.isfinite(a) for a in area):
+        raise WhugenError(f"the area to plan is not finite: {area}")
     ground = config.ground_z_m if config.ground_z_m is not None else scene_ground_z_m
     if ground is None:
         raise WhugenError("no ground height: give --ground-z or a scene")
@@ -212,6 +259,10 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
     aw, ah = area[2] - area[0], area[3] - area[1]
     n_strips = config.strips or max(1, math.ceil((ah - fy) / config.spacing_m - 1e-9) + 1)
     n_img = config.images_per_strip or max(1, math.ceil((aw - fx) / config.base_m - 1e-9) + 1)
+    if n_strips * n_img > MAX_IMAGES:
+        raise WhugenError(f"the flight would have {n_strips} strips of {n_img} images ({n_strips * n_img:,}), more "
+                          f"than the {MAX_IMAGES:,} a plan may hold: raise the GSD, lower the overlaps or plan a "
+                          "smaller --area")
     cx, cy = (area[0] + area[2]) / 2.0, (area[1] + area[3]) / 2.0
     z = float(ground) + config.height_agl_m
     images = []
@@ -229,6 +280,11 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
         if not seen:
             raise WhugenError(f"the flight over area {area} sees none of the scene (bounds {tuple(sb)})")
     return plan
+
+
+#: plan.png draws every footprint and name up to this many images, and strip swaths beyond
+PLOT_MAX_FOOTPRINTS = 3000
+PLOT_MAX_STRIP_LINES = 60
 
 
 def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label_every: int | None = None) -> Path:
@@ -249,20 +305,32 @@ def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label
         im = ax.imshow(height_map, extent=height_extent, origin="upper", cmap="terrain", interpolation="nearest")
         fig.colorbar(im, ax=ax, shrink=0.8, label="height (m)")
     colours = plt.cm.tab10(np.linspace(0, 1, 10))
+    detailed = len(plan.images) <= PLOT_MAX_FOOTPRINTS
+    by_strip: dict[int, list] = {}
     for pim in plan.images:
-        col = colours[(pim.strip - 1) % 10]
-        x, y = pim.C_world[0], pim.C_world[1]
-        ax.add_patch(Rectangle((x - fx / 2, y - fy / 2), fx, fy, fill=False, lw=0.8, ec=col, alpha=0.8))
-        ax.plot(x, y, "o", ms=3, color=col)
-    for s in range(1, plan.n_strips + 1):
-        pts = np.array([im.C_world[:2] for im in plan.images if im.strip == s])
-        ax.plot(pts[:, 0], pts[:, 1], "-", lw=1.2, color=colours[(s - 1) % 10], label=f"strip {s:03d}")
+        by_strip.setdefault(pim.strip, []).append(pim.C_world[:2])
+    if detailed:
+        from matplotlib.collections import PatchCollection
+        rects = [Rectangle((p.C_world[0] - fx / 2, p.C_world[1] - fy / 2), fx, fy) for p in plan.images]
+        cols = [colours[(p.strip - 1) % 10] for p in plan.images]
+        ax.add_collection(PatchCollection(rects, facecolor="none", edgecolor=cols, lw=0.8, alpha=0.8))
+    strips = sorted(by_strip)
+    step = max(1, len(strips) // PLOT_MAX_STRIP_LINES)
+    for s in strips[::step]:
+        pts = np.array(by_strip[s])
+        col = colours[(s - 1) % 10]
+        ax.plot(pts[:, 0], pts[:, 1], "-", lw=1.2, color=col, label=f"strip {s:03d}")
+        if detailed:
+            ax.plot(pts[:, 0], pts[:, 1], "o", ms=3, color=col)
+        else:       # the strip's swath instead of every footprint
+            ax.add_patch(Rectangle((pts[:, 0].min() - fx / 2, pts[:, 1].min() - fy / 2),
+                                   np.ptp(pts[:, 0]) + fx, np.ptp(pts[:, 1]) + fy, fill=False, lw=0.6, ec=col))
     a = plan.area_xy
     ax.add_patch(Rectangle((a[0], a[1]), a[2] - a[0], a[3] - a[1], fill=False, lw=1.5, ec="red", ls="--"))
     ax.set_aspect("equal")
     ax.set_xlabel("X east (m)")
     ax.set_ylabel("Y north (m)")
-    ax.set_title(f"{len(plan.images)} images in {plan.n_strips} strips, {c.height_agl_m:g} m above ground, "
+    ax.set_title(("" if detailed else "swaths of ") + f"{len(plan.images)} images in {plan.n_strips} strips, {c.height_agl_m:g} m above ground, "
                  f"GSD {c.gsd_m:g} m, overlap {c.forward_overlap:.0%}/{c.side_overlap:.0%}")
     if plan.n_strips <= 16:
         ax.legend(loc="upper left", bbox_to_anchor=(1.25, 1.0), fontsize=7)
@@ -275,7 +343,7 @@ def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label
     last = {}
     for pim in plan.images:
         last[pim.strip] = max(last.get(pim.strip, 0), pim.index)
-    for pim in plan.images:
+    for pim in plan.images if detailed else []:
         k = (pim.index - 1) % label_every
         if k == 0 or (pim.index == last[pim.strip] and 2 * k >= label_every):
             ax.annotate(pim.name, pim.C_world[:2], xytext=(2, 3), textcoords="offset points", fontsize=7,

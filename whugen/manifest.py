@@ -21,14 +21,21 @@ import time
 from pathlib import Path
 
 from . import WhugenError, __version__
-from .formats.atomic import TMP_MARK, atomic_write_text, sweep_temporaries
+from .formats.atomic import LOCK_NAME, TMP_MARK, atomic_write_text, sweep_temporaries
 
 MANIFEST = "manifest.json"
 JOURNAL = ".journal.jsonl"
 LOG = "whugen.log"
 #: files a folder's manifest never lists: itself, the journal, the log, and what `whugen check` and
 #: `whugen validate` add afterwards
-UNLISTED = {MANIFEST, JOURNAL, LOG, "check_report.json", "check.png", "validate_report.json", "validate_errors.png"}
+UNLISTED = {MANIFEST, JOURNAL, LOG, LOCK_NAME, "check_report.json", "check.png", "validate_report.json",
+            "validate_errors.png"}
+
+
+def _is_entry(v) -> bool:
+    """A journal file entry: [size, sha256 hex]."""
+    return (isinstance(v, list) and len(v) == 2 and isinstance(v[0], int) and not isinstance(v[0], bool)
+            and isinstance(v[1], str) and len(v[1]) == 64)
 
 
 def file_digest(path, chunk: int = 1 << 22) -> tuple[int, str]:
@@ -86,9 +93,12 @@ class StepRecord:
         for ln in lines:
             try:
                 e = json.loads(ln)
-                found[str(e["task"])] = e["files"]
-            except (ValueError, KeyError, TypeError):
-                continue
+            except ValueError:
+                continue            # a line cut short by a crash
+            files = e.get("files") if isinstance(e, dict) else None
+            if not isinstance(files, dict) or "task" not in e or not all(_is_entry(v) for v in files.values()):
+                continue            # not a line this version wrote: its task is simply redone
+            found[str(e["task"])] = files
         return found
 
     def damaged(self) -> set[str]:
@@ -105,6 +115,13 @@ class StepRecord:
                     bad.add(key)
                     break
         return bad
+
+    def reset(self) -> None:
+        """Forget every task of the journal (the step is being made again from scratch)."""
+        if self._journal is not None:
+            self._journal.close()
+            self._journal = None
+        atomic_write_text(self.journal_path, "")
 
     def done(self, key, files, info: str = "") -> None:
         """Note a finished task: ``files`` are (absolute path, size, sha256) as atomic writes recorded them."""
@@ -170,6 +187,11 @@ def read_manifest(folder) -> dict:
         raise WhugenError(f"{p}: not a JSON manifest: {e}") from None
     if not isinstance(doc, dict) or "files" not in doc:
         raise WhugenError(f"{p}: not a whugen manifest (no 'files')")
+    files = doc["files"]
+    if not isinstance(files, dict) or not all(
+            isinstance(e, dict) and isinstance(e.get("size"), int) and isinstance(e.get("sha256"), str)
+            for e in files.values()):
+        raise WhugenError(f"{p}: not a whugen manifest ('files' must map each path to its size and sha256)")
     return doc
 
 

@@ -12,25 +12,27 @@ files (on a cluster the output folder must be on a file system every worker shar
 the same bytes on every executor. A task that raises, or whose worker dies, is tried again up to
 ``attempts`` times in all; a task that still fails is reported and the run goes on with the rest, then
 raises :class:`TaskFailures` with a summary. A :class:`whugen.WhugenError` (bad input) is not retried.
-Results come back in completion order; a progress bar (tqdm, on stderr) shows tasks done, rate and time
-left unless ``quiet``.
+Results come back in completion order. The library never prints: a ``progress`` callback, called as
+``progress(desc, done, total, unit)`` when the step starts and after every task, lets the caller show a bar
+(the CLI draws tqdm bars with rate and time left).
 """
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
 import os
+import signal
+import threading
 import time
 import uuid
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
-from tqdm import tqdm
-
 from . import WhugenError
-from .formats.atomic import start_recording, stop_recording
+from .formats.atomic import copy_task_context, recording
 
 _STATE: dict[str, Any] = {}
 
@@ -83,7 +85,24 @@ def _set_threads(threads: int | None):
         pass
 
 
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(sig: int = signal.SIGKILL) -> None:
+    """Ask the kernel to send ``sig`` to this process when its parent dies (Linux; elsewhere a no-op), so
+    a worker never goes on writing frames for a run that was killed."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return
+    if os.getppid() == 1:       # the parent died before we asked
+        os._exit(1)
+
+
 def _init_worker(threads: int, init: Callable | None, init_args: tuple):
+    die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)      # the parent handles Ctrl-C and stops the pool
     _set_threads(threads)
     _STATE.clear()
     if init is not None:
@@ -91,13 +110,23 @@ def _init_worker(threads: int, init: Callable | None, init_args: tuple):
 
 
 def _recorded(fn, ctx, task):
-    """fn(ctx, task) with every atomic write it makes noted: (result, [(path, size, sha256)])."""
-    start_recording()
-    try:
+    """fn(ctx, task) with every atomic write it makes noted: (result, [(path, size, sha256)]).
+
+    The record belongs to this call alone (a context variable), whatever else runs in other threads."""
+    with recording() as rec:
         r = fn(ctx, task)
-    finally:
-        files = stop_recording()
-    return r, files
+    return r, rec.files
+
+
+def thread_map(fn: Callable, items: Iterable, threads: int = 2) -> list:
+    """[fn(x) for x in items] in ``threads`` threads (for work that releases the GIL: PNG encoding, I/O),
+    each call in a copy of the caller's context so that its atomic writes are recorded with the task's."""
+    items = list(items)
+    if threads <= 1 or len(items) <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(threads) as ex:
+        futs = [ex.submit(copy_task_context().run, fn, x) for x in items]
+        return [f.result() for f in futs]
 
 
 def _call(fn, task):
@@ -105,15 +134,20 @@ def _call(fn, task):
 
 
 _DASK_CTX: dict[str, Any] = {}
+_DASK_LOCK = threading.Lock()
 
 
 def _dask_call(token: str, fn, init, init_args, threads, task):
-    """A task on a Dask worker; the step's context is built once per worker process and run."""
-    if token not in _DASK_CTX:
-        _set_threads(threads)
-        _DASK_CTX.clear()
-        _DASK_CTX[token] = init(*init_args) if init is not None else None
-    return _recorded(fn, _DASK_CTX[token], task)
+    """A task on a Dask worker; the step's context is built once per worker process (whatever its number
+    of threads: the first thread builds it, the others wait) and kept for the step's later tasks."""
+    _set_threads(threads)           # numba's thread count is per calling thread
+    with _DASK_LOCK:
+        if token not in _DASK_CTX:
+            for old in [k for k in _DASK_CTX if k != token]:
+                _DASK_CTX.pop(old)      # an earlier step's context (its tasks are all done)
+            _DASK_CTX[token] = init(*init_args) if init is not None else None
+        ctx = _DASK_CTX[token]
+    return _recorded(fn, ctx, task)
 
 
 def cpu_count() -> int:
@@ -130,9 +164,13 @@ def _error_text(e: BaseException) -> str:
     return msg if isinstance(e, WhugenError) else f"{type(e).__name__}: {msg}" if msg else type(e).__name__
 
 
+#: progress(desc, done, total, unit): a step reports how far it is (see the module docstring)
+Progress = Callable[[str, int, int, str], None]
+
+
 def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: ExecutorConfig | None = None,
               init: Callable | None = None, init_args: tuple = (), desc: str = "tasks", unit: str = "task",
-              quiet: bool = False, key: Callable = str, record=None):
+              progress: Progress | None = None, key: Callable = str, record=None):
     """Run ``fn(ctx, task)`` for every task, where ctx = init(*init_args) once per process.
 
     Yields (task, result) pairs as they finish; with ``record`` (a :class:`whugen.manifest.StepRecord`)
@@ -142,8 +180,9 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
     ex = executor or ExecutorConfig(jobs=jobs)
     ex.validate()
     tasks = list(tasks)
-    bar = tqdm(total=len(tasks), desc=desc, unit=unit, disable=quiet or not tasks, dynamic_ncols=True,
-               mininterval=0.5)
+    n_done = 0
+    if progress is not None:
+        progress(desc, 0, len(tasks), unit)
     failures: list[tuple[str, str]] = []
     t0 = time.perf_counter()
     if record is not None and tasks:
@@ -152,7 +191,10 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
         record.log(f"{len(tasks)} {unit}s on {where}")
 
     def finished(t, files):
-        bar.update(1)
+        nonlocal n_done
+        n_done += 1
+        if progress is not None:
+            progress(desc, n_done, len(tasks), unit)
         if record is not None:
             record.done(key(t), files)
 
@@ -185,7 +227,6 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
         else:
             yield from _run_local(fn, tasks, ex, init, init_args, finished, failed)
     finally:
-        bar.close()
         if record is not None and tasks:
             record.log(f"{len(tasks) - len(failures)} of {len(tasks)} {unit}s in {time.perf_counter() - t0:.1f} s"
                        + (f", {len(failures)} failed" if failures else ""))
@@ -238,14 +279,30 @@ def _run_local(fn, tasks, ex, init, init_args, finished, failed):
                     failed(t, BrokenProcessPool("a worker process died"), n, n >= ex.attempts)
                     if n < ex.attempts:
                         pending.append(t)
-                p.shutdown(wait=False, cancel_futures=True)
+                _stop_pool(p)
                 p = pool()
     except BaseException:
         for f in inflight:
             f.cancel()
-        p.shutdown(wait=False, cancel_futures=True)
+        _stop_pool(p)
         raise
     p.shutdown(wait=True)
+
+
+def _stop_pool(p: ProcessPoolExecutor) -> None:
+    """Stop a pool now: its workers are terminated, not left to finish (and write) their tasks."""
+    procs = list(getattr(p, "_processes", {}).values())
+    for pr in procs:
+        try:
+            pr.terminate()
+        except (OSError, AttributeError):
+            pass
+    p.shutdown(wait=False, cancel_futures=True)
+    for pr in procs:
+        try:
+            pr.join(5)
+        except (OSError, AssertionError, AttributeError):
+            pass
 
 
 def dask_client(ex: ExecutorConfig):
@@ -261,16 +318,16 @@ def dask_client(ex: ExecutorConfig):
     if ex.scheduler:
         try:
             return Client(ex.scheduler, timeout=20), None
-        except (OSError, TimeoutError) as e:
-            raise WhugenError(f"cannot reach the Dask scheduler at {ex.scheduler}: {e}") from None
+        except Exception as e:  # noqa: BLE001 - bad addresses raise ValueError, TypeError, OSError, ...
+            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise WhugenError(f"cannot reach the Dask scheduler at {ex.scheduler!r}: {msg} "
+                              "(expected an address like tcp://host:8786)") from None
     cluster = LocalCluster(n_workers=ex.dask_local, threads_per_worker=1, processes=True, dashboard_address=None,
                            silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 
 def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed):
-    from distributed import as_completed
-
     client, cluster = dask_client(ex)
     try:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (ex.dask_local or 1))
@@ -281,20 +338,29 @@ def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed):
             f = client.submit(_dask_call, token, fn, init, init_args, threads, t, key=f"{desc}-{token}-{i}",
                               retries=ex.attempts - 1, pure=False)
             futs[f] = t
-        for fut in as_completed(list(futs)):
-            t = futs[fut]
-            if fut.status == "error":
-                e = fut.exception()
-                failed(t, e, ex.attempts, True)
-                continue
-            try:
-                r, files = fut.result()
-            except Exception as e:  # noqa: BLE001 - a cancelled or lost future
-                failed(t, e, ex.attempts, True)
-                continue
-            finished(t, files)
-            yield t, r
+        try:
+            yield from _collect_dask(futs, finished, failed, ex)
+        except BaseException:
+            client.cancel(list(futs), force=True)     # nothing of this run goes on writing on the cluster
+            raise
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _collect_dask(futs, finished, failed, ex):
+    from distributed import as_completed
+
+    for fut in as_completed(list(futs)):
+        t = futs[fut]
+        if fut.status == "error":
+            failed(t, fut.exception(), ex.attempts, True)
+            continue
+        try:
+            r, files = fut.result()
+        except Exception as e:  # noqa: BLE001 - a cancelled or lost future
+            failed(t, e, ex.attempts, True)
+            continue
+        finished(t, files)
+        yield t, r

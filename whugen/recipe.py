@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import time
 import types
 import typing
@@ -32,6 +33,7 @@ from .renderset import RenderSettings
 from .scene.synth import SynthConfig
 
 PACKAGE_RECIPES = Path(__file__).parent / "recipes"
+LOG = logging.getLogger("whugen.recipe")
 TOP_KEYS = {"seed": int, "scene": dict, "flight": dict, "render": dict, "crop": (dict, type(None)),
             "stereo": (dict, type(None)), "split": (dict, type(None)), "check": bool, "jobs": int}
 
@@ -171,27 +173,33 @@ def load_recipe(path) -> Recipe:
     return parse_recipe(data or {}, str(path))
 
 
-def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = False, log=lambda m: None,
-               executor=None) -> dict:
+def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, executor=None) -> dict:
     """Scene -> plan -> render -> crop -> stereo -> check into ``out``; each step resumes.
 
     ``executor`` (a :class:`whugen.parallel.ExecutorConfig`) says where the tasks of every step run;
     by default ``jobs`` (or the recipe's) local processes."""
+    from .formats.atomic import step_folder
     from .parallel import ExecutorConfig
+
+    executor = executor or ExecutorConfig(jobs=jobs or recipe.jobs)
+    executor.validate()
+    with step_folder(out, "run") as out:
+        return _run_locked(recipe, out, executor, progress)
+
+
+def _run_locked(recipe: Recipe, out: Path, executor, progress) -> dict:
     from .dataset.check import check, format_report
     from .dataset.crop import crop
     from .dataset.stereo import stereo
     from .flight import plan_flight, plot_plan
-    from .renderset import ensure_writable_dir, render_flight
+    from .renderset import render_flight
     from .report import contact_sheet
     from .scene.core import open_scene
     from .scene.synth import synth_town, synth_town_to_store
 
+    log = LOG.info
     t0 = time.perf_counter()
-    executor = executor or ExecutorConfig(jobs=jobs or recipe.jobs)
-    executor.validate()
     prov = {"recipe": recipe.data, "seed": recipe.seed}
-    out = ensure_writable_dir(out)
     summary = {"out": str(out), "steps": {}}
     # scene
     if recipe.scene_path:
@@ -224,7 +232,7 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
     # render
     tiled = hasattr(sc, "tiles")
     res = render_flight(scene_dir if executor.parallel or tiled else sc, plan, out / "fullsize", recipe.render,
-                        executor=executor, quiet=quiet, scene_zmin_m=float(sc.bounds[0, 2]), provenance=prov)
+                        executor=executor, progress=progress, scene_zmin_m=float(sc.bounds[0, 2]), provenance=prov)
     summary["steps"]["render"] = {k: res[k] for k in ("frames", "rendered", "skipped", "seconds")}
     del sc
     names = [im.name for im in plan.images]
@@ -232,14 +240,14 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, quiet: bool = Fa
     contact_sheet(out / "fullsize", picks, out / "contact_sheet.png")
     checks = {}
     if recipe.crop:
-        cr = crop(out / "fullsize", out / "mvs", recipe.crop, executor=executor, quiet=quiet, provenance=prov)
+        cr = crop(out / "fullsize", out / "mvs", recipe.crop, executor=executor, progress=progress, provenance=prov)
         summary["steps"]["crop"] = {k: cr[k] for k in ("units", "cropped", "skipped", "tiles")}
         log(f"crop: {cr['units']} units, {cr['tiles']} tiles: " +
             ", ".join(f"{s} {v['tiles']} tiles in {len(v['units'])} units" for s, v in cr["splits"].items()))
         if recipe.check:
             checks["mvs"] = check(out / "mvs")
     if recipe.stereo:
-        st = stereo(out / "fullsize", out / "stereo", recipe.stereo, executor=executor, quiet=quiet,
+        st = stereo(out / "fullsize", out / "stereo", recipe.stereo, executor=executor, progress=progress,
                     provenance=prov)
         summary["steps"]["stereo"] = {k: st[k] for k in ("pairs", "made", "skipped", "tiles", "dropped_pixels")}
         log(f"stereo: {st['pairs']} pairs, {st['tiles']} tiles")

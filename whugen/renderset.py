@@ -25,11 +25,15 @@ import numpy as np
 
 from . import WhugenError, __version__
 from .flight import FlightPlan
-from .formats.atomic import atomic_write_bytes, atomic_write_text, sweep_temporaries
-from .formats.camfile import CamFile, depth_range_m, write_camfile
+from .formats.atomic import atomic_write_bytes, atomic_write_text, step_folder, sweep_temporaries
+from .formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
 from .formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
 from .manifest import StepRecord, step_meta
 from .parallel import ExecutorConfig, run_tasks
+
+
+#: bytes a frame pixel takes while it is rendered and written (RGB, depth, z-buffer tiles, PNG buffers)
+BYTES_PER_PIXEL = 24
 
 
 @dataclass
@@ -40,17 +44,42 @@ class RenderSettings:
     background_rgb: tuple[int, int, int] = (0, 0, 0)
     n_views: int = 5
 
+    def validate(self) -> None:
+        from .render import RENDERERS
+        if self.renderer not in RENDERERS:
+            raise WhugenError(f"unknown renderer {self.renderer!r} (choose from {', '.join(RENDERERS)})")
+        if isinstance(self.antialias, bool) or not isinstance(self.antialias, int) or not 1 <= self.antialias <= 8:
+            raise WhugenError(f"antialias must be an integer in [1, 8], got {self.antialias}")
+        lo, hi = INTERVAL_RANGE_M
+        iv = self.depth_interval_m
+        if isinstance(iv, bool) or not isinstance(iv, (int, float)) or not math.isfinite(iv) or not lo <= iv <= hi:
+            raise WhugenError(f"the depth interval must be a number in [{lo:g}, {hi:g}] m, got {iv}")
+        bg = self.background_rgb
+        if len(bg) != 3 or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in bg):
+            raise WhugenError(f"the background must be three integers in [0, 255], got {bg}")
+        if isinstance(self.n_views, bool) or not isinstance(self.n_views, int) or not 2 <= self.n_views <= 64:
+            raise WhugenError(f"viewpair.txt needs 2 to 64 views per reference, got {self.n_views}")
 
-def ensure_writable_dir(path) -> Path:
-    """Create ``path`` (and parents) and prove a file can be written there, else a one-line WhugenError."""
-    path = Path(path)
+
+def available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (Linux), or None where it cannot be read."""
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = atomic_write_bytes(path / ".whugen-write-test", b"ok")
-        probe.unlink()
-    except OSError as e:
-        raise WhugenError(f"{path}: cannot write output: {e.strerror or e}") from None
-    return path
+        for ln in Path("/proc/meminfo").read_text().splitlines():
+            if ln.startswith("MemAvailable:"):
+                return int(ln.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_frame_memory(width: int, height: int, antialias: int = 1, workers: int = 1) -> None:
+    """Refuse, before any work, frames that would need more memory than this machine has free."""
+    need = width * height * BYTES_PER_PIXEL * (1 + antialias * antialias) * workers
+    have = available_memory_bytes()
+    if have is not None and need > 0.8 * have:
+        raise WhugenError(f"{width} x {height} px frames" + (f" with {antialias} x antialiasing" if antialias > 1 else "")
+                          + (f" in {workers} workers" if workers > 1 else "")
+                          + f" need about {need / 2**30:.1f} GiB, this machine has {have / 2**30:.1f} GiB free")
 
 
 def frame_paths(out: Path, name: str) -> dict[str, Path]:
@@ -155,46 +184,97 @@ def _render_one(ctx, name):
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
 
 
+def scene_identity(scene) -> str:
+    """The fingerprint of a Scene, TiledScene, PointCloud or scene/point folder (see Scene.fingerprint)."""
+    if isinstance(scene, (str, Path)):
+        from .render.points import PointCloud
+        from .scene.core import store_fingerprint
+        if (Path(scene) / "points.json").exists():
+            return PointCloud(scene).fingerprint()
+        return store_fingerprint(scene)
+    return scene.fingerprint()
+
+
+def read_json_record(path: Path, what: str) -> dict | None:
+    """A step's JSON record of a folder (render.json, crop.json, ...), None when absent; one-line errors
+    for a damaged one."""
+    if not path.exists():
+        return None
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise WhugenError(f"{path}: unreadable {what} record ({str(e).splitlines()[0]}); use --overwrite to "
+                          "make the folder again, or another folder") from None
+    if not isinstance(doc, dict):
+        raise WhugenError(f"{path}: not a whugen {what} record; use --overwrite or another folder")
+    return doc
+
+
+def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str], step: str) -> None:
+    """Refuse a re-run into ``out`` whose inputs differ from what the folder holds (``fields``: record key ->
+    what it is, e.g. "plan_sha256" -> "flight")."""
+    if old is None:
+        return
+    changed = [what for key, what in fields.items() if old.get(key) != new.get(key)]
+    if changed:
+        raise WhugenError(f"{out}: already holds a {step} of another {' and '.join(changed)}; use --overwrite to "
+                          "make it again from these inputs, or another output folder")
+
+
 def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None = None, *, jobs: int = 1,
-                  quiet: bool = False, overwrite: bool = False, scene_zmin_m: float | None = None,
+                  progress=None, overwrite: bool = False, scene_zmin_m: float | None = None,
                   scene_meta: dict | None = None, executor: ExecutorConfig | None = None,
-                  provenance: dict | None = None) -> dict:
+                  provenance: dict | None = None, scene_id: str | None = None) -> dict:
     """Render every planned camera into the full-size set at ``out``; returns a summary.
 
     ``scene`` is a Scene or the path of a scene folder (needed for jobs > 1: workers load it themselves),
     or for the points renderer a PointCloud or point folder; ``scene_meta`` then gives the scene's CRS,
-    origin and regions to record.
+    origin and regions to record, and ``scene_id`` its fingerprint (default: computed from ``scene``).
+
+    The folder remembers the settings, the flight and the scene it holds: a re-run with other ones is
+    refused (``overwrite`` renders everything again and removes the frames of the old flight). One run at a
+    time may write into a folder.
     """
     settings = settings or RenderSettings()
-    from .render import RENDERERS
+    settings.validate()
     executor = executor or ExecutorConfig(jobs=jobs)
     executor.validate()
     if executor.parallel and not isinstance(scene, (str, Path)):
         raise WhugenError("parallel rendering needs the scene as a folder path")
-    if settings.renderer not in RENDERERS:
-        raise WhugenError(f"unknown renderer {settings.renderer!r} (choose from {', '.join(RENDERERS)})")
+    c = plan.config
+    check_frame_memory(c.width_px, c.height_px, settings.antialias, executor.jobs if not executor.uses_dask else 1)
     if scene_zmin_m is not None:
         check_depth_range(plan, scene_zmin_m)
-    out = ensure_writable_dir(out)
+    with step_folder(out, "render") as out:
+        return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
+                              scene_id or scene_identity(scene), progress)
+
+
+def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress):
+    settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
     info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",
             "scene_meta": _scene_meta(scene) if scene_meta is None else
             {k: scene_meta[k] for k in SCENE_META_KEYS if k in scene_meta},
-            "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}}
+            "settings": settings_d, "plan_sha256": plan.sha256(), "scene_sha256": scene_id}
     info_path = out / "render.json"
-    if info_path.exists() and not overwrite:
-        old = json.loads(info_path.read_text())
-        if old.get("settings") != info["settings"]:
-            raise WhugenError(f"{out}: already rendered with other settings {old.get('settings')}; "
-                              "use --overwrite or another output folder")
+    old = None if overwrite else read_json_record(info_path, "render")
+    refuse_changed(out, old, info, {"settings": "settings", "plan_sha256": "flight", "scene_sha256": "scene"}, "render")
+    names = [im.name for im in plan.images]
     for sub in ("Images", "Depths", "Cams"):
         (out / sub).mkdir(exist_ok=True)
     swept = sweep_temporaries(out)
+    record = StepRecord(out, "render", step_meta(info["settings"], info["scene_meta"].get("seed"), provenance))
+    if overwrite:           # frames of another flight must not stay beside the new ones
+        keep = set(names)
+        for sub in ("Images", "Depths", "Cams"):
+            for p in (out / sub).iterdir():
+                if p.is_file() and p.stem not in keep:
+                    p.unlink()
+        record.reset()
     plan.save(out / "plan.yaml")
     atomic_write_text(out / "orientations.txt", format_orientations(plan))
     atomic_write_text(out / "viewpair.txt", format_viewpair(plan, settings.n_views))
     atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
-    names = [im.name for im in plan.images]
-    record = StepRecord(out, "render", step_meta(info["settings"], info["scene_meta"].get("seed"), provenance))
     damaged = set() if overwrite else record.damaged()
     todo = names if overwrite else [n for n in names if not frame_complete(out, n) or n in damaged]
     t0 = time.perf_counter()
@@ -203,7 +283,7 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     try:
         for _, r in run_tasks(_render_one, todo, executor=executor, init=_init,
                               init_args=(scene_ref, plan.to_dict(), str(out), asdict(settings)),
-                              desc="render", unit="frame", quiet=quiet, record=record):
+                              desc="render", unit="frame", progress=progress, record=record):
             results.append(r)
         record.finalise()
     finally:

@@ -24,8 +24,8 @@ import numpy as np
 
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
-from ..formats.camfile import read_camfile
-from ..formats.images import encode_rgb_png, read_png_raw, read_u16_png
+from ..formats.camfile import loader_window_m, outside_share, read_camfile
+from ..formats.images import depth_u16_to_m, encode_rgb_png, read_png_raw, read_u16_png
 from ..formats.lists import read_index, read_pairs
 
 AGREEMENT_MIN = 0.95
@@ -94,17 +94,16 @@ def _check_depth(rep, p, cf, size=None):
         return rep.add("depth is a single-channel 16-bit PNG", False, str(e)), None
     if size is not None and (raw.shape[1], raw.shape[0]) != tuple(size):
         return rep.add("depth size", False, f"{p}: {raw.shape[1]} x {raw.shape[0]}, expected {size}"), None
-    d = raw.astype(np.float32) / 64.0
+    d = depth_u16_to_m(raw)
     valid = d > 0
     if cf is not None and valid.any():
-        lo, hi, iv = cf.depth_min_m, cf.depth_max_m, cf.depth_interval_m
-        D = int(round((hi - lo) / iv))
-        dv = d[valid]
-        outside = ((dv <= lo + iv) | (dv > lo + (D - 2) * iv)).mean()
+        outside = outside_share(d, cf.depth_min_m, cf.depth_max_m, cf.depth_interval_m)
         if outside > 0:
+            lo, hi = loader_window_m(cf.depth_min_m, cf.depth_max_m, cf.depth_interval_m)
+            dv = d[valid]
             return rep.add("depth range brackets the ground truth", False,
                            f"{p}: {outside:.1%} of valid depths ({dv.min():.2f}-{dv.max():.2f} m) are outside the "
-                           f"camera file's range ({lo:g}, {lo + (D - 2) * iv:g}] m"), d
+                           f"camera file's range ({lo:g}, {hi:g}] m"), d
     return True, d
 
 

@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import WhugenError
-from ..formats.atomic import atomic_write_text, sweep_temporaries
-from ..formats.camfile import CamFile, depth_range_m, write_camfile
+from ..flight import MAX_SIDE_PX
+from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
+from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, outside_share, write_camfile
 from ..formats.images import write_depth_png, write_rgb_png
 from ..formats.lists import default_pairs, write_index, write_pairs
 from ..manifest import StepRecord, step_meta
@@ -49,20 +50,31 @@ class CropConfig:
     def validate(self):
         if self.views not in (3, 5):
             raise WhugenError(f"views must be 3 or 5, got {self.views}")
-        if self.tile_w <= 0 or self.tile_h <= 0 or self.tile_w % 16 or self.tile_h % 16:
-            raise WhugenError(f"tile size must be positive multiples of 16, got {self.tile_w} x {self.tile_h}")
+        if not (_int_in(self.tile_w, 16, MAX_SIDE_PX) and _int_in(self.tile_h, 16, MAX_SIDE_PX)) \
+                or self.tile_w % 16 or self.tile_h % 16:
+            raise WhugenError(f"tile size must be multiples of 16 in [16, {MAX_SIDE_PX}], got {self.tile_w} x {self.tile_h}")
         for nm in ("stride_x", "stride_y"):
             v = getattr(self, nm)
-            if v is not None and v <= 0:
-                raise WhugenError(f"{nm} must be > 0, got {v}")
+            if v is not None and not _int_in(v, 1, MAX_SIDE_PX):
+                raise WhugenError(f"{nm} must be an integer in [1, {MAX_SIDE_PX}], got {v}")
         if self.pairs not in ("default", "all"):
             raise WhugenError(f"pairs must be 'default' or 'all', got {self.pairs!r}")
         if self.depth_range not in DEPTH_POLICIES:
             raise WhugenError(f"depth range policy must be one of {', '.join(DEPTH_POLICIES)}, got {self.depth_range!r}")
-        if self.depth_range == "fixed" and (self.fixed_range_m is None or self.fixed_range_m[1] <= self.fixed_range_m[0]):
-            raise WhugenError("the fixed depth range policy needs DEPTH_MIN < DEPTH_MAX")
-        if self.depth_interval_m <= 0:
-            raise WhugenError(f"depth interval must be > 0, got {self.depth_interval_m}")
+        if self.depth_range == "fixed":
+            fr = self.fixed_range_m
+            if fr is None or len(fr) != 2 or not all(math.isfinite(float(x)) for x in fr) or not 0 <= fr[0] < fr[1]:
+                raise WhugenError(f"the fixed depth range policy needs finite 0 <= DEPTH_MIN < DEPTH_MAX, got {fr}")
+        lo, hi = INTERVAL_RANGE_M
+        if not (isinstance(self.depth_interval_m, (int, float)) and math.isfinite(self.depth_interval_m)
+                and lo <= self.depth_interval_m <= hi):
+            raise WhugenError(f"depth interval must be a number in [{lo:g}, {hi:g}] m, got {self.depth_interval_m}")
+        if not _int_in(self.margin_intervals, 0, 1000):
+            raise WhugenError(f"margin_intervals must be an integer in [0, 1000], got {self.margin_intervals}")
+
+
+def _int_in(v, lo, hi) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and lo <= v <= hi
 
 
 @dataclass
@@ -194,7 +206,7 @@ def _crop_unit(ctx, unit_dict):
     unit = Unit(**unit_dict)
     base = out / unit.split
     per_view = []
-    tiles_depth = {}
+    tiles_depth, tile_depths = {}, {}
     for v, nm in enumerate(unit.views):
         img, dep = fs.image(nm), fs.depth(nm)
         for sub in ("Images", "Cams", "Depths"):
@@ -207,6 +219,8 @@ def _crop_unit(ctx, unit_dict):
                           img[wy:wy + cfg.tile_h, wx:wx + cfg.tile_w])
             write_depth_png(base / "Depths" / unit.name / str(v) / f"{t['name']}.png", tile_d)
             tiles_depth[(v, t["name"])] = depth_range_m(tile_d, cfg.depth_interval_m, cfg.margin_intervals)
+            if cfg.depth_range == "fixed":
+                tile_depths[(v, t["name"])] = tile_d
             valid += int((tile_d > 0).sum())
             n += tile_d.size
         per_view.append({"image": nm, "valid_share": valid / n if n else 0.0})
@@ -226,10 +240,10 @@ def _crop_unit(ctx, unit_dict):
             else:
                 dmin, dmax = cfg.fixed_range_m
                 tmin, tmax = tiles_depth[(v, t["name"])]
-                if tmax > 0 and (tmin + cfg.margin_intervals * cfg.depth_interval_m < dmin
-                                 or tmax - (cfg.margin_intervals + 1) * cfg.depth_interval_m > dmax):
+                if tmax > 0 and outside_share(tile_depths[(v, t["name"])], dmin, dmax, cfg.depth_interval_m) > 0:
                     raise WhugenError(f"unit {unit.name} view {v} tile {t['name']}: depths "
-                                      f"{tmin:.1f}-{tmax:.1f} m are outside the fixed range {dmin}-{dmax} m")
+                                      f"{tmin:.1f}-{tmax:.1f} m are outside the fixed range {dmin}-{dmax} m "
+                                      "(as loaders read it)")
             lo_all, hi_all = min(lo_all, dmin), max(hi_all, dmax)
             cam = full.camera.crop(wx, wy, cfg.tile_w, cfg.tile_h, name=t["name"])
             cf = CamFile(cam, dmin, dmax, cfg.depth_interval_m, full.image_index,
@@ -245,34 +259,65 @@ def _crop_unit(ctx, unit_dict):
     return report
 
 
-def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, quiet: bool = False,
+def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progress=None,
          overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None) -> dict:
-    """Cut the full-size set at ``fullsize`` into the multi-view layout at ``out``; returns the totals."""
-    from ..renderset import ensure_writable_dir
+    """Cut the full-size set at ``fullsize`` into the multi-view layout at ``out``; returns the totals.
 
+    The folder remembers the settings and the full-size set it was cut from: a re-run with other ones is
+    refused unless ``overwrite``. One run at a time may write into a folder."""
     cfg = cfg or CropConfig()
     cfg.validate()
+    if same_or_nested(fullsize, out):
+        raise WhugenError(f"{out}: the multi-view set must not be the full-size set {fullsize} or lie inside it "
+                          "(or hold it): choose another output folder")
     fs = FullSet.open(fullsize)
     units = find_units(fs, cfg.views)
     if not units:
         raise WhugenError(f"{fullsize}: no image has the neighbours a {cfg.views}-view unit needs "
                           "(both strip neighbours" + (" and both neighbouring strips)" if cfg.views == 5 else ")"))
-    out = ensure_writable_dir(out)
-    settings_file = out / "crop.json"
-    settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
-    if settings_file.exists() and not overwrite:
-        old = json.loads(settings_file.read_text())
-        if old.get("settings") != settings:
-            raise WhugenError(f"{out}: already cropped with other settings; use --overwrite or another folder")
-    sweep_temporaries(out)
-    atomic_write_text(settings_file, json.dumps({"fullsize": str(fullsize), "settings": settings}, indent=1) + "\n")
-    (out / "reports" / "units").mkdir(parents=True, exist_ok=True)
     for u in units:
         layout_unit(fs, u, cfg)
         assign_split(fs, u, cfg)
+    check_pair_orders(fs, units, cfg)
+    settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    with step_folder(out, "crop") as out:
+        return _crop_locked(fs, out, cfg, units, settings, executor or ExecutorConfig(jobs=jobs), overwrite,
+                            provenance, progress)
+
+
+def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:
+    """With ``pairs: all`` one pair.txt serves every unit of a split: refuse units whose sources, ordered
+    by distance, come in another order than the first unit's (the file would be wrong for them)."""
+    if cfg.pairs != "all":
+        return
+    first: dict[str, tuple] = {}
+    bad = []
+    for u in units:
+        recs = pair_records(u, fs, cfg)
+        ref = first.setdefault(u.split, (u.name, recs))
+        if recs != ref[1]:
+            bad.append(f"{u.name} ({u.split})")
+    if bad:
+        raise WhugenError(f"--pairs all: one pair.txt serves every unit of a split, but the distance order of the "
+                          f"views of {', '.join(bad[:5])}{', ...' if len(bad) > 5 else ''} differs from that of the "
+                          f"split's first unit; use --pairs default")
+
+
+def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress):
+    from ..renderset import read_json_record, refuse_changed
+
+    settings_file = out / "crop.json"
+    doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity()}
+    old = None if overwrite else read_json_record(settings_file, "crop")
+    refuse_changed(out, old, doc, {"settings": "settings", "source_sha256": "full-size set"}, "crop")
+    sweep_temporaries(out)
+    record = StepRecord(out, "crop", step_meta(settings, fs.info.get("scene_meta", {}).get("seed"), provenance))
+    if overwrite:
+        record.reset()
+    atomic_write_text(settings_file, json.dumps(doc, indent=1) + "\n")
+    (out / "reports" / "units").mkdir(parents=True, exist_ok=True)
     reports = {}
     todo = []
-    record = StepRecord(out, "crop", step_meta(settings, fs.info.get("scene_meta", {}).get("seed"), provenance))
     damaged = set() if overwrite else record.damaged()
     for u in units:
         rp = out / "reports" / "units" / f"{u.name}.json"
@@ -281,19 +326,22 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, quiet: 
         else:
             todo.append(asdict(u))
     try:
-        for _, rep in run_tasks(_crop_unit, todo, executor=executor or ExecutorConfig(jobs=jobs), init=_init,
-                                init_args=(str(fs.root), settings, str(out)), desc="crop", unit="unit", quiet=quiet,
+        for _, rep in run_tasks(_crop_unit, todo, executor=executor, init=_init,
+                                init_args=(str(fs.root), settings, str(out)), desc="crop", unit="unit", progress=progress,
                                 key=lambda u: u["name"], record=record):
             reports[rep["unit"]] = rep
-        totals = _crop_lists(out, cfg, units, reports, todo)
+        totals = _crop_lists(out, cfg, units, reports)
         record.finalise()
     finally:
         record.close()
+    totals.update(cropped=len(todo), skipped=len(units) - len(todo))
     return totals
 
 
-def _crop_lists(out, cfg, units, reports, todo):
-    totals = {"units": len(units), "cropped": len(todo), "skipped": len(units) - len(todo), "splits": {}}
+def _crop_lists(out, cfg, units, reports):
+    """index.txt and pair.txt of every split, and crop_report.json: the same whether the step ran once or
+    was resumed (counts of this run's work are returned, not written)."""
+    totals = {"units": len(units), "splits": {}}
     for split in sorted({u.split for u in units}):
         names = [u.name for u in units if u.split == split and reports[u.name]["tiles"] > 0]
         base = out / split

@@ -183,7 +183,7 @@ def export_colmap(src: Path, out: Path) -> dict:
 
 def export(src, out, fmt: str) -> dict:
     from .check import detect_layout
-    from ..renderset import ensure_writable_dir
+    from ..formats.atomic import ensure_writable_dir
 
     if fmt not in FORMATS:
         raise WhugenError(f"unknown export format {fmt!r} (choose from {', '.join(FORMATS)})")

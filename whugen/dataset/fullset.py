@@ -16,6 +16,11 @@ from ..formats.images import read_depth_png, read_rgb_png
 NAME_RE = re.compile(r"^(\d{3})_(\d+)$")
 
 
+def _sort_key(name: str):
+    m = NAME_RE.match(name)
+    return (0, int(m.group(1)), int(m.group(2)), name) if m else (1, 0, 0, name)
+
+
 def split_name(name: str) -> tuple[int, int]:
     m = NAME_RE.match(name)
     if not m:
@@ -30,17 +35,67 @@ class FullSet:
     info: dict = field(default_factory=dict)
 
     @classmethod
-    def open(cls, root) -> "FullSet":
+    def open(cls, root, verify: bool = True) -> "FullSet":
+        """Open a full-size set; with ``verify`` (the default) refuse, in one line, a set that is incomplete
+        (a frame without its image, depth or camera file, or a planned frame not rendered) or whose images
+        and depths do not have their camera files' sizes."""
         root = Path(root)
         if not (root / "Cams").is_dir() or not (root / "Images").is_dir() or not (root / "Depths").is_dir():
             raise WhugenError(f"{root}: not a full-size set (needs Images/, Depths/ and Cams/)")
-        names = sorted((p.stem for p in (root / "Cams").glob("*.txt")), key=split_name)
-        if not names:
-            raise WhugenError(f"{root}: no camera files in Cams/")
+        stems = {sub: {p.stem for p in (root / sub).glob(f"*{ext}") if not p.name.startswith(".")}
+                 for sub, ext in (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png"))}
         info = {}
         if (root / "render.json").is_file():
-            info = json.loads((root / "render.json").read_text())
-        return cls(root, names, info)
+            try:
+                info = json.loads((root / "render.json").read_text())
+            except (OSError, ValueError) as e:
+                raise WhugenError(f"{root / 'render.json'}: unreadable ({e}); render the set again") from None
+            if not isinstance(info, dict):
+                raise WhugenError(f"{root / 'render.json'}: not a whugen render record")
+        names = sorted(set().union(*stems.values()), key=_sort_key)
+        if not names:
+            raise WhugenError(f"{root}: no camera files in Cams/")
+        fs = cls(root, names, info)
+        if verify:
+            fs.verify(stems)
+        return fs
+
+    def verify(self, stems=None) -> None:
+        root = self.root
+        for n in self.names:
+            split_name(n)
+        planned = []
+        if (root / "plan.yaml").is_file():
+            from ..flight import FlightPlan
+            planned = [im.name for im in FlightPlan.load(root / "plan.yaml").images]
+        missing = []
+        for n in sorted(set(self.names) | set(planned), key=_sort_key):
+            for sub, ext, what in (("Images", ".png", "image"), ("Depths", ".png", "depth"), ("Cams", ".txt", "camera file")):
+                if n not in stems[sub] if stems else not (root / sub / f"{n}{ext}").is_file():
+                    missing.append(f"{n} has no {what}")
+        if missing:
+            raise WhugenError(f"{root}: incomplete full-size set ({len(missing)} files missing: "
+                              + ", ".join(missing[:4]) + (", ..." if len(missing) > 4 else "")
+                              + "); finish it with `whugen render` (it resumes) before cutting it")
+        from ..formats.images import png_header
+        for n in self.names:
+            cam = self.camera(n)
+            for sub, kind in (("Images", (8, 2)), ("Depths", (16, 0))):
+                p = root / sub / f"{n}.png"
+                w, h, bits, colour = png_header(p)
+                if (w, h) != (cam.width, cam.height):
+                    raise WhugenError(f"{p}: {w} x {h} px, but its camera file says {cam.width} x {cam.height}")
+                if (bits, colour) != kind:
+                    want = "8-bit RGB" if sub == "Images" else "16-bit grey"
+                    raise WhugenError(f"{p}: not a {want} PNG (bit depth {bits}, colour type {colour})")
+
+    def identity(self) -> str:
+        """A digest of what the set holds (every camera file), so folders cut from it remember their source."""
+        import hashlib
+        h = hashlib.sha256()
+        for n in self.names:
+            h.update(n.encode() + b"\0" + (self.root / "Cams" / f"{n}.txt").read_bytes() + b"\0")
+        return h.hexdigest()
 
     def camfile(self, name) -> CamFile:
         return self._camfiles[name]

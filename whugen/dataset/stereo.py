@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import WhugenError
-from ..formats.atomic import atomic_write_text, sweep_temporaries
+from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
 from ..formats.images import write_rgb_png, write_u16_png
 from ..manifest import StepRecord, step_meta
 from ..parallel import ExecutorConfig, run_tasks
@@ -53,7 +53,7 @@ class StereoConfig:
             v = getattr(self, nm)
             if v is not None and v <= 0:
                 raise WhugenError(f"{nm} must be > 0, got {v}")
-        if not 0 <= self.margin_px < 64:
+        if not (isinstance(self.margin_px, (int, float)) and math.isfinite(self.margin_px) and 0 <= self.margin_px < 64):
             raise WhugenError(f"margin must be in [0, 64) px, got {self.margin_px}")
 
 
@@ -154,30 +154,45 @@ def pair_split(fs: FullSet, left_n: str, cfg: StereoConfig) -> str:
     return reg.get("split", "train") if reg else "train"
 
 
-def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, quiet: bool = False,
+def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, progress=None,
            overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None) -> dict:
-    from ..renderset import ensure_writable_dir
+    """Make the stereo set at ``out`` from the full-size set at ``fullsize``; returns the totals.
 
+    The folder remembers the settings and the full-size set it was made from (another is refused unless
+    ``overwrite``); one run at a time may write into it."""
     cfg = cfg or StereoConfig()
     cfg.validate()
+    if same_or_nested(fullsize, out):
+        raise WhugenError(f"{out}: the stereo set must not be the full-size set {fullsize} or lie inside it "
+                          "(or hold it): choose another output folder")
     fs = FullSet.open(fullsize)
     pairs = find_pairs(fs)
     if not pairs:
         raise WhugenError(f"{fullsize}: no strip has two adjacent images")
     for a, b in pairs:
         epipolar_baseline(fs.camera(a), fs.camera(b))
-    out = ensure_writable_dir(out)
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    splits = {a: pair_split(fs, a, cfg) for a, _ in pairs}
+    with step_folder(out, "stereo") as out:
+        return _stereo_locked(fs, out, cfg, pairs, splits, settings, executor or ExecutorConfig(jobs=jobs),
+                              overwrite, provenance, progress)
+
+
+def _stereo_locked(fs, out, cfg, pairs, splits, settings, executor, overwrite, provenance, progress):
+    from ..renderset import read_json_record, refuse_changed
+
     sfile = out / "stereo.json"
-    if sfile.exists() and not overwrite and json.loads(sfile.read_text()).get("settings") != settings:
-        raise WhugenError(f"{out}: already made with other settings; use --overwrite or another folder")
+    doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity()}
+    old = None if overwrite else read_json_record(sfile, "stereo")
+    refuse_changed(out, old, doc, {"settings": "settings", "source_sha256": "full-size set"}, "stereo")
     sweep_temporaries(out)
-    atomic_write_text(sfile, json.dumps({"fullsize": str(fullsize), "settings": settings}, indent=1) + "\n")
+    record = StepRecord(out, "stereo", step_meta(settings, fs.info.get("scene_meta", {}).get("seed"), provenance))
+    if overwrite:
+        record.reset()
+    atomic_write_text(sfile, json.dumps(doc, indent=1) + "\n")
     (out / "reports" / "pairs").mkdir(parents=True, exist_ok=True)
     (out / "full").mkdir(exist_ok=True)
-    splits = {a: pair_split(fs, a, cfg) for a, _ in pairs}
     reports, todo = {}, []
-    record = StepRecord(out, "stereo", step_meta(settings, fs.info.get("scene_meta", {}).get("seed"), provenance))
     damaged = set() if overwrite else record.damaged()
     for a, b in pairs:
         rp = out / "reports" / "pairs" / f"{a}.json"
@@ -186,18 +201,20 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, qui
         else:
             todo.append((a, b))
     try:
-        for _, rep in run_tasks(_stereo_pair, todo, executor=executor or ExecutorConfig(jobs=jobs), init=_init,
+        for _, rep in run_tasks(_stereo_pair, todo, executor=executor, init=_init,
                                 init_args=(str(fs.root), settings, str(out), splits), desc="stereo", unit="pair",
-                                quiet=quiet, key=lambda ab: ab[0], record=record):
+                                progress=progress, key=lambda ab: ab[0], record=record):
             reports[rep["unit"]] = rep
-        totals = _stereo_lists(out, pairs, splits, reports, todo)
+        totals = _stereo_lists(out, pairs, splits, reports)
         record.finalise()
     finally:
         record.close()
+    totals.update(made=len(todo), skipped=len(pairs) - len(todo))
     return totals
 
 
-def _stereo_lists(out, pairs, splits, reports, todo):
+def _stereo_lists(out, pairs, splits, reports):
+    """The list files and stereo_report.json: the same whether the step ran once or was resumed."""
     for split in sorted(set(splits.values())):
         comma, space = [], []
         for a, _ in pairs:
@@ -209,8 +226,7 @@ def _stereo_lists(out, pairs, splits, reports, todo):
                 space.append(" ".join(p))
         atomic_write_text(out / f"{split}_list.txt", "".join(ln + "\n" for ln in comma))
         atomic_write_text(out / f"{split}_files.txt", "".join(ln + "\n" for ln in space))
-    totals = {"pairs": len(pairs), "made": len(todo), "skipped": len(pairs) - len(todo),
-              "tiles": sum(r["tiles"] for r in reports.values()),
+    totals = {"pairs": len(pairs), "tiles": sum(r["tiles"] for r in reports.values()),
               "dropped_pixels": sum(r["dropped_pixels"] for r in reports.values()),
               "per_pair": {a: {k: reports[a][k] for k in ("split", "tiles", "disparity_px", "dropped_pixels")}
                            for a in sorted(reports)}}

@@ -1,31 +1,75 @@
-"""Atomic file writes: every file is written under a temporary name and renamed into place.
+"""Atomic, durable file writes, per-task records of what was written, and one writer per folder.
 
-A reader (or a re-run after ``kill -9``) therefore sees either the complete file or no file at all under
-its final name. Temporary names start with '.' and contain '.tmp-', so they are easy to find and sweep.
+* Every file is written under a temporary name, flushed to the disk (``fsync``) and renamed into place,
+  so a reader, a re-run after ``kill -9`` or a machine that lost power sees either the complete file or no
+  file at all under its final name, never a renamed but empty one. The folders a task renamed files into
+  are fsync'ed once when the task ends (:func:`recording`), before the step notes the task as done.
+  Temporary names start with '.' and contain '.tmp-', so they are easy to find and sweep.
+* While a task runs inside :func:`recording`, every atomic write is noted as (absolute path, size,
+  SHA-256) in that task's own list. The list lives in a :mod:`contextvars` variable, so tasks running at the
+  same time in threads of one process (a Dask worker with ``--nthreads 2``) keep their records apart;
+  threads a task starts itself inherit its list through :func:`copy_task_context`.
+* :class:`FolderLock` is an advisory lock (``fcntl``) on ``FOLDER/.whugen.lock`` that a step holds while it
+  writes into the folder: a second run gets one line naming the holder's pid; the lock of a process that
+  died is released by the kernel and simply taken over.
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import fcntl
 import hashlib
 import os
+import socket
+import sys
+import threading
 import uuid
 from pathlib import Path
 
+from .. import WhugenError
+
 TMP_MARK = ".tmp-"
+LOCK_NAME = ".whugen.lock"
 
-#: while a task runs under :func:`whugen.parallel.run_tasks`, every atomic write is noted here as
-#: (absolute path, size, SHA-256 hex) so the step's manifest gets the hashes without reading files back
-_RECORDS: list | None = None
-
-
-def start_recording() -> None:
-    global _RECORDS
-    _RECORDS = []
+#: the running task's record: a list of (path, size, sha256) and the set of folders it renamed into
+_RECORD: contextvars.ContextVar = contextvars.ContextVar("whugen_task_record", default=None)
 
 
-def stop_recording() -> list:
-    global _RECORDS
-    rec, _RECORDS = _RECORDS or [], None
-    return rec
+class TaskRecord:
+    """What one task wrote: files (absolute path, size, SHA-256 hex) and the folders to fsync."""
+
+    def __init__(self):
+        self.files: list[tuple[str, int, str]] = []
+        self.dirs: set[str] = set()
+        self._lock = threading.Lock()
+
+    def add(self, path: Path, size: int, sha: str):
+        with self._lock:
+            self.files.append((str(path), size, sha))
+            self.dirs.add(str(path.parent))
+
+    def sync_dirs(self):
+        for d in sorted(self.dirs):
+            fsync_dir(d)
+
+
+@contextlib.contextmanager
+def recording():
+    """Note every atomic write made inside the block (in this context) in a fresh :class:`TaskRecord`;
+    on leaving, fsync the folders the files were renamed into."""
+    rec = TaskRecord()
+    token = _RECORD.set(rec)
+    try:
+        yield rec
+    finally:
+        _RECORD.reset(token)
+    rec.sync_dirs()
+
+
+def copy_task_context() -> contextvars.Context:
+    """The current context, for running helper threads of a task (``ctx.run(fn, ...)``): their writes are
+    recorded with the task's."""
+    return contextvars.copy_context()
 
 
 def temp_name(path: Path) -> Path:
@@ -33,16 +77,35 @@ def temp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}{TMP_MARK}{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
+def fsync_dir(folder) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass            # some file systems cannot fsync a folder; the file itself is on disk
+    finally:
+        os.close(fd)
+
+
 def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file in the same folder, then os.replace)."""
+    """Write ``data`` to ``path`` atomically and durably (temporary file in the same folder, fsync,
+    os.replace; the folder is fsync'ed at once, or at the end of the recording task)."""
     path = Path(path)
     tmp = temp_name(path)
+    rec = _RECORD.get()
     try:
         with open(tmp, "wb") as fh:
             fh.write(data)
+            fh.flush()
+            os.fdatasync(fh.fileno())
         os.replace(tmp, path)
-        if _RECORDS is not None:
-            _RECORDS.append((str(path.absolute()), len(data), hashlib.sha256(data).hexdigest()))
+        if rec is not None:
+            rec.add(path.absolute(), len(data), hashlib.sha256(data).hexdigest())
+        else:
+            fsync_dir(path.parent)
     except BaseException as e:
         try:
             tmp.unlink()
@@ -69,3 +132,100 @@ def sweep_temporaries(folder) -> int:
             p.unlink()
             n += 1
     return n
+
+
+def ensure_writable_dir(path) -> Path:
+    """Create ``path`` (and parents) and prove a file can be written there, else a one-line WhugenError."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = atomic_write_bytes(path / ".whugen-write-test", b"ok")
+        probe.unlink()
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot write output: {e.strerror or e}") from None
+    return path
+
+
+def same_or_nested(a, b) -> bool:
+    """Whether folders ``a`` and ``b`` are the same or one lies inside the other (resolved paths)."""
+    ra, rb = Path(a).resolve(), Path(b).resolve()
+    return ra == rb or ra in rb.parents or rb in ra.parents
+
+
+# ------------------------------------------------------------------------------------------ the lock
+_HELD: dict[str, "FolderLock"] = {}
+_HELD_LOCK = threading.Lock()
+
+
+class FolderLock:
+    """An exclusive advisory lock on a folder for one step (``with FolderLock(out, "render"):``).
+
+    POSIX record locks (``fcntl.lockf``) work across processes and, on NFSv4, across machines; within one
+    process a registry refuses a second holder too. The lock file stays in the folder (removing it would
+    let two runs lock two different files); manifests do not list it.
+    """
+
+    def __init__(self, folder, step: str):
+        self.folder = Path(folder)
+        self.step = step
+        self.path = self.folder / LOCK_NAME
+        self._fd = None
+
+    def _holder(self) -> str:
+        try:
+            text = self.path.read_text().strip()
+        except OSError:
+            return "another process"
+        return text or "another process"
+
+    def acquire(self) -> "FolderLock":
+        key = str(self.folder.resolve())
+        with _HELD_LOCK:
+            if key in _HELD:
+                raise WhugenError(f"{self.folder}: already being written by this process "
+                                  f"({_HELD[key].step}); one writer per folder")
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise WhugenError(f"{self.folder}: cannot write output: {e.strerror or e}") from None
+            try:
+                fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                raise WhugenError(f"{self.folder}: another whugen run is writing here ({self._holder()}); "
+                                  "wait for it to finish or use another output folder") from None
+            # ours now (a dead holder's lock was released by the kernel): say who holds it
+            info = (f"pid {os.getpid()} on {socket.gethostname()}, {self.step}: "
+                    + " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv))[:200])
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, (info + "\n").encode(), 0)
+            self._fd = fd
+            _HELD[key] = self
+        return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        with _HELD_LOCK:
+            _HELD.pop(str(self.folder.resolve()), None)
+            try:
+                os.ftruncate(self._fd, 0)
+                fcntl.lockf(self._fd, fcntl.LOCK_UN)
+            finally:
+                os.close(self._fd)
+                self._fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
+
+
+@contextlib.contextmanager
+def step_folder(path, step: str):
+    """Create ``path``, prove it writable and hold its lock for the block: ``with step_folder(out, "crop") as out:``."""
+    out = ensure_writable_dir(path)
+    with FolderLock(out, step):
+        yield out

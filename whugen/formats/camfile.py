@@ -30,6 +30,10 @@ from ..camera import Camera
 from .atomic import atomic_write_text
 
 
+#: DEPTH_INTERVAL may be chosen in this range (metres)
+INTERVAL_RANGE_M = (1e-4, 100.0)
+
+
 @dataclass(frozen=True)
 class CamFile:
     """A camera with the depth range and location line of its WHU camera file."""
@@ -114,6 +118,16 @@ def parse_camfile(text: str, source: str = "<camera file>", name: str = "") -> C
         locf = [float(t) for t in loc]
     except ValueError as e:
         raise bad(str(e)) from None
+    if not np.isfinite(T).all():
+        raise bad("the extrinsic matrix holds a non-finite number (nan or inf)")
+    for label, vals in (("line 7 'f x0 y0'", (f, x0, y0)), ("line 9 'DEPTH_MIN DEPTH_MAX DEPTH_INTERVAL'", (dmin, dmax, dint)),
+                        ("line 10", locf)):
+        if not all(math.isfinite(v) for v in vals):
+            raise bad(f"{label} holds a non-finite number (nan or inf)")
+    if not (0 <= dmin <= dmax and dint > 0):
+        raise bad(f"the depth line needs 0 <= DEPTH_MIN <= DEPTH_MAX and DEPTH_INTERVAL > 0, got {dmin} {dmax} {dint}")
+    if locf[5] < 1 or locf[6] < 1:
+        raise bad(f"the image size on line 10 must be positive, got {loc[5]} x {loc[6]}")
     for k in (0, 3, 4, 5, 6):
         if not locf[k].is_integer():
             raise bad(f"line 10 token {k + 1} must be an integer, got {loc[k]!r}")
@@ -149,6 +163,24 @@ def valid_min_max(d):
     if hi < 0:
         return -1.0, -1.0
     return np.float64(lo), np.float64(hi)
+
+
+def loader_window_m(depth_min_m: float, depth_max_m: float, interval_m: float) -> tuple[float, float]:
+    """The ground truth the public loaders keep for a camera file's depth line: (lo, hi] with
+    lo = DEPTH_MIN + interval and hi = DEPTH_MIN + (D - 2) * interval, D = round((max - min) / interval)."""
+    D = int(round((depth_max_m - depth_min_m) / interval_m))
+    return depth_min_m + interval_m, depth_min_m + (D - 2) * interval_m
+
+
+def outside_share(depth_m: np.ndarray, depth_min_m: float, depth_max_m: float, interval_m: float) -> float:
+    """The share of the valid (> 0, finite) depths that the loaders would drop under this depth line:
+    0 means the line brackets the ground truth. Used by `whugen check` and by crop's fixed ranges alike."""
+    d = np.asarray(depth_m)
+    dv = d[(d > 0) & np.isfinite(d)]
+    if dv.size == 0:
+        return 0.0
+    lo, hi = loader_window_m(depth_min_m, depth_max_m, interval_m)
+    return float(((dv <= lo) | (dv > hi)).mean())
 
 
 def depth_range_m(depth_m: np.ndarray, interval_m: float = 0.1, margin_intervals: int = 2):

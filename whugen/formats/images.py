@@ -113,6 +113,24 @@ def _read(path, flags) -> np.ndarray:
     return img
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_header(path) -> tuple[int, int, int, int]:
+    """(width, height, bit depth, colour type) from a PNG's IHDR, without decoding it; a one-line error
+    for a file that is not a PNG."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(33)
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot read: {e.strerror or e}") from None
+    if len(head) < 33 or head[:8] != PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise WhugenError(f"{path}: not a PNG file (truncated or corrupt)")
+    w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    return w, h, head[24], head[25]
+
+
 def read_png_raw(path) -> np.ndarray:
     """The PNG's stored samples, unchanged (channel count and bit depth as in the file; BGR order)."""
     return _read(path, cv2.IMREAD_UNCHANGED)

@@ -98,7 +98,10 @@ def run(data, *, checkpoint=None, split=None, n_views=3, interval_scale=2.0, max
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     model = load_checkpoint(checkpoint, device)
     ds = MVSDataset(data, split, n_views, interval_scale=interval_scale, max_d=max_d, need_depth=need_depth)
-    for i in pick_samples(ds, max_tiles):
+    picked = pick_samples(ds, max_tiles)
+    if progress:
+        progress("predict", 0, len(picked), "tile")
+    for k, i in enumerate(picked):
         ref = ds.samples[i]
         s = ds[i]
         depth, prob = sweep(model, *_batch(s, device))
@@ -110,7 +113,7 @@ def run(data, *, checkpoint=None, split=None, n_views=3, interval_scale=2.0, max
             write_pfm(f"{base}_prob.pfm", prob)
             atomic_write_bytes(f"{base}_depth.png", encode_rgb_png(colour_depth(depth), f"{base}_depth.png"))
         if progress:
-            progress(1)
+            progress("predict", k + 1, len(picked), "tile")
         yield ref, s, depth, prob
 
 

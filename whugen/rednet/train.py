@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -26,6 +27,8 @@ from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from . import require_torch
 from .data import MVSDataset, standardise, valid_mask
 from .model import RedNet, count_parameters
+
+LOG = logging.getLogger("whugen.rednet")
 
 torch = require_torch()
 F = torch.nn.functional
@@ -158,9 +161,11 @@ def export_weights(checkpoint, path) -> Path:
     return _save(blob, path)
 
 
-def train(cfg: TrainConfig, out_dir, *, resume: bool = True, device: str | None = None, progress=None,
-          log=lambda m: None, start=lambda step: None) -> dict:
-    """Train RED-Net; checkpoints ``out_dir/last.pt`` (resumable) and writes ``out_dir/history.json``."""
+def train(cfg: TrainConfig, out_dir, *, resume: bool = True, device: str | None = None, progress=None) -> dict:
+    """Train RED-Net; checkpoints ``out_dir/last.pt`` (resumable) and writes ``out_dir/history.json``.
+
+    ``progress("train", step, steps, "step")`` is called after every step; the running loss goes to the
+    ``whugen.rednet`` logger."""
     cfg.validate()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -181,8 +186,9 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = True, device: str | None 
         sched.load_state_dict(blob["scheduler"])
         step, history = blob["step"], blob.get("history", [])
         gen.manual_seed(cfg.seed + step)
-        log(f"resumed from {last} at step {step}")
-    start(step)
+        LOG.info(f"resumed from {last} at step {step}")
+    if progress:
+        progress("train", step, cfg.steps, "step")
     order = np.random.default_rng([cfg.seed, step])
     model.train()
     t0, run_loss, n_loss = time.time(), 0.0, 0
@@ -212,11 +218,11 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = True, device: str | None 
         if math.isfinite(loss_value):
             run_loss, n_loss = run_loss + loss_value, n_loss + 1
         if progress:
-            progress(1)
+            progress("train", step, cfg.steps, "step")
         if step % cfg.log_every == 0 or step == cfg.steps:
             history.append({"step": step, "loss": run_loss / max(n_loss, 1), "lr": sched.get_last_lr()[0],
                             "seconds": round(time.time() - t0, 1)})
-            log(f"step {step}: loss {history[-1]['loss']:.4f}")
+            LOG.info(f"step {step}: loss {history[-1]['loss']:.4f}")
             run_loss, n_loss = 0.0, 0
         if step % cfg.save_every == 0 or step == cfg.steps:
             save_checkpoint(last, model, cfg, step, opt, sched, history)

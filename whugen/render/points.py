@@ -191,14 +191,13 @@ def _sample_tile(ctx, item):
 
 
 def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt: str = "npy",
-                 quiet: bool = False, executor=None, scene_dir=None) -> dict:
+                 progress=None, executor=None, scene_dir=None) -> dict:
     """Sample the scene into per-tile point files under ``out``; resumes (finished tiles are kept).
 
     With a parallel ``executor`` (local processes or Dask), ``scene_dir`` names the scene's folder, which
     every worker loads."""
-    from ..manifest import StepRecord, step_meta
-    from ..parallel import ExecutorConfig, run_tasks
-    from ..renderset import ensure_writable_dir
+    from ..formats.atomic import step_folder
+    from ..parallel import ExecutorConfig
 
     executor = executor or ExecutorConfig()
     executor.validate()
@@ -215,7 +214,14 @@ def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt
     if not tile_m > 0:
         raise WhugenError(f"tile size must be > 0 m, got {tile_m}")
     per_tile, total = check_spacing(scene, spacing_m, tile_m)
-    out = ensure_writable_dir(out)
+    with step_folder(out, "sample") as out:
+        return _sample_locked(scene, out, spacing_m, tile_m, fmt, total, executor, scene_dir, progress)
+
+
+def _sample_locked(scene, out, spacing_m, tile_m, fmt, total, executor, scene_dir, progress):
+    from ..manifest import StepRecord, step_meta
+    from ..parallel import run_tasks
+
     (out / "tiles").mkdir(exist_ok=True)
     tx, ty = _face_tiles(scene, tile_m)
     order = np.lexsort((tx, ty))
@@ -242,7 +248,7 @@ def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt
     try:
         for _, meta in run_tasks(_sample_tile, todo, executor=executor, init=_sample_init,
                                  init_args=(scene_ref, str(out), spacing_m, fmt), desc="sample", unit="tile",
-                                 quiet=quiet, key=lambda it: it[0], record=record):
+                                 progress=progress, key=lambda it: it[0], record=record):
             tiles_meta.append(meta)
         tiles_meta.sort(key=lambda m: m["name"])
         info = {"whugen_points": 1, "spacing_m": spacing_m, "tile_m": tile_m, "format": fmt,
@@ -287,8 +293,15 @@ class PointCloud:
         f = self.folder / "points.json"
         if not f.is_file():
             raise WhugenError(f"{self.folder}: not a whugen point folder (no points.json)")
-        self.info = json.loads(f.read_text())
-        self.spacing_m = float(self.info["spacing_m"])
+        try:
+            self.info = json.loads(f.read_text())
+            self.spacing_m = float(self.info["spacing_m"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise WhugenError(f"{f}: not a readable point folder description ({e})") from None
+
+    def fingerprint(self) -> str:
+        import hashlib
+        return hashlib.sha256((self.folder / "points.json").read_bytes()).hexdigest()
 
     def tiles(self, xy_bounds=None):
         """Yield (xyz float32, rgb uint8, normals int8 or None) of the tiles meeting ``xy_bounds`` (x0, y0, x1, y1)."""

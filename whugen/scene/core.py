@@ -125,9 +125,48 @@ class Scene:
         folder = Path(folder)
         meta = read_scene_meta(folder)
         if "tiles" in meta:
-            return TiledScene(folder).load_all()
-        arrays = _read_arrays(folder / "mesh", ARRAYS)
-        return cls(atlas=read_rgb_png(folder / "atlas.png"), meta=_public_meta(meta), **arrays)
+            sc = TiledScene(folder).load_all()
+        else:
+            arrays = _read_arrays(folder / "mesh", ARRAYS)
+            sc = cls(atlas=read_rgb_png(folder / "atlas.png"), meta=_public_meta(meta), **arrays)
+        sc._cache["fingerprint"] = store_fingerprint(folder)
+        return sc
+
+    def fingerprint(self) -> str:
+        """A digest of the scene, so an output folder can tell whether it was made from this scene: the store's
+        (:func:`store_fingerprint`) for a scene loaded from a folder, else one of its arrays and metadata."""
+        fp = self._cache.get("fingerprint")
+        if fp is None:
+            import hashlib
+            h = hashlib.sha256()
+            for nm in ARRAYS:
+                a = getattr(self, nm)
+                h.update(f"{nm}{a.dtype.str}{a.shape}".encode())
+                h.update(memoryview(np.ascontiguousarray(a)).cast("B"))
+            h.update(memoryview(self.atlas).cast("B"))
+            h.update(json.dumps(self.meta, sort_keys=True, default=str).encode())
+            fp = self._cache["fingerprint"] = h.hexdigest()
+        return fp
+
+
+def store_fingerprint(folder) -> str:
+    """A digest of a scene store on disk that costs no geometry reading: scene.json's bytes and the name and
+    size of every file of the store (a rebuilt or edited scene changes one or the other)."""
+    import hashlib
+    import os
+    folder = Path(folder)
+    h = hashlib.sha256()
+    try:
+        h.update((folder / "scene.json").read_bytes())
+        for dirpath, dirnames, filenames in os.walk(folder):
+            dirnames.sort()
+            for fn in sorted(filenames):
+                if fn.endswith((".npy", ".png", ".json")) and not fn.startswith("."):
+                    p = Path(dirpath) / fn
+                    h.update(f"{p.relative_to(folder).as_posix()}:{p.stat().st_size}\n".encode())
+    except OSError as e:
+        raise WhugenError(f"{folder}: cannot read the scene store: {e.strerror or e}") from None
+    return h.hexdigest()
 
 
 def xy_of_bounds(b) -> tuple[float, float, float, float]:
@@ -252,12 +291,18 @@ class TiledScene:
         self.atlas = read_rgb_png(self.folder / "atlas.png")
         self.materials = _read_arrays(self.folder / "mesh", ["materials"])["materials"]
         self.cache_faces = cache_faces
+        self._fingerprint = None
         self._tiles: dict[str, Scene] = {}
         self._lru: list[str] = []
 
     @property
     def bounds_xy(self):
         return xy_of_bounds(self.bounds)
+
+    def fingerprint(self) -> str:
+        if self._fingerprint is None:
+            self._fingerprint = store_fingerprint(self.folder)
+        return self._fingerprint
 
     @property
     def ground_z_m(self) -> float:

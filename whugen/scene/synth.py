@@ -800,6 +800,33 @@ class TownBuilder:
         return store.close(self.meta())
 
 
+#: named towns: ``whugen scene synth --preset NAME`` (sizes in metres; whu is stored in 100 m tiles)
+PRESETS = {
+    "demo": {"size_x_m": 800.0, "size_y_m": 800.0, "tile_m": None},
+    "whu": {"size_x_m": 6700.0, "size_y_m": 2200.0, "tile_m": 100.0},
+}
+
+
+def build_town(out, config: SynthConfig, tile_m: float | None = None) -> dict:
+    """Build the town into a scene store at ``out`` (region by region into tiles with ``tile_m``, so it
+    never sits in memory whole); returns {triangles, tiles, ground_z_m, bounds_xy}."""
+    from ..formats.atomic import step_folder
+
+    _check_size(config)
+    if tile_m is not None and not (math.isfinite(tile_m) and tile_m > 0):
+        from .. import WhugenError
+        raise WhugenError(f"scene tile size must be a number > 0 m, got {tile_m}")
+    with step_folder(out, "scene") as out:
+        if tile_m is not None:
+            info = synth_town_to_store(out, config, tile_m=tile_m)
+            return {"triangles": info["n_faces"], "tiles": len(info["tiles"]), "ground_z_m": info["ground_z_m"],
+                    "bounds_xy": None}
+        sc = synth_town(config)
+        sc.save(out)
+        return {"triangles": sc.n_faces, "tiles": None, "ground_z_m": sc.ground_z_m,
+                "bounds_xy": [round(v, 1) for v in sc.bounds_xy]}
+
+
 def _jsonable(d):
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
@@ -811,10 +838,20 @@ def synth_town_to_store(folder, config: SynthConfig | None = None, tile_m: float
     return TownBuilder(cfg).build_to_store(folder, tile_m)
 
 
+#: the town's sides may be chosen in this range (metres): the WHU-sized town is 6.7 x 2.2 km
+TOWN_SIZE_RANGE_M = (120.0, 50_000.0)
+
+
 def _check_size(cfg):
-    if cfg.size_x_m < 120 or cfg.size_y_m < 120:
-        from .. import WhugenError
-        raise WhugenError(f"the town must be at least 120 x 120 m, got {cfg.size_x_m} x {cfg.size_y_m}")
+    from .. import WhugenError
+    lo, hi = TOWN_SIZE_RANGE_M
+    for v in (cfg.size_x_m, cfg.size_y_m):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+            raise WhugenError(f"the town's sides must be in [{lo:g}, {hi:g}] m, got {cfg.size_x_m} x {cfg.size_y_m}")
+    if not (isinstance(cfg.detail, (int, float)) and 0.05 <= cfg.detail <= 1.0):
+        raise WhugenError(f"detail must be in [0.05, 1], got {cfg.detail}")
+    if not (isinstance(cfg.tree_density, (int, float)) and math.isfinite(cfg.tree_density) and 0 <= cfg.tree_density <= 10):
+        raise WhugenError(f"tree density must be in [0, 10], got {cfg.tree_density}")
 
 
 def synth_town(config: SynthConfig | None = None, **kw) -> Scene:

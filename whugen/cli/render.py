@@ -1,0 +1,100 @@
+"""`whugen render` and `whugen sample`."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .. import WhugenError
+from .options import (FLIGHT_PARAMS, bars, executor, executor_options, explicit, flight_config, flight_options,
+                      load_scene, output_dir, overwrite_opt, quiet_opt, say)
+
+DEFAULT_SCENE_HELP = ("Scene folder. Without it, the built-in town (0.8 x 0.8 km, seed 0, what `whugen demo` "
+                      "renders) is built once into OUTPUT/scene and rendered.")
+
+
+def builtin_scene(out: Path) -> Path:
+    """OUT/scene: the built-in town, built there the first time (a complete store is reused)."""
+    from ..scene.synth import SynthConfig, build_town
+
+    folder = Path(out) / "scene"
+    if not (folder / "scene.json").is_file():
+        say(f"building the built-in town into {folder}")
+        build_town(folder, SynthConfig())
+    return folder
+
+
+@click.command()
+@click.option("--scene", "scene_dir", type=click.Path(exists=True, file_okay=False), default=None,
+              help=DEFAULT_SCENE_HELP)
+@click.option("--plan", "plan_file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Flight plan from `whugen plan` (else the flight options plan one).")
+@flight_options
+@output_dir("Full-size set folder.")
+@click.option("--renderer", type=click.Choice(["raster", "raycast", "points"]), default="raster", show_default=True,
+              help="raster: z-buffer (default); raycast: Embree; points: the paper's point grid (needs --points).")
+@click.option("--points", "points_dir", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Point folder from `whugen sample`, for --renderer points.")
+@click.option("--antialias", type=click.IntRange(1, 8), default=1, show_default=True,
+              help="RGB supersampling per axis (depth stays point-sampled).")
+@click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True,
+              help="DEPTH_INTERVAL written to camera files, metres.")
+@executor_options
+@overwrite_opt
+@quiet_opt
+@click.pass_context
+def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, depth_interval_m, jobs, scheduler,
+           dask_local, overwrite, quiet, **kw):
+    """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
+
+    `whugen render --strips 11 -o OUT` renders the paper's 11 strips over the built-in town."""
+    from ..flight import FlightPlan, plan_flight
+    from ..renderset import RenderSettings, render_flight, scene_identity
+
+    progress = bars(quiet)
+    settings = RenderSettings(renderer, antialias, depth_interval_m)
+    settings.validate()
+    if plan_file:
+        given = explicit(ctx, FLIGHT_PARAMS)
+        if given:
+            raise WhugenError(f"{', '.join(given)} cannot be combined with --plan: the plan file fixes the flight "
+                              f"({plan_file}); change the plan or leave --plan out")
+    cfg = flight_config(kw)
+    if plan_file is None:
+        cfg.validate()
+    if scene_dir is None:
+        scene_dir = builtin_scene(output)
+    sc = load_scene(scene_dir)
+    p = FlightPlan.load(plan_file) if plan_file else plan_flight(cfg, sc.bounds_xy, sc.ground_z_m)
+    if renderer == "points" and points_dir is None:
+        raise WhugenError("--renderer points needs --points FOLDER (made by `whugen sample`)")
+    ex = executor(jobs, scheduler, dask_local)
+    tiled = hasattr(sc, "tiles")
+    source = points_dir if renderer == "points" else (scene_dir if ex.parallel or tiled else sc)
+    res = render_flight(source, p, output, settings, executor=ex, progress=progress, overwrite=overwrite,
+                        scene_zmin_m=float(sc.bounds[0, 2]), scene_meta=sc.meta,
+                        scene_id=scene_identity(points_dir if renderer == "points" else scene_dir))
+    empty = f", {res['mean_empty_share']:.3%} of pixels empty" if res["mean_empty_share"] is not None else ""
+    say(f"{res['out']}: {res['rendered']} frames rendered, {res['skipped']} already complete, "
+        f"{res['seconds']:.1f} s{empty}")
+    if res["empty_frames"]:
+        raise WhugenError(f"frames that see nothing of the scene: {', '.join(res['empty_frames'])}")
+
+
+@click.command("sample")
+@click.option("--scene", "scene_dir", type=click.Path(exists=True, file_okay=False), required=True)
+@click.option("--spacing", "spacing_m", type=float, default=0.06, show_default=True, help="Grid spacing, metres.")
+@click.option("--tile", "tile_m", type=float, default=100.0, show_default=True, help="Scene tile size, metres.")
+@click.option("--format", "fmt", type=click.Choice(["npy", "las"]), default="npy", show_default=True,
+              help="npy: fast binary (.npy per tile, with normals); las: LAS 1.2 (needs laspy).")
+@output_dir("Point folder.")
+@executor_options
+@quiet_opt
+def sample(scene_dir, spacing_m, tile_m, fmt, output, jobs, scheduler, dask_local, quiet):
+    """Sample the scene into the paper's coloured point grid (crossings of X, Y and Z grid lines)."""
+    from ..render.points import sample_scene
+    from ..scene.core import Scene
+
+    info = sample_scene(Scene.load(scene_dir), output, spacing_m, tile_m, fmt, progress=bars(quiet),
+                        executor=executor(jobs, scheduler, dask_local), scene_dir=scene_dir)
+    say(f"{output}: {info['points']} points at {spacing_m:g} m in {len(info['tiles'])} tiles")

@@ -1,0 +1,44 @@
+"""`whugen run` and `whugen demo`."""
+from __future__ import annotations
+
+import sys
+
+import click
+
+from .options import bars, executor, executor_options, quiet_opt, say
+
+
+@click.command("run")
+@click.argument("recipe", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(file_okay=False), required=True)
+@executor_options
+@quiet_opt
+def run(recipe, output, jobs, scheduler, dask_local, quiet):
+    """Run every step of a YAML recipe (scene, plan, render, crop, stereo, check), resuming.
+
+    Recipes shipped with whugen (demo.yaml, whu.yaml) can be named without a path."""
+    from ..recipe import load_recipe, run_recipe
+
+    rc = load_recipe(recipe)
+    res = run_recipe(rc, output, executor=executor(jobs, scheduler, dask_local, rc.jobs), progress=bars(quiet))
+    say(f"{output}: done in {res['seconds']:.0f} s; checks " +
+        ", ".join(f"{k} {'pass' if v else 'FAIL'}" for k, v in res["checks"].items()))
+    if not res["ok"]:
+        sys.exit(1)
+
+
+@click.command()
+@click.option("-o", "--output", type=click.Path(file_okay=False), default="whugen-demo", show_default=True)
+@click.option("--seed", type=int, default=None, help="Town seed (default: the recipe's, 0).")
+@executor_options
+@click.option("--no-validate", is_flag=True, help="Skip the closing `whugen validate` (RED-Net).")
+@quiet_opt
+def demo(output, seed, jobs, scheduler, dask_local, no_validate, quiet):
+    """Run recipes/demo.yaml: the default town, 3 strips of 5 full-size images, crop, stereo and check."""
+    from ..demo import run_demo
+
+    res = run_demo(output, seed=seed, executor=executor(jobs, scheduler, dask_local), progress=bars(quiet),
+                   validate=not no_validate)
+    say(f"demo done in {res['seconds']:.0f} s: {output}/mvs, {output}/stereo, {res['contact_sheet']}")
+    if not res["ok"]:
+        sys.exit(1)

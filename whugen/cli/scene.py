@@ -1,0 +1,82 @@
+"""`whugen scene synth|import|info`."""
+from __future__ import annotations
+
+import json
+
+import click
+
+from .options import load_scene, output_dir, quiet_opt, say
+
+
+@click.group()
+def scene():
+    """Build or inspect scenes."""
+
+
+@scene.command("synth")
+@output_dir("Scene folder to write.")
+@click.option("--preset", type=click.Choice(["demo", "whu"]), default=None,
+              help="demo: 0.8 x 0.8 km; whu: the paper's 6.7 x 2.2 km, built region by region into 100 m tiles.")
+@click.option("--size", "size_m", type=float, default=800.0, show_default=True, help="Town size (square), metres.")
+@click.option("--size-x", type=float, default=None, help="Town size along X (overrides --size).")
+@click.option("--size-y", type=float, default=None, help="Town size along Y (overrides --size).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--detail", type=click.FloatRange(0.05, 1.0), default=1.0, show_default=True,
+              help="Share of buildings, trees and cars to place (1 = all).")
+@click.option("--tile", "tile_m", type=float, default=None,
+              help="Store the scene in square tiles of this size (m); renders then load only what a camera sees.")
+@quiet_opt
+def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, quiet):
+    """Build the procedural WHU-like town (deterministic by seed).
+
+    With --tile (or --preset whu) the town is written region by region into a tiled store and never sits in
+    memory whole."""
+    from ..scene.synth import PRESETS, SynthConfig, build_town
+
+    if preset:
+        p = PRESETS[preset]
+        size_x, size_y, tile_m = p["size_x_m"], p["size_y_m"], tile_m or p["tile_m"]
+    cfg = SynthConfig(size_x_m=size_x or size_m, size_y_m=size_y or size_m, seed=seed, detail=detail)
+    info = build_town(output, cfg, tile_m)
+    where = f"in {info['tiles']} tile pieces of {tile_m:g} m" if tile_m else f"bounds {info['bounds_xy']}"
+    say(f"wrote {output}: {info['triangles']} triangles {where}, ground {info['ground_z_m']:.2f} m, seed {seed}")
+
+
+@scene.command("import")
+@click.argument("sources", nargs=-1, required=True, type=click.Path(exists=True))
+@output_dir("Scene folder to write.")
+@click.option("--up", type=click.Choice(["z", "y"]), default="z", show_default=True, help="The model's up axis.")
+@click.option("--scale", type=float, default=1.0, show_default=True, help="Metres per model unit.")
+@click.option("--origin", type=(float, float, float), default=None, metavar="E N H",
+              help="CRS coordinates of the local origin (default: the model's centre, rounded).")
+@click.option("--crs", default=None, help="The model's CRS, e.g. EPSG:32650 (recorded in scene.json).")
+@click.option("--ortho", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Orthophoto GeoTIFF texturing a DSM source.")
+@click.option("--lod", type=click.IntRange(0, 64), default=None,
+              help="OSGB: take the files this many PagedLOD levels below each tile root (default: the finest).")
+@click.option("--tile", "tile_m", type=float, default=None,
+              help="Store the scene in square tiles of this size (m); renders then load only what a camera sees.")
+@quiet_opt
+def scene_import(sources, output, up, scale, origin, crs, ortho, lod, tile_m, quiet):
+    """Import an OSGB production (a folder with metadata.xml and Data/), OBJ (with MTL and textures), PLY,
+    GLB/glTF, OFF meshes (files or folders of tiles), or a DSM GeoTIFF (with --ortho)."""
+    from ..scene.imports import import_scene
+
+    res = import_scene(sources, output, up=up, scale=scale, origin=origin, crs=crs, ortho=ortho, lod=lod,
+                       tile_m=tile_m)
+    if res["failed_tiles"]:
+        say(f"{len(res['failed_tiles'])} tiles skipped: " + "; ".join(res["failed_tiles"]))
+    say(f"wrote {output}: {res['triangles']} triangles from {res['files']} files, origin {res['origin']}, "
+        f"bounds {res['bounds_xy']}")
+
+
+@scene.command("info")
+@click.argument("scene_dir", type=click.Path(exists=True, file_okay=False))
+def scene_info(scene_dir):
+    """Print a scene's metadata as JSON."""
+    sc = load_scene(scene_dir)
+    meta = {k: v for k, v in sc.meta.items() if k != "materials"}
+    meta.update(n_faces=sc.n_faces, bounds_local_m=sc.bounds.tolist())
+    if hasattr(sc, "tiles"):
+        meta.update(tiles=len(sc.tiles), tile_m=sc.tile_m)
+    click.echo(json.dumps(meta, indent=1, sort_keys=True))
