@@ -11,6 +11,7 @@ import pytest
 
 from whugen.formats.atomic import LOCK_NAME, atomic_write_text
 from whugen.manifest import JOURNAL, LOG, MANIFEST, StepRecord, verify_manifest
+from whugen.flight import FlightConfig, plan_flight
 from whugen.parallel import ExecutorConfig, TaskFailures, run_tasks
 from whugen.renderset import render_flight
 
@@ -181,3 +182,82 @@ def test_sample_tiles_in_parallel_match_one_process(tmp_path, small_town, small_
                  scene_dir=small_town_dir)
     a, b = _data_files(tmp_path / "a"), _data_files(tmp_path / "b")
     assert a.keys() == b.keys() and len(a) > 3 and [k for k in a if a[k] != b[k]] == []
+
+
+# ------------------------------------------------------------------------------------------ a real cluster
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """A real `dask scheduler` and a real `dask worker --nthreads 2` (the usual way to start one), as separate
+    processes on localhost; yields the scheduler address."""
+    import socket
+    import subprocess
+    import shutil as _sh
+    if _sh.which("dask") is None:
+        pytest.skip("the dask command is not installed")
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    addr = f"tcp://127.0.0.1:{port}"
+    procs = [subprocess.Popen(["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
+    from distributed import Client
+    procs.append(subprocess.Popen(["dask", "worker", addr, "--nthreads", "2", "--nworkers", "1", "--no-dashboard"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+    t0 = time.time()
+    while True:
+        try:
+            with Client(addr, timeout=5) as c:
+                info = c.scheduler_info()["workers"]
+                if info:
+                    assert [w["nthreads"] for w in info.values()] == [2]
+                    break
+        except (OSError, TimeoutError):
+            pass
+        assert time.time() - t0 < 60, "the cluster did not come up"
+        time.sleep(0.5)
+    yield addr
+    for p in procs[::-1]:
+        os.killpg(p.pid, signal.SIGTERM)
+        p.wait(30)
+
+
+def test_a_real_cluster_with_two_thread_workers_keeps_complete_journals(tmp_path, small_town, small_town_dir,
+                                                                        dask_cluster):
+    plan = plan_flight(FlightConfig(**SMALL_FLIGHT), small_town.bounds_xy, small_town.ground_z_m)
+    render_flight(str(small_town_dir), plan, tmp_path / "local")
+    out = tmp_path / "dask"
+    render_flight(str(small_town_dir), plan, out, executor=ExecutorConfig(scheduler=dask_cluster))
+    a, b = _data_files(tmp_path / "local"), _data_files(out)
+    assert a.keys() == b.keys() and [k for k in a if a[k] != b[k]] == []
+    # every journal line credits a frame with exactly its own three files, with their true hashes
+    import hashlib
+    entries = StepRecord(out, "render").entries()
+    assert sorted(entries) == sorted(im.name for im in plan.images)
+    for name, files in entries.items():
+        assert sorted(files) == sorted([f"Images/{name}.png", f"Depths/{name}.png", f"Cams/{name}.txt"])
+        for rel, (size, sha) in files.items():
+            raw = (out / rel).read_bytes()
+            assert size == len(raw) and sha == hashlib.sha256(raw).hexdigest()
+    # damage one frame's image and camera file: the re-run renders that frame alone and repairs both
+    victim = plan.images[7].name
+    img, cam = out / "Images" / f"{victim}.png", out / "Cams" / f"{victim}.txt"
+    raw = bytearray(img.read_bytes())
+    raw[5000] ^= 0xFF
+    img.write_bytes(bytes(raw))
+    cam.write_text(cam.read_text() + "\n")
+    assert set(verify_manifest(out)["changed"]) == {f"Images/{victim}.png", f"Cams/{victim}.txt"}
+    res = render_flight(str(small_town_dir), plan, out, executor=ExecutorConfig(scheduler=dask_cluster))
+    assert res["rendered"] == 1 and res["frames_detail"][0]["name"] == victim
+    assert verify_manifest(out)["ok"]
+    assert _data_files(out) == b
+    # crop and stereo on the same cluster give the local bytes too
+    from whugen.dataset.crop import CropConfig, crop
+    from whugen.dataset.stereo import StereoConfig, stereo
+    cfg = CropConfig(views=3, tile_w=256, tile_h=128)
+    crop(out, tmp_path / "mvs_local", cfg)
+    crop(out, tmp_path / "mvs_dask", cfg, executor=ExecutorConfig(scheduler=dask_cluster))
+    assert _data_files(tmp_path / "mvs_local") == _data_files(tmp_path / "mvs_dask")
+    stereo(out, tmp_path / "st_local", StereoConfig(tile_w=256, tile_h=128))
+    stereo(out, tmp_path / "st_dask", StereoConfig(tile_w=256, tile_h=128), executor=ExecutorConfig(scheduler=dask_cluster))
+    assert _data_files(tmp_path / "st_local") == _data_files(tmp_path / "st_dask")

@@ -19,6 +19,10 @@ from .camera import Camera
 from .formats.atomic import atomic_write_bytes, atomic_write_text
 
 
+# libyaml when it is there: a plan of thousands of images loads in a fraction of the pure-Python time
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
 #: limits on what a flight may ask for, checked before any work (a plan or a frame beyond them would need
 #: more memory or time than any machine whugen runs on has to give)
 MAX_IMAGES = 100_000            # the paper's flight has 1,776
@@ -195,14 +199,14 @@ class FlightPlan:
 
     def save(self, path) -> Path:
         text = "# whugen flight plan: nadir cameras, metres in the scene's local frame\n"
-        text += yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=120)
+        text += yaml.dump(self.to_dict(), Dumper=_DUMPER, sort_keys=False, default_flow_style=None, width=120)
         return atomic_write_text(path, text)
 
     @classmethod
     def load(cls, path) -> "FlightPlan":
         path = Path(path)
         try:
-            d = yaml.safe_load(path.read_text())
+            d = yaml.load(path.read_text(), Loader=_LOADER)
         except (OSError, yaml.YAMLError) as e:
             raise WhugenError(f"{path}: cannot read flight plan: {str(e).splitlines()[0]}") from None
         try:
@@ -274,11 +278,14 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
     plan = FlightPlan(config, area, float(ground), images)
     if scene_bounds_xy is not None:
         sb = scene_bounds_xy
-        seen = [im for im in images
-                if abs(im.C_world[0] - (sb[0] + sb[2]) / 2) < fx / 2 + (sb[2] - sb[0]) / 2
-                and abs(im.C_world[1] - (sb[1] + sb[3]) / 2) < fy / 2 + (sb[3] - sb[1]) / 2]
-        if not seen:
+        blind = [im.name for im in images
+                 if not (abs(im.C_world[0] - (sb[0] + sb[2]) / 2) < fx / 2 + (sb[2] - sb[0]) / 2
+                         and abs(im.C_world[1] - (sb[1] + sb[3]) / 2) < fy / 2 + (sb[3] - sb[1]) / 2)]
+        if len(blind) == len(images):
             raise WhugenError(f"the flight over area {area} sees none of the scene (bounds {tuple(sb)})")
+        if blind:
+            raise WhugenError(f"{len(blind)} of the {len(images)} planned images would see none of the scene "
+                              f"(e.g. {', '.join(blind[:3])}): plan fewer strips or images, or a smaller --area")
     return plan
 
 

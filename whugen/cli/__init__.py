@@ -74,9 +74,12 @@ def _register():
 _register()
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM: ends the run like Ctrl-C (steps stop their workers and release their folders on the way out)."""
+
+
 def _on_terminate(signum, frame):
-    # SIGTERM ends the run like Ctrl-C: steps stop their workers and release their folders on the way out
-    raise KeyboardInterrupt
+    raise Terminated
 
 
 def main(argv=None):
@@ -88,9 +91,11 @@ def main(argv=None):
             rv = cli.main(args=argv, prog_name="whugen", standalone_mode=False)
         finally:
             close_bars()
-    except (click.exceptions.Abort, KeyboardInterrupt):
-        click.echo("whugen: interrupted; the finished work is kept and a re-run resumes", err=True)
-        sys.exit(130)
+    except (click.exceptions.Abort, KeyboardInterrupt) as e:
+        term = isinstance(e, Terminated) or isinstance(e.__cause__, Terminated)     # click wraps it in Abort
+        click.echo(f"whugen: {'terminated' if term else 'interrupted'}; the finished work is kept and a re-run "
+                   "resumes", err=True)
+        sys.exit(143 if term else 130)
     except click.UsageError as e:
         hint = f" (see 'whugen {e.ctx.command_path.split(' ', 1)[1]} --help')" if e.ctx and " " in e.ctx.command_path else ""
         click.echo(f"whugen: error: {e.format_message()}{hint}", err=True)

@@ -25,7 +25,7 @@ import numpy as np
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import loader_window_m, outside_share, read_camfile
-from ..formats.images import depth_u16_to_m, encode_rgb_png, read_png_raw, read_u16_png
+from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_raw, read_u16_png
 from ..formats.lists import read_index, read_pairs
 
 AGREEMENT_MIN = 0.95
@@ -284,15 +284,44 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=2):
 
 
 def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
+    stems = {sub: {p.stem for p in (path / sub).glob(f"*{ext}") if not p.name.startswith(".")}
+             for sub, ext in (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png"))}
+    names = sorted(set().union(*stems.values()))
+    missing = [f"{n} has no {what}" for n in names
+               for sub, what in (("Images", "image"), ("Depths", "depth"), ("Cams", "camera file"))
+               if n not in stems[sub]]
+    rep.add("every frame has its image, depth and camera file", not missing,
+            ", ".join(missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else ""))
     cams = {}
-    for p in sorted((path / "Cams").glob("*.txt")):
+    for n in sorted(stems["Cams"]):
+        p = path / "Cams" / f"{n}.txt"
         cf = _read_cam(rep, p)
         if cf is None:
             return
         if (cf.xoff_px, cf.yoff_px, cf.row, cf.col) != (0, 0, 0, 0):
             rep.add("full-image location line 'IMAGE_INDEX 0 0 0 0 W H'", False, f"{p}")
             return
-        cams[p.stem] = cf
+        cams[n] = cf
+    bad_size = []
+    for n, cf in cams.items():
+        for sub, kind in (("Images", (8, 2)), ("Depths", (16, 0))):
+            p = path / sub / f"{n}.png"
+            if n not in stems[sub]:
+                continue
+            try:
+                w, h, bits, colour = png_header(p)
+            except WhugenError as e:
+                bad_size.append(str(e))
+                continue
+            if (w, h) != (cf.camera.width, cf.camera.height) or (bits, colour) != kind:
+                bad_size.append(f"{p}: {w} x {h} px, {bits}-bit colour type {colour}; its camera file says "
+                                f"{cf.camera.width} x {cf.camera.height}"
+                                + (", 8-bit RGB" if sub == "Images" else ", 16-bit grey"))
+    rep.add("every image and depth map has its camera file's size and format", not bad_size,
+            "; ".join(bad_size[:4]) + (f" and {len(bad_size) - 4} more" if len(bad_size) > 4 else ""))
+    if not (path / "viewpair.txt").is_file():
+        rep.add("viewpair.txt", False, f"{path / 'viewpair.txt'} is missing")
+        return
     lines = (path / "viewpair.txt").read_text().split("\n")
     try:
         n, k = int(lines[0]), int(lines[1])
@@ -302,7 +331,9 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
             if len(tok) != 2 * k:
                 raise ValueError(f"a line has {len(tok)} tokens, expected {2 * k}")
             pairs[tok[0]] = [tok[2 * j] for j in range(1, k)]
-        rep.add("viewpair.txt", len(pairs) == n and set(pairs) <= set(cams), f"{n} references, {k} views")
+        unknown = sorted({m for r, srcs in pairs.items() for m in [r, *srcs]} - set(cams))
+        rep.add("viewpair.txt", len(pairs) == n and not unknown, f"{n} references, {k} views"
+                + (f"; names without a camera file: {', '.join(unknown[:5])}" if unknown else ""))
     except (ValueError, IndexError) as e:
         rep.add("viewpair.txt", False, f"{path / 'viewpair.txt'}: {e}")
         return
@@ -310,6 +341,8 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     imgs, deps = {}, {}
 
     def load(nm):
+        if nm not in cams:
+            return False
         if nm not in imgs:
             size = (cams[nm].camera.width, cams[nm].camera.height)
             _, imgs[nm] = _check_rgb(rep, path / "Images" / f"{nm}.png", size)
@@ -331,9 +364,6 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
             if nm not in (ref, src):
                 imgs.pop(nm)
                 deps.pop(nm)
-    missing = [nm for nm in cams if not (path / "Images" / f"{nm}.png").is_file()
-               or not (path / "Depths" / f"{nm}.png").is_file()]
-    rep.add("every camera has its image and depth", not missing, ", ".join(missing[:10]))
     summ = tally.summary()
     rep.metrics["fullsize"] = {"images": len(cams), "pairs_measured": done, **summ}
     _judge(rep, "fullsize", summ)
@@ -362,7 +392,11 @@ def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
                 for ln in sfile.read_text().splitlines():
                     if ln and not ln.startswith("#"):
                         tok = ln.split()
-                        shifts[tok[0]] = int(tok[1])
+                        try:
+                            shifts[tok[0]] = int(tok[1])
+                        except (IndexError, ValueError):
+                            rep.add("shift files", False, f"{sfile}: bad line {ln!r}")
+                            return
             names = [Path(e[0]).stem for e in es]
             if set(names) - set(shifts):
                 rep.add("shift file lists every tile", False, f"{sfile}")
