@@ -349,3 +349,39 @@ def test_workers_die_with_their_parent_and_write_nothing_after(tmp_path, small_t
     res = _run(["render", "--scene", small_town_dir, "-o", out, *BIG_FLIGHT, "--jobs", 2, "--quiet"])
     assert res.returncode == 0, res.stderr
     assert len(list((out / "Cams").glob("*.txt"))) == 15 and _temporaries(out) == [] and verify_manifest(out)["ok"]
+
+
+def test_crop_fixed_range_judges_tiles_as_check_does(tmp_path, rendered):
+    """One validity rule: a fixed range the loaders would cut a tile's depths with is refused by crop, and the
+    narrowest range crop accepts passes `whugen check`."""
+    import numpy as np
+    from whugen.dataset.crop import CropConfig, crop
+    from whugen.formats.images import read_depth_png
+    iv = 0.1
+
+    def cfg(rng):
+        return CropConfig(views=3, tile_w=256, tile_h=128, depth_range="fixed", fixed_range_m=rng)
+
+    crop(rendered, tmp_path / "wide", cfg((0.0, 1000.0)))
+    tiles = [read_depth_png(p) for p in sorted((tmp_path / "wide").rglob("Depths/*/*/*.png"))]
+    d = np.concatenate([t[t > 0] for t in tiles])
+    lo, hi = float(d.min()), float(d.max())
+    # loaders keep (min + iv, min + (D - 2) iv]: the narrowest range on the 0.1 m grid that keeps every depth
+    dmin = np.floor((lo - iv) / iv - 1e-6) * iv
+    dmax = dmin + (np.ceil((hi - dmin) / iv - 1e-6) + 2) * iv
+    res = crop(rendered, tmp_path / "ok", cfg((round(dmin, 6), round(dmax, 6))))
+    assert res["tiles"] > 0
+    assert _run(["check", tmp_path / "ok", "--quiet"]).returncode == 0
+    for k, bad in enumerate(((dmin + iv, dmax), (dmin, dmax - iv))):
+        with pytest.raises(WhugenError, match="outside the fixed range"):
+            crop(rendered, tmp_path / f"bad{k}", cfg((round(bad[0], 6), round(bad[1], 6))))
+
+
+def test_a_resumed_render_writes_the_same_manifest_as_one_run(tmp_path, rendered, small_town_dir):
+    out = _copy(rendered, tmp_path / "fs")
+    for n in ("001_2", "003_5"):
+        (out / "Images" / f"{n}.png").unlink()
+    (out / MANIFEST).unlink()
+    res = _run(["render", "--scene", small_town_dir, "-o", out, *FLIGHT, "--quiet"])
+    assert res.returncode == 0, res.stderr
+    assert read_manifest(out) == read_manifest(rendered)

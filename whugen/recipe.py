@@ -153,6 +153,7 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
         build_dataclass(StereoConfig, {**(data.get("stereo") or {}), **({"split": split} if split else {})},
                         "stereo", source)
     r.flight.validate()
+    r.render.validate()
     if r.crop:
         r.crop.validate()
     if r.stereo:
@@ -173,21 +174,23 @@ def load_recipe(path) -> Recipe:
     return parse_recipe(data or {}, str(path))
 
 
-def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, executor=None) -> dict:
+def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, executor=None,
+               overwrite: bool = False) -> dict:
     """Scene -> plan -> render -> crop -> stereo -> check into ``out``; each step resumes.
 
     ``executor`` (a :class:`whugen.parallel.ExecutorConfig`) says where the tasks of every step run;
-    by default ``jobs`` (or the recipe's) local processes."""
+    by default ``jobs`` (or the recipe's) local processes. ``overwrite`` makes every step again (a changed
+    recipe into a finished folder is otherwise refused by the first step whose inputs changed)."""
     from .formats.atomic import step_folder
     from .parallel import ExecutorConfig
 
     executor = executor or ExecutorConfig(jobs=jobs or recipe.jobs)
     executor.validate()
     with step_folder(out, "run") as out:
-        return _run_locked(recipe, out, executor, progress)
+        return _run_locked(recipe, out, executor, progress, overwrite)
 
 
-def _run_locked(recipe: Recipe, out: Path, executor, progress) -> dict:
+def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) -> dict:
     from .dataset.check import check, format_report
     from .dataset.crop import crop
     from .dataset.stereo import stereo
@@ -232,7 +235,8 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress) -> dict:
     # render
     tiled = hasattr(sc, "tiles")
     res = render_flight(scene_dir if executor.parallel or tiled else sc, plan, out / "fullsize", recipe.render,
-                        executor=executor, progress=progress, scene_zmin_m=float(sc.bounds[0, 2]), provenance=prov)
+                        executor=executor, progress=progress, scene_zmin_m=float(sc.bounds[0, 2]), provenance=prov,
+                        overwrite=overwrite)
     summary["steps"]["render"] = {k: res[k] for k in ("frames", "rendered", "skipped", "seconds")}
     del sc
     names = [im.name for im in plan.images]
@@ -240,7 +244,8 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress) -> dict:
     contact_sheet(out / "fullsize", picks, out / "contact_sheet.png")
     checks = {}
     if recipe.crop:
-        cr = crop(out / "fullsize", out / "mvs", recipe.crop, executor=executor, progress=progress, provenance=prov)
+        cr = crop(out / "fullsize", out / "mvs", recipe.crop, executor=executor, progress=progress, provenance=prov,
+                  overwrite=overwrite)
         summary["steps"]["crop"] = {k: cr[k] for k in ("units", "cropped", "skipped", "tiles")}
         log(f"crop: {cr['units']} units, {cr['tiles']} tiles: " +
             ", ".join(f"{s} {v['tiles']} tiles in {len(v['units'])} units" for s, v in cr["splits"].items()))
@@ -248,7 +253,7 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress) -> dict:
             checks["mvs"] = check(out / "mvs")
     if recipe.stereo:
         st = stereo(out / "fullsize", out / "stereo", recipe.stereo, executor=executor, progress=progress,
-                    provenance=prov)
+                    provenance=prov, overwrite=overwrite)
         summary["steps"]["stereo"] = {k: st[k] for k in ("pairs", "made", "skipped", "tiles", "dropped_pixels")}
         log(f"stereo: {st['pairs']} pairs, {st['tiles']} tiles")
         if recipe.check:

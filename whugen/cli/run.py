@@ -5,22 +5,24 @@ import sys
 
 import click
 
-from .options import bars, executor, executor_options, quiet_opt, say
+from .options import bars, executor, executor_options, overwrite_opt, quiet_opt, say
 
 
 @click.command("run")
 @click.argument("recipe", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(file_okay=False), required=True)
 @executor_options
+@overwrite_opt
 @quiet_opt
-def run(recipe, output, jobs, scheduler, dask_local, quiet):
+def run(recipe, output, jobs, scheduler, dask_local, overwrite, quiet):
     """Run every step of a YAML recipe (scene, plan, render, crop, stereo, check), resuming.
 
     Recipes shipped with whugen (demo.yaml, whu.yaml) can be named without a path."""
     from ..recipe import load_recipe, run_recipe
 
     rc = load_recipe(recipe)
-    res = run_recipe(rc, output, executor=executor(jobs, scheduler, dask_local, rc.jobs), progress=bars(quiet))
+    res = run_recipe(rc, output, executor=executor(jobs, scheduler, dask_local, rc.jobs), progress=bars(quiet),
+                     overwrite=overwrite)
     say(f"{output}: done in {res['seconds']:.0f} s; checks " +
         ", ".join(f"{k} {'pass' if v else 'FAIL'}" for k, v in res["checks"].items()))
     if not res["ok"]:
