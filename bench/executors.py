@@ -39,7 +39,7 @@ def main():
     a = ap.parse_args()
     from whugen.flight import FlightConfig, plan_flight
     from whugen.parallel import ExecutorConfig, dask_client, run_tasks
-    from whugen.renderset import render_flight
+    from whugen.steps.render import render_flight
     from whugen.scene.core import open_scene
     from whugen.scene.synth import SynthConfig, synth_town
 

@@ -39,7 +39,7 @@ def build(kind, out, tile_m):
 
 def render(scene_dir, out):
     from whugen.flight import FlightConfig, plan_flight
-    from whugen.renderset import render_flight
+    from whugen.steps.render import render_flight
     from whugen.scene.core import open_scene
     ts = open_scene(scene_dir)
     plan = plan_flight(FlightConfig(strips=11), ts.bounds_xy, ts.ground_z_m)

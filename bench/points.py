@@ -28,7 +28,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 from render import FRAME, get_plan, peak_rss_mib  # noqa: E402
 
 from whugen.render import render_frame  # noqa: E402
-from whugen.render.points import PointCloud, sample_scene  # noqa: E402
+from whugen.formats.points import PointCloud  # noqa: E402
+from whugen.steps.sample import sample_scene  # noqa: E402
 from whugen.scene.core import Scene  # noqa: E402
 from whugen.scene.synth import SynthConfig, synth_town  # noqa: E402
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from whugen.flight import FlightConfig, plan_flight  # noqa: E402
 from whugen.parallel import cpu_count  # noqa: E402
 from whugen.render import render_frame  # noqa: E402
-from whugen.renderset import RenderSettings, _render_one  # noqa: E402
+from whugen.steps.render import RenderSettings, _render_one  # noqa: E402
 from whugen.scene.core import Scene  # noqa: E402
 from whugen.scene.synth import SynthConfig, synth_town  # noqa: E402
 

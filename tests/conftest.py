@@ -64,7 +64,7 @@ SMALL_FLIGHT = dict(strips=3, images_per_strip=5, width_px=1152, height_px=768, 
 def small_fullsize(tmp_path_factory, small_town):
     """A full-size set of the small town: 3 strips of 5 images, 1152 x 768 px at 0.25 m."""
     from whugen.flight import FlightConfig, plan_flight
-    from whugen.renderset import render_flight
+    from whugen.steps.render import render_flight
     plan = plan_flight(FlightConfig(**SMALL_FLIGHT), small_town.bounds_xy, small_town.ground_z_m)
     out = tmp_path_factory.mktemp("fullsize") / "fs"
     render_flight(small_town, plan, out)
@@ -73,7 +73,7 @@ def small_fullsize(tmp_path_factory, small_town):
 
 @pytest.fixture(scope="session")
 def small_mvs(tmp_path_factory, small_fullsize):
-    from whugen.dataset.crop import CropConfig, crop
+    from whugen.steps.crop import CropConfig, crop
     out = tmp_path_factory.mktemp("mvs") / "mvs"
     res = crop(small_fullsize, out, CropConfig(tile_w=256, tile_h=128))
     return out, res

@@ -9,7 +9,7 @@ import pytest
 
 from whugen import WhugenError
 from whugen.dataset.check import check
-from whugen.dataset.crop import CropConfig, crop
+from whugen.steps.crop import CropConfig, crop
 from whugen.dataset.fullset import FullSet
 from whugen.formats.camfile import format_camfile, read_camfile
 from whugen.formats.images import read_depth_png, read_png_raw

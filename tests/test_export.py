@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from whugen import WhugenError
-from whugen.dataset.export import export, rotation_to_quaternion
+from whugen.steps.export import export, rotation_to_quaternion
 from whugen.formats.camfile import read_camfile
 from whugen.formats.images import read_depth_png, read_pfm
 
@@ -105,7 +105,7 @@ def test_quaternion_round_trip():
 def test_colmap_triangulates_on_the_surface(tmp_path, small_town):
     pycolmap = pytest.importorskip("pycolmap")
     from whugen.flight import FlightConfig, plan_flight
-    from whugen.renderset import render_flight
+    from whugen.steps.render import render_flight
     plan = plan_flight(FlightConfig(height_agl_m=150, strips=1, images_per_strip=3, width_px=1000, height_px=750,
                                     gsd_m=0.05, forward_overlap=0.6), small_town.bounds_xy, small_town.ground_z_m)
     render_flight(small_town, plan, tmp_path / "fs")

@@ -355,7 +355,7 @@ def test_crop_fixed_range_judges_tiles_as_check_does(tmp_path, rendered):
     """One validity rule: a fixed range the loaders would cut a tile's depths with is refused by crop, and the
     narrowest range crop accepts passes `whugen check`."""
     import numpy as np
-    from whugen.dataset.crop import CropConfig, crop
+    from whugen.steps.crop import CropConfig, crop
     from whugen.formats.images import read_depth_png
     iv = 0.1
 

@@ -13,7 +13,7 @@ from whugen.formats.atomic import LOCK_NAME, atomic_write_text
 from whugen.manifest import JOURNAL, LOG, MANIFEST, StepRecord, verify_manifest
 from whugen.flight import FlightConfig, plan_flight
 from whugen.parallel import ExecutorConfig, TaskFailures, run_tasks
-from whugen.renderset import render_flight
+from whugen.steps.render import render_flight
 
 from conftest import SMALL_FLIGHT
 
@@ -160,8 +160,8 @@ def test_manifest_lists_every_file_and_check_manifest_finds_damage(tmp_path, sma
 
 
 def test_crop_and_stereo_on_dask_match_local_processes(tmp_path, small_fullsize):
-    from whugen.dataset.crop import CropConfig, crop
-    from whugen.dataset.stereo import StereoConfig, stereo
+    from whugen.steps.crop import CropConfig, crop
+    from whugen.steps.stereo import StereoConfig, stereo
     cfg = CropConfig(views=3, tile_w=256, tile_h=128)
     crop(small_fullsize, tmp_path / "mvs1", cfg, jobs=1)
     crop(small_fullsize, tmp_path / "mvs2", cfg, executor=ExecutorConfig(dask_local=2))
@@ -176,7 +176,7 @@ def test_crop_and_stereo_on_dask_match_local_processes(tmp_path, small_fullsize)
 
 
 def test_sample_tiles_in_parallel_match_one_process(tmp_path, small_town, small_town_dir):
-    from whugen.render.points import sample_scene
+    from whugen.steps.sample import sample_scene
     sample_scene(small_town, tmp_path / "a", 1.0, 100.0)
     sample_scene(small_town, tmp_path / "b", 1.0, 100.0, executor=ExecutorConfig(jobs=2),
                  scene_dir=small_town_dir)
@@ -252,8 +252,8 @@ def test_a_real_cluster_with_two_thread_workers_keeps_complete_journals(tmp_path
     assert verify_manifest(out)["ok"]
     assert _data_files(out) == b
     # crop and stereo on the same cluster give the local bytes too
-    from whugen.dataset.crop import CropConfig, crop
-    from whugen.dataset.stereo import StereoConfig, stereo
+    from whugen.steps.crop import CropConfig, crop
+    from whugen.steps.stereo import StereoConfig, stereo
     cfg = CropConfig(views=3, tile_w=256, tile_h=128)
     crop(out, tmp_path / "mvs_local", cfg)
     crop(out, tmp_path / "mvs_dask", cfg, executor=ExecutorConfig(scheduler=dask_cluster))

@@ -6,7 +6,8 @@ import pytest
 from whugen import WhugenError
 from whugen.camera import Camera
 from whugen.render import render_frame
-from whugen.render.points import PointCloud, estimate_points, sample_faces, sample_scene
+from whugen.formats.points import PointCloud
+from whugen.steps.sample import estimate_points, sample_faces, sample_scene
 from whugen.scene.core import single_texture_scene
 
 S = 0.06

@@ -44,7 +44,7 @@ def test_preview_of_each_kind_writes_pngs(tmp_path, small_town_dir, small_fullsi
 
 
 def test_preview_of_a_stereo_set(tmp_path, small_fullsize):
-    from whugen.dataset.stereo import StereoConfig, stereo
+    from whugen.steps.stereo import StereoConfig, stereo
     stereo(small_fullsize, tmp_path / "st", StereoConfig(tile_w=256, tile_h=128))
     out = preview(tmp_path / "st", tmp_path / "st.png")
     assert sorted(p.name for p in out) == ["st.png", "st_disparity_hist.png"]

@@ -7,7 +7,7 @@ from whugen.flight import FlightConfig, plan_flight
 from whugen.formats.camfile import read_camfile
 from whugen.formats.images import read_depth_png, read_png_raw, read_rgb_png
 from whugen.render import render_frame
-from whugen.renderset import RenderSettings, render_flight
+from whugen.steps.render import RenderSettings, render_flight
 
 SMALL = dict(strips=2, images_per_strip=3, width_px=320, height_px=256, gsd_m=0.5)
 

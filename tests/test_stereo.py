@@ -8,7 +8,7 @@ import pytest
 from whugen import WhugenError
 from whugen.dataset.check import check
 from whugen.dataset.fullset import FullSet
-from whugen.dataset.stereo import StereoConfig, epipolar_baseline, stereo
+from whugen.steps.stereo import StereoConfig, epipolar_baseline, stereo
 from whugen.formats.images import read_png_raw, read_u16_png
 
 

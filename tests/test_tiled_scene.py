@@ -56,7 +56,7 @@ def test_render_command_uses_the_tiles(tmp_path, capsys, tiled, small_town):
     from whugen.cli import main
     from whugen.formats.images import read_depth_png
     from whugen.flight import FlightConfig, plan_flight
-    from whugen.renderset import render_flight
+    from whugen.steps.render import render_flight
     args = ["--strips", "1", "--images-per-strip", "2", "--image-size", "400", "300", "--gsd", "0.5"]
     with pytest.raises(SystemExit) as e:
         main(["render", "--scene", str(tiled), "-o", str(tmp_path / "t"), "--quiet"] + args)
@@ -75,8 +75,9 @@ def test_bad_tile_size(tmp_path, small_town):
 
 
 def test_tiled_height_map_matches_the_whole_scene(tiled, small_town):
-    a, ea = TiledScene(tiled).height_map(4.0)
-    b, eb = small_town.height_map(4.0)
+    from whugen.render.ortho import height_map
+    a, ea = height_map(TiledScene(tiled), 4.0)
+    b, eb = height_map(small_town, 4.0)
     same = np.isclose(a, b, atol=1e-4) | (np.isnan(a) & np.isnan(b))
     # rays that run exactly down a wall's plane can graze it in one BVH and not in another
     assert ea == eb and same.mean() > 0.999

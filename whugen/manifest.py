@@ -224,3 +224,30 @@ def format_verification(v: dict) -> str:
         for rel in v[k][:10]:
             lines.append(f"  {k}: {rel}")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ what a folder holds
+def read_json_record(path: Path, what: str) -> dict | None:
+    """A step's JSON record of a folder (render.json, crop.json, ...), None when absent; one-line errors
+    for a damaged one."""
+    if not path.exists():
+        return None
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise WhugenError(f"{path}: unreadable {what} record ({str(e).splitlines()[0]}); use --overwrite to "
+                          "make the folder again, or another folder") from None
+    if not isinstance(doc, dict):
+        raise WhugenError(f"{path}: not a whugen {what} record; use --overwrite or another folder")
+    return doc
+
+
+def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str], step: str) -> None:
+    """Refuse a re-run into ``out`` whose inputs differ from what the folder holds (``fields``: record key ->
+    what it is, e.g. "plan_sha256" -> "flight")."""
+    if old is None:
+        return
+    changed = [what for key, what in fields.items() if old.get(key) != new.get(key)]
+    if changed:
+        raise WhugenError(f"{out}: already holds a {step} of another {' and '.join(changed)}; use --overwrite to "
+                          "make it again from these inputs, or another output folder")

@@ -26,10 +26,10 @@ from pathlib import Path
 import yaml
 
 from . import WhugenError
-from .dataset.crop import CropConfig
-from .dataset.stereo import StereoConfig
+from .steps.crop import CropConfig
+from .steps.stereo import StereoConfig
 from .flight import FlightConfig
-from .renderset import RenderSettings
+from .steps.render import RenderSettings
 from .scene.synth import SynthConfig
 
 PACKAGE_RECIPES = Path(__file__).parent / "recipes"
@@ -192,10 +192,11 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, e
 
 def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) -> dict:
     from .dataset.check import check, format_report
-    from .dataset.crop import crop
-    from .dataset.stereo import stereo
+    from .steps.crop import crop
+    from .steps.stereo import stereo
     from .flight import plan_flight, plot_plan
-    from .renderset import render_flight
+    from .steps.render import render_flight
+    from .render.ortho import height_map
     from .report import contact_sheet
     from .scene.core import open_scene
     from .scene.synth import synth_town, synth_town_to_store
@@ -229,7 +230,7 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
     # plan
     plan = plan_flight(recipe.flight, sc.bounds_xy, sc.ground_z_m)
     plan.save(out / "plan.yaml")
-    hm, ext = sc.height_map(max(1.0, (sc.bounds_xy[2] - sc.bounds_xy[0]) / 600))
+    hm, ext = height_map(sc, max(1.0, (sc.bounds_xy[2] - sc.bounds_xy[0]) / 600))
     plot_plan(plan, out / "plan.png", hm, ext)
     log(f"plan: {len(plan.images)} images in {plan.n_strips} strips")
     # render

@@ -28,7 +28,7 @@ from .options import (bars, ensure_parent, executor, executor_options, output_di
 def crop(fullsize, output, views, tile_size, stride, pairs, depth_range, fixed_range, depth_interval_m, split,
          jobs, scheduler, dask_local, overwrite, quiet):
     """Cut a full-size set into five-view or three-view MVS units of tiles."""
-    from ..dataset.crop import CropConfig, crop as run_crop
+    from ..steps.crop import CropConfig, crop as run_crop
 
     cfg = CropConfig(views=int(views), tile_w=tile_size[0], tile_h=tile_size[1],
                      stride_x=stride[0] if stride else None, stride_y=stride[1] if stride else None,
@@ -55,7 +55,7 @@ def crop(fullsize, output, views, tile_size, stride, pairs, depth_range, fixed_r
 @quiet_opt
 def stereo(fullsize, output, tile_size, stride, split, jobs, scheduler, dask_local, overwrite, quiet):
     """Make full-size disparity maps and the stereo set from adjacent images of each strip."""
-    from ..dataset.stereo import StereoConfig, stereo as run_stereo
+    from ..steps.stereo import StereoConfig, stereo as run_stereo
 
     cfg = StereoConfig(tile_w=tile_size[0], tile_h=tile_size[1], stride_x=stride[0] if stride else None,
                        stride_y=stride[1] if stride else None, split=split_option(split))
@@ -101,7 +101,7 @@ def check(path, report, png, manifest_only, quiet):
 @quiet_opt
 def export(path, fmt, output, quiet):
     """Export a full-size set (or, for mvsnet, a multi-view set) for other MVS tools."""
-    from ..dataset.export import export as run_export
+    from ..steps.export import export as run_export
 
     res = run_export(path, output, fmt)
     say(f"{output}: {fmt} export, " + ", ".join(f"{k} {v}" for k, v in res.items()))

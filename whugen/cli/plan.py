@@ -17,6 +17,7 @@ from .options import ensure_parent, flight_config, flight_options, load_scene, q
 def plan(scene_dir, output, plot, quiet, **kw):
     """Plan a flight: strips of named nadir cameras (SSS_N)."""
     from ..flight import plan_flight, plot_plan
+    from ..render.ortho import height_map
 
     cfg = flight_config(kw)
     sc = load_scene(scene_dir) if scene_dir else None
@@ -24,7 +25,7 @@ def plan(scene_dir, output, plot, quiet, **kw):
     out = ensure_parent(output)
     p.save(out)
     plot = ensure_parent(plot) if plot else out.with_suffix(".png")
-    hm, ext = sc.height_map(max(1.0, (sc.bounds_xy[2] - sc.bounds_xy[0]) / 600)) if sc else (None, None)
+    hm, ext = height_map(sc, max(1.0, (sc.bounds_xy[2] - sc.bounds_xy[0]) / 600)) if sc else (None, None)
     plot_plan(p, plot, hm, ext)
     c = p.config
     say(f"wrote {out} and {plot}: {len(p.images)} images in {p.n_strips} strips, f = {c.f_px:g} px, "

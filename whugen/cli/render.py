@@ -49,7 +49,7 @@ def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, d
 
     `whugen render --strips 11 -o OUT` renders the paper's 11 strips over the built-in town."""
     from ..flight import FlightPlan, plan_flight
-    from ..renderset import RenderSettings, render_flight, scene_identity
+    from ..steps.render import RenderSettings, render_flight, scene_identity
 
     progress = bars(quiet)
     settings = RenderSettings(renderer, antialias, depth_interval_m)
@@ -92,7 +92,7 @@ def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, d
 @quiet_opt
 def sample(scene_dir, spacing_m, tile_m, fmt, output, jobs, scheduler, dask_local, quiet):
     """Sample the scene into the paper's coloured point grid (crossings of X, Y and Z grid lines)."""
-    from ..render.points import sample_scene
+    from ..steps.sample import sample_scene
     from ..scene.core import Scene
 
     info = sample_scene(Scene.load(scene_dir), output, spacing_m, tile_m, fmt, progress=bars(quiet),

@@ -60,7 +60,7 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, qu
 def scene_import(sources, output, up, scale, origin, crs, ortho, lod, tile_m, quiet):
     """Import an OSGB production (a folder with metadata.xml and Data/), OBJ (with MTL and textures), PLY,
     GLB/glTF, OFF meshes (files or folders of tiles), or a DSM GeoTIFF (with --ortho)."""
-    from ..scene.imports import import_scene
+    from ..steps.imports import import_scene
 
     res = import_scene(sources, output, up=up, scale=scale, origin=origin, crs=crs, ortho=ortho, lod=lod,
                        tile_m=tile_m)

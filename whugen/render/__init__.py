@@ -1,7 +1,7 @@
 """One camera + a scene -> RGB, z-depth and validity. Two renderers behind one interface.
 
 ``render_frame(scene, camera, renderer="raster" | "raycast" | "points", antialias=1, background_rgb=(0, 0, 0))``
-returns a :class:`Frame` (for "points", ``scene`` is a :class:`whugen.render.points.PointCloud`). Depth is z-depth in metres, 0 where the pixel sees nothing (those pixels get
+returns a :class:`Frame` (for "points", ``scene`` is a :class:`whugen.formats.points.PointCloud`). Depth is z-depth in metres, 0 where the pixel sees nothing (those pixels get
 ``background_rgb``). Depth is always point-sampled at pixel centres; ``antialias=N`` supersamples RGB only
 (N x N samples per pixel, box-filtered).
 """
@@ -40,7 +40,8 @@ def _render_once(scene, camera, renderer, background_rgb):
         rgb, depth, face = RayCaster(scene).render(camera, background_rgb)
         return rgb, depth, face, {}
     if renderer == "points":
-        from .points import PointCloud, render_points
+        from ..formats.points import PointCloud
+        from .points import render_points
 
         if not isinstance(scene, PointCloud):
             raise WhugenError("the points renderer draws a point folder from `whugen sample` (--points)")

@@ -80,26 +80,6 @@ class Scene:
     def origin(self) -> np.ndarray:
         return np.array(self.meta.get("origin", [0.0, 0.0, 0.0]), dtype=np.float64)
 
-    def height_map(self, cell_m: float = 2.0):
-        """A DSM of the scene (highest surface per cell centre, NaN where empty) and its extent.
-
-        Returns (heights (rows, cols) north-up, (xmin, xmax, ymin, ymax)) for matplotlib's imshow.
-        """
-        from ..render.raycast import RayCaster
-
-        x0, y0, x1, y1 = self.bounds_xy
-        nx = max(1, int(np.ceil((x1 - x0) / cell_m)))
-        ny = max(1, int(np.ceil((y1 - y0) / cell_m)))
-        xs = x0 + (np.arange(nx) + 0.5) * cell_m
-        ys = y1 - (np.arange(ny) + 0.5) * cell_m
-        gx, gy = np.meshgrid(xs, ys)
-        top = self.bounds[1, 2] + 10.0
-        org = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, top)])
-        dirs = np.tile([0.0, 0.0, -1.0], (gx.size, 1))
-        t, _ = RayCaster(self).cast(org, dirs)
-        h = np.where(np.isfinite(t), top - t, np.nan).reshape(ny, nx)
-        return h, (x0, x0 + nx * cell_m, y1 - ny * cell_m, y1)
-
     # ------------------------------------------------------------------ store
     def save(self, folder, tile_m: float | None = None) -> Path:
         """Write the store; with ``tile_m`` the faces go to square XY tiles (by centroid) that a renderer
@@ -310,6 +290,10 @@ class TiledScene:
             return float(self.meta["ground_z_m"])
         return float(self.bounds[0, 2])
 
+    def tile_scene(self, t) -> Scene:
+        """The Scene of one tile piece (an entry of ``tiles``), through the bounded cache."""
+        return self._tile(t)
+
     def _tile(self, t) -> Scene:
         name = t["name"]
         if name not in self._tiles:
@@ -343,31 +327,6 @@ class TiledScene:
 
     def load_all(self) -> Scene:
         return merge_scenes([self._tile(t) for t in self.tiles], dict(self.meta))
-
-    def height_map(self, cell_m: float = 2.0):
-        """The DSM of :meth:`Scene.height_map`, one tile at a time (memory follows one tile)."""
-        from ..render.raycast import RayCaster
-
-        x0, y0, x1, y1 = self.bounds_xy
-        nx = max(1, int(np.ceil((x1 - x0) / cell_m)))
-        ny = max(1, int(np.ceil((y1 - y0) / cell_m)))
-        xs = x0 + (np.arange(nx) + 0.5) * cell_m
-        ys = y1 - (np.arange(ny) + 0.5) * cell_m
-        h = np.full((ny, nx), np.nan)
-        top = self.bounds[1, 2] + 10.0
-        for t in self.tiles:
-            b = t["bounds_local_m"]
-            ix = np.flatnonzero((xs >= b[0][0]) & (xs <= b[1][0]))
-            iy = np.flatnonzero((ys >= b[0][1]) & (ys <= b[1][1]))
-            if not len(ix) or not len(iy):
-                continue
-            gx, gy = np.meshgrid(xs[ix], ys[iy])
-            org = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, top)])
-            tt, _ = RayCaster(self._tile(t)).cast(org, np.tile([0.0, 0.0, -1.0], (gx.size, 1)))
-            sub = np.where(np.isfinite(tt), top - tt, np.nan).reshape(len(iy), len(ix))
-            cur = h[np.ix_(iy, ix)]
-            h[np.ix_(iy, ix)] = np.fmax(cur, sub)
-        return h, (x0, x0 + nx * cell_m, y1 - ny * cell_m, y1)
 
 
 def open_scene(folder):

@@ -182,7 +182,7 @@ def export_colmap(src: Path, out: Path) -> dict:
 
 
 def export(src, out, fmt: str) -> dict:
-    from .check import detect_layout
+    from ..dataset.check import detect_layout
     from ..formats.atomic import ensure_writable_dir
 
     if fmt not in FORMATS:

@@ -25,9 +25,9 @@ from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, swe
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, outside_share, write_camfile
 from ..formats.images import write_depth_png, write_rgb_png
 from ..formats.lists import default_pairs, write_index, write_pairs
-from ..manifest import StepRecord, step_meta
+from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
-from .fullset import FullSet
+from ..dataset.fullset import FullSet
 
 DEPTH_POLICIES = ("tile", "unit", "fixed")
 
@@ -304,8 +304,6 @@ def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:
 
 
 def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress):
-    from ..renderset import read_json_record, refuse_changed
-
     settings_file = out / "crop.json"
     doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity()}
     old = None if overwrite else read_json_record(settings_file, "crop")

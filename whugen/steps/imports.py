@@ -40,13 +40,13 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
         raise WhugenError("--ortho goes with a DSM GeoTIFF source")
     failed = []
     if kind == "osgb":
-        from .osgb import load_osgb
+        from ..scene.osgb import load_osgb
         sc, failed = load_osgb(sources[0], lod=lod, warn=LOG.warning)
     elif kind == "dsm":
-        from .dsm import load_dsm
+        from ..scene.dsm import load_dsm
         sc = load_dsm(sources[0], ortho, origin)
     else:
-        from .mesh import load_meshes
+        from ..scene.mesh import load_meshes
         sc = load_meshes(sources, up=up, scale=scale, origin=origin, crs=crs)
     with step_folder(out, "import") as out:
         sc.save(out, tile_m=tile_m)

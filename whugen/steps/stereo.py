@@ -26,9 +26,9 @@ import numpy as np
 from .. import WhugenError
 from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
 from ..formats.images import write_rgb_png, write_u16_png
-from ..manifest import StepRecord, step_meta
+from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
-from .fullset import FullSet
+from ..dataset.fullset import FullSet
 
 DISP_FULL_SCALE = 64.0
 DISP_TILE_SCALE = 256.0
@@ -179,8 +179,6 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
 
 
 def _stereo_locked(fs, out, cfg, pairs, splits, settings, executor, overwrite, provenance, progress):
-    from ..renderset import read_json_record, refuse_changed
-
     sfile = out / "stereo.json"
     doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity()}
     old = None if overwrite else read_json_record(sfile, "stereo")

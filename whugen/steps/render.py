@@ -23,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import WhugenError, __version__
-from .flight import FlightPlan
-from .formats.atomic import atomic_write_bytes, atomic_write_text, step_folder, sweep_temporaries
-from .formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
-from .formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
-from .manifest import StepRecord, step_meta
-from .parallel import ExecutorConfig, run_tasks
+from .. import WhugenError, __version__
+from ..flight import FlightPlan
+from ..formats.atomic import atomic_write_bytes, atomic_write_text, step_folder, sweep_temporaries
+from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
+from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
+from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
+from ..parallel import ExecutorConfig, run_tasks
 
 
 #: bytes a frame pixel takes while it is rendered and written (RGB, depth, z-buffer tiles, PNG buffers)
@@ -45,7 +45,7 @@ class RenderSettings:
     n_views: int = 5
 
     def validate(self) -> None:
-        from .render import RENDERERS
+        from ..render import RENDERERS
         if self.renderer not in RENDERERS:
             raise WhugenError(f"unknown renderer {self.renderer!r} (choose from {', '.join(RENDERERS)})")
         if isinstance(self.antialias, bool) or not isinstance(self.antialias, int) or not 1 <= self.antialias <= 8:
@@ -144,8 +144,8 @@ def _scene_meta(scene) -> dict:
 
 def _load_scene(scene_ref):
     """A Scene, or a PointCloud for the points renderer, from an object or a folder."""
-    from .render.points import PointCloud
-    from .scene.core import Scene, TiledScene, open_scene
+    from ..formats.points import PointCloud
+    from ..scene.core import Scene, TiledScene, open_scene
     if isinstance(scene_ref, (Scene, PointCloud, TiledScene)):
         return scene_ref
     if (Path(scene_ref) / "points.json").exists():
@@ -160,8 +160,8 @@ def _init(scene_ref, plan_dict, out, settings_dict):
 
 
 def _render_one(ctx, name):
-    from .render import render_frame
-    from .scene.core import TiledScene
+    from ..render import render_frame
+    from ..scene.core import TiledScene
 
     t0 = time.perf_counter()
     plan, out, st = ctx["plan"], ctx["out"], ctx["settings"]
@@ -187,38 +187,12 @@ def _render_one(ctx, name):
 def scene_identity(scene) -> str:
     """The fingerprint of a Scene, TiledScene, PointCloud or scene/point folder (see Scene.fingerprint)."""
     if isinstance(scene, (str, Path)):
-        from .render.points import PointCloud
-        from .scene.core import store_fingerprint
+        from ..formats.points import PointCloud
+        from ..scene.core import store_fingerprint
         if (Path(scene) / "points.json").exists():
             return PointCloud(scene).fingerprint()
         return store_fingerprint(scene)
     return scene.fingerprint()
-
-
-def read_json_record(path: Path, what: str) -> dict | None:
-    """A step's JSON record of a folder (render.json, crop.json, ...), None when absent; one-line errors
-    for a damaged one."""
-    if not path.exists():
-        return None
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise WhugenError(f"{path}: unreadable {what} record ({str(e).splitlines()[0]}); use --overwrite to "
-                          "make the folder again, or another folder") from None
-    if not isinstance(doc, dict):
-        raise WhugenError(f"{path}: not a whugen {what} record; use --overwrite or another folder")
-    return doc
-
-
-def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str], step: str) -> None:
-    """Refuse a re-run into ``out`` whose inputs differ from what the folder holds (``fields``: record key ->
-    what it is, e.g. "plan_sha256" -> "flight")."""
-    if old is None:
-        return
-    changed = [what for key, what in fields.items() if old.get(key) != new.get(key)]
-    if changed:
-        raise WhugenError(f"{out}: already holds a {step} of another {' and '.join(changed)}; use --overwrite to "
-                          "make it again from these inputs, or another output folder")
 
 
 def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None = None, *, jobs: int = 1,
