@@ -12,7 +12,7 @@ from whugen.dataset.check import check
 from whugen.steps.crop import CropConfig, crop
 from whugen.dataset.fullset import FullSet
 from whugen.formats.camfile import format_camfile, read_camfile
-from whugen.formats.images import read_depth_png, read_png_raw
+from whugen.formats.images import read_depth_png
 from whugen.formats.lists import parse_pair_lines, parse_pair_tokens, read_index, read_pairs
 
 
@@ -41,7 +41,7 @@ def test_units_views_and_layout(small_mvs, small_fullsize):
             names = names or got
             assert got == names
     assert all(len(n) == 6 and n.isdigit() for n in names)
-    img = read_png_raw(base / "Images" / "002_3" / "1" / f"{names[0]}.png")
+    img = cv2.imread(str(base / "Images" / "002_3" / "1" / f"{names[0]}.png"), cv2.IMREAD_UNCHANGED)
     assert img.shape == (128, 256, 3) and img.dtype == np.uint8
     assert (base / "pair.txt").read_text() == "1\n1\n4 0 2 3 4\n"
 

@@ -1,11 +1,12 @@
 """Camera files, depth PNGs and PFMs: exact encodings, bit-exact round trips, clear refusals."""
+import cv2
 import numpy as np
 import pytest
 
 from whugen import WhugenError
 from whugen.camera import Camera
 from whugen.formats.camfile import CamFile, depth_range_m, format_camfile, read_camfile, write_camfile
-from whugen.formats.images import (read_depth_png, read_pfm, read_png_raw, read_rgb_png, write_depth_png,
+from whugen.formats.images import (read_depth_png, read_pfm, read_rgb_png, write_depth_png,
                                    write_pfm, write_rgb_png)
 
 
@@ -62,7 +63,7 @@ def test_depth_png_encoding_both_ways(tmp_path):
     depth = np.array([[0.0, 550.0, 1023.98], [1 / 64, 12.3456, np.nan]])
     p = tmp_path / "d.png"
     write_depth_png(p, depth)
-    raw = read_png_raw(p)
+    raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     assert raw.dtype == np.uint16 and raw.ndim == 2
     assert raw.tolist() == [[0, 35200, 65535], [1, round(12.3456 * 64), 0]]
     back = read_depth_png(p)

@@ -1,10 +1,11 @@
 """Renders of real scenes checked against independent math, and the two renderers against each other."""
+import cv2
 import numpy as np
 import pytest
 
 from conftest import box_on_plane, plane_scene
 from whugen.camera import Camera
-from whugen.formats.images import read_png_raw, write_depth_png
+from whugen.formats.images import write_depth_png
 from whugen.render import render_frame
 
 
@@ -17,7 +18,7 @@ def test_plane_at_known_height_gives_flying_height_everywhere(tmp_path, renderer
     assert fr.valid.all()
     assert np.abs(fr.depth_m - H).max() <= 1 / 64
     p = write_depth_png(tmp_path / "d.png", fr.depth_m)
-    raw = read_png_raw(p)
+    raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     assert raw.dtype == np.uint16 and np.all(raw == round(H * 64))
 
 

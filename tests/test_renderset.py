@@ -1,11 +1,12 @@
 """The full-size set: real renders written and read back, resumed, and run in parallel processes."""
 
+import cv2
 import numpy as np
 import pytest
 
 from whugen.flight import FlightConfig, plan_flight
 from whugen.formats.camfile import read_camfile
-from whugen.formats.images import read_depth_png, read_png_raw, read_rgb_png
+from whugen.formats.images import read_depth_png, read_rgb_png
 from whugen.render import render_frame
 from whugen.steps.render import RenderSettings, render_flight
 
@@ -24,7 +25,7 @@ def test_full_size_layout_and_contents(tmp_path, small_town):
     names = [im.name for im in plan.images]
     for i, nm in enumerate(names):
         rgb = read_rgb_png(out / "Images" / f"{nm}.png")
-        raw = read_png_raw(out / "Depths" / f"{nm}.png")
+        raw = cv2.imread(str(out / "Depths" / f"{nm}.png"), cv2.IMREAD_UNCHANGED)
         assert rgb.shape == (256, 320, 3) and raw.dtype == np.uint16 and raw.shape == (256, 320)
         cf = read_camfile(out / "Cams" / f"{nm}.txt")
         assert cf.camera == plan.camera(nm).__class__(**{**plan.camera(nm).__dict__, "name": nm})

@@ -9,7 +9,7 @@ from whugen import WhugenError
 from whugen.dataset.check import check
 from whugen.dataset.fullset import FullSet
 from whugen.steps.stereo import StereoConfig, epipolar_baseline, stereo
-from whugen.formats.images import read_png_raw, read_u16_png
+from whugen.formats.images import read_u16_png
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def test_tiles_shifts_and_range(small_stereo, small_fullsize):
         assert (dd > 0).all() and (dd < 256).all()
         # full disparity = stored / 256 + shift
         assert np.abs(dd + s - full[y:y + 128, x:x + 256][valid]).max() <= 1 / 64
-        r_tile = read_png_raw(unit / "Right" / f"{name}.png")[:, :, ::-1]
+        r_tile = cv2.imread(str(unit / "Right" / f"{name}.png"), cv2.IMREAD_UNCHANGED)[:, :, ::-1]
         assert np.array_equal(r_tile, right[y:y + 128, x - s:x - s + 256])
 
 

@@ -78,6 +78,8 @@ class Camera:
     height: int
     name: str = ""
     meta: dict = field(default_factory=dict, compare=False)
+    #: the focal length along image rows (v), pixels; None: square pixels (fy = fx = f_px)
+    fy_px: float | None = None
 
     def __post_init__(self):
         R = np.array(self.Rwc, dtype=np.float64).reshape(3, 3)
@@ -89,6 +91,9 @@ class Camera:
         object.__setattr__(self, "Rwc", R)
         object.__setattr__(self, "C_world", C)
         object.__setattr__(self, "f_px", float(self.f_px))
+        object.__setattr__(self, "fy_px", float(self.f_px if self.fy_px is None else self.fy_px))
+        if not (np.isfinite(self.fy_px) and self.fy_px > 0):
+            raise ValueError(f"fy_px must be > 0, got {self.fy_px}")
         object.__setattr__(self, "x0_px", float(self.x0_px))
         object.__setattr__(self, "y0_px", float(self.y0_px))
         object.__setattr__(self, "width", int(self.width))
@@ -118,6 +123,15 @@ class Camera:
         cam_up = np.cross(right, fwd)
         Rwc = np.column_stack([right, cam_up, -fwd])      # columns: camera x, y, z in world
         return cls(Rwc, eye, f_px, (width - 1) / 2.0, (height - 1) / 2.0, width, height, name)
+
+    @property
+    def fx_px(self) -> float:
+        """The focal length along image columns (u), pixels (the WHU camera file's single f)."""
+        return self.f_px
+
+    @property
+    def square_pixels(self) -> bool:
+        return self.fy_px == self.f_px
 
     def angles(self) -> tuple[float, float, float]:
         """(phi, omega, kappa) in radians."""

@@ -1,4 +1,4 @@
-"""`whugen check PATH`: validate a full-size set, a multi-view set or a stereo set against the spec, and
+"""`whugen check PATH`: validate a full-size set, a multi-view set or a stereo set against docs/format.md, and
 measure its ground truth.
 
 Every file is checked (formats, sizes, the ten-line camera file, depth ranges, pair.txt in both grammars,
@@ -20,13 +20,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
+import numba as nb
 import numpy as np
 
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import loader_window_m, outside_share, read_camfile
-from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_raw, read_u16_png
+from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_stored, read_u16_png, verify_png
 from ..formats.lists import read_index, read_pairs
+from ..formats.png import default_threads
+from ..parallel import thread_map
 
 AGREEMENT_MIN = 0.95
 PHOTO_RATIO_MAX = 0.5
@@ -76,7 +79,7 @@ def detect_layout(path: Path) -> str:
 # ------------------------------------------------------------------------------------------- files
 def _check_rgb(rep, p, size=None):
     try:
-        img = read_png_raw(p)
+        img = read_png_stored(p)
     except WhugenError as e:
         return rep.add("image readable", False, str(e)), None
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
@@ -84,20 +87,22 @@ def _check_rgb(rep, p, size=None):
         return rep.add("image is 8-bit RGB", False, f"{p}: {kind} {img.dtype}"), None
     if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
         return rep.add("image size", False, f"{p}: {img.shape[1]} x {img.shape[0]}, expected {size[0]} x {size[1]}"), None
-    return True, np.ascontiguousarray(img[:, :, ::-1])
+    return True, img
 
 
 def _check_depth(rep, p, cf, size=None):
     try:
-        raw = read_u16_png(p)
+        raw = read_png_stored(p)
     except WhugenError as e:
         return rep.add("depth is a single-channel 16-bit PNG", False, str(e)), None
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        return rep.add("depth is a single-channel 16-bit PNG", False, f"{p}: {raw.dtype} {raw.shape}"), None
     if size is not None and (raw.shape[1], raw.shape[0]) != tuple(size):
         return rep.add("depth size", False, f"{p}: {raw.shape[1]} x {raw.shape[0]}, expected {size}"), None
     d = depth_u16_to_m(raw)
     valid = d > 0
     if cf is not None and valid.any():
-        outside = outside_share(d, cf.depth_min_m, cf.depth_max_m, cf.depth_interval_m)
+        outside = outside_share(raw, cf.depth_min_m, cf.depth_max_m, cf.depth_interval_m)
         if outside > 0:
             lo, hi = loader_window_m(cf.depth_min_m, cf.depth_max_m, cf.depth_interval_m)
             dv = d[valid]
@@ -116,47 +121,102 @@ def _read_cam(rep, p):
 
 
 # ------------------------------------------------------------------------------------------- geometry
+@nb.njit(cache=True, nogil=True)
+def _reproject(ref_d, stride, Rr, Cr, fxr, fyr, x0r, y0r, Rs, Cs, fxs, fys, x0s, y0s, src_d, tol, umap, vmap, status):
+    """The loop of :func:`reproject`, every reference pixel once (float64 geometry)."""
+    Hs, Ws = src_d.shape
+    agree = dis = occl = landed = 0
+    for ii in range(umap.shape[0]):
+        i = ii * stride
+        for jj in range(umap.shape[1]):
+            j = jj * stride
+            d = np.float64(ref_d[i, j])
+            if not d > 0:
+                continue
+            a = (j - x0r) / fxr
+            b = -(i - y0r) / fyr
+            X0 = Cr[0] + d * (Rr[0, 0] * a + Rr[0, 1] * b - Rr[0, 2])
+            X1 = Cr[1] + d * (Rr[1, 0] * a + Rr[1, 1] * b - Rr[1, 2])
+            X2 = Cr[2] + d * (Rr[2, 0] * a + Rr[2, 1] * b - Rr[2, 2])
+            e0, e1, e2 = X0 - Cs[0], X1 - Cs[1], X2 - Cs[2]
+            xc = Rs[0, 0] * e0 + Rs[1, 0] * e1 + Rs[2, 0] * e2
+            yc = Rs[0, 1] * e0 + Rs[1, 1] * e1 + Rs[2, 1] * e2
+            zc = Rs[0, 2] * e0 + Rs[1, 2] * e1 + Rs[2, 2] * e2
+            u = x0s - fxs * xc / zc
+            v = y0s + fys * yc / zc
+            umap[ii, jj] = u
+            vmap[ii, jj] = v
+            z = -zc
+            ui = np.rint(u)
+            vi = np.rint(v)
+            if not (z > 0 and 0 <= ui < Ws and 0 <= vi < Hs):
+                continue
+            ds = np.float64(src_d[np.int64(vi), np.int64(ui)])
+            if not ds > 0:
+                continue
+            landed += 1
+            if abs(ds - z) <= tol:
+                agree += 1
+                status[ii, jj] = 1
+            elif ds < z - tol:
+                occl += 1
+                status[ii, jj] = 3
+            else:
+                dis += 1
+                status[ii, jj] = 2
+    return agree, dis, occl, landed
+
+
 def reproject(ref_cam, ref_depth, src_cam, src_depth, interval_m, stride=1):
     """Back-project the reference depth into the source: (agree, disagree, occluded, landed) counts, the
     pixel coordinates in the source (float, for warping), and the per-pixel status map of the reference
-    (0 no data, 1 agree, 2 disagree, 3 occluded)."""
+    (0 no data, 1 agree, 2 disagree, 3 occluded). A source pixel agrees when its depth is within two
+    intervals of the point's depth in the source; points the source sees something nearer in front of are
+    occluded."""
     H, W = ref_depth.shape
-    vv, uu = np.mgrid[0:H:stride, 0:W:stride]
-    d = ref_depth[::stride, ::stride]
-    ok = d > 0
-    status = np.zeros(d.shape, np.uint8)
-    pts = ref_cam.backproject(uu[ok].astype(float), vv[ok].astype(float), d[ok].astype(float))
-    u, v, z = src_cam.project(pts)
-    ui, vi = np.round(u).astype(np.int64), np.round(v).astype(np.int64)
-    inside = (z > 0) & (ui >= 0) & (ui < src_depth.shape[1]) & (vi >= 0) & (vi < src_depth.shape[0])
-    ds = np.zeros(len(u), np.float32)
-    ds[inside] = src_depth[vi[inside], ui[inside]]
-    landed = inside & (ds > 0)
-    tol = 2 * interval_m
-    agree = landed & (np.abs(ds - z) <= tol)
-    occl = landed & (ds < z - tol)
-    dis = landed & ~agree & ~occl
-    st = np.zeros(len(u), np.uint8)
-    st[agree], st[dis], st[occl] = 1, 2, 3
-    status[ok] = st
-    umap = np.full(d.shape, -1e4, np.float32)
-    vmap = np.full(d.shape, -1e4, np.float32)
-    umap[ok], vmap[ok] = u, v
-    return int(agree.sum()), int(dis.sum()), int(occl.sum()), int(landed.sum()), umap, vmap, status
+    shape = ((H + stride - 1) // stride, (W + stride - 1) // stride)
+    status = np.zeros(shape, np.uint8)
+    umap = np.full(shape, -1e4, np.float32)
+    vmap = np.full(shape, -1e4, np.float32)
+    r, s = ref_cam, src_cam
+    counts = _reproject(ref_depth, stride, r.Rwc, r.C_world, r.fx_px, r.fy_px, r.x0_px, r.y0_px,
+                        s.Rwc, s.C_world, s.fx_px, s.fy_px, s.x0_px, s.y0_px, src_depth, 2 * interval_m,
+                        umap, vmap, status)
+    return (*[int(c) for c in counts], umap, vmap, status)
+
+
+@nb.njit(cache=True, nogil=True)
+def _abs_error(ref_img, stride, warped, umap, vmap, status, du, w_src, h_src):
+    """(sum of |ref - warped| over the channels of the agreeing pixels whose warped position lies in the
+    source, count of such pixels)."""
+    total = 0.0
+    n = 0
+    for i in range(status.shape[0]):
+        for j in range(status.shape[1]):
+            if status[i, j] != 1:
+                continue
+            u = umap[i, j] + du
+            v = vmap[i, j]
+            if not (u >= 0 and u <= w_src - 1 and v >= 0 and v <= h_src - 1):
+                continue
+            n += 1
+            for c in range(3):
+                total += abs(np.float32(warped[i, j, c]) - np.float32(ref_img[i * stride, j * stride, c]))
+    return total, n
 
 
 def photometric(ref_img, src_img, umap, vmap, status, stride=1):
-    """Mean |ref - warped source| over the agreeing pixels, with the ground truth and with the control."""
-    use = status == 1
-    if use.sum() < 50:
+    """Mean |ref - warped source| over the agreeing pixels, with the ground truth and with the control
+    (the same warp 3 px off). The warp is OpenCV's bilinear remap."""
+    if int((status == 1).sum()) < 50:
         return None, None
-    ref = ref_img[::stride, ::stride].astype(np.float32)
     errs = []
+    h, w = src_img.shape[:2]
     for du in (0.0, CONTROL_SHIFT_PX):
-        warped = cv2.remap(src_img, umap + du, vmap, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        inside = (umap + du >= 0) & (umap + du <= src_img.shape[1] - 1) & (vmap >= 0) & (vmap <= src_img.shape[0] - 1)
-        m = use & inside
-        errs.append(float(np.abs(warped.astype(np.float32) - ref)[m].mean()) if m.sum() > 50 else None)
+        warped = cv2.remap(src_img, umap + np.float32(du), vmap, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                           borderValue=0)
+        total, n = _abs_error(ref_img, stride, warped, umap, vmap, status, np.float32(du), w, h)
+        errs.append(total / (3 * n) if n > 50 else None)
     return errs[0], errs[1]
 
 
@@ -219,7 +279,15 @@ def _status_rgb(status):
 
 
 # ------------------------------------------------------------------------------------------- layouts
-def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=2):
+#: the multi-view check measures the geometry of every fourth pixel of every tile (each row and column):
+#: millions of points per set, at a quarter of the cost of every second pixel
+MVS_STRIDE = 4
+#: ... and the photometry on every fourth tile of each unit (tiles 0, 4, 8, ...), which it decodes; the RGB
+#: files of the other tiles are verified without decoding (header, size, every chunk's CRC)
+PHOTO_EVERY = 4
+
+
+def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=MVS_STRIDE):
     units = read_index(path / "index.txt")
     if not units:
         rep.add(f"{label}: index.txt lists units", False, f"{path / 'index.txt'} is empty")
@@ -251,31 +319,49 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=2):
                     rep.add(f"{label}: the same tiles in every view", False,
                             f"{d}: {len(got)} tiles, view 0 of Images has {len(names)}")
                     return
-        for t in names:
+        def tile(t, unit=unit):
+            """Read one tile's views and measure every pair record on it (in a thread): the geometry always, the
+            photometry on every PHOTO_EVERY-th tile. A failed file check stops it (the report says why)."""
+            photo = names.index(t) % PHOTO_EVERY == 0
             cams, imgs, deps = [], [], []
             for v in range(n_views):
                 cf = _read_cam(rep, path / "Cams" / unit / str(v) / f"{t}.txt")
                 if cf is None:
-                    return
+                    return None
                 size = (cf.camera.width, cf.camera.height)
-                ok_i, img = _check_rgb(rep, path / "Images" / unit / str(v) / f"{t}.png", size)
+                ip = path / "Images" / unit / str(v) / f"{t}.png"
+                if photo:
+                    ok_i, img = _check_rgb(rep, ip, size)
+                else:
+                    bad = verify_png(ip, size[0], size[1], 8, 2)
+                    ok_i, img = (rep.add("image readable, 8-bit RGB, of its camera file's size", False, bad)
+                                 if bad else True), None
                 ok_d, dep = _check_depth(rep, path / "Depths" / unit / str(v) / f"{t}.png", cf, size)
                 if not (ok_i and ok_d):
-                    return
+                    return None
                 cams.append(cf)
                 imgs.append(img)
                 deps.append(dep)
-            n_tiles += 1
+            out = []
             for ref, srcs in records:
                 for s in srcs:
                     res = reproject(cams[ref].camera, deps[ref], cams[s].camera, deps[s], cams[ref].depth_interval_m,
                                     stride)
-                    ph = photometric(imgs[ref], imgs[s], res[4], res[5], res[6], stride)
-                    tally.add(res, ph)
-                    per_pair.setdefault((unit, ref, s), GeometryTally()).add(res, ph)
-                    if len(rep.figures) < max_figs and s == srcs[0]:
-                        rep.figures.append((f"{label}/{unit}/{t} ref {ref}", imgs[ref][::stride, ::stride],
-                                            deps[ref][::stride, ::stride], res[6]))
+                    ph = photometric(imgs[ref], imgs[s], res[4], res[5], res[6], stride) if photo else (None, None)
+                    out.append((ref, s, srcs[0], res, ph))
+            return t, imgs, deps, out
+
+        for got in thread_map(tile, names, default_threads()):
+            if got is None:
+                return
+            t, imgs, deps, results = got
+            n_tiles += 1
+            for ref, s, first, res, ph in results:
+                tally.add(res, ph)
+                per_pair.setdefault((unit, ref, s), GeometryTally()).add(res, ph)
+                if len(rep.figures) < max_figs and s == first and imgs[ref] is not None:
+                    rep.figures.append((f"{label}/{unit}/{t} ref {ref}", imgs[ref][::stride, ::stride],
+                                        deps[ref][::stride, ::stride], res[6]))
     summ = tally.summary()
     rep.metrics[label] = {"units": len(units), "views": n_views, "tiles": n_tiles, **summ}
     rep.add(f"{label}: files of {len(units)} units, {n_tiles} tiles x {n_views} views", True)

@@ -11,7 +11,7 @@ import numpy as np
 
 from .. import WhugenError
 from ..formats.camfile import CamFile, read_camfile
-from ..formats.images import read_depth_png, read_rgb_png
+from ..formats.images import depth_u16_to_m, read_png_window
 
 NAME_RE = re.compile(r"^(\d{3})_(\d+)$")
 
@@ -107,11 +107,17 @@ class FullSet:
     def camera(self, name):
         return self.camfile(name).camera
 
-    def image(self, name) -> np.ndarray:
-        return read_rgb_png(self.root / "Images" / f"{name}.png")
+    def image(self, name, rows=None, cols=None) -> np.ndarray:
+        """The RGB image (H, W, 3), or its window rows [r0, r1) x columns [c0, c1) (read band by band)."""
+        return read_png_window(self.root / "Images" / f"{name}.png", rows, cols, "rgb")
 
-    def depth(self, name) -> np.ndarray:
-        return read_depth_png(self.root / "Depths" / f"{name}.png")
+    def depth(self, name, rows=None, cols=None) -> np.ndarray:
+        """The depth map in metres (0 = none), or a window of it as :meth:`image`."""
+        return depth_u16_to_m(self.depth_u16(name, rows, cols))
+
+    def depth_u16(self, name, rows=None, cols=None) -> np.ndarray:
+        """The depth PNG's values, round(depth_m * 64) (0 = none), or a window of them."""
+        return read_png_window(self.root / "Depths" / f"{name}.png", rows, cols, "u16")
 
     @property
     def regions(self) -> list[dict]:
@@ -123,6 +129,21 @@ class FullSet:
             s, i = split_name(n)
             out.setdefault(s, {})[i] = n
         return out
+
+    @property
+    def ground_z_m(self) -> float:
+        """The scene's ground height as render.json recorded it (0 when unknown)."""
+        return float(self.info.get("scene_meta", {}).get("ground_z_m", 0.0) or 0.0)
+
+    def split_of(self, name, split: dict | None = None) -> tuple[int | None, str]:
+        """(region id, split) of image ``name``: the region its principal ray meets at the scene's ground
+        height, and that region's split (``split`` maps split names to region ids; default: the regions'
+        own split, the paper's; images outside every region go to train)."""
+        reg = self.region_of(name, self.ground_z_m)
+        rid = reg["id"] if reg else None
+        if split:
+            return rid, next((s for s, ids in split.items() if rid in ids), "train")
+        return rid, (reg.get("split", "train") if reg else "train")
 
     def region_of(self, name, ground_z_m: float) -> dict | None:
         """The region holding the nadir ground point of image ``name`` (its principal ray at ground height)."""

@@ -23,7 +23,6 @@ import os
 import socket
 import sys
 import threading
-import uuid
 from pathlib import Path
 
 from .. import WhugenError
@@ -36,19 +35,48 @@ _RECORD: contextvars.ContextVar = contextvars.ContextVar("whugen_task_record", d
 
 
 class TaskRecord:
-    """What one task wrote: files (absolute path, size, SHA-256 hex) and the folders to fsync."""
+    """What one task wrote: files (absolute path, size, SHA-256 hex) and the folders to fsync.
+
+    The durable half of a write (fdatasync of the temporary, then the rename) runs on a small pool of
+    background threads, so the task's encoding overlaps with the disk; :meth:`finish` waits for all of it
+    (the task's files are then all at their final names) and fsyncs the folders."""
+
+    SYNC_THREADS = 2
 
     def __init__(self):
         self.files: list[tuple[str, int, str]] = []
         self.dirs: set[str] = set()
         self._lock = threading.Lock()
+        self._pool = None
+        self._pending = []
 
-    def add(self, path: Path, size: int, sha: str):
+    def add(self, path: str, size: int, sha: str):
         with self._lock:
-            self.files.append((str(path), size, sha))
-            self.dirs.add(str(path.parent))
+            self.files.append((path, size, sha))
+            self.dirs.add(os.path.dirname(path))
 
-    def sync_dirs(self):
+    def defer(self, fn, *args):
+        from concurrent.futures import ThreadPoolExecutor
+        with self._lock:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.SYNC_THREADS, thread_name_prefix="whugen-sync")
+            self._pending.append(self._pool.submit(fn, *args))
+
+    def finish(self, raise_errors: bool = True):
+        """Wait for every deferred write (the first error is raised, after the rest finished), fsync the
+        folders and stop the pool."""
+        first = None
+        for f in self._pending:
+            try:
+                f.result()
+            except BaseException as e:  # noqa: BLE001 - reported once all writes are settled
+                first = first or e
+        self._pending.clear()
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+        if first is not None and raise_errors:
+            raise first
         for d in sorted(self.dirs):
             fsync_dir(d)
 
@@ -59,11 +87,13 @@ def recording():
     on leaving, fsync the folders the files were renamed into."""
     rec = TaskRecord()
     token = _RECORD.set(rec)
+    ok = False
     try:
         yield rec
+        ok = True
     finally:
         _RECORD.reset(token)
-    rec.sync_dirs()
+        rec.finish(raise_errors=ok)
 
 
 def copy_task_context() -> contextvars.Context:
@@ -72,9 +102,10 @@ def copy_task_context() -> contextvars.Context:
     return contextvars.copy_context()
 
 
-def temp_name(path: Path) -> Path:
-    path = Path(path)
-    return path.with_name(f".{path.name}{TMP_MARK}{os.getpid()}-{uuid.uuid4().hex[:8]}")
+def temp_name(path) -> str:
+    """A temporary name beside ``path`` (same folder, so the rename is atomic): '.NAME.tmp-PID-RANDOM'."""
+    d, b = os.path.split(os.fspath(path))
+    return os.path.join(d, f".{b}{TMP_MARK}{os.getpid()}-{os.urandom(4).hex()}")
 
 
 def fsync_dir(folder) -> None:
@@ -90,31 +121,53 @@ def fsync_dir(folder) -> None:
         os.close(fd)
 
 
+def _cleanup(tmp: str, path, e: BaseException):
+    try:
+        os.unlink(tmp)
+    except FileNotFoundError:
+        pass
+    if isinstance(e, OSError) and e.errno is not None:
+        raise OSError(e.errno, e.strerror, str(path)) from None     # name the file, not its temporary
+    raise e
+
+
+def _settle(fd: int, tmp: str, path: str):
+    """The durable half of a write: the temporary's data to the disk, then the rename."""
+    try:
+        try:
+            os.fdatasync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException as e:
+        _cleanup(tmp, path, e)
+
+
 def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically and durably (temporary file in the same folder, fsync,
-    os.replace; the folder is fsync'ed at once, or at the end of the recording task)."""
-    path = Path(path)
-    tmp = temp_name(path)
+    """Write ``data`` to ``path`` atomically and durably: a temporary file in the same folder, fdatasync,
+    os.replace, and the folder fsync'ed. Inside a recording task the fdatasync and rename run in the
+    background and the task's end waits for them (and fsyncs the folders once); elsewhere all at once."""
+    spath = os.fspath(path)
+    tmp = temp_name(spath)
     rec = _RECORD.get()
     try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fdatasync(fh.fileno())
-        os.replace(tmp, path)
-        if rec is not None:
-            rec.add(path.absolute(), len(data), hashlib.sha256(data).hexdigest())
-        else:
-            fsync_dir(path.parent)
-    except BaseException as e:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         try:
-            tmp.unlink()
-        except FileNotFoundError:
-            pass
-        if isinstance(e, OSError) and e.errno is not None:
-            raise OSError(e.errno, e.strerror, str(path)) from None     # name the file, not its temporary
-        raise
-    return path
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+        except BaseException:
+            os.close(fd)
+            raise
+    except BaseException as e:
+        _cleanup(tmp, spath, e)
+    if rec is not None:
+        rec.add(os.path.abspath(spath), len(data), hashlib.sha256(data).hexdigest())
+        rec.defer(_settle, fd, tmp, spath)
+    else:
+        _settle(fd, tmp, spath)
+        fsync_dir(os.path.dirname(spath) or ".")
+    return Path(spath)
 
 
 def atomic_write_text(path, text: str) -> Path:

@@ -1,4 +1,4 @@
-"""The WHU camera file: exactly ten lines (spec/whu-format.md section 2).
+"""The WHU camera file: exactly ten lines (docs/format.md, "The camera file").
 
 ```
 extrinsic
@@ -172,28 +172,109 @@ def loader_window_m(depth_min_m: float, depth_max_m: float, interval_m: float) -
     return depth_min_m + interval_m, depth_min_m + (D - 2) * interval_m
 
 
+@nb.njit(cache=True, nogil=True)
+def _outside_count(d, lo, hi, scale):
+    """(valid values, of them outside (lo, hi]) of a 2-D array; a value x counts as x * scale metres."""
+    n = 0
+    bad = 0
+    for i in range(d.shape[0]):
+        for j in range(d.shape[1]):
+            x = np.float64(d[i, j]) * scale
+            if x > 0 and x < np.inf:
+                n += 1
+                if x <= lo or x > hi:
+                    bad += 1
+    return n, bad
+
+
 def outside_share(depth_m: np.ndarray, depth_min_m: float, depth_max_m: float, interval_m: float) -> float:
     """The share of the valid (> 0, finite) depths that the loaders would drop under this depth line:
-    0 means the line brackets the ground truth. Used by `whugen check` and by crop's fixed ranges alike."""
+    0 means the line brackets the ground truth. Used by `whugen check` and by crop's fixed ranges alike.
+    ``depth_m`` is metres, or a depth PNG's uint16 values (judged as value / 64 m, exactly)."""
     d = np.asarray(depth_m)
-    dv = d[(d > 0) & np.isfinite(d)]
-    if dv.size == 0:
-        return 0.0
+    scale = 1.0 / 64.0 if d.dtype == np.uint16 else 1.0
+    if d.dtype not in (np.float32, np.float64, np.uint16):
+        d = d.astype(np.float64)
+    if d.ndim != 2:
+        d = d.reshape(1, -1)
     lo, hi = loader_window_m(depth_min_m, depth_max_m, interval_m)
-    return float(((dv <= lo) | (dv > hi)).mean())
+    n, bad = _outside_count(d, lo, hi, scale)
+    return bad / n if n else 0.0
+
+
+@nb.njit(cache=True, nogil=True)
+def u16_min_max_count(d):
+    """(min of the values > 0, max, how many are > 0) of a 2-D uint16 array of any strides; (0, 0, 0) if
+    none is > 0. One pass, no copy."""
+    lo = 65536
+    hi = 0
+    n = 0
+    for i in range(d.shape[0]):
+        for j in range(d.shape[1]):
+            x = d[i, j]
+            if x > 0:
+                n += 1
+                if x < lo:
+                    lo = x
+                if x > hi:
+                    hi = x
+    if hi == 0:
+        return 0, 0, 0
+    return lo, hi, n
+
+
+@nb.njit(cache=True, nogil=True)
+def u16_windows_min_max_count(d, x0s, y0s, w, h):
+    """:func:`u16_min_max_count` of many w x h windows of one array at (x0s[k], y0s[k]): (k, 3) int64."""
+    out = np.zeros((x0s.shape[0], 3), np.int64)
+    for k in range(x0s.shape[0]):
+        lo = 65536
+        hi = 0
+        n = 0
+        for i in range(y0s[k], y0s[k] + h):
+            for j in range(x0s[k], x0s[k] + w):
+                x = d[i, j]
+                if x > 0:
+                    n += 1
+                    if x < lo:
+                        lo = x
+                    if x > hi:
+                        hi = x
+        if hi > 0:
+            out[k, 0] = lo
+            out[k, 1] = hi
+            out[k, 2] = n
+    return out
+
+
+def range_from_u16_min_max(lo_u: int, hi_u: int, interval_m: float = 0.1, margin_intervals: int = 2):
+    """:func:`depth_range_m` of a depth PNG's values whose smallest valid value is lo_u and largest hi_u."""
+    if hi_u == 0:
+        return 0.0, 0.0
+    return _bracket(lo_u / 64.0, hi_u / 64.0, interval_m, margin_intervals)
+
+
+def _bracket(dmin, dmax, interval_m, margin_intervals):
+    lo = math.floor(dmin / interval_m) - margin_intervals
+    hi = math.ceil(dmax / interval_m) + margin_intervals + 1
+    return round(max(lo, 0) * interval_m, 9), round(hi * interval_m, 9)
 
 
 def depth_range_m(depth_m: np.ndarray, interval_m: float = 0.1, margin_intervals: int = 2):
     """(DEPTH_MIN, DEPTH_MAX) that bracket every valid (> 0) depth with a margin of whole intervals.
+
+    ``depth_m`` is a depth map in metres, or a depth PNG's uint16 values (round(depth * 64)), which give the
+    same range as the metres they decode to (every u16 / 64 is exact in float32 and float64).
 
     Loaders keep ground truth in (min + interval, min + (D - 2) * interval]; the min side gets
     ``margin_intervals`` intervals below the floor of the smallest depth, the max side one more than that
     above the ceiling of the largest, so either plane-count convention (D or D + 1) keeps every pixel.
     Returns (0.0, 0.0) when nothing is valid.
     """
+    if depth_m.dtype == np.uint16 and depth_m.ndim == 2:
+        lo_u, hi_u, _ = u16_min_max_count(depth_m)
+        return range_from_u16_min_max(lo_u, hi_u, interval_m, margin_intervals)
     dmin, dmax = valid_min_max(np.ascontiguousarray(depth_m))
     if dmax < 0:
         return 0.0, 0.0
-    lo = math.floor(dmin / interval_m) - margin_intervals
-    hi = math.ceil(dmax / interval_m) + margin_intervals + 1
-    return round(max(lo, 0) * interval_m, 9), round(hi * interval_m, 9)
+    return _bracket(dmin, dmax, interval_m, margin_intervals)

@@ -5,7 +5,9 @@ reading is handled here and nowhere else; writing uses whugen's own parallel enc
 """
 from __future__ import annotations
 
+import struct
 from pathlib import Path
+from zlib import error as zlib_error
 
 import cv2
 import numba as nb
@@ -13,7 +15,7 @@ import numpy as np
 
 from .. import WhugenError
 from .atomic import atomic_write_bytes
-from .png import encode_png_fast
+from .png import NotIndexed, decode_png_rows, encode_png_fast
 
 #: depth PNG encoding: stored value = round(depth_m * DEPTH_SCALE)
 DEPTH_SCALE = 64.0
@@ -66,51 +68,40 @@ def depth_u16_to_m(depth_u16: np.ndarray) -> np.ndarray:
     return np.asarray(depth_u16, dtype=np.float32) / np.float32(DEPTH_SCALE)
 
 
-def encode_png(array: np.ndarray, path_for_errors: str = "image") -> bytes:
+def encode_png(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None) -> bytes:
     """PNG bytes of a uint8 (H, W, 3) RGB or uint16 (H, W) array (parallel encoder, RGB order)."""
     try:
-        return encode_png_fast(array)
+        return encode_png_fast(array, threads)
     except ValueError as e:
         raise WhugenError(f"{path_for_errors}: {e}") from None
 
 
-def encode_rgb_png(rgb: np.ndarray, path_for_errors: str = "image") -> bytes:
+def encode_rgb_png(rgb: np.ndarray, path_for_errors: str = "image", threads: int | None = None) -> bytes:
     rgb = np.asarray(rgb)
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise WhugenError(f"{path_for_errors}: RGB images must be uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
-    return encode_png(rgb, path_for_errors)
+    return encode_png(rgb, path_for_errors, threads)
 
 
-def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth") -> bytes:
-    return encode_png(depth_m_to_u16(depth_m, path_for_errors), path_for_errors)
+def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth", threads: int | None = None) -> bytes:
+    return encode_png(depth_m_to_u16(depth_m, path_for_errors), path_for_errors, threads)
 
 
-def write_rgb_png(path, rgb: np.ndarray) -> Path:
-    return atomic_write_bytes(path, encode_rgb_png(rgb, str(path)))
+def write_rgb_png(path, rgb: np.ndarray, threads: int | None = None) -> Path:
+    """Write an 8-bit RGB image; ``threads`` for the encoder (default every core; 1 inside thread pools)."""
+    return atomic_write_bytes(path, encode_rgb_png(rgb, str(path), threads))
 
 
-def write_depth_png(path, depth_m: np.ndarray) -> Path:
+def write_depth_png(path, depth_m: np.ndarray, threads: int | None = None) -> Path:
     """Write a depth map in metres as a 16-bit PNG of round(depth * 64); refuses depths over 1023.98 m."""
-    return atomic_write_bytes(path, encode_depth_png(depth_m, str(path)))
+    return atomic_write_bytes(path, encode_depth_png(depth_m, str(path), threads))
 
 
-def write_u16_png(path, values_u16: np.ndarray) -> Path:
+def write_u16_png(path, values_u16: np.ndarray, threads: int | None = None) -> Path:
     values_u16 = np.asarray(values_u16)
     if values_u16.dtype != np.uint16 or values_u16.ndim != 2:
         raise WhugenError(f"{path}: expected a single-channel uint16 array")
-    return atomic_write_bytes(path, encode_png(values_u16, str(path)))
-
-
-def _read(path, flags) -> np.ndarray:
-    path = Path(path)
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except OSError as e:
-        raise WhugenError(f"{path}: cannot read: {e.strerror or e}") from None
-    img = cv2.imdecode(data, flags) if data.size else None
-    if img is None:
-        raise WhugenError(f"{path}: not a readable image (truncated or corrupt)")
-    return img
+    return atomic_write_bytes(path, encode_png(values_u16, str(path), threads))
 
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -131,25 +122,132 @@ def png_header(path) -> tuple[int, int, int, int]:
     return w, h, head[24], head[25]
 
 
-def read_png_raw(path) -> np.ndarray:
-    """The PNG's stored samples, unchanged (channel count and bit depth as in the file; BGR order)."""
-    return _read(path, cv2.IMREAD_UNCHANGED)
+def verify_png(path, width: int | None = None, height: int | None = None, bits: int | None = None,
+               colour: int | None = None) -> str | None:
+    """Check a PNG without decoding it: the signature, the IHDR (size, bit depth, colour type as asked), every
+    chunk's CRC (so a truncated file or one flipped byte is found) and an IEND at the end. Returns what is
+    wrong, or None."""
+    from zlib_ng import zlib_ng
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        return f"{path}: cannot read: {e.strerror or e}"
+    if data[:8] != PNG_SIGNATURE:
+        return f"{path}: not a PNG file"
+    mv = memoryview(data)
+    pos, n, seen_end, ihdr = 8, len(data), False, None
+    while pos + 12 <= n:
+        length = int.from_bytes(mv[pos:pos + 4], "big")
+        if pos + 12 + length > n:
+            break
+        tag = mv[pos + 4:pos + 8]
+        crc = int.from_bytes(mv[pos + 8 + length:pos + 12 + length], "big")
+        if zlib_ng.crc32(mv[pos + 8:pos + 8 + length], zlib_ng.crc32(tag)) != crc:
+            return f"{path}: corrupt (the CRC of chunk {bytes(tag).decode('latin-1')} does not match)"
+        if bytes(tag) == b"IHDR":
+            ihdr = struct.unpack(">IIBB", mv[pos + 8:pos + 18])
+        if bytes(tag) == b"IEND":
+            seen_end = True
+            break
+        pos += 12 + length
+    if ihdr is None or not seen_end:
+        return f"{path}: truncated or corrupt (no IHDR or IEND)"
+    w, h, b, c = ihdr
+    if (width is not None and w != width) or (height is not None and h != height):
+        return f"{path}: {w} x {h}, expected {width} x {height}"
+    if (bits is not None and b != bits) or (colour is not None and c != colour):
+        return f"{path}: bit depth {b}, colour type {c}, expected {bits} and {colour}"
+    return None
+
+
+def _bytes(path) -> np.ndarray:
+    path = Path(path)
+    try:
+        return np.fromfile(path, dtype=np.uint8)
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot read: {e.strerror or e}") from None
+
+
+def _decode(path, data: np.ndarray, flags) -> np.ndarray:
+    img = cv2.imdecode(data, flags) if data.size else None
+    if img is None:
+        raise WhugenError(f"{path}: not a readable image (truncated or corrupt)")
+    return img
+
+
+def _decode_whole(path, data: np.ndarray) -> np.ndarray:
+    """A whole PNG as stored (RGB order for colour images), through libpng (imagecodecs): 1.2 to 1.4x
+    OpenCV on whugen's frames (bench/png.py), and no BGR copy; OpenCV where imagecodecs is missing."""
+    try:
+        import imagecodecs
+    except ImportError:  # pragma: no cover - imagecodecs is a dependency
+        img = _decode(path, data, cv2.IMREAD_UNCHANGED)
+        return img[:, :, ::-1] if img.ndim == 3 else img
+    try:
+        return imagecodecs.png_decode(data.tobytes() if hasattr(data, "tobytes") else data)
+    except Exception:  # noqa: BLE001 - imagecodecs raises its own error types
+        raise WhugenError(f"{path}: not a readable image (truncated or corrupt)") from None
+
+
+#: whole 8-bit RGB images taller than this go to libpng: there whugen's band decoder was only 1.3x libspng
+#: (bench/png.py), short of the 1.5x that keeps whugen's own codec; tiles, depth maps and windows it reads
+#: 1.8x to 6x faster
+OWN_DECODER_MAX_RGB_ROWS = 1024
+
+
+def _read_any(path, data, rows=None, cols=None):
+    """Rows x cols (None: all) of a PNG as stored (RGB order for colour): whugen's band decoder for
+    whugen's own PNGs where the benchmark says it wins, libpng (imagecodecs) otherwise."""
+    whole_rgb = rows is None and cols is None and data.size > 26 and data[25] == 2 \
+        and int.from_bytes(data[20:24].tobytes(), "big") > OWN_DECODER_MAX_RGB_ROWS
+    if not whole_rgb:
+        r0, r1 = rows if rows is not None else (0, None)
+        c0, c1 = cols if cols is not None else (0, None)
+        try:
+            return decode_png_rows(data, r0, r1, x0=c0, x1=c1)
+        except NotIndexed:
+            pass
+        except (ValueError, struct.error, zlib_error) as e:
+            raise WhugenError(f"{path}: not a readable image (truncated or corrupt: {e})") from None
+    img = _decode_whole(path, data)
+    if rows is not None:
+        img = img[rows[0]:rows[1]]
+    if cols is not None:
+        img = img[:, cols[0]:cols[1]]
+    return img
+
+
+def read_png_stored(path) -> np.ndarray:
+    """A whole PNG as stored (colour images in RGB order, any channel count and bit depth), for callers that
+    judge the format themselves (`whugen check`)."""
+    return _read_any(path, _bytes(path))
+
+
+def read_png_window(path, rows=None, cols=None, kind: str = "rgb") -> np.ndarray:
+    """A window of a PNG: rows [r0, r1) and columns [c0, c1) (None: all) of an 8-bit RGB image
+    (``kind="rgb"``, RGB order) or a single-channel 16-bit map (``kind="u16"``).
+
+    whugen's own PNGs are read band by band (only the bands under the window are inflated, on every core,
+    and only its columns unfiltered); other PNGs, and whole RGB frames, by libpng. One-line errors for a
+    missing, corrupt or wrong kind of file."""
+    img = _read_any(path, _bytes(path), rows, cols)
+    if kind == "rgb":
+        if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+            k = "grey" if img.ndim == 2 else f"{img.shape[2]}-channel"
+            raise WhugenError(f"{path}: expected an 8-bit RGB image, found {k} {img.dtype}")
+    elif img.dtype != np.uint16 or img.ndim != 2:
+        raise WhugenError(f"{path}: expected a single-channel 16-bit PNG, found {img.dtype} {img.shape}")
+    return img
 
 
 def read_rgb_png(path) -> np.ndarray:
     """An 8-bit 3-channel RGB image (H, W, 3); refuses grey, RGBA and 16-bit files."""
-    img = read_png_raw(path)
-    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
-        kind = "grey" if img.ndim == 2 else f"{img.shape[2]}-channel"
-        raise WhugenError(f"{path}: expected an 8-bit RGB image, found {kind} {img.dtype}")
-    return np.ascontiguousarray(img[:, :, ::-1])
+    return read_png_window(path, kind="rgb")
 
 
 def read_u16_png(path) -> np.ndarray:
-    img = read_png_raw(path)
-    if img.dtype != np.uint16 or img.ndim != 2:
-        raise WhugenError(f"{path}: expected a single-channel 16-bit PNG, found {img.dtype} {img.shape}")
-    return img
+    return read_png_window(path, kind="u16")
 
 
 def read_depth_png(path) -> np.ndarray:

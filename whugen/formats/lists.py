@@ -1,4 +1,4 @@
-"""pair.txt and index.txt of the multi-view set (spec section 4), with both parsers public code uses.
+"""pair.txt and index.txt of the multi-view set (docs/format.md, "The multi-view set"), with both parsers public code uses.
 
 pair.txt: the record count N, then per record a line with the reference view alone and a line
 ``M s1 ... sM`` (no scores, no blank lines). Two grammars read it: a token stream (RED-Net's TensorFlow

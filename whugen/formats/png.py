@@ -1,38 +1,137 @@
-"""A parallel PNG encoder for large 8-bit RGB and 16-bit grey images.
+"""whugen's PNG codec for large 8-bit RGB and 16-bit grey images: parallel, and readable by window.
 
-Rows are filtered with PNG's 'Up' filter and cut into fixed bands of rows; each band is deflated on its
-own in a thread (zlib-ng, about twice as fast as zlib, releases the GIL); the raw deflate streams are
-joined with sync flushes into one valid zlib stream, as pigz does. The band size is fixed, not tied to the thread count,
-so the bytes are the same whatever the number of threads. Any PNG reader decodes the result.
+Writing: rows are cut into fixed bands of ``BAND_ROWS`` rows. Inside a band every row is filtered with
+PNG's 'Up' filter; the first row of a band is stored unfiltered ('None'), so a band depends on no other.
+Each band is deflated on its own in a thread (RGB: one Huffman-only block by whugen's numba block writer,
+:mod:`.deflate`; 16-bit maps: zlib-ng level 2, whose string matching pays on smooth depth rows; both
+release the GIL), and the raw deflate streams are joined with sync flushes into one valid zlib stream
+(as pigz does). The band size is fixed,
+not tied to the thread count, so the bytes are the same whatever the number of threads. Any PNG reader
+decodes the result.
+
+Reading: the file carries a private ancillary chunk ``whIX`` (ignored by other readers, and marked unsafe
+to copy, so an editor that rewrites the pixels drops it) with the byte offset of every band in the IDAT
+data. :func:`decode_png_rows` then inflates only the bands that cover the rows asked for, in parallel, and
+undoes the filter with one cumulative sum per band. A PNG without the chunk (or with any surprise in it)
+is read by OpenCV instead, so every PNG reads the same either way; `tests/test_png.py` checks both against
+OpenCV and Pillow.
 """
 from __future__ import annotations
 
+import os
 import struct
 from concurrent.futures import ThreadPoolExecutor
 
+import numba as nb
 import numpy as np
 from zlib_ng import zlib_ng
 
+from .deflate import CL_ORDER, huffman_block
+
 BAND_ROWS = 256
-#: (zlib strategy, level) per strategy name
+#: (zlib strategy, level) per strategy name; "huffman" is whugen's own Huffman-only block writer
+#: (formats/deflate.py), which codes what zlib-ng's Z_HUFFMAN_ONLY does, about 2.8x faster
 _STRATEGIES = {"huffman": (zlib_ng.Z_HUFFMAN_ONLY, 1), "default": (zlib_ng.Z_DEFAULT_STRATEGY, 2)}
 _SIG = b"\x89PNG\r\n\x1a\n"
+INDEX_CHUNK = b"whIX"
+#: bands are coded or decoded in a thread pool only from this many on: for a tile (two bands of a 768 x 384
+#: tile) starting threads costs more than it gains, and tiles are handled in parallel by their callers
+MIN_BANDS_FOR_THREADS = 4
+_INDEX_HEAD = ">BII"        # version, band rows, number of bands; then one >Q offset per band
+_INDEX_VERSION = 1
+
+
+def default_threads() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def _chunk(tag: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib_ng.crc32(data, zlib_ng.crc32(tag)))
 
 
-def _band(rows: np.ndarray, above: np.ndarray | None, last: bool, strategy: str) -> tuple[bytes, int, int]:
-    """Filter rows with 'Up' (byte minus the byte above), prefix filter type 2, deflate one band."""
-    h, n = rows.shape
-    filt = np.empty((h, n + 1), np.uint8)
-    filt[:, 0] = 2
-    filt[0, 1:] = rows[0] if above is None else rows[0] - above
-    np.subtract(rows[1:], rows[:-1], out=filt[1:, 1:])
-    strat, level = _STRATEGIES[strategy]
-    comp = zlib_ng.compressobj(level, zlib_ng.DEFLATED, -15, 9, strat)
-    out = comp.compress(filt) + comp.flush(zlib_ng.Z_FINISH if last else zlib_ng.Z_SYNC_FLUSH)
+@nb.njit(cache=True, nogil=True)
+def _filter_rgb(img, r0, r1, filt, counts):
+    """PNG filter of rows [r0, r1) of an 8-bit RGB image (any strides) into ``filt`` (one row each, a filter
+    byte first): the first row 'None', the rest 'Up'; ``counts`` gets how often each byte value is written
+    (what the Huffman code is built from). The difference and the count are separate loops, so the first
+    vectorises."""
+    w = img.shape[1]
+    for i in range(r1 - r0):
+        r = r0 + i
+        filt[i, 0] = 0 if i == 0 else 2
+        o = filt[i, 1:]
+        if i == 0:
+            for x in range(w):
+                for c in range(3):
+                    o[3 * x + c] = img[r, x, c]
+        else:
+            for x in range(w):
+                for c in range(3):
+                    o[3 * x + c] = img[r, x, c] - img[r - 1, x, c]
+    _count_bytes(filt.reshape(-1), counts)
+
+
+@nb.njit(cache=True, nogil=True)
+def _count_bytes(a, counts):
+    """counts[v] = how often byte value v occurs in ``a`` (four partial tables: no store-to-load stalls)."""
+    c0 = np.zeros(256, np.int64)
+    c1 = np.zeros(256, np.int64)
+    c2 = np.zeros(256, np.int64)
+    c3 = np.zeros(256, np.int64)
+    n = a.shape[0]
+    m = n - n % 4
+    for i in range(0, m, 4):
+        c0[a[i]] += 1
+        c1[a[i + 1]] += 1
+        c2[a[i + 2]] += 1
+        c3[a[i + 3]] += 1
+    for i in range(m, n):
+        c0[a[i]] += 1
+    for k in range(256):
+        counts[k] = c0[k] + c1[k] + c2[k] + c3[k]
+
+
+@nb.njit(cache=True, nogil=True)
+def _filter_u16(img, r0, r1, filt):
+    """The same for a 16-bit grey image, big-endian bytes as PNG stores them (no byte-swapped copy)."""
+    w = img.shape[1]
+    for i in range(r1 - r0):
+        r = r0 + i
+        filt[i, 0] = 0 if i == 0 else 2
+        o = filt[i, 1:]
+        if i == 0:
+            for x in range(w):
+                v = img[r, x]
+                o[2 * x] = np.uint8(v >> 8)
+                o[2 * x + 1] = np.uint8(v & 255)
+        else:
+            for x in range(w):
+                v = img[r, x]
+                a = img[r - 1, x]
+                o[2 * x] = np.uint8(v >> 8) - np.uint8(a >> 8)
+                o[2 * x + 1] = np.uint8(v & 255) - np.uint8(a & 255)
+
+
+def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str) -> tuple[bytes, int, int]:
+    """Filter rows [r0, r1) of the image ('None' for the band's first row, 'Up' below; a strided window of a
+    larger image is read in place) and deflate them; (bytes, adler32, length)."""
+    w = img.shape[1]
+    bpp = 3 if img.ndim == 3 else 2
+    filt = np.empty((r1 - r0, w * bpp + 1), np.uint8)
+    counts = np.empty(256 if bpp == 3 else 0, np.int64)
+    if bpp == 3:
+        _filter_rgb(img, r0, r1, filt, counts)
+    else:
+        _filter_u16(img, r0, r1, filt)
+    if strategy == "huffman":
+        out = huffman_block(filt.reshape(-1), last, CL_ORDER, counts).tobytes()
+    else:
+        strat, level = _STRATEGIES[strategy]
+        comp = zlib_ng.compressobj(level, zlib_ng.DEFLATED, -15, 9, strat)
+        out = comp.compress(filt) + comp.flush(zlib_ng.Z_FINISH if last else zlib_ng.Z_SYNC_FLUSH)
     return out, zlib_ng.adler32(filt), filt.size
 
 
@@ -46,44 +145,195 @@ def _adler32_combine(a1: int, a2: int, len2: int) -> int:
     return (s2 << 16) | s1
 
 
-def encode_png_fast(img: np.ndarray, threads: int = 2, strategy: str | None = None) -> bytes:
+def _ihdr(img: np.ndarray) -> bytes:
+    """The IHDR payload of a uint8 RGB or uint16 grey image."""
+    if img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3:
+        h, w = img.shape[:2]
+        return struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    if img.dtype == np.uint16 and img.ndim == 2:
+        h, w = img.shape
+        return struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0)
+    raise ValueError(f"the PNG encoder takes uint8 (H, W, 3) or uint16 (H, W), got {img.dtype} {img.shape}")
+
+
+def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str | None = None) -> bytes:
     """PNG bytes of a uint8 (H, W, 3) RGB image or a uint16 (H, W) grey image (channel order as given).
 
     ``strategy``: "huffman" (no string matching, level 1: about 1.4x faster on photographic images for
     ~15 % larger files) or "default" (level 2). None picks huffman for 8-bit RGB and default for 16-bit
-    maps, whose smooth rows compress well with matching.
+    maps, whose smooth rows compress well with matching. ``threads``: default, every core.
     """
-    img = np.ascontiguousarray(img)
-    if img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3:
-        h, w = img.shape[:2]
-        rows = img.reshape(h, w * 3)
-        ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
-    elif img.dtype == np.uint16 and img.ndim == 2:
-        h, w = img.shape
-        rows = img.astype(">u2").view(np.uint8).reshape(h, w * 2)
-        ihdr = struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0)
-    else:
-        raise ValueError(f"encode_png_fast takes uint8 (H, W, 3) or uint16 (H, W), got {img.dtype} {img.shape}")
+    img = np.asarray(img)
+    if img.dtype.kind == "u" and img.dtype.itemsize == 2 and img.dtype.byteorder == ">":
+        img = img.astype(np.uint16)
+    ihdr = _ihdr(img)
+    h = img.shape[0]
     if strategy is None:
         strategy = "huffman" if img.ndim == 3 else "default"
     if strategy not in _STRATEGIES:
         raise ValueError(f"unknown PNG strategy {strategy!r}")
     starts = list(range(0, h, BAND_ROWS))
-    jobs = [(rows[s:s + BAND_ROWS], rows[s - 1] if s else None, i == len(starts) - 1, strategy)
-            for i, s in enumerate(starts)]
-    if threads > 1 and len(jobs) > 1:
-        with ThreadPoolExecutor(threads) as ex:
+    jobs = [(img, s, min(h, s + BAND_ROWS), i == len(starts) - 1, strategy) for i, s in enumerate(starts)]
+    threads = default_threads() if threads is None else threads
+    if threads > 1 and len(jobs) >= MIN_BANDS_FOR_THREADS:
+        with ThreadPoolExecutor(min(threads, len(jobs))) as ex:
             parts = list(ex.map(lambda j: _band(*j), jobs))
     else:
         parts = [_band(*j) for j in jobs]
     adler = 1
-    for _, a, n in parts:
+    offsets, pos = [], 2
+    for p, a, n in parts:
         adler = _adler32_combine(adler, a, n)
+        offsets.append(pos)
+        pos += len(p)
+    index = struct.pack(_INDEX_HEAD, _INDEX_VERSION, BAND_ROWS, len(parts)) + struct.pack(f">{len(offsets)}Q", *offsets)
     # the IDAT chunk's pieces, its CRC computed over them in order: one copy of the data, in the join
     idat = [b"\x78\x01"] + [p for p, _, _ in parts] + [struct.pack(">I", adler)]
     crc = zlib_ng.crc32(b"IDAT")
     for piece in idat:
         crc = zlib_ng.crc32(piece, crc)
     length = sum(len(piece) for piece in idat)
-    return b"".join([_SIG, _chunk(b"IHDR", ihdr), struct.pack(">I", length), b"IDAT", *idat,
-                     struct.pack(">I", crc), _chunk(b"IEND", b"")])
+    return b"".join([_SIG, _chunk(b"IHDR", ihdr), _chunk(INDEX_CHUNK, index), struct.pack(">I", length), b"IDAT",
+                     *idat, struct.pack(">I", crc), _chunk(b"IEND", b"")])
+
+
+# ------------------------------------------------------------------------------------------ reading
+def _inflate_band(data, size: int) -> bytes:
+    """Inflate one band's raw deflate data to exactly ``size`` bytes: libdeflate (through imagecodecs) when it
+    is there, about 1.3x zlib-ng on this data; a band ends with a sync flush, so an empty final block
+    (0x03 0x00) closes it for libdeflate, which wants a final block."""
+    if _LIBDEFLATE is not None:
+        try:
+            return _LIBDEFLATE(bytes(data) + b"\x03\x00", raw=True, out=size)
+        except Exception as e:  # noqa: BLE001 - imagecodecs raises its own error type
+            raise ValueError(f"a band does not inflate ({e})") from None
+    raw = zlib_ng.decompressobj(-15).decompress(data)
+    if len(raw) < size:
+        raise ValueError("a band of the PNG is truncated")
+    return raw[:size]
+
+
+try:
+    from imagecodecs import deflate_decode as _LIBDEFLATE
+except ImportError:  # pragma: no cover - imagecodecs is a dependency
+    _LIBDEFLATE = None
+
+
+@nb.njit(cache=True, nogil=True)
+def _unfilter_band(f, r_from, r_to, b_from, b_to, out):
+    """Undo a band's filters (row 0 'None', the rest 'Up') for band rows [r_from, r_to) and row bytes
+    [b_from, b_to) into ``out`` (one row each). 'Up' works column by column, so other bytes are skipped;
+    rows above r_from are summed but not kept; rows inside are written straight from the row above (a loop
+    that vectorises)."""
+    n = b_to - b_from
+    prev = f[0, b_from + 1:b_to + 1].copy()
+    for i in range(1, r_from):
+        row = f[i, b_from + 1:b_to + 1]
+        for j in range(n):
+            prev[j] += row[j]
+    if r_from == 0:
+        out[0, :] = prev
+    else:
+        row = f[r_from, b_from + 1:b_to + 1]
+        o = out[0]
+        for j in range(n):
+            o[j] = prev[j] + row[j]
+    for i in range(r_from + 1, r_to):
+        row = f[i, b_from + 1:b_to + 1]
+        o = out[i - r_from]
+        p = out[i - r_from - 1]
+        for j in range(n):
+            o[j] = p[j] + row[j]
+
+
+@nb.njit(cache=True, nogil=True)
+def _unfilter_band_u16(f, r_from, r_to, x_from, x_to, out):
+    """:func:`_unfilter_band` for 16-bit grey: columns [x_from, x_to), big-endian pairs into native uint16."""
+    h = r_to - r_from
+    tmp = np.empty((h, 2 * (x_to - x_from)), np.uint8)
+    _unfilter_band(f, r_from, r_to, 2 * x_from, 2 * x_to, tmp)
+    for i in range(h):
+        for x in range(x_to - x_from):
+            out[i, x] = (np.uint16(tmp[i, 2 * x]) << 8) | np.uint16(tmp[i, 2 * x + 1])
+
+
+class NotIndexed(Exception):
+    """The PNG lacks whugen's band index (or it does not fit the file): read it with a general decoder."""
+
+
+def _parse(data) -> tuple[tuple, tuple, memoryview]:
+    """(IHDR fields, band index (band rows, offsets), IDAT data) of a PNG written by :func:`encode_png_fast`."""
+    mv = memoryview(data)
+    if bytes(mv[:8]) != _SIG:
+        raise NotIndexed
+    pos, ihdr, index, idat = 8, None, None, None
+    n = len(mv)
+    while pos + 8 <= n:
+        length = int.from_bytes(mv[pos:pos + 4], "big")
+        tag = bytes(mv[pos + 4:pos + 8])
+        body = mv[pos + 8:pos + 8 + length]
+        if len(body) != length:
+            raise NotIndexed
+        if tag == b"IHDR":
+            ihdr = struct.unpack(">IIBBBBB", body)
+        elif tag == INDEX_CHUNK:
+            ver, band_rows, nb = struct.unpack(_INDEX_HEAD, body[:9])
+            if ver != _INDEX_VERSION or len(body) != 9 + 8 * nb:
+                raise NotIndexed
+            index = (band_rows, struct.unpack(f">{nb}Q", body[9:]))
+        elif tag == b"IDAT":
+            if idat is not None:
+                raise NotIndexed            # several IDAT chunks: not ours
+            idat = body
+        elif tag == b"IEND":
+            break
+        pos += 12 + length
+    if ihdr is None or index is None or idat is None:
+        raise NotIndexed
+    return ihdr, index, idat
+
+
+def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | None = None,
+                    x0: int = 0, x1: int | None = None) -> np.ndarray:
+    """Rows [y0, y1) and columns [x0, x1) of a PNG written by :func:`encode_png_fast`: uint8 (rows, cols, 3)
+    RGB (in RGB order) or uint16 (rows, cols). Only the bands that cover the rows are inflated, in
+    parallel, and only the columns asked for are unfiltered. Raises :class:`NotIndexed` for a PNG without
+    whugen's band index, and ValueError for a damaged one."""
+    (w, h, bits, colour, comp, filt_m, interlace), (band_rows, offsets), idat = _parse(data)
+    if (bits, colour) not in ((8, 2), (16, 0)) or comp or filt_m or interlace:
+        raise NotIndexed
+    y1 = h if y1 is None else y1
+    x1 = w if x1 is None else x1
+    if not 0 <= y0 <= y1 <= h or not 0 <= x0 <= x1 <= w:
+        raise ValueError(f"window {y0}:{y1} x {x0}:{x1} outside an image of {w} x {h}")
+    bpp = 3 if colour == 2 else 2
+    row_bytes = w * bpp
+    nb = len(offsets)
+    if nb != (h + band_rows - 1) // band_rows:
+        raise NotIndexed
+    ends = list(offsets[1:]) + [len(idat) - 4]
+    b0, b1 = y0 // band_rows, (y1 - 1) // band_rows + 1 if y1 > y0 else y0 // band_rows
+    out = np.empty((y1 - y0, (x1 - x0) * 3), np.uint8) if bpp == 3 else np.empty((y1 - y0, x1 - x0), np.uint16)
+
+    def band(k):
+        r0 = k * band_rows
+        r1 = min(h, r0 + band_rows)
+        need = (r1 - r0) * (row_bytes + 1)
+        f = np.frombuffer(_inflate_band(idat[offsets[k]:ends[k]], need), np.uint8, need).reshape(r1 - r0, row_bytes + 1)
+        if f[0, 0] != 0 or (r1 - r0 > 1 and not (f[1:, 0] == 2).all()):
+            raise NotIndexed        # other filters: not a file of this codec
+        lo, hi = max(r0, y0), min(r1, y1)
+        if bpp == 3:
+            _unfilter_band(f, lo - r0, hi - r0, x0 * 3, x1 * 3, out[lo - y0:hi - y0])
+        else:
+            _unfilter_band_u16(f, lo - r0, hi - r0, x0, x1, out[lo - y0:hi - y0])
+
+    ks = list(range(b0, b1))
+    threads = default_threads() if threads is None else threads
+    if threads > 1 and len(ks) >= MIN_BANDS_FOR_THREADS:
+        with ThreadPoolExecutor(min(threads, len(ks))) as ex:
+            list(ex.map(band, ks))
+    else:
+        for k in ks:
+            band(k)
+    return out.reshape(y1 - y0, x1 - x0, 3) if bpp == 3 else out

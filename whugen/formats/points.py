@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import WhugenError
-from .atomic import atomic_write_bytes, temp_name
+from .atomic import atomic_write_bytes
 
 POINT_FORMATS = ("npy", "las", "ply", "pcd")
 

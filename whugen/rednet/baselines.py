@@ -1,4 +1,4 @@
-"""The paper's two baselines, at the sizes ../shared/spec/rednet.md gives, for the memory comparison.
+"""The paper's two baselines, at the sizes docs/rednet.md gives, for the memory comparison.
 
 * :class:`MVSNet`: an 8-layer feature net to 32 channels at 1/4 resolution, a variance volume
   32 x D x H/4 x W/4, a 3D U-Net regulariser, softmax over D and soft-argmin regression. Memory grows

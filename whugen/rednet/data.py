@@ -1,11 +1,11 @@
-"""The WHU multi-view layout as PyTorch samples (../shared/spec/whu-format.md section 4).
+"""The WHU multi-view layout as PyTorch samples (docs/format.md, "The multi-view set").
 
 ``<root>/<split>/index.txt`` names the units, ``pair.txt`` the reference and source views,
 ``Images|Cams|Depths/<unit>/<view>/<RRRCCC>.*`` the tiles. One sample is one tile of one pair record:
 the reference view first, then its first N - 1 sources. Images are float RGB in [0, 1] (standardise them
 with :func:`standardise` after any augmentation); cameras are the photo-convention K at full resolution,
 Rwc and C_world, as float64; depth is the reference's z-depth in metres (0 = none), and the depth planes
-follow the reference camera file's DEPTH_MIN and interval under the spec's plane-count rule.
+follow the reference camera file's DEPTH_MIN and interval under the plane-count rule of docs/rednet.md.
 """
 from __future__ import annotations
 

@@ -118,7 +118,7 @@ def run(data, *, checkpoint=None, split=None, n_views=3, interval_scale=2.0, max
 
 
 def evaluate(data, *, output=None, **kw) -> dict:
-    """The spec's metrics per tile, per unit and over all tiles; JSON-ready, with the worst tiles' maps."""
+    """The metrics of docs/format.md per tile, per unit and over all tiles; JSON-ready, with the worst tiles' maps."""
     per_tile, per_unit, keep = [], {}, []
     for ref, s, depth, prob in run(data, output=output, **kw):
         gt = s["depth_m"].numpy()

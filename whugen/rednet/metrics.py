@@ -1,4 +1,4 @@
-"""Depth metrics as the RED-Net code computes them (../shared/spec/whu-format.md section 7).
+"""Depth metrics as the RED-Net code computes them (docs/format.md, "Metrics").
 
 Per image over the valid ground-truth pixels, then averaged over images:
 

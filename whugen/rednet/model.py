@@ -1,5 +1,5 @@
 """RED-Net: a recurrent encoder-decoder that regularises one 2D cost map per depth plane
-(Liu & Ji, CVPR 2020; the official TensorFlow code's choices, see ../shared/spec/rednet.md).
+(Liu & Ji, CVPR 2020; the official TensorFlow code's choices, see docs/rednet.md).
 
 Shapes for one 384 x 768 tile: features 16 x 192 x 384; per plane the cost (minus the variance of the
 warped features over all views), conv-GRUs with 8/16/32/64 channels at 1/2, 1/4, 1/8, 1/16 of the input, a

@@ -1,8 +1,10 @@
-"""`whugen crop`: the full-size set -> five-view or three-view MVS units of 768 x 384 tiles (spec section 4).
+"""`whugen crop`: the full-size set -> five-view or three-view MVS units of 768 x 384 tiles (docs/format.md, "The multi-view set").
 
 ```
 OUT/train|test/index.txt  pair.txt  Images/<unit>/<view>/<RRRCCC>.png  Cams/...txt  Depths/...png
 OUT/reports/units/<unit>.json     per-unit report (written last: a unit with a report is complete)
+OUT/reports/layouts/<unit>.json   the unit's ground height and tile windows
+OUT/reports/frames/<frame>.json   what was cut from each frame (tile depth ranges, valid pixels per view)
 OUT/crop_report.json              totals
 ```
 A unit is named after its reference image. View 1 is the reference, views 0 and 2 its neighbours in the
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -22,11 +25,13 @@ import numpy as np
 from .. import WhugenError
 from ..flight import MAX_SIDE_PX
 from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
-from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, outside_share, write_camfile
-from ..formats.images import write_depth_png, write_rgb_png
+from ..formats.camfile import (INTERVAL_RANGE_M, CamFile, outside_share, range_from_u16_min_max,
+                               u16_windows_min_max_count, write_camfile)
+from ..formats.images import depth_u16_to_m, write_rgb_png, write_u16_png
 from ..formats.lists import default_pairs, write_index, write_pairs
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
-from ..parallel import ExecutorConfig, run_tasks
+from ..formats.png import default_threads
+from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..dataset.fullset import FullSet
 
 DEPTH_POLICIES = ("tile", "unit", "fixed")
@@ -125,15 +130,16 @@ def _offset(ref, cam, u, v, z):
     return pu[0] - u, pv[0] - v
 
 
-def layout_unit(fs: FullSet, unit: Unit, cfg: CropConfig) -> Unit:
-    """The unit's mean ground height, tile grid and per-view windows (whole-pixel shifts)."""
+def layout_unit(fs: FullSet, unit: Unit, cfg: CropConfig, ref_depth_m: np.ndarray | None = None) -> Unit:
+    """The unit's mean ground height (from every fourth pixel of the reference depth, which may be given, in
+    metres or as the depth PNG's uint16 values), tile grid and per-view windows (whole-pixel shifts)."""
     ref = fs.camera(unit.views[1])
-    depth = fs.depth(unit.views[1])
+    depth = fs.depth_u16(unit.views[1]) if ref_depth_m is None else ref_depth_m
     sub = depth[::4, ::4]
     vv, uu = np.nonzero(sub > 0)
     if len(vv) == 0:
         raise WhugenError(f"unit {unit.name}: the reference depth map is empty")
-    pts = ref.backproject(uu * 4.0, vv * 4.0, sub[vv, uu])
+    pts = ref.backproject(uu * 4.0, vv * 4.0, depth_u16_to_m(sub[vv, uu]) if sub.dtype == np.uint16 else sub[vv, uu])
     unit.ground_z_m = float(np.mean(pts[:, 2]))
     z = unit.ground_z_m
     # the region every view sees, in reference pixels
@@ -172,16 +178,8 @@ def layout_unit(fs: FullSet, unit: Unit, cfg: CropConfig) -> Unit:
 
 
 def assign_split(fs: FullSet, unit: Unit, cfg: CropConfig) -> None:
-    reg = fs.region_of(unit.views[1], unit.ground_z_m)
-    unit.region = reg["id"] if reg else None
-    if cfg.split:
-        for split, ids in cfg.split.items():
-            if unit.region in ids:
-                unit.split = split
-                return
-        unit.split = "train"
-    else:
-        unit.split = reg.get("split", "train") if reg else "train"
+    """The unit's region and split, by where its reference image's principal ray meets the scene's ground."""
+    unit.region, unit.split = fs.split_of(unit.views[1], cfg.split)
 
 
 def pair_records(unit: Unit, fs: FullSet, cfg: CropConfig):
@@ -197,63 +195,139 @@ def pair_records(unit: Unit, fs: FullSet, cfg: CropConfig):
 
 
 # ------------------------------------------------------------------------------------------ tasks
+# A crop runs in three rounds of tasks, each journalled, so a re-run redoes only what is missing or damaged:
+#   layout U  the unit's ground height and tile windows (from its reference depth) -> reports/layouts/U.json
+#   frame F   every tile of every unit that has frame F as a view, cut from F read once (only the rows and
+#             columns those windows cover) -> the tiles, their camera files, reports/frames/F.json
+#   unit U    the unit's report from its frames' reports (and, for the unit depth range, its camera files)
+#             -> reports/units/U.json, written last: a unit with a report is complete
+# so each frame is decoded once however many units see it, not once per unit and view.
+#: units laid out per layout task (in threads)
+LAYOUT_GROUP = 4
+
+
 def _init(root, cfg_dict, out):
-    return {"fs": FullSet.open(root), "cfg": CropConfig(**cfg_dict), "out": Path(out)}
+    return {"fs": FullSet.open(root, verify=False), "cfg": CropConfig(**cfg_dict), "out": Path(out)}
 
 
-def _crop_unit(ctx, unit_dict):
+def _layout_task(ctx, group):
+    """The layouts of a few units, side by side in threads (numpy's array work releases the GIL)."""
     fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
-    unit = Unit(**unit_dict)
-    base = out / unit.split
-    per_view = []
-    tiles_depth, tile_depths = {}, {}
-    for v, nm in enumerate(unit.views):
-        img, dep = fs.image(nm), fs.depth(nm)
-        for sub in ("Images", "Cams", "Depths"):
-            (base / sub / unit.name / str(v)).mkdir(parents=True, exist_ok=True)
-        valid, n = 0, 0
-        for t in unit.tiles:
-            wx, wy = t["windows"][v]
-            tile_d = dep[wy:wy + cfg.tile_h, wx:wx + cfg.tile_w]
-            write_rgb_png(base / "Images" / unit.name / str(v) / f"{t['name']}.png",
-                          img[wy:wy + cfg.tile_h, wx:wx + cfg.tile_w])
-            write_depth_png(base / "Depths" / unit.name / str(v) / f"{t['name']}.png", tile_d)
-            tiles_depth[(v, t["name"])] = depth_range_m(tile_d, cfg.depth_interval_m, cfg.margin_intervals)
-            if cfg.depth_range == "fixed":
-                tile_depths[(v, t["name"])] = tile_d
-            valid += int((tile_d > 0).sum())
-            n += tile_d.size
-        per_view.append({"image": nm, "valid_share": valid / n if n else 0.0})
-        del img, dep
-    if cfg.depth_range == "unit":
-        rngs = [r for r in tiles_depth.values() if r[1] > 0]
-        unit_rng = (min(r[0] for r in rngs), max(r[1] for r in rngs)) if rngs else (0.0, 0.0)
-    lo_all, hi_all = math.inf, -math.inf
-    for v, nm in enumerate(unit.views):
-        full = fs.camfile(nm)
-        for t in unit.tiles:
-            wx, wy = t["windows"][v]
-            if cfg.depth_range == "tile":
-                dmin, dmax = tiles_depth[(v, t["name"])]
-            elif cfg.depth_range == "unit":
-                dmin, dmax = unit_rng
-            else:
-                dmin, dmax = cfg.fixed_range_m
-                tmin, tmax = tiles_depth[(v, t["name"])]
-                if tmax > 0 and outside_share(tile_depths[(v, t["name"])], dmin, dmax, cfg.depth_interval_m) > 0:
-                    raise WhugenError(f"unit {unit.name} view {v} tile {t['name']}: depths "
-                                      f"{tmin:.1f}-{tmax:.1f} m are outside the fixed range {dmin}-{dmax} m "
-                                      "(as loaders read it)")
-            lo_all, hi_all = min(lo_all, dmin), max(hi_all, dmax)
-            cam = full.camera.crop(wx, wy, cfg.tile_w, cfg.tile_h, name=t["name"])
-            cf = CamFile(cam, dmin, dmax, cfg.depth_interval_m, full.image_index,
-                         wx - t["col"] * cfg.tile_w, wy - t["row"] * cfg.tile_h, t["row"], t["col"])
-            write_camfile(base / "Cams" / unit.name / str(v) / f"{t['name']}.txt", cf)
+
+    def one(unit_dict):
+        unit = Unit(**unit_dict)
+        layout_unit(fs, unit, cfg, fs.depth_u16(unit.views[1]))
+        doc = {"unit": unit.name, "ground_z_m": unit.ground_z_m, "tiles": unit.tiles}
+        atomic_write_text(out / "reports" / "layouts" / f"{unit.name}.json", json.dumps(doc) + "\n")
+        return doc
+
+    return thread_map(one, group, default_threads())
+
+
+def _tile_camfile(full, t, wx, wy, cfg, dmin, dmax) -> CamFile:
+    cam = full.camera.crop(wx, wy, cfg.tile_w, cfg.tile_h, name=t["name"])
+    return CamFile(cam, dmin, dmax, cfg.depth_interval_m, full.image_index,
+                   wx - t["col"] * cfg.tile_w, wy - t["row"] * cfg.tile_h, t["row"], t["col"])
+
+
+def _frame_task(ctx, job):
+    """Cut frame ``job["frame"]`` for every (unit, view) in ``job["uses"]``: read it once, write the tiles
+    (and, unless the unit's depth range is shared by all its views, their camera files)."""
+    fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
+    name, uses = job["frame"], job["uses"]
+    wins = [(w[0], w[1]) for u in uses for w in (t["windows"][u["view"]] for t in u["tiles"])]
+    rep = {"frame": name, "uses": []}
+    if wins:
+        rows = (min(y for _, y in wins), max(y for _, y in wins) + cfg.tile_h)
+        cols = (min(x for x, _ in wins), max(x for x, _ in wins) + cfg.tile_w)
+        dep = fs.depth_u16(name, rows, cols)
+        ranges = {}
+        for u in uses:
+            xy = np.array([t["windows"][u["view"]] for t in u["tiles"]], np.int64).reshape(-1, 2)
+            stats = u16_windows_min_max_count(dep, xy[:, 0] - cols[0], xy[:, 1] - rows[0], cfg.tile_w, cfg.tile_h)
+            for t, (lo, hi, n) in zip(u["tiles"], stats.tolist()):
+                wx, wy = t["windows"][u["view"]]
+                d = dep[wy - rows[0]:wy - rows[0] + cfg.tile_h, wx - cols[0]:wx - cols[0] + cfg.tile_w]
+                rng = range_from_u16_min_max(lo, hi, cfg.depth_interval_m, cfg.margin_intervals)
+                if cfg.depth_range == "fixed" and hi > 0:
+                    dmin, dmax = cfg.fixed_range_m
+                    if outside_share(d, dmin, dmax, cfg.depth_interval_m) > 0:
+                        raise WhugenError(f"unit {u['unit']} view {u['view']} tile {t['name']}: depths "
+                                          f"{lo / 64:.1f}-{hi / 64:.1f} m are outside the fixed range {dmin}-{dmax} "
+                                          "m (as loaders read it)")
+                ranges[(u["unit"], t["name"])] = (rng, int(n), d)
+        img = fs.image(name, rows, cols)
+        full = fs.camfile(name)
+        jobs = []
+        for u in uses:
+            base = out / u["split"]
+            for sub in ("Images", "Cams", "Depths"):
+                (base / sub / u["unit"] / str(u["view"])).mkdir(parents=True, exist_ok=True)
+            for t in u["tiles"]:
+                jobs.append((u, t))
+
+        root = os.fspath(out)
+
+        def cut(job):
+            u, t = job
+            tail = f"{u['unit']}/{u['view']}/{t['name']}"
+            wx, wy = t["windows"][u["view"]]
+            y, x = wy - rows[0], wx - cols[0]
+            rng, _, d = ranges[(u["unit"], t["name"])]
+            write_rgb_png(f"{root}/{u['split']}/Images/{tail}.png", img[y:y + cfg.tile_h, x:x + cfg.tile_w], threads=1)
+            write_u16_png(f"{root}/{u['split']}/Depths/{tail}.png", d, threads=1)
+            if cfg.depth_range != "unit":
+                dmin, dmax = rng if cfg.depth_range == "tile" else cfg.fixed_range_m
+                write_camfile(f"{root}/{u['split']}/Cams/{tail}.txt", _tile_camfile(full, t, wx, wy, cfg, dmin, dmax))
+
+        thread_map(cut, jobs, default_threads())
+        for u in uses:
+            rep["uses"].append({"unit": u["unit"], "view": u["view"],
+                                "valid": sum(ranges[(u["unit"], t["name"])][1] for t in u["tiles"]),
+                                "ranges": [list(ranges[(u["unit"], t["name"])][0]) for t in u["tiles"]]})
+    atomic_write_text(out / "reports" / "frames" / f"{name}.json", json.dumps(rep) + "\n")
+    return rep
+
+
+def _unit_task(ctx, job):
+    """The unit's report from its layout and its frames' reports; for the unit-wide depth range, also the
+    camera files of all its tiles."""
+    fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
+    unit = Unit(**job["unit"])
+    lay = job["layout"]
+    unit.ground_z_m, unit.tiles = lay["ground_z_m"], lay["tiles"]
+    per_view = [next(x for x in job["frames"][v]["uses"] if x["unit"] == unit.name and x["view"] == v)
+                for v in range(len(unit.views))]
+    n_px = len(unit.tiles) * cfg.tile_w * cfg.tile_h
+    if cfg.depth_range == "tile":
+        rngs = [tuple(r) for pv in per_view for r in pv["ranges"]]
+    elif cfg.depth_range == "fixed":
+        rngs = [tuple(cfg.fixed_range_m)] * (len(unit.tiles) * len(unit.views))
+    else:
+        valid = [tuple(r) for pv in per_view for r in pv["ranges"] if r[1] > 0]
+        unit_rng = (min(r[0] for r in valid), max(r[1] for r in valid)) if valid else (0.0, 0.0)
+        rngs = [unit_rng] * (len(unit.tiles) * len(unit.views))
+        base = out / unit.split
+        cams = []
+        for v, nm in enumerate(unit.views):
+            full = fs.camfile(nm)
+            for t in unit.tiles:
+                wx, wy = t["windows"][v]
+                cams.append((base / "Cams" / unit.name / str(v) / f"{t['name']}.txt",
+                             _tile_camfile(full, t, wx, wy, cfg, *unit_rng)))
+        thread_map(lambda pc: write_camfile(*pc), cams, default_threads())
+    if not unit.tiles:
+        base = out / unit.split
+        for v in range(len(unit.views)):
+            for sub in ("Images", "Cams", "Depths"):
+                (base / sub / unit.name / str(v)).mkdir(parents=True, exist_ok=True)
     report = {"unit": unit.name, "split": unit.split, "region": unit.region, "views": unit.views,
               "ground_z_m": unit.ground_z_m, "tiles": len(unit.tiles),
-              "valid_depth_share": float(np.mean([p["valid_share"] for p in per_view])) if unit.tiles else 0.0,
-              "depth_range_m": [lo_all, hi_all] if unit.tiles else None,
-              "tile_names": [t["name"] for t in unit.tiles], "per_view": per_view,
+              "valid_depth_share": float(np.mean([pv["valid"] / n_px for pv in per_view])) if unit.tiles else 0.0,
+              "depth_range_m": [min(r[0] for r in rngs), max(r[1] for r in rngs)] if unit.tiles else None,
+              "tile_names": [t["name"] for t in unit.tiles],
+              "per_view": [{"image": nm, "valid_share": (pv["valid"] / n_px if n_px else 0.0)}
+                           for nm, pv in zip(unit.views, per_view)],
               "pairs": pair_records(unit, fs, cfg)}
     atomic_write_text(out / "reports" / "units" / f"{unit.name}.json", json.dumps(report, indent=1) + "\n")
     return report
@@ -276,7 +350,6 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
         raise WhugenError(f"{fullsize}: no image has the neighbours a {cfg.views}-view unit needs "
                           "(both strip neighbours" + (" and both neighbouring strips)" if cfg.views == 5 else ")"))
     for u in units:
-        layout_unit(fs, u, cfg)
         assign_split(fs, u, cfg)
     check_pair_orders(fs, units, cfg)
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
@@ -313,26 +386,61 @@ def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance,
     if overwrite:
         record.reset()
     atomic_write_text(settings_file, json.dumps(doc, indent=1) + "\n")
-    (out / "reports" / "units").mkdir(parents=True, exist_ok=True)
-    reports = {}
-    todo = []
+    for sub in ("units", "layouts", "frames"):
+        (out / "reports" / sub).mkdir(parents=True, exist_ok=True)
     damaged = set() if overwrite else record.damaged()
+    damaged |= {f"layout {un}" for key in damaged if key.startswith("layout ") for un in key.split()[1:]}
+
+    def kept(kind, name):
+        """A finished task's record, or None when the task must run (again)."""
+        p = out / "reports" / kind / f"{name}.json"
+        if overwrite or f"{kind[:-1]} {name}" in damaged or not p.exists():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except ValueError:
+            return None
+
+    common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out)), progress=progress,
+                  record=record)
+    by_name = {u.name: u for u in units}
+    users: dict[str, list] = {}                     # frame -> [(unit, view)] of every unit
     for u in units:
-        rp = out / "reports" / "units" / f"{u.name}.json"
-        if rp.exists() and not overwrite and u.name not in damaged:
-            reports[u.name] = json.loads(rp.read_text())
-        else:
-            todo.append(asdict(u))
+        for v, nm in enumerate(u.views):
+            users.setdefault(nm, []).append((u.name, v))
+    reports = {u.name: kept("units", u.name) for u in units}
+    frames = {nm: kept("frames", nm) for nm in users}
+    run_frames = [nm for nm in fs.names if nm in users and frames[nm] is None]
+    todo_units = [u for u in units if reports[u.name] is None
+                  or any(frames[nm] is None for nm in u.views)]
     try:
-        for _, rep in run_tasks(_crop_unit, todo, executor=executor, init=_init,
-                                init_args=(str(fs.root), settings, str(out)), desc="crop", unit="unit", progress=progress,
-                                key=lambda u: u["name"], record=record):
+        # 1. layouts of the units whose frames or reports are to be made
+        involved = {un for nm in run_frames for un, _ in users[nm]} | {u.name for u in todo_units}
+        layouts = {un: kept("layouts", un) for un in sorted(involved)}
+        need = [asdict(by_name[un]) for un in sorted(involved) if layouts[un] is None]
+        groups = [need[i:i + LAYOUT_GROUP] for i in range(0, len(need), LAYOUT_GROUP)]
+        for _, lays in run_tasks(_layout_task, groups, desc="crop: layout", unit="group",
+                                 key=lambda g: "layout " + " ".join(u["name"] for u in g), **common):
+            for lay in lays:
+                layouts[lay["unit"]] = lay
+        # 2. frames, each read once for every (unit, view) that uses it
+        need = [{"frame": nm, "uses": [{"unit": un, "view": v, "split": by_name[un].split,
+                                        "tiles": layouts[un]["tiles"]} for un, v in users[nm]]}
+                for nm in run_frames]
+        for _, rep in run_tasks(_frame_task, need, desc="crop: frames", unit="frame",
+                                key=lambda j: f"frame {j['frame']}", **common):
+            frames[rep["frame"]] = rep
+        # 3. unit reports
+        need = [{"unit": asdict(u), "layout": layouts[u.name], "frames": [frames[nm] for nm in u.views]}
+                for u in todo_units]
+        for _, rep in run_tasks(_unit_task, need, desc="crop: units", unit="unit",
+                                key=lambda j: f"unit {j['unit']['name']}", **common):
             reports[rep["unit"]] = rep
         totals = _crop_lists(out, cfg, units, reports)
         record.finalise()
     finally:
         record.close()
-    totals.update(cropped=len(todo), skipped=len(units) - len(todo))
+    totals.update(cropped=len(todo_units), skipped=len(units) - len(todo_units))
     return totals
 
 

@@ -1,4 +1,4 @@
-"""Render a flight plan into the full-size set (spec section 5).
+"""Render a flight plan into the full-size set (docs/format.md, "The full-size set").
 
 ```
 OUT/Images/<name>.png     8-bit RGB

@@ -6,6 +6,7 @@ OUT/train|test/<unit>/Left/<RRRCCC>.png  Right/<RRRCCC>.png  Disparity/<RRRCCC>.
 OUT/train_list.txt  test_list.txt    /train/<unit>/Left/<t>.png,/train/<unit>/Right/<t>.png,/train/...
 OUT/train_files.txt test_files.txt   train/<unit>/Left/<t>.png train/<unit>/Right/<t>.png train/...
 OUT/reports/pairs/<unit>.json        per-pair report (written last: a pair with a report is complete)
+OUT/reports/disparity/<unit>.json    each tile's window and shift; reports/frames/<frame>.json
 ```
 Left is image n, right image n + 1 of the same strip (the unit is named after the left image). The nadir,
 unrotated images of one strip are epipolar: d = u_left - u_right = f * B / depth. A tile's right window
@@ -18,16 +19,19 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 
 from .. import WhugenError
 from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
 from ..formats.images import write_rgb_png, write_u16_png
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
-from ..parallel import ExecutorConfig, run_tasks
+from ..formats.png import default_threads
+from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..dataset.fullset import FullSet
 
 DISP_FULL_SCALE = 64.0
@@ -83,75 +87,169 @@ def find_pairs(fs: FullSet) -> list[tuple[str, str]]:
     return [(strips[s][i], strips[s][i + 1]) for s in sorted(strips) for i in sorted(strips[s]) if i + 1 in strips[s]]
 
 
+# A stereo set is made in three rounds of journalled tasks (as crop's):
+#   pair L    the left image's depth -> its full disparity map, the disparity tiles, shifts.txt
+#             -> reports/disparity/L.json (each tile's window and shift)
+#   frame F   frame F's RGB read once: its Left tiles (of the pair it starts) and its Right tiles (of the
+#             pair it ends) -> reports/frames/F.json
+#   report L  reports/pairs/L.json, written last: a pair with a report is complete
 def _init(root, cfg_dict, out, splits):
-    return {"fs": FullSet.open(root), "cfg": StereoConfig(**cfg_dict), "out": Path(out), "splits": splits}
+    return {"fs": FullSet.open(root, verify=False), "cfg": StereoConfig(**cfg_dict), "out": Path(out),
+            "splits": splits}
 
 
-def _stereo_pair(ctx, pair):
+@nb.njit(cache=True, nogil=True)
+def _disparity_from_u16(dep, fB, out):
+    """d = f B / depth (float32, 0 where the depth is 0) from a depth PNG's values: depth = u / 64 in float32,
+    divided in float64 as :func:`disparity_from_depth` does; returns the largest disparity."""
+    mx = np.float32(0.0)
+    for i in range(dep.shape[0]):
+        for j in range(dep.shape[1]):
+            u = dep[i, j]
+            if u > 0:
+                d = np.float32(fB / np.float64(np.float32(u) / np.float32(64.0)))
+                out[i, j] = d
+                if d > mx:
+                    mx = d
+            else:
+                out[i, j] = 0.0
+    return mx
+
+
+@nb.njit(cache=True, nogil=True)
+def _to_u16_scaled(a, scale, out):
+    """round(a * scale) (half to even, in float64) into uint16."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            out[i, j] = np.uint16(np.rint(np.float64(a[i, j]) * scale))
+
+
+@nb.njit(cache=True, nogil=True)
+def _tile_min(disp, x, y, w, h):
+    """The smallest valid (> 0) disparity of a window, or 0 if none is valid."""
+    mn = np.float32(np.inf)
+    for i in range(y, y + h):
+        for j in range(x, x + w):
+            d = disp[i, j]
+            if d > 0 and d < mn:
+                mn = d
+    return mn if mn < np.inf else np.float32(0.0)
+
+
+@nb.njit(cache=True, nogil=True)
+def _tile_stored(disp, x, y, w, h, s, hi32, out):
+    """A tile's stored disparity round((d - s) * 256), 0 where d is invalid or d - s leaves (0, hi32);
+    returns how many valid pixels were dropped so. float32 arithmetic as numpy does it on the float32 map."""
+    dropped = 0
+    s32 = np.float32(s)
+    for i in range(h):
+        for j in range(w):
+            d = disp[y + i, x + j]
+            if d > 0:
+                rel = np.float32(d - s32)
+                if rel <= 0 or rel >= hi32:
+                    dropped += 1
+                    out[i, j] = 0
+                else:
+                    out[i, j] = np.uint16(np.rint(np.float64(rel) * 256.0))
+            else:
+                out[i, j] = 0
+    return dropped
+
+
+def _pair_task(ctx, pair):
     fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
     left_n, right_n = pair
     L, R = fs.camera(left_n), fs.camera(right_n)
     B = epipolar_baseline(L, R)
-    depth = fs.depth(left_n)
-    disp = disparity_from_depth(depth, L.f_px, B)
-    if cfg.full_maps:
-        if disp.max() * DISP_FULL_SCALE > 65535:
-            raise WhugenError(f"{left_n}: disparity {disp.max():.1f} px does not fit the x64 16-bit map")
-        full = np.round(disp.astype(np.float64) * DISP_FULL_SCALE).astype(np.uint16)
-        write_u16_png(out / "full" / f"{left_n}-{right_n}.png", full)
-    left_img, right_img = fs.image(left_n), fs.image(right_n)
+    dep = fs.depth_u16(left_n)
+    disp = np.empty(dep.shape, np.float32)
+    dmax = _disparity_from_u16(dep, L.f_px * B, disp)
+    del dep
     split = ctx["splits"][left_n]
     base = out / split / left_n
     for sub in ("Left", "Right", "Disparity"):
         (base / sub).mkdir(parents=True, exist_ok=True)
+    if cfg.full_maps:
+        if dmax * DISP_FULL_SCALE > 65535:
+            raise WhugenError(f"{left_n}: disparity {dmax:.1f} px does not fit the x64 16-bit map")
+        full = np.empty(disp.shape, np.uint16)
+        _to_u16_scaled(disp, DISP_FULL_SCALE, full)
+        write_u16_png(out / "full" / f"{left_n}-{right_n}.png", full)
+        del full
     W, H = L.width, L.height
     sx, sy = cfg.stride_x or cfg.tile_w, cfg.stride_y or cfg.tile_h
-    tiles, shifts = [], []
-    dropped = 0
-    ncol = (W - cfg.tile_w) // sx + 1
-    nrow = (H - cfg.tile_h) // sy + 1
-    for r in range(nrow):
-        for c in range(ncol):
+    hi32 = np.float32(DISP_TILE_MAX - cfg.margin_px)
+    jobs = []
+    for r in range((H - cfg.tile_h) // sy + 1):
+        for c in range((W - cfg.tile_w) // sx + 1):
             x, y = c * sx, r * sy
-            td = disp[y:y + cfg.tile_h, x:x + cfg.tile_w]
-            ok = td > 0
-            if not ok.any():
+            mn = float(_tile_min(disp, x, y, cfg.tile_w, cfg.tile_h))
+            if mn == 0.0:
                 continue
-            s = int(math.floor(float(td[ok].min()) - cfg.margin_px))
+            s = int(math.floor(mn - cfg.margin_px))
             if x - s < 0 or x - s + cfg.tile_w > W:
                 continue     # the right window would leave the right image
-            rel = np.where(ok, td - s, 0.0)
-            bad = ok & ((rel <= 0) | (rel >= DISP_TILE_MAX - cfg.margin_px))
-            dropped += int(bad.sum())
-            rel[bad] = 0.0
-            stored = np.round(rel.astype(np.float64) * DISP_TILE_SCALE).astype(np.uint16)
-            name = f"{r:03d}{c:03d}"
-            write_rgb_png(base / "Left" / f"{name}.png", left_img[y:y + cfg.tile_h, x:x + cfg.tile_w])
-            write_rgb_png(base / "Right" / f"{name}.png", right_img[y:y + cfg.tile_h, x - s:x - s + cfg.tile_w])
-            write_u16_png(base / "Disparity" / f"{name}.png", stored)
-            tiles.append(name)
-            shifts.append((name, s, x, y))
+            jobs.append((f"{r:03d}{c:03d}", s, x, y))
+
+    def tile(job):
+        name, s, x, y = job
+        stored = np.empty((cfg.tile_h, cfg.tile_w), np.uint16)
+        dropped = _tile_stored(disp, x, y, cfg.tile_w, cfg.tile_h, s, hi32, stored)
+        write_u16_png(base / "Disparity" / f"{name}.png", stored, threads=1)
+        return dropped
+
+    dropped = sum(thread_map(tile, jobs, default_threads()))
     atomic_write_text(base / "shifts.txt", "# tile shift_px left_x left_y (right window x = left_x - shift_px; "
                       "full disparity = stored / 256 + shift_px)\n"
-                      + "".join(f"{n} {s} {x} {y}\n" for n, s, x, y in shifts))
+                      + "".join(f"{n} {s} {x} {y}\n" for n, s, x, y in jobs))
     valid = disp > 0
-    rep = {"unit": left_n, "left": left_n, "right": right_n, "split": split, "baseline_m": B, "tiles": len(tiles),
-           "tile_names": tiles, "disparity_px": [float(disp[valid].min()), float(disp[valid].max())] if valid.any() else None,
-           "dropped_pixels": dropped}
-    atomic_write_text(out / "reports" / "pairs" / f"{left_n}.json", json.dumps(rep, indent=1) + "\n")
+    rep = {"unit": left_n, "left": left_n, "right": right_n, "split": split, "baseline_m": B,
+           "tiles": [list(j) for j in jobs], "dropped_pixels": dropped,
+           "disparity_px": [float(disp[valid].min()), float(disp[valid].max())] if valid.any() else None}
+    atomic_write_text(out / "reports" / "disparity" / f"{left_n}.json", json.dumps(rep) + "\n")
+    return rep
+
+
+def _frame_task(ctx, job):
+    """Frame F's RGB, read once: the Left tiles of the pair it starts, the Right tiles of the pair it ends."""
+    fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
+    name = job["frame"]
+    cuts = []           # (path, x, y)
+    for role, rep in (("Left", job.get("as_left")), ("Right", job.get("as_right"))):
+        if rep is None:
+            continue
+        base = out / rep["split"] / rep["unit"] / role
+        for t, s, x, y in rep["tiles"]:
+            cuts.append((os.fspath(base / f"{t}.png"), x if role == "Left" else x - s, y))
+    if cuts:
+        rows = (min(c[2] for c in cuts), max(c[2] for c in cuts) + cfg.tile_h)
+        cols = (min(c[1] for c in cuts), max(c[1] for c in cuts) + cfg.tile_w)
+        img = fs.image(name, rows, cols)
+
+        def cut(c):
+            path, x, y = c
+            write_rgb_png(path, img[y - rows[0]:y - rows[0] + cfg.tile_h, x - cols[0]:x - cols[0] + cfg.tile_w],
+                          threads=1)
+
+        thread_map(cut, cuts, default_threads())
+    rep = {"frame": name, "tiles": len(cuts)}
+    atomic_write_text(out / "reports" / "frames" / f"{name}.json", json.dumps(rep) + "\n")
+    return rep
+
+
+def _report_task(ctx, disp_rep):
+    out = ctx["out"]
+    rep = {k: disp_rep[k] for k in ("unit", "left", "right", "split", "baseline_m")}
+    rep.update(tiles=len(disp_rep["tiles"]), tile_names=[t[0] for t in disp_rep["tiles"]],
+               disparity_px=disp_rep["disparity_px"], dropped_pixels=disp_rep["dropped_pixels"])
+    atomic_write_text(out / "reports" / "pairs" / f"{rep['unit']}.json", json.dumps(rep, indent=1) + "\n")
     return rep
 
 
 def pair_split(fs: FullSet, left_n: str, cfg: StereoConfig) -> str:
     """train or test, by the region that the left image's nadir point falls in."""
-    gz = fs.info.get("scene_meta", {}).get("ground_z_m", 0.0)
-    reg = fs.region_of(left_n, gz)
-    if cfg.split:
-        for split, ids in cfg.split.items():
-            if reg and reg["id"] in ids:
-                return split
-        return "train"
-    return reg.get("split", "train") if reg else "train"
+    return fs.split_of(left_n, cfg.split)[1]
 
 
 def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, progress=None,
@@ -188,26 +286,50 @@ def _stereo_locked(fs, out, cfg, pairs, splits, settings, executor, overwrite, p
     if overwrite:
         record.reset()
     atomic_write_text(sfile, json.dumps(doc, indent=1) + "\n")
-    (out / "reports" / "pairs").mkdir(parents=True, exist_ok=True)
+    for sub in ("pairs", "disparity", "frames"):
+        (out / "reports" / sub).mkdir(parents=True, exist_ok=True)
     (out / "full").mkdir(exist_ok=True)
-    reports, todo = {}, []
     damaged = set() if overwrite else record.damaged()
-    for a, b in pairs:
-        rp = out / "reports" / "pairs" / f"{a}.json"
-        if rp.exists() and not overwrite and a not in damaged:
-            reports[a] = json.loads(rp.read_text())
-        else:
-            todo.append((a, b))
+
+    def kept(kind, key, name):
+        p = out / "reports" / kind / f"{name}.json"
+        if overwrite or f"{key} {name}" in damaged or not p.exists():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except ValueError:
+            return None
+
+    common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out), splits),
+                  progress=progress, record=record)
+    left_of = {a: b for a, b in pairs}
+    right_of = {b: a for a, b in pairs}
+    disp = {a: kept("disparity", "pair", a) for a, _ in pairs}
+    frames = {nm: kept("frames", "frame", nm) for nm in fs.names if nm in left_of or nm in right_of}
+    reports = {a: kept("pairs", "report", a) for a, _ in pairs}
     try:
-        for _, rep in run_tasks(_stereo_pair, todo, executor=executor, init=_init,
-                                init_args=(str(fs.root), settings, str(out), splits), desc="stereo", unit="pair",
-                                progress=progress, key=lambda ab: ab[0], record=record):
+        run_pairs = [(a, b) for a, b in pairs if disp[a] is None]
+        for _, rep in run_tasks(_pair_task, run_pairs, desc="stereo: disparity", unit="pair",
+                                key=lambda ab: f"pair {ab[0]}", **common):
+            disp[rep["unit"]] = rep
+        redone = {a for a, _ in run_pairs}
+        run_frames = [nm for nm in frames if frames[nm] is None or left_of.get(nm) and nm in redone
+                      or nm in right_of and right_of[nm] in redone]
+        need = [{"frame": nm, "as_left": disp[nm] if nm in left_of else None,
+                 "as_right": disp[right_of[nm]] if nm in right_of else None} for nm in run_frames]
+        for _, rep in run_tasks(_frame_task, need, desc="stereo: frames", unit="frame",
+                                key=lambda j: f"frame {j['frame']}", **common):
+            frames[rep["frame"]] = rep
+        again = set(run_frames)
+        need = [disp[a] for a, b in pairs if reports[a] is None or a in redone or a in again or b in again]
+        for _, rep in run_tasks(_report_task, need, desc="stereo: reports", unit="pair",
+                                key=lambda r: f"report {r['unit']}", **common):
             reports[rep["unit"]] = rep
         totals = _stereo_lists(out, pairs, splits, reports)
         record.finalise()
     finally:
         record.close()
-    totals.update(made=len(todo), skipped=len(pairs) - len(todo))
+    totals.update(made=len(run_pairs), skipped=len(pairs) - len(run_pairs))
     return totals
 
 
