@@ -4,7 +4,8 @@
 
 Baseline: open3d.t.geometry.RaycastingScene.cast_rays on the same mesh and camera, depth only, both cores
 (nthreads = all), rays prepared outside the timed call. Measured in the same run, interleaved:
-  A  rasteriser, RGB + depth in memory        (whugen.render.render_frame)
+  A  rasteriser, RGB + depth in memory        (whugen.render.render_frame), into fresh output arrays and
+     into output arrays reused from frame to frame (what the render step does: FrameBuffers)
   B  rendered and written: RGB PNG + depth PNG + camera file, atomically (the `whugen render` frame task)
 Prints medians, ratios against the baseline, peak RSS of a fresh process doing B, and the projected time
 of the paper's 1,776 frames. Needs `pip install -e '.[bench]'` (open3d; apt-get install libusb-1.0-0).
@@ -29,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 from whugen.flight import FlightConfig, plan_flight  # noqa: E402
 from whugen.parallel import cpu_count  # noqa: E402
 from whugen.render import render_frame  # noqa: E402
+from whugen.render.raster import FrameBuffers  # noqa: E402
 from whugen.steps.render import RenderSettings, _render_one  # noqa: E402
 from whugen.scene.core import Scene  # noqa: E402
 from whugen.scene.synth import SynthConfig, synth_town  # noqa: E402
@@ -103,7 +105,8 @@ def main():
     tmp = Path(tempfile.mkdtemp(prefix="whugen-bench-"))
     for sub in ("Images", "Depths", "Cams"):
         (tmp / sub).mkdir()
-    ctx = {"scene": sc, "plan": plan, "out": tmp, "settings": RenderSettings()}
+    ctx = {"scene": sc, "plan": plan, "out": tmp, "settings": RenderSettings(), "buffers": FrameBuffers()}
+    reuse = FrameBuffers()
 
     # warm-up: numba compilation / caches, Open3D's BVH build
     fr = render_frame(sc, cam)
@@ -114,7 +117,9 @@ def main():
     _render_one(ctx, FRAME)
     del fr, hit, t_o3d, both
 
-    times = {"baseline_open3d_cast_s": [], "raster_rgb_depth_s": [], "render_and_write_s": []}
+    render_frame(sc, cam, out=reuse)
+    times = {"baseline_open3d_cast_s": [], "raster_rgb_depth_s": [], "raster_rgb_depth_reused_s": [],
+             "render_and_write_s": []}
     for _ in range(a.runs):
         t = time.perf_counter()
         rs.cast_rays(rays, nthreads=ncpu)["t_hit"].numpy()
@@ -122,6 +127,9 @@ def main():
         t = time.perf_counter()
         render_frame(sc, cam)
         times["raster_rgb_depth_s"].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        render_frame(sc, cam, out=reuse)
+        times["raster_rgb_depth_reused_s"].append(time.perf_counter() - t)
         t = time.perf_counter()
         _render_one(ctx, FRAME)
         times["render_and_write_s"].append(time.perf_counter() - t)
@@ -139,13 +147,16 @@ def main():
         "frame": FRAME, "width": cam.width, "height": cam.height, "triangles": sc.n_faces, "cores": ncpu,
         "runs": a.runs, "times_s": times, "median_s": med,
         "speedup_raster_vs_open3d": base / med["raster_rgb_depth_s"],
+        "speedup_raster_reused_vs_open3d": base / med["raster_rgb_depth_reused_s"],
         "speedup_written_vs_open3d": base / med["render_and_write_s"],
         "peak_rss_mib_render_and_write": rss, "open3d_depth_agreement_1_64m": agree,
         "projected_1776_frames_h": med["render_and_write_s"] * 1776 / 3600, "bytes": sizes,
     }
     print(f"open3d cast_rays (depth only, {ncpu} threads): {base:.3f} s   [baseline]")
     print(f"whugen raster RGB + depth in memory:       {med['raster_rgb_depth_s']:.3f} s   "
-          f"{res['speedup_raster_vs_open3d']:.2f}x faster (target >= 3x)")
+          f"{res['speedup_raster_vs_open3d']:.2f}x faster (fresh output arrays)")
+    print(f"  ... into reused output arrays (as the render step does): {med['raster_rgb_depth_reused_s']:.3f} s   "
+          f"{res['speedup_raster_reused_vs_open3d']:.2f}x faster (target >= 4x)")
     print(f"whugen rendered and written (2 PNG + cam):  {med['render_and_write_s']:.3f} s   "
           f"{res['speedup_written_vs_open3d']:.2f}x faster (target >= 1.5x)")
     print(f"peak RSS, fresh process rendering and writing: {rss:.0f} MiB (target <= 2048)")

@@ -68,10 +68,11 @@ def depth_u16_to_m(depth_u16: np.ndarray) -> np.ndarray:
     return np.asarray(depth_u16, dtype=np.float32) / np.float32(DEPTH_SCALE)
 
 
-def encode_png(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None) -> bytes:
+def encode_png(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None,
+               strategy: str | None = None) -> bytes:
     """PNG bytes of a uint8 (H, W, 3) RGB or uint16 (H, W) array (parallel encoder, RGB order)."""
     try:
-        return encode_png_fast(array, threads)
+        return encode_png_fast(array, threads, strategy)
     except ValueError as e:
         raise WhugenError(f"{path_for_errors}: {e}") from None
 
@@ -97,11 +98,12 @@ def write_depth_png(path, depth_m: np.ndarray, threads: int | None = None) -> Pa
     return atomic_write_bytes(path, encode_depth_png(depth_m, str(path), threads))
 
 
-def write_u16_png(path, values_u16: np.ndarray, threads: int | None = None) -> Path:
+def write_u16_png(path, values_u16: np.ndarray, threads: int | None = None, strategy: str | None = None) -> Path:
+    """Write a single-channel 16-bit PNG (``strategy="fast"`` for the many small tiles of a set)."""
     values_u16 = np.asarray(values_u16)
     if values_u16.dtype != np.uint16 or values_u16.ndim != 2:
         raise WhugenError(f"{path}: expected a single-channel uint16 array")
-    return atomic_write_bytes(path, encode_png(values_u16, str(path), threads))
+    return atomic_write_bytes(path, encode_png(values_u16, str(path), threads, strategy))
 
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -31,7 +31,10 @@ from .deflate import CL_ORDER, huffman_block
 BAND_ROWS = 256
 #: (zlib strategy, level) per strategy name; "huffman" is whugen's own Huffman-only block writer
 #: (formats/deflate.py), which codes what zlib-ng's Z_HUFFMAN_ONLY does, about 2.8x faster
-_STRATEGIES = {"huffman": (zlib_ng.Z_HUFFMAN_ONLY, 1), "default": (zlib_ng.Z_DEFAULT_STRATEGY, 2)}
+#: "fast" (level 1) is for the many small 16-bit tiles of crop and stereo: 15 % faster than level 2 for files
+#: about 40 % larger (a depth tile is some 4 % of its RGB tile)
+_STRATEGIES = {"huffman": (zlib_ng.Z_HUFFMAN_ONLY, 1), "default": (zlib_ng.Z_DEFAULT_STRATEGY, 2),
+               "fast": (zlib_ng.Z_DEFAULT_STRATEGY, 1)}
 _SIG = b"\x89PNG\r\n\x1a\n"
 INDEX_CHUNK = b"whIX"
 #: bands are coded or decoded in a thread pool only from this many on: for a tile (two bands of a 768 x 384

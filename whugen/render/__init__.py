@@ -29,11 +29,11 @@ class Frame:
         return self.depth_m > 0
 
 
-def _render_once(scene, camera, renderer, background_rgb):
+def _render_once(scene, camera, renderer, background_rgb, out=None):
     if renderer == "raster":
         from .raster import rasterize
 
-        return rasterize(scene, camera, True, background_rgb)
+        return rasterize(scene, camera, True, background_rgb, out=out)
     if renderer == "raycast":
         from .raycast import RayCaster
 
@@ -51,12 +51,14 @@ def _render_once(scene, camera, renderer, background_rgb):
 
 
 def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
-                 background_rgb=(0, 0, 0)) -> Frame:
+                 background_rgb=(0, 0, 0), out=None) -> Frame:
+    """Render one frame. ``out`` (a :class:`whugen.render.raster.FrameBuffers`) lends the rasteriser its
+    output arrays: the Frame then holds views of them, valid until the next frame rendered into them."""
     if renderer not in RENDERERS:
         raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
     if int(antialias) < 1:
         raise WhugenError(f"antialias must be >= 1, got {antialias}")
-    rgb, depth, face, stats = _render_once(scene, camera, renderer, background_rgb)
+    rgb, depth, face, stats = _render_once(scene, camera, renderer, background_rgb, out if antialias == 1 else None)
     if antialias > 1:
         n = int(antialias)
         big = camera.scale(n)

@@ -19,11 +19,25 @@ import numpy as np
 
 from .shading import face_params, shade_params, vertex_gain
 
-TILE_PX = 32
+TILE_PX = 64
 NEAR_M = 1e-3
 
 
-@nb.njit(cache=True, inline="always")
+class FrameBuffers:
+    """Output arrays kept from frame to frame: a fresh 5376 x 5376 frame's 200 MB cost a tenth of a second
+    of page faults on first touch, more than a tenth of the frame (``bench/render.py``)."""
+
+    def __init__(self):
+        self.arrays = {}
+
+    def get(self, key, shape, dtype):
+        a = self.arrays.get(key)
+        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
+            a = self.arrays[key] = np.empty(shape, dtype)
+        return a
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def world_to_camera(R_cw, C, x, y, z):
     """Xc = R_cw (X - C) in float64 (R_cw = Rwc^T): the photogrammetric camera coordinates of a point."""
     dx = np.float64(x) - C[0]
@@ -34,7 +48,7 @@ def world_to_camera(R_cw, C, x, y, z):
             R_cw[2, 0] * dx + R_cw[2, 1] * dy + R_cw[2, 2] * dz)
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, error_model="numpy")
 def project_vertices(vertices, R_cw, C, f, x0, y0):
     """Screen u, v (pixels) and z-depth (m) of every vertex, in float64."""
     n = vertices.shape[0]
@@ -54,20 +68,20 @@ def project_vertices(vertices, R_cw, C, f, x0, y0):
     return su, sv, sz
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _edge(xi, yi, xj, yj, px, py):
     # exactly antisymmetric in (i, j): E_ji == -E_ij bit for bit
     return (xi - px) * (yj - py) - (yi - py) * (xj - px)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _top_left(xi, yi, xj, yj):
     # for a direction d and its reverse -d exactly one is true
     dy = yj - yi
     return dy < 0.0 or (dy == 0.0 and xj - xi > 0.0)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _ccw(ax, ay, bx, by, cx, cy):
     """The triangle made counter-clockwise (edge functions positive inside) and its top-left flags:
     (swapped, bx, by, cx, cy, area2, tl12, tl20, tl01); ``swapped`` says vertices 1 and 2 traded places."""
@@ -81,7 +95,7 @@ def _ccw(ax, ay, bx, by, cx, cy):
             _top_left(ax, ay, bx, by))
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _inside(ax, ay, bx, by, cx, cy, tl12, tl20, tl01, fx, fy):
     """Whether (fx, fy) is covered by the CCW triangle under the top-left rule, and the edge values
     (e0 opposite vertex 0, e1, e2) there."""
@@ -97,14 +111,14 @@ def _inside(ax, ay, bx, by, cx, cy, tl12, tl20, tl01, fx, fy):
     return True, e0, e1, e2
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _edge_slope(xi, yi, xj, yj):
     """dx/dy of edge i -> j (0 for a horizontal edge)."""
     dy = yj - yi
     return (xj - xi) / dy if dy != 0.0 else 0.0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _edge_bound(xi, yi, xj, yj, slope, fy, lo, hi):
     """Narrow [lo, hi] to where the row y = fy is on the inner side (E_ij >= 0) of edge i -> j.
 
@@ -120,7 +134,7 @@ def _edge_bound(xi, yi, xj, yj, slope, fy, lo, hi):
     return lo, hi
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def bin_triangles(faces, su, sv, sz, width, height, tile):
     """Screen bounding boxes of the drawable triangles and their lists per screen tile."""
     m = faces.shape[0]
@@ -175,7 +189,7 @@ def bin_triangles(faces, su, sv, sz, width, height, tile):
     return bbox, offsets, items, skipped_near
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, error_model="numpy")
 def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out, want_face,
                  covered, shade_rgb, vgain, uvs, face_material, face_tint, atlas, materials, bg, rgb_flat):
     """Rasterise every screen tile (one thread each) and, if ``shade_rgb``, colour its pixels at once
@@ -194,6 +208,7 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
         # the winner's perspective weights (edge value / vertex depth) of its vertices 1 and 2, as stored
         wb1 = np.empty((tile, tile))
         wb2 = np.empty((tile, tile))
+        zd = np.empty((tile, tile))
         for k in range(offsets[t], offsets[t + 1]):
             f = items[k]
             i0 = faces[f, 0]
@@ -249,6 +264,16 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                             w1, w2 = w2, w1
                         wb1[py - Y0, px - X0] = w1 * inv_area
                         wb2[py - Y0, px - X0] = w2 * inv_area
+        # the divisions first, in a loop over the tile that vectorises (IEEE division gives the same bits
+        # either way): 1 / depth, and the perspective-correct barycentrics, the weights over their sum
+        th = Y1 - Y0 + 1
+        tw = X1 - X0 + 1
+        for i in range(th):
+            for j in range(tw):
+                z = zb[i, j] if fb[i, j] >= 0 else 1.0
+                zd[i, j] = 1.0 / z
+                wb1[i, j] = wb1[i, j] / z
+                wb2[i, j] = wb2[i, j] / z
         last = -1
         n_cov = 0
         P = face_params(0, vgain, faces, uvs, face_material, face_tint, materials)
@@ -258,7 +283,7 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                 if want_face:
                     face_out[py, px] = f
                 if f >= 0:
-                    depth_out[py, px] = 1.0 / zb[py - Y0, px - X0]
+                    depth_out[py, px] = zd[py - Y0, px - X0]
                     n_cov += 1
                 else:
                     depth_out[py, px] = 0.0
@@ -270,10 +295,8 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                     rgb_flat[o, 1] = bg[1]
                     rgb_flat[o, 2] = bg[2]
                     continue
-                # perspective-correct barycentrics: the weights over their sum (= 1 / depth)
-                iz = zb[py - Y0, px - X0]
-                b1 = wb1[py - Y0, px - X0] / iz
-                b2 = wb2[py - Y0, px - X0] / iz
+                b1 = wb1[py - Y0, px - X0]
+                b2 = wb2[py - Y0, px - X0]
                 if f != last:
                     P = face_params(f, vgain, faces, uvs, face_material, face_tint, materials)
                     last = f
@@ -282,16 +305,20 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
 
 
 def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX,
-              want_face_id: bool = False):
+              want_face_id: bool = False, out=None):
     """Render one camera: (rgb uint8 (H, W, 3) or None, depth float32 m (0 = nothing),
-    face id int32 (-1 = nothing; None unless ``want_face_id``), stats with the covered share)."""
+    face id int32 (-1 = nothing; None unless ``want_face_id``), stats with the covered share).
+
+    ``out``: a :class:`FrameBuffers` whose arrays are filled instead of new ones (every pixel is written),
+    for a caller that renders frame after frame and is done with each before the next."""
     R_cw = np.ascontiguousarray(camera.Rwc.T)
     su, sv, sz = project_vertices(scene.vertices, R_cw, camera.C_world, camera.f_px, camera.x0_px, camera.y0_px)
     W, H = camera.width, camera.height
     bbox, offsets, items, skipped = bin_triangles(scene.faces, su, sv, sz, W, H, tile)
-    depth = np.empty((H, W), np.float32)
-    face_id = np.empty((H, W) if want_face_id else (1, 1), np.int32)
-    rgb = np.empty((H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
+    bufs = out if out is not None else FrameBuffers()
+    depth = bufs.get("depth", (H, W), np.float32)
+    face_id = bufs.get("face", (H, W) if want_face_id else (1, 1), np.int32)
+    rgb = bufs.get("rgb", (H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
     if scene.n_faces == 0:      # nothing to draw (face_params needs a face to exist)
         depth[:] = 0
         face_id[:] = -1

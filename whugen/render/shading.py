@@ -15,7 +15,7 @@ import numpy as np
 NOISE_TABLE = np.random.default_rng(20200614).random((256, 256)).astype(np.float64)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def value_noise(tab, x, y):
     """Smooth value noise in [0, 1) on a unit lattice, periodic every 256 units."""
     fx = np.floor(x)
@@ -33,7 +33,7 @@ def value_noise(tab, x, y):
     return a * (1 - ty) + b * ty
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _texel_pair(t, n, wrap):
     """Texel indices (i0, i1) in [0, n) around texture coordinate t (repeat units) and the weight of i1.
 
@@ -57,7 +57,7 @@ def _texel_pair(t, n, wrap):
     return i0, i1, w
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def face_params(face, vertex_gain, faces, uvs, face_material, face_tint, materials):
     """What shading needs of one face, gathered once: a renderer that shades many pixels of the same
     face in a row reuses it (the arithmetic per pixel is the same either way)."""
@@ -71,7 +71,7 @@ def face_params(face, vertex_gain, faces, uvs, face_material, face_tint, materia
             face_tint[face, 0], face_tint[face, 1], face_tint[face, 2])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def shade_params(P, b0, b1, b2, atlas, out, o):
     """Write the colour of a hit with barycentrics (b0, b1, b2) on the face of ``P`` into out[o, 0:3]."""
     u = b0 * P[0] + b1 * P[1] + b2 * P[2]
@@ -100,14 +100,14 @@ def shade_params(P, b0, b1, b2, atlas, out, o):
         out[o, c] = np.uint8(val + 0.5)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def shade(face, b0, b1, b2, vertex_gain, faces, uvs, face_material, face_tint, atlas, materials, out, o):
     """Write the colour of hit (face, b0, b1, b2) into out[o, 0:3] (uint8)."""
     shade_params(face_params(face, vertex_gain, faces, uvs, face_material, face_tint, materials),
                  b0, b1, b2, atlas, out, o)
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, error_model="numpy")
 def _vertex_gain(vertices, faces, face_material, materials, noise_tab, out):
     pct = np.zeros(vertices.shape[0])
     for f in range(faces.shape[0]):

@@ -275,7 +275,7 @@ def _frame_task(ctx, job):
             y, x = wy - rows[0], wx - cols[0]
             rng, _, d = ranges[(u["unit"], t["name"])]
             write_rgb_png(f"{root}/{u['split']}/Images/{tail}.png", img[y:y + cfg.tile_h, x:x + cfg.tile_w], threads=1)
-            write_u16_png(f"{root}/{u['split']}/Depths/{tail}.png", d, threads=1)
+            write_u16_png(f"{root}/{u['split']}/Depths/{tail}.png", d, threads=1, strategy="fast")
             if cfg.depth_range != "unit":
                 dmin, dmax = rng if cfg.depth_range == "tile" else cfg.fixed_range_m
                 write_camfile(f"{root}/{u['split']}/Cams/{tail}.txt", _tile_camfile(full, t, wx, wy, cfg, dmin, dmax))

@@ -154,9 +154,10 @@ def _load_scene(scene_ref):
 
 
 def _init(scene_ref, plan_dict, out, settings_dict):
+    from ..render.raster import FrameBuffers
     plan = FlightPlan.load_dict(plan_dict)
     return {"scene": _load_scene(scene_ref), "plan": plan, "out": Path(out),
-            "settings": RenderSettings(**settings_dict)}
+            "settings": RenderSettings(**settings_dict), "buffers": FrameBuffers()}
 
 
 def _render_one(ctx, name):
@@ -169,7 +170,7 @@ def _render_one(ctx, name):
     scene = ctx["scene"]
     if isinstance(scene, TiledScene):          # only the tiles this camera can see
         scene = scene.for_camera(cam)
-    fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb)
+    fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"))
     t1 = time.perf_counter()
     paths = frame_paths(out, name)
     with ThreadPoolExecutor(2) as ex:   # both encoders release the GIL

@@ -196,7 +196,7 @@ def _pair_task(ctx, pair):
         name, s, x, y = job
         stored = np.empty((cfg.tile_h, cfg.tile_w), np.uint16)
         dropped = _tile_stored(disp, x, y, cfg.tile_w, cfg.tile_h, s, hi32, stored)
-        write_u16_png(base / "Disparity" / f"{name}.png", stored, threads=1)
+        write_u16_png(base / "Disparity" / f"{name}.png", stored, threads=1, strategy="fast")
         return dropped
 
     dropped = sum(thread_map(tile, jobs, default_threads()))
