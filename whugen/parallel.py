@@ -334,12 +334,17 @@ def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed):
         threads = max(1, cpu_count() // n_workers) if ex.dask_local else None
         token = uuid.uuid4().hex
         futs = {}
-        for i, t in enumerate(tasks):
-            f = client.submit(_dask_call, token, fn, init, init_args, threads, t, key=f"{desc}-{token}-{i}",
+
+        def submit(i, t, attempt):
+            f = client.submit(_dask_call, token, fn, init, init_args, threads, t, key=f"{desc}-{token}-{i}-{attempt}",
                               retries=ex.attempts - 1, pure=False)
-            futs[f] = t
+            futs[f] = (i, t, attempt)
+            return f
+
+        for i, t in enumerate(tasks):
+            submit(i, t, 1)
         try:
-            yield from _collect_dask(futs, finished, failed, ex)
+            yield from _collect_dask(futs, submit, finished, failed, ex)
         except BaseException:
             client.cancel(list(futs), force=True)     # nothing of this run goes on writing on the cluster
             raise
@@ -349,18 +354,24 @@ def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed):
             cluster.close()
 
 
-def _collect_dask(futs, finished, failed, ex):
+def _collect_dask(futs, submit, finished, failed, ex):
+    """Results as they come. A task that raised every attempt (Dask's retries) is a failure; one whose result
+    was lost with its worker after it finished is submitted again, until it has had ``attempts`` tries."""
     from distributed import as_completed
 
-    for fut in as_completed(list(futs)):
-        t = futs[fut]
+    queue = as_completed(list(futs))
+    for fut in queue:
+        i, t, attempt = futs.pop(fut)
         if fut.status == "error":
             failed(t, fut.exception(), ex.attempts, True)
             continue
         try:
             r, files = fut.result()
-        except Exception as e:  # noqa: BLE001 - a cancelled or lost future
-            failed(t, e, ex.attempts, True)
+        except Exception as e:  # noqa: BLE001 - lost with a worker, or cancelled
+            final = attempt >= ex.attempts
+            failed(t, e, attempt, final)
+            if not final:
+                queue.add(submit(i, t, attempt + 1))
             continue
         finished(t, files)
         yield t, r

@@ -14,6 +14,8 @@
 """
 from __future__ import annotations
 
+import threading
+
 import numba as nb
 import numpy as np
 
@@ -24,16 +26,20 @@ NEAR_M = 1e-3
 
 
 class FrameBuffers:
-    """Output arrays kept from frame to frame: a fresh 5376 x 5376 frame's 200 MB cost a tenth of a second
-    of page faults on first touch, more than a tenth of the frame (``bench/render.py``)."""
+    """Output arrays kept from frame to frame (page faults on the first touch of a fresh 5376 x 5376
+    frame's 200 MB cost some of its time). Each thread has its own: a worker that renders two frames at
+    once in two threads (a Dask worker with --nthreads 2) never shares an array between them."""
 
     def __init__(self):
-        self.arrays = {}
+        self._local = threading.local()
 
     def get(self, key, shape, dtype):
-        a = self.arrays.get(key)
+        arrays = getattr(self._local, "arrays", None)
+        if arrays is None:
+            arrays = self._local.arrays = {}
+        a = arrays.get(key)
         if a is None or a.shape != tuple(shape) or a.dtype != dtype:
-            a = self.arrays[key] = np.empty(shape, dtype)
+            a = arrays[key] = np.empty(shape, dtype)
         return a
 
 
