@@ -39,12 +39,15 @@ def builtin_scene(out: Path) -> Path:
               help="RGB supersampling per axis (depth stays point-sampled).")
 @click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True,
               help="DEPTH_INTERVAL written to camera files, metres.")
+@click.option("--layers", default=None, metavar="LIST",
+              help="More ground truth: semantic, instance, normals, visibility (comma-separated, or all); "
+                   "visibility is made by crop and stereo.")
 @executor_options
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, depth_interval_m, jobs, scheduler,
-           dask_local, overwrite, quiet, **kw):
+def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, depth_interval_m, layers, jobs,
+           scheduler, dask_local, overwrite, quiet, **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
 
     `whugen render --strips 11 -o OUT` renders the paper's 11 strips over the built-in town."""
@@ -52,7 +55,7 @@ def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, d
     from ..steps.render import RenderSettings, render_flight, scene_identity
 
     progress = bars(quiet)
-    settings = RenderSettings(renderer, antialias, depth_interval_m)
+    settings = RenderSettings(renderer, antialias, depth_interval_m, layers=layers or ())
     settings.validate()
     if plan_file:
         given = explicit(ctx, FLIGHT_PARAMS)

@@ -23,7 +23,7 @@ import cv2
 import numba as nb
 import numpy as np
 
-from .. import WhugenError
+from .. import WhugenError, depthgeom
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import loader_window_m, outside_share, read_camfile
 from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_stored, read_u16_png, verify_png
@@ -121,68 +121,10 @@ def _read_cam(rep, p):
 
 
 # ------------------------------------------------------------------------------------------- geometry
-@nb.njit(cache=True, nogil=True)
-def _reproject(ref_d, stride, Rr, Cr, fxr, fyr, x0r, y0r, Rs, Cs, fxs, fys, x0s, y0s, src_d, tol, umap, vmap, status):
-    """The loop of :func:`reproject`, every reference pixel once (float64 geometry)."""
-    Hs, Ws = src_d.shape
-    agree = dis = occl = landed = 0
-    for ii in range(umap.shape[0]):
-        i = ii * stride
-        for jj in range(umap.shape[1]):
-            j = jj * stride
-            d = np.float64(ref_d[i, j])
-            if not d > 0:
-                continue
-            a = (j - x0r) / fxr
-            b = -(i - y0r) / fyr
-            X0 = Cr[0] + d * (Rr[0, 0] * a + Rr[0, 1] * b - Rr[0, 2])
-            X1 = Cr[1] + d * (Rr[1, 0] * a + Rr[1, 1] * b - Rr[1, 2])
-            X2 = Cr[2] + d * (Rr[2, 0] * a + Rr[2, 1] * b - Rr[2, 2])
-            e0, e1, e2 = X0 - Cs[0], X1 - Cs[1], X2 - Cs[2]
-            xc = Rs[0, 0] * e0 + Rs[1, 0] * e1 + Rs[2, 0] * e2
-            yc = Rs[0, 1] * e0 + Rs[1, 1] * e1 + Rs[2, 1] * e2
-            zc = Rs[0, 2] * e0 + Rs[1, 2] * e1 + Rs[2, 2] * e2
-            u = x0s - fxs * xc / zc
-            v = y0s + fys * yc / zc
-            umap[ii, jj] = u
-            vmap[ii, jj] = v
-            z = -zc
-            ui = np.rint(u)
-            vi = np.rint(v)
-            if not (z > 0 and 0 <= ui < Ws and 0 <= vi < Hs):
-                continue
-            ds = np.float64(src_d[np.int64(vi), np.int64(ui)])
-            if not ds > 0:
-                continue
-            landed += 1
-            if abs(ds - z) <= tol:
-                agree += 1
-                status[ii, jj] = 1
-            elif ds < z - tol:
-                occl += 1
-                status[ii, jj] = 3
-            else:
-                dis += 1
-                status[ii, jj] = 2
-    return agree, dis, occl, landed
-
-
 def reproject(ref_cam, ref_depth, src_cam, src_depth, interval_m, stride=1):
-    """Back-project the reference depth into the source: (agree, disagree, occluded, landed) counts, the
-    pixel coordinates in the source (float, for warping), and the per-pixel status map of the reference
-    (0 no data, 1 agree, 2 disagree, 3 occluded). A source pixel agrees when its depth is within two
-    intervals of the point's depth in the source; points the source sees something nearer in front of are
-    occluded."""
-    H, W = ref_depth.shape
-    shape = ((H + stride - 1) // stride, (W + stride - 1) // stride)
-    status = np.zeros(shape, np.uint8)
-    umap = np.full(shape, -1e4, np.float32)
-    vmap = np.full(shape, -1e4, np.float32)
-    r, s = ref_cam, src_cam
-    counts = _reproject(ref_depth, stride, r.Rwc, r.C_world, r.fx_px, r.fy_px, r.x0_px, r.y0_px,
-                        s.Rwc, s.C_world, s.fx_px, s.fy_px, s.x0_px, s.y0_px, src_depth, 2 * interval_m,
-                        umap, vmap, status)
-    return (*[int(c) for c in counts], umap, vmap, status)
+    """The reference depth seen by the source, within two depth intervals (:func:`whugen.depthgeom.reproject`):
+    (agree, disagree, occluded, landed counts, source pixel coordinates, the reference's status map)."""
+    return depthgeom.reproject(ref_cam, ref_depth, src_cam, src_depth, 2 * interval_m, stride)
 
 
 @nb.njit(cache=True, nogil=True)

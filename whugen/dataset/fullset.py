@@ -131,6 +131,30 @@ class FullSet:
         return out
 
     @property
+    def layers(self) -> tuple[str, ...]:
+        """The layers the set was rendered with (render.json), e.g. ("semantic", "normals", "visibility")."""
+        return tuple(self.info.get("settings", {}).get("layers", ()) or ())
+
+    def semantic(self, name, rows=None, cols=None) -> np.ndarray:
+        """The class map (uint16), or a window of it."""
+        return read_png_window(self.root / "Semantic" / f"{name}.png", rows, cols, "u16")
+
+    def instances(self, name, rows=None, cols=None) -> np.ndarray:
+        """The Instances/ PNG: uint16 (H, W, 3) of (class, id >> 16, id & 0xFFFF), or a window of it."""
+        from ..formats.images import read_rgb16_png
+        return read_rgb16_png(self.root / "Instances" / f"{name}.png", rows, cols)
+
+    def normals(self, name, rows=None, cols=None) -> np.ndarray:
+        """The normal map (float16 (H, W, 3), camera frame), or a window of it."""
+        from ..formats.exr import read_exr
+        n = read_exr(self.root / "Normals" / f"{name}.exr")
+        if rows is not None:
+            n = n[rows[0]:rows[1]]
+        if cols is not None:
+            n = n[:, cols[0]:cols[1]]
+        return n
+
+    @property
     def ground_z_m(self) -> float:
         """The scene's ground height as render.json recorded it (0 when unknown)."""
         return float(self.info.get("scene_meta", {}).get("ground_z_m", 0.0) or 0.0)

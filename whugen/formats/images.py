@@ -109,6 +109,37 @@ def write_u16_png(path, values_u16: np.ndarray, threads: int | None = None, stra
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
+def write_grey8_png(path, values: np.ndarray, threads: int | None = None) -> Path:
+    """Write a single-channel 8-bit PNG (masks, label atlases)."""
+    values = np.asarray(values)
+    if values.dtype != np.uint8 or values.ndim != 2:
+        raise WhugenError(f"{path}: expected a single-channel uint8 array")
+    return atomic_write_bytes(path, encode_png(values, str(path), threads))
+
+
+def write_rgb16_png(path, values: np.ndarray, threads: int | None = None) -> Path:
+    """Write a 3-channel 16-bit PNG (channels in the order given: R, G, B)."""
+    values = np.asarray(values)
+    if values.dtype != np.uint16 or values.ndim != 3 or values.shape[2] != 3:
+        raise WhugenError(f"{path}: expected a uint16 (H, W, 3) array")
+    return atomic_write_bytes(path, encode_png(values, str(path), threads, "fast"))
+
+
+def read_grey8_png(path) -> np.ndarray:
+    img = read_png_stored(path)
+    if img.dtype != np.uint8 or img.ndim != 2:
+        raise WhugenError(f"{path}: expected a single-channel 8-bit PNG, found {img.dtype} {img.shape}")
+    return img
+
+
+def read_rgb16_png(path, rows=None, cols=None) -> np.ndarray:
+    """A 3-channel 16-bit PNG (R, G, B order), or a window of it."""
+    img = _read_any(path, _bytes(path), rows, cols)
+    if img.dtype != np.uint16 or img.ndim != 3 or img.shape[2] != 3:
+        raise WhugenError(f"{path}: expected a 16-bit RGB PNG, found {img.dtype} {img.shape}")
+    return img
+
+
 def png_header(path) -> tuple[int, int, int, int]:
     """(width, height, bit depth, colour type) from a PNG's IHDR, without decoding it; a one-line error
     for a file that is not a PNG."""
@@ -201,7 +232,7 @@ OWN_DECODER_MAX_RGB_ROWS = 1024
 def _read_any(path, data, rows=None, cols=None):
     """Rows x cols (None: all) of a PNG as stored (RGB order for colour): whugen's band decoder for
     whugen's own PNGs where the benchmark says it wins, libpng (imagecodecs) otherwise."""
-    whole_rgb = rows is None and cols is None and data.size > 26 and data[25] == 2 \
+    whole_rgb = rows is None and cols is None and data.size > 26 and data[25] == 2 and data[24] == 8 \
         and int.from_bytes(data[20:24].tobytes(), "big") > OWN_DECODER_MAX_RGB_ROWS
     if not whole_rgb:
         r0, r1 = rows if rows is not None else (0, None)

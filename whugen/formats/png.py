@@ -118,17 +118,39 @@ def _filter_u16(img, r0, r1, filt):
                 o[2 * x + 1] = np.uint8(v & 255) - np.uint8(a & 255)
 
 
+@nb.njit(cache=True, nogil=True)
+def _filter_bytes(rows, r0, r1, filt):
+    """The same for any image given as its rows of stored bytes (h, row bytes)."""
+    n = rows.shape[1]
+    for i in range(r1 - r0):
+        r = r0 + i
+        filt[i, 0] = 0 if i == 0 else 2
+        o = filt[i, 1:]
+        if i == 0:
+            for j in range(n):
+                o[j] = rows[r, j]
+        else:
+            for j in range(n):
+                o[j] = rows[r, j] - rows[r - 1, j]
+
+
 def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str) -> tuple[bytes, int, int]:
     """Filter rows [r0, r1) of the image ('None' for the band's first row, 'Up' below; a strided window of a
-    larger image is read in place) and deflate them; (bytes, adler32, length)."""
-    w = img.shape[1]
-    bpp = 3 if img.ndim == 3 else 2
-    filt = np.empty((r1 - r0, w * bpp + 1), np.uint8)
-    counts = np.empty(256 if bpp == 3 else 0, np.int64)
-    if bpp == 3:
+    larger image is read in place) and deflate them; (bytes, adler32, length). ``img`` is uint8 RGB, uint16
+    grey, or any other image as its stored bytes (h, row bytes)."""
+    kind = _kind(img)
+    if kind == "rgb8":
+        filt = np.empty((r1 - r0, img.shape[1] * 3 + 1), np.uint8)
+        counts = np.empty(256, np.int64)
         _filter_rgb(img, r0, r1, filt, counts)
     else:
-        _filter_u16(img, r0, r1, filt)
+        counts = np.empty(0, np.int64)
+        if kind == "grey16":
+            filt = np.empty((r1 - r0, img.shape[1] * 2 + 1), np.uint8)
+            _filter_u16(img, r0, r1, filt)
+        else:
+            filt = np.empty((r1 - r0, img.shape[1] + 1), np.uint8)
+            _filter_bytes(img, r0, r1, filt)
     if strategy == "huffman":
         out = huffman_block(filt.reshape(-1), last, CL_ORDER, counts).tobytes()
     else:
@@ -148,15 +170,35 @@ def _adler32_combine(a1: int, a2: int, len2: int) -> int:
     return (s2 << 16) | s1
 
 
-def _ihdr(img: np.ndarray) -> bytes:
-    """The IHDR payload of a uint8 RGB or uint16 grey image."""
+#: the images the codec writes: kind -> (bit depth, PNG colour type, bytes per pixel)
+KINDS = {"rgb8": (8, 2, 3), "grey16": (16, 0, 2), "grey8": (8, 0, 1), "rgb16": (16, 2, 6)}
+
+
+def _kind(img: np.ndarray) -> str:
     if img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3:
-        h, w = img.shape[:2]
-        return struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+        return "rgb8"
     if img.dtype == np.uint16 and img.ndim == 2:
-        h, w = img.shape
-        return struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0)
-    raise ValueError(f"the PNG encoder takes uint8 (H, W, 3) or uint16 (H, W), got {img.dtype} {img.shape}")
+        return "grey16"
+    return "bytes"
+
+
+def _prepare(img: np.ndarray) -> tuple[str, np.ndarray, bytes]:
+    """(kind, what the band filter reads, IHDR payload) of a uint8 RGB, uint16 grey, uint8 grey or uint16
+    RGB image; 8-bit grey and 16-bit RGB go as rows of stored (big-endian) bytes."""
+    if img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3:
+        kind, rows = "rgb8", img
+    elif img.dtype == np.uint16 and img.ndim == 2:
+        kind, rows = "grey16", img
+    elif img.dtype == np.uint8 and img.ndim == 2:
+        kind, rows = "grey8", img
+    elif img.dtype == np.uint16 and img.ndim == 3 and img.shape[2] == 3:
+        kind = "rgb16"
+        rows = img.astype(">u2").view(np.uint8).reshape(img.shape[0], img.shape[1] * 6)
+    else:
+        raise ValueError("the PNG encoder takes uint8 (H, W, 3), uint16 (H, W), uint8 (H, W) or uint16 (H, W, 3), "
+                         f"got {img.dtype} {img.shape}")
+    bits, colour, _ = KINDS[kind]
+    return kind, rows, struct.pack(">IIBBBBB", img.shape[1], img.shape[0], bits, colour, 0, 0, 0)
 
 
 def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str | None = None) -> bytes:
@@ -169,14 +211,14 @@ def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str |
     img = np.asarray(img)
     if img.dtype.kind == "u" and img.dtype.itemsize == 2 and img.dtype.byteorder == ">":
         img = img.astype(np.uint16)
-    ihdr = _ihdr(img)
+    kind, rows, ihdr = _prepare(img)
     h = img.shape[0]
     if strategy is None:
-        strategy = "huffman" if img.ndim == 3 else "default"
+        strategy = "huffman" if kind == "rgb8" else "default"
     if strategy not in _STRATEGIES:
         raise ValueError(f"unknown PNG strategy {strategy!r}")
     starts = list(range(0, h, BAND_ROWS))
-    jobs = [(img, s, min(h, s + BAND_ROWS), i == len(starts) - 1, strategy) for i, s in enumerate(starts)]
+    jobs = [(rows, s, min(h, s + BAND_ROWS), i == len(starts) - 1, strategy) for i, s in enumerate(starts)]
     threads = default_threads() if threads is None else threads
     if threads > 1 and len(jobs) >= MIN_BANDS_FOR_THREADS:
         with ThreadPoolExecutor(min(threads, len(jobs))) as ex:
@@ -303,20 +345,21 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
     parallel, and only the columns asked for are unfiltered. Raises :class:`NotIndexed` for a PNG without
     whugen's band index, and ValueError for a damaged one."""
     (w, h, bits, colour, comp, filt_m, interlace), (band_rows, offsets), idat = _parse(data)
-    if (bits, colour) not in ((8, 2), (16, 0)) or comp or filt_m or interlace:
+    kind = next((k for k, (b, c, _) in KINDS.items() if (b, c) == (bits, colour)), None)
+    if kind is None or comp or filt_m or interlace:
         raise NotIndexed
     y1 = h if y1 is None else y1
     x1 = w if x1 is None else x1
     if not 0 <= y0 <= y1 <= h or not 0 <= x0 <= x1 <= w:
         raise ValueError(f"window {y0}:{y1} x {x0}:{x1} outside an image of {w} x {h}")
-    bpp = 3 if colour == 2 else 2
+    bpp = KINDS[kind][2]
     row_bytes = w * bpp
     nb = len(offsets)
     if nb != (h + band_rows - 1) // band_rows:
         raise NotIndexed
     ends = list(offsets[1:]) + [len(idat) - 4]
     b0, b1 = y0 // band_rows, (y1 - 1) // band_rows + 1 if y1 > y0 else y0 // band_rows
-    out = np.empty((y1 - y0, (x1 - x0) * 3), np.uint8) if bpp == 3 else np.empty((y1 - y0, x1 - x0), np.uint16)
+    out = np.empty((y1 - y0, x1 - x0), np.uint16) if kind == "grey16" else np.empty((y1 - y0, (x1 - x0) * bpp), np.uint8)
 
     def band(k):
         r0 = k * band_rows
@@ -326,10 +369,10 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
         if f[0, 0] != 0 or (r1 - r0 > 1 and not (f[1:, 0] == 2).all()):
             raise NotIndexed        # other filters: not a file of this codec
         lo, hi = max(r0, y0), min(r1, y1)
-        if bpp == 3:
-            _unfilter_band(f, lo - r0, hi - r0, x0 * 3, x1 * 3, out[lo - y0:hi - y0])
-        else:
+        if kind == "grey16":
             _unfilter_band_u16(f, lo - r0, hi - r0, x0, x1, out[lo - y0:hi - y0])
+        else:
+            _unfilter_band(f, lo - r0, hi - r0, x0 * bpp, x1 * bpp, out[lo - y0:hi - y0])
 
     ks = list(range(b0, b1))
     threads = default_threads() if threads is None else threads
@@ -339,4 +382,8 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
     else:
         for k in ks:
             band(k)
-    return out.reshape(y1 - y0, x1 - x0, 3) if bpp == 3 else out
+    if kind == "rgb8":
+        return out.reshape(y1 - y0, x1 - x0, 3)
+    if kind == "rgb16":
+        return out.view(">u2").reshape(y1 - y0, x1 - x0, 3).astype(np.uint16)
+    return out

@@ -23,48 +23,58 @@ class Frame:
     depth_m: np.ndarray      # (H, W) float32 z-depth, 0 = no surface
     face_id: np.ndarray | None   # (H, W) int32, -1 = no surface (None from the rasteriser unless asked)
     stats: dict = field(default_factory=dict)
+    #: the requested layers (whugen.render.layers): semantic, instance, normals
+    layers: dict = field(default_factory=dict)
 
     @property
     def valid(self) -> np.ndarray:
         return self.depth_m > 0
 
 
-def _render_once(scene, camera, renderer, background_rgb, out=None):
+def _render_once(scene, camera, renderer, background_rgb, out=None, layers=()):
     if renderer == "raster":
         from .raster import rasterize
 
-        return rasterize(scene, camera, True, background_rgb, out=out)
+        return rasterize(scene, camera, True, background_rgb, out=out, layers=layers)
     if renderer == "raycast":
+        from .layers import layers_from_hits
         from .raycast import RayCaster
 
-        rgb, depth, face = RayCaster(scene).render(camera, background_rgb)
-        return rgb, depth, face, {}
+        rc = RayCaster(scene)
+        rgb, depth, face = rc.render(camera, background_rgb)
+        return rgb, depth, face, {}, layers_from_hits(scene, camera, face, rc.last_bary, layers) if layers else {}
     if renderer == "points":
         from ..formats.points import PointCloud
         from .points import render_points
 
         if not isinstance(scene, PointCloud):
             raise WhugenError("the points renderer draws a point folder from `whugen sample` (--points)")
+        if layers:
+            raise WhugenError("layers need a mesh renderer (--renderer raster or raycast): points carry no faces")
         rgb, depth, stats = render_points(scene, camera, background_rgb)
-        return rgb, depth, np.where(depth > 0, 0, -1).astype(np.int32), stats
+        return rgb, depth, np.where(depth > 0, 0, -1).astype(np.int32), stats, {}
     raise AssertionError(renderer)      # render_frame has checked the name
 
 
 def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
-                 background_rgb=(0, 0, 0), out=None) -> Frame:
-    """Render one frame. ``out`` (a :class:`whugen.render.raster.FrameBuffers`) lends the rasteriser its
-    output arrays: the Frame then holds views of them, valid until the next frame rendered into them."""
+                 background_rgb=(0, 0, 0), out=None, layers=()) -> Frame:
+    """Render one frame, and the ``layers`` asked for (names of :data:`whugen.render.layers.FRAME_LAYERS`).
+    ``out`` (a :class:`whugen.render.raster.FrameBuffers`) lends the rasteriser its output arrays: the Frame
+    then holds views of them, valid until the next frame rendered into them."""
     if renderer not in RENDERERS:
         raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
     if int(antialias) < 1:
         raise WhugenError(f"antialias must be >= 1, got {antialias}")
-    rgb, depth, face, stats = _render_once(scene, camera, renderer, background_rgb, out if antialias == 1 else None)
+    from .layers import FRAME_LAYERS
+    layers = tuple(x for x in layers if x in FRAME_LAYERS)
+    rgb, depth, face, stats, lay = _render_once(scene, camera, renderer, background_rgb,
+                                                out if antialias == 1 else None, layers)
     if antialias > 1:
         n = int(antialias)
         big = camera.scale(n)
-        rgb_big, _, _, _ = _render_once(scene, big, renderer, background_rgb)
+        rgb_big = _render_once(scene, big, renderer, background_rgb)[0]
         rgb = cv2.resize(rgb_big, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
     if "coverage" not in stats:
         stats["coverage"] = float((depth > 0).mean())
     stats["empty_share"] = 1.0 - stats["coverage"]
-    return Frame(rgb, depth, face, stats)
+    return Frame(rgb, depth, face, stats, lay)

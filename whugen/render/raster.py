@@ -19,7 +19,8 @@ import threading
 import numba as nb
 import numpy as np
 
-from .shading import face_params, shade_params, vertex_gain
+from .layers import LayerInputs, layer_buffers
+from .shading import face_params, shade_params, texel_label, vertex_gain
 
 TILE_PX = 64
 NEAR_M = 1e-3
@@ -197,9 +198,13 @@ def bin_triangles(faces, su, sv, sz, width, height, tile):
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out, want_face,
-                 covered, shade_rgb, vgain, uvs, face_material, face_tint, atlas, materials, bg, rgb_flat):
+                 covered, shade_rgb, vgain, uvs, face_material, face_tint, atlas, materials, bg, rgb_flat,
+                 want_layers, face_class, face_inst, face_nrm, label_atlas, mat_labelled, sem_out, inst_out, nrm_out):
     """Rasterise every screen tile (one thread each) and, if ``shade_rgb``, colour its pixels at once
-    while the tile's triangles are hot in cache. ``rgb_flat`` is the (H * W, 3) view of the RGB image."""
+    while the tile's triangles are hot in cache. ``rgb_flat`` is the (H * W, 3) view of the RGB image.
+
+    With ``want_layers`` it also writes each pixel's class (the face's, or its material's texel label),
+    instance id and normal (the face's, as half-float bits, already in the camera frame and facing it)."""
     ntx = (width + tile - 1) // tile
     nty = (height + tile - 1) // tile
     for t in nb.prange(ntx * nty):
@@ -293,6 +298,27 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                     n_cov += 1
                 else:
                     depth_out[py, px] = 0.0
+                if want_layers:
+                    if f < 0:
+                        sem_out[py, px] = 0
+                        inst_out[py, px] = 0
+                        for c in range(3):
+                            nrm_out[py, px, c] = 0
+                    else:
+                        if f != last:
+                            P = face_params(f, vgain, faces, uvs, face_material, face_tint, materials)
+                            last = f
+                        cls = face_class[f]
+                        if mat_labelled[face_material[f]]:
+                            b1 = wb1[py - Y0, px - X0]
+                            b2 = wb2[py - Y0, px - X0]
+                            lab = texel_label(P, 1.0 - b1 - b2, b1, b2, label_atlas)
+                            if lab > 0:
+                                cls = lab
+                        sem_out[py, px] = cls
+                        inst_out[py, px] = face_inst[f]
+                        for c in range(3):
+                            nrm_out[py, px, c] = face_nrm[f, c]
                 if not shade_rgb:
                     continue
                 o = py * width + px
@@ -311,9 +337,10 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
 
 
 def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX,
-              want_face_id: bool = False, out=None):
+              want_face_id: bool = False, out=None, layers=()):
     """Render one camera: (rgb uint8 (H, W, 3) or None, depth float32 m (0 = nothing),
-    face id int32 (-1 = nothing; None unless ``want_face_id``), stats with the covered share).
+    face id int32 (-1 = nothing; None unless ``want_face_id``), stats with the covered share, the requested
+    ``layers`` as a dict (see :mod:`whugen.render.layers`)).
 
     ``out``: a :class:`FrameBuffers` whose arrays are filled instead of new ones (every pixel is written),
     for a caller that renders frame after frame and is done with each before the next."""
@@ -325,17 +352,30 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
     depth = bufs.get("depth", (H, W), np.float32)
     face_id = bufs.get("face", (H, W) if want_face_id else (1, 1), np.int32)
     rgb = bufs.get("rgb", (H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
+    want_layers = bool(layers)
+    sem, inst, nrm = layer_buffers(bufs, (H, W) if want_layers else (1, 1))
     if scene.n_faces == 0:      # nothing to draw (face_params needs a face to exist)
         depth[:] = 0
         face_id[:] = -1
         rgb[:] = np.asarray(background_rgb, np.uint8)
+        for a in (sem, inst, nrm):
+            a[:] = 0
         return (rgb if shade_rgb else None), depth, (face_id if want_face_id else None), \
-            {"skipped_near_triangles": 0, "coverage": 0.0}
+            {"skipped_near_triangles": 0, "coverage": 0.0}, _pick(layers, sem, inst, nrm)
+    li = LayerInputs.of(scene, camera) if want_layers else LayerInputs.none(scene)
     ntiles = ((W + tile - 1) // tile) * ((H + tile - 1) // tile)
     covered = np.zeros(ntiles, np.int64)
     raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face_id, covered,
                  shade_rgb,
                  vertex_gain(scene), scene.uvs, scene.face_material, scene.face_tint, scene.atlas, scene.materials,
-                 np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3))
+                 np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3),
+                 want_layers, li.face_class, li.face_instance, li.face_normal16, li.label_atlas, li.mat_labelled,
+                 sem, inst, nrm)
     return (rgb if shade_rgb else None), depth, (face_id if want_face_id else None), \
-        {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}
+        {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}, \
+        _pick(layers, sem, inst, nrm)
+
+
+def _pick(layers, sem, inst, nrm) -> dict:
+    got = {"semantic": sem, "instance": inst, "normals": nrm.view(np.float16) if nrm.dtype == np.uint16 else nrm}
+    return {k: got[k] for k in layers}

@@ -121,6 +121,7 @@ class RayCaster:
         depth = np.zeros((H, W), np.float32)
         face = np.full((H, W), -1, np.int32)
         rgb = np.empty((H, W, 3), np.uint8)
+        self.last_bary = np.zeros((H, W, 3))
         rows = max(1, RAYS_PER_CHUNK // W)
         sc = self.scene
         bg = np.asarray(background_rgb, np.uint8)
@@ -135,6 +136,7 @@ class RayCaster:
             hit = prim >= 0
             depth[r0:r1] = np.where(hit, t, 0.0).reshape(r1 - r0, W)
             face[r0:r1] = prim.reshape(r1 - r0, W)
+            self.last_bary[r0:r1] = bary.reshape(r1 - r0, W, 3)
             out = np.empty((len(prim), 3), np.uint8)
             shade_hits(prim, bary, vertex_gain(sc), sc.faces, sc.uvs, sc.face_material, sc.face_tint, sc.atlas,
                        sc.materials, bg, out)

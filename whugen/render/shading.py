@@ -101,6 +101,19 @@ def shade_params(P, b0, b1, b2, atlas, out, o):
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
+def texel_label(P, b0, b1, b2, label_atlas):
+    """The label atlas's class at the texel nearest to a hit's texture coordinate (the texel with the largest
+    bilinear weight, so a label follows the painted pixels of its texture)."""
+    u = b0 * P[0] + b1 * P[1] + b2 * P[2]
+    v = b0 * P[3] + b1 * P[4] + b2 * P[5]
+    x0, x1, tx = _texel_pair(u, P[11], P[13])
+    y0, y1, ty = _texel_pair(v, P[12], P[13])
+    x = (x0 if tx < 0.5 else x1) + P[9]
+    y = (y0 if ty < 0.5 else y1) + P[10]
+    return label_atlas[y, x]
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def shade(face, b0, b1, b2, vertex_gain, faces, uvs, face_material, face_tint, atlas, materials, out, o):
     """Write the colour of hit (face, b0, b1, b2) into out[o, 0:3] (uint8)."""
     shade_params(face_params(face, vertex_gain, faces, uvs, face_material, face_tint, materials),

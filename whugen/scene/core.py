@@ -25,11 +25,13 @@ import numpy as np
 
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
-from ..formats.images import read_rgb_png, write_rgb_png
+from ..formats.images import read_rgb_png, write_grey8_png, write_rgb_png
 
 ARRAYS = ("vertices", "faces", "uvs", "face_material", "face_tint", "materials")
+#: per-face labels (scene/labels.py); a store without them reads as class unknown, instance 0
+LABEL_ARRAYS = ("face_class", "face_instance")
 DTYPES = {"vertices": np.float32, "faces": np.int32, "uvs": np.float32, "face_material": np.int32,
-          "face_tint": np.uint8, "materials": np.int32}
+          "face_tint": np.uint8, "materials": np.int32, "face_class": np.uint8, "face_instance": np.uint32}
 
 
 @dataclass
@@ -43,11 +45,24 @@ class Scene:
     materials: np.ndarray           # (K, 6) int32: x, y, w, h, noise_pct, wrap
     meta: dict = field(default_factory=dict)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    face_class: np.ndarray | None = None        # (M,) uint8 class id (scene/labels.py); None: all unknown
+    face_instance: np.ndarray | None = None     # (M,) uint32 instance id, 0 = none
+    label_atlas: np.ndarray | None = None       # (H, W) uint8 class of each atlas texel, 0 = the face's class
 
     def __post_init__(self):
         for nm in ARRAYS:
             setattr(self, nm, np.ascontiguousarray(getattr(self, nm), dtype=DTYPES[nm]))
+        m = len(self.faces)
+        for nm in LABEL_ARRAYS:
+            a = getattr(self, nm)
+            setattr(self, nm, np.zeros(m, DTYPES[nm]) if a is None else np.ascontiguousarray(a, dtype=DTYPES[nm]))
+            if len(getattr(self, nm)) != m:
+                raise WhugenError(f"scene {nm} has {len(getattr(self, nm))} entries for {m} faces")
         self.atlas = np.ascontiguousarray(self.atlas, dtype=np.uint8)
+        if self.label_atlas is not None:
+            self.label_atlas = np.ascontiguousarray(self.label_atlas, dtype=np.uint8)
+            if self.label_atlas.shape != self.atlas.shape[:2]:
+                raise WhugenError(f"the label atlas is {self.label_atlas.shape}, the atlas {self.atlas.shape[:2]}")
         if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= len(self.vertices)):
             raise WhugenError("scene faces index vertices that do not exist")
         if self.face_material.size and self.face_material.max() >= len(self.materials):
@@ -86,15 +101,17 @@ class Scene:
         loads one camera footprint at a time (see :class:`TiledScene`)."""
         folder = Path(folder)
         if tile_m is not None:
-            w = TiledStoreWriter(folder, self.atlas, self.materials, tuple(self.bounds[0, :2]), tile_m)
+            w = TiledStoreWriter(folder, self.atlas, self.materials, tuple(self.bounds[0, :2]), tile_m, self.label_atlas)
             w.add(self)
             w.close(self.meta)
             return folder
         meta = dict(self.meta)
         meta.update(whugen_scene=1, n_vertices=int(len(self.vertices)), n_faces=self.n_faces,
                     bounds_local_m=self.bounds.tolist())
-        _write_arrays(folder / "mesh", {nm: getattr(self, nm) for nm in ARRAYS})
+        _write_arrays(folder / "mesh", {nm: getattr(self, nm) for nm in ARRAYS + LABEL_ARRAYS})
         write_rgb_png(folder / "atlas.png", self.atlas)
+        if self.label_atlas is not None:
+            write_grey8_png(folder / "labels.png", self.label_atlas)
         # written last: a scene folder without scene.json is incomplete
         atomic_write_text(folder / "scene.json", json.dumps(meta, indent=1, sort_keys=True) + "\n")
         return folder
@@ -108,7 +125,9 @@ class Scene:
             sc = TiledScene(folder).load_all()
         else:
             arrays = _read_arrays(folder / "mesh", ARRAYS)
-            sc = cls(atlas=read_rgb_png(folder / "atlas.png"), meta=_public_meta(meta), **arrays)
+            arrays.update(_read_arrays(folder / "mesh", LABEL_ARRAYS, optional=True))
+            sc = cls(atlas=read_rgb_png(folder / "atlas.png"), meta=_public_meta(meta),
+                     label_atlas=read_label_atlas(folder), **arrays)
         sc._cache["fingerprint"] = store_fingerprint(folder)
         return sc
 
@@ -119,11 +138,13 @@ class Scene:
         if fp is None:
             import hashlib
             h = hashlib.sha256()
-            for nm in ARRAYS:
+            for nm in ARRAYS + LABEL_ARRAYS:
                 a = getattr(self, nm)
                 h.update(f"{nm}{a.dtype.str}{a.shape}".encode())
                 h.update(memoryview(np.ascontiguousarray(a)).cast("B"))
             h.update(memoryview(self.atlas).cast("B"))
+            if self.label_atlas is not None:
+                h.update(memoryview(self.label_atlas).cast("B"))
             h.update(json.dumps(self.meta, sort_keys=True, default=str).encode())
             fp = self._cache["fingerprint"] = h.hexdigest()
         return fp
@@ -147,6 +168,14 @@ def store_fingerprint(folder) -> str:
     except OSError as e:
         raise WhugenError(f"{folder}: cannot read the scene store: {e.strerror or e}") from None
     return h.hexdigest()
+
+
+def read_label_atlas(folder: Path):
+    p = Path(folder) / "labels.png"
+    if not p.exists():
+        return None
+    from ..formats.images import read_grey8_png
+    return read_grey8_png(p)
 
 
 def xy_of_bounds(b) -> tuple[float, float, float, float]:
@@ -180,10 +209,12 @@ def _write_arrays(folder: Path, arrays: dict):
         atomic_write_bytes(folder / f"{nm}.npy", buf.getvalue())
 
 
-def _read_arrays(folder: Path, names) -> dict:
+def _read_arrays(folder: Path, names, optional: bool = False) -> dict:
     out = {}
     for nm in names:
         p = folder / f"{nm}.npy"
+        if optional and not p.exists():
+            continue
         try:
             out[nm] = np.load(p, allow_pickle=False)
         except (OSError, ValueError, EOFError) as e:
@@ -210,14 +241,16 @@ def split_tiles(scene: Scene, tile_m: float, anchor_xy=None):
         faces_idx = np.sort(order[s0:s1])        # keep the scene's face order inside a tile
         used, inv = np.unique(f[faces_idx].ravel(), return_inverse=True)
         part = Scene(v[used], inv.reshape(-1, 3), scene.uvs[used], scene.face_material[faces_idx],
-                     scene.face_tint[faces_idx], scene.atlas, scene.materials, {})
+                     scene.face_tint[faces_idx], scene.atlas, scene.materials, {},
+                     face_class=scene.face_class[faces_idx], face_instance=scene.face_instance[faces_idx],
+                     label_atlas=scene.label_atlas)
         yield f"{int(tx[order[s0]]):03d}_{int(ty[order[s0]]):03d}", part
 
 
 class TiledStoreWriter:
     """Writes a tiled store piece by piece (e.g. one region of a town at a time); scene.json comes last."""
 
-    def __init__(self, folder, atlas, materials, anchor_xy, tile_m: float):
+    def __init__(self, folder, atlas, materials, anchor_xy, tile_m: float, label_atlas=None):
         if not tile_m > 0:
             raise WhugenError(f"scene tile size must be > 0 m, got {tile_m}")
         self.folder = Path(folder)
@@ -229,11 +262,14 @@ class TiledStoreWriter:
         self.hi = np.full(3, -np.inf)
         _write_arrays(self.folder / "mesh", {"materials": np.asarray(materials, np.int32)})
         write_rgb_png(self.folder / "atlas.png", atlas)
+        if label_atlas is not None:
+            write_grey8_png(self.folder / "labels.png", label_atlas)
 
     def add(self, scene: Scene, suffix: str = ""):
         for name, part in split_tiles(scene, self.tile_m, self.anchor):
             pname = f"{name}-{suffix}" if suffix else name
-            _write_arrays(self.folder / "tiles" / pname, {nm: getattr(part, nm) for nm in ARRAYS if nm != "materials"})
+            _write_arrays(self.folder / "tiles" / pname,
+                          {nm: getattr(part, nm) for nm in ARRAYS + LABEL_ARRAYS if nm != "materials"})
             b = part.bounds
             self.tiles.append({"name": pname, "n_faces": part.n_faces, "bounds_local_m": b.tolist()})
             self.n_faces += part.n_faces
@@ -269,6 +305,7 @@ class TiledScene:
         self.bounds = np.array(raw["bounds_local_m"], np.float64)
         self.n_faces = int(raw["n_faces"])
         self.atlas = read_rgb_png(self.folder / "atlas.png")
+        self.label_atlas = read_label_atlas(self.folder)
         self.materials = _read_arrays(self.folder / "mesh", ["materials"])["materials"]
         self.cache_faces = cache_faces
         self._fingerprint = None
@@ -298,7 +335,9 @@ class TiledScene:
         name = t["name"]
         if name not in self._tiles:
             arr = _read_arrays(self.folder / "tiles" / name, [nm for nm in ARRAYS if nm != "materials"])
-            self._tiles[name] = Scene(atlas=self.atlas, materials=self.materials, meta={}, **arr)
+            arr.update(_read_arrays(self.folder / "tiles" / name, LABEL_ARRAYS, optional=True))
+            self._tiles[name] = Scene(atlas=self.atlas, materials=self.materials, meta={},
+                                      label_atlas=self.label_atlas, **arr)
             while sum(s.n_faces for s in self._tiles.values()) > self.cache_faces and len(self._lru) > 0:
                 self._tiles.pop(self._lru.pop(0), None)
         if name in self._lru:
@@ -322,7 +361,8 @@ class TiledScene:
         picked = self.tiles_for(camera, margin_m)
         if not picked:
             return Scene(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 2)), np.zeros(0, np.int32),
-                         np.zeros((0, 3), np.uint8), self.atlas, self.materials, dict(self.meta))
+                         np.zeros((0, 3), np.uint8), self.atlas, self.materials, dict(self.meta),
+                         label_atlas=self.label_atlas)
         return merge_scenes([self._tile(t) for t in picked], dict(self.meta))
 
     def load_all(self) -> Scene:
@@ -345,7 +385,10 @@ def merge_scenes(parts: list[Scene], meta: dict | None = None) -> Scene:
         face_material=np.concatenate([p.face_material for p in parts]),
         face_tint=np.concatenate([p.face_tint for p in parts]),
         atlas=parts[0].atlas, materials=parts[0].materials,
-        meta=dict(parts[0].meta if meta is None else meta))
+        meta=dict(parts[0].meta if meta is None else meta),
+        face_class=np.concatenate([p.face_class for p in parts]),
+        face_instance=np.concatenate([p.face_instance for p in parts]),
+        label_atlas=parts[0].label_atlas)
 
 
 def single_texture_scene(vertices, faces, uvs, texture, meta=None, face_tint=None) -> Scene:

@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .core import Scene, TiledStoreWriter, merge_scenes
+from .labels import class_id, instance_id
 from .textures import MATERIALS, build_atlas
 
 REGION_KINDS = {
@@ -58,33 +59,69 @@ def _snap(x, step=4.0):
 
 
 # ============================================================================ mesh building
+#: the class of the ground materials (everything the town builds outside an object)
+GROUND_CLASS = {"grass": "low vegetation", "forest_floor": "low vegetation", "asphalt": "road", "road": "road",
+                "pavement": "pavement", "concrete": "ground", "soil": "ground", "field_green": "field",
+                "field_yellow": "field", "field_brown": "field"}
+
+
 class MeshBuilder:
+    """Geometry, materials, tints, and each face's class and instance id. Faces take the class of the
+    object being built (``obj``: "building", "tree" or "car" with its id) or, outside one, their ground
+    material's class; a building's facade and roof materials give facade and roof."""
+
     def __init__(self, mat_index):
         self.mi = mat_index
-        self.V, self.UV, self.F, self.M, self.T = [], [], [], [], []
+        self.names = {i: n for n, i in mat_index.items()}
+        self.V, self.UV, self.F, self.M, self.T, self.C, self.I = [], [], [], [], [], [], []
         self.nv = 0
+        self.obj = (None, 0)
+        ground = np.zeros(max(mat_index.values()) + 1, np.uint8)
+        for name, k in mat_index.items():
+            ground[k] = class_id(GROUND_CLASS.get(name, "unknown"))
+        self.ground_class = ground
 
-    def add(self, verts, uvs, faces, mat, tint):
+    def _class(self, m, cls):
+        kind, _ = self.obj
+        if cls is not None:
+            return np.broadcast_to(np.uint8(class_id(cls)), m.shape)
+        if kind == "building":
+            names = [self.names[int(x)] for x in np.unique(m)]
+            if len(names) == 1:
+                c = "building roof" if names[0].startswith("roof") else "facade"
+                return np.broadcast_to(np.uint8(class_id(c)), m.shape)
+        if kind == "tree":
+            return np.broadcast_to(np.uint8(class_id("tree")), m.shape)
+        if kind == "car":
+            return np.broadcast_to(np.uint8(class_id("car")), m.shape)
+        return self.ground_class[m]
+
+    def add(self, verts, uvs, faces, mat, tint, cls=None, inst=None):
+        """Add faces; ``cls`` overrides the class (a name), ``inst`` the instance ids (one, or one a face)."""
         verts = np.asarray(verts, np.float64).reshape(-1, 3)
         faces = np.asarray(faces, np.int64).reshape(-1, 3)
         self.V.append(verts)
         self.UV.append(np.asarray(uvs, np.float64).reshape(-1, 2))
         self.F.append(faces + self.nv)
         m = self.mi[mat] if isinstance(mat, str) else mat
-        self.M.append(np.broadcast_to(np.asarray(m, np.int32), (len(faces),)))
+        m = np.broadcast_to(np.asarray(m, np.int32), (len(faces),))
+        self.M.append(m)
         self.T.append(np.broadcast_to(np.asarray(tint, np.uint8).reshape(-1, 3), (len(faces), 3)))
+        self.C.append(self._class(m, cls))
+        self.I.append(np.broadcast_to(np.asarray(self.obj[1] if inst is None else inst, np.uint32), (len(faces),)))
         self.nv += len(verts)
 
-    def quad(self, p, uv, mat, tint):
-        self.add(p, uv, [[0, 1, 2], [0, 2, 3]], mat, tint)
+    def quad(self, p, uv, mat, tint, cls=None):
+        self.add(p, uv, [[0, 1, 2], [0, 2, 3]], mat, tint, cls)
 
-    def tri(self, p, uv, mat, tint):
-        self.add(p, uv, [[0, 1, 2]], mat, tint)
+    def tri(self, p, uv, mat, tint, cls=None):
+        self.add(p, uv, [[0, 1, 2]], mat, tint, cls)
 
     def arrays(self):
         return (np.concatenate(self.V).astype(np.float32), np.concatenate(self.F).astype(np.int32),
                 np.concatenate(self.UV).astype(np.float32), np.concatenate(self.M).astype(np.int32),
-                np.concatenate(self.T).astype(np.uint8))
+                np.concatenate(self.T).astype(np.uint8), np.concatenate(self.C).astype(np.uint8),
+                np.concatenate(self.I).astype(np.uint32))
 
 
 def _uv_scale(mat):
@@ -97,7 +134,7 @@ class TownBuilder:
     def __init__(self, cfg: SynthConfig):
         self.cfg = cfg
         self.rng = np.random.default_rng([cfg.seed, 1])
-        self.atlas, self.mi, self.materials = build_atlas(cfg.seed)
+        self.atlas, self.mi, self.materials, self.label_atlas = build_atlas(cfg.seed)
         self.mb = None
         self.footprints = []
         sx, sy = _snap(cfg.size_x_m), _snap(cfg.size_y_m)
@@ -338,7 +375,23 @@ class TownBuilder:
 
     def building(self, cx, cy, sx, sy, height, roof="flat", facade="facade_plaster", roof_mat="roof_flat",
                  ang=0.0, parapet=0.0, furniture=0, pitch=0.5, base_z=None, tint=None):
-        """A box building centred at (cx, cy), size (sx, sy) in its own axes rotated by ``ang``."""
+        """A box building centred at (cx, cy), size (sx, sy) in its own axes rotated by ``ang``; one instance
+        with its parapets and roof furniture."""
+        outer = self.mb.obj
+        if outer[0] != "building":
+            self.mb.obj = ("building", self._next_id("building"))
+        try:
+            return self._building(cx, cy, sx, sy, height, roof, facade, roof_mat, ang, parapet, furniture, pitch,
+                                  base_z, tint)
+        finally:
+            self.mb.obj = outer
+
+    def _next_id(self, kind):
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        return instance_id(self.region, self.counts[kind])
+
+    def _building(self, cx, cy, sx, sy, height, roof, facade, roof_mat, ang, parapet, furniture, pitch, base_z,
+                  tint):
         rng = self.rng
         mb = self.mb
         tint = tint if tint is not None else _tint(rng, 22, 5)
@@ -378,10 +431,11 @@ class TownBuilder:
                     L = math.hypot(IX[b] - IX[a], IY[b] - IY[a])
                     mb.quad([[IX[a], IY[a], z_eave], [IX[b], IY[b], z_eave], [IX[b], IY[b], z_wall_top],
                              [IX[a], IY[a], z_wall_top]],
-                            [[0, 0], [L / 3.2, 0], [L / 3.2, parapet / 3.2], [0, parapet / 3.2]], "metal", tint)
+                            [[0, 0], [L / 3.2, 0], [L / 3.2, parapet / 3.2], [0, parapet / 3.2]], "metal", tint,
+                            cls="facade")
                     mb.quad([[X[a], Y[a], z_wall_top], [X[b], Y[b], z_wall_top], [IX[b], IY[b], z_wall_top],
                              [IX[a], IY[a], z_wall_top]],
-                            [[0, 0], [L / 3.2, 0], [L / 3.2, 0.1], [0, 0.1]], "concrete", tint)
+                            [[0, 0], [L / 3.2, 0], [L / 3.2, 0.1], [0, 0.1]], "concrete", tint, cls="building roof")
             for _ in range(furniture):
                 fw, fd, fh = rng.uniform(1.2, 4.5), rng.uniform(1.0, 3.5), rng.uniform(0.8, 3.0)
                 if fw > sx - 2 * t - 1 or fd > sy - 2 * t - 1:
@@ -450,16 +504,18 @@ class TownBuilder:
         loc = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
         X, Y = self._place(loc, cx, cy, ang)
         su, sv = _uv_scale(mat)
+        in_building = self.mb.obj[0] == "building"
+        walls, top = ("facade", "building roof") if in_building else (None, None)
         s = 0.0
         for k in range(4):
             a, b = k, (k + 1) % 4
             L = math.hypot(X[b] - X[a], Y[b] - Y[a])
             self.mb.quad([[X[a], Y[a], z0], [X[b], Y[b], z0], [X[b], Y[b], z1], [X[a], Y[a], z1]],
                          [[s / su, 0], [(s + L) / su, 0], [(s + L) / su, (z1 - z0) / sv], [s / su, (z1 - z0) / sv]],
-                         mat, tint)
+                         mat, tint, cls=walls)
             s += L
         self.mb.quad([[X[k], Y[k], z1] for k in range(4)],
-                     [[(loc[k, 0] + hx) / su, (hy - loc[k, 1]) / sv] for k in range(4)], mat, tint)
+                     [[(loc[k, 0] + hx) / su, (hy - loc[k, 1]) / sv] for k in range(4)], mat, tint, cls=top)
 
     # ------------------------------------------------------------------ vegetation and cars
     def trees(self, xy, size_range=(2.5, 5.0), mats=("crown_a", "crown_b")):
@@ -506,7 +562,9 @@ class TownBuilder:
         which = rng.integers(0, len(mats), n)
         mat = np.repeat(np.array([self.mi[m] for m in mats])[which], len(tf))
         tint = np.clip(128 + rng.integers(-22, 23, (n, 1)) + rng.integers(-10, 11, (n, 3)), 70, 190)
-        self.mb.add(V.reshape(-1, 3), UV.reshape(-1, 2), F, mat, np.repeat(tint, len(tf), axis=0))
+        ids = np.array([self._next_id("tree") for _ in range(n)], np.uint32)
+        self.mb.add(V.reshape(-1, 3), UV.reshape(-1, 2), F, mat, np.repeat(tint, len(tf), axis=0), cls="tree",
+                    inst=np.repeat(ids, len(tf)))
         # trunks: square prisms, 4 quads each
         r = 0.22
         corners = np.array([[-r, -r], [r, -r], [r, r], [-r, r]])
@@ -524,7 +582,8 @@ class TownBuilder:
         ft = np.array(ft)
         Ft = (ft[None] + (np.arange(n) * 8)[:, None, None]).reshape(-1, 3)
         UVt = np.stack([Vt[..., 0] + Vt[..., 1], Vt[..., 2] / 4.0], -1)
-        self.mb.add(Vt.reshape(-1, 3), UVt.reshape(-1, 2), Ft, "bark", [128, 128, 128])
+        self.mb.add(Vt.reshape(-1, 3), UVt.reshape(-1, 2), Ft, "bark", [128, 128, 128], cls="tree",
+                    inst=np.repeat(ids, len(ft)))
 
     def car(self, x, y, ang):
         rng = self.rng
@@ -532,7 +591,12 @@ class TownBuilder:
         col = np.array(colours[rng.integers(len(colours))]) * (128 / 200.0)
         tint = np.clip(col + rng.integers(-8, 9, 3), 5, 255).astype(np.uint8)
         z = float(self.height(x, y))
-        self.box(x, y, 4.5, 1.8, z - 0.2, z + 1.45, ang, "car_paint", tint)
+        outer = self.mb.obj
+        self.mb.obj = ("car", self._next_id("car"))
+        try:
+            self.box(x, y, 4.5, 1.8, z - 0.2, z + 1.45, ang, "car_paint", tint)
+        finally:
+            self.mb.obj = outer
 
     # ------------------------------------------------------------------ regions
     def _trees_in(self, box, count):
@@ -757,6 +821,7 @@ class TownBuilder:
         self.mb = MeshBuilder(self.mi)
         self.rng = np.random.default_rng([self.cfg.seed, 100 + rid])
         self.footprints = []
+        self.region, self.counts = rid, {}
         rx0, ry0, rx1, ry1 = self.regions[rid]
         cm = self.cfg.cell_m
         makers = {1: lambda: self.region_factories(self.block_list[1]), 2: lambda: self.region_open(self.block_list[2]),
@@ -768,9 +833,10 @@ class TownBuilder:
         cells = (int(round((rx0 - self.x0) / cm)), int(round((rx1 - self.x0) / cm)),
                  int(round((ry0 - self.y0) / cm)), int(round((ry1 - self.y0) / cm)))
         self.ground_cells(*cells, keep=~self.hidden_cells(*cells))
-        V, F, UV, M, T = self.mb.arrays()
+        V, F, UV, M, T, C, I = self.mb.arrays()
         self.mb = None
-        return Scene(V, F, UV, M, T, self.atlas, self.materials, {})
+        return Scene(V, F, UV, M, T, self.atlas, self.materials, {}, face_class=C, face_instance=I,
+                     label_atlas=self.label_atlas)
 
     def meta(self) -> dict:
         town = [self.regions[r] for r in range(1, 6)]
@@ -794,7 +860,7 @@ class TownBuilder:
     def build_to_store(self, folder, tile_m: float) -> dict:
         """Write the town as a tiled store one region at a time: it never sits in memory whole."""
         self.prepare()
-        store = TiledStoreWriter(folder, self.atlas, self.materials, (self.x0, self.y0), tile_m)
+        store = TiledStoreWriter(folder, self.atlas, self.materials, (self.x0, self.y0), tile_m, self.label_atlas)
         for rid in range(1, 7):
             store.add(self.part(rid), suffix=f"r{rid}")
         return store.close(self.meta())

@@ -282,11 +282,22 @@ def _car(rng):
     return _finish(img * (0.85 + 0.25 * n[..., None]))
 
 
+def _road_markings():
+    """Where the road material paints its lines (the geometry of :func:`_road`): a texel mask."""
+    u, v = _grid()
+    edge = (np.abs(v - 0.06) < 0.012) | (np.abs(v - 0.94) < 0.012)
+    dash = (np.abs(v - 0.5) < 0.01) & (u < 0.5)
+    return edge | dash
+
+
 def build_atlas(seed: int, cols: int = 6):
-    """(atlas RGB, {name: material index}, materials table (K, 6) for the Scene)."""
+    """(atlas RGB, {name: material index}, materials table (K, 6) for the Scene, label atlas: the class of
+    each texel where a material paints one of its own, 0 elsewhere)."""
+    from .labels import class_id
     names = list(MATERIALS)
     rows = (len(names) + cols - 1) // cols
     atlas = np.zeros((rows * TILE, cols * TILE, 3), np.uint8)
+    labels = np.zeros(atlas.shape[:2], np.uint8)
     table = []
     index = {}
     for k, nm in enumerate(names):
@@ -296,4 +307,6 @@ def build_atlas(seed: int, cols: int = 6):
         noise = 0 if nm in ("car_paint", "road") else 18
         table.append([c * TILE, r * TILE, TILE, TILE, noise, 1])
         index[nm] = k
-    return atlas, index, np.array(table, np.int32)
+        if nm == "road":
+            labels[r * TILE:(r + 1) * TILE, c * TILE:(c + 1) * TILE][_road_markings()] = class_id("road marking")
+    return atlas, index, np.array(table, np.int32), labels

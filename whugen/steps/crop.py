@@ -27,7 +27,9 @@ from ..flight import MAX_SIDE_PX
 from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
 from ..formats.camfile import (INTERVAL_RANGE_M, CamFile, outside_share, range_from_u16_min_max,
                                u16_windows_min_max_count, write_camfile)
-from ..formats.images import depth_u16_to_m, write_rgb_png, write_u16_png
+from ..depthgeom import visible_mask
+from ..formats.exr import write_exr
+from ..formats.images import depth_u16_to_m, write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
 from ..formats.lists import default_pairs, write_index, write_pairs
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..formats.png import default_threads
@@ -257,11 +259,15 @@ def _frame_task(ctx, job):
                                           "m (as loaders read it)")
                 ranges[(u["unit"], t["name"])] = (rng, int(n), d)
         img = fs.image(name, rows, cols)
+        lay = fs.layers
+        sem = fs.semantic(name, rows, cols) if "semantic" in lay else None
+        ins = fs.instances(name, rows, cols) if "instance" in lay else None
+        nrm = fs.normals(name, rows, cols) if "normals" in lay else None
         full = fs.camfile(name)
         jobs = []
         for u in uses:
             base = out / u["split"]
-            for sub in ("Images", "Cams", "Depths"):
+            for sub in ("Images", "Cams", "Depths") + layer_folders(lay):
                 (base / sub / u["unit"] / str(u["view"])).mkdir(parents=True, exist_ok=True)
             for t in u["tiles"]:
                 jobs.append((u, t))
@@ -276,6 +282,13 @@ def _frame_task(ctx, job):
             rng, _, d = ranges[(u["unit"], t["name"])]
             write_rgb_png(f"{root}/{u['split']}/Images/{tail}.png", img[y:y + cfg.tile_h, x:x + cfg.tile_w], threads=1)
             write_u16_png(f"{root}/{u['split']}/Depths/{tail}.png", d, threads=1, strategy="fast")
+            win = (slice(y, y + cfg.tile_h), slice(x, x + cfg.tile_w))
+            if sem is not None:
+                write_u16_png(f"{root}/{u['split']}/Semantic/{tail}.png", sem[win], threads=1, strategy="fast")
+            if ins is not None:
+                write_rgb16_png(f"{root}/{u['split']}/Instances/{tail}.png", ins[win], threads=1)
+            if nrm is not None:
+                write_exr(f"{root}/{u['split']}/Normals/{tail}.exr", nrm[win], threads=1)
             if cfg.depth_range != "unit":
                 dmin, dmax = rng if cfg.depth_range == "tile" else cfg.fixed_range_m
                 write_camfile(f"{root}/{u['split']}/Cams/{tail}.txt", _tile_camfile(full, t, wx, wy, cfg, dmin, dmax))
@@ -287,6 +300,43 @@ def _frame_task(ctx, job):
                                 "ranges": [list(ranges[(u["unit"], t["name"])][0]) for t in u["tiles"]]})
     atomic_write_text(out / "reports" / "frames" / f"{name}.json", json.dumps(rep) + "\n")
     return rep
+
+
+def layer_folders(layers) -> tuple[str, ...]:
+    """The tile folders of the frame layers a set has (beside Images/, Cams/, Depths/)."""
+    return tuple(f for k, f in (("semantic", "Semantic"), ("instance", "Instances"), ("normals", "Normals"))
+                 if k in layers)
+
+
+def _visibility(fs: FullSet, cfg: CropConfig, out: Path, unit: Unit) -> None:
+    """Visibility/<unit>/<view>/<tile>.png for every view pair.txt uses as a reference: 8-bit, bit k set where
+    view k sees the reference pixel (it lands in view k's whole frame, in front, and agrees with its depth
+    within two intervals); the reference's own bit where its depth is valid."""
+    records = pair_records(unit, fs, cfg)
+    wins = {v: [t["windows"][v] for t in unit.tiles] for v in range(len(unit.views))}
+    depth = {}
+    for v, nm in enumerate(unit.views):
+        depth[v] = fs.depth_u16(nm)
+    base = out / unit.split / "Visibility" / unit.name
+    tol = 2 * cfg.depth_interval_m
+
+    def one(job):
+        ref, srcs, t = job
+        wx, wy = t["windows"][ref]
+        d = depth[ref][wy:wy + cfg.tile_h, wx:wx + cfg.tile_w]
+        tile_cam = fs.camera(unit.views[ref]).crop(wx, wy, cfg.tile_w, cfg.tile_h)
+        bits = np.where(d > 0, np.uint8(1 << ref), np.uint8(0)).astype(np.uint8)
+        for s_ in srcs:
+            vis = visible_mask(tile_cam, d, fs.camera(unit.views[s_]), depth[s_], tol)
+            bits |= np.where(vis, np.uint8(1 << s_), np.uint8(0)).astype(np.uint8)
+        write_grey8_png(base / str(ref) / f"{t['name']}.png", bits, threads=1)
+
+    jobs = []
+    for ref, srcs in records:
+        (base / str(ref)).mkdir(parents=True, exist_ok=True)
+        jobs += [(ref, srcs, t) for t in unit.tiles]
+    del wins
+    thread_map(one, jobs, default_threads())
 
 
 def _unit_task(ctx, job):
@@ -321,6 +371,8 @@ def _unit_task(ctx, job):
         for v in range(len(unit.views)):
             for sub in ("Images", "Cams", "Depths"):
                 (base / sub / unit.name / str(v)).mkdir(parents=True, exist_ok=True)
+    elif "visibility" in fs.layers:
+        _visibility(fs, cfg, out, unit)
     report = {"unit": unit.name, "split": unit.split, "region": unit.region, "views": unit.views,
               "ground_z_m": unit.ground_z_m, "tiles": len(unit.tiles),
               "valid_depth_share": float(np.mean([pv["valid"] / n_px for pv in per_view])) if unit.tiles else 0.0,

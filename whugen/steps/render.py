@@ -43,9 +43,16 @@ class RenderSettings:
     depth_interval_m: float = 0.1
     background_rgb: tuple[int, int, int] = (0, 0, 0)
     n_views: int = 5
+    #: extra ground truth: semantic, instance, normals (written per frame) and visibility (made by crop and
+    #: stereo); see whugen.render.layers
+    layers: tuple[str, ...] = ()
 
     def validate(self) -> None:
         from ..render import RENDERERS
+        from ..render.layers import parse_layers
+        self.layers = parse_layers(self.layers)
+        if self.layers and self.renderer == "points":
+            raise WhugenError("layers need a mesh renderer (--renderer raster or raycast): points carry no faces")
         if self.renderer not in RENDERERS:
             raise WhugenError(f"unknown renderer {self.renderer!r} (choose from {', '.join(RENDERERS)})")
         if isinstance(self.antialias, bool) or not isinstance(self.antialias, int) or not 1 <= self.antialias <= 8:
@@ -82,14 +89,49 @@ def check_frame_memory(width: int, height: int, antialias: int = 1, workers: int
                           + f" need about {need / 2**30:.1f} GiB, this machine has {have / 2**30:.1f} GiB free")
 
 
-def frame_paths(out: Path, name: str) -> dict[str, Path]:
-    return {"image": out / "Images" / f"{name}.png", "depth": out / "Depths" / f"{name}.png",
-            "cam": out / "Cams" / f"{name}.txt"}
+#: where a frame's layer files go (beside Images/, Depths/, Cams/)
+LAYER_FILES = {"semantic": ("Semantic", ".png"), "instance": ("Instances", ".png"), "normals": ("Normals", ".exr")}
 
 
-def frame_complete(out: Path, name: str) -> bool:
-    p = frame_paths(out, name)
+def frame_paths(out: Path, name: str, layers=()) -> dict[str, Path]:
+    p = {"image": out / "Images" / f"{name}.png", "depth": out / "Depths" / f"{name}.png",
+         "cam": out / "Cams" / f"{name}.txt"}
+    for k in layers:
+        if k in LAYER_FILES:
+            sub, ext = LAYER_FILES[k]
+            p[k] = out / sub / f"{name}{ext}"
+    return p
+
+
+def frame_complete(out: Path, name: str, layers=()) -> bool:
+    p = frame_paths(out, name, layers)
     return all(q.is_file() for q in p.values())
+
+
+def instance_rgb16(semantic: np.ndarray, instance: np.ndarray) -> np.ndarray:
+    """The Instances/ PNG: 16-bit RGB of (class, instance id >> 16, instance id & 0xFFFF)."""
+    out = np.empty(semantic.shape + (3,), np.uint16)
+    out[..., 0] = semantic
+    out[..., 1] = instance >> 16
+    out[..., 2] = instance & 0xFFFF
+    return out
+
+
+def _encode_layers(fr, paths) -> dict:
+    """(path -> bytes) of a frame's layer files, encoded in threads."""
+    from ..formats.exr import encode_exr
+    from ..formats.images import encode_png
+    jobs = {}
+    if "semantic" in fr.layers:
+        jobs[paths["semantic"]] = lambda: encode_png(fr.layers["semantic"], str(paths["semantic"]))
+    if "instance" in fr.layers:
+        sem = fr.layers.get("semantic")
+        if sem is None:
+            raise WhugenError("the instance layer is written with its class: render the semantic layer too")
+        jobs[paths["instance"]] = lambda: encode_png(instance_rgb16(sem, fr.layers["instance"]), str(paths["instance"]))
+    if "normals" in fr.layers:
+        jobs[paths["normals"]] = lambda: encode_exr(fr.layers["normals"], str(paths["normals"]))
+    return jobs
 
 
 def check_depth_range(plan: FlightPlan, scene_zmin_m: float) -> None:
@@ -170,13 +212,20 @@ def _render_one(ctx, name):
     scene = ctx["scene"]
     if isinstance(scene, TiledScene):          # only the tiles this camera can see
         scene = scene.for_camera(cam)
-    fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"))
+    fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
+                      layers=st.layers)
     t1 = time.perf_counter()
-    paths = frame_paths(out, name)
-    with ThreadPoolExecutor(2) as ex:   # both encoders release the GIL
+    paths = frame_paths(out, name, st.layers)
+    layer_jobs = _encode_layers(fr, paths) if st.layers else {}
+    with ThreadPoolExecutor(2 + len(layer_jobs)) as ex:   # the encoders release the GIL
         rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]))
         dep_f = ex.submit(encode_depth_png, fr.depth_m, str(paths["depth"]))
+        lay_f = {p: ex.submit(job) for p, job in layer_jobs.items()}
         rgb_png, dep_png = rgb_f.result(), dep_f.result()
+        layer_bytes = {p: f.result() for p, f in lay_f.items()}
+    for p, data in layer_bytes.items():
+        p.parent.mkdir(exist_ok=True)
+        atomic_write_bytes(p, data)
     atomic_write_bytes(paths["image"], rgb_png)
     atomic_write_bytes(paths["depth"], dep_png)
     dmin, dmax = depth_range_m(fr.depth_m, st.depth_interval_m)
@@ -227,6 +276,8 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
 
 def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress):
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
+    if not settings.layers:
+        settings_d.pop("layers")        # a render without layers records what renders before layers recorded
     info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",
             "scene_meta": _scene_meta(scene) if scene_meta is None else
             {k: scene_meta[k] for k in SCENE_META_KEYS if k in scene_meta},
@@ -235,13 +286,15 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     old = None if overwrite else read_json_record(info_path, "render")
     refuse_changed(out, old, info, {"settings": "settings", "plan_sha256": "flight", "scene_sha256": "scene"}, "render")
     names = [im.name for im in plan.images]
-    for sub in ("Images", "Depths", "Cams"):
+    for sub in ("Images", "Depths", "Cams") + tuple(LAYER_FILES[k][0] for k in settings.layers if k in LAYER_FILES):
         (out / sub).mkdir(exist_ok=True)
     swept = sweep_temporaries(out)
     record = StepRecord(out, "render", step_meta(info["settings"], info["scene_meta"].get("seed"), provenance))
     if overwrite:           # frames of another flight must not stay beside the new ones
         keep = set(names)
-        for sub in ("Images", "Depths", "Cams"):
+        for sub in ("Images", "Depths", "Cams") + tuple(v[0] for v in LAYER_FILES.values()):
+            if not (out / sub).is_dir():
+                continue
             for p in (out / sub).iterdir():
                 if p.is_file() and p.stem not in keep:
                     p.unlink()
@@ -251,7 +304,7 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     atomic_write_text(out / "viewpair.txt", format_viewpair(plan, settings.n_views))
     atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     damaged = set() if overwrite else record.damaged()
-    todo = names if overwrite else [n for n in names if not frame_complete(out, n) or n in damaged]
+    todo = names if overwrite else [n for n in names if not frame_complete(out, n, settings.layers) or n in damaged]
     t0 = time.perf_counter()
     results = []
     scene_ref = str(scene) if isinstance(scene, (str, Path)) else scene

@@ -7,6 +7,9 @@ OUT/train_list.txt  test_list.txt    /train/<unit>/Left/<t>.png,/train/<unit>/Ri
 OUT/train_files.txt test_files.txt   train/<unit>/Left/<t>.png train/<unit>/Right/<t>.png train/...
 OUT/reports/pairs/<unit>.json        per-pair report (written last: a pair with a report is complete)
 OUT/reports/disparity/<unit>.json    each tile's window and shift; reports/frames/<frame>.json
+OUT/train|test/<unit>/Semantic|Instances|Normals/<RRRCCC>.*   the left tile's layers (when rendered)
+OUT/train|test/<unit>/Occlusion/<RRRCCC>.png        255 where the right view sees the left pixel (visibility)
+OUT/train|test/<unit>/RightDisparity/<RRRCCC>.png   the right tile's disparity, stored as Disparity/ is
 ```
 Left is image n, right image n + 1 of the same strip (the unit is named after the left image). The nadir,
 unrotated images of one strip are epipolar: d = u_left - u_right = f * B / depth. A tile's right window
@@ -28,7 +31,10 @@ import numpy as np
 
 from .. import WhugenError
 from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
-from ..formats.images import write_rgb_png, write_u16_png
+from ..depthgeom import visible_mask
+from ..formats.exr import write_exr
+from ..formats.images import write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
+from .crop import layer_folders
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..formats.png import default_threads
 from ..parallel import ExecutorConfig, run_tasks, thread_map
@@ -192,11 +198,28 @@ def _pair_task(ctx, pair):
                 continue     # the right window would leave the right image
             jobs.append((f"{r:03d}{c:03d}", s, x, y))
 
+    layers = fs.layers
+    if "visibility" in layers:      # the right view's disparity and the left pixels the right view sees
+        rdep = fs.depth_u16(right_n)
+        rdisp = np.empty(rdep.shape, np.float32)
+        _disparity_from_u16(rdep, L.f_px * B, rdisp)
+        ldep = fs.depth_u16(left_n)
+        tol = 2 * fs.camfile(left_n).depth_interval_m
+        for sub in ("Occlusion", "RightDisparity"):
+            (base / sub).mkdir(parents=True, exist_ok=True)
+
     def tile(job):
         name, s, x, y = job
         stored = np.empty((cfg.tile_h, cfg.tile_w), np.uint16)
         dropped = _tile_stored(disp, x, y, cfg.tile_w, cfg.tile_h, s, hi32, stored)
         write_u16_png(base / "Disparity" / f"{name}.png", stored, threads=1, strategy="fast")
+        if "visibility" in layers:
+            rstored = np.empty((cfg.tile_h, cfg.tile_w), np.uint16)
+            _tile_stored(rdisp, x - s, y, cfg.tile_w, cfg.tile_h, s, hi32, rstored)
+            write_u16_png(base / "RightDisparity" / f"{name}.png", rstored, threads=1, strategy="fast")
+            seen = visible_mask(L.crop(x, y, cfg.tile_w, cfg.tile_h), ldep[y:y + cfg.tile_h, x:x + cfg.tile_w],
+                                R, rdep, tol)
+            write_grey8_png(base / "Occlusion" / f"{name}.png", np.where(seen, 255, 0).astype(np.uint8), threads=1)
         return dropped
 
     dropped = sum(thread_map(tile, jobs, default_threads()))
@@ -222,15 +245,33 @@ def _frame_task(ctx, job):
         base = out / rep["split"] / rep["unit"] / role
         for t, s, x, y in rep["tiles"]:
             cuts.append((os.fspath(base / f"{t}.png"), x if role == "Left" else x - s, y))
+    lefts = []          # the left tiles' layers, cut with the same windows
+    rep = job.get("as_left")
+    if rep is not None:
+        for sub in layer_folders(fs.layers):
+            (out / rep["split"] / rep["unit"] / sub).mkdir(parents=True, exist_ok=True)
+        lefts = [(t, x, y) for t, s, x, y in rep["tiles"]]
     if cuts:
         rows = (min(c[2] for c in cuts), max(c[2] for c in cuts) + cfg.tile_h)
         cols = (min(c[1] for c in cuts), max(c[1] for c in cuts) + cfg.tile_w)
         img = fs.image(name, rows, cols)
+        lay = fs.layers if lefts else ()
+        sem = fs.semantic(name, rows, cols) if "semantic" in lay else None
+        ins = fs.instances(name, rows, cols) if "instance" in lay else None
+        nrm = fs.normals(name, rows, cols) if "normals" in lay else None
 
         def cut(c):
             path, x, y = c
-            write_rgb_png(path, img[y - rows[0]:y - rows[0] + cfg.tile_h, x - cols[0]:x - cols[0] + cfg.tile_w],
-                          threads=1)
+            win = (slice(y - rows[0], y - rows[0] + cfg.tile_h), slice(x - cols[0], x - cols[0] + cfg.tile_w))
+            write_rgb_png(path, img[win], threads=1)
+            if lay and path.endswith(".png") and os.sep + "Left" + os.sep in path:
+                stem = path.replace(os.sep + "Left" + os.sep, os.sep + "{}" + os.sep)
+                if sem is not None:
+                    write_u16_png(stem.format("Semantic"), sem[win], threads=1, strategy="fast")
+                if ins is not None:
+                    write_rgb16_png(stem.format("Instances"), ins[win], threads=1)
+                if nrm is not None:
+                    write_exr(stem.format("Normals")[:-4] + ".exr", nrm[win], threads=1)
 
         thread_map(cut, cuts, default_threads())
     rep = {"frame": name, "tiles": len(cuts)}

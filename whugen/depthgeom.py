@@ -1,0 +1,89 @@
+"""Depth maps seen from other cameras: the one reprojection test that check, crop's visibility masks,
+stereo's occlusion masks and fusion all use.
+
+A reference pixel (u, v) with z-depth d is back-projected (``X = C + d Rwc ((u - x0) / fx, -(v - y0) / fy,
+-1)``) and projected into the source camera. It **lands** when it falls inside the source image (the
+nearest pixel) in front of the camera on a pixel with a depth, and then it **agrees** when the source's depth
+there is within ``tol`` of the point's depth in the source, is **occluded** when the source sees something
+nearer than that by more than ``tol``, and **disagrees** otherwise. Visible = agrees. Status codes:
+0 no data or not landed, 1 agrees, 2 disagrees, 3 occluded.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+NO_DATA, AGREE, DISAGREE, OCCLUDED = 0, 1, 2, 3
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def reproject_kernel(ref_d, scale, stride, Rr, Cr, fxr, fyr, x0r, y0r, Rs, Cs, fxs, fys, x0s, y0s, src_d, src_scale,
+                     tol, umap, vmap, status):
+    """Every ``stride``-th reference pixel (depth = ref_d * scale; for a depth PNG's values, scale 1/64)
+    into the source (depth src_d * src_scale): fills umap, vmap (source pixel coordinates, float) and status;
+    returns the counts (agree, disagree, occluded, landed)."""
+    Hs, Ws = src_d.shape
+    agree = dis = occl = landed = 0
+    for ii in range(status.shape[0]):
+        i = ii * stride
+        for jj in range(status.shape[1]):
+            j = jj * stride
+            d = np.float64(ref_d[i, j]) * scale
+            if not d > 0:
+                continue
+            a = (j - x0r) / fxr
+            b = -(i - y0r) / fyr
+            X0 = Cr[0] + d * (Rr[0, 0] * a + Rr[0, 1] * b - Rr[0, 2])
+            X1 = Cr[1] + d * (Rr[1, 0] * a + Rr[1, 1] * b - Rr[1, 2])
+            X2 = Cr[2] + d * (Rr[2, 0] * a + Rr[2, 1] * b - Rr[2, 2])
+            e0, e1, e2 = X0 - Cs[0], X1 - Cs[1], X2 - Cs[2]
+            xc = Rs[0, 0] * e0 + Rs[1, 0] * e1 + Rs[2, 0] * e2
+            yc = Rs[0, 1] * e0 + Rs[1, 1] * e1 + Rs[2, 1] * e2
+            zc = Rs[0, 2] * e0 + Rs[1, 2] * e1 + Rs[2, 2] * e2
+            u = x0s - fxs * xc / zc
+            v = y0s + fys * yc / zc
+            umap[ii, jj] = u
+            vmap[ii, jj] = v
+            z = -zc
+            ui = np.rint(u)
+            vi = np.rint(v)
+            if not (z > 0 and 0 <= ui < Ws and 0 <= vi < Hs):
+                continue
+            ds = np.float64(src_d[np.int64(vi), np.int64(ui)]) * src_scale
+            if not ds > 0:
+                continue
+            landed += 1
+            if abs(ds - z) <= tol:
+                agree += 1
+                status[ii, jj] = AGREE
+            elif ds < z - tol:
+                occl += 1
+                status[ii, jj] = OCCLUDED
+            else:
+                dis += 1
+                status[ii, jj] = DISAGREE
+    return agree, dis, occl, landed
+
+
+def _scale(depth) -> float:
+    return 1.0 / 64.0 if np.asarray(depth).dtype == np.uint16 else 1.0
+
+
+def reproject(ref_cam, ref_depth, src_cam, src_depth, tol_m, stride=1):
+    """(agree, disagree, occluded, landed, umap, vmap, status) of the reference depth seen by the source (see
+    the module docstring); depths in metres, or a depth PNG's uint16 values."""
+    H, W = ref_depth.shape
+    shape = ((H + stride - 1) // stride, (W + stride - 1) // stride)
+    status = np.zeros(shape, np.uint8)
+    umap = np.full(shape, -1e4, np.float32)
+    vmap = np.full(shape, -1e4, np.float32)
+    r, s = ref_cam, src_cam
+    counts = reproject_kernel(ref_depth, _scale(ref_depth), stride, r.Rwc, r.C_world, r.fx_px, r.fy_px, r.x0_px,
+                              r.y0_px, s.Rwc, s.C_world, s.fx_px, s.fy_px, s.x0_px, s.y0_px, src_depth,
+                              _scale(src_depth), float(tol_m), umap, vmap, status)
+    return (*[int(c) for c in counts], umap, vmap, status)
+
+
+def visible_mask(ref_cam, ref_depth, src_cam, src_depth, tol_m) -> np.ndarray:
+    """bool (H, W): the reference pixels the source sees (they land in it and agree with its depth)."""
+    return reproject(ref_cam, ref_depth, src_cam, src_depth, tol_m)[6] == AGREE

@@ -1,0 +1,141 @@
+"""OpenEXR files (OpenCV 5 writes no EXR; the public loaders read EXR with OpenCV 4.x and
+``OPENCV_IO_ENABLE_OPENEXR=1``, which ``tests/test_exr.py`` checks against these files).
+
+* one channel: ``Y`` (cv2 reads it as (H, W));
+* three channels: ``R``, ``G``, ``B`` holding the array's channels 0, 1, 2: ``cv2.imread`` returns them in
+  BGR order, so reversing its channels gives the array (for a normal map: x, y, z);
+* ZIP compression (every EXR reader has it), float32 or half, scan lines in increasing y.
+
+Writing is whugen's own (:func:`encode_exr`): the ZIP compression of OpenEXR (16-line chunks, even bytes
+then odd bytes, a byte-delta predictor, zlib), the chunks deflated in parallel with zlib-ng at level 1. On a
+5376 x 5376 half-float normal map it is several times faster than the ``openexr`` package's writer
+(``bench/exr.py``), which it is tested against (``tests/test_exr.py``: the package and OpenCV 4.x read its
+files back to the same values). Reading goes through the ``openexr`` package.
+"""
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+from zlib_ng import zlib_ng
+
+from .. import WhugenError
+from .atomic import atomic_write_bytes
+
+
+def _exr():
+    try:
+        import OpenEXR
+    except ImportError:
+        raise WhugenError("EXR files need the openexr package: pip install openexr") from None
+    if OpenEXR.global_thread_count() < 2:
+        from .png import default_threads
+        OpenEXR.set_global_thread_count(default_threads())
+    return OpenEXR
+
+
+ZIP_LINES = 16            # scan lines per chunk of ZIP compression
+_HALF, _FLOAT = 1, 2      # EXR pixel types
+
+
+def _attr(name: str, kind: str, value: bytes) -> bytes:
+    return name.encode() + b"\0" + kind.encode() + b"\0" + struct.pack("<i", len(value)) + value
+
+
+def _header(names, ptype, w, h) -> bytes:
+    chlist = b"".join(n.encode() + b"\0" + struct.pack("<iBBBBii", ptype, 0, 0, 0, 0, 1, 1) for n in names) + b"\0"
+    box = struct.pack("<iiii", 0, 0, w - 1, h - 1)
+    return (b"\x76\x2f\x31\x01" + struct.pack("<i", 2)
+            + _attr("channels", "chlist", chlist)
+            + _attr("compression", "compression", b"\x03")          # ZIP_COMPRESSION
+            + _attr("dataWindow", "box2i", box)
+            + _attr("displayWindow", "box2i", box)
+            + _attr("lineOrder", "lineOrder", b"\x00")              # INCREASING_Y
+            + _attr("pixelAspectRatio", "float", struct.pack("<f", 1.0))
+            + _attr("screenWindowCenter", "v2f", struct.pack("<ff", 0.0, 0.0))
+            + _attr("screenWindowWidth", "float", struct.pack("<f", 1.0))
+            + b"\0")
+
+
+@nb.njit(cache=True, nogil=True)
+def _zip_predict(raw, out):
+    """OpenEXR's ZIP preprocessing: even bytes, then odd bytes, then each byte as the difference to the one
+    before plus 128 (mod 256)."""
+    n = raw.shape[0]
+    half = (n + 1) // 2
+    for i in range(half):
+        out[i] = raw[2 * i]
+    for i in range(n // 2):
+        out[half + i] = raw[2 * i + 1]
+    prev = out[0]
+    for i in range(1, n):
+        cur = out[i]
+        out[i] = np.uint8((np.int64(cur) - np.int64(prev) + 384) & 255)
+        prev = cur
+
+
+def _chunk(planes, y0, y1):
+    """One ZIP chunk: scan lines [y0, y1), each line the channels in alphabetical order, little-endian."""
+    lines = np.stack([p[y0:y1] for p in planes], axis=1)            # (lines, channels, W)
+    raw = np.ascontiguousarray(lines.astype(lines.dtype.newbyteorder("<"))).view(np.uint8).reshape(-1)
+    pred = np.empty_like(raw)
+    _zip_predict(raw, pred)
+    comp = zlib_ng.compress(pred, 1)
+    data = comp if len(comp) < len(raw) else raw.tobytes()
+    return struct.pack("<ii", y0, len(data)) + data
+
+
+def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None) -> bytes:
+    """EXR bytes of a float (H, W) or (H, W, 3) array (float32 stays float32, float16 is written as half);
+    ``threads`` for the chunks (default every core; 1 inside thread pools)."""
+    a = np.asarray(array)
+    if a.dtype not in (np.float16, np.float32):
+        a = a.astype(np.float32)
+    if a.ndim == 2:
+        names, planes = ["Y"], [a]
+    elif a.ndim == 3 and a.shape[2] == 3:
+        names, planes = ["B", "G", "R"], [a[:, :, 2], a[:, :, 1], a[:, :, 0]]
+    else:
+        raise WhugenError(f"{path_for_errors}: EXR takes (H, W) or (H, W, 3) arrays, got {a.shape}")
+    h, w = a.shape[:2]
+    if h == 0 or w == 0:
+        raise WhugenError(f"{path_for_errors}: an EXR needs at least one pixel")
+    head = _header(names, _HALF if a.dtype == np.float16 else _FLOAT, w, h)
+    starts = list(range(0, h, ZIP_LINES))
+    from .png import default_threads
+    threads = default_threads() if threads is None else threads
+    if len(starts) >= 8 and threads > 1:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(threads) as ex:
+            chunks = list(ex.map(lambda y: _chunk(planes, y, min(h, y + ZIP_LINES)), starts))
+    else:
+        chunks = [_chunk(planes, y, min(h, y + ZIP_LINES)) for y in starts]
+    offsets, pos = [], len(head) + 8 * len(chunks)
+    for c in chunks:
+        offsets.append(pos)
+        pos += len(c)
+    return b"".join([head, struct.pack(f"<{len(offsets)}Q", *offsets), *chunks])
+
+
+def write_exr(path, array: np.ndarray, threads: int | None = None) -> Path:
+    return atomic_write_bytes(path, encode_exr(array, str(path), threads))
+
+
+def read_exr(path) -> np.ndarray:
+    """The array :func:`write_exr` wrote: (H, W) for one channel, (H, W, 3) in written order for three."""
+    OpenEXR = _exr()
+    path = Path(path)
+    if not path.is_file():
+        raise WhugenError(f"{path}: no such EXR file")
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            ch = {k: np.array(v.pixels) for k, v in f.channels().items()}
+    except Exception as e:  # noqa: BLE001 - OpenEXR raises plain exceptions for bad files
+        raise WhugenError(f"{path}: not a readable EXR file ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+    if set(ch) == {"Y"}:
+        return ch["Y"]
+    if {"R", "G", "B"} <= set(ch):
+        return np.stack([ch["R"], ch["G"], ch["B"]], axis=-1)
+    raise WhugenError(f"{path}: expected channel Y or R, G, B, found {', '.join(sorted(ch))}")
