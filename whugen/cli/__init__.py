@@ -56,9 +56,9 @@ def _register():
     from .rednet import rednet, validate
     from .render import render, sample
     from .run import demo, run
-    from .scene import scene
+    from .scene import dsm, scene
 
-    for cmd in (scene, plan, render, sample, crop, stereo, check, export, preview, run, rednet, validate, demo):
+    for cmd in (scene, dsm, plan, render, sample, crop, stereo, check, export, preview, run, rednet, validate, demo):
         cli.add_command(cmd)
     try:
         from importlib.metadata import entry_points

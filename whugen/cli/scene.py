@@ -1,11 +1,11 @@
-"""`whugen scene synth|import|info`."""
+"""`whugen scene synth|import|info`, `whugen dsm`."""
 from __future__ import annotations
 
 import json
 
 import click
 
-from .options import load_scene, output_dir, quiet_opt, say
+from .options import _parse_area, bars, load_scene, output_dir, overwrite_opt, quiet_opt, say
 
 
 @click.group()
@@ -57,13 +57,15 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, qu
 @click.option("--tile", "tile_m", type=float, default=None,
               help="Store the scene in square tiles of this size (m); renders then load only what a camera sees.")
 @quiet_opt
-def scene_import(sources, output, up, scale, origin, crs, ortho, lod, tile_m, quiet):
+@click.option("--classes", "class_table", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="YAML table of material names (or patterns) to classes, for the semantic layer.")
+def scene_import(sources, output, up, scale, origin, crs, ortho, lod, tile_m, quiet, class_table):
     """Import an OSGB production (a folder with metadata.xml and Data/), OBJ (with MTL and textures), PLY,
     GLB/glTF, OFF meshes (files or folders of tiles), or a DSM GeoTIFF (with --ortho)."""
     from ..steps.imports import import_scene
 
     res = import_scene(sources, output, up=up, scale=scale, origin=origin, crs=crs, ortho=ortho, lod=lod,
-                       tile_m=tile_m)
+                       tile_m=tile_m, class_table=class_table)
     if res["failed_tiles"]:
         say(f"{len(res['failed_tiles'])} tiles skipped: " + "; ".join(res["failed_tiles"]))
     say(f"wrote {output}: {res['triangles']} triangles from {res['files']} files, origin {res['origin']}, "
@@ -80,3 +82,36 @@ def scene_info(scene_dir):
     if hasattr(sc, "tiles"):
         meta.update(tiles=len(sc.tiles), tile_m=sc.tile_m)
     click.echo(json.dumps(meta, indent=1, sort_keys=True))
+
+
+@click.command("dsm")
+@click.argument("scene_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="The DSM GeoTIFF (.tif).")
+@click.option("--gsd", "gsd_m", type=float, required=True, help="Cell size, metres.")
+@click.option("--ortho", type=click.Path(dir_okay=False), default=None,
+              help="Also write the true orthophoto (RGBA GeoTIFF) here.")
+@click.option("--area", callback=_parse_area, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+              help="Area in scene metres (default: the scene's bounds).")
+@click.option("--plan", "plan_file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Cover this flight plan's ground footprint instead.")
+@overwrite_opt
+@quiet_opt
+def dsm(scene_dir, output, gsd_m, ortho, area, plan_file, overwrite, quiet):
+    """The scene's DSM (highest surface per cell) and true orthophoto as GeoTIFFs, in the scene's CRS."""
+    from .. import WhugenError
+    from ..flight import FlightPlan
+    from ..steps.dsm import DsmSettings, make_dsm, plan_area
+    from ..steps.render import scene_identity
+
+    if area is not None and plan_file is not None:
+        raise WhugenError("--area and --plan both say where: give one")
+    sc = load_scene(scene_dir)
+    if plan_file is not None:
+        area = plan_area(FlightPlan.load(plan_file))
+    res = make_dsm(sc, output, DsmSettings(gsd_m=gsd_m, area_xy=area), ortho, scene_id=scene_identity(sc),
+                   overwrite=overwrite, progress=bars(quiet))
+    if res.get("up_to_date"):
+        say(f"{output}: up to date ({res['cols']} x {res['rows']} cells)")
+    else:
+        say(f"wrote {output}" + (f" and {ortho}" if ortho else "") + f": {res['cols']} x {res['rows']} cells of "
+            f"{gsd_m:g} m, {res['valid_share']:.1%} with a surface, CRS {res['crs'] or 'none recorded'}")

@@ -24,6 +24,7 @@ import numba as nb
 import numpy as np
 
 from .. import WhugenError, depthgeom
+from . import layercheck as lc
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import loader_window_m, outside_share, read_camfile
 from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_stored, read_u16_png, verify_png
@@ -249,6 +250,9 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=MVS_
     tally = GeometryTally()
     per_pair: dict[tuple, GeometryTally] = {}
     n_tiles = 0
+    layers = lc.present_layers(path)
+    vis = (path / "Visibility").is_dir()
+    ltally = lc.LayerTally()
     for unit in units:
         names = None
         for sub, ext in (("Images", ".png"), ("Cams", ".txt"), ("Depths", ".png")):
@@ -285,13 +289,36 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=MVS_
                 imgs.append(img)
                 deps.append(dep)
             out = []
+            lays = _tile_layers(unit, t, n_views) if photo and (layers or vis) else None
             for ref, srcs in records:
                 for s in srcs:
                     res = reproject(cams[ref].camera, deps[ref], cams[s].camera, deps[s], cams[ref].depth_interval_m,
                                     stride)
                     ph = photometric(imgs[ref], imgs[s], res[4], res[5], res[6], stride) if photo else (None, None)
                     out.append((ref, s, srcs[0], res, ph))
+                    if lays is not None:
+                        _tile_layer_tests(ltally, lays, ref, s, res, stride)
+                if lays is not None and "normals" in lays:
+                    ltally.add("normals", lc.normal_agreement(cams[ref].camera, deps[ref], lays["normals"][ref]))
+                if lays is not None and "visibility" in lays:
+                    ltally.add("visibility", _mask_bits_agree(lays["visibility"].get(ref), ref, srcs, deps[ref],
+                                                              [r for r in out if r[0] == ref], stride))
             return t, imgs, deps, out
+
+        def _tile_layers(unit, t, n_views):
+            """The tile's layers in every view (and its visibility masks), or None after a failed file check."""
+            got = {}
+            try:
+                for k in layers:
+                    d, ext = lc.LAYER_DIRS[k]
+                    got[k] = [lc.read_layer(path / d / unit / str(v) / f"{t}{ext}", k) for v in range(n_views)]
+                if vis:
+                    got["visibility"] = {ref: lc.read_layer(path / "Visibility" / unit / str(ref) / f"{t}.png", "mask")
+                                         for ref, _ in records}
+            except WhugenError as e:
+                ltally.problems.append(str(e))
+                return None
+            return got
 
         for got in thread_map(tile, names, default_threads()):
             if got is None:
@@ -309,6 +336,25 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=MVS_
     rep.add(f"{label}: files of {len(units)} units, {n_tiles} tiles x {n_views} views", True)
     _judge(rep, label, summ)
     _judge_pairs(rep, label, per_pair)
+    ltally.judge(rep, label)
+
+
+def _tile_layer_tests(ltally, lays, ref, s, res, stride):
+    """Labels of a reference tile against a source tile, through the reprojection ``res``."""
+    for k in ("semantic", "instance"):
+        if k in lays:
+            ltally.add(k, lc.label_agreement(lays[k][ref], lays[k][s], res[4], res[5], res[6], stride))
+
+
+def _mask_bits_agree(mask, ref, srcs, ref_depth, results, stride) -> tuple[int, int]:
+    """(pixels whose every bit equals the recomputed test, pixels) of a Visibility/ mask at ``stride``."""
+    if mask is None:
+        return 0, 0
+    m = mask[::stride, ::stride]
+    good = ((m >> ref) & 1) == (ref_depth[::stride, ::stride] > 0)
+    for _, s, _, res, _ in results:
+        good &= ((m >> s) & 1).astype(bool) == (res[6] == depthgeom.AGREE)
+    return int(good.sum()), int(good.size)
 
 
 def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
@@ -377,6 +423,25 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
             _, deps[nm] = _check_depth(rep, path / "Depths" / f"{nm}.png", cams[nm], size)
         return imgs[nm] is not None and deps[nm] is not None
 
+    layers = lc.present_layers(path)
+    ltally = lc.LayerTally()
+    lay: dict = {}
+    missing_layers = [f"{path / lc.LAYER_DIRS[k][0] / (n + lc.LAYER_DIRS[k][1])}" for k in layers for n in cams
+                      if not (path / lc.LAYER_DIRS[k][0] / (n + lc.LAYER_DIRS[k][1])).is_file()]
+    if layers:
+        rep.add(f"every frame has its layers ({', '.join(layers)})", not missing_layers,
+                "; ".join(missing_layers[:3]) + (" missing" if missing_layers else ""))
+
+    def load_layers(nm):
+        if nm not in lay:
+            try:
+                lay[nm] = {k: lc.read_layer(path / lc.LAYER_DIRS[k][0] / (nm + lc.LAYER_DIRS[k][1]), k)
+                           for k in layers}
+            except WhugenError as e:
+                ltally.problems.append(str(e))
+                lay[nm] = None
+        return lay[nm]
+
     done = 0
     for ref in list(pairs)[:max_pairs]:
         src = pairs[ref][0] if pairs[ref] else None
@@ -385,6 +450,16 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
         res = reproject(cams[ref].camera, deps[ref], cams[src].camera, deps[src], cams[ref].depth_interval_m, stride)
         ph = photometric(imgs[ref], imgs[src], res[4], res[5], res[6], stride)
         tally.add(res, ph)
+        if layers and done < 2 and not missing_layers and load_layers(ref) and load_layers(src):
+            for k in ("semantic", "instance"):
+                if k in layers:
+                    ltally.add(k, lc.label_agreement(lay[ref][k], lay[src][k], res[4], res[5], res[6], stride))
+            if "normals" in layers:     # a window at the centre (a whole frame's float64 geometry is GBs)
+                cam = cams[ref].camera
+                w, h = min(1024, cam.width), min(1024, cam.height)
+                x, y = (cam.width - w) // 2, (cam.height - h) // 2
+                ltally.add("normals", lc.normal_agreement(cam.crop(x, y, w, h), deps[ref][y:y + h, x:x + w],
+                                                          lay[ref]["normals"][y:y + h, x:x + w]))
         if len(rep.figures) < 2:
             rep.figures.append((f"{ref} -> {src}", imgs[ref][::stride, ::stride], deps[ref][::stride, ::stride], res[6]))
         done += 1
@@ -392,15 +467,18 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
             if nm not in (ref, src):
                 imgs.pop(nm)
                 deps.pop(nm)
+                lay.pop(nm, None)
     summ = tally.summary()
     rep.metrics["fullsize"] = {"images": len(cams), "pairs_measured": done, **summ}
     _judge(rep, "fullsize", summ)
+    ltally.judge(rep, "fullsize")
 
 
 def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
     lists = sorted(path.glob("*_list.txt"))
     rep.add("list files", bool(lists), f"{len(lists)} comma-style lists")
     photo, control, n_tiles, bad_range = [], [], 0, 0
+    ltally = lc.LayerTally()
     for lst in lists:
         split = lst.name[:-len("_list.txt")]
         entries = [ln.split(",") for ln in lst.read_text().splitlines() if ln.strip()]
@@ -438,6 +516,7 @@ def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
                     return
                 if not (ok_l and ok_r):
                     return
+                _stereo_layer_tests(ltally, path / split / unit, Path(e[0]).stem, disp)
                 valid = disp > 0
                 bad_range += int(((disp[valid] <= 0) | (disp[valid] >= 256)).sum())
                 H, W = disp.shape
@@ -455,6 +534,7 @@ def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
                     st = np.where(valid, 1, 0).astype(np.uint8)
                     rep.figures.append((f"{split}/{unit}/{Path(e[0]).stem}", left, disp, st))
                 n_tiles += 1
+    ltally.judge(rep, "stereo")
     rep.add("every stored disparity is in (0, 256)", bad_range == 0, f"{bad_range} outside")
     ratio = float(np.mean(photo) / max(np.mean(control), 1e-6)) if photo else None
     rep.metrics["stereo"] = {"tiles_measured": n_tiles, "photometric_error": float(np.mean(photo)) if photo else None,
@@ -463,6 +543,26 @@ def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
             ratio is not None and ratio <= PHOTO_RATIO_MAX,
             f"error {np.mean(photo):.2f} vs control {np.mean(control):.2f} (ratio {ratio:.2f})" if photo else
             "no tile to compare", ratio=ratio)
+
+
+def _stereo_layer_tests(ltally, unit_dir: Path, tile: str, disp) -> None:
+    """A stereo tile's occlusion mask against the left-right consistency of its two disparity maps; its other
+    layer files are read (a stereo set has no camera files to test normals against)."""
+    occ, rdisp = unit_dir / "Occlusion" / f"{tile}.png", unit_dir / "RightDisparity" / f"{tile}.png"
+    try:
+        for k, (d, ext) in lc.LAYER_DIRS.items():
+            if (unit_dir / d).is_dir():
+                lc.read_layer(unit_dir / d / f"{tile}{ext}", k)
+        if (unit_dir / "Occlusion").is_dir() or (unit_dir / "RightDisparity").is_dir():
+            seen = lc.read_layer(occ, "mask") > 0
+            right = lc.read_layer(rdisp, "u16")
+            stored = np.rint(disp * 256.0).astype(np.uint16)
+            cons = lc.lr_consistent(stored, right) & (stored > 0)
+            seen &= stored > 0
+            ltally.add("occlusion_seen", (int((seen & cons).sum()), int(seen.sum())))
+            ltally.add("occlusion_consistent", (int((seen & cons).sum()), int(cons.sum())))
+    except WhugenError as e:
+        ltally.problems.append(str(e))
 
 
 def draw(rep: Report, path) -> Path | None:

@@ -63,3 +63,12 @@ def class_of_material(table, material_name: str | None) -> int:
         if fnmatch.fnmatchcase(material_name.lower(), pat.lower()):
             return cid
     return UNKNOWN
+
+
+def class_of_names(table, names) -> int:
+    """The class of the first of ``names`` (material, geometry, file) that a table pattern matches."""
+    for n in names:
+        cid = class_of_material(table, n)
+        if cid != UNKNOWN:
+            return cid
+    return UNKNOWN

@@ -37,7 +37,7 @@ def _geometries(path: Path):
         geom = loaded.geometry[name]
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
             continue
-        out.append((geom, np.asarray(transform, np.float64)))
+        out.append((geom, np.asarray(transform, np.float64), str(node)))
     return out
 
 
@@ -93,8 +93,19 @@ def _pack(images: list[np.ndarray]):
     return atlas, rects
 
 
-def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None) -> Scene:
-    """One Scene from mesh files (a folder stands for the mesh files in it)."""
+def _names_of(geom, node_name: str | None, path: Path) -> list[str]:
+    """The names a class table can match for a geometry: its material's, its own, its file's stem."""
+    mat = getattr(getattr(geom, "visual", None), "material", None)
+    names = [getattr(mat, "name", None), node_name, getattr(geom, "metadata", {}).get("name"), path.stem]
+    return [str(n) for n in names if n]
+
+
+def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
+                class_table=None) -> Scene:
+    """One Scene from mesh files (a folder stands for the mesh files in it). ``class_table``
+    (:func:`whugen.scene.labels.load_class_table`) gives each face the class of its material (or geometry, or
+    file) name; without one, every face is ``unknown``."""
+    from .labels import class_of_names
     if up not in ("y", "z"):
         raise WhugenError(f"--up must be y or z, got {up!r}")
     if not (scale > 0) or not math.isfinite(scale):
@@ -115,7 +126,7 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
         geoms = _geometries(f)
         if not geoms:
             raise WhugenError(f"{f}: the mesh is empty (no triangles)")
-        for geom, T in geoms:
+        for geom, T, node in geoms:
             V = np.asarray(geom.vertices, np.float64)
             V = V @ T[:3, :3].T + T[:3, 3]
             if up == "y":
@@ -133,7 +144,7 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
                 uv = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
             elif vcol is not None:
                 tint = np.clip(np.round(vcol[F].mean(axis=1) * (128.0 / 255.0)), 0, 255).astype(np.uint8)
-            parts.append((V, F, uv, tex, tint))
+            parts.append((V, F, uv, tex, tint, class_of_names(class_table, _names_of(geom, node, f))))
     allV = np.concatenate([p[0] for p in parts])
     if origin is None:
         lo, hi = allV.min(0), allV.max(0)
@@ -147,7 +158,9 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
     n_tex = len(textures)
     V_out, F_out, UV_out, M_out, T_out = [], [], [], [], []
     nv = 0
-    for V, F, uv, tex, tint in parts:
+    C_out = []
+    for V, F, uv, tex, tint, cls in parts:
+        C_out.append(np.full(len(F), cls, np.uint8))
         V_out.append(V - origin)
         F_out.append(F + nv)
         UV_out.append(uv if uv is not None else np.zeros((len(V), 2)))
@@ -162,5 +175,8 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
         nv += len(V)
     meta = {"generator": "whugen.scene.mesh", "sources": [str(f) for f in files], "crs": crs,
             "origin": origin.tolist(), "up": up, "scale": scale}
+    if class_table:
+        meta["class_table"] = [[pat, cid] for pat, cid in class_table]
     return Scene(np.concatenate(V_out).astype(np.float32), np.concatenate(F_out), np.concatenate(UV_out),
-                 np.concatenate(M_out), np.concatenate(T_out), atlas, materials, meta)
+                 np.concatenate(M_out), np.concatenate(T_out), atlas, materials, meta,
+                 face_class=np.concatenate(C_out))

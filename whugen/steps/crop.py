@@ -310,32 +310,38 @@ def layer_folders(layers) -> tuple[str, ...]:
 
 def _visibility(fs: FullSet, cfg: CropConfig, out: Path, unit: Unit) -> None:
     """Visibility/<unit>/<view>/<tile>.png for every view pair.txt uses as a reference: 8-bit, bit k set where
-    view k sees the reference pixel (it lands in view k's whole frame, in front, and agrees with its depth
-    within two intervals); the reference's own bit where its depth is valid."""
+    view k's tile sees the reference pixel (the pixel lands inside view k's tile of the same name, in front,
+    and agrees with its depth within two intervals: what an MVS loss can compare); the reference's own bit
+    where its depth is valid."""
     records = pair_records(unit, fs, cfg)
-    wins = {v: [t["windows"][v] for t in unit.tiles] for v in range(len(unit.views))}
-    depth = {}
-    for v, nm in enumerate(unit.views):
-        depth[v] = fs.depth_u16(nm)
+    tw, th = cfg.tile_w, cfg.tile_h
+    depth, cams = {}, {}
+    for v, nm in enumerate(unit.views):          # only the rows and columns the unit's tiles cover
+        xy = np.array([t["windows"][v] for t in unit.tiles], np.int64)
+        x0, y0 = int(xy[:, 0].min()), int(xy[:, 1].min())
+        depth[v] = (fs.depth_u16(nm, (y0, int(xy[:, 1].max()) + th), (x0, int(xy[:, 0].max()) + tw)), x0, y0)
+        cams[v] = fs.camera(nm)
     base = out / unit.split / "Visibility" / unit.name
     tol = 2 * cfg.depth_interval_m
 
+    def tile_of(v, t):
+        d, x0, y0 = depth[v]
+        wx, wy = t["windows"][v]
+        return cams[v].crop(wx, wy, tw, th), d[wy - y0:wy - y0 + th, wx - x0:wx - x0 + tw]
+
     def one(job):
         ref, srcs, t = job
-        wx, wy = t["windows"][ref]
-        d = depth[ref][wy:wy + cfg.tile_h, wx:wx + cfg.tile_w]
-        tile_cam = fs.camera(unit.views[ref]).crop(wx, wy, cfg.tile_w, cfg.tile_h)
-        bits = np.where(d > 0, np.uint8(1 << ref), np.uint8(0)).astype(np.uint8)
+        rc, rd = tile_of(ref, t)
+        bits = np.where(rd > 0, np.uint8(1 << ref), np.uint8(0)).astype(np.uint8)
         for s_ in srcs:
-            vis = visible_mask(tile_cam, d, fs.camera(unit.views[s_]), depth[s_], tol)
-            bits |= np.where(vis, np.uint8(1 << s_), np.uint8(0)).astype(np.uint8)
+            sc, sd = tile_of(s_, t)
+            bits |= np.where(visible_mask(rc, rd, sc, sd, tol), np.uint8(1 << s_), np.uint8(0)).astype(np.uint8)
         write_grey8_png(base / str(ref) / f"{t['name']}.png", bits, threads=1)
 
     jobs = []
     for ref, srcs in records:
         (base / str(ref)).mkdir(parents=True, exist_ok=True)
         jobs += [(ref, srcs, t) for t in unit.tiles]
-    del wins
     thread_map(one, jobs, default_threads())
 
 

@@ -32,12 +32,20 @@ def source_kind(sources) -> str:
 
 
 def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
-                 ortho=None, lod: int | None = None, tile_m: float | None = None) -> dict:
+                 ortho=None, lod: int | None = None, tile_m: float | None = None, class_table=None) -> dict:
     """Import ``sources`` into a scene store at ``out``; returns {kind, triangles, files, origin, bounds_xy,
-    failed_tiles, out}."""
+    failed_tiles, out}. ``class_table``: a YAML file mapping material (or geometry, or file) names or glob
+    patterns to classes (:mod:`whugen.scene.labels`), for mesh imports."""
     kind = source_kind(sources)
     if ortho is not None and kind != "dsm":
         raise WhugenError("--ortho goes with a DSM GeoTIFF source")
+    table = None
+    if class_table is not None:
+        if kind != "mesh":
+            raise WhugenError(f"{class_table}: a class table maps mesh materials; {kind} sources have none "
+                              "(their faces are 'unknown')")
+        from ..scene.labels import load_class_table
+        table = load_class_table(class_table)
     failed = []
     if kind == "osgb":
         from ..scene.osgb import load_osgb
@@ -47,7 +55,7 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
         sc = load_dsm(sources[0], ortho, origin)
     else:
         from ..scene.mesh import load_meshes
-        sc = load_meshes(sources, up=up, scale=scale, origin=origin, crs=crs)
+        sc = load_meshes(sources, up=up, scale=scale, origin=origin, crs=crs, class_table=table)
     with step_folder(out, "import") as out:
         sc.save(out, tile_m=tile_m)
     return {"kind": kind, "out": str(out), "triangles": sc.n_faces, "files": len(sc.meta.get("sources", [])),

@@ -8,7 +8,7 @@ OUT/train_files.txt test_files.txt   train/<unit>/Left/<t>.png train/<unit>/Righ
 OUT/reports/pairs/<unit>.json        per-pair report (written last: a pair with a report is complete)
 OUT/reports/disparity/<unit>.json    each tile's window and shift; reports/frames/<frame>.json
 OUT/train|test/<unit>/Semantic|Instances|Normals/<RRRCCC>.*   the left tile's layers (when rendered)
-OUT/train|test/<unit>/Occlusion/<RRRCCC>.png        255 where the right view sees the left pixel (visibility)
+OUT/train|test/<unit>/Occlusion/<RRRCCC>.png        255 where the right tile sees the left pixel (visibility)
 OUT/train|test/<unit>/RightDisparity/<RRRCCC>.png   the right tile's disparity, stored as Disparity/ is
 ```
 Left is image n, right image n + 1 of the same strip (the unit is named after the left image). The nadir,
@@ -218,7 +218,8 @@ def _pair_task(ctx, pair):
             _tile_stored(rdisp, x - s, y, cfg.tile_w, cfg.tile_h, s, hi32, rstored)
             write_u16_png(base / "RightDisparity" / f"{name}.png", rstored, threads=1, strategy="fast")
             seen = visible_mask(L.crop(x, y, cfg.tile_w, cfg.tile_h), ldep[y:y + cfg.tile_h, x:x + cfg.tile_w],
-                                R, rdep, tol)
+                                R.crop(x - s, y, cfg.tile_w, cfg.tile_h), rdep[y:y + cfg.tile_h, x - s:x - s + cfg.tile_w],
+                                tol)
             write_grey8_png(base / "Occlusion" / f"{name}.png", np.where(seen, 255, 0).astype(np.uint8), threads=1)
         return dropped
 
