@@ -129,6 +129,31 @@ def thread_map(fn: Callable, items: Iterable, threads: int = 2) -> list:
         return [f.result() for f in futs]
 
 
+def ordered_map(fn: Callable, items: Iterable, threads: int = 2, ahead: int = 2):
+    """fn(x) for x in items, yielded in order, computed in ``threads`` threads with at most ``ahead`` x
+    ``threads`` results waiting (memory stays bounded however many items there are)."""
+    items = list(items)
+    if threads <= 1:
+        yield from (fn(x) for x in items)
+        return
+    from collections import deque
+    with ThreadPoolExecutor(threads) as ex:
+        pending: deque = deque()
+        it = iter(items)
+        for x in it:
+            pending.append(ex.submit(copy_task_context().run, fn, x))
+            if len(pending) >= ahead * threads:
+                break
+        while pending:
+            yield pending.popleft().result()
+            nxt = next(it, _END)
+            if nxt is not _END:
+                pending.append(ex.submit(copy_task_context().run, fn, nxt))
+
+
+_END = object()
+
+
 def _call(fn, task):
     return _recorded(fn, _STATE.get("ctx"), task)
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from .. import WhugenError
@@ -151,3 +152,15 @@ def _nearest_label(uv, mat, label_atlas) -> int:
             i0 = min(max(i0, 0), n - 1)
         idx.append(i0 if wgt < 0.5 else i1)
     return int(label_atlas[y + idx[1], x + idx[0]])
+
+
+@nb.njit(parallel=True, cache=True)
+def pack_instances(semantic, instance, out):
+    """out (H, W, 3) uint16 = (class, id >> 16, id & 0xFFFF): the Instances/ encoding."""
+    H, W = semantic.shape
+    for i in nb.prange(H):
+        for j in range(W):
+            v = instance[i, j]
+            out[i, j, 0] = semantic[i, j]
+            out[i, j, 1] = np.uint16(v >> 16)
+            out[i, j, 2] = np.uint16(v & 0xFFFF)

@@ -99,6 +99,12 @@ class RayCaster:
 
     def cast(self, origins, directions):
         """First hits of rays: (t float64 with inf for a miss, barycentrics (N,3)), and prim ids via .last_prim."""
+        t, bary, self.last_prim = self.cast_prims(origins, directions)
+        return t, bary
+
+    def cast_prims(self, origins, directions):
+        """(t, barycentrics, prim ids) of first hits: :meth:`cast` without the ``last_prim`` attribute, so
+        threads can share one caster."""
         org = np.ascontiguousarray(origins, np.float64)
         dirs = np.ascontiguousarray(directions, np.float64)
         n = len(org)
@@ -112,8 +118,7 @@ class RayCaster:
             prim[s:e] = p
             refine_hits(p, org[s:e], dirs[s:e], self.scene.vertices, self.scene.faces, t[s:e], bary[s:e])
         prim[~np.isfinite(t)] = -1
-        self.last_prim = prim
-        return t, bary
+        return t, bary, prim
 
     def render(self, camera, background_rgb=(0, 0, 0)):
         """(rgb uint8 (H, W, 3), depth float32 m (0 = nothing), face id int32 (-1 = nothing))."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +26,8 @@ import numpy as np
 
 from .. import WhugenError, __version__
 from ..formats.atomic import ensure_writable_dir, temp_name as tmp_name
+from ..formats.png import default_threads
+from ..parallel import ordered_map
 
 #: the DSM's nodata value (metres): far below any surface
 NODATA_M = -9999.0
@@ -87,7 +90,8 @@ def _check_size(out: Path, cols: int, rows: int, ortho: bool, gsd_m: float) -> N
 def _profile(cols, rows, count, dtype, crs, transform, nodata=None) -> dict:
     p = {"driver": "GTiff", "width": cols, "height": rows, "count": count, "dtype": dtype, "crs": crs,
          "transform": transform, "tiled": True, "blockxsize": min(TIFF_TILE_PX, _pow2_at_least(cols)),
-         "blockysize": min(TIFF_TILE_PX, _pow2_at_least(rows)), "compress": "deflate", "BIGTIFF": "IF_SAFER"}
+         "blockysize": min(TIFF_TILE_PX, _pow2_at_least(rows)), "compress": "deflate", "BIGTIFF": "IF_SAFER",
+         "NUM_THREADS": "ALL_CPUS"}
     if nodata is not None:
         p["nodata"] = nodata
     if count == 4:
@@ -100,22 +104,30 @@ def _pow2_at_least(n) -> int:
     return max(16, 1 << (int(n) - 1).bit_length())
 
 
+#: the tile cache of a store and the ray casters built on its tiles are shared by the block threads
+_LOAD_LOCK = threading.Lock()
+
+
 def _tiles_over(scene, x0, x1, y0, y1):
-    """The scenes to cast against for cells in [x0, x1] x [y0, y1] (local metres)."""
-    if not hasattr(scene, "tiles"):
-        return [scene]
-    out = []
-    for t in scene.tiles:
-        (bx0, by0, _), (bx1, by1, _) = t["bounds_local_m"]
-        if bx0 <= x1 and bx1 >= x0 and by0 <= y1 and by1 >= y0:
-            out.append(scene.tile_scene(t))
-    return out
+    """(scene, its ray caster) to cast against for cells in [x0, x1] x [y0, y1] (local metres)."""
+    from ..render.raycast import RayCaster
+    with _LOAD_LOCK:
+        if not hasattr(scene, "tiles"):
+            return [(scene, RayCaster(scene))] if len(scene.faces) else []
+        out = []
+        for t in scene.tiles:
+            (bx0, by0, _), (bx1, by1, _) = t["bounds_local_m"]
+            if bx0 <= x1 and bx1 >= x0 and by0 <= y1 and by1 >= y0:
+                sc = scene.tile_scene(t)
+                if len(sc.faces):
+                    out.append((sc, RayCaster(sc)))
+        return out
 
 
 def cast_block(scene, xs, ys, top_z, ortho: bool):
     """(height (rows, cols) float32 with NaN where nothing, rgb (rows, cols, 3) uint8 or None) of the cells
     centred at xs (columns) x ys (rows), the highest surface of all the scene (or store tiles) under them."""
-    from ..render.raycast import RayCaster, shade_hits
+    from ..render.raycast import shade_hits
     from ..render.shading import vertex_gain
     gx, gy = np.meshgrid(xs, ys)
     n = gx.size
@@ -123,12 +135,8 @@ def cast_block(scene, xs, ys, top_z, ortho: bool):
     down = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (n, 3))
     h = np.full(n, np.nan)
     rgb = np.zeros((n, 3), np.uint8) if ortho else None
-    for sc in _tiles_over(scene, xs[0], xs[-1], ys[-1], ys[0]):
-        if len(sc.faces) == 0:
-            continue
-        rc = RayCaster(sc)
-        t, bary = rc.cast(org, down)
-        prim = rc.last_prim
+    for sc, rc in _tiles_over(scene, xs[0], xs[-1], ys[-1], ys[0]):
+        t, bary, prim = rc.cast_prims(org, down)
         z = np.where(prim >= 0, top_z - t, np.nan)
         better = np.isfinite(z) & ~(z <= h)          # higher than what other tiles gave (NaN: nothing yet)
         if not better.any():
@@ -190,11 +198,14 @@ def make_dsm(scene, out, settings: DsmSettings, ortho_out=None, *, scene_id: str
             dd.update_tags(**tags)
             if ortho_out:
                 do.update_tags(**tags)
-            for k, (r, c) in enumerate(blocks):
+            def block(rc):
+                r, c = rc
                 nr, nc = min(BLOCK_PX, rows - r), min(BLOCK_PX, cols - c)
                 xs = x0 + (c + np.arange(nc) + 0.5) * g
                 ys = y1 - (r + np.arange(nr) + 0.5) * g
-                h, rgb = cast_block(scene, xs, ys, top, settings.ortho)
+                return (r, c, nr, nc) + cast_block(scene, xs, ys, top, settings.ortho)
+
+            for k, (r, c, nr, nc, h, rgb) in enumerate(ordered_map(block, blocks, default_threads())):
                 ok = np.isfinite(h)
                 valid += int(ok.sum())
                 win = rasterio.windows.Window(c, r, nc, nr)

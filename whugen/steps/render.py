@@ -28,6 +28,7 @@ from ..flight import FlightPlan
 from ..formats.atomic import atomic_write_bytes, atomic_write_text, step_folder, sweep_temporaries
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
 from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
+from ..formats.png import default_threads
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 
@@ -110,27 +111,27 @@ def frame_complete(out: Path, name: str, layers=()) -> bool:
 
 def instance_rgb16(semantic: np.ndarray, instance: np.ndarray) -> np.ndarray:
     """The Instances/ PNG: 16-bit RGB of (class, instance id >> 16, instance id & 0xFFFF)."""
+    from ..render.layers import pack_instances
     out = np.empty(semantic.shape + (3,), np.uint16)
-    out[..., 0] = semantic
-    out[..., 1] = instance >> 16
-    out[..., 2] = instance & 0xFFFF
+    pack_instances(np.ascontiguousarray(semantic), np.ascontiguousarray(instance), out)
     return out
 
 
-def _encode_layers(fr, paths) -> dict:
-    """(path -> bytes) of a frame's layer files, encoded in threads."""
+def _encode_layers(fr, paths, threads: int | None = None) -> dict:
+    """(path -> a function making its bytes) for a frame's layer files."""
     from ..formats.exr import encode_exr
     from ..formats.images import encode_png
     jobs = {}
     if "semantic" in fr.layers:
-        jobs[paths["semantic"]] = lambda: encode_png(fr.layers["semantic"], str(paths["semantic"]))
+        jobs[paths["semantic"]] = lambda: encode_png(fr.layers["semantic"], str(paths["semantic"]), threads, "fast")
     if "instance" in fr.layers:
         sem = fr.layers.get("semantic")
         if sem is None:
             raise WhugenError("the instance layer is written with its class: render the semantic layer too")
-        jobs[paths["instance"]] = lambda: encode_png(instance_rgb16(sem, fr.layers["instance"]), str(paths["instance"]))
+        jobs[paths["instance"]] = lambda: encode_png(instance_rgb16(sem, fr.layers["instance"]), str(paths["instance"]),
+                                                     threads, "fast")
     if "normals" in fr.layers:
-        jobs[paths["normals"]] = lambda: encode_exr(fr.layers["normals"], str(paths["normals"]))
+        jobs[paths["normals"]] = lambda: encode_exr(fr.layers["normals"], str(paths["normals"]), threads)
     return jobs
 
 
@@ -216,13 +217,23 @@ def _render_one(ctx, name):
                       layers=st.layers)
     t1 = time.perf_counter()
     paths = frame_paths(out, name, st.layers)
-    layer_jobs = _encode_layers(fr, paths) if st.layers else {}
-    with ThreadPoolExecutor(2 + len(layer_jobs)) as ex:   # the encoders release the GIL
-        rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]))
-        dep_f = ex.submit(encode_depth_png, fr.depth_m, str(paths["depth"]))
-        lay_f = {p: ex.submit(job) for p, job in layer_jobs.items()}
-        rgb_png, dep_png = rgb_f.result(), dep_f.result()
-        layer_bytes = {p: f.result() for p, f in lay_f.items()}
+    if st.layers:       # several files: one encoder per core, each single-threaded, the longest first
+        layer_jobs = _encode_layers(fr, paths, threads=1)
+        with ThreadPoolExecutor(default_threads()) as ex:
+            futs = {"normals": ex.submit(layer_jobs.pop(paths["normals"])) if "normals" in paths else None}
+            rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]), 1)
+            dep_f = ex.submit(encode_depth_png, fr.depth_m, str(paths["depth"]), 1)
+            lay_f = {p: ex.submit(job) for p, job in layer_jobs.items()}
+            if futs["normals"] is not None:
+                lay_f[paths["normals"]] = futs["normals"]
+            rgb_png, dep_png = rgb_f.result(), dep_f.result()
+            layer_bytes = {p: f.result() for p, f in lay_f.items()}
+    else:               # two files: each encoder on every core
+        layer_bytes = {}
+        with ThreadPoolExecutor(2) as ex:   # the encoders release the GIL
+            rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]))
+            dep_f = ex.submit(encode_depth_png, fr.depth_m, str(paths["depth"]))
+            rgb_png, dep_png = rgb_f.result(), dep_f.result()
     for p, data in layer_bytes.items():
         p.parent.mkdir(exist_ok=True)
         atomic_write_bytes(p, data)
