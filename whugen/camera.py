@@ -7,10 +7,11 @@ Conventions (see docs/conventions.md):
   A nadir camera with (phi, omega, kappa) = (0, 0, 0) has its axes equal to the world axes.
 * ``Rwc`` is the camera-to-world rotation (its columns are the camera axes in world coordinates) and
   ``C_world`` the projection centre, so ``X_cam = Rwc.T @ (X_world - C_world)``.
-* Projection: ``u = x0 - f * Xc.x / Xc.z``, ``v = y0 + f * Xc.y / Xc.z``, ``depth = -Xc.z`` (z-depth, m).
+* Projection: ``u = x0 - fx * Xc.x / Xc.z``, ``v = y0 + fy * Xc.y / Xc.z``, ``depth = -Xc.z`` (z-depth, m);
+  ``fx = f_px`` and ``fy = fy_px`` (equal unless a camera has non-square pixels).
   ``u`` grows to the right and ``v`` downwards; pixel centres sit at integer coordinates, so pixel
   (0, 0) is centred at u = v = 0 and the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5].
-* OpenCV frame: x right, y down, z forward, world-to-camera ``(R_cw, t_cw)``, ``K = [[f,0,x0],[0,f,y0],[0,0,1]]``.
+* OpenCV frame: x right, y down, z forward, world-to-camera ``(R_cw, t_cw)``, ``K = [[fx,0,x0],[0,fy,y0],[0,0,1]]``.
   ``R_cw = (Rwc @ FLIP_YZ).T``; both frames give the same pixels.
 * OpenGL frame: the camera axes are the photogrammetric ones (x right, y up, looking down -z); the view
   matrix is world-to-camera and the projection maps pixel centres to NDC with the pixel-centre rule above.
@@ -141,11 +142,11 @@ class Camera:
     @property
     def K_photo(self) -> np.ndarray:
         """Intrinsics acting on XrightYup camera coordinates: [u*w, v*w, w] = K_photo @ Xc, w = Xc.z."""
-        return np.array([[-self.f_px, 0.0, self.x0_px], [0.0, self.f_px, self.y0_px], [0.0, 0.0, 1.0]])
+        return np.array([[-self.f_px, 0.0, self.x0_px], [0.0, self.fy_px, self.y0_px], [0.0, 0.0, 1.0]])
 
     @property
     def K_opencv(self) -> np.ndarray:
-        return np.array([[self.f_px, 0.0, self.x0_px], [0.0, self.f_px, self.y0_px], [0.0, 0.0, 1.0]])
+        return np.array([[self.f_px, 0.0, self.x0_px], [0.0, self.fy_px, self.y0_px], [0.0, 0.0, 1.0]])
 
     @property
     def Twc(self) -> np.ndarray:
@@ -167,18 +168,18 @@ class Camera:
         z = Xc[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             u = self.x0_px - self.f_px * Xc[:, 0] / z
-            v = self.y0_px + self.f_px * Xc[:, 1] / z
+            v = self.y0_px + self.fy_px * Xc[:, 1] / z
         return u, v, -z
 
     def rays(self, u_px, v_px) -> np.ndarray:
         """World directions of the rays through pixels (u, v), scaled so that z-depth = ray parameter t.
 
         ``X = C_world + t * d`` has depth t: the direction's camera coordinates are
-        ((u - x0) / f, -(v - y0) / f, -1).
+        ((u - x0) / fx, -(v - y0) / fy, -1).
         """
         u = np.asarray(u_px, dtype=np.float64)
         v = np.asarray(v_px, dtype=np.float64)
-        d_cam = np.stack([(u - self.x0_px) / self.f_px, -(v - self.y0_px) / self.f_px,
+        d_cam = np.stack([(u - self.x0_px) / self.f_px, -(v - self.y0_px) / self.fy_px,
                           -np.ones_like(u)], axis=-1)
         return d_cam @ self.Rwc.T
 
@@ -212,7 +213,7 @@ class Camera:
         """
         w = int(round(self.width * s))
         h = int(round(self.height * s))
-        return replace(self, f_px=self.f_px * s, x0_px=(self.x0_px + 0.5) * s - 0.5,
+        return replace(self, f_px=self.f_px * s, fy_px=self.fy_px * s, x0_px=(self.x0_px + 0.5) * s - 0.5,
                        y0_px=(self.y0_px + 0.5) * s - 0.5, width=w, height=h)
 
     def footprint(self, ground_z_m: float) -> np.ndarray:
@@ -234,13 +235,13 @@ class Camera:
     @classmethod
     def from_opencv(cls, K, R_cw, t_cw, width, height, name="") -> "Camera":
         K = np.asarray(K, dtype=np.float64)
-        if abs(K[0, 0] - K[1, 1]) > 1e-9 * abs(K[0, 0]) or abs(K[0, 1]) > 1e-12:
-            raise ValueError("only square pixels without skew (fx == fy, s == 0) are supported")
+        if abs(K[0, 1]) > 1e-12:
+            raise ValueError("only cameras without skew (s == 0) are supported")
         R_cw = np.asarray(R_cw, dtype=np.float64)
         t_cw = np.asarray(t_cw, dtype=np.float64).reshape(3)
         Rwc = R_cw.T @ FLIP_YZ
         C = -R_cw.T @ t_cw
-        return cls(Rwc, C, K[0, 0], K[0, 2], K[1, 2], width, height, name)
+        return cls(Rwc, C, K[0, 0], K[0, 2], K[1, 2], width, height, name, fy_px=K[1, 1])
 
     # ----------------------------------------------------------------------------- OpenGL
     def to_opengl(self, near_m: float, far_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -248,12 +249,12 @@ class Camera:
         view = np.eye(4)
         view[:3, :3] = self.Rwc.T
         view[:3, 3] = -self.Rwc.T @ self.C_world
-        W, H, f = self.width, self.height, self.f_px
+        W, H, f, fy = self.width, self.height, self.f_px, self.fy_px
         # With depth = -z_eye: ndc_x = (2 f x / depth + 2 x0 + 1) / W - 1, linear in x/depth.
         proj = np.zeros((4, 4))
         proj[0, 0] = 2.0 * f / W
         proj[0, 2] = -(2.0 * self.x0_px + 1.0) / W + 1.0
-        proj[1, 1] = 2.0 * f / H
+        proj[1, 1] = 2.0 * fy / H
         proj[1, 2] = (2.0 * self.y0_px + 1.0) / H - 1.0
         proj[2, 2] = -(far_m + near_m) / (far_m - near_m)
         proj[2, 3] = -2.0 * far_m * near_m / (far_m - near_m)
@@ -265,19 +266,18 @@ class Camera:
         view = np.asarray(view, dtype=np.float64)
         proj = np.asarray(proj, dtype=np.float64)
         f = proj[0, 0] * width / 2.0
-        if abs(proj[1, 1] * height / 2.0 - f) > 1e-9 * f:
-            raise ValueError("only square pixels are supported")
+        fy = proj[1, 1] * height / 2.0
         x0 = ((1.0 - proj[0, 2]) * width - 1.0) / 2.0
         y0 = ((proj[1, 2] + 1.0) * height - 1.0) / 2.0
         Rwc = view[:3, :3].T
         C = -Rwc @ view[:3, 3]
-        return cls(Rwc, C, f, x0, y0, width, height, name)
+        return cls(Rwc, C, f, x0, y0, width, height, name, fy_px=fy)
 
     def __eq__(self, other):
         if not isinstance(other, Camera):
             return NotImplemented
         return (np.array_equal(self.Rwc, other.Rwc) and np.array_equal(self.C_world, other.C_world)
-                and (self.f_px, self.x0_px, self.y0_px, self.width, self.height, self.name)
-                == (other.f_px, other.x0_px, other.y0_px, other.width, other.height, other.name))
+                and (self.f_px, self.fy_px, self.x0_px, self.y0_px, self.width, self.height, self.name)
+                == (other.f_px, other.fy_px, other.x0_px, other.y0_px, other.width, other.height, other.name))
 
     __hash__ = None  # mutable arrays inside

@@ -55,6 +55,8 @@ class FlightConfig:
     area_xy: tuple[float, float, float, float] | None = None
     #: ground height the flying height is measured from; None = the scene's ground height
     ground_z_m: float | None = None
+    #: a camera rig (whugen.rig: a name such as "oblique5" or a rig block); None = one nadir camera
+    rig: dict | str | None = None
 
     def validate(self) -> None:
         def need(cond, msg):
@@ -87,6 +89,12 @@ class FlightConfig:
                  f"area must be finite xmin,ymin,xmax,ymax with xmax > xmin and ymax > ymin, got {self.area_xy}")
         need(self.ground_z_m is None or (_finite(self.ground_z_m) and abs(self.ground_z_m) < 1e5),
              f"ground height must be a finite number of metres, got {self.ground_z_m}")
+        self.rig_model        # parses (and refuses) the rig
+
+    @property
+    def rig_model(self):
+        from .rig import parse_rig
+        return parse_rig(self.rig)
 
     @property
     def f_px(self) -> float:
@@ -115,6 +123,9 @@ class PlannedImage:
     strip: int
     index: int
     C_world: tuple[float, float, float]
+    #: the rig camera that takes this frame, and its exposure's name (None in a plain nadir flight)
+    camera_id: int | None = None
+    exposure: str | None = None
 
 
 @dataclass
@@ -128,10 +139,23 @@ class FlightPlan:
     def n_strips(self) -> int:
         return max(im.strip for im in self.images)
 
+    @property
+    def rig(self):
+        """The flight's :class:`whugen.rig.Rig`, or None for one nadir camera."""
+        if not hasattr(self, "_rig"):
+            self._rig = self.config.rig_model
+        return self._rig
+
     def camera(self, name_or_image) -> Camera:
         im = name_or_image if isinstance(name_or_image, PlannedImage) else self.by_name(name_or_image)
         c = self.config
-        return Camera.nadir(im.C_world, c.f_px, c.width_px, c.height_px, im.name)
+        if im.camera_id is None:
+            return Camera.nadir(im.C_world, c.f_px, c.width_px, c.height_px, im.name)
+        rc = self.rig.camera(im.camera_id)
+        w, h = rc.width_px or c.width_px, rc.height_px or c.height_px
+        f = rc.f_px or c.f_px
+        return Camera(rc.Rwc, im.C_world, f, (w - 1) / 2.0 if rc.x0_px is None else rc.x0_px,
+                      (h - 1) / 2.0 if rc.y0_px is None else rc.y0_px, w, h, im.name, fy_px=rc.fy_px or f)
 
     def cameras(self) -> list[Camera]:
         return [self.camera(im) for im in self.images]
@@ -151,7 +175,10 @@ class FlightPlan:
 
     # ------------------------------------------------------------------ neighbours / view selection
     def overlap_share(self, a: PlannedImage, b: PlannedImage) -> float:
-        """The share of a's ground footprint (at ground height) that b's footprint covers."""
+        """The share of a's ground footprint (at ground height) that b's footprint covers (rig frames: of
+        the same camera only, the footprints' offset against the nadir footprint's size)."""
+        if a.camera_id != b.camera_id:
+            return 0.0
         c = self.config
         wx, wy = c.width_px * c.gsd_m, c.height_px * c.gsd_m
         ox = max(0.0, wx - abs(a.C_world[0] - b.C_world[0]))
@@ -177,19 +204,28 @@ class FlightPlan:
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict:
         c = self.config
+        cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(c).items()}
+        if cfg["rig"] is None:
+            cfg.pop("rig")          # a plain nadir plan is written as before rigs existed
         return {
             "whugen_flight_plan": 1,
-            "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(c).items()},
+            "config": cfg,
             "derived": {"f_px": c.f_px, "base_px": c.base_px, "base_m": c.base_m,
                         "strip_spacing_px": c.spacing_px, "strip_spacing_m": c.spacing_m,
                         "footprint_m": [c.width_px * c.gsd_m, c.height_px * c.gsd_m],
                         "n_strips": self.n_strips, "n_images": len(self.images)},
             "area_xy": list(self.area_xy),
             "ground_z_m": self.ground_z_m,
-            "images": [{"name": im.name, "strip": im.strip, "index": im.index,
-                        "C_world": list(im.C_world), "phi_omega_kappa_rad": [0.0, 0.0, 0.0]}
-                       for im in self.images],
+            "images": [self._image_dict(im) for im in self.images],
         }
+
+    def _image_dict(self, im: PlannedImage) -> dict:
+        d = {"name": im.name, "strip": im.strip, "index": im.index, "C_world": list(im.C_world),
+             "phi_omega_kappa_rad": [0.0, 0.0, 0.0]}
+        if im.camera_id is not None:
+            d.update(camera=im.camera_id, exposure=im.exposure,
+                     phi_omega_kappa_rad=[float(a) for a in self.camera(im).angles()])
+        return d
 
     def sha256(self) -> str:
         """A digest of the flight (config, area, ground, every camera): folders remember what they hold."""
@@ -226,7 +262,12 @@ class FlightPlan:
         cfg = FlightConfig(**cfgd)
         cfg.validate()
         images = [PlannedImage(str(im["name"]), int(im["strip"]), int(im["index"]),
-                               tuple(float(x) for x in im["C_world"])) for im in d["images"]]
+                               tuple(float(x) for x in im["C_world"]),
+                               int(im["camera"]) if im.get("camera") is not None else None,
+                               str(im["exposure"]) if im.get("exposure") is not None else None)
+                  for im in d["images"]]
+        if cfg.rig is None and any(im.camera_id is not None for im in images):
+            raise ValueError("images name rig cameras but the plan has no rig")
         if not images:
             raise ValueError("the plan has no images")
         if len(images) > MAX_IMAGES:
@@ -269,12 +310,22 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
                           "smaller --area")
     cx, cy = (area[0] + area[2]) / 2.0, (area[1] + area[3]) / 2.0
     z = float(ground) + config.height_agl_m
+    rig = config.rig_model
     images = []
     for s in range(1, n_strips + 1):
         y = cy + (s - 1 - (n_strips - 1) / 2.0) * config.spacing_m
         for j in range(1, n_img + 1):
             x = cx + (j - 1 - (n_img - 1) / 2.0) * config.base_m
-            images.append(PlannedImage(strip_name(s, j), s, j, (x, y, z)))
+            if rig is None:
+                images.append(PlannedImage(strip_name(s, j), s, j, (x, y, z)))
+            else:
+                from .rig import frame_name
+                for rc in rig.cameras:
+                    images.append(PlannedImage(frame_name(strip_name(s, j), rc.id), s, j, (x, y, z), rc.id,
+                                               strip_name(s, j)))
+    if len(images) > MAX_IMAGES:
+        raise WhugenError(f"the flight would have {len(images):,} frames, more than the {MAX_IMAGES:,} a plan "
+                          "may hold")
     plan = FlightPlan(config, area, float(ground), images)
     if scene_bounds_xy is not None:
         sb = scene_bounds_xy
@@ -292,6 +343,16 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
 #: plan.png draws every footprint and name up to this many images, and strip swaths beyond
 PLOT_MAX_FOOTPRINTS = 3000
 PLOT_MAX_STRIP_LINES = 60
+
+
+def _footprint_or_far(cam: Camera, ground_z_m: float, far_m: float = 5000.0) -> np.ndarray:
+    """(4, 2) ground corners of a camera's view; corner rays at or above the horizon end ``far_m`` out."""
+    W, H = cam.width, cam.height
+    d = cam.rays(np.array([-0.5, W - 0.5, W - 0.5, -0.5]), np.array([-0.5, -0.5, H - 0.5, H - 0.5]))
+    dz = d[:, 2]
+    t = np.where(dz < -1e-9, (ground_z_m - cam.C_world[2]) / np.where(dz < -1e-9, dz, -1.0), np.inf)
+    far = far_m / np.linalg.norm(d, axis=1)
+    return (cam.C_world + d * np.minimum(t, far)[:, None])[:, :2]
 
 
 def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label_every: int | None = None) -> Path:
@@ -318,7 +379,11 @@ def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label
         by_strip.setdefault(pim.strip, []).append(pim.C_world[:2])
     if detailed:
         from matplotlib.collections import PatchCollection
-        rects = [Rectangle((p.C_world[0] - fx / 2, p.C_world[1] - fy / 2), fx, fy) for p in plan.images]
+        if plan.rig is None:
+            rects = [Rectangle((p.C_world[0] - fx / 2, p.C_world[1] - fy / 2), fx, fy) for p in plan.images]
+        else:       # every camera's footprint on the ground: trapezoids for the obliques
+            from matplotlib.patches import Polygon
+            rects = [Polygon(_footprint_or_far(plan.camera(p), plan.ground_z_m), closed=True) for p in plan.images]
         cols = [colours[(p.strip - 1) % 10] for p in plan.images]
         ax.add_collection(PatchCollection(rects, facecolor="none", edgecolor=cols, lw=0.8, alpha=0.8))
     strips = sorted(by_strip)

@@ -9,6 +9,7 @@ render: {renderer: raster, antialias: 1}            # RenderSettings fields
 crop: {views: 5, tile_w: 768, tile_h: 384}          # CropConfig fields; null = no multi-view set
 stereo: {tile_w: 768, tile_h: 384}                  # StereoConfig fields; null = no stereo set
 split: {train: [1, 4, 5, 6], test: [2, 3]}          # region ids per split
+rig: {name: oblique5, tilt_deg: 40}                 # a camera rig (whugen.rig); absent = one nadir camera
 check: true
 ```
 Unknown keys and wrong types are refused with the key's path in the message.
@@ -35,7 +36,8 @@ from .scene.synth import SynthConfig
 PACKAGE_RECIPES = Path(__file__).parent / "recipes"
 LOG = logging.getLogger("whugen.recipe")
 TOP_KEYS = {"seed": int, "scene": dict, "flight": dict, "render": dict, "crop": (dict, type(None)),
-            "stereo": (dict, type(None)), "split": (dict, type(None)), "check": bool, "jobs": int}
+            "stereo": (dict, type(None)), "split": (dict, type(None)), "check": bool, "jobs": int,
+            "rig": (dict, str, type(None))}
 
 
 def _type_ok(value, hint) -> bool:
@@ -140,6 +142,12 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
             raise WhugenError(f"{source}: scene.synth.seed: the seed is the recipe's top-level 'seed'")
         r.synth = build_dataclass(SynthConfig, {**syn, "seed": seed}, "scene.synth", source)
     r.flight = build_dataclass(FlightConfig, data.get("flight"), "flight", source)
+    if data.get("rig") is not None:         # the top-level rig block (or name) is the flight's rig
+        if r.flight.rig is not None:
+            raise WhugenError(f"{source}: rig: given both at the top level and in flight")
+        from .rig import parse_rig
+        parse_rig(data["rig"], f"{source}: rig")
+        r.flight.rig = data["rig"]
     r.render = build_dataclass(RenderSettings, data.get("render"), "render", source)
     split = data.get("split")
     if split is not None:

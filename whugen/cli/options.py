@@ -39,7 +39,24 @@ overwrite_opt = click.option("--overwrite", is_flag=True,
                              help="Make the output again from these inputs, replacing what the folder holds.")
 
 FLIGHT_PARAMS = ("height_agl_m", "gsd_m", "image_size", "forward_overlap", "side_overlap", "strips",
-                 "images_per_strip", "area", "ground_z_m")
+                 "images_per_strip", "area", "ground_z_m", "rig")
+
+
+def _parse_rig(ctx, param, value):
+    """--rig NAME, or --rig FILE.yaml holding a rig block (see whugen.rig)."""
+    if value is None:
+        return None
+    if value.lower().endswith((".yaml", ".yml")):
+        import yaml
+        try:
+            doc = yaml.safe_load(Path(value).read_text())
+        except (OSError, yaml.YAMLError) as e:
+            raise click.BadParameter(f"{value}: cannot read the rig block ({str(e).splitlines()[0]})") from None
+        doc = doc.get("rig", doc) if isinstance(doc, dict) else doc
+        from ..rig import parse_rig
+        parse_rig(doc, value)
+        return doc
+    return value
 
 
 def flight_options(fn):
@@ -58,6 +75,8 @@ def flight_options(fn):
                      help="Area to cover in scene metres (default: the scene's bounds)."),
         click.option("--ground-z", "ground_z_m", type=float, default=None,
                      help="Ground height the flying height is measured from (default: the scene's)."),
+        click.option("--rig", callback=_parse_rig, default=None, metavar="NAME|FILE",
+                     help="A camera rig: oblique5 (the WHU-OMVS five cameras), or a YAML file with a rig block."),
     ]
     for o in reversed(opts):
         fn = o(fn)
@@ -82,7 +101,7 @@ def flight_config(kw):
     return FlightConfig(height_agl_m=kw.pop("height_agl_m"), gsd_m=kw.pop("gsd_m"), width_px=w, height_px=h,
                         forward_overlap=kw.pop("forward_overlap"), side_overlap=kw.pop("side_overlap"),
                         strips=kw.pop("strips"), images_per_strip=kw.pop("images_per_strip"),
-                        area_xy=kw.pop("area"), ground_z_m=kw.pop("ground_z_m"))
+                        area_xy=kw.pop("area"), ground_z_m=kw.pop("ground_z_m"), rig=kw.pop("rig", None))
 
 
 def executor_options(fn):

@@ -42,11 +42,13 @@ def builtin_scene(out: Path) -> Path:
 @click.option("--layers", default=None, metavar="LIST",
               help="More ground truth: semantic, instance, normals, visibility (comma-separated, or all); "
                    "visibility is made by crop and stereo.")
+@click.option("--far", "far_m", type=float, default=None,
+              help="Surfaces farther than this (m) are sky: no depth (for views towards the horizon).")
 @executor_options
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, depth_interval_m, layers, jobs,
+def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, depth_interval_m, layers, far_m, jobs,
            scheduler, dask_local, overwrite, quiet, **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
 
@@ -55,7 +57,7 @@ def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, d
     from ..steps.render import RenderSettings, render_flight, scene_identity
 
     progress = bars(quiet)
-    settings = RenderSettings(renderer, antialias, depth_interval_m, layers=layers or ())
+    settings = RenderSettings(renderer, antialias, depth_interval_m, layers=layers or (), far_m=far_m)
     settings.validate()
     if plan_file:
         given = explicit(ctx, FLIGHT_PARAMS)

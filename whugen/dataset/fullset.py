@@ -28,6 +28,18 @@ def split_name(name: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
+def is_rig_set(root) -> bool:
+    """True for a full-size set rendered with a camera rig (its plan names one)."""
+    p = Path(root) / "plan.yaml"
+    if not p.is_file():
+        return False
+    from ..flight import FlightPlan
+    try:
+        return FlightPlan.load(p).rig is not None
+    except WhugenError:
+        return False
+
+
 @dataclass
 class FullSet:
     root: Path
@@ -42,6 +54,9 @@ class FullSet:
         root = Path(root)
         if not (root / "Cams").is_dir() or not (root / "Images").is_dir() or not (root / "Depths").is_dir():
             raise WhugenError(f"{root}: not a full-size set (needs Images/, Depths/ and Cams/)")
+        if is_rig_set(root):
+            raise WhugenError(f"{root}: a camera rig's frames (float depths, tilted cameras): cut it with "
+                              "`whugen crop --layout omvs`; WHU units and stereo pairs need a nadir flight")
         stems = {sub: {p.stem for p in (root / sub).glob(f"*{ext}") if not p.name.startswith(".")}
                  for sub, ext in (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png"))}
         info = {}

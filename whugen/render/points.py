@@ -20,7 +20,7 @@ from ..formats.points import PointCloud
 from .raster import world_to_camera
 
 @nb.njit(cache=True)
-def splat(xyz, rgb, nrm, use_nrm, R_cw, C, f, x0, y0, spacing, zbuf, rgb_out, near):
+def splat(xyz, rgb, nrm, use_nrm, R_cw, C, f, x0, y0, spacing, zbuf, rgb_out, near, fy):
     """Project points into the z-buffer; each covers the pixel centres within its footprint radius, at the
     depth where the pixel's ray meets the point's surface plane (see the module docstring)."""
     H, W = zbuf.shape
@@ -47,19 +47,21 @@ def splat(xyz, rgb, nrm, use_nrm, R_cw, C, f, x0, y0, spacing, zbuf, rgb_out, ne
             nd = nx * xc + ny * yc + nz * zc
         r = k / d
         r2 = r * r
+        sy = f / fy                     # an ellipse where pixels are not square (a circle when fx = fy)
+        rv = r / sy
         u0 = max(np.int64(np.ceil(u - r)), 0)
         u1 = min(np.int64(np.floor(u + r)), W - 1)
-        v0 = max(np.int64(np.ceil(v - r)), 0)
-        v1 = min(np.int64(np.floor(v + r)), H - 1)
+        v0 = max(np.int64(np.ceil(v - rv)), 0)
+        v1 = min(np.int64(np.floor(v + rv)), H - 1)
         for py in range(v0, v1 + 1):
             for px in range(u0, u1 + 1):
-                if (px - u) ** 2 + (py - v) ** 2 > r2:
+                if (px - u) ** 2 + ((py - v) * sy) ** 2 > r2:
                     continue
                 dpx = d
                 if use_nrm:
                     # ray through the pixel centre, camera frame, scaled to z = -1
                     rx = (px - x0) / f
-                    ry = -(py - y0) / f
+                    ry = -(py - y0) / fy
                     den = nx * rx + ny * ry - nz
                     if abs(den) > 1e-6:
                         t = nd / den
@@ -87,7 +89,7 @@ def render_points(cloud: PointCloud, camera, background_rgb=(0, 0, 0)):
     none = np.zeros((0, 3), np.int8)
     for xyz, col, nrm in cloud.tiles(xy):
         splat(xyz, col, none if nrm is None else nrm, nrm is not None, R_cw, camera.C_world, camera.f_px,
-              camera.x0_px, camera.y0_px, cloud.spacing_m, zbuf, rgb, 1e-3)
+              camera.x0_px, camera.y0_px, cloud.spacing_m, zbuf, rgb, 1e-3, camera.fy_px)
         n += len(xyz)
     depth = np.where(np.isfinite(zbuf), zbuf, 0.0).astype(np.float32)
     return rgb, depth, {"points_projected": n}

@@ -56,8 +56,8 @@ def world_to_camera(R_cw, C, x, y, z):
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def project_vertices(vertices, R_cw, C, f, x0, y0):
-    """Screen u, v (pixels) and z-depth (m) of every vertex, in float64."""
+def project_vertices(vertices, R_cw, C, f, x0, y0, fy):
+    """Screen u, v (pixels) and z-depth (m) of every vertex, in float64 (focal lengths f along u, fy along v)."""
     n = vertices.shape[0]
     su = np.empty(n)
     sv = np.empty(n)
@@ -68,7 +68,7 @@ def project_vertices(vertices, R_cw, C, f, x0, y0):
         sz[i] = d
         if d > 0:
             su[i] = x0 + f * xc / d
-            sv[i] = y0 - f * yc / d
+            sv[i] = y0 - fy * yc / d
         else:
             su[i] = np.nan
             sv[i] = np.nan
@@ -336,6 +336,60 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
         covered[t] = n_cov
 
 
+#: where triangles that reach behind the camera are cut (m of z-depth): well in front of NEAR_M, and close
+#: enough that no aerial view sees a surface nearer
+CLIP_NEAR_M = 0.05
+
+
+def clip_near(scene, sz):
+    """``scene`` with every triangle that crosses the plane z-depth = CLIP_NEAR_M (``sz``: its vertices'
+    z-depths) replaced by the one or two triangles of its part in front (new vertices on its edges, their
+    texture coordinates interpolated along the edge, which is exact: both are affine on the triangle), or
+    ``scene`` itself when no triangle crosses. Tilted views of large triangles (a ground plane, a DSM's
+    facets) need it; the nadir views of a town never do."""
+    dv = sz[scene.faces]
+    front = dv > CLIP_NEAR_M
+    cross = front.any(axis=1) & ~front.all(axis=1)
+    if not cross.any():
+        return scene
+    from ..scene.core import Scene
+    V = scene.vertices.astype(np.float64)
+    UV = scene.uvs.astype(np.float64)
+    newV, newUV, newF, src = [], [], [], []
+    nv = len(V)
+    for f in np.flatnonzero(cross):
+        idx = scene.faces[f]
+        poly = []           # Sutherland-Hodgman against depth >= CLIP_NEAR_M, keeping the winding
+        for k in range(3):
+            i, j = idx[k], idx[(k + 1) % 3]
+            di, dj = sz[i], sz[j]
+            if di > CLIP_NEAR_M:
+                poly.append(("v", i))
+            if (di > CLIP_NEAR_M) != (dj > CLIP_NEAR_M):
+                t = (CLIP_NEAR_M - di) / (dj - di)
+                newV.append(V[i] + t * (V[j] - V[i]))
+                newUV.append(UV[i] + t * (UV[j] - UV[i]))
+                poly.append(("v", nv))
+                nv += 1
+        ids = [p[1] for p in poly]
+        for k in range(1, len(ids) - 1):
+            newF.append((ids[0], ids[k], ids[k + 1]))
+            src.append(f)
+    keep = np.flatnonzero(~cross)
+    src = np.array(src, np.int64)
+    order = np.concatenate([keep, src])
+
+    def per_face(a):
+        return None if a is None else a[order]
+
+    return Scene(np.concatenate([scene.vertices, np.array(newV, np.float32).reshape(-1, 3)]),
+                 np.concatenate([scene.faces[keep], np.array(newF, scene.faces.dtype).reshape(-1, 3)]),
+                 np.concatenate([scene.uvs, np.array(newUV, scene.uvs.dtype).reshape(-1, 2)]),
+                 per_face(scene.face_material), per_face(scene.face_tint), scene.atlas, scene.materials,
+                 scene.meta, face_class=per_face(scene.face_class), face_instance=per_face(scene.face_instance),
+                 label_atlas=scene.label_atlas)
+
+
 def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX,
               want_face_id: bool = False, out=None, layers=()):
     """Render one camera: (rgb uint8 (H, W, 3) or None, depth float32 m (0 = nothing),
@@ -345,7 +399,13 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
     ``out``: a :class:`FrameBuffers` whose arrays are filled instead of new ones (every pixel is written),
     for a caller that renders frame after frame and is done with each before the next."""
     R_cw = np.ascontiguousarray(camera.Rwc.T)
-    su, sv, sz = project_vertices(scene.vertices, R_cw, camera.C_world, camera.f_px, camera.x0_px, camera.y0_px)
+    su, sv, sz = project_vertices(scene.vertices, R_cw, camera.C_world, camera.f_px, camera.x0_px, camera.y0_px,
+                                  camera.fy_px)
+    clipped = clip_near(scene, sz)
+    if clipped is not scene:        # triangles reaching behind the camera: cut at the near plane, exactly
+        scene = clipped
+        su, sv, sz = project_vertices(scene.vertices, R_cw, camera.C_world, camera.f_px, camera.x0_px,
+                                      camera.y0_px, camera.fy_px)
     W, H = camera.width, camera.height
     bbox, offsets, items, skipped = bin_triangles(scene.faces, su, sv, sz, W, H, tile)
     bufs = out if out is not None else FrameBuffers()

@@ -29,6 +29,7 @@ from ..formats.atomic import atomic_write_bytes, atomic_write_text, step_folder,
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
 from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
 from ..formats.png import default_threads
+from ..render.layers import parse_layers
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 
@@ -47,6 +48,8 @@ class RenderSettings:
     #: extra ground truth: semantic, instance, normals (written per frame) and visibility (made by crop and
     #: stereo); see whugen.render.layers
     layers: tuple[str, ...] = ()
+    #: depths beyond this (m) are sky: invalid, background colour (None: no limit)
+    far_m: float | None = None
 
     def validate(self) -> None:
         from ..render import RENDERERS
@@ -65,6 +68,10 @@ class RenderSettings:
         bg = self.background_rgb
         if len(bg) != 3 or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in bg):
             raise WhugenError(f"the background must be three integers in [0, 255], got {bg}")
+        fm = self.far_m
+        if fm is not None and (isinstance(fm, bool) or not isinstance(fm, (int, float)) or not math.isfinite(fm)
+                               or not fm > 0):
+            raise WhugenError(f"the far limit must be a positive number of metres, got {fm}")
         if isinstance(self.n_views, bool) or not isinstance(self.n_views, int) or not 2 <= self.n_views <= 64:
             raise WhugenError(f"viewpair.txt needs 2 to 64 views per reference, got {self.n_views}")
 
@@ -94,8 +101,9 @@ def check_frame_memory(width: int, height: int, antialias: int = 1, workers: int
 LAYER_FILES = {"semantic": ("Semantic", ".png"), "instance": ("Instances", ".png"), "normals": ("Normals", ".exr")}
 
 
-def frame_paths(out: Path, name: str, layers=()) -> dict[str, Path]:
-    p = {"image": out / "Images" / f"{name}.png", "depth": out / "Depths" / f"{name}.png",
+def frame_paths(out: Path, name: str, layers=(), rig: bool = False) -> dict[str, Path]:
+    """A frame's files; a rig frame's depth is a float32 EXR (oblique depths pass the 16-bit PNG's 1024 m)."""
+    p = {"image": out / "Images" / f"{name}.png", "depth": out / "Depths" / f"{name}{'.exr' if rig else '.png'}",
          "cam": out / "Cams" / f"{name}.txt"}
     for k in layers:
         if k in LAYER_FILES:
@@ -104,8 +112,8 @@ def frame_paths(out: Path, name: str, layers=()) -> dict[str, Path]:
     return p
 
 
-def frame_complete(out: Path, name: str, layers=()) -> bool:
-    p = frame_paths(out, name, layers)
+def frame_complete(out: Path, name: str, layers=(), rig: bool = False) -> bool:
+    p = frame_paths(out, name, layers, rig)
     return all(q.is_file() for q in p.values())
 
 
@@ -215,14 +223,18 @@ def _render_one(ctx, name):
         scene = scene.for_camera(cam)
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
                       layers=st.layers)
+    if st.far_m is not None:
+        _cut_far(fr, st.far_m, st.background_rgb)
     t1 = time.perf_counter()
-    paths = frame_paths(out, name, st.layers)
+    rig = plan.rig is not None
+    paths = frame_paths(out, name, st.layers, rig)
+    encode_depth = _encode_depth_exr if rig else encode_depth_png
     if st.layers:       # several files: one encoder per core, each single-threaded, the longest first
         layer_jobs = _encode_layers(fr, paths, threads=1)
         with ThreadPoolExecutor(default_threads()) as ex:
             futs = {"normals": ex.submit(layer_jobs.pop(paths["normals"])) if "normals" in paths else None}
             rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]), 1)
-            dep_f = ex.submit(encode_depth_png, fr.depth_m, str(paths["depth"]), 1)
+            dep_f = ex.submit(encode_depth, fr.depth_m, str(paths["depth"]), 1)
             lay_f = {p: ex.submit(job) for p, job in layer_jobs.items()}
             if futs["normals"] is not None:
                 lay_f[paths["normals"]] = futs["normals"]
@@ -232,7 +244,7 @@ def _render_one(ctx, name):
         layer_bytes = {}
         with ThreadPoolExecutor(2) as ex:   # the encoders release the GIL
             rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]))
-            dep_f = ex.submit(encode_depth_png, fr.depth_m, str(paths["depth"]))
+            dep_f = ex.submit(encode_depth, fr.depth_m, str(paths["depth"]))
             rgb_png, dep_png = rgb_f.result(), dep_f.result()
     for p, data in layer_bytes.items():
         p.parent.mkdir(exist_ok=True)
@@ -240,9 +252,28 @@ def _render_one(ctx, name):
     atomic_write_bytes(paths["image"], rgb_png)
     atomic_write_bytes(paths["depth"], dep_png)
     dmin, dmax = depth_range_m(fr.depth_m, st.depth_interval_m)
-    write_camfile(paths["cam"], CamFile(cam, dmin, dmax, st.depth_interval_m, plan.image_index(name)))
+    if rig:
+        from ..formats.omvscam import OmvsCam, write_omvs_camfile
+        write_omvs_camfile(paths["cam"], OmvsCam(cam, dmin, dmax, st.depth_interval_m))
+    else:
+        write_camfile(paths["cam"], CamFile(cam, dmin, dmax, st.depth_interval_m, plan.image_index(name)))
     return {"name": name, "coverage": fr.stats["coverage"], "empty_share": fr.stats["empty_share"], "render_s": t1 - t0,
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
+
+
+def _encode_depth_exr(depth_m, path_for_errors="depth", threads=None) -> bytes:
+    from ..formats.exr import encode_exr
+    return encode_exr(np.asarray(depth_m, np.float32), path_for_errors, threads)
+
+
+def _cut_far(fr, far_m: float, background_rgb) -> None:
+    """Pixels whose surface is beyond ``far_m`` become sky: no depth, the background, no layers."""
+    far = fr.depth_m > far_m
+    if far.any():
+        fr.depth_m[far] = 0.0
+        fr.rgb[far] = np.asarray(background_rgb, np.uint8)
+        for a in fr.layers.values():
+            a[far] = 0
 
 
 def scene_identity(scene) -> str:
@@ -278,8 +309,10 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
         raise WhugenError("parallel rendering needs the scene as a folder path")
     c = plan.config
     check_frame_memory(c.width_px, c.height_px, settings.antialias, executor.jobs if not executor.uses_dask else 1)
-    if scene_zmin_m is not None:
+    if scene_zmin_m is not None and plan.rig is None:     # rig depths are float EXR
         check_depth_range(plan, scene_zmin_m)
+    if plan.rig is not None and "normals" not in settings.layers:     # the OMVS layout has normals
+        settings.layers = parse_layers(tuple(settings.layers) + ("normals",))
     with step_folder(out, "render") as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
                               scene_id or scene_identity(scene), progress)
@@ -287,8 +320,9 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
 
 def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress):
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
-    if not settings.layers:
-        settings_d.pop("layers")        # a render without layers records what renders before layers recorded
+    for key in ("layers", "far_m"):     # unset: recorded as renders before these settings existed recorded
+        if not settings_d[key]:
+            settings_d.pop(key)
     info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",
             "scene_meta": _scene_meta(scene) if scene_meta is None else
             {k: scene_meta[k] for k in SCENE_META_KEYS if k in scene_meta},
@@ -315,7 +349,9 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     atomic_write_text(out / "viewpair.txt", format_viewpair(plan, settings.n_views))
     atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     damaged = set() if overwrite else record.damaged()
-    todo = names if overwrite else [n for n in names if not frame_complete(out, n, settings.layers) or n in damaged]
+    rig = plan.rig is not None
+    todo = names if overwrite else [n for n in names if not frame_complete(out, n, settings.layers, rig)
+                                    or n in damaged]
     t0 = time.perf_counter()
     results = []
     scene_ref = str(scene) if isinstance(scene, (str, Path)) else scene
