@@ -245,14 +245,26 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
     tiled = hasattr(sc, "tiles")
     res = render_flight(scene_dir if executor.parallel or tiled else sc, plan, out / "fullsize", recipe.render,
                         executor=executor, progress=progress, scene_zmin_m=float(sc.bounds[0, 2]), provenance=prov,
-                        overwrite=overwrite)
+                        overwrite=overwrite, scene_path=scene_dir)
     summary["steps"]["render"] = {k: res[k] for k in ("frames", "rendered", "skipped", "seconds")}
     del sc
     names = [im.name for im in plan.images]
     picks = [names[0], names[len(names) // 2], names[-1]]
     contact_sheet(out / "fullsize", picks, out / "contact_sheet.png")
     checks = {}
-    if recipe.crop:
+    if plan.rig is not None:        # a rig's frames go to the WHU-OMVS layout; stereo pairs need nadir strips
+        if recipe.crop:
+            from .steps.omvs import OmvsConfig, crop_omvs
+            oc = OmvsConfig(tile_w=recipe.crop.tile_w, tile_h=recipe.crop.tile_h, split=recipe.crop.split)
+            cr = crop_omvs(out / "fullsize", out / "omvs", oc, executor=executor, progress=progress,
+                           provenance=prov, overwrite=overwrite)
+            summary["steps"]["crop"] = {"layout": "omvs", "splits": cr["splits"], "cropped": cr["cropped"]}
+            log("crop: " + ", ".join(f"{s} {v['crops']} crops in {len(v['areas'])} areas" for s, v in cr["splits"].items()))
+            if recipe.check:
+                checks["omvs"] = check(out / "omvs")
+        if recipe.stereo:
+            log("stereo: skipped (a rig's frames are not epipolar strip pairs)")
+    elif recipe.crop:
         cr = crop(out / "fullsize", out / "mvs", recipe.crop, executor=executor, progress=progress, provenance=prov,
                   overwrite=overwrite)
         summary["steps"]["crop"] = {k: cr[k] for k in ("units", "cropped", "skipped", "tiles")}
@@ -260,7 +272,7 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
             ", ".join(f"{s} {v['tiles']} tiles in {len(v['units'])} units" for s, v in cr["splits"].items()))
         if recipe.check:
             checks["mvs"] = check(out / "mvs")
-    if recipe.stereo:
+    if recipe.stereo and plan.rig is None:
         st = stereo(out / "fullsize", out / "stereo", recipe.stereo, executor=executor, progress=progress,
                     provenance=prov, overwrite=overwrite)
         summary["steps"]["stereo"] = {k: st[k] for k in ("pairs", "made", "skipped", "tiles", "dropped_pixels")}

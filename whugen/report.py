@@ -38,7 +38,11 @@ def contact_sheet(fullsize_dir, names, out_png, thumb_px: int = 448) -> Path:
     rows = []
     for nm in names:
         rgb = read_rgb_png(root / "Images" / f"{nm}.png")
-        dep = read_depth_png(root / "Depths" / f"{nm}.png")
+        if (root / "Depths" / f"{nm}.exr").is_file():      # a rig's frame: float depth
+            from .formats.exr import read_exr
+            dep = read_exr(root / "Depths" / f"{nm}.exr")
+        else:
+            dep = read_depth_png(root / "Depths" / f"{nm}.png")
         s = thumb_px / max(rgb.shape[:2])
         size = (max(1, round(rgb.shape[1] * s)), max(1, round(rgb.shape[0] * s)))
         a = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)

@@ -5,6 +5,8 @@ import sys
 
 import click
 
+from .. import WhugenError
+
 from .options import (bars, ensure_parent, executor, executor_options, output_dir, overwrite_opt, quiet_opt, say,
                       split_option)
 
@@ -22,13 +24,42 @@ from .options import (bars, ensure_parent, executor, executor_options, output_di
 @click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True)
 @click.option("--split", "split", default=None, help="Region ids per split, e.g. 'train=1,4,5,6;test=2,3' "
               "(default: the scene's regions, the paper's split).")
+@click.option("--layout", type=click.Choice(["whu", "omvs", "omvs-predict"]), default="whu", show_default=True,
+              help="whu: WHU-MVS units (nadir flights); omvs: WHU-OMVS crops of a rig's frames with view pairs; "
+                   "omvs-predict: a rig's whole frames in the OMVS predict layout.")
+@click.option("--sources", "n_sources", type=click.IntRange(1, 64), default=8, show_default=True,
+              help="omvs: the most sources viewpair.txt lists per reference.")
+@click.option("--min-share", type=click.FloatRange(0, 1), default=0.25, show_default=True,
+              help="omvs: the share of a reference crop a source must see.")
 @executor_options
 @overwrite_opt
 @quiet_opt
-def crop(fullsize, output, views, tile_size, stride, pairs, depth_range, fixed_range, depth_interval_m, split,
-         jobs, scheduler, dask_local, overwrite, quiet):
-    """Cut a full-size set into five-view or three-view MVS units of tiles."""
+@click.pass_context
+def crop(ctx, fullsize, output, views, tile_size, stride, pairs, depth_range, fixed_range, depth_interval_m, split,
+         layout, n_sources, min_share, jobs, scheduler, dask_local, overwrite, quiet):
+    """Cut a full-size set into five-view or three-view MVS units of tiles (or, from a rig's set, the
+    WHU-OMVS layout)."""
     from ..steps.crop import CropConfig, crop as run_crop
+
+    if layout != "whu":
+        from .options import explicit
+        given = explicit(ctx, ("views", "stride", "pairs", "depth_range", "fixed_range", "depth_interval_m"))
+        if given:
+            raise WhugenError(f"{', '.join(given)}: WHU-MVS options; --layout {layout} takes --tile-size, --sources, "
+                              "--min-share and --split")
+        from ..steps.omvs import OmvsConfig, crop_omvs
+        cfg = OmvsConfig(tile_w=tile_size[0], tile_h=tile_size[1], n_sources=n_sources, min_share=min_share,
+                         split=split_option(split), predict=layout == "omvs-predict")
+        res = crop_omvs(fullsize, output, cfg, executor=executor(jobs, scheduler, dask_local), progress=bars(quiet),
+                        overwrite=overwrite)
+        if layout == "omvs":
+            say(f"{output}: " + "; ".join(f"{s}: {len(v['areas'])} areas, {v['crops']} crops"
+                                          for s, v in res["splits"].items())
+                + (f"; {len(res['skipped_crops'])} crops without enough depth not written" if res["skipped_crops"]
+                   else ""))
+        else:
+            say(f"{output}: {res['frames']} frames in the predict layout" + (f", DSM {res['dsm']}" if res["dsm"] else ""))
+        return
 
     cfg = CropConfig(views=int(views), tile_w=tile_size[0], tile_h=tile_size[1],
                      stride_x=stride[0] if stride else None, stride_y=stride[1] if stride else None,

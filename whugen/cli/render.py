@@ -78,7 +78,8 @@ def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, d
     source = points_dir if renderer == "points" else (scene_dir if ex.parallel or tiled else sc)
     res = render_flight(source, p, output, settings, executor=ex, progress=progress, overwrite=overwrite,
                         scene_zmin_m=float(sc.bounds[0, 2]), scene_meta=sc.meta,
-                        scene_id=scene_identity(points_dir if renderer == "points" else scene_dir))
+                        scene_id=scene_identity(points_dir if renderer == "points" else scene_dir),
+                        scene_path=scene_dir)
     empty = f", {res['mean_empty_share']:.3%} of pixels empty" if res["mean_empty_share"] is not None else ""
     say(f"{res['out']}: {res['rendered']} frames rendered, {res['skipped']} already complete, "
         f"{res['seconds']:.1f} s{empty}")

@@ -65,6 +65,10 @@ class Report:
 
 
 def detect_layout(path: Path) -> str:
+    from .omvscheck import detect
+    kind = detect(path)
+    if kind is not None:
+        return kind
     if (path / "Cams").is_dir() and (path / "Images").is_dir() and (path / "Depths").is_dir() \
             and (path / "viewpair.txt").exists():
         return "fullsize"
@@ -189,9 +193,9 @@ class GeometryTally:
                 if self.photo else None}
 
 
-def _judge(rep, label, summ):
-    ok_a = summ["agreement"] is not None and summ["agreement"] >= AGREEMENT_MIN
-    rep.add(f"{label}: reprojection agreement >= {AGREEMENT_MIN:.0%}", ok_a,
+def _judge(rep, label, summ, agreement_min=AGREEMENT_MIN):
+    ok_a = summ["agreement"] is not None and summ["agreement"] >= agreement_min
+    rep.add(f"{label}: reprojection agreement >= {agreement_min:.0%}", ok_a,
             f"{summ['agreement']:.1%} of {summ['visible_points']} points visible in both" if summ["agreement"] is not None
             else "no point lands in a source view", agreement=summ["agreement"])
     ratio = summ["photometric_ratio"]
@@ -593,7 +597,11 @@ def check(path, report_json=None, report_png=None) -> Report:
         raise WhugenError(f"{path}: no such dataset folder")
     kind = detect_layout(path)
     rep = Report(kind, str(path))
-    if kind == "fullsize":
+    if kind in ("rig-fullsize", "omvs", "omvs-predict"):
+        from . import omvscheck
+        {"rig-fullsize": omvscheck.check_rig_fullsize, "omvs": omvscheck.check_omvs,
+         "omvs-predict": omvscheck.check_omvs_predict}[kind](path, rep)
+    elif kind == "fullsize":
         check_fullsize(path, rep)
     elif kind == "mvs-split":
         check_mvs_split(path, rep, path.name)

@@ -192,8 +192,10 @@ def ensure_writable_dir(path) -> Path:
     path = Path(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
-        probe = atomic_write_bytes(path / ".whugen-write-test", b"ok")
-        probe.unlink()
+        probe = temp_name(path / "write-test")      # not a recorded write: inside a task it would be deferred
+        with open(probe, "wb") as f:
+            f.write(b"ok")
+        os.unlink(probe)
     except OSError as e:
         raise WhugenError(f"{path}: cannot write output: {e.strerror or e}") from None
     return path

@@ -290,7 +290,7 @@ def scene_identity(scene) -> str:
 def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None = None, *, jobs: int = 1,
                   progress=None, overwrite: bool = False, scene_zmin_m: float | None = None,
                   scene_meta: dict | None = None, executor: ExecutorConfig | None = None,
-                  provenance: dict | None = None, scene_id: str | None = None) -> dict:
+                  provenance: dict | None = None, scene_id: str | None = None, scene_path=None) -> dict:
     """Render every planned camera into the full-size set at ``out``; returns a summary.
 
     ``scene`` is a Scene or the path of a scene folder (needed for jobs > 1: workers load it themselves),
@@ -315,10 +315,11 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
         settings.layers = parse_layers(tuple(settings.layers) + ("normals",))
     with step_folder(out, "render") as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
-                              scene_id or scene_identity(scene), progress)
+                              scene_id or scene_identity(scene), progress, scene_path)
 
 
-def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress):
+def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress,
+                   scene_path=None):
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
     for key in ("layers", "far_m"):     # unset: recorded as renders before these settings existed recorded
         if not settings_d[key]:
@@ -327,6 +328,8 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
             "scene_meta": _scene_meta(scene) if scene_meta is None else
             {k: scene_meta[k] for k in SCENE_META_KEYS if k in scene_meta},
             "settings": settings_d, "plan_sha256": plan.sha256(), "scene_sha256": scene_id}
+    if scene_path is not None or isinstance(scene, (str, Path)):     # where later steps (a GT DSM) find it
+        info["scene_path"] = str(Path(scene_path if scene_path is not None else scene).resolve())
     info_path = out / "render.json"
     old = None if overwrite else read_json_record(info_path, "render")
     refuse_changed(out, old, info, {"settings": "settings", "plan_sha256": "flight", "scene_sha256": "scene"}, "render")
