@@ -1,7 +1,6 @@
 """The WHU-OMVS layout from a rig's frames: files as the public readers take them (token positions, EXR through
 OpenCV 4), crops equal to their frame windows, view pairs whose sources see the reference, masks and normals
 against the depth, the predict layout, check failing broken sets, and careless use."""
-import json
 import os
 import shutil
 import subprocess
@@ -210,3 +209,48 @@ def test_careless_use(rig_sets, tmp_path, small_fullsize):
     assert crop_grid(650, 480, 320, 160) == [(r, c, c * 320, r * 160) for r in range(3) for c in range(2)]
     with pytest.raises(WhugenError, match="tile_w must be an integer"):
         OmvsConfig(tile_w=0).validate()
+
+
+def test_rednet_geometry_warps_oblique_crops_onto_each_other(rig_sets):
+    """The network's plane-sweep warp (fx != fy, tilted cameras, per-crop principal points), driven by the
+    ground-truth depth, brings a source crop onto its reference: far closer than a 3 px control."""
+    torch = pytest.importorskip("torch")
+    from whugen.rednet.data import OMVSDataset
+    from whugen.rednet.geometry import sweep_cameras, warp, warp_coefficients
+    root, _, _ = rig_sets
+    ds = OMVSDataset(root / "omvs", n_views=2)
+    errs, ctrl, cams = [], [], set()
+    for i in range(0, len(ds), max(1, len(ds) // 12)):
+        s = ds[i]
+        ref = ds.samples[i]
+        cams.add((ref.names[0].split("/")[0], ref.names[1].split("/")[0]))
+        K, R, C, zs = sweep_cameras(s["K"][None], s["Rwc"][None], s["C"][None], scale=1.0)
+        H, W = s["images"].shape[-2:]
+        A, b, zsrc = warp_coefficients((K[:, 0], R[:, 0], C[:, 0], zs), (K[:, 1], R[:, 1], C[:, 1], zs), H, W)
+        d = s["depth_m"].to(torch.float64).reshape(1, 1, -1)
+        ph = d * A + b
+        z = ph[:, 2]
+        valid = (s["depth_m"].reshape(1, -1) > 0) & (z * zsrc > 0)
+        for shift, out in ((0.0, errs), (3.0, ctrl)):
+            u = ph[:, 0] / z + shift
+            v = ph[:, 1] / z
+            grid = torch.stack([u / ((W - 1) / 2) - 1, v / ((H - 1) / 2) - 1], -1).reshape(1, H, W, 2)
+            w = warp(s["images"][1:2], grid)[0]
+            inside = valid.reshape(H, W) & (u.reshape(H, W) >= 0) & (u.reshape(H, W) <= W - 1) \
+                & (v.reshape(H, W) >= 0) & (v.reshape(H, W) <= H - 1)
+            if inside.sum() > 500:
+                out.append(float((w - s["images"][0]).abs().mean(0)[inside].mean()))
+    # (occluded pixels are in both: the bar is the per-pair one of whugen check)
+    assert len(errs) >= 5 and np.mean(errs) < 0.6 * np.mean(ctrl), (np.mean(errs), np.mean(ctrl))
+    assert any(a != b for a, b in cams)           # across cameras too
+
+
+def test_rednet_eval_and_predict_run_on_the_omvs_layout(rig_sets, tmp_path):
+    pytest.importorskip("torch")
+    from whugen.rednet.infer import evaluate
+    root, _, _ = rig_sets
+    res = evaluate(root / "omvs", max_tiles=1, max_d=32, n_views=3, output=tmp_path / "pred")
+    allm = res["rows"]["all"]
+    assert allm["images"] == 1 and 0.0 <= allm["acc_0.6m"] <= 1.0 and np.isfinite(allm["mae_m"])
+    got = list((tmp_path / "pred").rglob("*_depth.pfm"))
+    assert len(got) == 1

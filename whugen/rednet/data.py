@@ -150,3 +150,117 @@ def valid_mask(depth_m, depth_min_m, interval_m, n_planes):
     lo = depth_min_m + interval_m
     hi = depth_min_m + (n_planes - 2) * interval_m
     return (depth_m > lo) & (depth_m <= hi)
+
+
+OMVS_HINT = "the WHU-OMVS layout: <root>/train|test/index.txt and <area>/{images,cams,depths,masks}, <area>/info"
+
+
+@dataclass(frozen=True)
+class OmvsSampleRef:
+    """One viewpair record of a WHU-OMVS area: the reference crop's name first, then its sources'."""
+
+    split_dir: Path
+    unit: str                   # the area
+    names: tuple[str, ...]      # "<cam>/<stem>", reference first
+    views: tuple[int, ...]      # their ids in image_path.txt
+
+    @property
+    def tile(self) -> str:
+        return self.names[0].replace("/", "_")
+
+    @property
+    def name(self) -> str:
+        return f"{self.unit}/{self.names[0]}"
+
+
+def is_omvs(root) -> bool:
+    root = Path(root)
+    for s in ("train", "test", "val", ""):
+        idx = root / s / "index.txt" if s else root / "index.txt"
+        if idx.is_file():
+            areas = idx.read_text().split()
+            base = idx.parent
+            return bool(areas) and (base / areas[0] / "info" / "viewpair.txt").is_file()
+    return False
+
+
+class OMVSDataset(torch.utils.data.Dataset):
+    """Samples of a WHU-OMVS set (whugen's or the original): each viewpair record with at least
+    ``n_views - 1`` sources gives a sample, its first sources in order. Cameras carry fx and fy, tilted
+    rotations and per-crop principal points; depth is the reference's float32 EXR, masked by its mask."""
+
+    def __init__(self, root, split: str | None = None, n_views: int = 3, interval_scale: float = 1.0,
+                 max_d: int | None = None, all_records: bool = True, need_depth: bool = True):
+        from ..dataset.omvscheck import read_image_path, read_viewpair
+        root = Path(root)
+        if (root / "index.txt").is_file():
+            dirs = [root]
+        else:
+            dirs = [root / s for s in ((split,) if split else ("train", "test")) if (root / s / "index.txt").is_file()]
+        if not dirs:
+            raise WhugenError(f"{root}: not an OMVS set (expected {OMVS_HINT})")
+        self.n_views, self.interval_scale, self.max_d, self.need_depth = n_views, interval_scale, max_d, need_depth
+        self.samples: list[OmvsSampleRef] = []
+        for d in dirs:
+            for area in (d / "index.txt").read_text().split():
+                info = d / area / "info"
+                ids = read_image_path(info / "image_path.txt")
+                for ref, srcs in read_viewpair(info / "viewpair.txt", ids):
+                    if len(srcs) < n_views - 1:
+                        continue
+                    picked = [ref] + [j for j, _ in srcs[:n_views - 1]]
+                    self.samples.append(OmvsSampleRef(d, area, tuple(ids[i][0] for i in picked), tuple(picked)))
+        if not self.samples:
+            raise WhugenError(f"{root}: no viewpair record has the {n_views - 1} sources {n_views} views need")
+
+    def __len__(self):
+        return len(self.samples)
+
+    def load(self, ref: OmvsSampleRef) -> dict:
+        from ..formats.exr import read_exr
+        from ..formats.images import read_grey8_png
+        from ..formats.omvscam import read_omvs_camfile
+        base = ref.split_dir / ref.unit
+        imgs, Ks, Rs, Cs, ocs = [], [], [], [], []
+        for nm in ref.names:
+            img = read_rgb_png(base / "images" / f"{nm}.png")
+            oc = read_omvs_camfile(base / "cams" / f"{nm}.txt")
+            h, w = img.shape[:2]
+            if h % 16 or w % 16:
+                raise WhugenError(f"{base / 'images' / nm}.png: crop size {w} x {h}: RED-Net needs width and "
+                                  "height divisible by 16")
+            if imgs and img.shape != imgs[0].shape:
+                raise WhugenError(f"{ref.name}: {nm} is {w} x {h}, the reference {imgs[0].shape[1]} x {imgs[0].shape[0]}")
+            imgs.append(img)
+            c = oc.camera
+            Ks.append(c.K_photo), Rs.append(c.Rwc), Cs.append(c.C_world), ocs.append(oc)
+        r = ocs[0]
+        interval, n_planes = plane_count(r.depth_min_m, r.depth_max_m, r.depth_interval_m, self.max_d,
+                                         self.interval_scale)
+        out = {"name": ref.name,
+               "images": torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float() / 255.0,
+               "K": torch.from_numpy(np.stack(Ks)), "Rwc": torch.from_numpy(np.stack(Rs)),
+               "C": torch.from_numpy(np.stack(Cs)),
+               "depth_min_m": torch.tensor(r.depth_min_m, dtype=torch.float64),
+               "interval_m": torch.tensor(interval, dtype=torch.float64),
+               "file_interval_m": float(r.depth_interval_m), "n_planes": n_planes}
+        dp = base / "depths" / f"{ref.names[0]}.exr"
+        if dp.is_file():
+            d = read_exr(dp).astype(np.float32)
+            mp = base / "masks" / f"{ref.names[0]}.png"
+            if mp.is_file():
+                d[read_grey8_png(mp) / 255.0 < 0.5] = 0
+            out["depth_m"] = torch.from_numpy(d)
+        elif self.need_depth:
+            raise WhugenError(f"{dp}: missing reference depth map")
+        return out
+
+    def __getitem__(self, i):
+        return self.load(self.samples[i])
+
+
+def open_dataset(root, split=None, n_views=3, **kw):
+    """The WHU multi-view set or the WHU-OMVS set at ``root``, whichever it is."""
+    if is_omvs(root):
+        return OMVSDataset(root, split, n_views, **kw)
+    return MVSDataset(root, split, n_views, **kw)

@@ -16,7 +16,7 @@ from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.images import encode_rgb_png, write_pfm
 from . import BUNDLED_CHECKPOINT, require_torch
-from .data import MVSDataset, standardise, valid_mask
+from .data import MVSDataset, open_dataset, standardise, valid_mask
 from .metrics import average, format_table, image_metrics
 from .model import RedNet, RunningWinner, count_parameters
 
@@ -97,7 +97,7 @@ def run(data, *, checkpoint=None, split=None, n_views=3, interval_scale=2.0, max
 
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     model = load_checkpoint(checkpoint, device)
-    ds = MVSDataset(data, split, n_views, interval_scale=interval_scale, max_d=max_d, need_depth=need_depth)
+    ds = open_dataset(data, split, n_views, interval_scale=interval_scale, max_d=max_d, need_depth=need_depth)
     picked = pick_samples(ds, max_tiles)
     if progress:
         progress("predict", 0, len(picked), "tile")

@@ -25,7 +25,7 @@ import numpy as np
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from . import require_torch
-from .data import MVSDataset, standardise, valid_mask
+from .data import MVSDataset, open_dataset, standardise, valid_mask
 from .model import RedNet, count_parameters
 
 LOG = logging.getLogger("whugen.rednet")
@@ -172,7 +172,7 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = True, device: str | None 
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    ds = MVSDataset(cfg.data, cfg.split, cfg.n_views, interval_scale=cfg.interval_scale)
+    ds = open_dataset(cfg.data, cfg.split, cfg.n_views, interval_scale=cfg.interval_scale)
     torch.manual_seed(cfg.seed)
     model = RedNet().to(device)
     opt, sched = make_optimiser(model, cfg)

@@ -39,7 +39,7 @@ import numpy as np
 from .. import WhugenError
 from ..flight import FlightPlan
 from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
-from ..formats.camfile import INTERVAL_RANGE_M, depth_range_m
+from ..formats.camfile import depth_range_m
 from ..formats.exr import read_exr, write_exr
 from ..formats.images import read_png_window, write_grey8_png, write_rgb_png
 from ..formats.omvscam import OmvsCam, read_omvs_camfile, write_omvs_camfile
