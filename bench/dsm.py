@@ -27,7 +27,7 @@ def timed(cmd) -> tuple[float, float]:
     r = subprocess.run(["/usr/bin/time", "-f", "%M"] + cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t
     if r.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed: {r.stderr.strip().splitlines()[-1] if r.stderr else r.returncode}")
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{r.stderr[-2000:]}")
     return wall, int(r.stderr.strip().splitlines()[-1]) / 1024
 
 

@@ -51,14 +51,15 @@ def cli(verbose, quiet):
 
 
 def _register():
-    from .dataset import check, crop, export, preview, stereo
+    from .dataset import check, crop, export, fuse, preview, stereo
     from .plan import plan
     from .rednet import rednet, validate
     from .render import render, sample
     from .run import demo, run
     from .scene import dsm, scene
+    from .view import view
 
-    for cmd in (scene, dsm, plan, render, sample, crop, stereo, check, export, preview, run, rednet, validate, demo):
+    for cmd in (scene, dsm, view, plan, render, sample, crop, stereo, fuse, check, export, preview, run, rednet, validate, demo):
         cli.add_command(cmd)
     try:
         from importlib.metadata import entry_points

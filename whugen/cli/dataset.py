@@ -153,3 +153,24 @@ def preview(path, scene_dir, plan_file, output, quiet):
     ensure_parent(output)
     for p in run_preview(path, output, scene_dir, plan_file):
         say(f"wrote {p}")
+
+
+@click.command("fuse")
+@click.argument("set_path", type=click.Path(exists=True, file_okay=False))
+@output_dir("Folder for points.ply (and dsm.tif).")
+@click.option("--depths", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Fuse these predicted depths (the folder of `whugen rednet predict`) instead of the ground truth.")
+@click.option("--dsm-gsd", type=float, default=None, help="Also write the fused DSM (dsm.tif) with cells of this size (m).")
+@click.option("--min-views", type=click.IntRange(1, 64), default=2, show_default=True,
+              help="Views (the reference among them) a point must be consistent in.")
+@click.option("--stride", type=click.IntRange(1, 64), default=2, show_default=True, help="Use every STRIDE-th pixel.")
+@quiet_opt
+def fuse(set_path, output, depths, dsm_gsd, min_views, stride, quiet):
+    """Fuse a set's depth maps into a point cloud (consistent across views) and a DSM GeoTIFF."""
+    from ..steps.fuse import fuse as run_fuse
+
+    res = run_fuse(set_path, output, depths=depths, dsm_gsd=dsm_gsd, min_views=min_views, stride=stride,
+                   progress=bars(quiet))
+    say(f"{output}: {res['points']:,} points from {res['references']} references ({res['kept_share']:.1%} of their "
+        "pixels consistent)" + (f", DSM {res['dsm']} ({res['dsm_valid_share']:.1%} of cells filled)"
+                                if "dsm" in res else ""))

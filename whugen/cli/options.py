@@ -33,7 +33,7 @@ def _quiet(ctx, param, value):
     return value
 
 
-quiet_opt = click.option("--quiet", is_flag=True, callback=_quiet,
+quiet_opt = click.option("-q", "--quiet", is_flag=True, callback=_quiet,
                          help="No progress bars and no messages but errors.")
 overwrite_opt = click.option("--overwrite", is_flag=True,
                              help="Make the output again from these inputs, replacing what the folder holds.")

@@ -91,18 +91,37 @@ def rednet_predict(data, output, checkpoint, split, n_views, interval_scale, max
 @click.argument("data", type=click.Path(exists=True, file_okay=False))
 @inference_options
 @click.option("--report", type=click.Path(dir_okay=False), default=None, help="Write the metrics as JSON here.")
+@click.option("--dsm", "dsm_file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Also fuse the predictions into a DSM and compare it with this one (from `whugen dsm`).")
 @quiet_opt
-def rednet_eval(data, checkpoint, split, n_views, interval_scale, max_d, max_tiles, device, report, quiet):
-    """MAE (100-interval cut), < 0.6 m, < 3 intervals and completeness, per unit and overall."""
+def rednet_eval(data, checkpoint, split, n_views, interval_scale, max_d, max_tiles, device, report, dsm_file, quiet):
+    """MAE (100-interval cut), < 0.6 m, < 3 intervals and completeness, per unit and overall; with --dsm,
+    the predictions fused (winning-plane probability >= 0.05) against the scene's DSM over the predicted area."""
+    import tempfile
+
     from ..formats.atomic import atomic_write_text
     from ..rednet.infer import evaluate
     from ..rednet.metrics import format_table
 
-    res = evaluate(data, checkpoint=checkpoint, split=split, n_views=n_views, interval_scale=interval_scale,
-                   max_d=max_d, max_tiles=max_tiles, device=device, progress=bars(quiet))
-    click.echo(format_table(res["rows"], f"RED-Net on {data}"))
+    with tempfile.TemporaryDirectory(prefix="whugen-eval-") as tmp:
+        res = evaluate(data, checkpoint=checkpoint, split=split, n_views=n_views, interval_scale=interval_scale,
+                       max_d=max_d, max_tiles=max_tiles, device=device, progress=bars(quiet),
+                       output=tmp if dsm_file else None)
+        click.echo(format_table(res["rows"], f"RED-Net on {data}"))
+        out = {"rows": res["rows"], "tiles": res["tiles"]}
+        if dsm_file:
+            from pathlib import Path
+
+            from ..steps.fuse import _scene_geo, compare_dsm, fuse_points
+            P, _, summ = fuse_points(data, depths=tmp, min_views=2, stride=1)
+            _, origin = _scene_geo(Path(data))
+            cmp = compare_dsm(P, dsm_file, origin=origin)
+            out["dsm"] = {**cmp, "fused_points": summ["points"]}
+            click.echo(f"fused DSM against {dsm_file}: MAE {cmp['mae_m']:.3f} m, RMSE {cmp['rmse_m']:.3f} m, "
+                       f"< 0.6 m {cmp['within_0.6m']:.1%}, completeness {cmp['completeness']:.1%} of "
+                       f"{cmp['cells']:,} cells")
     if report:
-        atomic_write_text(report, json.dumps({"rows": res["rows"], "tiles": res["tiles"]}, indent=1))
+        atomic_write_text(report, json.dumps(out, indent=1))
 
 
 @click.command("validate")

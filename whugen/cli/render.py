@@ -91,8 +91,9 @@ def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, d
 @click.option("--scene", "scene_dir", type=click.Path(exists=True, file_okay=False), required=True)
 @click.option("--spacing", "spacing_m", type=float, default=0.06, show_default=True, help="Grid spacing, metres.")
 @click.option("--tile", "tile_m", type=float, default=100.0, show_default=True, help="Scene tile size, metres.")
-@click.option("--format", "fmt", type=click.Choice(["npy", "las"]), default="npy", show_default=True,
-              help="npy: fast binary (.npy per tile, with normals); las: LAS 1.2 (needs laspy).")
+@click.option("--format", "fmt", type=click.Choice(["npy", "las", "ply", "pcd"]), default="npy", show_default=True,
+              help="npy: fast binary (.npy per tile, with normals); las: LAS 1.2 (needs laspy); ply, pcd: "
+                   "through Open3D, with normals and colours.")
 @output_dir("Point folder.")
 @executor_options
 @quiet_opt

@@ -39,11 +39,45 @@ def write_tile(folder: Path, name: str, xyz, rgb, nrm, fmt: str, scene=None):
         las.write(buf)
         atomic_write_bytes(folder / f"{name}.las", buf.getvalue())
         return
+    if fmt in ("ply", "pcd"):
+        o3d = require_open3d(fmt)
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector(np.asarray(xyz, np.float64))
+        pc.colors = o3d.utility.Vector3dVector(np.asarray(rgb, np.float64) / 255.0)
+        if nrm is not None:
+            n = np.asarray(nrm, np.float64)
+            if nrm.dtype == np.int8:
+                n = n / 127.0
+            pc.normals = o3d.utility.Vector3dVector(n)
+        from .atomic import temp_name
+        import os
+        path = folder / f"{name}.{fmt}"
+        tmp = temp_name(path) + f".{fmt}"          # Open3D picks its writer by the suffix
+        if not o3d.io.write_point_cloud(tmp, pc, write_ascii=False, compressed=False):
+            raise WhugenError(f"{path}: Open3D could not write the point cloud")
+        with open(tmp, "rb") as f:
+            data = f.read()
+        os.unlink(tmp)
+        atomic_write_bytes(path, data)
+        return
     for suffix, arr in (("xyz", xyz.astype(np.float32)), ("rgb", np.ascontiguousarray(rgb, np.uint8)),
                         ("nrm", np.ascontiguousarray(nrm, np.int8))):
         buf = io.BytesIO()
         np.save(buf, arr, allow_pickle=False)
         atomic_write_bytes(folder / f"{name}.{suffix}.npy", buf.getvalue())
+
+
+def require_open3d(what: str = "ply"):
+    try:
+        import open3d as o3d
+    except ImportError:
+        raise WhugenError(f"--format {what} needs Open3D: pip install 'whugen[pointclouds]' (and apt-get install "
+                          "libusb-1.0-0)") from None
+    return o3d
+
+
+def tile_file(name: str, fmt: str) -> str:
+    return f"{name}.{'xyz.npy' if fmt == 'npy' else fmt}"
 
 
 class PointCloud:
@@ -84,6 +118,16 @@ class PointCloud:
             xyz = np.column_stack([las.x - origin[0], las.y - origin[1], las.z - origin[2]]).astype(np.float32)
             rgb = np.column_stack([las.red >> 8, las.green >> 8, las.blue >> 8]).astype(np.uint8)
             return xyz, rgb, None
+        fmt = self.info.get("format")
+        if fmt in ("ply", "pcd"):
+            o3d = require_open3d(fmt)
+            pc = o3d.io.read_point_cloud(str(self.folder / "tiles" / f"{name}.{fmt}"))
+            if not pc.has_points():
+                raise WhugenError(f"{self.folder / 'tiles' / name}.{fmt}: no points (unreadable?)")
+            xyz = np.asarray(pc.points).astype(np.float32)
+            rgb = np.clip(np.round(np.asarray(pc.colors) * 255.0), 0, 255).astype(np.uint8)
+            nrm = np.clip(np.round(np.asarray(pc.normals) * 127.0), -127, 127).astype(np.int8) if pc.has_normals() else None
+            return xyz, rgb, nrm
         base = self.folder / "tiles" / name
         try:
             return (np.load(f"{base}.xyz.npy"), np.load(f"{base}.rgb.npy"), np.load(f"{base}.nrm.npy"))

@@ -33,6 +33,9 @@ from ..parallel import ordered_map
 NODATA_M = -9999.0
 #: cells per block side (one block of rays and colours in memory at a time)
 BLOCK_PX = 1024
+#: threads casting blocks side by side: one (Embree's and numba's kernels are parallel inside a block; two
+#: block threads over the WHU-sized store crashed in native code once, 70 % through a 1.5 G-cell raster)
+BLOCK_THREADS = 1
 #: GeoTIFF internal tile side
 TIFF_TILE_PX = 512
 #: no raster side may exceed this many cells (GeoTIFF allows 2^32 - 1; this keeps a typo from asking for one)
@@ -205,7 +208,7 @@ def make_dsm(scene, out, settings: DsmSettings, ortho_out=None, *, scene_id: str
                 ys = y1 - (r + np.arange(nr) + 0.5) * g
                 return (r, c, nr, nc) + cast_block(scene, xs, ys, top, settings.ortho)
 
-            for k, (r, c, nr, nc, h, rgb) in enumerate(ordered_map(block, blocks, default_threads())):
+            for k, (r, c, nr, nc, h, rgb) in enumerate(ordered_map(block, blocks, BLOCK_THREADS)):
                 ok = np.isfinite(h)
                 valid += int(ok.sum())
                 win = rasterio.windows.Window(c, r, nc, nr)

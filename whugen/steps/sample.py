@@ -24,7 +24,7 @@ import numpy as np
 
 from .. import WhugenError
 from ..formats.atomic import atomic_write_text
-from ..formats.points import POINT_FORMATS, write_tile
+from ..formats.points import POINT_FORMATS, require_open3d, tile_file, write_tile
 from ..render.raster import _ccw, _inside
 from ..render.shading import shade, vertex_gain
 
@@ -175,7 +175,7 @@ def _sample_tile(ctx, item):
     scene, out, fmt = ctx["scene"], ctx["out"], ctx["fmt"]
     xyz, rgb, nrm = sample_faces(scene, faces, ctx["spacing_m"])
     write_tile(out / "tiles", name, xyz, rgb, nrm, fmt, scene)
-    meta = {"name": name, "points": int(len(xyz)), "file": f"{name}.{'las' if fmt == 'las' else 'xyz.npy'}",
+    meta = {"name": name, "points": int(len(xyz)), "file": tile_file(name, fmt),
             "bounds": (np.concatenate([xyz.min(0), xyz.max(0)]).tolist() if len(xyz) else None)}
     atomic_write_text(out / "tiles" / f"{name}.json", json.dumps(meta) + "\n")
     return meta
@@ -196,8 +196,10 @@ def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt
     if executor.parallel and scene_dir is None:
         raise WhugenError("parallel sampling needs the scene as a folder path")
 
-    if fmt not in ("npy", "las"):
-        raise WhugenError(f"unknown point format {fmt!r} (choose npy or las)")
+    if fmt not in POINT_FORMATS:
+        raise WhugenError(f"unknown point format {fmt!r} (choose {', '.join(POINT_FORMATS)})")
+    if fmt in ("ply", "pcd"):
+        require_open3d(fmt)
     if fmt == "las":
         try:
             import laspy  # noqa: F401
