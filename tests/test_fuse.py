@@ -4,7 +4,6 @@ scene's DSM; point grids through Open3D; the one-line errors."""
 import numpy as np
 import pytest
 
-from whugen import WhugenError
 
 o3d = pytest.importorskip("open3d")
 
