@@ -34,7 +34,8 @@ def test_screenshot_puts_frustum_corners_where_whugen_projects_them():
         assert np.min(np.linalg.norm(found - w, axis=1)) < 1.5, (w, found)
 
 
-def test_view_command_screenshot_of_scene_flight_and_depths(tmp_path, capsys, small_town_dir, small_fullsize):
+def test_view_command_screenshot_of_scene_flight_and_depths(tmp_path, capsys, small_town_dir, small_fullsize,
+                                                            small_mvs):
     from test_cli import run
     code, _, err = run(["view", small_town_dir, "--set", small_fullsize, "--screenshot", tmp_path / "v.png",
                         "--size", 320, 240], capsys)
@@ -42,6 +43,12 @@ def test_view_command_screenshot_of_scene_flight_and_depths(tmp_path, capsys, sm
     from whugen.formats.images import read_rgb_png
     img = read_rgb_png(tmp_path / "v.png")
     assert img.shape == (240, 320, 3) and (img != 255).any(axis=2).mean() > 0.05
+    code, _, err = run(["view", "--mvs", small_mvs[0], "--unit", "002_3", "--screenshot", tmp_path / "u.png",
+                        "--size", 320, 240], capsys)
+    assert code == 0, err
+    u = read_rgb_png(tmp_path / "u.png")
+    colours = {tuple(c) for c in u.reshape(-1, 3)[::7]}
+    assert sum(c in colours for c in [(230, 25, 75), (60, 180, 75), (0, 130, 200)]) >= 2     # views' colours
     code, _, err = run(["view", small_town_dir, "--plan", small_fullsize / "plan.yaml", "--from", "002_3",
                         "--screenshot", tmp_path / "w.png", "--size", 288, 192], capsys)
     assert code == 0, err

@@ -6,7 +6,8 @@ materials in repeat units, which a single VTK texture cannot); a tiled store is 
 the flight (or all, up to ``MAX_VIEW_FACES``). Each planned camera is a frustum: lines from its projection
 centre to the ground corners of its view and the footprint between them. With a full-size set, the named
 frames' depths are back-projected (every ``stride``-th pixel) and drawn as points, one colour a frame: where
-two frames' clouds do not coincide, a camera or depth convention is wrong.
+two frames' clouds do not coincide, a camera or depth convention is wrong. With a multi-view set and a
+unit, each view's tiles are back-projected the same way, one colour a view.
 
 ``--from NAME`` looks through planned camera NAME (its projection centre, axes and vertical field of view;
 the principal point must be centred), so a screenshot can be compared pixel for pixel with whugen's own
@@ -122,6 +123,32 @@ def frame_clouds(fullsize, names, stride: int = 8):
     return out
 
 
+def unit_clouds(mvs, unit: str, stride: int = 8):
+    """[(points, colour)] of a multi-view unit: each view's tiles back-projected, one colour a view."""
+    from .formats.camfile import read_camfile
+    from .formats.images import read_depth_png
+    mvs = Path(mvs)
+    split = next((mvs / s for s in ("train", "test", "") if (mvs / s / "Images" / unit).is_dir()), None)
+    if split is None:
+        raise WhugenError(f"{mvs}: no unit {unit!r} in train/ or test/")
+    out = []
+    views = sorted(int(p.name) for p in (split / "Images" / unit).iterdir() if p.name.isdigit())
+    for k, v in enumerate(views):
+        pts = []
+        for cp in sorted((split / "Cams" / unit / str(v)).glob("*.txt")):
+            cam = read_camfile(cp).camera
+            d = read_depth_png(split / "Depths" / unit / str(v) / f"{cp.stem}.png")
+            vv, uu = np.mgrid[0:d.shape[0]:stride, 0:d.shape[1]:stride]
+            dd = d[vv, uu]
+            ok = dd > 0
+            pts.append(cam.backproject(uu[ok], vv[ok], dd[ok]))
+        if pts:
+            out.append((np.concatenate(pts), VIEW_COLOURS[k % len(VIEW_COLOURS)]))
+    if not out:
+        raise WhugenError(f"{split}: unit {unit} has no depth to show")
+    return out
+
+
 def look_through(pv_camera, cam) -> None:
     """Point a VTK camera through a whugen camera (centred principal point; the vertical field of view
     spans the image's pixel edges, as VTK's viewport does)."""
@@ -135,7 +162,7 @@ def look_through(pv_camera, cam) -> None:
 
 
 def build(scene=None, plan=None, fullsize=None, frames=(), window_size=(1280, 900), off_screen=False,
-          from_camera=None, markers=None, show_scene=True, stride=8):
+          from_camera=None, markers=None, show_scene=True, stride=8, mvs=None, unit=None):
     """The pyvista Plotter of a view (see the module docstring); ``markers``: (N, 3) world points drawn as
     large magenta dots without lighting (what the screenshot test finds)."""
     pv = require_pyvista()
@@ -149,6 +176,9 @@ def build(scene=None, plan=None, fullsize=None, frames=(), window_size=(1280, 90
             p.add_mesh(pv.PolyData(pts, lines=cells), color="black", line_width=1, lighting=False)
     if fullsize is not None and frames:
         for pts, col in frame_clouds(fullsize, frames, stride):
+            p.add_points(pts, color=col, point_size=3, lighting=False)
+    if mvs is not None and unit:
+        for pts, col in unit_clouds(mvs, unit, stride):
             p.add_points(pts, color=col, point_size=3, lighting=False)
     if markers is not None:
         p.add_points(np.asarray(markers, np.float64).reshape(-1, 3), color=(255, 0, 255), point_size=14,

@@ -83,7 +83,10 @@ def render(ctx, scene_dir, plan_file, output, renderer, points_dir, antialias, d
     empty = f", {res['mean_empty_share']:.3%} of pixels empty" if res["mean_empty_share"] is not None else ""
     say(f"{res['out']}: {res['rendered']} frames rendered, {res['skipped']} already complete, "
         f"{res['seconds']:.1f} s{empty}")
-    if res["empty_frames"]:
+    if res["empty_frames"] and p.rig is not None:      # an oblique camera over the scene's edge sees sky:
+        say(f"{len(res['empty_frames'])} frames see nothing of the scene (sky): "     # reported, cut into no crop
+            + ", ".join(res["empty_frames"][:8]) + (" ..." if len(res["empty_frames"]) > 8 else ""))
+    elif res["empty_frames"]:
         raise WhugenError(f"frames that see nothing of the scene: {', '.join(res['empty_frames'])}")
 
 

@@ -14,13 +14,16 @@ from .options import load_scene, say
               help="A full-size set: its plan, and the --frames' depths as point clouds.")
 @click.option("--frames", default=None, metavar="A,B,...", help="Frames of --set to back-project (default: the "
               "first reference of viewpair.txt and its first two sources).")
+@click.option("--mvs", type=click.Path(exists=True, file_okay=False), default=None,
+              help="A multi-view set: with --unit, that unit's views back-projected, a colour each.")
+@click.option("--unit", default=None, metavar="NAME", help="The unit of --mvs to show.")
 @click.option("--stride", type=click.IntRange(1, 256), default=8, show_default=True,
               help="Back-project every STRIDE-th pixel.")
 @click.option("--from", "from_name", default=None, metavar="NAME", help="Look through planned camera NAME.")
 @click.option("--screenshot", type=click.Path(dir_okay=False), default=None,
               help="Render off-screen into this PNG instead of opening a window (no display needed).")
 @click.option("--size", "window_size", type=(int, int), default=(1280, 900), show_default=True, metavar="W H")
-def view(scene_dir, plan_file, fullsize, frames, stride, from_name, screenshot, window_size):
+def view(scene_dir, plan_file, fullsize, mvs, unit, frames, stride, from_name, screenshot, window_size):
     """Look at a scene, a flight and a set's depths in 3D (pyvista: pip install 'whugen[view]')."""
     from pathlib import Path
 
@@ -29,8 +32,10 @@ def view(scene_dir, plan_file, fullsize, frames, stride, from_name, screenshot, 
     from ..view import build, require_pyvista, screenshot as shoot
 
     require_pyvista()
-    if scene_dir is None and fullsize is None:
-        raise WhugenError("whugen view needs a scene folder, or --set FULLSIZE")
+    if scene_dir is None and fullsize is None and mvs is None:
+        raise WhugenError("whugen view needs a scene folder, --set FULLSIZE or --mvs MVS --unit NAME")
+    if (mvs is None) != (unit is None):
+        raise WhugenError("--mvs and --unit go together")
     plan = None
     if plan_file:
         plan = FlightPlan.load(plan_file)
@@ -46,7 +51,7 @@ def view(scene_dir, plan_file, fullsize, frames, stride, from_name, screenshot, 
         raise WhugenError("--from names a planned camera: give --plan or --set")
     sc = load_scene(scene_dir) if scene_dir else None
     kw = dict(scene=sc, plan=plan, fullsize=fullsize, frames=names, window_size=window_size, from_camera=cam,
-              stride=stride)
+              stride=stride, mvs=mvs, unit=unit)
     if screenshot:
         shoot(screenshot, **kw)
         say(f"wrote {screenshot}")

@@ -77,22 +77,31 @@ def shade_hits(prim, bary, vgain, faces, uvs, face_material, face_tint, atlas, m
                   atlas, materials, rgb_out, i)
 
 
+#: one BVH is built (and committed) at a time in a process
+_BUILD_LOCK = __import__("threading").Lock()
+
+
 class RayCaster:
     """Embree BVH over a scene; built once per scene and process (cached on the scene)."""
 
     def __new__(cls, scene):
-        cached = scene._cache.get("raycaster")
-        if cached is not None:
-            return cached
-        self = super().__new__(cls)
-        from embreex import mesh_construction, rtcore_scene
+        with _BUILD_LOCK:
+            cached = scene._cache.get("raycaster")
+            if cached is not None:
+                return cached
+            self = super().__new__(cls)
+            from embreex import mesh_construction, rtcore_scene
 
-        self.scene = scene
-        self._embree = rtcore_scene.EmbreeScene()
-        mesh_construction.TriangleMesh(self._embree, np.ascontiguousarray(scene.vertices, np.float32),
-                                       np.ascontiguousarray(scene.faces, np.int32))
-        scene._cache["raycaster"] = self
-        return self
+            self.scene = scene
+            self._embree = rtcore_scene.EmbreeScene()
+            self._v = np.ascontiguousarray(scene.vertices, np.float32)     # kept alive with the BVH
+            self._f = np.ascontiguousarray(scene.faces, np.int32)
+            self._mesh = mesh_construction.TriangleMesh(self._embree, self._v, self._f)
+            # commit the BVH now, inside the lock (embreex commits on the first run): a scene built while
+            # another thread casts against another one crashed Embree (signal 11) in a threaded DSM
+            self._embree.run(np.zeros((1, 3), np.float32), np.array([[0.0, 0.0, -1.0]], np.float32), output=1)
+            scene._cache["raycaster"] = self
+            return self
 
     def __init__(self, scene):
         pass

@@ -33,9 +33,10 @@ from ..parallel import ordered_map
 NODATA_M = -9999.0
 #: cells per block side (one block of rays and colours in memory at a time)
 BLOCK_PX = 1024
-#: threads casting blocks side by side: one (Embree's and numba's kernels are parallel inside a block; two
-#: block threads over the WHU-sized store crashed in native code once, 70 % through a 1.5 G-cell raster)
-BLOCK_THREADS = 1
+#: threads casting blocks side by side (the kernels release the GIL; BVHs are built one at a time, see
+#: RayCaster). GDAL's own compression threads (NUM_THREADS) are not used: with two rasters open and more
+#: than its block cache written, a run over the WHU-sized town crashed (signal 11) with them
+BLOCK_THREADS = 2
 #: GeoTIFF internal tile side
 TIFF_TILE_PX = 512
 #: no raster side may exceed this many cells (GeoTIFF allows 2^32 - 1; this keeps a typo from asking for one)
@@ -93,8 +94,7 @@ def _check_size(out: Path, cols: int, rows: int, ortho: bool, gsd_m: float) -> N
 def _profile(cols, rows, count, dtype, crs, transform, nodata=None) -> dict:
     p = {"driver": "GTiff", "width": cols, "height": rows, "count": count, "dtype": dtype, "crs": crs,
          "transform": transform, "tiled": True, "blockxsize": min(TIFF_TILE_PX, _pow2_at_least(cols)),
-         "blockysize": min(TIFF_TILE_PX, _pow2_at_least(rows)), "compress": "deflate", "BIGTIFF": "IF_SAFER",
-         "NUM_THREADS": "ALL_CPUS"}
+         "blockysize": min(TIFF_TILE_PX, _pow2_at_least(rows)), "compress": "deflate", "BIGTIFF": "IF_SAFER"}
     if nodata is not None:
         p["nodata"] = nodata
     if count == 4:
