@@ -79,6 +79,27 @@ def shade_hits(prim, bary, vgain, faces, uvs, face_material, face_tint, atlas, m
 
 #: one BVH is built (and committed) at a time in a process
 _BUILD_LOCK = __import__("threading").Lock()
+#: Embree (through embreex) crashes a process that holds more than about a thousand scenes at once (one is
+#: made per cached scene or store tile): past this many, the oldest caster is dropped from its scene's cache
+#: (it is built again if that scene is cast against again)
+MAX_LIVE_CASTERS = 256
+_LIVE: "collections.OrderedDict[int, weakref.ref]" = None
+
+
+def _register(scene, caster) -> None:
+    """Note a new caster; drop the oldest ones beyond MAX_LIVE_CASTERS (called under _BUILD_LOCK)."""
+    global _LIVE
+    import collections
+    import weakref
+    if _LIVE is None:
+        _LIVE = collections.OrderedDict()
+    _LIVE[id(caster)] = weakref.ref(scene)
+    weakref.finalize(caster, _LIVE.pop, id(caster), None)
+    while len(_LIVE) > MAX_LIVE_CASTERS:
+        _, ref = _LIVE.popitem(last=False)
+        old = ref()
+        if old is not None:
+            old._cache.pop("raycaster", None)
 
 
 class RayCaster:
@@ -92,7 +113,8 @@ class RayCaster:
             self = super().__new__(cls)
             from embreex import mesh_construction, rtcore_scene
 
-            self.scene = scene
+            import weakref
+            self._scene = weakref.ref(scene)       # no cycle: the caster goes with its scene's cache entry
             self._embree = rtcore_scene.EmbreeScene()
             self._v = np.ascontiguousarray(scene.vertices, np.float32)     # kept alive with the BVH
             self._f = np.ascontiguousarray(scene.faces, np.int32)
@@ -101,7 +123,15 @@ class RayCaster:
             # another thread casts against another one crashed Embree (signal 11) in a threaded DSM
             self._embree.run(np.zeros((1, 3), np.float32), np.array([[0.0, 0.0, -1.0]], np.float32), output=1)
             scene._cache["raycaster"] = self
+            _register(scene, self)
             return self
+
+    @property
+    def scene(self):
+        sc = self._scene()
+        if sc is None:
+            raise RuntimeError("the scene of this ray caster is gone")
+        return sc
 
     def __init__(self, scene):
         pass
@@ -125,7 +155,7 @@ class RayCaster:
             res = self._embree.run(org[s:e].astype(np.float32), dirs[s:e].astype(np.float32), output=1)
             p = np.where(res["geomID"] >= 0, res["primID"], -1).astype(np.int32)
             prim[s:e] = p
-            refine_hits(p, org[s:e], dirs[s:e], self.scene.vertices, self.scene.faces, t[s:e], bary[s:e])
+            refine_hits(p, org[s:e], dirs[s:e], self._v, self._f, t[s:e], bary[s:e])
         prim[~np.isfinite(t)] = -1
         return t, bary, prim
 

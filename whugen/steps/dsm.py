@@ -33,11 +33,10 @@ from ..parallel import ordered_map
 NODATA_M = -9999.0
 #: cells per block side (one block of rays and colours in memory at a time)
 BLOCK_PX = 1024
-#: threads casting blocks side by side: one. Over the WHU-sized store (1,695 tiles, evicted from the tile
-#: cache as the blocks move on) two block threads crashed inside Embree (signal 11) after 4.5 minutes, in
-#: three runs; Embree and numba are parallel inside a block anyway. GDAL's own compression threads
-#: (NUM_THREADS) are not used either (a run with them crashed too)
-BLOCK_THREADS = 1
+#: threads casting blocks side by side (the kernels release the GIL; BVHs are built one at a time, and at
+#: most MAX_LIVE_CASTERS of them are kept: over the WHU-sized store's 1,695 tiles a process holding a
+#: thousand Embree scenes crashed). GDAL's own compression threads (NUM_THREADS) are not used.
+BLOCK_THREADS = 2
 #: GeoTIFF internal tile side
 TIFF_TILE_PX = 512
 #: no raster side may exceed this many cells (GeoTIFF allows 2^32 - 1; this keeps a typo from asking for one)
