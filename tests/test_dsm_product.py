@@ -1,5 +1,7 @@
 """`whugen dsm`: the highest surface per cell and the true orthophoto as GeoTIFFs, against scenes of known
 heights, in the scene's CRS, the same from a tiled store, refusing bad input in one line."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import rasterio
@@ -111,3 +113,32 @@ def test_dsm_command_over_a_flight_plan(tmp_path, capsys, small_town_dir):
     code, _, err = run(["dsm", small_town_dir, "-o", tmp_path / "d.tif", "--gsd", 1, "--area", "0,0,10,10",
                         "--plan", tmp_path / "plan.yaml"], capsys)
     _assert_one_line_error(code, err, "give one")
+
+
+def test_a_killed_run_leaves_no_file_under_the_name_and_its_temporary_is_swept(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    code = ("import sys; sys.path.insert(0, %r)\n"
+            "from conftest import plane_scene\n"
+            "from whugen.steps.dsm import DsmSettings, make_dsm\n"
+            "import whugen.steps.dsm as d\n"
+            "d.BLOCK_PX = 16\n"
+            "def slow(p):\n"
+            "    import time; time.sleep(0.05)\n"
+            "make_dsm(plane_scene(3.0, 40.0), sys.argv[1], DsmSettings(gsd_m=0.5), progress=lambda *a: slow(a))\n"
+            % str(Path(__file__).parent))
+    p = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "d.tif")])
+    for _ in range(200):
+        if any(q.name.startswith(".d.tif") for q in tmp_path.iterdir()):
+            break
+        time.sleep(0.05)
+    time.sleep(0.3)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    assert not (tmp_path / "d.tif").exists()
+    assert any(q.name.startswith(".d.tif") for q in tmp_path.iterdir())      # the killed writer's temporary
+    make_dsm(plane_scene(3.0, 40.0), tmp_path / "d.tif", DsmSettings(gsd_m=0.5))
+    assert [q.name for q in tmp_path.iterdir()] == ["d.tif"]

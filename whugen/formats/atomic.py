@@ -187,6 +187,28 @@ def sweep_temporaries(folder) -> int:
     return n
 
 
+def sweep_dead_temporaries_of(path) -> int:
+    """Remove the temporary files of ``path`` (``.NAME.tmp-PID-...``) whose writing process is gone (a
+    killed run of a step that writes one big file); returns the count."""
+    path = Path(path)
+    n = 0
+    for p in path.parent.glob(f".{path.name}{TMP_MARK}*"):
+        try:
+            pid = int(p.name[len(path.name) + 1 + len(TMP_MARK):].split("-")[0])
+        except ValueError:
+            continue
+        try:
+            os.kill(pid, 0)
+            continue                # its writer is alive
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        p.unlink(missing_ok=True)
+        n += 1
+    return n
+
+
 def ensure_writable_dir(path) -> Path:
     """Create ``path`` (and parents) and prove a file can be written there, else a one-line WhugenError."""
     path = Path(path)

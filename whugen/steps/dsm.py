@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import WhugenError, __version__
-from ..formats.atomic import ensure_writable_dir, temp_name as tmp_name
+from ..formats.atomic import ensure_writable_dir, sweep_dead_temporaries_of, temp_name as tmp_name
 from ..formats.png import default_threads
 from ..parallel import ordered_map
 
@@ -190,6 +190,9 @@ def make_dsm(scene, out, settings: DsmSettings, ortho_out=None, *, scene_id: str
     top = float(scene.bounds[1, 2]) + 10.0
     z0 = float(origin[2])
     g = settings.gsd_m
+    for p in (out, ortho_out):           # what a killed run left
+        if p is not None:
+            sweep_dead_temporaries_of(p)
     tmp_d, tmp_o = tmp_name(out), tmp_name(ortho_out) if ortho_out else None
     blocks = [(r, c) for r in range(0, rows, BLOCK_PX) for c in range(0, cols, BLOCK_PX)]
     valid = 0
