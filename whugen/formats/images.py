@@ -223,10 +223,11 @@ def _decode_whole(path, data: np.ndarray) -> np.ndarray:
         raise WhugenError(f"{path}: not a readable image (truncated or corrupt)") from None
 
 
-#: whole 8-bit RGB images taller than this go to libpng: there whugen's band decoder was only 1.3x libspng
-#: (bench/png.py), short of the 1.5x that keeps whugen's own codec; tiles, depth maps and windows it reads
-#: 1.8x to 6x faster
-OWN_DECODER_MAX_RGB_ROWS = 1024
+#: whole 8-bit RGB images taller than this go to libpng: whugen's band decoder measured 1.16x libpng on
+#: whole frames and 1.44x on 768 x 384 tiles (bench/png.py, 2026-12-16), short of the 1.5x that keeps
+#: whugen's own codec, so every whole RGB image goes to libpng; depth maps (2.5x-3.3x) and windows of a
+#: frame (2.6x-5.5x the library's whole image) stay with whugen's decoder
+OWN_DECODER_MAX_RGB_ROWS = 0
 
 
 def _read_any(path, data, rows=None, cols=None):
