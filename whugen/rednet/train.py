@@ -25,7 +25,7 @@ import numpy as np
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from . import require_torch
-from .data import MVSDataset, open_dataset, standardise, valid_mask
+from .data import open_dataset, standardise, valid_mask
 from .model import RedNet, count_parameters
 
 LOG = logging.getLogger("whugen.rednet")

@@ -83,7 +83,7 @@ _BUILD_LOCK = __import__("threading").Lock()
 #: made per cached scene or store tile): past this many, the oldest caster is dropped from its scene's cache
 #: (it is built again if that scene is cast against again)
 MAX_LIVE_CASTERS = 256
-_LIVE: "collections.OrderedDict[int, weakref.ref]" = None
+_LIVE = None          # OrderedDict: id(caster) -> weakref to its scene, oldest first
 
 
 def _register(scene, caster) -> None:

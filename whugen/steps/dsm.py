@@ -26,7 +26,6 @@ import numpy as np
 
 from .. import WhugenError, __version__
 from ..formats.atomic import ensure_writable_dir, sweep_dead_temporaries_of, temp_name as tmp_name
-from ..formats.png import default_threads
 from ..parallel import ordered_map
 
 #: the DSM's nodata value (metres): far below any surface

@@ -508,9 +508,8 @@ def _gt_dsm(rs: RigSet, out: Path):
         read_scene_meta(Path(scene))
     except WhugenError:
         return None
-    try:
-        import rasterio  # noqa: F401
-    except ImportError:
+    import importlib.util
+    if importlib.util.find_spec("rasterio") is None:        # the GT DSM needs the raster extra
         return None
     from ..scene.core import open_scene
     from .dsm import DsmSettings, make_dsm
