@@ -254,3 +254,12 @@ def test_rednet_eval_and_predict_run_on_the_omvs_layout(rig_sets, tmp_path):
     assert allm["images"] == 1 and 0.0 <= allm["acc_0.6m"] <= 1.0 and np.isfinite(allm["mae_m"])
     got = list((tmp_path / "pred").rglob("*_depth.pfm"))
     assert len(got) == 1
+
+
+def test_validate_on_an_omvs_set_reports_without_a_verdict(rig_sets, capsys):
+    pytest.importorskip("torch")
+    from test_cli import run
+    root, _, _ = rig_sets
+    code, out, err = run(["validate", root / "omvs", "--max-tiles", 1, "--max-d", 32, "--quiet"], capsys)
+    assert code == 0, err
+    assert "validate: not judged" in out and (root / "omvs" / "validate_report.json").is_file()

@@ -140,7 +140,10 @@ def validate(data, checkpoint, split, n_views, interval_scale, max_d, max_tiles,
         click.echo(res["table"])
         click.echo(f"error maps: {res['error_map_png']}")
     a = res["rows"]["all"]
-    if res["ok"]:
+    if res.get("judged") is False:
+        click.echo(f"validate: not judged: {res['why']} ({100 * a['acc_0.6m']:.1f} % below 0.6 m, MAE "
+                   f"{a['mae_m']:.3f} m); `whugen check` judges the set's geometry")
+    elif res["ok"]:
         click.echo(f"validate: pass ({100 * a['acc_0.6m']:.1f} % below 0.6 m, MAE {a['mae_m']:.3f} m)")
     else:
         click.echo(f"validate: FAIL: the dataset looks broken ({100 * a['acc_0.6m']:.1f} % below 0.6 m, "

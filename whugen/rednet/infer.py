@@ -163,6 +163,10 @@ def validate(data, *, report_dir=None, max_tiles=6, **kw) -> dict:
     ok = bool(allm["images"] > 0 and allm["acc_0.6m"] >= VALIDATE_MIN_ACC and allm["mae_m"] <= VALIDATE_MAX_MAE_M)
     out = {"ok": ok, "rows": res["rows"], "tiles": res["tiles"],
            "thresholds": {"acc_0.6m_min": VALIDATE_MIN_ACC, "mae_m_max": VALIDATE_MAX_MAE_M}}
+    from .data import is_omvs
+    if is_omvs(data):           # the checkpoint and thresholds are nadir WHU ones: no verdict on oblique crops
+        out.update(ok=True, judged=False, why="the bundled checkpoint and its thresholds are calibrated on "
+                   "nadir WHU sets, not oblique crops")
     root = Path(report_dir) if report_dir else Path(data)
     out["report_json"] = str(root / "validate_report.json")
     out["error_map_png"] = str(error_map_png(res["worst"], root / "validate_errors.png"))
