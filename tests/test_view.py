@@ -65,3 +65,11 @@ def test_a_scene_seen_through_a_planned_camera_looks_like_its_render(tmp_path):
     fr = render_frame(sc, cam)
     seen = (img != 255).any(axis=2)
     assert (seen == fr.valid).mean() > 0.98
+
+
+def test_a_window_without_a_display_is_one_line(monkeypatch, capsys, small_town_dir):
+    from test_cli import _assert_one_line_error, run
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    code, _, err = run(["view", small_town_dir], capsys)
+    _assert_one_line_error(code, err, "use --screenshot FILE")

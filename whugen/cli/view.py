@@ -56,4 +56,8 @@ def view(scene_dir, plan_file, fullsize, mvs, unit, frames, stride, from_name, s
         shoot(screenshot, **kw)
         say(f"wrote {screenshot}")
     else:
+        import os
+        import sys
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise WhugenError("no display to open a window on (DISPLAY is not set): use --screenshot FILE")
         build(**kw).show()
