@@ -57,6 +57,17 @@ class FlightConfig:
     ground_z_m: float | None = None
     #: a camera rig (whugen.rig: a name such as "oblique5" or a rig block); None = one nadir camera
     rig: dict | str | None = None
+    #: fly the strips in alternate directions (strip 1 east, strip 2 west, ...), as real surveys do; names and
+    #: view pairs stay those of the straight flight. Return strips turn the camera by 180 degrees (kappa)
+    #: unless ``turn_kappa`` is off
+    serpentine: bool = False
+    turn_kappa: bool = True
+    #: crab angle (degrees, about the vertical, added to every image's kappa)
+    crab_deg: float = 0.0
+    #: seeded noise: the projection centres (m, per axis) and phi, omega, kappa (degrees), one sigma each
+    position_noise_m: float = 0.0
+    attitude_noise_deg: float = 0.0
+    noise_seed: int = 0
 
     def validate(self) -> None:
         def need(cond, msg):
@@ -90,6 +101,22 @@ class FlightConfig:
         need(self.ground_z_m is None or (_finite(self.ground_z_m) and abs(self.ground_z_m) < 1e5),
              f"ground height must be a finite number of metres, got {self.ground_z_m}")
         self.rig_model        # parses (and refuses) the rig
+        for nm, hi in (("crab_deg", 45.0), ("position_noise_m", 100.0), ("attitude_noise_deg", 10.0)):
+            val = getattr(self, nm)
+            need(_finite(val) and (abs(val) <= hi if nm == "crab_deg" else 0 <= val <= hi),
+                 f"{nm.replace('_', ' ')} must be a number in [{-hi if nm == 'crab_deg' else 0:g}, {hi:g}], got {val}")
+        need(isinstance(self.noise_seed, (int, np.integer)) and not isinstance(self.noise_seed, bool),
+             f"noise seed must be an integer, got {self.noise_seed!r}")
+        for nm in ("serpentine", "turn_kappa"):
+            need(isinstance(getattr(self, nm), bool), f"{nm} must be true or false, got {getattr(self, nm)!r}")
+        need(self.rig is None or not self.perturbed,
+             "a rig flies straight strips without crab or noise (serpentine, crab and noise are for one camera)")
+
+    @property
+    def perturbed(self) -> bool:
+        """True when images are not the ideal unrotated nadir cameras (serpentine turns, crab, noise)."""
+        return bool((self.serpentine and self.turn_kappa) or self.crab_deg or self.position_noise_m
+                    or self.attitude_noise_deg)
 
     @property
     def rig_model(self):
@@ -126,6 +153,8 @@ class PlannedImage:
     #: the rig camera that takes this frame, and its exposure's name (None in a plain nadir flight)
     camera_id: int | None = None
     exposure: str | None = None
+    #: (phi, omega, kappa) radians of a turned, crabbed or perturbed nadir image (None: the identity)
+    angles_rad: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -149,8 +178,11 @@ class FlightPlan:
     def camera(self, name_or_image) -> Camera:
         im = name_or_image if isinstance(name_or_image, PlannedImage) else self.by_name(name_or_image)
         c = self.config
-        if im.camera_id is None:
+        if im.camera_id is None and im.angles_rad is None:
             return Camera.nadir(im.C_world, c.f_px, c.width_px, c.height_px, im.name)
+        if im.camera_id is None:
+            return Camera.from_angles(*im.angles_rad, im.C_world, c.f_px, (c.width_px - 1) / 2.0,
+                                      (c.height_px - 1) / 2.0, c.width_px, c.height_px, im.name)
         rc = self.rig.camera(im.camera_id)
         w, h = rc.width_px or c.width_px, rc.height_px or c.height_px
         f = rc.f_px or c.f_px
@@ -205,8 +237,10 @@ class FlightPlan:
     def to_dict(self) -> dict:
         c = self.config
         cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(c).items()}
-        if cfg["rig"] is None:
-            cfg.pop("rig")          # a plain nadir plan is written as before rigs existed
+        for k, default in (("rig", None), ("serpentine", False), ("turn_kappa", True), ("crab_deg", 0.0),
+                           ("position_noise_m", 0.0), ("attitude_noise_deg", 0.0), ("noise_seed", 0)):
+            if cfg[k] == default:
+                cfg.pop(k)          # a plain nadir plan is written as before these options existed
         return {
             "whugen_flight_plan": 1,
             "config": cfg,
@@ -225,6 +259,8 @@ class FlightPlan:
         if im.camera_id is not None:
             d.update(camera=im.camera_id, exposure=im.exposure,
                      phi_omega_kappa_rad=[float(a) for a in self.camera(im).angles()])
+        elif im.angles_rad is not None:
+            d["phi_omega_kappa_rad"] = [float(a) for a in im.angles_rad]
         return d
 
     def sha256(self) -> str:
@@ -264,7 +300,8 @@ class FlightPlan:
         images = [PlannedImage(str(im["name"]), int(im["strip"]), int(im["index"]),
                                tuple(float(x) for x in im["C_world"]),
                                int(im["camera"]) if im.get("camera") is not None else None,
-                               str(im["exposure"]) if im.get("exposure") is not None else None)
+                               str(im["exposure"]) if im.get("exposure") is not None else None,
+                               _angles_of(im) if im.get("camera") is None else None)
                   for im in d["images"]]
         if cfg.rig is None and any(im.camera_id is not None for im in images):
             raise ValueError("images name rig cameras but the plan has no rig")
@@ -278,6 +315,15 @@ class FlightPlan:
         if len({im.name for im in images}) != len(images):
             raise ValueError("two images share a name")
         return cls(cfg, tuple(d["area_xy"]), float(d["ground_z_m"]), images)
+
+
+def _angles_of(im: dict):
+    """A plan entry's phi, omega, kappa (radians), or None for the identity."""
+    a = im.get("phi_omega_kappa_rad") or [0.0, 0.0, 0.0]
+    a = tuple(float(x) for x in a)
+    if len(a) != 3 or not all(math.isfinite(x) for x in a):
+        raise ValueError(f"image {im.get('name')}: phi_omega_kappa_rad must be 3 finite numbers")
+    return None if a == (0.0, 0.0, 0.0) else a
 
 
 def strip_name(strip: int, index: int) -> str:
@@ -311,6 +357,7 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
     cx, cy = (area[0] + area[2]) / 2.0, (area[1] + area[3]) / 2.0
     z = float(ground) + config.height_agl_m
     rig = config.rig_model
+    rng = np.random.default_rng(config.noise_seed)
     images = []
     for s in range(1, n_strips + 1):
         y = cy + (s - 1 - (n_strips - 1) / 2.0) * config.spacing_m
@@ -318,6 +365,8 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
             x = cx + (j - 1 - (n_img - 1) / 2.0) * config.base_m
             if rig is None:
                 images.append(PlannedImage(strip_name(s, j), s, j, (x, y, z)))
+                if config.perturbed:
+                    _perturb(images[-1], config, s, rng)
             else:
                 from .rig import frame_name
                 for rc in rig.cameras:
@@ -338,6 +387,19 @@ def plan_flight(config: FlightConfig, scene_bounds_xy=None, scene_ground_z_m: fl
             raise WhugenError(f"{len(blind)} of the {len(images)} planned images would see none of the scene "
                               f"(e.g. {', '.join(blind[:3])}): plan fewer strips or images, or a smaller --area")
     return plan
+
+
+def _perturb(im: PlannedImage, config: FlightConfig, strip: int, rng) -> None:
+    """Turn (return strips of a serpentine flight), crab and seeded noise, in the image's angles and centre."""
+    kappa = math.radians(config.crab_deg)
+    if config.serpentine and config.turn_kappa and strip % 2 == 0:
+        kappa += math.pi
+    ang = np.array([0.0, 0.0, kappa])
+    if config.attitude_noise_deg:
+        ang += np.radians(config.attitude_noise_deg) * rng.standard_normal(3)
+    if config.position_noise_m:
+        im.C_world = tuple(float(v) for v in np.asarray(im.C_world) + config.position_noise_m * rng.standard_normal(3))
+    im.angles_rad = None if not ang.any() else tuple(float(a) for a in ang)
 
 
 #: plan.png draws every footprint and name up to this many images, and strip swaths beyond

@@ -39,7 +39,8 @@ overwrite_opt = click.option("--overwrite", is_flag=True,
                              help="Make the output again from these inputs, replacing what the folder holds.")
 
 FLIGHT_PARAMS = ("height_agl_m", "gsd_m", "image_size", "forward_overlap", "side_overlap", "strips",
-                 "images_per_strip", "area", "ground_z_m", "rig")
+                 "images_per_strip", "area", "ground_z_m", "rig", "serpentine", "crab_deg", "position_noise_m",
+                 "attitude_noise_deg", "noise_seed")
 
 
 def _parse_rig(ctx, param, value):
@@ -77,6 +78,14 @@ def flight_options(fn):
                      help="Ground height the flying height is measured from (default: the scene's)."),
         click.option("--rig", callback=_parse_rig, default=None, metavar="NAME|FILE",
                      help="A camera rig: oblique5 (the WHU-OMVS five cameras), or a YAML file with a rig block."),
+        click.option("--serpentine", is_flag=True, help="Fly the strips in alternate directions (return strips "
+                     "turned 180 degrees), as real surveys do."),
+        click.option("--crab", "crab_deg", type=float, default=0.0, help="Crab angle, degrees (added to kappa)."),
+        click.option("--position-noise", "position_noise_m", type=float, default=0.0,
+                     help="Seeded noise on the projection centres, metres (one sigma per axis)."),
+        click.option("--attitude-noise", "attitude_noise_deg", type=float, default=0.0,
+                     help="Seeded noise on phi, omega, kappa, degrees (one sigma)."),
+        click.option("--noise-seed", type=int, default=0, help="Seed of the position and attitude noise."),
     ]
     for o in reversed(opts):
         fn = o(fn)
@@ -101,7 +110,10 @@ def flight_config(kw):
     return FlightConfig(height_agl_m=kw.pop("height_agl_m"), gsd_m=kw.pop("gsd_m"), width_px=w, height_px=h,
                         forward_overlap=kw.pop("forward_overlap"), side_overlap=kw.pop("side_overlap"),
                         strips=kw.pop("strips"), images_per_strip=kw.pop("images_per_strip"),
-                        area_xy=kw.pop("area"), ground_z_m=kw.pop("ground_z_m"), rig=kw.pop("rig", None))
+                        area_xy=kw.pop("area"), ground_z_m=kw.pop("ground_z_m"), rig=kw.pop("rig", None),
+                        serpentine=kw.pop("serpentine", False), crab_deg=kw.pop("crab_deg", 0.0),
+                        position_noise_m=kw.pop("position_noise_m", 0.0),
+                        attitude_noise_deg=kw.pop("attitude_noise_deg", 0.0), noise_seed=kw.pop("noise_seed", 0))
 
 
 def executor_options(fn):

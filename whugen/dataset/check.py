@@ -193,16 +193,24 @@ class GeometryTally:
                 if self.photo else None}
 
 
-def _judge(rep, label, summ, agreement_min=AGREEMENT_MIN):
+#: the photometric bar for full-size sets whose cameras are turned or tilted (serpentine return strips,
+#: crab, attitude noise): their pixel grids do not line up, so the texture's aliasing differs between views
+#: (at 0.1 deg of attitude noise the ratio is 0.61 without antialiasing and 0.35 with --antialias 3, where
+#: an ideal nadir flight gives 0.46 and 0.23); the depth agreement bar is unchanged
+PHOTO_RATIO_MAX_TURNED = 0.7
+
+
+def _judge(rep, label, summ, agreement_min=AGREEMENT_MIN, photo_max=None):
+    photo_max = PHOTO_RATIO_MAX if photo_max is None else photo_max
     ok_a = summ["agreement"] is not None and summ["agreement"] >= agreement_min
     rep.add(f"{label}: reprojection agreement >= {agreement_min:.0%}", ok_a,
             f"{summ['agreement']:.1%} of {summ['visible_points']} points visible in both" if summ["agreement"] is not None
             else "no point lands in a source view", agreement=summ["agreement"])
     ratio = summ["photometric_ratio"]
-    ok_p = ratio is not None and ratio <= PHOTO_RATIO_MAX
+    ok_p = ratio is not None and ratio <= photo_max
     rep.add(f"{label}: photometric error far below a {CONTROL_SHIFT_PX:g} px control", ok_p,
             f"error {summ['photometric_error']:.2f} vs control {summ['control_error']:.2f} (ratio {ratio:.2f}, "
-            f"max {PHOTO_RATIO_MAX})" if ratio is not None else "too few pixels to compare", ratio=ratio)
+            f"max {photo_max})" if ratio is not None else "too few pixels to compare", ratio=ratio)
 
 
 def _judge_pairs(rep, label, per_pair):
@@ -474,7 +482,8 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
                 lay.pop(nm, None)
     summ = tally.summary()
     rep.metrics["fullsize"] = {"images": len(cams), "pairs_measured": done, **summ}
-    _judge(rep, "fullsize", summ)
+    turned = any(not np.allclose(cf.camera.Rwc, np.eye(3), atol=1e-12) for cf in cams.values())
+    _judge(rep, "fullsize", summ, photo_max=PHOTO_RATIO_MAX_TURNED if turned else None)
     ltally.judge(rep, "fullsize")
 
 

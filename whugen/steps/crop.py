@@ -403,6 +403,10 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
         raise WhugenError(f"{out}: the multi-view set must not be the full-size set {fullsize} or lie inside it "
                           "(or hold it): choose another output folder")
     fs = FullSet.open(fullsize)
+    turned = [n for n in fs.names if not np.allclose(fs.camera(n).Rwc, np.eye(3), atol=1e-12)]
+    if turned:      # a unit's windows are whole-pixel shifts of one another: unrotated nadir frames only
+        raise WhugenError(f"{fullsize}: {len(turned)} frames are turned or tilted (e.g. {turned[0]}: a serpentine, "
+                          "crabbed or perturbed flight); WHU units need unrotated nadir frames")
     units = find_units(fs, cfg.views)
     if not units:
         raise WhugenError(f"{fullsize}: no image has the neighbours a {cfg.views}-view unit needs "
