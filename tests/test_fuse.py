@@ -1,6 +1,8 @@
 """Fusion: ground-truth depths fused across views into a point cloud (Open3D) and a DSM that agrees with the
 scene's own DSM; a broken view rejected by the consistency check; predictions fused and compared with the
 scene's DSM; point grids through Open3D; the one-line errors."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -57,6 +59,22 @@ def test_predictions_fuse_and_compare_with_the_dsm(tmp_path, small_mvs, small_to
     import json
     rep = json.loads((tmp_path / "r.json").read_text())["dsm"]
     assert rep["compared"] > 100 and 0 <= rep["within_0.6m"] <= 1 and rep["mae_m"] >= 0 and "fused DSM" in out
+    # completeness counts the scene DSM's cells over the flight's whole footprint, by hand
+    import rasterio
+    from whugen.flight import FlightPlan
+    from whugen.steps.dsm import plan_area
+    x0, y0, x1, y1 = plan_area(FlightPlan.load(Path(json.loads((mvs / "crop.json").read_text())["fullsize"])
+                                               / "plan.yaml"))
+    meta = json.loads((Path(json.loads((mvs / "crop.json").read_text())["fullsize"]) / "render.json").read_text())
+    ox, oy, _ = meta["scene_meta"]["origin"]
+    with rasterio.open(tmp_path / "scene.tif") as ds:
+        h = ds.read(1)
+        T = ds.transform
+    cx = T.c + (np.arange(h.shape[1]) + 0.5) * T.a - ox
+    cy = T.f + (np.arange(h.shape[0]) + 0.5) * T.e - oy
+    inside = ((cx >= x0) & (cx <= x1))[None, :] & ((cy >= y0) & (cy <= y1))[:, None]
+    assert rep["cells"] == int((inside & (h != ds.nodata)).sum())
+    assert rep["completeness"] == pytest.approx(rep["compared"] / rep["cells"])
 
 
 def test_fusing_nothing_is_one_line(tmp_path, capsys, small_mvs):

@@ -96,7 +96,8 @@ def rednet_predict(data, output, checkpoint, split, n_views, interval_scale, max
 @quiet_opt
 def rednet_eval(data, checkpoint, split, n_views, interval_scale, max_d, max_tiles, device, report, dsm_file, quiet):
     """MAE (100-interval cut), < 0.6 m, < 3 intervals and completeness, per unit and overall; with --dsm,
-    the predictions fused (winning-plane probability >= 0.05) against the scene's DSM over the predicted area."""
+    the predictions fused (winning-plane probability >= 0.05) against the scene's DSM over the flight's area
+    (the ground footprint of the flight the set was cut from; the predicted area when that is unknown)."""
     import tempfile
 
     from ..formats.atomic import atomic_write_text
@@ -112,14 +113,14 @@ def rednet_eval(data, checkpoint, split, n_views, interval_scale, max_d, max_til
         if dsm_file:
             from pathlib import Path
 
-            from ..steps.fuse import _scene_geo, compare_dsm, fuse_points
+            from ..steps.fuse import _scene_geo, compare_dsm, flight_area, fuse_points
             P, _, summ = fuse_points(data, depths=tmp, min_views=2, stride=1)
             _, origin = _scene_geo(Path(data))
-            cmp = compare_dsm(P, dsm_file, origin=origin)
+            cmp = compare_dsm(P, dsm_file, area_xy_local=flight_area(Path(data)), origin=origin)
             out["dsm"] = {**cmp, "fused_points": summ["points"]}
             click.echo(f"fused DSM against {dsm_file}: MAE {cmp['mae_m']:.3f} m, RMSE {cmp['rmse_m']:.3f} m, "
                        f"< 0.6 m {cmp['within_0.6m']:.1%}, completeness {cmp['completeness']:.1%} of "
-                       f"{cmp['cells']:,} cells")
+                       f"{cmp['cells']:,} cells of the flight's area")
     if report:
         atomic_write_text(report, json.dumps(out, indent=1))
 

@@ -291,3 +291,19 @@ def compare_dsm(fused_points, reference_dsm, area_xy_local=None, origin=(0.0, 0.
     return {"cells": int(has_ref.sum()), "compared": int(both.sum()), "mae_m": float(e.mean()),
             "rmse_m": float(np.sqrt((e ** 2).mean())), "within_0.6m": float((e <= 0.6).mean()),
             "completeness": float(both.sum() / has_ref.sum())}
+
+
+def flight_area(set_path: Path):
+    """The XY area (scene metres) of the flight a set comes from (its plan.yaml, or its source full-size
+    set's), or None when no plan is found."""
+    from ..flight import FlightPlan
+    from .dsm import plan_area
+    cands = [set_path / "plan.yaml"]
+    if (set_path / "crop.json").is_file():
+        src = json.loads((set_path / "crop.json").read_text()).get("fullsize")
+        if src:
+            cands.append(Path(src) / "plan.yaml")
+    for c in cands:
+        if c.is_file():
+            return plan_area(FlightPlan.load(c))
+    return None
