@@ -24,7 +24,8 @@ from whugen.flight import FlightConfig, plan_flight  # noqa: E402
 from whugen.formats.atomic import recording  # noqa: E402
 from whugen.render.raster import FrameBuffers  # noqa: E402
 from whugen.scene.synth import SynthConfig, synth_town  # noqa: E402
-from whugen.steps.render import LAYER_FILES, RenderSettings, _render_one  # noqa: E402
+from whugen.render.layers import layer_folders  # noqa: E402
+from whugen.steps.render import RenderSettings, _render_one  # noqa: E402
 
 FRAME = "002_3"
 
@@ -42,7 +43,7 @@ def main():
         st = RenderSettings(layers=layers)
         st.validate()
         out = tmp / key
-        for sub in ("Images", "Depths", "Cams") + tuple(LAYER_FILES[k][0] for k in st.layers if k in LAYER_FILES):
+        for sub in ("Images", "Depths", "Cams") + layer_folders(st.layers):
             (out / sub).mkdir(parents=True)
         ctxs[key] = {"scene": sc, "plan": plan, "out": out, "settings": st, "buffers": FrameBuffers()}
         _render_one(ctxs[key], FRAME)           # warm-up: compilation, BVH-free caches, buffers

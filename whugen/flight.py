@@ -407,14 +407,15 @@ PLOT_MAX_FOOTPRINTS = 3000
 PLOT_MAX_STRIP_LINES = 60
 
 
-def _footprint_or_far(cam: Camera, ground_z_m: float, far_m: float = 5000.0) -> np.ndarray:
-    """(4, 2) ground corners of a camera's view; corner rays at or above the horizon end ``far_m`` out."""
+def ground_corners(cam: Camera, ground_z_m: float, far_m: float = 5000.0) -> np.ndarray:
+    """(4, 3) world points where the corner rays (pixel edges) of a camera meet the ground plane; rays at or
+    above the horizon end ``far_m`` out."""
     W, H = cam.width, cam.height
     d = cam.rays(np.array([-0.5, W - 0.5, W - 0.5, -0.5]), np.array([-0.5, -0.5, H - 0.5, H - 0.5]))
     dz = d[:, 2]
     t = np.where(dz < -1e-9, (ground_z_m - cam.C_world[2]) / np.where(dz < -1e-9, dz, -1.0), np.inf)
     far = far_m / np.linalg.norm(d, axis=1)
-    return (cam.C_world + d * np.minimum(t, far)[:, None])[:, :2]
+    return cam.C_world + d * np.minimum(t, far)[:, None]
 
 
 def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label_every: int | None = None) -> Path:
@@ -445,7 +446,8 @@ def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label
             rects = [Rectangle((p.C_world[0] - fx / 2, p.C_world[1] - fy / 2), fx, fy) for p in plan.images]
         else:       # every camera's footprint on the ground: trapezoids for the obliques
             from matplotlib.patches import Polygon
-            rects = [Polygon(_footprint_or_far(plan.camera(p), plan.ground_z_m), closed=True) for p in plan.images]
+            rects = [Polygon(ground_corners(plan.camera(p), plan.ground_z_m)[:, :2], closed=True)
+                     for p in plan.images]
         cols = [colours[(p.strip - 1) % 10] for p in plan.images]
         ax.add_collection(PatchCollection(rects, facecolor="none", edgecolor=cols, lw=0.8, alpha=0.8))
     strips = sorted(by_strip)

@@ -242,6 +242,18 @@ def read_json_record(path: Path, what: str) -> dict | None:
     return doc
 
 
+def kept_report(out: Path, kind: str, key: str, name: str, damaged: set, overwrite: bool) -> dict | None:
+    """``out/reports/<kind>/<name>.json``, the report a finished task wrote last, or None when the task must
+    run (again): ``overwrite``, its journal key ``"<key> <name>"`` among the damaged, or no readable report."""
+    p = Path(out) / "reports" / kind / f"{name}.json"
+    if overwrite or f"{key} {name}" in damaged or not p.exists():
+        return None
+    try:
+        return json.loads(p.read_text())
+    except ValueError:
+        return None
+
+
 def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str], step: str) -> None:
     """Refuse a re-run into ``out`` whose inputs differ from what the folder holds (``fields``: record key ->
     what it is, e.g. "plan_sha256" -> "flight")."""

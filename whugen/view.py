@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import WhugenError
+from .flight import ground_corners
 
 MAX_VIEW_FACES = 4_000_000
 #: colours of the frames' clouds, in order
@@ -86,15 +87,6 @@ def frustum_lines(plan, names=None) -> tuple[np.ndarray, np.ndarray]:
             cells += [2, base, base + 1 + k]                        # centre to corner
             cells += [2, base + 1 + k, base + 1 + (k + 1) % 4]      # footprint edge
     return np.array(pts, np.float64).reshape(-1, 3), np.array(cells, np.int64)
-
-
-def ground_corners(cam, ground_z_m: float, far_m: float = 5000.0) -> np.ndarray:
-    """(4, 3) world points where the corner rays (pixel edges) meet the ground (or end ``far_m`` out)."""
-    W, H = cam.width, cam.height
-    d = cam.rays(np.array([-0.5, W - 0.5, W - 0.5, -0.5]), np.array([-0.5, -0.5, H - 0.5, H - 0.5]))
-    t = np.where(d[:, 2] < -1e-9, (ground_z_m - cam.C_world[2]) / np.where(d[:, 2] < -1e-9, d[:, 2], -1.0), np.inf)
-    t = np.minimum(t, far_m / np.linalg.norm(d, axis=1))
-    return cam.C_world + d * t[:, None]
 
 
 def frame_clouds(fullsize, names, stride: int = 8):

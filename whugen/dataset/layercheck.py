@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import WhugenError
 from ..depthgeom import AGREE
+from ..render.layers import LAYER_FILES
 
 #: labels: the share of compared pixels (those the source sees) whose label must agree across views; the
 #: rest are pixels on a label boundary that the nearest-pixel lookup puts on the other side
@@ -162,7 +163,7 @@ def read_layer(path: Path, kind: str):
 
 
 #: layer -> (folder, file suffix) in every layout
-LAYER_DIRS = {"semantic": ("Semantic", ".png"), "instance": ("Instances", ".png"), "normals": ("Normals", ".exr")}
+LAYER_DIRS = LAYER_FILES
 
 
 def present_layers(root: Path) -> tuple[str, ...]:

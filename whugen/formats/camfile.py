@@ -202,15 +202,14 @@ def outside_share(depth_m: np.ndarray, depth_min_m: float, depth_max_m: float, i
     return bad / n if n else 0.0
 
 
-@nb.njit(cache=True, nogil=True)
-def u16_min_max_count(d):
-    """(min of the values > 0, max, how many are > 0) of a 2-D uint16 array of any strides; (0, 0, 0) if
-    none is > 0. One pass, no copy."""
+@nb.njit(cache=True, nogil=True, inline="always")
+def _window_min_max_count(d, y0, y1, x0, x1):
+    """(min of the values > 0, max, how many are > 0) of d[y0:y1, x0:x1]; (0, 0, 0) if none is > 0."""
     lo = 65536
     hi = 0
     n = 0
-    for i in range(d.shape[0]):
-        for j in range(d.shape[1]):
+    for i in range(y0, y1):
+        for j in range(x0, x1):
             x = d[i, j]
             if x > 0:
                 n += 1
@@ -224,26 +223,21 @@ def u16_min_max_count(d):
 
 
 @nb.njit(cache=True, nogil=True)
+def u16_min_max_count(d):
+    """(min of the values > 0, max, how many are > 0) of a 2-D uint16 array of any strides; (0, 0, 0) if
+    none is > 0. One pass, no copy."""
+    return _window_min_max_count(d, 0, d.shape[0], 0, d.shape[1])
+
+
+@nb.njit(cache=True, nogil=True)
 def u16_windows_min_max_count(d, x0s, y0s, w, h):
     """:func:`u16_min_max_count` of many w x h windows of one array at (x0s[k], y0s[k]): (k, 3) int64."""
     out = np.zeros((x0s.shape[0], 3), np.int64)
     for k in range(x0s.shape[0]):
-        lo = 65536
-        hi = 0
-        n = 0
-        for i in range(y0s[k], y0s[k] + h):
-            for j in range(x0s[k], x0s[k] + w):
-                x = d[i, j]
-                if x > 0:
-                    n += 1
-                    if x < lo:
-                        lo = x
-                    if x > hi:
-                        hi = x
-        if hi > 0:
-            out[k, 0] = lo
-            out[k, 1] = hi
-            out[k, 2] = n
+        lo, hi, n = _window_min_max_count(d, y0s[k], y0s[k] + h, x0s[k], x0s[k] + w)
+        out[k, 0] = lo
+        out[k, 1] = hi
+        out[k, 2] = n
     return out
 
 

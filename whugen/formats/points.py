@@ -40,31 +40,38 @@ def write_tile(folder: Path, name: str, xyz, rgb, nrm, fmt: str, scene=None):
         atomic_write_bytes(folder / f"{name}.las", buf.getvalue())
         return
     if fmt in ("ply", "pcd"):
-        o3d = require_open3d(fmt)
-        pc = o3d.geometry.PointCloud()
-        pc.points = o3d.utility.Vector3dVector(np.asarray(xyz, np.float64))
-        pc.colors = o3d.utility.Vector3dVector(np.asarray(rgb, np.float64) / 255.0)
-        if nrm is not None:
-            n = np.asarray(nrm, np.float64)
-            if nrm.dtype == np.int8:
-                n = n / 127.0
-            pc.normals = o3d.utility.Vector3dVector(n)
-        from .atomic import temp_name
-        import os
-        path = folder / f"{name}.{fmt}"
-        tmp = temp_name(path) + f".{fmt}"          # Open3D picks its writer by the suffix
-        if not o3d.io.write_point_cloud(tmp, pc, write_ascii=False, compressed=False):
-            raise WhugenError(f"{path}: Open3D could not write the point cloud")
-        with open(tmp, "rb") as f:
-            data = f.read()
-        os.unlink(tmp)
-        atomic_write_bytes(path, data)
+        write_point_cloud(folder / f"{name}.{fmt}", xyz, rgb, nrm)
         return
     for suffix, arr in (("xyz", xyz.astype(np.float32)), ("rgb", np.ascontiguousarray(rgb, np.uint8)),
                         ("nrm", np.ascontiguousarray(nrm, np.int8))):
         buf = io.BytesIO()
         np.save(buf, arr, allow_pickle=False)
         atomic_write_bytes(folder / f"{name}.{suffix}.npy", buf.getvalue())
+
+
+def write_point_cloud(path, xyz, rgb, nrm=None) -> Path:
+    """A PLY or PCD (by ``path``'s suffix) through Open3D: float64 positions, colours from uint8 RGB, normals
+    (float, or int8 x 127) when given; written atomically (Open3D writes a temporary, renamed into place)."""
+    import os
+    from .atomic import temp_name
+    path = Path(path)
+    fmt = path.suffix.lstrip(".")
+    o3d = require_open3d(fmt)
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(np.asarray(xyz, np.float64))
+    pc.colors = o3d.utility.Vector3dVector(np.asarray(rgb, np.float64) / 255.0)
+    if nrm is not None:
+        n = np.asarray(nrm, np.float64)
+        if nrm.dtype == np.int8:
+            n = n / 127.0
+        pc.normals = o3d.utility.Vector3dVector(n)
+    tmp = temp_name(path) + path.suffix          # Open3D picks its writer by the suffix
+    if not o3d.io.write_point_cloud(tmp, pc, write_ascii=False, compressed=False):
+        raise WhugenError(f"{path}: Open3D could not write the point cloud")
+    with open(tmp, "rb") as f:
+        data = f.read()
+    os.unlink(tmp)
+    return atomic_write_bytes(path, data)
 
 
 def require_open3d(what: str = "ply"):

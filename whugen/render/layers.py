@@ -28,6 +28,15 @@ FRAME_LAYERS = ("semantic", "instance", "normals")
 LAYERS = FRAME_LAYERS + ("visibility",)
 
 
+#: where a layer's files go in every layout (beside Images/, Depths/, Cams/): folder and suffix
+LAYER_FILES = {"semantic": ("Semantic", ".png"), "instance": ("Instances", ".png"), "normals": ("Normals", ".exr")}
+
+
+def layer_folders(layers) -> tuple[str, ...]:
+    """The folders of the frame layers among ``layers``, in the table's order."""
+    return tuple(d for k, (d, _) in LAYER_FILES.items() if k in layers)
+
+
 def parse_layers(value) -> tuple[str, ...]:
     """A layer list ("semantic,normals", "all", a list, or None) as a tuple in the table's order."""
     if value is None or value == "" or value == ():

@@ -28,10 +28,11 @@ from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, swe
 from ..formats.camfile import (INTERVAL_RANGE_M, CamFile, outside_share, range_from_u16_min_max,
                                u16_windows_min_max_count, write_camfile)
 from ..depthgeom import visible_mask
+from ..render.layers import layer_folders
 from ..formats.exr import write_exr
 from ..formats.images import depth_u16_to_m, write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
 from ..formats.lists import default_pairs, write_index, write_pairs
-from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
+from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
 from ..formats.png import default_threads
 from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..dataset.fullset import FullSet
@@ -302,12 +303,6 @@ def _frame_task(ctx, job):
     return rep
 
 
-def layer_folders(layers) -> tuple[str, ...]:
-    """The tile folders of the frame layers a set has (beside Images/, Cams/, Depths/)."""
-    return tuple(f for k, f in (("semantic", "Semantic"), ("instance", "Instances"), ("normals", "Normals"))
-                 if k in layers)
-
-
 def _visibility(fs: FullSet, cfg: CropConfig, out: Path, unit: Unit) -> None:
     """Visibility/<unit>/<view>/<tile>.png for every view pair.txt uses as a reference: 8-bit, bit k set where
     view k's tile sees the reference pixel (the pixel lands inside view k's tile of the same name, in front,
@@ -453,15 +448,8 @@ def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance,
     damaged = set() if overwrite else record.damaged()
     damaged |= {f"layout {un}" for key in damaged if key.startswith("layout ") for un in key.split()[1:]}
 
-    def kept(kind, name):
-        """A finished task's record, or None when the task must run (again)."""
-        p = out / "reports" / kind / f"{name}.json"
-        if overwrite or f"{kind[:-1]} {name}" in damaged or not p.exists():
-            return None
-        try:
-            return json.loads(p.read_text())
-        except ValueError:
-            return None
+    def kept(kind, name):           # the journal key of reports/<kind>/ is the kind without its plural s
+        return kept_report(out, kind, kind[:-1], name, damaged, overwrite)
 
     common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out)), progress=progress,
                   record=record)

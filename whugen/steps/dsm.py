@@ -15,6 +15,7 @@ is refused unless ``overwrite``.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -199,7 +200,7 @@ def make_dsm(scene, out, settings: DsmSettings, ortho_out=None, *, scene_id: str
     try:
         with rasterio.open(tmp_d, "w", **_profile(cols, rows, 1, "float32", crs, transform, NODATA_M)) as dd, \
                 (rasterio.open(tmp_o, "w", **_profile(cols, rows, 4, "uint8", crs, transform))
-                 if ortho_out else _Nothing()) as do:
+                 if ortho_out else contextlib.nullcontext()) as do:
             dd.update_tags(**tags)
             if ortho_out:
                 do.update_tags(**tags)
@@ -233,14 +234,6 @@ def make_dsm(scene, out, settings: DsmSettings, ortho_out=None, *, scene_id: str
                 os.unlink(t)
     summary["valid_share"] = valid / (cols * rows)
     return summary
-
-
-class _Nothing:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc):
-        return False
 
 
 def _finished(path: Path, record: dict, overwrite: bool) -> bool:

@@ -23,6 +23,7 @@ import numpy as np
 from .. import WhugenError
 from ..depthgeom import AGREE, reproject
 from ..formats.atomic import atomic_write_text, ensure_writable_dir
+from ..formats.points import write_point_cloud
 
 
 #: a prediction whose sources were not predicted is kept where the winning plane's probability is at least
@@ -167,23 +168,6 @@ def fuse_points(set_path, *, depths=None, min_views: int = 2, stride: int = 2, t
                   "kept_share": n_kept / max(n_ref, 1)}
 
 
-def write_ply(path, points, colours) -> Path:
-    from ..formats.points import require_open3d
-    o3d = require_open3d("ply")
-    pc = o3d.geometry.PointCloud()
-    pc.points = o3d.utility.Vector3dVector(points)
-    pc.colors = o3d.utility.Vector3dVector(colours.astype(np.float64) / 255.0)
-    from ..formats.atomic import atomic_write_bytes, temp_name
-    import os
-    tmp = temp_name(path) + ".ply"
-    if not o3d.io.write_point_cloud(tmp, pc):
-        raise WhugenError(f"{path}: Open3D could not write the point cloud")
-    with open(tmp, "rb") as f:
-        data = f.read()
-    os.unlink(tmp)
-    return atomic_write_bytes(path, data)
-
-
 def points_to_dsm(points, gsd_m: float, area_xy=None):
     """(heights (rows, cols) float32 with NaN where empty, (x0, y1)): the highest point per cell of a grid of
     ``gsd_m`` (cell edges on multiples of the GSD) over ``area_xy`` or the points' extent."""
@@ -195,13 +179,18 @@ def points_to_dsm(points, gsd_m: float, area_xy=None):
     x0, y1, cols, rows = grid_of(area, gsd_m)
     if cols * rows > 4e9:
         raise WhugenError(f"--dsm-gsd {gsd_m:g} m makes a {cols:,} x {rows:,} cell DSM: choose a larger GSD")
-    c = np.floor((points[:, 0] - x0) / gsd_m).astype(np.int64)
-    r = np.floor((y1 - points[:, 1]) / gsd_m).astype(np.int64)
+    return _highest_per_cell(points, x0, y1, gsd_m, rows, cols).astype(np.float32), (x0, y1)
+
+
+def _highest_per_cell(points, x0, y1, g, rows, cols) -> np.ndarray:
+    """(rows, cols) float64: the highest point z in each cell of the north-up grid with top-left corner
+    (x0, y1) and cell ``g``, NaN where no point falls."""
+    c = np.floor((points[:, 0] - x0) / g).astype(np.int64)
+    r = np.floor((y1 - points[:, 1]) / g).astype(np.int64)
     ok = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
     h = np.full(rows * cols, -np.inf)
     np.maximum.at(h, r[ok] * cols + c[ok], points[ok, 2])
-    h = np.where(np.isfinite(h), h, np.nan).reshape(rows, cols).astype(np.float32)
-    return h, (x0, y1)
+    return np.where(np.isfinite(h), h, np.nan).reshape(rows, cols)
 
 
 def write_dsm(path, heights, x0_y1, gsd_m, crs=None, origin=(0.0, 0.0, 0.0)) -> Path:
@@ -247,7 +236,7 @@ def fuse(set_path, out, *, depths=None, dsm_gsd=None, min_views: int = 2, stride
     out = ensure_writable_dir(out)
     P, C, summ = fuse_points(set_path, depths=depths, min_views=min_views, stride=stride, progress=progress,
                              tol_intervals=tol_intervals)
-    write_ply(out / "points.ply", P, C)
+    write_point_cloud(out / "points.ply", P, C)
     summ["ply"] = str(out / "points.ply")
     if dsm_gsd is not None:
         h, xy = points_to_dsm(P, float(dsm_gsd))
@@ -273,12 +262,7 @@ def compare_dsm(fused_points, reference_dsm, area_xy_local=None, origin=(0.0, 0.
     x0, y1 = T.c - origin[0], T.f - origin[1]
     rows, cols = ref.shape
     P = fused_points
-    c = np.floor((P[:, 0] - x0) / g).astype(np.int64)
-    r = np.floor((y1 - P[:, 1]) / g).astype(np.int64)
-    ok = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
-    fz = np.full(rows * cols, -np.inf)
-    np.maximum.at(fz, r[ok] * cols + c[ok], P[ok, 2] + origin[2])
-    fz = fz.reshape(rows, cols)
+    fz = _highest_per_cell(P, x0, y1, g, rows, cols) + origin[2]
     area = area_xy_local or (float(P[:, 0].min()), float(P[:, 1].min()), float(P[:, 0].max()), float(P[:, 1].max()))
     cx = x0 + (np.arange(cols) + 0.5) * g
     cy = y1 - (np.arange(rows) + 0.5) * g

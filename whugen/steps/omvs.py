@@ -44,7 +44,7 @@ from ..formats.exr import read_exr, write_exr
 from ..formats.images import read_png_window, write_grey8_png, write_rgb_png
 from ..formats.omvscam import OmvsCam, read_omvs_camfile, write_omvs_camfile
 from ..formats.png import default_threads
-from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
+from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..rig import split_frame_name
 
@@ -356,8 +356,10 @@ def crop_omvs(fullsize, out, cfg: OmvsConfig | None = None, *, executor: Executo
         return _omvs_locked(rs, out, cfg, settings, executor or ExecutorConfig(), overwrite, provenance, progress)
 
 
-def _omvs_locked(rs, out, cfg, settings, executor, overwrite, provenance, progress):
-    doc = {"fullsize": str(rs.root), "layout": "omvs", "settings": settings, "source_sha256": rs.identity()}
+def _open_record(rs, out, layout, settings, overwrite, provenance) -> StepRecord:
+    """crop.json (refusing another layout, settings or source unless ``overwrite``), swept temporaries and
+    the step's journal, shared by both OMVS layouts."""
+    doc = {"fullsize": str(rs.root), "layout": layout, "settings": settings, "source_sha256": rs.identity()}
     old = None if overwrite else read_json_record(out / "crop.json", "crop")
     refuse_changed(out, old, doc, {"layout": "layout", "settings": "settings", "source_sha256": "full-size set"},
                    "crop")
@@ -366,6 +368,11 @@ def _omvs_locked(rs, out, cfg, settings, executor, overwrite, provenance, progre
     if overwrite:
         record.reset()
     atomic_write_text(out / "crop.json", json.dumps(doc, indent=1) + "\n")
+    return record
+
+
+def _omvs_locked(rs, out, cfg, settings, executor, overwrite, provenance, progress):
+    record = _open_record(rs, out, "omvs", settings, overwrite, provenance)
     for sub in ("frames", "areas", "samples"):
         (out / "reports" / sub).mkdir(parents=True, exist_ok=True)
     damaged = set() if overwrite else record.damaged()
@@ -376,8 +383,7 @@ def _omvs_locked(rs, out, cfg, settings, executor, overwrite, provenance, progre
             for im in rs.plan.images]
 
     def done(kind, name):
-        p = out / "reports" / kind / f"{name}.json"
-        return not overwrite and f"{kind[:-1]} {name}" not in damaged and p.is_file()
+        return kept_report(out, kind, kind[:-1], name, damaged, overwrite) is not None
 
     todo = [j for j in jobs if not done("frames", j["frame"])]
     common = dict(executor=executor, init=_init, init_args=(str(rs.root), settings, str(out)), progress=progress,
@@ -417,15 +423,7 @@ def _omvs_locked(rs, out, cfg, settings, executor, overwrite, provenance, progre
 def _predict_locked(rs, out, cfg, settings, overwrite, provenance, progress):
     """Whole frames: source/{camera_info,image_info,image_path,viewpair}.txt, source/images/<cam>/<stem>.png,
     GT/GT_Depths/<cam>/<stem>.exr and, when the scene is at hand, GT/GT_DSM/dsm/0_0.tif."""
-    doc = {"fullsize": str(rs.root), "layout": "omvs-predict", "settings": settings, "source_sha256": rs.identity()}
-    old = None if overwrite else read_json_record(out / "crop.json", "crop")
-    refuse_changed(out, old, doc, {"layout": "layout", "settings": "settings", "source_sha256": "full-size set"},
-                   "crop")
-    sweep_temporaries(out)
-    record = StepRecord(out, "crop", step_meta(settings, rs.info.get("scene_meta", {}).get("seed"), provenance))
-    if overwrite:
-        record.reset()
-    atomic_write_text(out / "crop.json", json.dumps(doc, indent=1) + "\n")
+    record = _open_record(rs, out, "omvs-predict", settings, overwrite, provenance)
     src = out / "source"
     items = []
     try:

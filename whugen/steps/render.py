@@ -29,7 +29,7 @@ from ..formats.atomic import atomic_write_bytes, atomic_write_text, step_folder,
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
 from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
 from ..formats.png import default_threads
-from ..render.layers import parse_layers
+from ..render.layers import LAYER_FILES, layer_folders, parse_layers
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 
@@ -53,7 +53,6 @@ class RenderSettings:
 
     def validate(self) -> None:
         from ..render import RENDERERS
-        from ..render.layers import parse_layers
         self.layers = parse_layers(self.layers)
         if self.layers and self.renderer == "points":
             raise WhugenError("layers need a mesh renderer (--renderer raster or raycast): points carry no faces")
@@ -97,8 +96,6 @@ def check_frame_memory(width: int, height: int, antialias: int = 1, workers: int
                           + f" need about {need / 2**30:.1f} GiB, this machine has {have / 2**30:.1f} GiB free")
 
 
-#: where a frame's layer files go (beside Images/, Depths/, Cams/)
-LAYER_FILES = {"semantic": ("Semantic", ".png"), "instance": ("Instances", ".png"), "normals": ("Normals", ".exr")}
 
 
 def frame_paths(out: Path, name: str, layers=(), rig: bool = False) -> dict[str, Path]:
@@ -334,13 +331,13 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     old = None if overwrite else read_json_record(info_path, "render")
     refuse_changed(out, old, info, {"settings": "settings", "plan_sha256": "flight", "scene_sha256": "scene"}, "render")
     names = [im.name for im in plan.images]
-    for sub in ("Images", "Depths", "Cams") + tuple(LAYER_FILES[k][0] for k in settings.layers if k in LAYER_FILES):
+    for sub in ("Images", "Depths", "Cams") + layer_folders(settings.layers):
         (out / sub).mkdir(exist_ok=True)
     swept = sweep_temporaries(out)
     record = StepRecord(out, "render", step_meta(info["settings"], info["scene_meta"].get("seed"), provenance))
     if overwrite:           # frames of another flight must not stay beside the new ones
         keep = set(names)
-        for sub in ("Images", "Depths", "Cams") + tuple(v[0] for v in LAYER_FILES.values()):
+        for sub in ("Images", "Depths", "Cams") + layer_folders(LAYER_FILES):
             if not (out / sub).is_dir():
                 continue
             for p in (out / sub).iterdir():

@@ -34,8 +34,8 @@ from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, swe
 from ..depthgeom import visible_mask
 from ..formats.exr import write_exr
 from ..formats.images import write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
-from .crop import layer_folders
-from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
+from ..render.layers import layer_folders
+from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
 from ..formats.png import default_threads
 from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..dataset.fullset import FullSet
@@ -334,13 +334,7 @@ def _stereo_locked(fs, out, cfg, pairs, splits, settings, executor, overwrite, p
     damaged = set() if overwrite else record.damaged()
 
     def kept(kind, key, name):
-        p = out / "reports" / kind / f"{name}.json"
-        if overwrite or f"{key} {name}" in damaged or not p.exists():
-            return None
-        try:
-            return json.loads(p.read_text())
-        except ValueError:
-            return None
+        return kept_report(out, kind, key, name, damaged, overwrite)
 
     common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out), splits),
                   progress=progress, record=record)
