@@ -1,6 +1,6 @@
 """Flights like real ones: serpentine strips (return strips turned 180 degrees), crab, seeded position and
-attitude noise; names and view pairs unchanged; renders that check passes; WHU units and stereo pairs, which
-need ideal strips, refused in one line."""
+attitude noise; names and view pairs unchanged; renders that check passes; WHU units, which need ideal
+strips, refused in one line (stereo pairs are rectified: tests/test_rectify.py)."""
 import math
 
 import numpy as np
@@ -59,11 +59,11 @@ def test_bad_flight_options_are_refused(kw, needle):
         plan_flight(FlightConfig(strips=2, images_per_strip=2, **kw), AREA, 0.0)
 
 
-def test_a_perturbed_flight_renders_checks_and_is_refused_by_crop_and_stereo(tmp_path, small_town):
+def test_a_perturbed_flight_renders_checks_and_is_refused_by_crop(tmp_path, small_town):
+    """(its stereo pairs are rectified: tests/test_rectify.py)"""
     from whugen.dataset.check import check
     from whugen.steps.crop import CropConfig, crop
     from whugen.steps.render import render_flight
-    from whugen.steps.stereo import StereoConfig, stereo
     from conftest import SMALL_FLIGHT
     plan = plan_flight(FlightConfig(**SMALL_FLIGHT, serpentine=True, crab_deg=1.0, position_noise_m=0.3,
                                     attitude_noise_deg=0.05, noise_seed=2), small_town.bounds_xy, small_town.ground_z_m)
@@ -73,6 +73,4 @@ def test_a_perturbed_flight_renders_checks_and_is_refused_by_crop_and_stereo(tmp
     assert rep.metrics["fullsize"]["agreement"] > 0.95
     with pytest.raises(WhugenError, match="WHU units need unrotated nadir frames"):
         crop(tmp_path / "fs", tmp_path / "mvs", CropConfig(tile_w=256, tile_h=128))
-    with pytest.raises(WhugenError, match="not an epipolar pair"):
-        stereo(tmp_path / "fs", tmp_path / "st", StereoConfig(tile_w=256, tile_h=128))
     assert not (tmp_path / "mvs" / "train").exists()

@@ -81,19 +81,28 @@ def crop(ctx, fullsize, output, views, tile_size, stride, pairs, depth_range, fi
 @click.option("--tile-size", type=(int, int), default=(768, 384), show_default=True, metavar="W H")
 @click.option("--stride", type=(int, int), default=None, metavar="SX SY")
 @click.option("--split", "split", default=None, help="Region ids per split, e.g. 'train=1,4,5,6;test=2,3'.")
+@click.option("--pairs", type=click.Choice(["strip", "overlap"]), default="strip", show_default=True,
+              help="strip: adjacent images of each strip; overlap: every pair that overlaps by --min-overlap.")
+@click.option("--min-overlap", type=float, default=0.3, show_default=True,
+              help="The least share of the left image the right one sees; smaller pairs are reported, not made.")
 @executor_options
 @overwrite_opt
 @quiet_opt
-def stereo(fullsize, output, tile_size, stride, split, jobs, scheduler, dask_local, overwrite, quiet):
-    """Make full-size disparity maps and the stereo set from adjacent images of each strip."""
+def stereo(fullsize, output, tile_size, stride, split, pairs, min_overlap, jobs, scheduler, dask_local, overwrite,
+           quiet):
+    """Make full-size disparity maps and the stereo set from adjacent images of each strip (pairs that are not
+    epipolar are rectified)."""
     from ..steps.stereo import StereoConfig, stereo as run_stereo
 
     cfg = StereoConfig(tile_w=tile_size[0], tile_h=tile_size[1], stride_x=stride[0] if stride else None,
-                       stride_y=stride[1] if stride else None, split=split_option(split))
+                       stride_y=stride[1] if stride else None, split=split_option(split), pairs=pairs,
+                       min_overlap=min_overlap)
     res = run_stereo(fullsize, output, cfg, executor=executor(jobs, scheduler, dask_local), progress=bars(quiet),
                      overwrite=overwrite)
     say(f"{output}: {res['pairs']} pairs, {res['tiles']} tiles, {res['dropped_pixels']} pixels outside "
-        f"(0, 256) dropped; {res['skipped']} pairs already complete")
+        f"(0, 256) dropped; {res['skipped']} pairs already complete"
+        + (f"; {len(res['too_little_overlap'])} pairs overlap too little (stereo_report.json)"
+           if res.get("too_little_overlap") else ""))
 
 
 @click.command("check")

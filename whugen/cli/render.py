@@ -47,13 +47,16 @@ def builtin_scene(out: Path) -> Path:
 @click.option("--layers", default=None, metavar="LIST",
               help="More ground truth: semantic, instance, normals, visibility (comma-separated, or all); "
                    "visibility is made by crop and stereo.")
+@click.option("--float-depth/--no-float-depth", "float_depth", default=None,
+              help="Also write float32 depths (DepthsFloat/); default: on for flights that are not straight "
+                   "nadir strips, whose stereo pairs are rectified from them.")
 @click.option("--far", "far_m", type=float, default=None,
               help="Surfaces farther than this (m) are sky: no depth (for views towards the horizon).")
 @executor_options
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, depth_interval_m, layers, far_m, jobs,
+def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, depth_interval_m, layers, float_depth, far_m, jobs,
            scheduler, dask_local, overwrite, quiet, **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
 
@@ -63,7 +66,8 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
 
     progress = bars(quiet)
     settings = RenderSettings(renderer, antialias, depth_interval_m, layers=layers or (), far_m=far_m,
-                              photos=str(Path(photos_dir).resolve()) if photos_dir else None)
+                              photos=str(Path(photos_dir).resolve()) if photos_dir else None,
+                              float_depth=float_depth)
     settings.validate()
     if plan_file and cameras_src:
         raise WhugenError("--plan and --cameras both give the cameras: use one")

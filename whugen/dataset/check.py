@@ -552,8 +552,10 @@ def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
     ratio = float(np.mean(photo) / max(np.mean(control), 1e-6)) if photo else None
     rep.metrics["stereo"] = {"tiles_measured": n_tiles, "photometric_error": float(np.mean(photo)) if photo else None,
                              "control_error": float(np.mean(control)) if control else None, "photometric_ratio": ratio}
+    # rectified pairs come from turned cameras, resampled: the full-size bar for turned cameras holds
+    photo_max = PHOTO_RATIO_MAX_TURNED if any((path / "rectified").glob("*.json")) else PHOTO_RATIO_MAX
     rep.add(f"stereo: right warped into left far below a {CONTROL_SHIFT_PX:g} px control",
-            ratio is not None and ratio <= PHOTO_RATIO_MAX,
+            ratio is not None and ratio <= photo_max,
             f"error {np.mean(photo):.2f} vs control {np.mean(control):.2f} (ratio {ratio:.2f})" if photo else
             "no tile to compare", ratio=ratio)
 

@@ -134,6 +134,19 @@ class FullSet:
         """The depth PNG's values, round(depth_m * 64) (0 = none), or a window of them."""
         return read_png_window(self.root / "Depths" / f"{name}.png", rows, cols, "u16")
 
+    @cached_property
+    def has_float_depth(self) -> bool:
+        """True when every frame has its float32 depth (DepthsFloat/<name>.exr, written by the render)."""
+        return all((self.root / "DepthsFloat" / f"{n}.exr").is_file() for n in self.names)
+
+    def depth_float(self, name) -> np.ndarray:
+        """The frame's float32 z-depth in metres (0 = none), as the render computed it."""
+        from ..formats.exr import read_exr
+        d = read_exr(self.root / "DepthsFloat" / f"{name}.exr")
+        if d.ndim != 2 or d.shape != (self.camera(name).height, self.camera(name).width):
+            raise WhugenError(f"{self.root / 'DepthsFloat' / (name + '.exr')}: {d.shape}, not its camera's size")
+        return d.astype(np.float32, copy=False)
+
     @property
     def regions(self) -> list[dict]:
         return self.info.get("scene_meta", {}).get("regions", [])

@@ -4,6 +4,8 @@
 OUT/Images/<name>.png     8-bit RGB
 OUT/Depths/<name>.png     16-bit round(depth_m * 64), 0 = no surface
 OUT/Cams/<name>.txt       WHU camera file, location line "IMAGE_INDEX 0 0 0 0 W H"
+OUT/DepthsFloat/<name>.exr  float32 z-depth in metres, 0 = no surface (``float_depth``: on by default for
+                          flights that are not straight nadir strips, whose stereo pairs are rectified from it)
 OUT/orientations.txt      name, Xs Ys Zs, phi omega kappa (degrees), the nine entries of Rwc
 OUT/viewpair.txt          RED-Net predict layout: N refs, K views, per ref K "name score" pairs
 OUT/plan.yaml             the flight plan that was rendered
@@ -52,6 +54,9 @@ class RenderSettings:
     far_m: float | None = None
     #: a folder of the real photos of a camera source's cameras: the set's images, undistorted to its pinholes
     photos: str | None = None
+    #: also write each frame's float32 depth (DepthsFloat/<name>.exr); None: on for flights that are not
+    #: straight nadir strips (given cameras, turns, crab, noise), whose stereo pairs are rectified from it
+    float_depth: bool | None = None
 
     def validate(self) -> None:
         from ..render import RENDERERS
@@ -73,6 +78,8 @@ class RenderSettings:
         if fm is not None and (isinstance(fm, bool) or not isinstance(fm, (int, float)) or not math.isfinite(fm)
                                or not fm > 0):
             raise WhugenError(f"the far limit must be a positive number of metres, got {fm}")
+        if self.float_depth is not None and not isinstance(self.float_depth, bool):
+            raise WhugenError(f"float depth must be true or false, got {self.float_depth!r}")
         if isinstance(self.n_views, bool) or not isinstance(self.n_views, int) or not 2 <= self.n_views <= 64:
             raise WhugenError(f"viewpair.txt needs 2 to 64 views per reference, got {self.n_views}")
 
@@ -100,10 +107,16 @@ def check_frame_memory(width: int, height: int, antialias: int = 1, workers: int
 
 
 
-def frame_paths(out: Path, name: str, layers=(), rig: bool = False) -> dict[str, Path]:
+#: the float depth beside a nadir set's 16-bit depth PNGs
+FLOAT_DEPTH_DIR = "DepthsFloat"
+
+
+def frame_paths(out: Path, name: str, layers=(), rig: bool = False, float_depth: bool = False) -> dict[str, Path]:
     """A frame's files; a rig frame's depth is a float32 EXR (oblique depths pass the 16-bit PNG's 1024 m)."""
     p = {"image": out / "Images" / f"{name}.png", "depth": out / "Depths" / f"{name}{'.exr' if rig else '.png'}",
          "cam": out / "Cams" / f"{name}.txt"}
+    if float_depth and not rig:
+        p["depth_float"] = out / FLOAT_DEPTH_DIR / f"{name}.exr"
     for k in layers:
         if k in LAYER_FILES:
             sub, ext = LAYER_FILES[k]
@@ -111,8 +124,8 @@ def frame_paths(out: Path, name: str, layers=(), rig: bool = False) -> dict[str,
     return p
 
 
-def frame_complete(out: Path, name: str, layers=(), rig: bool = False) -> bool:
-    p = frame_paths(out, name, layers, rig)
+def frame_complete(out: Path, name: str, layers=(), rig: bool = False, float_depth: bool = False) -> bool:
+    p = frame_paths(out, name, layers, rig, float_depth)
     return all(q.is_file() for q in p.values())
 
 
@@ -230,10 +243,12 @@ def _render_one(ctx, name):
         fr.rgb = undistorted_photo(plan, name, photos[name])
     t1 = time.perf_counter()
     rig = plan.rig is not None
-    paths = frame_paths(out, name, st.layers, rig)
+    paths = frame_paths(out, name, st.layers, rig, bool(st.float_depth))
     encode_depth = _encode_depth_exr if rig else encode_depth_png
-    if st.layers:       # several files: one encoder per core, each single-threaded, the longest first
+    if st.layers or "depth_float" in paths:   # several files: one encoder per core, each single-threaded
         layer_jobs = _encode_layers(fr, paths, threads=1)
+        if "depth_float" in paths:
+            layer_jobs[paths["depth_float"]] = lambda: _encode_depth_exr(fr.depth_m, str(paths["depth_float"]), 1)
         with ThreadPoolExecutor(default_threads()) as ex:
             futs = {"normals": ex.submit(layer_jobs.pop(paths["normals"])) if "normals" in paths else None}
             rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]), 1)
@@ -319,6 +334,8 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
         check_depth_range(plan, scene_zmin_m)
     if plan.rig is not None and "normals" not in settings.layers:     # the OMVS layout has normals
         settings.layers = parse_layers(tuple(settings.layers) + ("normals",))
+    if settings.float_depth is None:        # rectified stereo pairs need it; a rig's depth is float already
+        settings.float_depth = plan.rig is None and (c.perturbed or c.cameras is not None)
     with step_folder(out, "render") as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
                               scene_id or scene_identity(scene), progress, scene_path)
@@ -327,7 +344,7 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
 def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress,
                    scene_path=None):
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
-    for key in ("layers", "far_m"):     # unset: recorded as renders before these settings existed recorded
+    for key in ("layers", "far_m", "float_depth"):     # unset: recorded as renders before these settings existed
         if not settings_d[key]:
             settings_d.pop(key)
     info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",
@@ -340,13 +357,14 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     old = None if overwrite else read_json_record(info_path, "render")
     refuse_changed(out, old, info, {"settings": "settings", "plan_sha256": "flight", "scene_sha256": "scene"}, "render")
     names = [im.name for im in plan.images]
-    for sub in ("Images", "Depths", "Cams") + layer_folders(settings.layers):
+    extra = (FLOAT_DEPTH_DIR,) if settings.float_depth and plan.rig is None else ()
+    for sub in ("Images", "Depths", "Cams") + layer_folders(settings.layers) + extra:
         (out / sub).mkdir(exist_ok=True)
     swept = sweep_temporaries(out)
     record = StepRecord(out, "render", step_meta(info["settings"], info["scene_meta"].get("seed"), provenance))
     if overwrite:           # frames of another flight must not stay beside the new ones
         keep = set(names)
-        for sub in ("Images", "Depths", "Cams") + layer_folders(LAYER_FILES):
+        for sub in ("Images", "Depths", "Cams", FLOAT_DEPTH_DIR) + layer_folders(LAYER_FILES):
             if not (out / sub).is_dir():
                 continue
             for p in (out / sub).iterdir():
@@ -359,7 +377,8 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     damaged = set() if overwrite else record.damaged()
     rig = plan.rig is not None
-    todo = names if overwrite else [n for n in names if not frame_complete(out, n, settings.layers, rig)
+    todo = names if overwrite else [n for n in names if not frame_complete(out, n, settings.layers, rig,
+                                                                           bool(settings.float_depth))
                                     or n in damaged]
     t0 = time.perf_counter()
     results = []

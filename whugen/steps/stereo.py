@@ -11,12 +11,22 @@ OUT/train|test/<unit>/Semantic|Instances|Normals/<RRRCCC>.*   the left tile's la
 OUT/train|test/<unit>/Occlusion/<RRRCCC>.png        255 where the right tile sees the left pixel (visibility)
 OUT/train|test/<unit>/RightDisparity/<RRRCCC>.png   the right tile's disparity, stored as Disparity/ is
 ```
+OUT/rectified/<left>-<right>.json   a rectified pair's rotations and intrinsics (whugen.rectify)
+```
 Left is image n, right image n + 1 of the same strip (the unit is named after the left image). The nadir,
 unrotated images of one strip are epipolar: d = u_left - u_right = f * B / depth. A tile's right window
 is its left window moved left by a whole number of pixels s, chosen per tile so every valid disparity
 lands in (0, 256); the tile stores round((d - s) * 256) (0 = invalid) and ``shifts.txt`` lists each
 tile's s. Disparities are given for every left pixel with a depth (also where the right view is
 occluded); pixels whose d - s would leave (0, 256) are set invalid and counted.
+
+Pairs that are not epipolar (turned, crabbed or perturbed images, given cameras) and, with ``pairs:
+overlap``, every pair of images that see enough of one another are rectified (:mod:`whugen.rectify`): both
+images are resampled bicubically into the common rectified frame, disparity comes from the left image's
+float depth (DepthsFloat/, nearest pixel), the unit is named ``<left>-<right>`` and its tiles are those
+whose windows lie wholly inside both resampled images. Rectified units carry Left, Right and Disparity
+(no layers). Pairs that overlap less than ``min_overlap`` are listed in stereo_report.json, not written.
+Where the full-size set has float depths, epipolar pairs take their disparity from them as well.
 """
 from __future__ import annotations
 
@@ -30,6 +40,7 @@ import numba as nb
 import numpy as np
 
 from .. import WhugenError
+from .. import rectify as rect
 from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
 from ..depthgeom import visible_mask
 from ..formats.exr import write_exr
@@ -43,6 +54,7 @@ from ..dataset.fullset import FullSet
 DISP_FULL_SCALE = 64.0
 DISP_TILE_SCALE = 256.0
 DISP_TILE_MAX = 65535 / DISP_TILE_SCALE
+PAIR_MODES = ("strip", "overlap")
 
 
 @dataclass
@@ -55,8 +67,17 @@ class StereoConfig:
     margin_px: float = 1.0
     split: dict | None = None
     full_maps: bool = True
+    #: "strip": adjacent images of each strip; "overlap": every pair that overlaps by min_overlap or more
+    pairs: str = "strip"
+    #: the least share of the left image the right one must see (on the ground plane) for a pair
+    min_overlap: float = 0.3
 
     def validate(self):
+        if self.pairs not in PAIR_MODES:
+            raise WhugenError(f"unknown pair selection {self.pairs!r} (choose from {', '.join(PAIR_MODES)})")
+        mo = self.min_overlap
+        if isinstance(mo, bool) or not isinstance(mo, (int, float)) or not (math.isfinite(mo) and 0 < mo <= 1):
+            raise WhugenError(f"the least overlap must be a share in (0, 1], got {mo}")
         if self.tile_w <= 0 or self.tile_h <= 0:
             raise WhugenError(f"tile size must be positive, got {self.tile_w} x {self.tile_h}")
         for nm in ("stride_x", "stride_y"):
@@ -91,6 +112,50 @@ def disparity_from_depth(depth_m: np.ndarray, f_px: float, baseline_m: float) ->
 def find_pairs(fs: FullSet) -> list[tuple[str, str]]:
     strips = fs.by_strip()
     return [(strips[s][i], strips[s][i + 1]) for s in sorted(strips) for i in sorted(strips[s]) if i + 1 in strips[s]]
+
+
+def is_epipolar(left, right) -> bool:
+    try:
+        epipolar_baseline(left, right)
+    except WhugenError:
+        return False
+    return True
+
+
+def overlapping_pairs(fs: FullSet) -> list[tuple[str, str]]:
+    """Every pair (a, b), a before b, whose ground footprints can overlap (centres closer than the sum of the
+    footprints' radii)."""
+    g = fs.ground_z_m
+    cams = [fs.camera(n) for n in fs.names]
+    feet = [c.footprint(g) for c in cams]
+    mid = np.array([f.mean(axis=0) for f in feet])
+    rad = np.array([np.linalg.norm(f - m, axis=1).max() for f, m in zip(feet, mid)])
+    out = []
+    for i in range(len(cams)):
+        d = np.linalg.norm(mid[i + 1:] - mid[i], axis=1)
+        out += [(fs.names[i], fs.names[i + 1 + k]) for k in np.nonzero(d < rad[i] + rad[i + 1:])[0]]
+    return out
+
+
+def plan_units(fs: FullSet, cfg: StereoConfig) -> tuple[list[dict], list[dict]]:
+    """The units to make (dicts: unit, left, right, kind "epipolar" or "rectified") and the pairs left out
+    for too little overlap (left, right, overlap)."""
+    units, small = [], []
+    cand = find_pairs(fs) if cfg.pairs == "strip" else overlapping_pairs(fs)
+    for a, b in cand:
+        A, B = fs.camera(a), fs.camera(b)
+        if cfg.pairs == "strip" and is_epipolar(A, B):
+            units.append({"unit": a, "left": a, "right": b, "kind": "epipolar"})
+            continue
+        ov = rect.overlap_share(A, B, fs.ground_z_m)
+        if ov < cfg.min_overlap:
+            if ov > 0 or cfg.pairs == "strip":
+                small.append({"left": a, "right": b, "overlap": round(ov, 4)})
+            continue
+        r = rect.rectify(A, B)
+        units.append({"unit": f"{r.left.name}-{r.right.name}", "left": r.left.name, "right": r.right.name,
+                      "kind": "rectified"})
+    return units, small
 
 
 # A stereo set is made in three rounds of journalled tasks (as crop's):
@@ -163,29 +228,10 @@ def _tile_stored(disp, x, y, w, h, s, hi32, out):
     return dropped
 
 
-def _pair_task(ctx, pair):
-    fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
-    left_n, right_n = pair
-    L, R = fs.camera(left_n), fs.camera(right_n)
-    B = epipolar_baseline(L, R)
-    dep = fs.depth_u16(left_n)
-    disp = np.empty(dep.shape, np.float32)
-    dmax = _disparity_from_u16(dep, L.f_px * B, disp)
-    del dep
-    split = ctx["splits"][left_n]
-    base = out / split / left_n
-    for sub in ("Left", "Right", "Disparity"):
-        (base / sub).mkdir(parents=True, exist_ok=True)
-    if cfg.full_maps:
-        if dmax * DISP_FULL_SCALE > 65535:
-            raise WhugenError(f"{left_n}: disparity {dmax:.1f} px does not fit the x64 16-bit map")
-        full = np.empty(disp.shape, np.uint16)
-        _to_u16_scaled(disp, DISP_FULL_SCALE, full)
-        write_u16_png(out / "full" / f"{left_n}-{right_n}.png", full)
-        del full
-    W, H = L.width, L.height
+def _tile_jobs(disp, W, H, cfg, inside=None) -> list[tuple[str, int, int, int]]:
+    """(tile name, shift s, x, y) of every tile with a valid disparity whose right window (moved left by s)
+    stays in the image, and with ``inside(x, y, s)`` (the rectified pairs' coverage) true."""
     sx, sy = cfg.stride_x or cfg.tile_w, cfg.stride_y or cfg.tile_h
-    hi32 = np.float32(DISP_TILE_MAX - cfg.margin_px)
     jobs = []
     for r in range((H - cfg.tile_h) // sy + 1):
         for c in range((W - cfg.tile_w) // sx + 1):
@@ -196,7 +242,55 @@ def _pair_task(ctx, pair):
             s = int(math.floor(mn - cfg.margin_px))
             if x - s < 0 or x - s + cfg.tile_w > W:
                 continue     # the right window would leave the right image
+            if inside is not None and not inside(x, y, s):
+                continue
             jobs.append((f"{r:03d}{c:03d}", s, x, y))
+    return jobs
+
+
+def _full_map(out, unit_l, unit_r, disp, dmax, cfg):
+    if cfg.full_maps:
+        if dmax * DISP_FULL_SCALE > 65535:
+            raise WhugenError(f"{unit_l}: disparity {dmax:.1f} px does not fit the x64 16-bit map")
+        full = np.empty(disp.shape, np.uint16)
+        _to_u16_scaled(disp, DISP_FULL_SCALE, full)
+        write_u16_png(out / "full" / f"{unit_l}-{unit_r}.png", full)
+
+
+def _disparity_report(out, unit, left_n, right_n, split, B, jobs, dropped, disp, **extra) -> dict:
+    atomic_write_text(out / split / unit / "shifts.txt",
+                      "# tile shift_px left_x left_y (right window x = left_x - shift_px; "
+                      "full disparity = stored / 256 + shift_px)\n"
+                      + "".join(f"{n} {s} {x} {y}\n" for n, s, x, y in jobs))
+    valid = disp > 0
+    rep = {"unit": unit, "left": left_n, "right": right_n, "split": split, "baseline_m": B,
+           "tiles": [list(j) for j in jobs], "dropped_pixels": dropped,
+           "disparity_px": [float(disp[valid].min()), float(disp[valid].max())] if valid.any() else None, **extra}
+    atomic_write_text(out / "reports" / "disparity" / f"{unit}.json", json.dumps(rep) + "\n")
+    return rep
+
+
+def _pair_task(ctx, pair):
+    fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
+    left_n, right_n = pair
+    L, R = fs.camera(left_n), fs.camera(right_n)
+    B = epipolar_baseline(L, R)
+    if fs.has_float_depth:          # the render's float depth, where the set keeps it
+        disp = disparity_from_depth(fs.depth_float(left_n), L.f_px, B)
+        dmax = float(disp.max())
+    else:
+        dep = fs.depth_u16(left_n)
+        disp = np.empty(dep.shape, np.float32)
+        dmax = _disparity_from_u16(dep, L.f_px * B, disp)
+        del dep
+    split = ctx["splits"][left_n]
+    base = out / split / left_n
+    for sub in ("Left", "Right", "Disparity"):
+        (base / sub).mkdir(parents=True, exist_ok=True)
+    _full_map(out, left_n, right_n, disp, dmax, cfg)
+    W, H = L.width, L.height
+    hi32 = np.float32(DISP_TILE_MAX - cfg.margin_px)
+    jobs = _tile_jobs(disp, W, H, cfg)
 
     layers = fs.layers
     if "visibility" in layers:      # the right view's disparity and the left pixels the right view sees
@@ -224,15 +318,50 @@ def _pair_task(ctx, pair):
         return dropped
 
     dropped = sum(thread_map(tile, jobs, default_threads()))
-    atomic_write_text(base / "shifts.txt", "# tile shift_px left_x left_y (right window x = left_x - shift_px; "
-                      "full disparity = stored / 256 + shift_px)\n"
-                      + "".join(f"{n} {s} {x} {y}\n" for n, s, x, y in jobs))
-    valid = disp > 0
-    rep = {"unit": left_n, "left": left_n, "right": right_n, "split": split, "baseline_m": B,
-           "tiles": [list(j) for j in jobs], "dropped_pixels": dropped,
-           "disparity_px": [float(disp[valid].min()), float(disp[valid].max())] if valid.any() else None}
-    atomic_write_text(out / "reports" / "disparity" / f"{left_n}.json", json.dumps(rep) + "\n")
-    return rep
+    return _disparity_report(out, left_n, left_n, right_n, split, B, jobs, dropped, disp)
+
+
+def _rect_task(ctx, job):
+    """A rectified pair, whole: both images resampled into the common frame, the left image's float depth
+    turned into the rectified disparity, the tiles cut, the rectification written, the report last."""
+    fs, cfg, out = ctx["fs"], ctx["cfg"], ctx["out"]
+    unit, split = job["unit"], ctx["splits"][job["unit"]]
+    rc = rect.rectify(fs.camera(job["left"]), fs.camera(job["right"]))
+    L, R = rc.left, rc.right
+    base = out / split / unit
+    for sub in ("Left", "Right", "Disparity"):
+        (base / sub).mkdir(parents=True, exist_ok=True)
+    grid = rect.maps(L, rc.rect_left)
+    disp = rect.disparity(fs.depth_float(L.name), L, rc.rect_left, rc.baseline_m, grid)
+    cov_l = rect.coverage(grid[0], grid[1], L)
+    disp[~cov_l] = 0.0
+    img_l = rect.resample_rgb(fs.image(L.name), grid)
+    del grid
+    grid = rect.maps(R, rc.rect_right)
+    cov_r = rect.coverage(grid[0], grid[1], R)
+    img_r = rect.resample_rgb(fs.image(R.name), grid)
+    del grid
+    W, H = rc.rect_left.width, rc.rect_left.height
+    tw, th = cfg.tile_w, cfg.tile_h
+    jobs = _tile_jobs(disp, W, H, cfg, lambda x, y, s: bool(cov_l[y:y + th, x:x + tw].all()
+                                                              and cov_r[y:y + th, x - s:x - s + tw].all()))
+    _full_map(out, L.name, R.name, disp, float(disp.max()), cfg)
+    hi32 = np.float32(DISP_TILE_MAX - cfg.margin_px)
+
+    def tile(j):
+        name, s, x, y = j
+        stored = np.empty((th, tw), np.uint16)
+        dropped = _tile_stored(disp, x, y, tw, th, s, hi32, stored)
+        write_u16_png(base / "Disparity" / f"{name}.png", stored, threads=1, strategy="fast")
+        write_rgb_png(base / "Left" / f"{name}.png", img_l[y:y + th, x:x + tw], threads=1)
+        write_rgb_png(base / "Right" / f"{name}.png", img_r[y:y + th, x - s:x - s + tw], threads=1)
+        return dropped
+
+    dropped = sum(thread_map(tile, jobs, default_threads()))
+    atomic_write_text(out / "rectified" / f"{unit}.json", json.dumps(rc.to_dict(), indent=1) + "\n")
+    rep = _disparity_report(out, unit, L.name, R.name, split, rc.baseline_m, jobs, dropped, disp,
+                            rectified=True)
+    return _report_task(ctx, rep)
 
 
 def _frame_task(ctx, job):
@@ -306,19 +435,25 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
         raise WhugenError(f"{out}: the stereo set must not be the full-size set {fullsize} or lie inside it "
                           "(or hold it): choose another output folder")
     fs = FullSet.open(fullsize)
-    pairs = find_pairs(fs)
-    if not pairs:
-        raise WhugenError(f"{fullsize}: no strip has two adjacent images")
-    for a, b in pairs:
-        epipolar_baseline(fs.camera(a), fs.camera(b))
-    settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
-    splits = {a: pair_split(fs, a, cfg) for a, _ in pairs}
+    units, small = plan_units(fs, cfg)
+    if not units:
+        raise WhugenError(f"{fullsize}: no pair of images to make" + (
+            f" ({len(small)} pairs overlap less than {cfg.min_overlap:g})" if small else
+            ": no strip has two adjacent images"))
+    if any(u["kind"] == "rectified" for u in units) and not fs.has_float_depth:
+        raise WhugenError(f"{fullsize}: its pairs must be rectified, which needs the render's float depths "
+                          "(DepthsFloat/): render it again with --float-depth")
+    settings = settings_of(cfg)
+    for k, default in (("pairs", "strip"), ("min_overlap", 0.3)):   # as folders made before they existed
+        if settings[k] == default:
+            settings.pop(k)
+    splits = {u["unit"]: pair_split(fs, u["left"], cfg) for u in units}
     with step_folder(out, "stereo") as out:
-        return _stereo_locked(fs, out, cfg, pairs, splits, settings, executor or ExecutorConfig(jobs=jobs),
+        return _stereo_locked(fs, out, cfg, units, small, splits, settings, executor or ExecutorConfig(jobs=jobs),
                               overwrite, provenance, progress)
 
 
-def _stereo_locked(fs, out, cfg, pairs, splits, settings, executor, overwrite, provenance, progress):
+def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance, progress):
     sfile = out / "stereo.json"
     doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity()}
     old = None if overwrite else read_json_record(sfile, "stereo")
@@ -331,18 +466,22 @@ def _stereo_locked(fs, out, cfg, pairs, splits, settings, executor, overwrite, p
     for sub in ("pairs", "disparity", "frames"):
         (out / "reports" / sub).mkdir(parents=True, exist_ok=True)
     (out / "full").mkdir(exist_ok=True)
+    rectified = [u for u in units if u["kind"] == "rectified"]
+    if rectified:
+        (out / "rectified").mkdir(exist_ok=True)
+    pairs = [(u["left"], u["right"]) for u in units if u["kind"] == "epipolar"]
     damaged = set() if overwrite else record.damaged()
 
     def kept(kind, key, name):
         return kept_report(out, kind, key, name, damaged, overwrite)
 
-    common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out), splits),
+    common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings_of(cfg), str(out), splits),
                   progress=progress, record=record)
     left_of = {a: b for a, b in pairs}
     right_of = {b: a for a, b in pairs}
     disp = {a: kept("disparity", "pair", a) for a, _ in pairs}
     frames = {nm: kept("frames", "frame", nm) for nm in fs.names if nm in left_of or nm in right_of}
-    reports = {a: kept("pairs", "report", a) for a, _ in pairs}
+    reports = {u["unit"]: kept("pairs", "report", u["unit"]) for u in units}
     try:
         run_pairs = [(a, b) for a, b in pairs if disp[a] is None]
         for _, rep in run_tasks(_pair_task, run_pairs, desc="stereo: disparity", unit="pair",
@@ -361,19 +500,27 @@ def _stereo_locked(fs, out, cfg, pairs, splits, settings, executor, overwrite, p
         for _, rep in run_tasks(_report_task, need, desc="stereo: reports", unit="pair",
                                 key=lambda r: f"report {r['unit']}", **common):
             reports[rep["unit"]] = rep
-        totals = _stereo_lists(out, pairs, splits, reports)
+        run_rect = [u for u in rectified if reports[u["unit"]] is None]
+        for _, rep in run_tasks(_rect_task, run_rect, desc="stereo: rectified pairs", unit="pair",
+                                key=lambda u: f"report {u['unit']}", **common):
+            reports[rep["unit"]] = rep
+        totals = _stereo_lists(out, [u["unit"] for u in units], splits, reports, small)
         record.finalise()
     finally:
         record.close()
-    totals.update(made=len(run_pairs), skipped=len(pairs) - len(run_pairs))
+    totals.update(made=len(run_pairs) + len(run_rect), skipped=len(units) - len(run_pairs) - len(run_rect))
     return totals
 
 
-def _stereo_lists(out, pairs, splits, reports):
+def settings_of(cfg: StereoConfig) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+
+
+def _stereo_lists(out, units, splits, reports, small=()):
     """The list files and stereo_report.json: the same whether the step ran once or was resumed."""
     for split in sorted(set(splits.values())):
         comma, space = [], []
-        for a, _ in pairs:
+        for a in units:
             if splits[a] != split:
                 continue
             for t in reports[a]["tile_names"]:
@@ -382,9 +529,11 @@ def _stereo_lists(out, pairs, splits, reports):
                 space.append(" ".join(p))
         atomic_write_text(out / f"{split}_list.txt", "".join(ln + "\n" for ln in comma))
         atomic_write_text(out / f"{split}_files.txt", "".join(ln + "\n" for ln in space))
-    totals = {"pairs": len(pairs), "tiles": sum(r["tiles"] for r in reports.values()),
+    totals = {"pairs": len(units), "tiles": sum(r["tiles"] for r in reports.values()),
               "dropped_pixels": sum(r["dropped_pixels"] for r in reports.values()),
               "per_pair": {a: {k: reports[a][k] for k in ("split", "tiles", "disparity_px", "dropped_pixels")}
                            for a in sorted(reports)}}
+    if small:
+        totals["too_little_overlap"] = list(small)
     atomic_write_text(out / "stereo_report.json", json.dumps(totals, indent=1) + "\n")
     return totals
