@@ -13,6 +13,7 @@ from whugen.cli import main
 from whugen.flight import FlightConfig, plan_flight
 from whugen.formats.blocks import read_blocks, write_blocks
 from whugen.formats.colmap import from_lens_camera, read_model, write_model
+from whugen.formats.exr import read_exr
 from whugen.lens import BrownLens, LensCamera
 
 LENS = BrownLens(-0.08, 0.02, 0.0005, -0.0003, 0.001)
@@ -270,3 +271,85 @@ def test_a_sets_camera_files_are_a_source_that_keeps_names_and_cameras(small_ful
     assert [im.name for im in p.images] == fs.names
     for n in fs.names:
         assert p.camera(n) == fs.camera(n) and p.by_name(n).given["source"] == n
+
+
+def test_the_inverse_lens_map_is_the_newton_undistortion():
+    lc = _cameras(1)[0]
+    big = lc.render_frame_for_distorted()
+    mu, mv = lc.from_pinhole_maps(big)                   # OpenCV's inverse map
+    nu, nv = lc.from_pinhole_maps_numpy(big)              # our Newton undistortion in float64
+    assert np.abs(mu - nu).max() < 2e-3 and np.abs(mv - nv).max() < 2e-3
+    assert mu.min() >= 2 and mv.min() >= 2 and mu.max() <= big.width - 3 and mv.max() <= big.height - 3
+
+
+def test_lens_distorted_writes_the_photo_grid_and_its_lens(tmp_path, small_town, small_town_dir, capsys):
+    from whugen.dataset.check import check
+    from whugen.dataset.fullset import FullSet
+    from whugen.formats.camfile import read_camfile
+    from whugen.lens import read_lens_file
+    from whugen.steps.render import RenderSettings, render_flight
+    from whugen.steps.stereo import stereo
+    _colmap_of_flight(tmp_path, small_town, STRONG)
+    p = plan_from_cameras(tmp_path / "model", small_town.bounds_xy, small_town.ground_z_m, _origin(small_town))
+    render_flight(small_town, p, tmp_path / "pin", RenderSettings(float_depth=True))
+    render_flight(small_town, p, tmp_path / "dist", RenderSettings(lens="distorted", float_depth=True,
+                                                                   layers=("semantic", "normals")))
+    pin = FullSet.open(tmp_path / "pin")
+    agree, total, shifts, raw = 0, 0, [], []
+    for im in p.images:
+        lc = p.lens_camera(im)
+        cf = read_camfile(tmp_path / "dist" / "Cams" / f"{im.name}.txt")
+        back = read_lens_file(tmp_path / "dist" / "Cams" / f"{im.name}.lens.json", cf.camera)
+        assert back.lens == lc.lens and back.camera.fy_px == lc.camera.fy_px          # the lens, written beside
+        assert (cf.camera.width, cf.camera.height, cf.camera.f_px) == (576, 384, lc.camera.f_px)
+        depth = read_exr(tmp_path / "dist" / "DepthsFloat" / f"{im.name}.exr")
+        assert depth.shape == (384, 576) and (depth > 0).all()                         # no empty border
+        # every distorted pixel's ray, through the lens by hand (Newton), meets the pinhole render's surface
+        vv, uu = np.mgrid[0:384:3, 0:576:3]
+        x, y = lc.pixel_to_normalised(uu.astype(float), vv.astype(float))
+        ph = p.camera(im)
+        pu, pv = ph.f_px * x + ph.x0_px, ph.f_px * y + ph.y0_px
+        ok = (pu > 0) & (pv > 0) & (pu < 575) & (pv < 383)
+        dp = pin.depth_float(im.name)[np.rint(pv[ok]).astype(int), np.rint(pu[ok]).astype(int)]
+        err = np.abs(depth[vv[ok], uu[ok]] - dp)
+        assert np.median(err) < 0.01
+        agree += int((err < 0.05).sum())           # (the rest: building edges, sampled by two different grids)
+        total += int(ok.sum())
+        # the image too: the pinhole render warped through the lens (numpy maps) lines up with it
+        grey = lambda a: cv2.cvtColor(a, cv2.COLOR_RGB2GRAY).astype(np.float32)  # noqa: E731
+        d_img = grey(cv2.imread(str(tmp_path / "dist" / "Images" / f"{im.name}.png"))[:, :, ::-1])
+        ref = pin.image(im.name)
+        mu, mv = lc.from_pinhole_maps_numpy(ph)
+        warped = grey(cv2.remap(ref, mu, mv, cv2.INTER_CUBIC))
+        win = cv2.createHanningWindow((128, 128), cv2.CV_32F)
+        for i, j in ((6, 6), (6, 442), (250, 6), (250, 442)):      # the corners, where the lens moves most
+            a, b, c = (z[i:i + 128, j:j + 128] for z in (d_img, warped, grey(ref)))
+            shifts.append(np.hypot(*cv2.phaseCorrelate(a, b, win)[0]))
+            raw.append(np.hypot(*cv2.phaseCorrelate(a, c, win)[0]))
+    assert agree / total > 0.95, agree / total
+    assert np.median(shifts) < 0.3 and np.median(raw) > 1.0, (np.median(shifts), np.median(raw))
+    rep = check(tmp_path / "dist")                       # check compares views on their pinholes
+    assert rep.ok, rep.failures()
+    with pytest.raises(WhugenError, match="distorted pixel grids"):
+        stereo(tmp_path / "dist", tmp_path / "st")
+    (tmp_path / "dist" / "Cams" / "001_2.lens.json").unlink()
+    rep = check(tmp_path / "dist")
+    assert not rep.ok and "001_2.lens.json is missing" in str(rep.failures())
+    # the CLI: a planned flight has no lens; a finished folder keeps its lens setting
+    code, out = run(["render", "--scene", str(small_town_dir), "--strips", "1", "--lens", "distorted",
+                     "-o", str(tmp_path / "planned"), "-q"], capsys)
+    assert code == 2 and "--lens distorted needs the cameras of a camera source" in out
+    assert not (tmp_path / "planned").exists()
+    code, out = run(["render", "--scene", str(small_town_dir), "--cameras", str(tmp_path / "model"),
+                     "-o", str(tmp_path / "pin"), "--lens", "distorted", "-q"], capsys)
+    assert code == 2 and "already holds a render of another settings" in out
+    # real photos in the distorted grid are the photos themselves, pixel for pixel
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(5)
+    for im in p.images:
+        cv2.imwrite(str(photos / im.given["source"]), rng.integers(0, 255, (384, 576, 3), np.uint8))
+    render_flight(small_town, p, tmp_path / "distp", RenderSettings(lens="distorted", photos=str(photos)))
+    for im in p.images:
+        got = cv2.imread(str(tmp_path / "distp" / "Images" / f"{im.name}.png"))
+        assert np.array_equal(got, cv2.imread(str(photos / im.given["source"])))

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numba as nb
 import numpy as np
 
 from . import WhugenError
@@ -110,6 +111,54 @@ class BrownLens:
             x = np.where(bad, np.nan, x)
             y = np.where(bad, np.nan, y)
         return x, y
+
+
+@nb.njit(parallel=True, cache=True)
+def _inverse_maps(fx, fy, x0, y0, k1, k2, k3, p1, p2, pf, pfy, px0, py0, mu, mv):
+    """Per photo pixel: undistort by Newton (as BrownLens.undistort), then the pinhole's pixel; NaN if no root."""
+    H, W = mu.shape
+    for i in nb.prange(H):
+        yd = (i - y0) / fy
+        for j in range(W):
+            xd = (j - x0) / fx
+            x, y = xd, yd
+            for _ in range(20):
+                r2 = x * x + y * y
+                g = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                dg = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+                ex = x * g + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
+                ey = y * g + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+                a = g + 2.0 * x * x * dg + 2.0 * p1 * y + 6.0 * p2 * x
+                b = 2.0 * x * y * dg + 2.0 * p1 * x + 2.0 * p2 * y
+                d = g + 2.0 * y * y * dg + 6.0 * p1 * y + 2.0 * p2 * x
+                det = a * d - b * b
+                sx = (d * ex - b * ey) / det
+                sy = (a * ey - b * ex) / det
+                x -= sx
+                y -= sy
+                if abs(sx) + abs(sy) < 1e-12:      # (x f: nanometres of a pixel)
+                    break
+            r2 = x * x + y * y
+            g = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            ex = x * g + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
+            ey = y * g + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+            if abs(ex) + abs(ey) < 1e-9:
+                mu[i, j] = pf * x + px0
+                mv[i, j] = pfy * y + py0
+            else:
+                mu[i, j] = np.nan
+                mv[i, j] = np.nan
+
+
+@nb.njit(parallel=True, cache=True)
+def _nearest(a, mu, mv, out):
+    """out[i, j] = a at the nearest pixel of (mu, mv)[i, j], clamped to a's edge; (H, W) or (H, W, C)."""
+    H, W = a.shape[0], a.shape[1]
+    for i in nb.prange(mu.shape[0]):
+        for j in range(mu.shape[1]):
+            c = min(max(int(np.floor(mu[i, j] + 0.5)), 0), W - 1)
+            r = min(max(int(np.floor(mv[i, j] + 0.5)), 0), H - 1)
+            out[i, j] = a[r, c]
 
 
 @dataclass(frozen=True)
@@ -203,7 +252,22 @@ class LensCamera:
 
     def from_pinhole_maps(self, pin: Camera):
         """(map_u, map_v) float32 (H, W) of the photo's pixels: where each lies in the pinhole frame ``pin`` (for
-        resampling a render of ``pin`` into the distorted grid); NaN where the lens cannot be inverted."""
+        resampling a render of ``pin`` into the distorted grid); NaN where the lens cannot be inverted. The
+        same Newton steps as :meth:`BrownLens.undistort`, compiled and on every core (``bench/lens.py``: 11x
+        faster than OpenCV's ``initInverseRectificationMap`` on a 29 MP frame)."""
+        c = self.camera
+        if not np.allclose(c.Rwc.T @ pin.Rwc, np.eye(3), atol=1e-12):
+            raise WhugenError(f"camera {c.name}: the pinhole must share the photo's pose")
+        mu = np.empty((c.height, c.width), np.float32)
+        mv = np.empty((c.height, c.width), np.float32)
+        L = self.lens
+        _inverse_maps(c.f_px, c.fy_px, c.x0_px, c.y0_px, L.k1, L.k2, L.k3, L.p1, L.p2,
+                      pin.f_px, pin.fy_px, pin.x0_px, pin.y0_px, mu, mv)
+        return mu, mv
+
+    def from_pinhole_maps_numpy(self, pin: Camera):
+        """The same maps from :meth:`BrownLens.undistort` (Newton, float64; the tests' reference); NaN where
+        the lens cannot be inverted."""
         c = self.camera
         vv, uu = np.mgrid[0:c.height, 0:c.width].astype(np.float64)
         x, y = self.pixel_to_normalised(uu, vv)
@@ -234,3 +298,64 @@ def border_pixels(width: int, height: int, n: int | None = None):
     u = np.concatenate([xs, xs, np.full_like(ys, -0.5), np.full_like(ys, width - 0.5)])
     v = np.concatenate([np.full_like(xs, -0.5), np.full_like(xs, height - 0.5), ys, ys])
     return u, v
+
+
+# ---------------------------------------------------------------------------- the lens file beside a camera file
+#: the lens file's format tag (docs/cameras.md, "Distorted sets")
+LENS_FILE_MODEL = "opencv-brown-conrady"
+
+
+def lens_file_path(cam_txt) -> "Path":
+    """``Cams/<name>.lens.json`` beside ``Cams/<name>.txt``."""
+    from pathlib import Path
+    p = Path(cam_txt)
+    return p.with_name(p.stem + ".lens.json")
+
+
+def lens_file_dict(lc: LensCamera) -> dict:
+    c = lc.camera
+    return {"model": LENS_FILE_MODEL, "name": c.name, "width": c.width, "height": c.height,
+            "fx_px": c.f_px, "fy_px": c.fy_px, "x0_px": c.x0_px, "y0_px": c.y0_px, **lc.lens.to_dict(),
+            "convention": "OpenCV normalised coordinates (x right, y down, z forward); u = fx x_d + x0, "
+                          "v = fy y_d + y0, the top-left pixel's centre at (0, 0)"}
+
+
+def read_lens_file(path, camera: Camera) -> LensCamera:
+    """The photo camera of a distorted set's frame: its camera file's pose and its lens file's intrinsics and
+    coefficients; refused in one line if the two disagree or the file is malformed."""
+    import json
+    from pathlib import Path
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise WhugenError(f"{path}: not a readable lens file ({e})") from None
+    if not isinstance(d, dict) or d.get("model") != LENS_FILE_MODEL:
+        raise WhugenError(f"{path}: not a whugen lens file (model must be {LENS_FILE_MODEL!r})")
+    try:
+        fx, fy, x0, y0 = (float(d[k]) for k in ("fx_px", "fy_px", "x0_px", "y0_px"))
+        w, h = int(d["width"]), int(d["height"])
+        lens = BrownLens(**{k: d[k] for k in COEFFS})
+    except (KeyError, TypeError, ValueError) as e:
+        raise WhugenError(f"{path}: lens file entry missing or not a number ({e})") from None
+    if (w, h) != (camera.width, camera.height) or not np.allclose([fx, x0, y0], [camera.f_px, camera.x0_px,
+                                                                                 camera.y0_px], rtol=0, atol=1e-9):
+        raise WhugenError(f"{path}: its size or intrinsics differ from the camera file's")
+    try:
+        cam = Camera(camera.Rwc, camera.C_world, fx, x0, y0, w, h, camera.name, fy_px=fy)
+    except ValueError as e:
+        raise WhugenError(f"{path}: {e}") from None
+    return LensCamera(cam, lens)
+
+
+def nearest_resample(a: np.ndarray, map_u: np.ndarray, map_v: np.ndarray) -> np.ndarray:
+    """``a`` sampled at the nearest pixel of every (map_u, map_v) (any dtype, (H, W) or (H, W, C)), clamped to its
+    edge (the maps should lie inside ``a``)."""
+    a = np.ascontiguousarray(a)
+    out = np.empty(map_u.shape + a.shape[2:], a.dtype)
+    if a.dtype in (np.bool_, np.float16):       # copied as their bits
+        raw = np.uint8 if a.dtype == np.bool_ else np.uint16
+        _nearest(a.view(raw), map_u, map_v, out.view(raw))
+    else:
+        _nearest(a, map_u, map_v, out)
+    return out

@@ -47,6 +47,10 @@ def builtin_scene(out: Path) -> Path:
 @click.option("--layers", default=None, metavar="LIST",
               help="More ground truth: semantic, instance, normals, visibility (comma-separated, or all); "
                    "visibility is made by crop and stereo.")
+@click.option("--lens", "lens", type=click.Choice(["pinhole", "distorted"]), default="pinhole", show_default=True,
+              help="With --cameras: pinhole writes the WHU pinholes (distorted sources undistorted); distorted "
+                   "writes images and depth in each camera's own distorted pixel grid, its lens in "
+                   "Cams/<name>.lens.json.")
 @click.option("--float-depth/--no-float-depth", "float_depth", default=None,
               help="Also write float32 depths (DepthsFloat/); default: on for flights that are not straight "
                    "nadir strips, whose stereo pairs are rectified from them.")
@@ -56,8 +60,8 @@ def builtin_scene(out: Path) -> Path:
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, depth_interval_m, layers, float_depth, far_m, jobs,
-           scheduler, dask_local, overwrite, quiet, **kw):
+def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, depth_interval_m,
+           layers, lens, float_depth, far_m, jobs, scheduler, dask_local, overwrite, quiet, **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
 
     `whugen render --strips 11 -o OUT` renders the paper's 11 strips over the built-in town."""
@@ -67,7 +71,7 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
     progress = bars(quiet)
     settings = RenderSettings(renderer, antialias, depth_interval_m, layers=layers or (), far_m=far_m,
                               photos=str(Path(photos_dir).resolve()) if photos_dir else None,
-                              float_depth=float_depth)
+                              float_depth=float_depth, lens=lens)
     settings.validate()
     if plan_file and cameras_src:
         raise WhugenError("--plan and --cameras both give the cameras: use one")

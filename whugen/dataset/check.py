@@ -16,7 +16,7 @@ The report is printed, written as JSON and drawn as a PNG of a few tiles; any fa
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -29,6 +29,7 @@ from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import loader_window_m, outside_share, read_camfile
 from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_stored, read_u16_png, verify_png
 from ..formats.lists import read_index, read_pairs
+from ..lens import nearest_resample
 from ..formats.png import default_threads
 from ..parallel import thread_map
 
@@ -369,6 +370,24 @@ def _mask_bits_agree(mask, ref, srcs, ref_depth, results, stride) -> tuple[int, 
     return int(good.sum()), int(good.size)
 
 
+def _lens_cameras(rep, path: Path, cams: dict) -> dict | None:
+    """name -> LensCamera of a distorted set's frames (Cams/<name>.lens.json; every frame or none), {} for a
+    pinhole set, None (with the failure added) when a lens file is missing or bad."""
+    from ..lens import lens_file_path, read_lens_file
+    have = {n for n in cams if lens_file_path(path / "Cams" / f"{n}.txt").is_file()}
+    if not have:
+        return {}
+    out, bad = {}, [f"{path / 'Cams' / n}.lens.json is missing" for n in sorted(set(cams) - have)]
+    for n in sorted(have):
+        try:
+            out[n] = read_lens_file(lens_file_path(path / "Cams" / f"{n}.txt"), cams[n].camera)
+            out[n].validate_lens()
+        except WhugenError as e:
+            bad.append(str(e))
+    rep.add("every distorted frame has a sound lens file", not bad, "; ".join(bad[:3]))
+    return None if bad else out
+
+
 def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     stems = {sub: {p.stem for p in (path / sub).glob(f"*{ext}") if not p.name.startswith(".")}
              for sub, ext in (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png"))}
@@ -425,6 +444,10 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
         return
     tally = GeometryTally()
     imgs, deps = {}, {}
+    lenses = _lens_cameras(rep, path, cams)
+    if lenses is None:
+        return
+    pinmaps = {}            # a distorted frame's maps onto its pinhole, while its files are loaded
 
     def load(nm):
         if nm not in cams:
@@ -433,6 +456,14 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
             size = (cams[nm].camera.width, cams[nm].camera.height)
             _, imgs[nm] = _check_rgb(rep, path / "Images" / f"{nm}.png", size)
             _, deps[nm] = _check_depth(rep, path / "Depths" / f"{nm}.png", cams[nm], size)
+            if nm in lenses and imgs[nm] is not None and deps[nm] is not None:
+                # a distorted frame is compared on its pinhole: image and depth resampled as the render would
+                lcam = lenses[nm]
+                pin = lcam.pinhole()
+                pinmaps[nm] = mu, mv = lcam.to_pinhole_maps(pin)
+                imgs[nm] = cv2.remap(imgs[nm], mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                deps[nm] = nearest_resample(deps[nm], mu, mv)
+                cams[nm] = replace(cams[nm], camera=pin)
         return imgs[nm] is not None and deps[nm] is not None
 
     layers = lc.present_layers(path)
@@ -449,6 +480,8 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
             try:
                 lay[nm] = {k: lc.read_layer(path / lc.LAYER_DIRS[k][0] / (nm + lc.LAYER_DIRS[k][1]), k)
                            for k in layers}
+                if nm in pinmaps:
+                    lay[nm] = {k: nearest_resample(a, *pinmaps[nm]) for k, a in lay[nm].items()}
             except WhugenError as e:
                 ltally.problems.append(str(e))
                 lay[nm] = None
@@ -480,6 +513,7 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
                 imgs.pop(nm)
                 deps.pop(nm)
                 lay.pop(nm, None)
+                pinmaps.pop(nm, None)
     summ = tally.summary()
     rep.metrics["fullsize"] = {"images": len(cams), "pairs_measured": done, **summ}
     turned = any(not np.allclose(cf.camera.Rwc, np.eye(3), atol=1e-12) for cf in cams.values())

@@ -57,6 +57,9 @@ class FullSet:
         if is_rig_set(root):
             raise WhugenError(f"{root}: a camera rig's frames (float depths, tilted cameras): cut it with "
                               "`whugen crop --layout omvs`; WHU units and stereo pairs need a nadir flight")
+        if any((root / "Cams").glob("*.lens.json")):
+            raise WhugenError(f"{root}: its frames are in their cameras' distorted pixel grids (Cams/*.lens.json): "
+                              "WHU units and stereo pairs need pinhole frames; render it without --lens distorted")
         stems = {sub: {p.stem for p in (root / sub).glob(f"*{ext}") if not p.name.startswith(".")}
                  for sub, ext in (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png"))}
         info = {}

@@ -36,6 +36,8 @@ from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 
 
+LENS_MODES = ("pinhole", "distorted")
+
 #: bytes a frame pixel takes while it is rendered and written (RGB, depth, z-buffer tiles, PNG buffers)
 BYTES_PER_PIXEL = 24
 
@@ -57,6 +59,9 @@ class RenderSettings:
     #: also write each frame's float32 depth (DepthsFloat/<name>.exr); None: on for flights that are not
     #: straight nadir strips (given cameras, turns, crab, noise), whose stereo pairs are rectified from it
     float_depth: bool | None = None
+    #: "pinhole": the WHU set's pinholes (distorted sources undistorted); "distorted": images, depth and layers
+    #: in each source camera's own distorted pixel grid, its lens in Cams/<name>.lens.json
+    lens: str = "pinhole"
 
     def validate(self) -> None:
         from ..render import RENDERERS
@@ -78,6 +83,8 @@ class RenderSettings:
         if fm is not None and (isinstance(fm, bool) or not isinstance(fm, (int, float)) or not math.isfinite(fm)
                                or not fm > 0):
             raise WhugenError(f"the far limit must be a positive number of metres, got {fm}")
+        if self.lens not in LENS_MODES:
+            raise WhugenError(f"unknown lens output {self.lens!r} (choose from {', '.join(LENS_MODES)})")
         if self.float_depth is not None and not isinstance(self.float_depth, bool):
             raise WhugenError(f"float depth must be true or false, got {self.float_depth!r}")
         if isinstance(self.n_views, bool) or not isinstance(self.n_views, int) or not 2 <= self.n_views <= 64:
@@ -111,10 +118,13 @@ def check_frame_memory(width: int, height: int, antialias: int = 1, workers: int
 FLOAT_DEPTH_DIR = "DepthsFloat"
 
 
-def frame_paths(out: Path, name: str, layers=(), rig: bool = False, float_depth: bool = False) -> dict[str, Path]:
+def frame_paths(out: Path, name: str, layers=(), rig: bool = False, float_depth: bool = False,
+                lens: bool = False) -> dict[str, Path]:
     """A frame's files; a rig frame's depth is a float32 EXR (oblique depths pass the 16-bit PNG's 1024 m)."""
     p = {"image": out / "Images" / f"{name}.png", "depth": out / "Depths" / f"{name}{'.exr' if rig else '.png'}",
          "cam": out / "Cams" / f"{name}.txt"}
+    if lens:
+        p["lens"] = out / "Cams" / f"{name}.lens.json"
     if float_depth and not rig:
         p["depth_float"] = out / FLOAT_DEPTH_DIR / f"{name}.exr"
     for k in layers:
@@ -124,8 +134,9 @@ def frame_paths(out: Path, name: str, layers=(), rig: bool = False, float_depth:
     return p
 
 
-def frame_complete(out: Path, name: str, layers=(), rig: bool = False, float_depth: bool = False) -> bool:
-    p = frame_paths(out, name, layers, rig, float_depth)
+def frame_complete(out: Path, name: str, layers=(), rig: bool = False, float_depth: bool = False,
+                   lens: bool = False) -> bool:
+    p = frame_paths(out, name, layers, rig, float_depth, lens)
     return all(q.is_file() for q in p.values())
 
 
@@ -229,21 +240,26 @@ def _render_one(ctx, name):
 
     t0 = time.perf_counter()
     plan, out, st = ctx["plan"], ctx["out"], ctx["settings"]
-    cam = plan.camera(name)
+    lens_cam = plan.lens_camera(name) if st.lens == "distorted" else None
+    # the distorted grid: a larger pinhole rendered, then resampled through the lens
+    cam = plan.camera(name) if lens_cam is None else lens_cam.render_frame_for_distorted()
     scene = ctx["scene"]
     if isinstance(scene, TiledScene):          # only the tiles this camera can see
         scene = scene.for_camera(cam)
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
                       layers=st.layers)
+    if lens_cam is not None:
+        to_distorted_grid(fr, lens_cam, cam)
+        cam = lens_cam.camera
     if st.far_m is not None:
         _cut_far(fr, st.far_m, st.background_rgb)
     if st.photos is not None:       # the real photo, undistorted to the pinhole the depth was rendered for
-        from ..camsource import match_photos, undistorted_photo
+        from ..camsource import match_photos, read_photo, undistorted_photo
         photos = ctx.get("photos") or ctx.setdefault("photos", match_photos(plan, st.photos))
-        fr.rgb = undistorted_photo(plan, name, photos[name])
+        fr.rgb = undistorted_photo(plan, name, photos[name]) if lens_cam is None else read_photo(photos[name])
     t1 = time.perf_counter()
     rig = plan.rig is not None
-    paths = frame_paths(out, name, st.layers, rig, bool(st.float_depth))
+    paths = frame_paths(out, name, st.layers, rig, bool(st.float_depth), lens_cam is not None)
     encode_depth = _encode_depth_exr if rig else encode_depth_png
     if st.layers or "depth_float" in paths:   # several files: one encoder per core, each single-threaded
         layer_jobs = _encode_layers(fr, paths, threads=1)
@@ -270,6 +286,9 @@ def _render_one(ctx, name):
     atomic_write_bytes(paths["image"], rgb_png)
     atomic_write_bytes(paths["depth"], dep_png)
     dmin, dmax = depth_range_m(fr.depth_m, st.depth_interval_m)
+    if lens_cam is not None:        # the lens beside the camera file, which is written last
+        from ..lens import lens_file_dict
+        atomic_write_text(paths["lens"], json.dumps(lens_file_dict(lens_cam), indent=1) + "\n")
     if rig:
         from ..formats.omvscam import OmvsCam, write_omvs_camfile
         write_omvs_camfile(paths["cam"], OmvsCam(cam, dmin, dmax, st.depth_interval_m))
@@ -277,6 +296,19 @@ def _render_one(ctx, name):
         write_camfile(paths["cam"], CamFile(cam, dmin, dmax, st.depth_interval_m, plan.image_index(name)))
     return {"name": name, "coverage": fr.stats["coverage"], "empty_share": fr.stats["empty_share"], "render_s": t1 - t0,
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
+
+
+def to_distorted_grid(fr, lens_cam, pinhole) -> None:
+    """Resample a frame rendered for ``pinhole`` (:meth:`whugen.lens.LensCamera.render_frame_for_distorted`)
+    into the photo's distorted pixel grid: bicubic for RGB, the nearest pixel for depth and layers."""
+    import cv2
+    from ..lens import nearest_resample
+    mu, mv = lens_cam.from_pinhole_maps(pinhole)
+    fr.rgb = cv2.remap(np.ascontiguousarray(fr.rgb), mu, mv, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    fr.depth_m = nearest_resample(fr.depth_m, mu, mv)
+    fr.layers = {k: nearest_resample(a, mu, mv) for k, a in fr.layers.items()}
+    fr.stats["coverage"] = float((fr.depth_m > 0).mean())
+    fr.stats["empty_share"] = 1.0 - fr.stats["coverage"]
 
 
 def _encode_depth_exr(depth_m, path_for_errors="depth", threads=None) -> bytes:
@@ -334,6 +366,9 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
         check_depth_range(plan, scene_zmin_m)
     if plan.rig is not None and "normals" not in settings.layers:     # the OMVS layout has normals
         settings.layers = parse_layers(tuple(settings.layers) + ("normals",))
+    if settings.lens == "distorted" and any(im.given is None for im in plan.images):
+        raise WhugenError("--lens distorted needs the cameras of a camera source (--cameras): a planned flight "
+                          "has no lens")
     if settings.float_depth is None:        # rectified stereo pairs need it; a rig's depth is float already
         settings.float_depth = plan.rig is None and (c.perturbed or c.cameras is not None)
     with step_folder(out, "render") as out:
@@ -344,6 +379,8 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
 def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress,
                    scene_path=None):
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
+    if settings_d.get("lens") == "pinhole":
+        settings_d.pop("lens")
     for key in ("layers", "far_m", "float_depth"):     # unset: recorded as renders before these settings existed
         if not settings_d[key]:
             settings_d.pop(key)
@@ -378,7 +415,8 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     damaged = set() if overwrite else record.damaged()
     rig = plan.rig is not None
     todo = names if overwrite else [n for n in names if not frame_complete(out, n, settings.layers, rig,
-                                                                           bool(settings.float_depth))
+                                                                           bool(settings.float_depth),
+                                                                           settings.lens == "distorted")
                                     or n in damaged]
     t0 = time.perf_counter()
     results = []
