@@ -81,11 +81,11 @@ def rectify(a: Camera, b: Camera) -> Rectification:
     return Rectification(a, b, rl, rr, B, swapped)
 
 
-@nb.njit(cache=True, nogil=True, parallel=False)
+@nb.njit(cache=True, parallel=True)
 def _maps(M, fr, x0r, y0r, f, fy, x0, y0, W, H, mu, mv, wz):
     """For every rectified pixel: the original camera's pixel (u, v) and -w.z, the ray's z-depth per unit
     of rectified z-depth (w = M @ ray_rect in the original camera's frame)."""
-    for i in range(mu.shape[0]):
+    for i in nb.prange(mu.shape[0]):
         dy = -(i - y0r) / fr
         for j in range(mu.shape[1]):
             dx = (j - x0r) / fr
@@ -115,13 +115,13 @@ def maps(orig: Camera, rect: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return mu, mv, wz
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, parallel=True)
 def _disparity(depth, mu, mv, wz, fB, out):
     """d = f B / depth_rect from the nearest original pixel's depth (0 where none); returns the pixels that
     fall inside the original image."""
     H, W = depth.shape
     inside = 0
-    for i in range(mu.shape[0]):
+    for i in nb.prange(mu.shape[0]):
         for j in range(mu.shape[1]):
             u = mu[i, j]
             v = mv[i, j]
