@@ -20,7 +20,7 @@ import numba as nb
 import numpy as np
 
 from .layers import LayerInputs, layer_buffers
-from .shading import face_params, shade_params, texel_label, vertex_gain
+from .shading import face_params_tab, face_tables, shade_params, texel_label
 
 TILE_PX = 64
 NEAR_M = 1e-3
@@ -198,7 +198,7 @@ def bin_triangles(faces, su, sv, sz, width, height, tile):
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out, want_face,
-                 covered, shade_rgb, vgain, uvs, face_material, face_tint, atlas, materials, bg, rgb_flat,
+                 covered, shade_rgb, ftab, itab, face_material, atlas, bg, rgb_flat,
                  want_layers, face_class, face_inst, face_nrm, label_atlas, mat_labelled, sem_out, inst_out, nrm_out):
     """Rasterise every screen tile (one thread each) and, if ``shade_rgb``, colour its pixels at once
     while the tile's triangles are hot in cache. ``rgb_flat`` is the (H * W, 3) view of the RGB image.
@@ -287,7 +287,7 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                 wb2[i, j] = wb2[i, j] / z
         last = -1
         n_cov = 0
-        P = face_params(0, vgain, faces, uvs, face_material, face_tint, materials)
+        P = face_params_tab(0, ftab, itab)
         for py in range(Y0, Y1 + 1):
             for px in range(X0, X1 + 1):
                 f = fb[py - Y0, px - X0]
@@ -306,7 +306,7 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                             nrm_out[py, px, c] = 0
                     else:
                         if f != last:
-                            P = face_params(f, vgain, faces, uvs, face_material, face_tint, materials)
+                            P = face_params_tab(f, ftab, itab)
                             last = f
                         cls = face_class[f]
                         if mat_labelled[face_material[f]]:
@@ -330,11 +330,14 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                 b1 = wb1[py - Y0, px - X0]
                 b2 = wb2[py - Y0, px - X0]
                 if f != last:
-                    P = face_params(f, vgain, faces, uvs, face_material, face_tint, materials)
+                    P = face_params_tab(f, ftab, itab)
                     last = f
                 shade_params(P, 1.0 - b1 - b2, b1, b2, atlas, rgb_flat, o)
         covered[t] = n_cov
 
+
+#: screen tiles a thread takes at a time (numba's parallel chunk size; 0 would split them in equal halves)
+TILE_CHUNK = 8
 
 #: where triangles that reach behind the camera are cut (m of z-depth): well in front of NEAR_M, and close
 #: enough that no aerial view sees a surface nearer
@@ -425,12 +428,18 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
     li = LayerInputs.of(scene, camera) if want_layers else LayerInputs.none(scene)
     ntiles = ((W + tile - 1) // tile) * ((H + tile - 1) // tile)
     covered = np.zeros(ntiles, np.int64)
-    raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face_id, covered,
-                 shade_rgb,
-                 vertex_gain(scene), scene.uvs, scene.face_material, scene.face_tint, scene.atlas, scene.materials,
-                 np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3),
-                 want_layers, li.face_class, li.face_instance, li.face_normal16, li.label_atlas, li.mat_labelled,
-                 sem, inst, nrm)
+    ftab, itab = face_tables(scene)
+    # tiles differ widely in work (roofs and streets): hand them out a few at a time, not in two halves
+    prev = nb.get_parallel_chunksize()
+    nb.set_parallel_chunksize(TILE_CHUNK)
+    try:
+        raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face_id,
+                     covered, shade_rgb, ftab, itab, scene.face_material, scene.atlas,
+                     np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3),
+                     want_layers, li.face_class, li.face_instance, li.face_normal16, li.label_atlas,
+                     li.mat_labelled, sem, inst, nrm)
+    finally:
+        nb.set_parallel_chunksize(prev)
     return (rgb if shade_rgb else None), depth, (face_id if want_face_id else None), \
         {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}, \
         _pick(layers, sem, inst, nrm)

@@ -72,6 +72,55 @@ def face_params(face, vertex_gain, faces, uvs, face_material, face_tint, materia
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
+def face_params_tab(face, ftab, itab):
+    """:func:`face_params` from the scene's per-face tables (:func:`face_tables`): the same values in two rows
+    instead of gathers from six arrays, for a renderer that changes face every few pixels."""
+    return (ftab[face, 0], ftab[face, 1], ftab[face, 2], ftab[face, 3], ftab[face, 4], ftab[face, 5],
+            ftab[face, 6], ftab[face, 7], ftab[face, 8],
+            itab[face, 0], itab[face, 1], itab[face, 2], itab[face, 3], itab[face, 4] != 0,
+            ftab[face, 9], ftab[face, 10], ftab[face, 11])
+
+
+@nb.njit(parallel=True, cache=True)
+def _face_tables(vertex_gain, faces, uvs, face_material, face_tint, materials, ftab, itab):
+    for f in nb.prange(faces.shape[0]):
+        i0 = faces[f, 0]
+        i1 = faces[f, 1]
+        i2 = faces[f, 2]
+        m = face_material[f]
+        ftab[f, 0] = uvs[i0, 0]
+        ftab[f, 1] = uvs[i1, 0]
+        ftab[f, 2] = uvs[i2, 0]
+        ftab[f, 3] = uvs[i0, 1]
+        ftab[f, 4] = uvs[i1, 1]
+        ftab[f, 5] = uvs[i2, 1]
+        ftab[f, 6] = vertex_gain[i0]
+        ftab[f, 7] = vertex_gain[i1]
+        ftab[f, 8] = vertex_gain[i2]
+        for c in range(3):
+            ftab[f, 9 + c] = face_tint[f, c]
+        for k in range(4):
+            itab[f, k] = materials[m, k]
+        itab[f, 4] = materials[m, 5]
+
+
+def face_tables(scene) -> tuple[np.ndarray, np.ndarray]:
+    """(ftab (F, 12) float64: the three vertices' u, v and gain and the face tint; itab (F, 5) int32: the
+    material's atlas window and wrap flag), cached on the scene. The values are exactly those
+    :func:`face_params` gathers (float32 uvs and uint8 tints are exact in float64)."""
+    t = scene._cache.get("face_tables")
+    if t is None:
+        F = len(scene.faces)
+        ftab = np.empty((F, 12), np.float64)
+        itab = np.empty((F, 5), np.int32)
+        if F:
+            _face_tables(vertex_gain(scene), scene.faces, scene.uvs, scene.face_material, scene.face_tint,
+                         scene.materials, ftab, itab)
+        t = scene._cache["face_tables"] = (ftab, itab)
+    return t
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def shade_params(P, b0, b1, b2, atlas, out, o):
     """Write the colour of a hit with barycentrics (b0, b1, b2) on the face of ``P`` into out[o, 0:3]."""
     u = b0 * P[0] + b1 * P[1] + b2 * P[2]
