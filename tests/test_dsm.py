@@ -92,3 +92,71 @@ def test_scene_import_of_a_dsm(tmp_path, capsys):
     assert e.value.code == 0
     sc = Scene.load(tmp_path / "s")
     assert sc.meta["crs"] == "EPSG:32650" and sc.n_faces == 2 * (99 * 79 - 10 * 10)   # every cell touching the 10 x 10 nodata corner is dropped
+
+
+def _dsm_heights(sc, org, E, N, f_px=4000.0):
+    """The rendered heights (world z) over a window of the DSM, seen from 300 m, 400 px wide."""
+    C = np.array([E, N, 300.0]) - org
+    cam = Camera.nadir(C, f_px, 400, 400)
+    fr = render_frame(sc, cam)
+    X, valid = cam.backproject_depth(fr.depth_m)
+    return X[:, 2] + org[2], fr
+
+
+@pytest.mark.parametrize("how", ["internal mask", "alpha band"])
+def test_voids_without_a_nodata_tag_are_holes_not_spikes(tmp_path, how):
+    """-9999 under a mask (no nodata tag): GDAL's mask makes them holes, as a nodata tag does."""
+    from whugen.scene.dsm import load_dsm
+    z = np.full((80, 100), 10.0, np.float32)
+    z[20:40, 20:40] = -9999.0
+    dsm = tmp_path / "dsm.tif"
+    prof = dict(driver="GTiff", width=100, height=80, dtype="float32", crs="EPSG:32650",
+                transform=from_origin(E0, N0, 0.5, 0.5))
+    if how == "internal mask":
+        with rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True):
+            with rasterio.open(dsm, "w", count=1, **prof) as d:
+                d.write(z, 1)
+                d.write_mask(np.where(z > -9999, 255, 0).astype(np.uint8))
+        assert not (tmp_path / "dsm.tif.msk").exists()
+    else:
+        from rasterio.enums import ColorInterp
+        with rasterio.open(dsm, "w", count=2, photometric="MINISBLACK", alpha="YES", **prof) as d:
+            d.write(z, 1)
+            d.write(np.where(z > -9999, 255, 0).astype(np.float32), 2)
+        with rasterio.open(dsm) as d:       # a float alpha band, which GDAL's own mask does not use
+            assert d.colorinterp[1] == ColorInterp.alpha
+    with rasterio.open(dsm) as d:
+        assert d.nodata is None
+    sc = load_dsm(dsm)
+    org = np.array(sc.meta["origin"])
+    assert sc.vertices[:, 2].min() + org[2] >= 10.0 - 1e-6        # no -9999 vertex: no 10 km spike
+    heights, fr = _dsm_heights(sc, org, E0 + 15.0, N0 - 15.0)     # over the void and around it
+    assert 0.1 < (~fr.valid).mean() < 0.3 and np.abs(heights - 10.0).max() < 1e-3
+
+
+def test_an_orthophotos_mask_and_16_bits(tmp_path):
+    from whugen.scene.dsm import VOID_RGB, load_dsm, ortho_to_rgb8
+    dsm, _, _ = write_rasters(tmp_path, hole=False)
+    rng = np.random.default_rng(1)
+    ortho = rng.integers(1000, 4000, (3, 160, 200)).astype(np.uint16)     # a 12-bit camera in 16-bit words
+    ortho[:, 0, 0] = 65535                                                   # one saturated pixel
+    ortho[:, 100:160, 150:200] = 0                                           # the void, masked
+    op = tmp_path / "ortho16.tif"
+    with rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True):
+        with rasterio.open(op, "w", driver="GTiff", width=200, height=160, count=3, dtype="uint16",
+                           crs="EPSG:32650", transform=from_origin(E0, N0, 0.25, 0.25)) as o:
+            o.write(ortho)
+            m = np.full((160, 200), 255, np.uint8)
+            m[100:160, 150:200] = 0
+            o.write_mask(m)
+    with rasterio.open(op) as o:
+        img, void = ortho_to_rgb8(o.read([1, 2, 3], masked=True))
+    assert void.sum() == 60 * 50 and (img[void] == VOID_RGB).all()
+    # the percentile, not the one saturated pixel, sets the scale: the typical value stays mid-grey or brighter
+    top = np.percentile(ortho[:, ~void].astype(float), 99.5)
+    assert abs(int(img[50, 50, 0]) - round(int(ortho[0, 50, 50]) * 255 / top)) <= 1 and img[50:60, 50:60].mean() > 100
+    sc = load_dsm(dsm, op)
+    org = np.array(sc.meta["origin"])
+    heights, fr = _dsm_heights(sc, org, E0 + 43.75, N0 - 32.5, 16000.0)  # 7.5 m square inside the ortho's void
+    assert fr.valid.all()                                                 # the DSM there is sound: no hole
+    assert (np.abs(fr.rgb.reshape(-1, 3).astype(int) - VOID_RGB).max(axis=1) <= 2).mean() > 0.99

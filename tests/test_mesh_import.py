@@ -155,3 +155,25 @@ def test_off_file_and_a_folder_of_tiles(tmp_path):
     whole = load_meshes([tmp_path / "m.obj"], origin=(0, 0, 0))
     cam = Camera.nadir([0.0, 0.0, 500.0], 5000.0, 300, 300)
     assert np.array_equal(render_frame(sc, cam).depth_m, render_frame(whole, cam).depth_m)
+
+
+def test_obj_material_colours_and_face_coloured_ply(tmp_path):
+    """Colours without textures: OBJ Kd, glTF base colour, PLY face colours render in their colours."""
+    import trimesh
+    (tmp_path / "k.mtl").write_text("newmtl red\nKd 0.8 0.1 0.1\nnewmtl blue\nKd 0.1 0.2 0.9\n")
+    (tmp_path / "k.obj").write_text("mtllib k.mtl\nv 0 0 0\nv 10 0 0\nv 10 10 0\nv 0 10 0\nv 20 0 0\nv 20 10 0\n"
+                                    "usemtl red\nf 1 2 3\nf 1 3 4\nusemtl blue\nf 2 5 6\nf 2 6 3\n")
+    sc = load_meshes([tmp_path / "k.obj"], origin=(0, 0, 0))
+    fr = render_frame(sc, Camera.nadir([10, 5, 100], 200, 100, 60))
+    assert np.abs(fr.rgb[30, 40].astype(int) - [204, 26, 26]).max() <= 2        # x = 5 m: red
+    assert np.abs(fr.rgb[30, 60].astype(int) - [26, 51, 230]).max() <= 2        # x = 15 m: blue
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    trimesh.Trimesh(V, F, face_colors=[[250, 10, 10, 255], [10, 250, 10, 255]], process=False).export(tmp_path / "f.ply")
+    fr = render_frame(load_meshes([tmp_path / "f.ply"], origin=(0, 0, 0)), Camera.nadir([0.5, 0.5, 10], 200, 40, 40))
+    assert np.abs(fr.rgb[26, 26].astype(int) - [250, 10, 10]).max() <= 2        # (0.8, 0.2): below the diagonal
+    assert np.abs(fr.rgb[12, 12].astype(int) - [10, 250, 10]).max() <= 2
+    mat = trimesh.visual.material.PBRMaterial(baseColorFactor=[0.2, 0.6, 0.3, 1.0])
+    trimesh.Trimesh(V, F, visual=trimesh.visual.TextureVisuals(material=mat), process=False).export(tmp_path / "g.glb")
+    fr = render_frame(load_meshes([tmp_path / "g.glb"], origin=(0, 0, 0)), Camera.nadir([0.5, 0.5, 10], 200, 40, 40))
+    assert np.abs(fr.rgb[20, 20].astype(int) - [51, 153, 77]).max() <= 2

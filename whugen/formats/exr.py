@@ -76,14 +76,45 @@ def _zip_predict(raw, out):
         prev = cur
 
 
-def _chunk(planes, y0, y1):
+@nb.njit(cache=True, nogil=True)
+def _zip_predict_words(words, order, y0, y1, out):
+    """:func:`_zip_predict` of scan lines [y0, y1) straight from the array: ``words`` (H, Wn, C) uint16 (each
+    pixel value as little-endian 16-bit words), each line the channels ``order`` one after the other. The raw
+    bytes are the words' low and high bytes in turn, so the even bytes are the low bytes, the odd the high."""
+    H, Wn, C = words.shape
+    n = (y1 - y0) * C * Wn
+    k = 0
+    prev_lo = np.int64(0)
+    prev_hi = np.int64(0)
+    for y in range(y0, y1):
+        for ci in range(C):
+            c = order[ci]
+            for x in range(Wn):
+                v = np.int64(words[y, x, c])
+                lo = v & 255
+                hi = v >> 8
+                if k == 0:
+                    out[0] = np.uint8(lo)
+                    first_hi = hi
+                else:
+                    out[k] = np.uint8((lo - prev_lo + 384) & 255)
+                    out[n + k] = np.uint8((hi - prev_hi + 384) & 255)
+                prev_lo = lo
+                prev_hi = hi
+                k += 1
+    out[n] = np.uint8((first_hi - prev_lo + 384) & 255)     # the first high byte follows the last low one
+
+
+def _chunk(words, order, y0, y1):
     """One ZIP chunk: scan lines [y0, y1), each line the channels in alphabetical order, little-endian."""
-    lines = np.stack([p[y0:y1] for p in planes], axis=1)            # (lines, channels, W)
-    raw = np.ascontiguousarray(lines.astype(lines.dtype.newbyteorder("<"))).view(np.uint8).reshape(-1)
-    pred = np.empty_like(raw)
-    _zip_predict(raw, pred)
+    pred = np.empty(2 * (y1 - y0) * words.shape[1] * words.shape[2], np.uint8)
+    _zip_predict_words(words, order, y0, y1, pred)
     comp = zlib_ng.compress(pred, 1)
-    data = comp if len(comp) < len(raw) else raw.tobytes()
+    if len(comp) >= len(pred):      # stored raw: the lines' bytes as they are
+        lines = np.ascontiguousarray(words[y0:y1][:, :, order].transpose(0, 2, 1))
+        data = lines.astype("<u2").tobytes()
+    else:
+        data = comp
     return struct.pack("<ii", y0, len(data)) + data
 
 
@@ -93,10 +124,17 @@ def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int |
     a = np.asarray(array)
     if a.dtype not in (np.float16, np.float32):
         a = a.astype(np.float32)
-    if a.ndim == 2:
-        names, planes = ["Y"], [a]
+    a = np.ascontiguousarray(a, a.dtype.newbyteorder("<"))
+    if a.ndim == 2:                 # a float32 value is two 16-bit words, low word first
+        names, order = ["Y"], np.array([0])
+        words = a.view(np.uint16).reshape(a.shape[0], -1, 1)
     elif a.ndim == 3 and a.shape[2] == 3:
-        names, planes = ["B", "G", "R"], [a[:, :, 2], a[:, :, 1], a[:, :, 0]]
+        names, order = ["B", "G", "R"], np.array([2, 1, 0])
+        if a.dtype == np.float16:
+            words = a.view(np.uint16)
+        else:                       # (H, W, 3) float32 -> per channel words interleaved: split them out
+            words = np.ascontiguousarray(a.view(np.uint16).reshape(a.shape[0], a.shape[1], 3, 2)
+                                         .transpose(0, 1, 3, 2).reshape(a.shape[0], a.shape[1] * 2, 3))
     else:
         raise WhugenError(f"{path_for_errors}: EXR takes (H, W) or (H, W, 3) arrays, got {a.shape}")
     h, w = a.shape[:2]
@@ -109,9 +147,9 @@ def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int |
     if len(starts) >= 8 and threads > 1:
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(threads) as ex:
-            chunks = list(ex.map(lambda y: _chunk(planes, y, min(h, y + ZIP_LINES)), starts))
+            chunks = list(ex.map(lambda y: _chunk(words, order, y, min(h, y + ZIP_LINES)), starts))
     else:
-        chunks = [_chunk(planes, y, min(h, y + ZIP_LINES)) for y in starts]
+        chunks = [_chunk(words, order, y, min(h, y + ZIP_LINES)) for y in starts]
     offsets, pos = [], len(head) + 8 * len(chunks)
     for c in chunks:
         offsets.append(pos)

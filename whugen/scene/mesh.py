@@ -6,8 +6,9 @@ into a whugen Scene: georeferenced, recentred, textures packed into one atlas.
   the scene's metadata and subtracted before anything becomes float32, so a model at UTM coordinates
   renders exactly like the same model at the origin.
 * Each texture becomes one material of the atlas (repeated: uv outside [0, 1] tiles, as in OpenGL);
-  trimesh's uv have v up from the bottom row, whugen's v down from the top row: v' = 1 - v. Vertex colours
-  become a per-face tint on a white material (the mean of the face's vertex colours). Faces with neither get
+  trimesh's uv have v up from the bottom row, whugen's v down from the top row: v' = 1 - v. Colours without
+  a texture become a per-face tint on a white material: a material's own colour (OBJ ``Kd``, glTF
+  ``baseColorFactor``), face colours, or the mean of the face's vertex colours. Faces with none of them get
   a neutral grey.
 """
 from __future__ import annotations
@@ -41,10 +42,23 @@ def _geometries(path: Path):
     return out
 
 
+def _material_colour(mat):
+    """A material's own RGB colour (0-255; OBJ Kd, glTF baseColorFactor), or None."""
+    for attr in ("main_color", "diffuse", "baseColorFactor"):
+        c = getattr(mat, attr, None)
+        if c is not None:
+            c = np.asarray(c, np.float64).ravel()[:3]
+            if c.size == 3 and np.isfinite(c).all():
+                return c * 255.0 if c.max() <= 1.0 and attr == "baseColorFactor" else c
+    return None
+
+
 def _texture_of(geom, path: Path):
-    """(rgb uint8 image or None, uv (N, 2) or None, vertex colours (N, 3) or None)."""
+    """(rgb uint8 image or None, uv (N, 2) or None, per-face colours (F, 3) 0-255 or None): a texture, else the
+    colours of the material, the faces or the vertices (each face the mean of its three)."""
     vis = geom.visual
     kind = getattr(vis, "kind", None)
+    nf = len(geom.faces)
     if kind == "texture":
         uv = getattr(vis, "uv", None)
         mat = getattr(vis, "material", None)
@@ -58,10 +72,13 @@ def _texture_of(geom, path: Path):
         if img is not None:
             arr = np.asarray(img.convert("RGB"))
             return arr, np.asarray(uv, np.float64), None
-        return None, None, None
+        c = _material_colour(mat) if mat is not None else None
+        return None, None, None if c is None else np.tile(c, (nf, 1))
     if kind == "vertex":
-        c = np.asarray(vis.vertex_colors)[:, :3]
-        return None, None, c.astype(np.float64)
+        c = np.asarray(vis.vertex_colors)[:, :3].astype(np.float64)
+        return None, None, c[np.asarray(geom.faces)].mean(axis=1)
+    if kind == "face":
+        return None, None, np.asarray(vis.face_colors)[:, :3].astype(np.float64)
     return None, None, None
 
 
@@ -135,15 +152,15 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
             if not np.isfinite(V).all():
                 raise WhugenError(f"{f}: the mesh has NaN or infinite vertices")
             F = np.asarray(geom.faces, np.int64)
-            img, uv, vcol = _texture_of(geom, f)
+            img, uv, fcol = _texture_of(geom, f)
             tint = np.full((len(F), 3), 128, np.uint8)
             tex = -1
             if img is not None:
                 textures.append(img)
                 tex = len(textures) - 1
                 uv = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
-            elif vcol is not None:
-                tint = np.clip(np.round(vcol[F].mean(axis=1) * (128.0 / 255.0)), 0, 255).astype(np.uint8)
+            elif fcol is not None:
+                tint = np.clip(np.round(fcol * (128.0 / 255.0)), 0, 255).astype(np.uint8)
             parts.append((V, F, uv, tex, tint, class_of_names(class_table, _names_of(geom, node, f))))
     allV = np.concatenate([p[0] for p in parts])
     if origin is None:
