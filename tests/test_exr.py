@@ -49,3 +49,19 @@ def test_opencv4_reads_our_exr_exactly(tmp_path):
     cv_n = np.load(tmp_path / "n.npy")[..., ::-1]          # OpenCV gives B, G, R: channels reversed
     assert (cv_n == n.astype(np.float16).astype(np.float32)).all()
     assert (np.load(tmp_path / "d.npy") == d).all()
+
+
+def test_the_one_pass_predictor_is_openexrs_split_and_delta():
+    """The predictor that reads the array's words in place gives the bytes of the two-step reference (the
+    line bytes split into even and odd, then each the difference to the one before plus 128)."""
+    from whugen.formats.exr import _zip_predict, _zip_predict_words
+    rng = np.random.default_rng(4)
+    for a, order in ((rng.random((9, 7, 3)).astype(np.float16).view(np.uint16), np.array([2, 1, 0])),
+                     (rng.random((9, 5)).astype(np.float32).view(np.uint16).reshape(9, 10, 1), np.array([0]))):
+        for y0, y1 in ((0, 9), (3, 5)):
+            raw = np.ascontiguousarray(a[y0:y1][:, :, order].transpose(0, 2, 1)).astype("<u2").view(np.uint8).ravel()
+            ref = np.empty_like(raw)
+            _zip_predict(raw, ref)
+            got = np.empty_like(raw)
+            _zip_predict_words(a, order, y0, y1, got)
+            assert np.array_equal(got, ref)
