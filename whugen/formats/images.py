@@ -22,16 +22,18 @@ DEPTH_SCALE = 64.0
 DEPTH_MAX_M = 65535 / DEPTH_SCALE  # 1023.984375 m
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
 def _to_u16(d, out):
-    """round(d * 64) into out; 0 for d <= 0 or non-finite; returns the largest valid depth (or -1)."""
+    """round(d * 64) into out; 0 for d <= 0 or non-finite; returns the largest valid depth (or -1). Serial
+    and without the GIL: it runs in an encoder thread beside the others (a parallel region started from such
+    a thread makes OpenMP a team of its own each time, which cost up to half a second a frame)."""
     flat = d.ravel()
     o = out.ravel()
     n = flat.size
     nchunk = 64
     step = (n + nchunk - 1) // nchunk
     mx = np.full(nchunk, -1.0)
-    for c in nb.prange(nchunk):
+    for c in range(nchunk):
         m = -1.0
         for i in range(c * step, min(n, (c + 1) * step)):
             x = np.float64(flat[i])
@@ -46,7 +48,7 @@ def _to_u16(d, out):
     return mx.max()
 
 
-def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map") -> np.ndarray:
+def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map", out: np.ndarray | None = None) -> np.ndarray:
     """Metres -> uint16 round(depth * 64); 0, negative or non-finite depths become 0 (invalid).
 
     Refuses (WhugenError naming ``source``) a map whose largest depth does not fit in 16 bits. One pass,
@@ -55,7 +57,8 @@ def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map") -> np.ndarray
     d = np.ascontiguousarray(depth_m)
     if d.dtype not in (np.float32, np.float64):
         d = d.astype(np.float64)
-    out = np.empty(d.shape, np.uint16)
+    if out is None or out.shape != d.shape or out.dtype != np.uint16:
+        out = np.empty(d.shape, np.uint16)      # (``out``: a buffer kept from frame to frame)
     dmax = _to_u16(d, out)
     if np.rint(dmax * DEPTH_SCALE) > 65535:
         raise WhugenError(f"{source}: depth {dmax:.2f} m exceeds the 16-bit PNG range "
@@ -84,8 +87,11 @@ def encode_rgb_png(rgb: np.ndarray, path_for_errors: str = "image", threads: int
     return encode_png(rgb, path_for_errors, threads)
 
 
-def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth", threads: int | None = None) -> bytes:
-    return encode_png(depth_m_to_u16(depth_m, path_for_errors), path_for_errors, threads)
+def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth", threads: int | None = None,
+                     out: np.ndarray | None = None) -> bytes:
+    """The depth PNG's bytes; ``out``: a uint16 buffer of the map's shape for the stored values (a renderer
+    writing frame after frame keeps one: fresh 60 MB arrays cost page faults every frame)."""
+    return encode_png(depth_m_to_u16(depth_m, path_for_errors, out), path_for_errors, threads)
 
 
 def write_rgb_png(path, rgb: np.ndarray, threads: int | None = None) -> Path:

@@ -191,9 +191,10 @@ def _prepare(img: np.ndarray) -> tuple[str, np.ndarray, bytes]:
         kind, rows = "grey16", img
     elif img.dtype == np.uint8 and img.ndim == 2:
         kind, rows = "grey8", img
-    elif img.dtype == np.uint16 and img.ndim == 3 and img.shape[2] == 3:
-        kind = "rgb16"
-        rows = img.astype(">u2").view(np.uint8).reshape(img.shape[0], img.shape[1] * 6)
+    elif img.dtype.kind == "u" and img.dtype.itemsize == 2 and img.ndim == 3 and img.shape[2] == 3:
+        kind = "rgb16"          # big-endian rows: a '>u2' array is used as it is, without a copy
+        big = img if img.dtype.byteorder == ">" else img.astype(">u2")
+        rows = np.ascontiguousarray(big).view(np.uint8).reshape(img.shape[0], img.shape[1] * 6)
     else:
         raise ValueError("the PNG encoder takes uint8 (H, W, 3), uint16 (H, W), uint8 (H, W) or uint16 (H, W, 3), "
                          f"got {img.dtype} {img.shape}")
@@ -209,7 +210,7 @@ def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str |
     maps, whose smooth rows compress well with matching. ``threads``: default, every core.
     """
     img = np.asarray(img)
-    if img.dtype.kind == "u" and img.dtype.itemsize == 2 and img.dtype.byteorder == ">":
+    if img.dtype.kind == "u" and img.dtype.itemsize == 2 and img.dtype.byteorder == ">" and img.ndim == 2:
         img = img.astype(np.uint16)
     kind, rows, ihdr = _prepare(img)
     h = img.shape[0]

@@ -163,13 +163,22 @@ def _nearest_label(uv, mat, label_atlas) -> int:
     return int(label_atlas[y + idx[1], x + idx[0]])
 
 
-@nb.njit(parallel=True, cache=True)
-def pack_instances(semantic, instance, out):
-    """out (H, W, 3) uint16 = (class, id >> 16, id & 0xFFFF): the Instances/ encoding."""
+@nb.njit(cache=True, nogil=True)
+def pack_instances(semantic, instance, out, big_endian=False):
+    """out (H, W, 3) uint16 = (class, id >> 16, id & 0xFFFF): the Instances/ encoding (serial, without the
+    GIL: it runs in an encoder thread, see formats.images._to_u16). ``big_endian``: each value's bytes
+    swapped, so that ``out.view('>u2')`` holds the values in PNG's byte order without a copy."""
     H, W = semantic.shape
-    for i in nb.prange(H):
+    for i in range(H):
         for j in range(W):
             v = instance[i, j]
-            out[i, j, 0] = semantic[i, j]
-            out[i, j, 1] = np.uint16(v >> 16)
-            out[i, j, 2] = np.uint16(v & 0xFFFF)
+            a = np.uint16(semantic[i, j])
+            b = np.uint16(v >> 16)
+            c = np.uint16(v & 0xFFFF)
+            if big_endian:
+                a = np.uint16(((a & 255) << 8) | (a >> 8))
+                b = np.uint16(((b & 255) << 8) | (b >> 8))
+                c = np.uint16(((c & 255) << 8) | (c >> 8))
+            out[i, j, 0] = a
+            out[i, j, 1] = b
+            out[i, j, 2] = c

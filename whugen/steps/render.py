@@ -140,16 +140,20 @@ def frame_complete(out: Path, name: str, layers=(), rig: bool = False, float_dep
     return all(q.is_file() for q in p.values())
 
 
-def instance_rgb16(semantic: np.ndarray, instance: np.ndarray) -> np.ndarray:
-    """The Instances/ PNG: 16-bit RGB of (class, instance id >> 16, instance id & 0xFFFF)."""
+def instance_rgb16(semantic: np.ndarray, instance: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The Instances/ PNG: 16-bit RGB of (class, instance id >> 16, instance id & 0xFFFF) (into ``out``, a
+    buffer kept from frame to frame, when it has the shape), as a big-endian ('>u2') view: PNG's own byte
+    order, which the encoder takes without a copy."""
     from ..render.layers import pack_instances
-    out = np.empty(semantic.shape + (3,), np.uint16)
-    pack_instances(np.ascontiguousarray(semantic), np.ascontiguousarray(instance), out)
-    return out
+    if out is None or out.shape != semantic.shape + (3,) or out.dtype != np.uint16:
+        out = np.empty(semantic.shape + (3,), np.uint16)
+    pack_instances(np.ascontiguousarray(semantic), np.ascontiguousarray(instance), out, True)
+    return out.view(">u2")
 
 
-def _encode_layers(fr, paths, threads: int | None = None) -> dict:
-    """(path -> a function making its bytes) for a frame's layer files."""
+def _encode_layers(fr, paths, threads: int | None = None, bufs=None) -> dict:
+    """(path -> a function making its bytes) for a frame's layer files (``bufs``: the task's FrameBuffers,
+    taken in its own thread, for the packed instances)."""
     from ..formats.exr import encode_exr
     from ..formats.images import encode_png
     jobs = {}
@@ -159,8 +163,9 @@ def _encode_layers(fr, paths, threads: int | None = None) -> dict:
         sem = fr.layers.get("semantic")
         if sem is None:
             raise WhugenError("the instance layer is written with its class: render the semantic layer too")
-        jobs[paths["instance"]] = lambda: encode_png(instance_rgb16(sem, fr.layers["instance"]), str(paths["instance"]),
-                                                     threads, "fast")
+        keep = None if bufs is None else bufs.get("instances_rgb16", sem.shape + (3,), np.uint16)
+        jobs[paths["instance"]] = lambda: encode_png(instance_rgb16(sem, fr.layers["instance"], keep),
+                                                     str(paths["instance"]), threads, "fast")
     if "normals" in fr.layers:
         jobs[paths["normals"]] = lambda: encode_exr(fr.layers["normals"], str(paths["normals"]), threads)
     return jobs
@@ -260,9 +265,16 @@ def _render_one(ctx, name):
     t1 = time.perf_counter()
     rig = plan.rig is not None
     paths = frame_paths(out, name, st.layers, rig, bool(st.float_depth), lens_cam is not None)
-    encode_depth = _encode_depth_exr if rig else encode_depth_png
+    bufs = ctx.get("buffers")
+    if rig:
+        encode_depth = _encode_depth_exr
+    else:       # the stored values into a buffer of this thread's, kept from frame to frame
+        keep = None if bufs is None else bufs.get("depth_u16", fr.depth_m.shape, np.uint16)
+
+        def encode_depth(d, path, threads=None):
+            return encode_depth_png(d, path, threads, keep)
     if st.layers or "depth_float" in paths:   # several files: one encoder per core, each single-threaded
-        layer_jobs = _encode_layers(fr, paths, threads=1)
+        layer_jobs = _encode_layers(fr, paths, threads=1, bufs=bufs)
         if "depth_float" in paths:
             layer_jobs[paths["depth_float"]] = lambda: _encode_depth_exr(fr.depth_m, str(paths["depth_float"]), 1)
         with ThreadPoolExecutor(default_threads()) as ex:
