@@ -288,51 +288,59 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
         last = -1
         n_cov = 0
         P = face_params_tab(0, ftab, itab)
+        # the winner face's layer values, gathered when the face changes (every dozen pixels or so)
+        f_cls = np.uint16(0)
+        f_lab = False
+        f_inst = np.uint32(0)
+        n0 = np.uint16(0)
+        n1 = np.uint16(0)
+        n2 = np.uint16(0)
         for py in range(Y0, Y1 + 1):
             for px in range(X0, X1 + 1):
                 f = fb[py - Y0, px - X0]
                 if want_face:
                     face_out[py, px] = f
-                if f >= 0:
-                    depth_out[py, px] = zd[py - Y0, px - X0]
-                    n_cov += 1
-                else:
+                if f < 0:
                     depth_out[py, px] = 0.0
-                if want_layers:
-                    if f < 0:
+                    if want_layers:
                         sem_out[py, px] = 0
                         inst_out[py, px] = 0
-                        for c in range(3):
-                            nrm_out[py, px, c] = 0
-                    else:
-                        if f != last:
-                            P = face_params_tab(f, ftab, itab)
-                            last = f
-                        cls = face_class[f]
-                        if mat_labelled[face_material[f]]:
-                            b1 = wb1[py - Y0, px - X0]
-                            b2 = wb2[py - Y0, px - X0]
-                            lab = texel_label(P, 1.0 - b1 - b2, b1, b2, label_atlas)
-                            if lab > 0:
-                                cls = lab
-                        sem_out[py, px] = cls
-                        inst_out[py, px] = face_inst[f]
-                        for c in range(3):
-                            nrm_out[py, px, c] = face_nrm[f, c]
-                if not shade_rgb:
+                        nrm_out[py, px, 0] = 0
+                        nrm_out[py, px, 1] = 0
+                        nrm_out[py, px, 2] = 0
+                    if shade_rgb:
+                        o = py * width + px
+                        rgb_flat[o, 0] = bg[0]
+                        rgb_flat[o, 1] = bg[1]
+                        rgb_flat[o, 2] = bg[2]
                     continue
-                o = py * width + px
-                if f < 0:
-                    rgb_flat[o, 0] = bg[0]
-                    rgb_flat[o, 1] = bg[1]
-                    rgb_flat[o, 2] = bg[2]
-                    continue
-                b1 = wb1[py - Y0, px - X0]
-                b2 = wb2[py - Y0, px - X0]
+                depth_out[py, px] = zd[py - Y0, px - X0]
+                n_cov += 1
                 if f != last:
                     P = face_params_tab(f, ftab, itab)
                     last = f
-                shade_params(P, 1.0 - b1 - b2, b1, b2, atlas, rgb_flat, o)
+                    if want_layers:
+                        f_cls = face_class[f]
+                        f_lab = mat_labelled[face_material[f]] != 0
+                        f_inst = face_inst[f]
+                        n0 = face_nrm[f, 0]
+                        n1 = face_nrm[f, 1]
+                        n2 = face_nrm[f, 2]
+                b1 = wb1[py - Y0, px - X0]
+                b2 = wb2[py - Y0, px - X0]
+                if want_layers:
+                    cls = f_cls
+                    if f_lab:
+                        lab = texel_label(P, 1.0 - b1 - b2, b1, b2, label_atlas)
+                        if lab > 0:
+                            cls = lab
+                    sem_out[py, px] = cls
+                    inst_out[py, px] = f_inst
+                    nrm_out[py, px, 0] = n0
+                    nrm_out[py, px, 1] = n1
+                    nrm_out[py, px, 2] = n2
+                if shade_rgb:
+                    shade_params(P, 1.0 - b1 - b2, b1, b2, atlas, rgb_flat, py * width + px)
         covered[t] = n_cov
 
 
