@@ -1,5 +1,6 @@
 """OSGB productions built here with the real osgconv (textured tiles, PagedLOD roots naming finer files,
 several levels, a metadata.xml), imported and rendered like the source meshes."""
+import re
 import shutil
 import subprocess
 
@@ -169,3 +170,81 @@ def test_lod_levels(production, tmp_path):
     assert [p.name for p in finest_files(root_a, work, 2)] == [p.name for p in finest_files(root_a, work)]
     assert [p.name for p in finest_files(root_b, work, 5)] == ["Tile_+001_+000_L17_0.osgb"]   # ends earlier
     assert [p.name for p in finest_files(root_b, work, 0)] == ["Tile_+001_+000.osgb"]
+
+
+HEAD = "#Ascii Scene\n#Version 161\n#Generator OpenSceneGraph 3.6.5\n\n"
+EMBED = ("-O", "noRotation WriteImageHint=IncludeFile")
+
+
+def _node_text(obj, work, id_offset):
+    """The root node block of an OBJ converted by osgconv (texture embedded), its UniqueIDs shifted so that
+    several can live in one file."""
+    osgb, osgt = work / (obj.stem + ".osgb"), work / (obj.stem + ".osgt")
+    osgconv(obj, osgb, obj.parent, *EMBED)
+    osgconv(osgb, osgt, work)
+    t = osgt.read_text()
+    osgb.unlink()
+    osgt.unlink()
+    t = t[t.index("osg::"):]
+    return re.sub(r"UniqueID (\d+)", lambda m: f"UniqueID {int(m.group(1)) + id_offset}", t)
+
+
+def _paged_node(uid, names, children_text=None):
+    """A PagedLOD naming ``names`` (an empty name: the range its inline children serve), in the property order
+    osgconv reads (the Group's children after the LOD's and PagedLOD's own properties)."""
+    n = len(names)
+    return (f"osg::PagedLOD {{\n  UniqueID {uid}\n  CenterMode USER_DEFINED_CENTER\n  UserCenter 0 0 0 100\n"
+            f"  RangeMode PIXEL_SIZE_ON_SCREEN\n  RangeList {n} {{\n" + "".join("    0 1e+30\n" for _ in names)
+            + f"  }}\n  DatabasePath FALSE\n  RangeDataList {n} {{\n" + "".join(f'    "{x}"\n' for x in names)
+            + f"  }}\n  PriorityList {n} {{\n" + "".join("    0 1\n" for _ in names) + "  }\n"
+            + (f"  Children 1 {{\n{children_text}\n  }}\n" if children_text else "") + "}\n")
+
+
+def test_mixed_nodes_keep_their_own_geometry_and_a_shared_file_is_converted_once(tmp_path):
+    """A root holding the finest geometry of one part (a plain node), a PagedLOD whose coarse inline child
+    is replaced by two finer files, and a second PagedLOD naming one of those files again."""
+    from whugen.scene.osgb import load_osgb
+    src = tmp_path / "src"
+    src.mkdir()
+    prod = tmp_path / "prod"
+    tile = prod / "Data" / "Tile_+000_+000"
+    tile.mkdir(parents=True)
+    (prod / "metadata.xml").write_text("<?xml version='1.0' encoding='utf-8'?>\n<ModelMetadata version='1'>"
+                                       "<SRS>EPSG:32650</SRS><SRSOrigin>500000,3300000,10</SRSOrigin></ModelMetadata>\n")
+    write_textured_quad_obj(src / "m0.obj", -80, -30, -40, 30, 0.0, 4)       # finest, in the root itself
+    write_textured_quad_obj(src / "a0.obj", -40, -30, 0, 30, 0.0, 1)
+    write_textured_quad_obj(src / "a1.obj", 0, -30, 40, 30, 0.0, 2)
+    coarse = tmp_path / "coarse"
+    coarse.mkdir()
+    write_textured_quad_obj(coarse / "c.obj", -40, -30, 40, 30, 3.0, 9)       # 3 m above: it must not show
+    for k in (0, 1):
+        osgconv(src / f"a{k}.obj", tile / f"Tile_+000_+000_L17_{k}.osgb", src, *EMBED)
+    kids = ["Tile_+000_+000_L17_0.osgb", "Tile_+000_+000_L17_1.osgb"]
+    root = (f"osg::Group {{\n  UniqueID 9000\n  Children 3 {{\n{_node_text(src / 'm0.obj', tmp_path, 100)}\n"
+            f"{_paged_node(9001, [''] + kids, _node_text(coarse / 'c.obj', tmp_path, 200))}\n"
+            f"{_paged_node(9002, kids[1:])}\n  }}\n}}\n")
+    (tile / "root.osgt").write_text(HEAD + root)
+    osgconv(tile / "root.osgt", tile / "Tile_+000_+000.osgb", tile)
+    (tile / "root.osgt").unlink()
+    sc, failed = load_osgb(prod)
+    assert failed == [] and sc.n_faces == 6                   # m0, a0, a1: each once, the coarse quad gone
+    ref = load_meshes(sorted(src.glob("*.obj")))
+    ref.meta["origin"] = (np.array(ref.meta["origin"]) + SRS_ORIGIN).tolist()
+    C = np.array(SRS_ORIGIN) + [-20.0, 0.0, 300.0]
+    a, b = _render_world(sc, C, (600, 300)), _render_world(ref, C, (600, 300))
+    assert a.valid.mean() > 0.5 and np.array_equal(a.valid, b.valid)
+    assert np.abs(a.depth_m - b.depth_m).max() <= 1 / 64
+    assert (np.abs(a.rgb.astype(int) - b.rgb).max(axis=-1) <= 2).mean() > 0.99
+
+
+def test_osgconv_timeouts_and_enu_frames(production, monkeypatch):
+    import whugen.scene.osgb as O
+    prod, _ = production
+    monkeypatch.setattr(O, "OSGCONV_TIMEOUT_S", 0.001)        # every call runs past it: every tile skipped
+    with pytest.raises(WhugenError, match="no tile could be converted .*osgconv ran past 0.001 s"):
+        O.load_osgb(prod)
+    monkeypatch.undo()
+    (prod / "metadata.xml").write_text("<ModelMetadata><SRS>ENU:30.5,114.3</SRS><SRSOrigin>0,0,0</SRSOrigin>"
+                                       "</ModelMetadata>")
+    sc, _ = O.load_osgb(prod)
+    assert "local east-north-up" in sc.meta["frame"] and "30.5,114.3" in sc.meta["frame"]

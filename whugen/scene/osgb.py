@@ -1,13 +1,20 @@
 """ContextCapture / Smart3D OSGB productions through OpenSceneGraph's ``osgconv`` (Debian: openscenegraph).
 
 A production is ``metadata.xml`` (``<SRS>`` EPSG:n or ENU:lat,lon, ``<SRSOrigin>`` x,y,z) and
-``Data/Tile_*/Tile_*.osgb`` roots whose PagedLOD nodes name finer files (relative to the tile's folder).
-whugen follows the PagedLOD file names down to the finest level (the leaves), or to ``lod`` levels below
-the root, converts each of those files to OBJ with its textures (``-O OutputTextureFiles``, run inside the
-output folder because osgconv writes textures relative to the working directory), and reads the OBJs as
+``Data/Tile_*/Tile_*.osgb`` roots whose PagedLOD nodes name finer files (relative to the file's folder, or
+to the node's DatabasePath when it sets one). whugen follows every PagedLOD node on its own, down to the
+finest level (or ``lod`` levels below the root): a file's geometry outside the nodes that name a finer file
+is kept (a file may hold the finest geometry of some parts and links to finer files for others), the
+coarse geometry of a node with a finer file is replaced by that file, and a file named by two parents is
+converted once. Each file is converted to OBJ with its textures (``-O OutputTextureFiles``, run inside the
+output folder because osgconv writes textures relative to the working directory; a file whose linked
+nodes were cut goes through its text form with those nodes' children removed), and the OBJs are read as
 meshes. Vertices are relative to SRSOrigin, which becomes part of the scene's origin. osgconv exits 0 even
-when it writes nothing, so every output is checked. A tile that cannot be converted is skipped with a
-warning naming the file; the summary lists them.
+when it writes nothing, so every output is checked. A tile that cannot be converted (osgconv fails, crashes
+or runs past ``OSGCONV_TIMEOUT_S``) is skipped with a warning naming the file; the summary lists them.
+
+An ``ENU:lat,lon`` production is kept in its local east-north-up frame (metres from the tangent point,
+not georeferenced): scene.json says so (``frame``).
 """
 from __future__ import annotations
 
@@ -60,48 +67,145 @@ def read_metadata(root: Path) -> tuple[str, np.ndarray]:
     return srs, origin
 
 
-def _run(args, cwd) -> str:
-    r = subprocess.run([osgconv_path(), *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+#: seconds one osgconv call may take before its file (and tile) is skipped
+OSGCONV_TIMEOUT_S = 600
+
+
+def _run(args, cwd, what: Path | None = None) -> str:
+    """osgconv ``args`` in ``cwd``; its output. A timeout or a crash (a signal) is a WhugenError naming
+    ``what``."""
+    name = what if what is not None else args[-2] if len(args) >= 2 else "osgconv"
+    try:
+        r = subprocess.run([osgconv_path(), *args], cwd=cwd, capture_output=True, text=True,
+                           timeout=OSGCONV_TIMEOUT_S, errors="replace")
+    except subprocess.TimeoutExpired:
+        raise WhugenError(f"{name}: osgconv ran past {OSGCONV_TIMEOUT_S} s") from None
+    if r.returncode < 0:
+        raise WhugenError(f"{name}: osgconv crashed (signal {-r.returncode})")
     return (r.stdout + r.stderr).strip()
+
+
+_TOKENS = re.compile(r'"(?:[^"\\]|\\.)*"|[{}]')
+
+
+def _block_end(text: str, open_at: int) -> int:
+    """The index just past the brace that closes the one at ``open_at`` (quoted strings skipped)."""
+    depth = 0
+    for m in _TOKENS.finditer(text, open_at):
+        tok = m.group()
+        if tok == "{":
+            depth += 1
+        elif tok == "}":
+            depth -= 1
+            if depth == 0:
+                return m.end()
+    raise ValueError("unbalanced braces")
+
+
+def _direct(text: str, start: int, end: int, prop: str):
+    """(start, brace, end) of property ``prop`` directly inside the block text[start:end] (depth 1)."""
+    depth = 0
+    pat = re.compile(r"\b" + prop + r"\b[^{}\n]*\{")
+    pos = start
+    for m in _TOKENS.finditer(text, start, end):
+        tok = m.group()
+        if tok == "{":
+            if depth == 1:
+                hit = pat.search(text, pos, m.end())
+                if hit and hit.end() == m.end():
+                    return hit.start(), m.start(), _block_end(text, m.start())
+            depth += 1
+        elif tok == "}":
+            depth -= 1
+        pos = m.end()
+    return None
+
+
+def parse_paged(text: str, folder: Path) -> tuple[list[Path], str, int]:
+    """The files a file's PagedLOD nodes name (in the osgt text form), the text with the children of those
+    nodes removed (the coarse geometry their files replace), and how many geometries the cut text keeps."""
+    kids, cuts = [], []
+    for m in re.finditer(r"osg::PagedLOD\s*\{", text):
+        start, brace = m.start(), m.end() - 1
+        if any(a <= start < b for a, b in cuts):
+            continue            # inside a node already cut
+        end = _block_end(text, brace)
+        rd = _direct(text, start, end, "RangeDataList")
+        names = [n for n in re.findall(r'"([^"]*)"', text[rd[1]:rd[2]]) if n] if rd else []
+        if not names:
+            continue            # a node without finer files: its geometry is the finest there is
+        base = folder
+        dbp = re.search(r'\bDatabasePath\s+TRUE\s+"([^"]*)"', text[start:end])
+        if dbp and dbp.group(1):
+            p = Path(dbp.group(1))
+            base = p if p.is_absolute() else folder / p
+        kids += [base / n for n in names]
+        ch = _direct(text, start, end, "Children")
+        if ch:
+            cuts.append((ch[0], ch[2]))
+    cut = text
+    for a, b in sorted(cuts, reverse=True):
+        cut = cut[:a] + cut[b:]
+    return kids, cut, len(re.findall(r"osg::Geometry\s*\{", cut))
 
 
 def paged_children(osgb: Path, work: Path) -> list[Path]:
     """The files a tile file's PagedLOD nodes name (via osgconv's text form); raises WhugenError if osgconv
     cannot read the file."""
+    return _read_paged(osgb, work)[0]
+
+
+def _read_paged(osgb: Path, work: Path):
     out = work / (osgb.stem + ".osgt")
-    msg = _run([str(osgb.resolve()), str(out)], work)
+    msg = _run([str(osgb.resolve()), str(out)], work, osgb)
     if not out.exists():
         raise WhugenError(f"{osgb}: osgconv cannot read it ({msg.splitlines()[-1] if msg else 'no output'})")
     text = out.read_text(errors="replace")
     out.unlink()
-    names = []
-    for block in re.finditer(r"RangeDataList\s+\d+\s*\{(.*?)\}", text, re.S):
-        names += [n for n in re.findall(r'"([^"]*)"', block.group(1)) if n]
-    return [osgb.parent / n for n in names]
+    try:
+        return parse_paged(text, osgb.parent)
+    except ValueError as e:
+        raise WhugenError(f"{osgb}: osgconv's text form does not parse ({e})") from None
 
 
 def finest_files(root_file: Path, work: Path, lod: int | None = None) -> list[Path]:
     """The files below a tile root whose PagedLODs name no finer file (the finest level), or, with
     ``lod``, the files ``lod`` levels below the root (a branch that ends earlier gives its last file)."""
-    out, frontier = [], [(root_file, 0)]
+    return [f for f, _ in finest_parts(root_file, work, lod)]
+
+
+def finest_parts(root_file: Path, work: Path, lod: int | None = None) -> list[tuple[Path, str | None]]:
+    """(file, None) for each file to convert whole, and (file, cut text) for each file whose geometry outside
+    its linked PagedLOD nodes must be kept; every file once, however many parents name it."""
+    out, frontier, seen = [], [(root_file, 0)], {root_file.resolve()}
     while frontier:
         f, level = frontier.pop(0)
-        kids = paged_children(f, work)
+        kids, cut, kept = _read_paged(f, work)
         missing = [k for k in kids if not k.is_file()]
         if missing:
             raise WhugenError(f"{f}: names a finer file that does not exist: {missing[0].name}")
         if not kids or (lod is not None and level >= lod):
-            out.append(f)
-        else:
-            frontier += [(k, level + 1) for k in kids]
+            out.append((f, None))
+            continue
+        if kept:                # geometry of nodes without a finer file
+            out.append((f, cut))
+        for k in kids:
+            if k.resolve() not in seen:
+                seen.add(k.resolve())
+                frontier.append((k, level + 1))
     return out
 
 
-def convert_to_obj(osgb: Path, out_dir: Path) -> Path:
-    """osgconv one file to OBJ with its textures into ``out_dir``; checks that something was written."""
+def convert_to_obj(osgb: Path, out_dir: Path, text: str | None = None) -> Path:
+    """osgconv one file to OBJ with its textures into ``out_dir`` (``text``: convert this osgt form of it
+    instead, its linked nodes cut); checks that something was written."""
     out_dir.mkdir(parents=True, exist_ok=True)
     obj = out_dir / (osgb.stem + ".obj")
-    msg = _run(["-O", "OutputTextureFiles", str(osgb.resolve()), obj.name], out_dir)
+    src = osgb.resolve()
+    if text is not None:
+        src = out_dir / (osgb.stem + ".cut.osgt")
+        src.write_text(text)
+    msg = _run(["-O", "OutputTextureFiles", str(src), obj.name], out_dir, osgb)
     if not obj.exists() or obj.stat().st_size == 0:
         raise WhugenError(f"{osgb}: osgconv wrote no OBJ ({msg.splitlines()[-1] if msg else 'no output'})")
     mtl = obj.with_suffix(".mtl")
@@ -136,9 +240,8 @@ def load_osgb(production, lod: int | None = None, warn=lambda m: None):
         work = Path(tmp)
         for t in tiles:
             try:
-                files = finest_files(t, work, lod)
-                for i, f in enumerate(files):
-                    objs.append(convert_to_obj(f, work / t.stem / f"{i:05d}"))
+                for i, (f, cut) in enumerate(finest_parts(t, work, lod)):
+                    objs.append(convert_to_obj(f, work / t.stem / f"{i:05d}", cut))
             except WhugenError as e:
                 failed.append(str(e))
                 warn(f"skipped tile {t.parent.name}: {e}")
@@ -149,4 +252,7 @@ def load_osgb(production, lod: int | None = None, warn=lambda m: None):
     sc.meta.update({"generator": "whugen.scene.osgb", "production": str(root), "crs": srs,
                     "srs_origin": srs_origin.tolist(), "origin": (srs_origin + local).tolist(),
                     "sources": [str(t) for t in tiles], "failed_tiles": failed, "lod": lod})
+    if srs.startswith("ENU"):
+        sc.meta["frame"] = (f"local east-north-up metres about the tangent point {srs[4:].strip()} (lat, lon), "
+                            "shifted by SRSOrigin; not georeferenced")
     return sc, failed
