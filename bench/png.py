@@ -8,7 +8,7 @@ Every codec encodes the same batch with a pool of as many worker threads as ther
 release the GIL), so the figure is throughput, not one call: four frames, or all 392 tiles. whugen's own
 encoder runs one thread per image inside the pool (and, for one frame alone, its bands on every core).
 
-Encoders: whugen (Huffman-only for RGB, ISA-L level 1 for depth, banded), OpenCV `imencode` at
+Encoders: whugen (zlib-ng, Huffman-only for RGB, level 2 for depth, banded), OpenCV `imencode` at
 IMWRITE_PNG_COMPRESSION 1 with the default strategy and with IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
 imagecodecs `png_encode` (libpng) at level 1 with the Huffman-only strategy and the Up filter, and
 imagecodecs `spng_encode` (libspng) at level 1. Decoders: OpenCV `imdecode`, imagecodecs `png_decode` and

@@ -7,8 +7,9 @@
 * ZIP compression (every EXR reader has it), float32 or half, scan lines in increasing y.
 
 Writing is whugen's own (:func:`encode_exr`): the ZIP compression of OpenEXR (16-line chunks, even bytes
-then odd bytes, a byte-delta predictor, zlib), the chunks deflated in parallel by ISA-L (python-isal) at
-level 1, which is faster than zlib-ng's level 1 on these bytes and packs them tighter (``bench/exr.py``). On a
+then odd bytes, a byte-delta predictor, zlib), the chunks deflated in parallel with zlib-ng at level 1
+(ISA-L's level 1 is faster, but its output varies from process to process: files must be byte-identical
+whatever executor wrote them). On a
 5376 x 5376 half-float normal map it is several times faster than the ``openexr`` package's writer
 (``bench/exr.py``), which it is tested against (``tests/test_exr.py``: the package and OpenCV 4.x read its
 files back to the same values). Reading goes through the ``openexr`` package.
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numba as nb
 import numpy as np
-from isal import isal_zlib
+from zlib_ng import zlib_ng
 
 from .. import WhugenError
 from .atomic import atomic_write_bytes
@@ -110,7 +111,7 @@ def _chunk(words, order, y0, y1):
     """One ZIP chunk: scan lines [y0, y1), each line the channels in alphabetical order, little-endian."""
     pred = np.empty(2 * (y1 - y0) * words.shape[1] * words.shape[2], np.uint8)
     _zip_predict_words(words, order, y0, y1, pred)
-    comp = isal_zlib.compress(pred, 1)
+    comp = zlib_ng.compress(pred, 1)
     if len(comp) >= len(pred):      # stored raw: the lines' bytes as they are
         lines = np.ascontiguousarray(words[y0:y1][:, :, order].transpose(0, 2, 1))
         data = lines.astype("<u2").tobytes()

@@ -3,7 +3,7 @@
 Writing: rows are cut into fixed bands of ``BAND_ROWS`` rows. Inside a band every row is filtered with
 PNG's 'Up' filter; the first row of a band is stored unfiltered ('None'), so a band depends on no other.
 Each band is deflated on its own in a thread (RGB: one Huffman-only block by whugen's numba block writer,
-:mod:`.deflate`; 16-bit maps: ISA-L level 1, whose string matching pays on smooth depth rows; both
+:mod:`.deflate`; 16-bit maps: zlib-ng level 2, whose string matching pays on smooth depth rows; both
 release the GIL), and the raw deflate streams are joined with sync flushes into one valid zlib stream
 (as pigz does). The band size is fixed,
 not tied to the thread count, so the bytes are the same whatever the number of threads. Any PNG reader
@@ -24,19 +24,19 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numba as nb
 import numpy as np
-from isal import isal_zlib
 from zlib_ng import zlib_ng
 
 from .deflate import CL_ORDER, huffman_block
 
 BAND_ROWS = 256
 #: (zlib strategy, level) per strategy name; "huffman" is whugen's own Huffman-only block writer
-#: (formats/deflate.py), which codes what zlib-ng's Z_HUFFMAN_ONLY does, about 2.8x faster. "default" (the
-#: full-size 16-bit maps) and "fast" (the many small 16-bit tiles of crop and stereo) are ISA-L's level 1
-#: (python-isal): on a frame's depth map 2x faster than zlib-ng's level 2 for the same size (3.9 vs 3.8 MiB),
-#: on a 768 x 384 depth tile 1.5x faster than zlib-ng's level 1 and 22 % smaller (docs/performance.md)
-_STRATEGIES = {"huffman": (zlib_ng.Z_HUFFMAN_ONLY, 1), "default": (isal_zlib.Z_DEFAULT_STRATEGY, 1),
-               "fast": (isal_zlib.Z_DEFAULT_STRATEGY, 1)}
+#: (formats/deflate.py), which codes what zlib-ng's Z_HUFFMAN_ONLY does, about 2.8x faster
+#: "fast" (level 1) is for the many small 16-bit tiles of crop and stereo: 15 % faster than level 2 for files
+#: about 40 % larger (a depth tile is some 4 % of its RGB tile). (ISA-L's level 1 was 1.5-2x faster for the
+#: same size, but its output is not reproducible: it varies from process to process, and the files must be
+#: byte-identical whatever executor wrote them.)
+_STRATEGIES = {"huffman": (zlib_ng.Z_HUFFMAN_ONLY, 1), "default": (zlib_ng.Z_DEFAULT_STRATEGY, 2),
+               "fast": (zlib_ng.Z_DEFAULT_STRATEGY, 1)}
 _SIG = b"\x89PNG\r\n\x1a\n"
 INDEX_CHUNK = b"whIX"
 #: bands are coded or decoded in a thread pool only from this many on: for a tile (two bands of a 768 x 384
@@ -157,8 +157,8 @@ def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str) -> tuple
         out = huffman_block(filt.reshape(-1), last, CL_ORDER, counts).tobytes()
     else:
         strat, level = _STRATEGIES[strategy]
-        comp = isal_zlib.compressobj(level, isal_zlib.DEFLATED, -15, 9, strat)
-        out = comp.compress(filt) + comp.flush(isal_zlib.Z_FINISH if last else isal_zlib.Z_SYNC_FLUSH)
+        comp = zlib_ng.compressobj(level, zlib_ng.DEFLATED, -15, 9, strat)
+        out = comp.compress(filt) + comp.flush(zlib_ng.Z_FINISH if last else zlib_ng.Z_SYNC_FLUSH)
     return out, zlib_ng.adler32(filt), filt.size
 
 
@@ -208,7 +208,7 @@ def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str |
     """PNG bytes of a uint8 (H, W, 3) RGB image or a uint16 (H, W) grey image (channel order as given).
 
     ``strategy``: "huffman" (no string matching, level 1: about 1.4x faster on photographic images for
-    ~15 % larger files) or "default" (ISA-L level 1). None picks huffman for 8-bit RGB and default for 16-bit
+    ~15 % larger files) or "default" (level 2). None picks huffman for 8-bit RGB and default for 16-bit
     maps, whose smooth rows compress well with matching. ``threads``: default, every core.
     """
     img = np.asarray(img)
