@@ -92,10 +92,12 @@ def test_kill_9_during_crop_then_rerun(tmp_path, small_fullsize):
     args = ["crop", small_fullsize, "-o", out, "--views", 3, "--tile-size", 64, 32, "--jobs", 2]
     proc = subprocess.Popen(WHUGEN + [str(a) for a in args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
-    units = out / "reports" / "units"
-    assert _kill_when(proc, lambda: len(list(units.glob("*.json"))) >= 2 if units.is_dir() else False)
-    n_done = len(list(units.glob("*.json")))
-    assert n_done < 9, "the kill must land part-way"
+    units, frames = out / "reports" / "units", out / "reports" / "frames"
+    # killed while frames are being cut (the unit reports come last, all in a moment, so a kill timed on
+    # them lands after the end on a fast machine)
+    assert _kill_when(proc, lambda: len(list(frames.glob("*.json"))) >= 2 if frames.is_dir() else False)
+    n_done = len(list(units.glob("*.json"))) if units.is_dir() else 0
+    assert n_done < 9 and len(list(frames.glob("*.json"))) < 15, "the kill must land part-way"
     res = _run(args)
     assert res.returncode == 0, res.stderr
     assert len(list(units.glob("*.json"))) == 9
