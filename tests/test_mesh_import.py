@@ -177,3 +177,20 @@ def test_obj_material_colours_and_face_coloured_ply(tmp_path):
     trimesh.Trimesh(V, F, visual=trimesh.visual.TextureVisuals(material=mat), process=False).export(tmp_path / "g.glb")
     fr = render_frame(load_meshes([tmp_path / "g.glb"], origin=(0, 0, 0)), Camera.nadir([0.5, 0.5, 10], 200, 40, 40))
     assert np.abs(fr.rgb[20, 20].astype(int) - [51, 153, 77]).max() <= 2
+
+
+def test_vertex_colours_blend_across_a_face(tmp_path):
+    """A triangle whose corners have different colours renders the barycentric blend of them (a smooth colour
+    field, as photogrammetric vertex colours are: c1 + c2 - c0 stays in 0-255, so the bake is exact)."""
+    import trimesh
+    V = np.array([[0, 0, 0], [40, 0, 0], [0, 40, 0]], float)
+    cols = np.array([[120, 60, 200, 255], [230, 40, 150, 255], [90, 220, 110, 255]], np.uint8)
+    trimesh.Trimesh(V, [[0, 1, 2]], vertex_colors=cols, process=False).export(tmp_path / "v.ply")
+    sc = load_meshes([tmp_path / "v.ply"], origin=(0, 0, 0))
+    cam = Camera.nadir([20.0, 20.0, 100.0], 400.0, 400, 400)         # 0.25 m a pixel
+    fr = render_frame(sc, cam)
+    for b in ((0.6, 0.3, 0.1), (1 / 3, 1 / 3, 1 / 3), (0.1, 0.1, 0.8), (0.2, 0.7, 0.1)):
+        X = np.asarray(b) @ V
+        u, v, _ = cam.project(X[None])
+        got = fr.rgb[int(round(v[0])), int(round(u[0]))].astype(float)
+        assert np.abs(got - np.asarray(b) @ cols[:, :3].astype(float)).max() <= 3, (b, got)

@@ -9,7 +9,11 @@ into a whugen Scene: georeferenced, recentred, textures packed into one atlas.
   trimesh's uv have v up from the bottom row, whugen's v down from the top row: v' = 1 - v. Colours without
   a texture become a per-face tint on a white material: a material's own colour (OBJ ``Kd``, glTF
   ``baseColorFactor``), face colours, or the mean of the face's vertex colours. Faces with none of them get
-  a neutral grey.
+  a neutral grey. Vertex colours (PLY) are baked into a texture of 2 x 2 texels per face (its three colours
+  and the fourth corner that makes the bilinear filter linear on the triangle), so they blend across each
+  face as the vertices' colours do; such faces get vertices of their own. The blend is exact where the
+  fourth corner c1 + c2 - c0 stays within 0-255 (smooth colour fields); where it is clamped (say pure red,
+  green and blue corners) a point is off by u v times the clamped amount (at most a quarter of it).
 """
 from __future__ import annotations
 
@@ -54,8 +58,8 @@ def _material_colour(mat):
 
 
 def _texture_of(geom, path: Path):
-    """(rgb uint8 image or None, uv (N, 2) or None, per-face colours (F, 3) 0-255 or None): a texture, else the
-    colours of the material, the faces or the vertices (each face the mean of its three)."""
+    """(rgb uint8 image or None, uv (N, 2) or None, per-face colours (F, 3) 0-255 or None, per-vertex colours
+    (N, 3) or None): a texture, else the colours of the material, the faces or the vertices."""
     vis = geom.visual
     kind = getattr(vis, "kind", None)
     nf = len(geom.faces)
@@ -71,15 +75,39 @@ def _texture_of(geom, path: Path):
             raise WhugenError(f"{path}: a material has texture coordinates but its texture image is missing")
         if img is not None:
             arr = np.asarray(img.convert("RGB"))
-            return arr, np.asarray(uv, np.float64), None
+            return arr, np.asarray(uv, np.float64), None, None
         c = _material_colour(mat) if mat is not None else None
-        return None, None, None if c is None else np.tile(c, (nf, 1))
+        return None, None, None if c is None else np.tile(c, (nf, 1)), None
     if kind == "vertex":
-        c = np.asarray(vis.vertex_colors)[:, :3].astype(np.float64)
-        return None, None, c[np.asarray(geom.faces)].mean(axis=1)
+        return None, None, None, np.asarray(vis.vertex_colors)[:, :3].astype(np.uint8)
     if kind == "face":
-        return None, None, np.asarray(vis.face_colors)[:, :3].astype(np.float64)
-    return None, None, None
+        return None, None, np.asarray(vis.face_colors)[:, :3].astype(np.float64), None
+    return None, None, None, None
+
+
+#: faces per baked vertex-colour texture (2 x 2 texels each: at most MAX_TEXTURE_PX on a side)
+BAKE_FACES = (MAX_TEXTURE_PX // 2) ** 2
+
+
+def bake_vertex_colours(V: np.ndarray, F: np.ndarray, vcol: np.ndarray):
+    """(image, V', F', uv') for faces coloured by their vertices: face i owns the 2 x 2 texel block at
+    (2 (i mod c), 2 (i div c)) holding c0 c1 / c2 c1+c2-c0 (clamped to 0-255), and its three corners (vertices
+    of their own) sit at the centres of the first three texels, so the bilinear filter gives
+    c0 + u (c1 - c0) + v (c2 - c0) on the triangle (exactly, unless the fourth texel was clamped)."""
+    nf = len(F)
+    cols = int(math.ceil(math.sqrt(nf)))
+    rows = int(math.ceil(nf / cols))
+    W, H = 2 * cols, 2 * rows
+    img = np.zeros((H, W, 3), np.uint8)
+    i = np.arange(nf)
+    bx, by = 2 * (i % cols), 2 * (i // cols)
+    c0, c1, c2 = (vcol[F[:, k]].astype(np.int64) for k in range(3))
+    img[by, bx], img[by, bx + 1], img[by + 1, bx] = c0, c1, c2
+    img[by + 1, bx + 1] = np.clip(c1 + c2 - c0, 0, 255)
+    uv = np.empty((nf, 3, 2))
+    uv[:, :, 0] = (bx[:, None] + np.array([0.5, 1.5, 0.5])) / W
+    uv[:, :, 1] = (by[:, None] + np.array([0.5, 0.5, 1.5])) / H
+    return img, V[F].reshape(-1, 3), np.arange(3 * nf).reshape(nf, 3), uv.reshape(-1, 2)
 
 
 def _pack(images: list[np.ndarray]):
@@ -139,6 +167,7 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
         raise WhugenError(f"{', '.join(map(str, paths))}: no mesh files ({', '.join(MESH_SUFFIXES)})")
     parts = []          # (V float64 world, F, uv or None, texture index or -1, face tint)
     textures = []
+    clamped = set()     # textures sampled without wrapping (baked vertex colours)
     for f in files:
         geoms = _geometries(f)
         if not geoms:
@@ -152,7 +181,15 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
             if not np.isfinite(V).all():
                 raise WhugenError(f"{f}: the mesh has NaN or infinite vertices")
             F = np.asarray(geom.faces, np.int64)
-            img, uv, fcol = _texture_of(geom, f)
+            img, uv, fcol, vcol = _texture_of(geom, f)
+            cls = class_of_names(class_table, _names_of(geom, node, f))
+            if vcol is not None:        # baked, a texture per BAKE_FACES faces
+                for k in range(0, len(F), BAKE_FACES):
+                    bimg, bV, bF, buv = bake_vertex_colours(V, F[k:k + BAKE_FACES], vcol)
+                    textures.append(bimg)
+                    clamped.add(len(textures) - 1)
+                    parts.append((bV, bF, buv, len(textures) - 1, np.full((len(bF), 3), 128, np.uint8), cls))
+                continue
             tint = np.full((len(F), 3), 128, np.uint8)
             tex = -1
             if img is not None:
@@ -161,17 +198,19 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
                 uv = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
             elif fcol is not None:
                 tint = np.clip(np.round(fcol * (128.0 / 255.0)), 0, 255).astype(np.uint8)
-            parts.append((V, F, uv, tex, tint, class_of_names(class_table, _names_of(geom, node, f))))
+            parts.append((V, F, uv, tex, tint, cls))
     allV = np.concatenate([p[0] for p in parts])
     if origin is None:
         lo, hi = allV.min(0), allV.max(0)
         origin = np.array([np.round((lo[0] + hi[0]) / 2), np.round((lo[1] + hi[1]) / 2), np.floor(lo[2])])
     origin = np.asarray(origin, np.float64)
-    # materials: the textures, then white (vertex colours) and grey (nothing)
+    # materials: the textures (baked vertex colours among them), then white (tinted by material and face
+    # colours) and grey (nothing)
     white = np.full((4, 4, 3), 255, np.uint8)
     grey = np.full((4, 4, 3), 180, np.uint8)
     atlas, rects = _pack(textures + [white, grey])
-    materials = np.array([[x, y, w, h, 0, 1] for (x, y, w, h) in rects], np.int32)
+    materials = np.array([[x, y, w, h, 0, 0 if k in clamped else 1] for k, (x, y, w, h) in enumerate(rects)],
+                         np.int32)
     n_tex = len(textures)
     V_out, F_out, UV_out, M_out, T_out = [], [], [], [], []
     nv = 0
