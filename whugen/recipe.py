@@ -10,6 +10,7 @@ crop: {views: 5, tile_w: 768, tile_h: 384}          # CropConfig fields; null = 
 stereo: {tile_w: 768, tile_h: 384}                  # StereoConfig fields; null = no stereo set
 split: {train: [1, 4, 5, 6], test: [2, 3]}          # region ids per split
 rig: {name: oblique5, tilt_deg: 40}                 # a camera rig (whugen.rig); absent = one nadir camera
+sensor: {vignetting: 0.3, read_noise_dn: 2}         # a sensor model (whugen.render.sensor); absent = exact
 check: true
 ```
 Unknown keys and wrong types are refused with the key's path in the message.
@@ -37,7 +38,7 @@ PACKAGE_RECIPES = Path(__file__).parent / "recipes"
 LOG = logging.getLogger("whugen.recipe")
 TOP_KEYS = {"seed": int, "scene": dict, "flight": dict, "render": dict, "crop": (dict, type(None)),
             "stereo": (dict, type(None)), "split": (dict, type(None)), "check": bool, "jobs": int,
-            "rig": (dict, str, type(None))}
+            "rig": (dict, str, type(None)), "sensor": (dict, type(None))}
 
 
 def _type_ok(value, hint) -> bool:
@@ -149,6 +150,10 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
         parse_rig(data["rig"], f"{source}: rig")
         r.flight.rig = data["rig"]
     r.render = build_dataclass(RenderSettings, data.get("render"), "render", source)
+    if data.get("sensor") is not None:      # the top-level sensor block, seeded by the recipe's seed
+        if r.render.sensor is not None:
+            raise WhugenError(f"{source}: sensor: given both at the top level and in render")
+        r.render.sensor = {"seed": seed, **data["sensor"]}
     split = data.get("split")
     if split is not None:
         for k, v in split.items():

@@ -24,6 +24,22 @@ def builtin_scene(out: Path) -> Path:
     return folder
 
 
+def parse_settings(text: str | None, option: str) -> dict | None:
+    """'k=v,k=v' -> {k: int or float}; a one-line error for anything else."""
+    if text is None:
+        return None
+    out = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        k, eq, v = item.partition("=")
+        if not eq or not k.strip():
+            raise WhugenError(f"{option}: expected KEY=VALUE items separated by commas, got {item!r}")
+        try:
+            out[k.strip()] = int(v) if v.strip().lstrip("+-").isdigit() else float(v)
+        except ValueError:
+            raise WhugenError(f"{option}: {k.strip()} must be a number, got {v!r}") from None
+    return out
+
+
 @click.command()
 @click.option("--scene", "scene_dir", type=click.Path(exists=True, file_okay=False), default=None,
               help=DEFAULT_SCENE_HELP)
@@ -51,6 +67,11 @@ def builtin_scene(out: Path) -> Path:
               help="With --cameras: pinhole writes the WHU pinholes (distorted sources undistorted); distorted "
                    "writes images and depth in each camera's own distorted pixel grid, its lens in "
                    "Cams/<name>.lens.json.")
+@click.option("--sensor", "sensor", default=None, metavar="K=V,...",
+              help="A sensor model, e.g. 'vignetting=0.3,psf_sigma_px=0.7,read_noise_dn=2,jpeg_quality=90' "
+                   "(docs/conventions.md, \"Sensor and haze\"); the ground truth stays exact.")
+@click.option("--haze", "haze_per_km", type=float, default=None, metavar="BETA",
+              help="Haze by distance: extinction per km of slant range (colour 200 208 220).")
 @click.option("--float-depth/--no-float-depth", "float_depth", default=None,
               help="Also write float32 depths (DepthsFloat/); default: on for flights that are not straight "
                    "nadir strips, whose stereo pairs are rectified from them.")
@@ -61,7 +82,7 @@ def builtin_scene(out: Path) -> Path:
 @quiet_opt
 @click.pass_context
 def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, depth_interval_m,
-           layers, lens, float_depth, far_m, jobs, scheduler, dask_local, overwrite, quiet, **kw):
+           layers, lens, sensor, haze_per_km, float_depth, far_m, jobs, scheduler, dask_local, overwrite, quiet, **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
 
     `whugen render --strips 11 -o OUT` renders the paper's 11 strips over the built-in town."""
@@ -71,7 +92,8 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
     progress = bars(quiet)
     settings = RenderSettings(renderer, antialias, depth_interval_m, layers=layers or (), far_m=far_m,
                               photos=str(Path(photos_dir).resolve()) if photos_dir else None,
-                              float_depth=float_depth, lens=lens)
+                              float_depth=float_depth, lens=lens, sensor=parse_settings(sensor, "--sensor"),
+                              haze=None if haze_per_km is None else {"beta_per_km": haze_per_km})
     settings.validate()
     if plan_file and cameras_src:
         raise WhugenError("--plan and --cameras both give the cameras: use one")

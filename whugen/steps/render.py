@@ -62,6 +62,10 @@ class RenderSettings:
     #: "pinhole": the WHU set's pinholes (distorted sources undistorted); "distorted": images, depth and layers
     #: in each source camera's own distorted pixel grid, its lens in Cams/<name>.lens.json
     lens: str = "pinhole"
+    #: the camera's sensor (whugen.render.sensor.SensorConfig fields: exposure, vignetting, blur, noise, JPEG)
+    #: and haze by distance (HazeConfig: beta_per_km, rgb); None: exact images
+    sensor: dict | None = None
+    haze: dict | None = None
 
     def validate(self) -> None:
         from ..render import RENDERERS
@@ -83,6 +87,11 @@ class RenderSettings:
         if fm is not None and (isinstance(fm, bool) or not isinstance(fm, (int, float)) or not math.isfinite(fm)
                                or not fm > 0):
             raise WhugenError(f"the far limit must be a positive number of metres, got {fm}")
+        from ..render.sensor import HazeConfig, SensorConfig
+        SensorConfig.of(self.sensor)
+        HazeConfig.of(self.haze)
+        if self.photos is not None and (self.sensor is not None or self.haze is not None):
+            raise WhugenError("the sensor model and haze act on rendered images: not with --photos")
         if self.lens not in LENS_MODES:
             raise WhugenError(f"unknown lens output {self.lens!r} (choose from {', '.join(LENS_MODES)})")
         if self.float_depth is not None and not isinstance(self.float_depth, bool):
@@ -258,6 +267,12 @@ def _render_one(ctx, name):
         cam = lens_cam.camera
     if st.far_m is not None:
         _cut_far(fr, st.far_m, st.background_rgb)
+    if st.haze is not None or st.sensor is not None:     # the ground truth stays exact
+        from ..render.sensor import HazeConfig, SensorConfig, apply_haze, apply_sensor
+        if st.haze is not None:
+            fr.rgb = apply_haze(fr.rgb, fr.depth_m, cam, HazeConfig.of(st.haze))
+        if st.sensor is not None:
+            fr.rgb = apply_sensor(fr.rgb, fr.depth_m, cam, name, SensorConfig.of(st.sensor))
     if st.photos is not None:       # the real photo, undistorted to the pinhole the depth was rendered for
         from ..camsource import match_photos, read_photo, undistorted_photo
         photos = ctx.get("photos") or ctx.setdefault("photos", match_photos(plan, st.photos))
@@ -393,7 +408,7 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
     if settings_d.get("lens") == "pinhole":
         settings_d.pop("lens")
-    for key in ("layers", "far_m", "float_depth"):     # unset: recorded as renders before these settings existed
+    for key in ("layers", "far_m", "float_depth", "sensor", "haze"):     # unset: recorded as renders before these settings existed
         if not settings_d[key]:
             settings_d.pop(key)
     info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",
