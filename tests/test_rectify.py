@@ -159,3 +159,20 @@ def test_rectified_pairs_need_float_depths(tmp_path, small_town):
         stereo(tmp_path / "fs", tmp_path / "st", StereoConfig(pairs="every"))
     with pytest.raises(WhugenError, match="least overlap"):
         stereo(tmp_path / "fs", tmp_path / "st", StereoConfig(min_overlap=float("nan")))
+
+
+def test_check_holds_the_float_depths_to_the_depth_maps(perturbed, tmp_path):
+    import shutil
+    from whugen.formats.exr import read_exr, write_exr
+    out, _ = perturbed
+    fs = tmp_path / "fs"
+    shutil.copytree(out / "fs", fs)
+    names = sorted(p.stem for p in (fs / "DepthsFloat").glob("*.exr"))
+    d = read_exr(fs / "DepthsFloat" / f"{names[0]}.exr")
+    d[10:20, 10:20] += 0.5                          # a stale float depth: 100 pixels half a metre off
+    write_exr(fs / "DepthsFloat" / f"{names[0]}.exr", d)
+    rep = check(fs)
+    assert not rep.ok and "100 pixels differ" in str(rep.failures())
+    (fs / "DepthsFloat" / f"{names[1]}.exr").unlink()
+    rep = check(fs)
+    assert "1 missing" in str(rep.failures()) and "100 pixels differ" in str(rep.failures())

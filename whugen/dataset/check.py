@@ -388,6 +388,33 @@ def _lens_cameras(rep, path: Path, cams: dict) -> dict | None:
     return None if bad else out
 
 
+def _check_float_depths(rep, path: Path, names, max_frames: int = 4) -> None:
+    """DepthsFloat/ (when the set has it): a file per frame, and on a few frames the 16-bit map is exactly the
+    float depth rounded (round(depth * 64)), so stereo's rectified disparities and the PNGs agree."""
+    d = path / "DepthsFloat"
+    if not d.is_dir():
+        return
+    from ..formats.exr import read_exr
+    from ..formats.images import depth_m_to_u16
+    missing = [n for n in names if not (d / f"{n}.exr").is_file()]
+    bad = []
+    for n in [n for n in names if n not in missing][:max_frames]:
+        try:
+            f = read_exr(d / f"{n}.exr")
+            png = read_png_stored(path / "Depths" / f"{n}.png")
+            if f.shape != png.shape:
+                bad.append(f"{d / n}.exr: {f.shape[1]} x {f.shape[0]}, its depth map {png.shape[1]} x {png.shape[0]}")
+                continue
+            differ = int((depth_m_to_u16(f) != png).sum())
+            if differ:
+                bad.append(f"{d / n}.exr: {differ} pixels differ from Depths/{n}.png rounded")
+        except WhugenError as e:
+            bad.append(str(e))
+    rep.add("float depths (DepthsFloat/) for every frame, equal to the 16-bit maps once rounded",
+            not missing and not bad,
+            "; ".join(([f"{len(missing)} missing ({', '.join(missing[:3])})"] if missing else []) + bad[:3]))
+
+
 def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     stems = {sub: {p.stem for p in (path / sub).glob(f"*{ext}") if not p.name.startswith(".")}
              for sub, ext in (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png"))}
@@ -519,6 +546,7 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     turned = any(not np.allclose(cf.camera.Rwc, np.eye(3), atol=1e-12) for cf in cams.values())
     _judge(rep, "fullsize", summ, photo_max=PHOTO_RATIO_MAX_TURNED if turned else None)
     ltally.judge(rep, "fullsize")
+    _check_float_depths(rep, path, sorted(cams))
 
 
 def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
