@@ -82,7 +82,7 @@ def rectify(a: Camera, b: Camera) -> Rectification:
 
 
 @nb.njit(cache=True, parallel=True)
-def _maps(M, fr, x0r, y0r, f, fy, x0, y0, W, H, mu, mv, wz):
+def _maps(M, fr, x0r, y0r, f, fy, x0, y0, mu, mv, wz):
     """For every rectified pixel: the original camera's pixel (u, v) and -w.z, the ray's z-depth per unit
     of rectified z-depth (w = M @ ray_rect in the original camera's frame)."""
     for i in nb.prange(mu.shape[0]):
@@ -110,30 +110,25 @@ def maps(orig: Camera, rect: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray
     mu = np.empty((H, W), np.float32)
     mv = np.empty((H, W), np.float32)
     wz = np.empty((H, W), np.float32)
-    _maps(M, rect.f_px, rect.x0_px, rect.y0_px, orig.f_px, orig.fy_px, orig.x0_px, orig.y0_px, orig.width,
-          orig.height, mu, mv, wz)
+    _maps(M, rect.f_px, rect.x0_px, rect.y0_px, orig.f_px, orig.fy_px, orig.x0_px, orig.y0_px, mu, mv, wz)
     return mu, mv, wz
 
 
 @nb.njit(cache=True, parallel=True)
 def _disparity(depth, mu, mv, wz, fB, out):
-    """d = f B / depth_rect from the nearest original pixel's depth (0 where none); returns the pixels that
-    fall inside the original image."""
+    """d = f B / depth_rect from the nearest original pixel's depth (0 where none or outside the image)."""
     H, W = depth.shape
-    inside = 0
     for i in nb.prange(mu.shape[0]):
         for j in range(mu.shape[1]):
             u = mu[i, j]
             v = mv[i, j]
             out[i, j] = 0.0
             if u >= -0.5 and v >= -0.5 and u < W - 0.5 and v < H - 0.5:
-                inside += 1
                 c = int(np.floor(u + 0.5))
                 r = int(np.floor(v + 0.5))
                 D = depth[r, c]
                 if D > 0 and wz[i, j] > 0:
                     out[i, j] = np.float32(fB * wz[i, j] / np.float64(D))
-    return inside
 
 
 def disparity(depth_m: np.ndarray, orig: Camera, rect: Camera, baseline_m: float,

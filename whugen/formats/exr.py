@@ -64,7 +64,7 @@ def _header(names, ptype, w, h) -> bytes:
 @nb.njit(cache=True, nogil=True)
 def _zip_predict(raw, out):
     """OpenEXR's ZIP preprocessing: even bytes, then odd bytes, then each byte as the difference to the one
-    before plus 128 (mod 256)."""
+    before plus 128 (mod 256). The writer uses :func:`_zip_predict_words`; this is the tests' reference."""
     n = raw.shape[0]
     half = (n + 1) // 2
     for i in range(half):

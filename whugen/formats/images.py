@@ -25,27 +25,20 @@ DEPTH_MAX_M = 65535 / DEPTH_SCALE  # 1023.984375 m
 @nb.njit(cache=True, nogil=True)
 def _to_u16(d, out):
     """round(d * 64) into out; 0 for d <= 0 or non-finite; returns the largest valid depth (or -1). Serial
-    and without the GIL: it runs in an encoder thread beside the others (a parallel region started from such
-    a thread makes OpenMP a team of its own each time, which cost up to half a second a frame)."""
+    and without the GIL: it runs in an encoder thread beside the others, which keep the cores busy."""
     flat = d.ravel()
     o = out.ravel()
-    n = flat.size
-    nchunk = 64
-    step = (n + nchunk - 1) // nchunk
-    mx = np.full(nchunk, -1.0)
-    for c in range(nchunk):
-        m = -1.0
-        for i in range(c * step, min(n, (c + 1) * step)):
-            x = np.float64(flat[i])
-            if x > 0.0 and x < np.inf:
-                if x > m:
-                    m = x
-                v = np.rint(x * DEPTH_SCALE)   # round half to even, as numpy.round
-                o[i] = np.uint16(v) if v <= 65535.0 else np.uint16(65535)
-            else:
-                o[i] = 0
-        mx[c] = m
-    return mx.max()
+    m = -1.0
+    for i in range(flat.size):
+        x = np.float64(flat[i])
+        if x > 0.0 and x < np.inf:
+            if x > m:
+                m = x
+            v = np.rint(x * DEPTH_SCALE)   # round half to even, as numpy.round
+            o[i] = np.uint16(v) if v <= 65535.0 else np.uint16(65535)
+        else:
+            o[i] = 0
+    return m
 
 
 def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map", out: np.ndarray | None = None) -> np.ndarray:

@@ -166,7 +166,7 @@ def _nearest_label(uv, mat, label_atlas) -> int:
 @nb.njit(cache=True, nogil=True)
 def pack_instances(semantic, instance, out, big_endian=False):
     """out (H, W, 3) uint16 = (class, id >> 16, id & 0xFFFF): the Instances/ encoding (serial, without the
-    GIL: it runs in an encoder thread, see formats.images._to_u16). ``big_endian``: each value's bytes
+    GIL: it runs in an encoder thread beside the others). ``big_endian``: each value's bytes
     swapped, so that ``out.view('>u2')`` holds the values in PNG's byte order without a copy."""
     H, W = semantic.shape
     for i in range(H):

@@ -344,9 +344,6 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
         covered[t] = n_cov
 
 
-#: screen tiles a thread takes at a time (numba's parallel chunk size; 0 would split them in equal halves)
-TILE_CHUNK = 8
-
 #: where triangles that reach behind the camera are cut (m of z-depth): well in front of NEAR_M, and close
 #: enough that no aerial view sees a surface nearer
 CLIP_NEAR_M = 0.05
@@ -437,17 +434,11 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
     ntiles = ((W + tile - 1) // tile) * ((H + tile - 1) // tile)
     covered = np.zeros(ntiles, np.int64)
     ftab, itab = face_tables(scene)
-    # tiles differ widely in work (roofs and streets): hand them out a few at a time, not in two halves
-    prev = nb.get_parallel_chunksize()
-    nb.set_parallel_chunksize(TILE_CHUNK)
-    try:
-        raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face_id,
-                     covered, shade_rgb, ftab, itab, scene.face_material, scene.atlas,
-                     np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3),
-                     want_layers, li.face_class, li.face_instance, li.face_normal16, li.label_atlas,
-                     li.mat_labelled, sem, inst, nrm)
-    finally:
-        nb.set_parallel_chunksize(prev)
+    raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face_id,
+                 covered, shade_rgb, ftab, itab, scene.face_material, scene.atlas,
+                 np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3),
+                 want_layers, li.face_class, li.face_instance, li.face_normal16, li.label_atlas,
+                 li.mat_labelled, sem, inst, nrm)
     return (rgb if shade_rgb else None), depth, (face_id if want_face_id else None), \
         {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}, \
         _pick(layers, sem, inst, nrm)

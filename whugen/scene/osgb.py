@@ -149,13 +149,8 @@ def parse_paged(text: str, folder: Path) -> tuple[list[Path], str, int]:
     return kids, cut, len(re.findall(r"osg::Geometry\s*\{", cut))
 
 
-def paged_children(osgb: Path, work: Path) -> list[Path]:
-    """The files a tile file's PagedLOD nodes name (via osgconv's text form); raises WhugenError if osgconv
-    cannot read the file."""
-    return _read_paged(osgb, work)[0]
-
-
 def _read_paged(osgb: Path, work: Path):
+    """:func:`parse_paged` of a file, read through osgconv's text form; WhugenError if osgconv cannot read it."""
     out = work / (osgb.stem + ".osgt")
     msg = _run([str(osgb.resolve()), str(out)], work, osgb)
     if not out.exists():
