@@ -5,7 +5,7 @@ import json
 
 import click
 
-from .options import _parse_area, bars, load_scene, output_dir, overwrite_opt, quiet_opt, say
+from .options import _parse_area, bars, executor, executor_options, load_scene, output_dir, overwrite_opt, quiet_opt, say
 
 
 @click.group()
@@ -55,21 +55,30 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, qu
 @click.option("--lod", type=click.IntRange(0, 64), default=None,
               help="OSGB: take the files this many PagedLOD levels below each tile root (default: the finest).")
 @click.option("--tile", "tile_m", type=float, default=None,
-              help="Store the scene in square tiles of this size (m); renders then load only what a camera sees.")
-@quiet_opt
+              help="Store cell size, metres (default 100): pieces of a world grid, each with its own textures; "
+                   "renders load only what a camera sees.")
 @click.option("--classes", "class_table", type=click.Path(exists=True, dir_okay=False), default=None,
               help="YAML table of material names (or patterns) to classes, for the semantic layer.")
-def scene_import(sources, output, up, scale, origin, crs, ortho, lod, tile_m, quiet, class_table):
+@executor_options
+@overwrite_opt
+@quiet_opt
+def scene_import(sources, output, up, scale, origin, crs, ortho, lod, tile_m, class_table, jobs, scheduler,
+                 dask_local, overwrite, quiet):
     """Import an OSGB production (a folder with metadata.xml and Data/), OBJ (with MTL and textures), PLY,
-    GLB/glTF, OFF meshes (files or folders of tiles), or a DSM GeoTIFF (with --ortho)."""
+    GLB/glTF, OFF meshes (files or folders of tiles), or a DSM GeoTIFF (with --ortho).
+
+    The source is read one source tile at a time (OSGB tile, mesh file, DSM window; in parallel with --jobs
+    or on Dask) into a tiled store; a re-run after a crash reads only what is missing."""
     from ..steps.imports import import_scene
 
     res = import_scene(sources, output, up=up, scale=scale, origin=origin, crs=crs, ortho=ortho, lod=lod,
-                       tile_m=tile_m, class_table=class_table)
+                       tile_m=tile_m, class_table=class_table, executor=executor(jobs, scheduler, dask_local),
+                       overwrite=overwrite, progress=bars(quiet))
     if res["failed_tiles"]:
         say(f"{len(res['failed_tiles'])} tiles skipped: " + "; ".join(res["failed_tiles"]))
-    say(f"wrote {output}: {res['triangles']} triangles from {res['files']} files, origin {res['origin']}, "
-        f"bounds {res['bounds_xy']}")
+    head = f"{output}: up to date" if res["up_to_date"] else f"wrote {output}"
+    say(f"{head}: {res['triangles']} triangles from {res['tiles']} source tiles in {res['pieces']} store pieces, "
+        f"origin {res['origin']}, bounds {res['bounds_xy']}")
 
 
 @scene.command("info")

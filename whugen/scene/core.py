@@ -291,10 +291,15 @@ class TiledScene:
 
     Offers what planning needs without loading geometry (bounds, ground height, metadata) and
     ``for_camera(camera)``: the merged Scene of the tiles whose bounds meet the camera's view of the scene's
-    height range. Loaded tiles are kept in a cache bounded by ``cache_faces``.
+    height range. Loaded tiles are kept in a cache bounded by ``cache_faces`` and, for pieces with atlases
+    of their own, ``cache_texels``.
+
+    A tile entry with ``offset_world`` (imported stores) holds float32 vertices relative to that CRS point
+    (float64) and its own ``atlas.png`` and ``materials.npy``: its vertices are moved to the scene's origin
+    (in float64, then float32) as it is read.
     """
 
-    def __init__(self, folder, cache_faces: int = 12_000_000):
+    def __init__(self, folder, cache_faces: int = 12_000_000, cache_texels: int = 400_000_000):
         self.folder = Path(folder)
         raw = read_scene_meta(self.folder)
         if "tiles" not in raw:
@@ -304,10 +309,13 @@ class TiledScene:
         self.meta = _public_meta(raw)
         self.bounds = np.array(raw["bounds_local_m"], np.float64)
         self.n_faces = int(raw["n_faces"])
-        self.atlas = read_rgb_png(self.folder / "atlas.png")
-        self.label_atlas = read_label_atlas(self.folder)
-        self.materials = _read_arrays(self.folder / "mesh", ["materials"])["materials"]
+        # a store of imported pieces has no shared atlas: every piece carries its own
+        shared = (self.folder / "atlas.png").exists()
+        self.atlas = read_rgb_png(self.folder / "atlas.png") if shared else None
+        self.label_atlas = read_label_atlas(self.folder) if shared else None
+        self.materials = _read_arrays(self.folder / "mesh", ["materials"])["materials"] if shared else None
         self.cache_faces = cache_faces
+        self.cache_texels = cache_texels
         self._fingerprint = None
         self._tiles: dict[str, Scene] = {}
         self._lru: list[str] = []
@@ -334,16 +342,32 @@ class TiledScene:
     def _tile(self, t) -> Scene:
         name = t["name"]
         if name not in self._tiles:
-            arr = _read_arrays(self.folder / "tiles" / name, [nm for nm in ARRAYS if nm != "materials"])
-            arr.update(_read_arrays(self.folder / "tiles" / name, LABEL_ARRAYS, optional=True))
-            self._tiles[name] = Scene(atlas=self.atlas, materials=self.materials, meta={},
-                                      label_atlas=self.label_atlas, **arr)
-            while sum(s.n_faces for s in self._tiles.values()) > self.cache_faces and len(self._lru) > 0:
+            self._tiles[name] = self._read_tile(t)
+            while len(self._lru) > 0 and (
+                    sum(s.n_faces for s in self._tiles.values()) > self.cache_faces
+                    or sum(s.atlas.size // 3 for n, s in self._tiles.items() if s.atlas is not self.atlas)
+                    > self.cache_texels):
                 self._tiles.pop(self._lru.pop(0), None)
         if name in self._lru:
             self._lru.remove(name)
         self._lru.append(name)
         return self._tiles[name]
+
+    def _read_tile(self, t) -> Scene:
+        folder = self.folder / "tiles" / t["name"]
+        own = "offset_world" in t
+        arr = _read_arrays(folder, [nm for nm in ARRAYS if own or nm != "materials"])
+        arr.update(_read_arrays(folder, LABEL_ARRAYS, optional=True))
+        if own:
+            shift = np.asarray(t["offset_world"], np.float64) - self.origin
+            arr["vertices"] = (arr["vertices"].astype(np.float64) + shift).astype(np.float32)
+            return Scene(atlas=read_rgb_png(folder / "atlas.png"), meta={}, label_atlas=read_label_atlas(folder),
+                         **arr)
+        return Scene(atlas=self.atlas, materials=self.materials, meta={}, label_atlas=self.label_atlas, **arr)
+
+    @property
+    def origin(self) -> np.ndarray:
+        return np.array(self.meta.get("origin", [0.0, 0.0, 0.0]), dtype=np.float64)
 
     def tiles_for(self, camera, margin_m: float = 0.0) -> list[dict]:
         zs = (self.bounds[0, 2], self.bounds[1, 2])
@@ -360,9 +384,7 @@ class TiledScene:
     def for_camera(self, camera, margin_m: float = 1.0) -> Scene:
         picked = self.tiles_for(camera, margin_m)
         if not picked:
-            return Scene(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 2)), np.zeros(0, np.int32),
-                         np.zeros((0, 3), np.uint8), self.atlas, self.materials, dict(self.meta),
-                         label_atlas=self.label_atlas)
+            return empty_scene(self.atlas, self.materials, dict(self.meta), self.label_atlas)
         return merge_scenes([self._tile(t) for t in picked], dict(self.meta))
 
     def load_all(self) -> Scene:
@@ -376,19 +398,58 @@ def open_scene(folder):
 
 
 def merge_scenes(parts: list[Scene], meta: dict | None = None) -> Scene:
-    """Concatenate scenes that share one atlas and material table (the first part's)."""
+    """Concatenate scenes. Parts that share one atlas and material table keep it; parts with atlases of their
+    own (imported store pieces) get one atlas of theirs stacked top to bottom, their materials moved with
+    them."""
     offs = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
+    shared = all(p.atlas is parts[0].atlas and p.materials is parts[0].materials for p in parts)
+    if shared:
+        atlas, materials, label_atlas = parts[0].atlas, parts[0].materials, parts[0].label_atlas
+        face_material = np.concatenate([p.face_material for p in parts])
+    else:
+        atlas, materials, label_atlas, face_material = _stack_atlases(parts)
     return Scene(
         vertices=np.concatenate([p.vertices for p in parts]),
         faces=np.concatenate([p.faces + o for p, o in zip(parts, offs)]),
         uvs=np.concatenate([p.uvs for p in parts]),
-        face_material=np.concatenate([p.face_material for p in parts]),
+        face_material=face_material,
         face_tint=np.concatenate([p.face_tint for p in parts]),
-        atlas=parts[0].atlas, materials=parts[0].materials,
+        atlas=atlas, materials=materials,
         meta=dict(parts[0].meta if meta is None else meta),
         face_class=np.concatenate([p.face_class for p in parts]),
         face_instance=np.concatenate([p.face_instance for p in parts]),
-        label_atlas=parts[0].label_atlas)
+        label_atlas=label_atlas)
+
+
+def _stack_atlases(parts: list[Scene]):
+    """(atlas, materials, label atlas or None, face materials) of parts whose atlases are stacked."""
+    width = max(p.atlas.shape[1] for p in parts)
+    height = sum(p.atlas.shape[0] for p in parts)
+    atlas = np.zeros((height, width, 3), np.uint8)
+    labelled = any(p.label_atlas is not None for p in parts)
+    label_atlas = np.zeros((height, width), np.uint8) if labelled else None
+    mats, fms = [], []
+    y = nm = 0
+    for p in parts:
+        h, w = p.atlas.shape[:2]
+        atlas[y:y + h, :w] = p.atlas
+        if labelled and p.label_atlas is not None:
+            label_atlas[y:y + h, :w] = p.label_atlas
+        m = p.materials.copy()
+        m[:, 1] += y
+        mats.append(m)
+        fms.append(p.face_material + nm)
+        y += h
+        nm += len(m)
+    return atlas, np.concatenate(mats), label_atlas, np.concatenate(fms)
+
+
+def empty_scene(atlas=None, materials=None, meta=None, label_atlas=None) -> Scene:
+    """A scene without faces (what a camera over no tile sees)."""
+    if atlas is None:
+        atlas, materials, label_atlas = np.full((4, 4, 3), 180, np.uint8), np.array([[0, 0, 4, 4, 0, 0]], np.int32), None
+    return Scene(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 2)), np.zeros(0, np.int32),
+                 np.zeros((0, 3), np.uint8), atlas, materials, dict(meta or {}), label_atlas=label_atlas)
 
 
 def single_texture_scene(vertices, faces, uvs, texture, meta=None, face_tint=None) -> Scene:

@@ -26,7 +26,10 @@ from .. import WhugenError
 from .core import Scene
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
-MAX_TEXTURE_PX = 4096
+#: a larger texture is scaled down to this many pixels a side (a store's images are at most this size)
+MAX_TEXTURE_PX = 8192
+#: side of a texture of baked vertex colours
+BAKE_PX = 4096
 
 
 def _geometries(path: Path):
@@ -85,8 +88,8 @@ def _texture_of(geom, path: Path):
     return None, None, None, None
 
 
-#: faces per baked vertex-colour texture (2 x 2 texels each: at most MAX_TEXTURE_PX on a side)
-BAKE_FACES = (MAX_TEXTURE_PX // 2) ** 2
+#: faces per baked vertex-colour texture (2 x 2 texels each: at most BAKE_PX on a side)
+BAKE_FACES = (BAKE_PX // 2) ** 2
 
 
 def bake_vertex_colours(V: np.ndarray, F: np.ndarray, vcol: np.ndarray):
@@ -145,16 +148,8 @@ def _names_of(geom, node_name: str | None, path: Path) -> list[str]:
     return [str(n) for n in names if n]
 
 
-def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
-                class_table=None) -> Scene:
-    """One Scene from mesh files (a folder stands for the mesh files in it). ``class_table``
-    (:func:`whugen.scene.labels.load_class_table`) gives each face the class of its material (or geometry, or
-    file) name; without one, every face is ``unknown``."""
-    from .labels import class_of_names
-    if up not in ("y", "z"):
-        raise WhugenError(f"--up must be y or z, got {up!r}")
-    if not (scale > 0) or not math.isfinite(scale):
-        raise WhugenError(f"--scale must be > 0, got {scale}")
+def mesh_files(paths) -> list[Path]:
+    """The mesh files of files and folders (a folder stands for the mesh files in it, in name order)."""
     files = []
     for p in map(Path, paths):
         if p.is_dir():
@@ -165,6 +160,20 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
             raise WhugenError(f"{p}: no such mesh file or folder")
     if not files:
         raise WhugenError(f"{', '.join(map(str, paths))}: no mesh files ({', '.join(MESH_SUFFIXES)})")
+    return files
+
+
+def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
+                class_table=None) -> Scene:
+    """One Scene from mesh files (a folder stands for the mesh files in it). ``class_table``
+    (:func:`whugen.scene.labels.load_class_table`) gives each face the class of its material (or geometry, or
+    file) name; without one, every face is ``unknown``."""
+    from .labels import class_of_names
+    if up not in ("y", "z"):
+        raise WhugenError(f"--up must be y or z, got {up!r}")
+    if not (scale > 0) or not math.isfinite(scale):
+        raise WhugenError(f"--scale must be > 0, got {scale}")
+    files = mesh_files(paths)
     parts = []          # (V float64 world, F, uv or None, texture index or -1, face tint)
     textures = []
     clamped = set()     # textures sampled without wrapping (baked vertex colours)

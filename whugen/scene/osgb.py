@@ -221,22 +221,46 @@ def convert_to_obj(osgb: Path, out_dir: Path, text: str | None = None) -> Path:
     return obj
 
 
-def load_osgb(production, lod: int | None = None, warn=lambda m: None):
-    """A Scene of an OSGB production, and the list of tiles that failed (each with its reason)."""
-    root = Path(production)
-    srs, srs_origin = read_metadata(root)
+def tile_roots(root: Path) -> list[Path]:
+    """The production's tile roots, ``Data/Tile_X/Tile_X.osgb``, in name order."""
     tiles = sorted((root / "Data").glob("Tile_*/Tile_*.osgb"))
     tiles = [t for t in tiles if t.stem == t.parent.name]
     if not tiles:
         raise WhugenError(f"{root}: no Data/Tile_*/Tile_*.osgb tile roots")
+    return tiles
+
+
+def convert_tile(tile_root: Path, work: Path, lod: int | None = None) -> list[Path]:
+    """The OBJs (with their textures, under ``work``) of one tile's finest level (or level ``lod``)."""
+    return [convert_to_obj(f, work / tile_root.stem / f"{i:05d}", cut)
+            for i, (f, cut) in enumerate(finest_parts(tile_root, work, lod))]
+
+
+def production_meta(root: Path, srs: str, srs_origin, origin, tiles, failed, lod) -> dict:
+    """What scene.json says of an imported production."""
+    meta = {"generator": "whugen.scene.osgb", "production": str(root), "crs": srs,
+            "srs_origin": list(map(float, srs_origin)), "origin": list(map(float, origin)),
+            "sources": [str(t) for t in tiles], "failed_tiles": failed, "lod": lod}
+    if srs.startswith("ENU"):
+        meta["frame"] = (f"local east-north-up metres about the tangent point {srs[4:].strip()} (lat, lon), "
+                         "shifted by SRSOrigin; not georeferenced")
+    return meta
+
+
+def load_osgb(production, lod: int | None = None, warn=lambda m: None):
+    """A Scene of an OSGB production held in memory whole, and the list of tiles that failed (each with its
+    reason). ``whugen scene import`` streams productions into tiled stores instead
+    (:mod:`whugen.steps.imports`); this is the reference it is tested against."""
+    root = Path(production)
+    srs, srs_origin = read_metadata(root)
+    tiles = tile_roots(root)
     failed = []
     objs = []
     with tempfile.TemporaryDirectory(prefix="whugen-osgb-") as tmp:
         work = Path(tmp)
         for t in tiles:
             try:
-                for i, (f, cut) in enumerate(finest_parts(t, work, lod)):
-                    objs.append(convert_to_obj(f, work / t.stem / f"{i:05d}", cut))
+                objs += convert_tile(t, work, lod)
             except WhugenError as e:
                 failed.append(str(e))
                 warn(f"skipped tile {t.parent.name}: {e}")
@@ -244,10 +268,5 @@ def load_osgb(production, lod: int | None = None, warn=lambda m: None):
             raise WhugenError(f"{root}: no tile could be converted ({failed[0] if failed else 'nothing found'})")
         sc = load_meshes(objs)
     local = np.array(sc.meta["origin"], np.float64)
-    sc.meta.update({"generator": "whugen.scene.osgb", "production": str(root), "crs": srs,
-                    "srs_origin": srs_origin.tolist(), "origin": (srs_origin + local).tolist(),
-                    "sources": [str(t) for t in tiles], "failed_tiles": failed, "lod": lod})
-    if srs.startswith("ENU"):
-        sc.meta["frame"] = (f"local east-north-up metres about the tangent point {srs[4:].strip()} (lat, lon), "
-                            "shifted by SRSOrigin; not georeferenced")
+    sc.meta.update(production_meta(root, srs, srs_origin, srs_origin + local, tiles, failed, lod))
     return sc, failed

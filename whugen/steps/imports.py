@@ -1,20 +1,48 @@
-"""Bringing a model in: which reader a source needs, and the import into a scene store.
+"""Bringing a model in: ``whugen scene import`` streams a source into a tiled scene store.
 
-``import_scene(sources, out, ...)`` detects the kind of source (an OSGB production folder, a DSM GeoTIFF
-with an optional orthophoto, or mesh files and folders of mesh tiles), reads it, and writes the scene store
-at ``out`` (tiled with ``tile_m``). Warnings (a tile osgconv could not convert) go to the ``whugen.scene``
-logger; the function returns a summary and raises :class:`whugen.WhugenError` for bad input.
+The source is cut into *source tiles*, read one at a time, each a task of the step's executor (``--jobs``,
+``--dask-local``, ``--scheduler``): an OSGB production's tile roots (``Data/Tile_X/Tile_X.osgb`` and the
+finer files below it, through osgconv), the files of a mesh import (a folder of OBJ/PLY/GLB tiles is one
+task per file), or windows of ``WINDOW_PX`` cells of a DSM (and the part of the orthophoto under each).
+A task reads its source tile, cuts its faces into the cells of a world grid of ``tile_m`` metres
+(:mod:`whugen.scene.pieces`) and writes one store piece per cell: geometry (float32, relative to the source
+tile's own origin) and an atlas of only the texels those faces use, at the source resolution, no image
+larger than 8192 px a side. Memory follows the largest source tile, never the production.
+
+Resume and provenance follow the other steps (:mod:`whugen.manifest`): every finished task is journalled with
+its files' SHA-256 under the source tile's name and identity (the size and modification time of its files),
+so a re-run after kill -9 reads only the source tiles that are missing, damaged or changed; ``import.json``
+holds the settings (a re-run with others is refused unless ``overwrite``); ``units/<tile>.json`` lists each
+source tile's pieces; ``scene.json`` is written last, then ``manifest.json`` (``whugen check --manifest``).
+A source tile that cannot be read (osgconv fails, crashes or times out; a broken mesh file among good ones)
+is skipped with a warning naming it, and listed in scene.json's ``failed_tiles``; a re-run tries it again.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
+import math
+import os
+import re
+import shutil
+import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from .. import WhugenError
-from ..formats.atomic import step_folder
+from ..formats.atomic import atomic_write_text, step_folder
+from ..manifest import MANIFEST, JOURNAL, StepRecord, read_json_record, refuse_changed, step_meta
+from ..parallel import ExecutorConfig, TaskFailures, run_tasks
 
 LOG = logging.getLogger("whugen.scene")
 SOURCE_KINDS = ("osgb", "dsm", "mesh")
+#: store cell size (metres) when ``--tile`` is not given
+DEFAULT_TILE_M = 100.0
+#: what an import writes in its folder (removed by ``overwrite``)
+STORE_ENTRIES = ("tiles", "units", "mesh", "atlas.png", "labels.png", "scene.json", "import.json", MANIFEST,
+                 JOURNAL)
 
 
 def source_kind(sources) -> str:
@@ -31,14 +59,130 @@ def source_kind(sources) -> str:
     return "mesh"
 
 
+# ---------------------------------------------------------------------------------------------- source tiles
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+=-]", "_", name)
+
+
+def _identity(files, extra="") -> str:
+    """A digest of files' names, sizes and modification times (what tells a changed source tile)."""
+    h = hashlib.sha256(extra.encode())
+    for f in files:
+        try:
+            st = os.stat(f)
+            h.update(f"{Path(f).resolve()}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+        except OSError:
+            h.update(f"{f}:missing\n".encode())
+    return h.hexdigest()[:16]
+
+
+def source_tiles(kind: str, sources, ortho=None) -> list[dict]:
+    """The tasks of an import: {key, files, window, ident}, in a fixed order."""
+    if kind == "osgb":
+        from ..scene.osgb import tile_roots
+        out = []
+        for t in tile_roots(Path(sources[0])):
+            files = sorted(str(p) for p in t.parent.rglob("*") if p.is_file())
+            out.append({"key": _safe(t.parent.name), "files": [str(t)], "window": None,
+                        "ident": _identity(files)})
+        return out
+    if kind == "dsm":
+        from ..scene.dsm import dsm_windows
+        files = [str(sources[0])] + ([str(ortho)] if ortho else [])
+        return [{"key": f"w{r:06d}_{c:06d}", "files": files, "window": [r, c, h, w],
+                 "ident": _identity(files, f"{r},{c},{h},{w}")} for r, c, h, w in dsm_windows(sources[0])]
+    from ..scene.mesh import mesh_files
+    files = mesh_files(sources)
+    out, seen = [], set()
+    for f in files:
+        key = _safe(f.name)
+        k, n = key, 1
+        while k in seen:
+            n += 1
+            k = f"{key}.{n}"
+        seen.add(k)
+        side = [str(f)] + [str(p) for p in sorted(f.parent.glob(f.stem + ".*")) if p != f]
+        out.append({"key": k, "files": [str(f)], "window": None, "ident": _identity(side)})
+    return out
+
+
+def _read_tile(ctx, tile) -> tuple:
+    """(Scene with float32 vertices relative to the tile's origin, that origin in CRS metres (float64))."""
+    from ..scene.mesh import load_meshes
+    kind = ctx["kind"]
+    if kind == "osgb":
+        from ..scene.osgb import convert_tile
+        with tempfile.TemporaryDirectory(prefix="whugen-osgb-") as tmp:
+            objs = convert_tile(Path(tile["files"][0]), Path(tmp), ctx["lod"])
+            sc = load_meshes(objs)
+        return sc, np.asarray(ctx["srs_origin"], np.float64) + sc.meta["origin"]
+    if kind == "dsm":
+        from ..scene.dsm import load_dsm
+        sc = load_dsm(ctx["sources"][0], ctx["ortho"], window=tile["window"], scale=ctx["ortho_scale"])
+        return sc, np.asarray(sc.meta["origin"], np.float64)
+    sc = load_meshes([tile["files"][0]], up=ctx["up"], scale=ctx["scale"], class_table=ctx["class_table"])
+    return sc, np.asarray(sc.meta["origin"], np.float64)
+
+
+def _init(ctx):
+    return ctx
+
+
+#: quantiles of each source tile's vertex heights kept to estimate the scene's ground height
+Z_QUANTILES = 101
+
+
+def _import_tile(ctx, tile) -> dict:
+    """Read one source tile and write its store pieces; returns (and writes) its record."""
+    from ..formats.images import write_grey8_png, write_rgb_png
+    from ..scene.core import ARRAYS, LABEL_ARRAYS, _write_arrays
+    from ..scene.pieces import split_to_cells
+    out = Path(ctx["out"])
+    sc, offset = _read_tile(ctx, tile)
+    pieces = []
+    for cell, part in split_to_cells(sc, offset, ctx["tile_m"]):
+        name = f"{cell}-{tile['key']}"
+        folder = out / "tiles" / name
+        _write_arrays(folder, {nm: getattr(part, nm) for nm in ARRAYS + LABEL_ARRAYS})
+        write_rgb_png(folder / "atlas.png", part.atlas)
+        if part.label_atlas is not None:
+            write_grey8_png(folder / "labels.png", part.label_atlas)
+        b = part.bounds + offset
+        pieces.append({"name": name, "n_faces": part.n_faces, "n_vertices": int(len(part.vertices)),
+                       "bounds_world": b.tolist(), "offset_world": offset.tolist(),
+                       "atlas_px": [int(part.atlas.shape[1]), int(part.atlas.shape[0])]})
+    z = sc.vertices[:, 2].astype(np.float64) + offset[2]
+    rec = {"tile": tile["key"], "ident": tile["ident"], "pieces": pieces, "n_faces": sc.n_faces,
+           "n_vertices": int(len(sc.vertices)),
+           "z_quantiles": np.quantile(z, np.linspace(0, 1, Z_QUANTILES)).tolist() if len(z) else [],
+           "meta": {k: sc.meta[k] for k in ("crs", "dsm_pixel_m") if k in sc.meta}}
+    (out / "units").mkdir(exist_ok=True)
+    atomic_write_text(out / "units" / f"{tile['key']}.json", json.dumps(rec, indent=1, sort_keys=True) + "\n")
+    return rec
+
+
+# ---------------------------------------------------------------------------------------------- the step
 def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
-                 ortho=None, lod: int | None = None, tile_m: float | None = None, class_table=None) -> dict:
-    """Import ``sources`` into a scene store at ``out``; returns {kind, triangles, files, origin, bounds_xy,
-    failed_tiles, out}. ``class_table``: a YAML file mapping material (or geometry, or file) names or glob
-    patterns to classes (:mod:`whugen.scene.labels`), for mesh imports."""
+                 ortho=None, lod: int | None = None, tile_m: float | None = None, class_table=None,
+                 executor: ExecutorConfig | None = None, overwrite: bool = False, progress=None) -> dict:
+    """Import ``sources`` into a tiled scene store at ``out``; returns {kind, triangles, files, tiles, pieces,
+    origin, bounds_xy, failed_tiles, out, up_to_date}. ``class_table``: a YAML file mapping material (or
+    geometry, or file) names or glob patterns to classes (:mod:`whugen.scene.labels`), for mesh imports."""
+    sources = [Path(s) for s in sources]
     kind = source_kind(sources)
     if ortho is not None and kind != "dsm":
         raise WhugenError("--ortho goes with a DSM GeoTIFF source")
+    if up not in ("y", "z"):
+        raise WhugenError(f"--up must be y or z, got {up!r}")
+    if not (scale > 0) or not math.isfinite(scale):
+        raise WhugenError(f"--scale must be > 0, got {scale}")
+    tile = DEFAULT_TILE_M if tile_m is None else float(tile_m)
+    if not (math.isfinite(tile) and tile > 0):
+        raise WhugenError(f"--tile must be a size > 0 in metres, got {tile_m}")
+    if origin is not None:
+        origin = [float(v) for v in origin]
+        if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
+            raise WhugenError(f"--origin must be three finite numbers, got {origin}")
     table = None
     if class_table is not None:
         if kind != "mesh":
@@ -46,18 +190,162 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
                               "(their faces are 'unknown')")
         from ..scene.labels import load_class_table
         table = load_class_table(class_table)
-    failed = []
+    ctx = {"kind": kind, "sources": [str(s.resolve()) for s in sources], "up": up, "scale": float(scale),
+           "lod": lod, "tile_m": tile, "class_table": table, "ortho": str(Path(ortho).resolve()) if ortho else None,
+           "ortho_scale": None, "srs_origin": [0.0, 0.0, 0.0]}
     if kind == "osgb":
-        from ..scene.osgb import load_osgb
-        sc, failed = load_osgb(sources[0], lod=lod, warn=LOG.warning)
+        from ..scene.osgb import read_metadata
+        srs, srs_origin = read_metadata(sources[0])
+        ctx.update(srs=srs, srs_origin=srs_origin.tolist())
     elif kind == "dsm":
-        from ..scene.dsm import load_dsm
-        sc = load_dsm(sources[0], ortho, origin)
+        from ..scene.dsm import _open, check_ortho, dsm_crs, ortho_scale
+        ctx["dsm_crs"] = dsm_crs(sources[0])
+        if ortho is not None:
+            check_ortho(ortho, ctx["dsm_crs"])
+            with _open(Path(ortho)) as o:
+                ctx["ortho_scale"] = ortho_scale(o)
+    tiles = source_tiles(kind, sources, ortho)
+    settings = {k: ctx[k] for k in ("kind", "sources", "up", "scale", "lod", "tile_m", "ortho")}
+    settings.update(origin=origin, crs=crs, class_table=[list(r) for r in table] if table else None)
+    out = Path(out)
+    existed = out.exists()
+    try:
+        with step_folder(out, "import") as out:
+            ctx["out"] = str(out)
+            return _import_locked(out, ctx, tiles, settings, executor, overwrite, progress)
+    except WhugenError:
+        if not existed and out.exists() and not (out / "units").exists():
+            shutil.rmtree(out, ignore_errors=True)          # nothing of use was made: leave nothing behind
+        raise
+
+
+def _import_locked(out: Path, ctx, tiles, settings, executor, overwrite, progress) -> dict:
+    old = read_json_record(out / "import.json", "import")
+    if old is None and (out / "scene.json").exists() and not overwrite:
+        raise WhugenError(f"{out}: already holds a scene that no import of this version wrote; use --overwrite to "
+                          "replace it, or another folder")
+    if overwrite:
+        for nm in STORE_ENTRIES:
+            p = out / nm
+            if p.is_dir():
+                shutil.rmtree(p)
+            elif p.exists():
+                p.unlink()
+        old = None
+    refuse_changed(out, old, {"settings": settings}, {"settings": "source or settings"}, "scene import")
+    if old is None:
+        atomic_write_text(out / "import.json", json.dumps({"settings": settings}, indent=1, sort_keys=True) + "\n")
+    record = StepRecord(out, "import", step_meta(settings, None))
+    try:
+        return _run_import(out, ctx, tiles, settings, executor, record, progress)
+    finally:
+        record.close()
+
+
+def _task_key(t) -> str:
+    return f"{t['key']} {t['ident']}"
+
+
+def _run_import(out, ctx, tiles, settings, executor, record, progress) -> dict:
+    entries = record.entries()
+    damaged = record.damaged()
+    recs, todo = {}, []
+    for t in tiles:
+        rec = None
+        if _task_key(t) in entries and _task_key(t) not in damaged:
+            rec = read_json_record(out / "units" / f"{t['key']}.json", "source tile")
+        if rec is not None and rec.get("ident") == t["ident"]:
+            recs[t["key"]] = rec
+        else:
+            todo.append(t)
+    up_to_date = not todo and (out / "scene.json").exists() and (out / MANIFEST).exists()
+    failed = []
+    if todo:
+        try:
+            for t, r in run_tasks(_import_tile, todo, executor=executor, init=_init, init_args=(ctx,),
+                                  desc="import", unit="tile", progress=progress if len(todo) > 1 else None,
+                                  key=_task_key, record=record):
+                recs[t["key"]] = r
+        except TaskFailures as e:
+            by_key = {_task_key(t): t["key"] for t in todo}
+            failed = [f"{by_key.get(k, k)}: {msg}" for k, msg in e.failures]
+            if recs:
+                for f in failed:
+                    LOG.warning("skipped tile %s", f)
+    if not recs or not any(r["n_faces"] for r in recs.values()):
+        what = failed[0] if len(tiles) > 1 and failed else (failed[0].split(": ", 1)[1] if failed else "")
+        if failed and len(tiles) == 1:
+            raise WhugenError(what)
+        raise WhugenError(f"{ctx['sources'][0]}: no tile could be imported ({what or 'no surface in the source'})")
+    if up_to_date:
+        info = json.loads((out / "scene.json").read_text())
     else:
-        from ..scene.mesh import load_meshes
-        sc = load_meshes(sources, up=up, scale=scale, origin=origin, crs=crs, class_table=table)
-    with step_folder(out, "import") as out:
-        sc.save(out, tile_m=tile_m)
-    return {"kind": kind, "out": str(out), "triangles": sc.n_faces, "files": len(sc.meta.get("sources", [])),
-            "origin": sc.meta.get("origin"), "bounds_xy": [round(v, 1) for v in sc.bounds_xy],
-            "failed_tiles": failed}
+        info = _close(out, ctx, tiles, settings, recs, failed)
+        record.finalise()
+    return {"kind": ctx["kind"], "out": str(out), "triangles": info["n_faces"], "files": len(info["sources"]),
+            "tiles": len(recs), "pieces": len(info["tiles"]), "origin": info["origin"],
+            "bounds_xy": [round(v, 1) for v in (info["bounds_local_m"][0][:2] + info["bounds_local_m"][1][:2])],
+            "failed_tiles": info.get("failed_tiles", []), "up_to_date": up_to_date}
+
+
+def _ground_z(recs) -> float:
+    """The 10th percentile of all vertex heights, from each source tile's quantiles weighted by its vertices."""
+    z, w = [], []
+    for r in recs:
+        q = r.get("z_quantiles") or []
+        if q:
+            z += q
+            w += [r["n_vertices"] / len(q)] * len(q)
+    z, w = np.asarray(z), np.asarray(w)
+    order = np.argsort(z, kind="stable")
+    cw = np.cumsum(w[order])
+    return float(z[order][np.searchsorted(cw, 0.1 * cw[-1])])
+
+
+def _close(out: Path, ctx, tiles, settings, recs: dict, failed: list) -> dict:
+    """scene.json of the store (the origin, bounds and ground height of all pieces), written last; pieces and
+    records of source tiles no longer in the source removed."""
+    order = [t["key"] for t in tiles if t["key"] in recs]
+    pieces = [p for k in order for p in recs[k]["pieces"]]
+    lo = np.min([p["bounds_world"][0] for p in pieces], axis=0)
+    hi = np.max([p["bounds_world"][1] for p in pieces], axis=0)
+    if settings["origin"] is not None:
+        origin = np.asarray(settings["origin"], np.float64)
+    else:
+        origin = np.array([np.round((lo[0] + hi[0]) / 2), np.round((lo[1] + hi[1]) / 2), np.floor(lo[2])])
+    entries = []
+    for p in pieces:
+        b = np.asarray(p["bounds_world"]) - origin
+        entries.append({"name": p["name"], "n_faces": p["n_faces"], "bounds_local_m": b.tolist(),
+                        "offset_world": p["offset_world"]})
+    # what an earlier run of another source left
+    keep = {p["name"] for p in pieces}
+    for d in sorted((out / "tiles").iterdir()) if (out / "tiles").is_dir() else []:
+        if d.name not in keep:
+            shutil.rmtree(d)
+    for f in sorted((out / "units").glob("*.json")):
+        if f.stem not in recs:
+            f.unlink()
+    kind = ctx["kind"]
+    rec_meta = [recs[k]["meta"] for k in order]
+    if kind == "osgb":
+        from ..scene.osgb import production_meta
+        meta = production_meta(Path(ctx["sources"][0]), ctx["srs"], ctx["srs_origin"], origin,
+                               [t["files"][0] for t in tiles], failed, ctx["lod"])
+    elif kind == "dsm":
+        meta = {"generator": "whugen.scene.dsm", "sources": ctx["sources"] + ([ctx["ortho"]] if ctx["ortho"] else []),
+                "crs": ctx["dsm_crs"], "dsm_pixel_m": rec_meta[0].get("dsm_pixel_m")}
+    else:
+        meta = {"generator": "whugen.scene.mesh", "sources": [t["files"][0] for t in tiles], "crs": settings["crs"],
+                "up": settings["up"], "scale": settings["scale"]}
+        if settings["class_table"]:
+            meta["class_table"] = settings["class_table"]
+    if failed and kind != "osgb":
+        meta["failed_tiles"] = failed
+    meta.update(origin=origin.tolist(), ground_z_m=_ground_z([recs[k] for k in order]), whugen_scene=1,
+                n_faces=int(sum(p["n_faces"] for p in pieces)),
+                n_vertices=int(sum(p["n_vertices"] for p in pieces)),
+                bounds_local_m=[(lo - origin).tolist(), (hi - origin).tolist()], tile_m=ctx["tile_m"],
+                tiles=sorted(entries, key=lambda e: e["name"]), import_grid="world")
+    atomic_write_text(out / "scene.json", json.dumps(meta, indent=1, sort_keys=True) + "\n")
+    return meta

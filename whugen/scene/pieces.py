@@ -1,0 +1,218 @@
+"""Cutting an imported source tile into store-tile pieces, each with its own texture atlas.
+
+A source tile (one OSGB tile, one mesh file, one window of a DSM) is read into a Scene whose vertices are
+float32 relative to the tile's own origin (``offset_world``, float64 CRS coordinates). Its faces go to the
+square cells of a world grid (cell (i, j) covers ``[i tile_m, (i + 1) tile_m) x [j tile_m, (j + 1) tile_m)``
+in CRS metres, by face centroid), so store tiles do not depend on the production's extent or on the order
+the source tiles are read in. Each cell's faces become a *piece* carrying only the texels they use:
+
+* per material, the texel rectangle a face's bilinear filter can touch (``floor(t n - 0.5)`` to one past
+  it, for each of its corners, plus one texel of margin) is marked on a grid of ``CHART_CELL_PX`` texel
+  cells; connected marks are charts, cut out at their exact texel bounds and shelf-packed into the piece's
+  atlas at the source resolution. A chart is sampled clamped, which is what the source did inside it; only
+  a face whose filter reached across a wrapped texture's border samples that border differently (a seam).
+* a face of a repeating material whose texture coordinates span more than one repeat keeps the whole
+  texture, repeating (e.g. a tiled façade).
+* no atlas is larger than ``MAX_ATLAS_PX`` a side: a cell whose charts do not fit one atlas becomes several
+  pieces (``name``, ``name.1``, ...), each face with its chart.
+
+Vertices are copied, not recomputed: a piece's float32 vertices are the source tile's, relative to the same
+``offset_world``. A vertex used by faces of two charts is duplicated (its texture coordinates differ).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .core import Scene
+
+#: no texture image of a store is larger than this many pixels a side
+MAX_ATLAS_PX = 8192
+#: the grid (texels) on which the texel rectangles of faces are joined into charts
+CHART_CELL_PX = 16
+
+
+def cell_of_faces(scene: Scene, offset_world, tile_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) world-grid cell of every face by its centroid (float64 CRS metres)."""
+    v = scene.vertices.astype(np.float64)
+    f = scene.faces
+    cx = (v[f[:, 0], 0] + v[f[:, 1], 0] + v[f[:, 2], 0]) / 3.0 + float(offset_world[0])
+    cy = (v[f[:, 0], 1] + v[f[:, 1], 1] + v[f[:, 2], 1]) / 3.0 + float(offset_world[1])
+    return np.floor(cx / tile_m).astype(np.int64), np.floor(cy / tile_m).astype(np.int64)
+
+
+def cell_name(i: int, j: int) -> str:
+    return f"{int(i)}_{int(j)}"
+
+
+def _face_rects(scene: Scene, fidx: np.ndarray):
+    """Per face: texel rectangle [x0, x1] x [y0, y1] (inclusive, in its material's texture), the whole-repeat
+    shift (su, sv) that brings it into the first repeat, and whether it must keep the whole texture."""
+    mats = scene.materials[scene.face_material[fidx]]
+    w = mats[:, 2].astype(np.float64)
+    h = mats[:, 3].astype(np.float64)
+    wrap = mats[:, 5] != 0
+    uv = scene.uvs[scene.faces[fidx]].astype(np.float64)          # (k, 3, 2)
+    umin, umax = uv[:, :, 0].min(1), uv[:, :, 0].max(1)
+    vmin, vmax = uv[:, :, 1].min(1), uv[:, :, 1].max(1)
+    su = np.where(wrap, np.floor(umin), 0.0)
+    sv = np.where(wrap, np.floor(vmin), 0.0)
+    # a repeating face that reaches past its first repeat keeps the whole texture
+    whole = wrap & ((umax - su > 1.0) | (vmax - sv > 1.0))
+    su[whole] = 0.0
+    sv[whole] = 0.0
+    x0 = np.floor((umin - su) * w - 0.5) - 1
+    x1 = np.floor((umax - su) * w - 0.5) + 2
+    y0 = np.floor((vmin - sv) * h - 0.5) - 1
+    y1 = np.floor((vmax - sv) * h - 0.5) + 2
+    # a repeating texture's filter reaches across its border (texel -1 is texel w - 1): such charts take the
+    # wrapped texels with them; a clamped one stops at its border
+    pad = np.where(wrap, WRAP_PAD, 0)
+    x0 = np.clip(x0, -pad, w - 1 + pad).astype(np.int64)
+    x1 = np.clip(x1, -pad, w - 1 + pad).astype(np.int64)
+    y0 = np.clip(y0, -pad, h - 1 + pad).astype(np.int64)
+    y1 = np.clip(y1, -pad, h - 1 + pad).astype(np.int64)
+    return x0, x1, y0, y1, su, sv, whole
+
+
+#: texels beyond its border a chart of a repeating texture may take (wrapped round)
+WRAP_PAD = 2
+
+
+def _charts(x0, x1, y0, y1, w: int, h: int, pad: int):
+    """Label of each rectangle's chart (rectangles joined where they share a grid cell), and the charts'
+    exact texel bounds (cx0, cx1, cy0, cy1); coordinates from -pad to w - 1 + pad."""
+    from scipy import ndimage
+    c = CHART_CELL_PX
+    gw, gh = -(-(w + 2 * pad) // c), -(-(h + 2 * pad) // c)
+    a0, a1, b0, b1 = (x0 + pad) // c, (x1 + pad) // c, (y0 + pad) // c, (y1 + pad) // c
+    diff = np.zeros((gh + 1, gw + 1), np.int32)
+    np.add.at(diff, (b0, a0), 1)
+    np.add.at(diff, (b0, a1 + 1), -1)
+    np.add.at(diff, (b1 + 1, a0), -1)
+    np.add.at(diff, (b1 + 1, a1 + 1), 1)
+    cover = diff.cumsum(0).cumsum(1)[:gh, :gw] > 0
+    lab, n = ndimage.label(cover)
+    comp = lab[b0, a0].astype(np.int64) - 1
+    cx0 = np.full(n, w + pad, np.int64)
+    cy0 = np.full(n, h + pad, np.int64)
+    cx1 = np.full(n, -pad - 1, np.int64)
+    cy1 = np.full(n, -pad - 1, np.int64)
+    np.minimum.at(cx0, comp, x0)
+    np.maximum.at(cx1, comp, x1)
+    np.minimum.at(cy0, comp, y0)
+    np.maximum.at(cy1, comp, y1)
+    return comp, cx0, cx1, cy0, cy1
+
+
+def _shelves(sizes, max_px: int):
+    """Shelf-pack (w, h) rectangles (taller first) into atlases of at most ``max_px`` a side:
+    [(atlas index, x, y)] per rectangle, and each atlas's (width, height)."""
+    order = sorted(range(len(sizes)), key=lambda k: (-sizes[k][1], -sizes[k][0], k))
+    area = sum(w * h for w, h in sizes)
+    width = min(max_px, max([w for w, _ in sizes] + [int(math.ceil(math.sqrt(area) * 1.05))]))
+    place = [None] * len(sizes)
+    dims = []
+    atlas, x, y, row_h, used_w = 0, 0, 0, 0, 0
+    for k in order:
+        w, h = sizes[k]
+        if x + w > width:
+            x, y, row_h = 0, y + row_h, 0
+        if y + h > max_px:          # (never mid-shelf: a shelf's first rectangle is its tallest)
+            dims.append((used_w, y + row_h))
+            atlas, x, y, row_h, used_w = atlas + 1, 0, 0, 0, 0
+        place[k] = (atlas, x, y)
+        x += w
+        row_h = max(row_h, h)
+        used_w = max(used_w, x)
+    dims.append((used_w, y + row_h))
+    return place, dims
+
+
+def cut_pieces(scene: Scene, fidx: np.ndarray, max_px: int = MAX_ATLAS_PX) -> list[Scene]:
+    """The faces ``fidx`` of ``scene`` as one or more Scenes with atlases of only the texels they use."""
+    fidx = np.asarray(fidx, np.int64)
+    x0, x1, y0, y1, su, sv, whole = _face_rects(scene, fidx)
+    fm = scene.face_material[fidx]
+    # chart of every face: (material, chart) pairs numbered in material order, whole textures last per material
+    chart = np.empty(len(fidx), np.int64)
+    charts = []         # (material, sx, sy, w, h, wrap)
+    for m in np.unique(fm):
+        mx, my, mw, mh, _, mwrap = (int(v) for v in scene.materials[m])
+        sel = np.flatnonzero((fm == m) & ~whole)
+        if len(sel):
+            comp, cx0, cx1, cy0, cy1 = _charts(x0[sel], x1[sel], y0[sel], y1[sel], mw, mh,
+                                               WRAP_PAD if mwrap else 0)
+            chart[sel] = len(charts) + comp
+            charts += [(m, int(a), int(b), int(c) - int(a) + 1, int(d) - int(b) + 1, 0)
+                       for a, c, b, d in zip(cx0, cx1, cy0, cy1)]
+        sel = np.flatnonzero((fm == m) & whole)
+        if len(sel):
+            chart[sel] = len(charts)
+            charts.append((m, 0, 0, mw, mh, mwrap))
+    place, dims = _shelves([(c[3], c[4]) for c in charts], max_px)
+    atlas_of_chart = np.array([p[0] for p in place], np.int64)
+    out = []
+    for a, (aw, ah) in enumerate(dims):
+        cids = np.flatnonzero(atlas_of_chart == a)
+        img = np.zeros((max(ah, 1), max(aw, 1), 3), np.uint8)
+        lab = None if scene.label_atlas is None else np.zeros(img.shape[:2], np.uint8)
+        local = np.full(len(charts), -1, np.int64)
+        rows = []
+        for k, cid in enumerate(cids):
+            m, sx, sy, w, h, wrap = charts[cid]
+            _, px, py = place[cid]
+            mx, my, mw, mh = (int(v) for v in scene.materials[m, :4])
+            # the chart's texels, wrapped round the texture's border where it reaches past it
+            ri = (my + np.arange(sy, sy + h) % mh)[:, None]
+            ci = (mx + np.arange(sx, sx + w) % mw)[None, :]
+            img[py:py + h, px:px + w] = scene.atlas[ri, ci]
+            if lab is not None:
+                lab[py:py + h, px:px + w] = scene.label_atlas[ri, ci]
+            rows.append([px, py, w, h, int(scene.materials[m, 4]), wrap])
+            local[cid] = k
+        fsel = np.flatnonzero(np.isin(chart, cids))
+        out.append(_piece(scene, fidx[fsel], chart[fsel], local, charts, su[fsel], sv[fsel], img, lab,
+                          np.array(rows, np.int32)))
+    return out
+
+
+def _piece(scene, faces_idx, face_chart, local, charts, su, sv, img, lab, mats) -> Scene:
+    """One piece: vertices duplicated per (vertex, chart, repeat shift), texture coordinates re-expressed in
+    the chart's rectangle."""
+    F = scene.faces[faces_idx]                                   # (k, 3) source vertex ids
+    keys = np.stack([F.ravel(), np.repeat(face_chart, 3), np.repeat(su, 3).astype(np.int64),
+                     np.repeat(sv, 3).astype(np.int64)], 1)
+    ukeys, first, inv = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    vid, cid = ukeys[:, 0], ukeys[:, 1]
+    ch = np.array([charts[c] for c in cid], np.float64).reshape(-1, 6)
+    mw = scene.materials[ch[:, 0].astype(np.int64), 2].astype(np.float64)
+    mh = scene.materials[ch[:, 0].astype(np.int64), 3].astype(np.float64)
+    uv = scene.uvs[vid].astype(np.float64)
+    u = uv[:, 0] - ukeys[:, 2]
+    v = uv[:, 1] - ukeys[:, 3]
+    whole = ch[:, 5] != 0
+    u2 = np.where(whole, u, (u * mw - ch[:, 1]) / ch[:, 3])
+    v2 = np.where(whole, v, (v * mh - ch[:, 2]) / ch[:, 4])
+    return Scene(scene.vertices[vid], inv.reshape(-1, 3), np.column_stack([u2, v2]), local[face_chart],
+                 scene.face_tint[faces_idx], img, mats, {}, face_class=scene.face_class[faces_idx],
+                 face_instance=scene.face_instance[faces_idx], label_atlas=lab)
+
+
+def split_to_cells(scene: Scene, offset_world, tile_m: float, max_px: int = MAX_ATLAS_PX):
+    """(piece name, Scene) for every world-grid cell the scene's faces fall in, in name order; a cell that
+    needs more than one atlas gives ``name``, ``name.1``, ..."""
+    if len(scene.faces) == 0:
+        return []
+    ti, tj = cell_of_faces(scene, offset_world, tile_m)
+    order = np.lexsort((np.arange(len(ti)), ti, tj))
+    key_i, key_j = ti[order], tj[order]
+    starts = np.flatnonzero(np.r_[True, (key_i[1:] != key_i[:-1]) | (key_j[1:] != key_j[:-1])])
+    ends = np.r_[starts[1:], len(order)]
+    out = []
+    for s0, s1 in zip(starts, ends):
+        name = cell_name(key_i[s0], key_j[s0])
+        for k, part in enumerate(cut_pieces(scene, np.sort(order[s0:s1]), max_px)):
+            out.append((name + (f".{k}" if k else ""), part))
+    return sorted(out, key=lambda p: p[0])
