@@ -184,44 +184,6 @@ def test_sample_tiles_in_parallel_match_one_process(tmp_path, small_town, small_
     assert a.keys() == b.keys() and len(a) > 3 and [k for k in a if a[k] != b[k]] == []
 
 
-# ------------------------------------------------------------------------------------------ a real cluster
-@pytest.fixture(scope="module")
-def dask_cluster():
-    """A real `dask scheduler` and a real `dask worker --nthreads 2` (the usual way to start one), as separate
-    processes on localhost; yields the scheduler address."""
-    import socket
-    import subprocess
-    import shutil as _sh
-    if _sh.which("dask") is None:
-        pytest.skip("the dask command is not installed")
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    addr = f"tcp://127.0.0.1:{port}"
-    procs = [subprocess.Popen(["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
-    from distributed import Client
-    procs.append(subprocess.Popen(["dask", "worker", addr, "--nthreads", "2", "--nworkers", "1", "--no-dashboard"],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
-    t0 = time.time()
-    while True:
-        try:
-            with Client(addr, timeout=5) as c:
-                info = c.scheduler_info()["workers"]
-                if info:
-                    assert [w["nthreads"] for w in info.values()] == [2]
-                    break
-        except (OSError, TimeoutError):
-            pass
-        assert time.time() - t0 < 60, "the cluster did not come up"
-        time.sleep(0.5)
-    yield addr
-    for p in procs[::-1]:
-        os.killpg(p.pid, signal.SIGTERM)
-        p.wait(30)
-
-
 def test_a_real_cluster_with_two_thread_workers_keeps_complete_journals(tmp_path, small_town, small_town_dir,
                                                                         dask_cluster):
     plan = plan_flight(FlightConfig(**SMALL_FLIGHT), small_town.bounds_xy, small_town.ground_z_m)

@@ -258,7 +258,10 @@ def _run_import(out, ctx, tiles, settings, executor, record, progress) -> dict:
             recs[t["key"]] = rec
         else:
             todo.append(t)
-    up_to_date = not todo and (out / "scene.json").exists() and (out / MANIFEST).exists()
+    up_to_date = False
+    if not todo and (out / MANIFEST).exists():
+        made = read_json_record(out / "scene.json", "scene")
+        up_to_date = made is not None and made.get("source_tiles") == [t["key"] for t in tiles]
     failed = []
     if todo:
         try:
@@ -346,6 +349,7 @@ def _close(out: Path, ctx, tiles, settings, recs: dict, failed: list) -> dict:
                 n_faces=int(sum(p["n_faces"] for p in pieces)),
                 n_vertices=int(sum(p["n_vertices"] for p in pieces)),
                 bounds_local_m=[(lo - origin).tolist(), (hi - origin).tolist()], tile_m=ctx["tile_m"],
-                tiles=sorted(entries, key=lambda e: e["name"]), import_grid="world")
+                tiles=sorted(entries, key=lambda e: e["name"]), import_grid="world",
+                source_tiles=[t["key"] for t in tiles])
     atomic_write_text(out / "scene.json", json.dumps(meta, indent=1, sort_keys=True) + "\n")
     return meta
