@@ -146,6 +146,10 @@ def test_bad_metadata_is_refused(production, xml, msg):
     with pytest.raises(WhugenError, match=msg) as e:
         load_osgb(prod)
     assert "metadata.xml" in str(e.value)
+    from whugen.steps.imports import import_scene
+    with pytest.raises(WhugenError, match=msg):
+        import_scene([prod], prod.parent / "s")
+    assert not (prod.parent / "s").exists()
 
 
 def test_scene_import_command_for_a_production(production, tmp_path, capsys):
@@ -235,6 +239,9 @@ def test_mixed_nodes_keep_their_own_geometry_and_a_shared_file_is_converted_once
     assert a.valid.mean() > 0.5 and np.array_equal(a.valid, b.valid)
     assert np.abs(a.depth_m - b.depth_m).max() <= 1 / 64
     assert (np.abs(a.rgb.astype(int) - b.rgb).max(axis=-1) <= 2).mean() > 0.99
+    # streamed into a store, the same faces
+    from whugen.steps.imports import import_scene
+    assert import_scene([prod], tmp_path / "store")["triangles"] == 6
 
 
 def test_osgconv_timeouts_and_enu_frames(production, monkeypatch):
