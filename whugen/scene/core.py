@@ -399,7 +399,7 @@ def open_scene(folder):
 
 def merge_scenes(parts: list[Scene], meta: dict | None = None) -> Scene:
     """Concatenate scenes. Parts that share one atlas and material table keep it; parts with atlases of their
-    own (imported store pieces) get one atlas of theirs stacked top to bottom, their materials moved with
+    own (imported store pieces) get one atlas of theirs packed side by side, their materials moved with
     them."""
     offs = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
     shared = all(p.atlas is parts[0].atlas and p.materials is parts[0].materials for p in parts)
@@ -422,24 +422,27 @@ def merge_scenes(parts: list[Scene], meta: dict | None = None) -> Scene:
 
 
 def _stack_atlases(parts: list[Scene]):
-    """(atlas, materials, label atlas or None, face materials) of parts whose atlases are stacked."""
-    width = max(p.atlas.shape[1] for p in parts)
-    height = sum(p.atlas.shape[0] for p in parts)
+    """(atlas, materials, label atlas or None, face materials) of parts whose atlases are shelf-packed into one
+    (taller first, about square), each part's materials moved with its atlas."""
+    from .pieces import _shelves
+    sizes = [(p.atlas.shape[1], p.atlas.shape[0]) for p in parts]
+    place, dims = _shelves(sizes, 1 << 30)
+    width, height = dims[0]
     atlas = np.zeros((height, width, 3), np.uint8)
     labelled = any(p.label_atlas is not None for p in parts)
     label_atlas = np.zeros((height, width), np.uint8) if labelled else None
     mats, fms = [], []
-    y = nm = 0
-    for p in parts:
+    nm = 0
+    for p, (_, x, y) in zip(parts, place):
         h, w = p.atlas.shape[:2]
-        atlas[y:y + h, :w] = p.atlas
+        atlas[y:y + h, x:x + w] = p.atlas
         if labelled and p.label_atlas is not None:
-            label_atlas[y:y + h, :w] = p.label_atlas
+            label_atlas[y:y + h, x:x + w] = p.label_atlas
         m = p.materials.copy()
+        m[:, 0] += x
         m[:, 1] += y
         mats.append(m)
         fms.append(p.face_material + nm)
-        y += h
         nm += len(m)
     return atlas, np.concatenate(mats), label_atlas, np.concatenate(fms)
 
