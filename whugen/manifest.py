@@ -1,6 +1,6 @@
 """Manifests, journals and logs of output folders: what was written, with its size and SHA-256.
 
-Every step (render, crop, stereo, sample) keeps three things in its output folder:
+Every step (import, render, crop, stereo, sample) keeps three things in its output folder:
 
 * ``.journal.jsonl``: one line per finished task (its key and the files it wrote, with size and SHA-256),
   appended as tasks finish, so a run killed part-way knows exactly what is complete;
@@ -182,7 +182,7 @@ def read_manifest(folder) -> dict:
     try:
         doc = json.loads(p.read_text())
     except FileNotFoundError:
-        raise WhugenError(f"{p}: no manifest (written when a render, crop, stereo or sample step finishes)") from None
+        raise WhugenError(f"{p}: no manifest (written when an import, render, crop, stereo or sample step finishes)") from None
     except ValueError as e:
         raise WhugenError(f"{p}: not a JSON manifest: {e}") from None
     if not isinstance(doc, dict) or "files" not in doc:

@@ -40,6 +40,8 @@ LOG = logging.getLogger("whugen.scene")
 SOURCE_KINDS = ("osgb", "dsm", "mesh")
 #: store cell size (metres) when ``--tile`` is not given
 DEFAULT_TILE_M = 100.0
+#: smaller cells would make a piece (files, an atlas) of every few faces
+MIN_TILE_M = 1.0
 #: what an import writes in its folder (removed by ``overwrite``)
 STORE_ENTRIES = ("tiles", "units", "mesh", "atlas.png", "labels.png", "scene.json", "import.json", MANIFEST,
                  JOURNAL)
@@ -177,8 +179,8 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
     if not (scale > 0) or not math.isfinite(scale):
         raise WhugenError(f"--scale must be > 0, got {scale}")
     tile = DEFAULT_TILE_M if tile_m is None else float(tile_m)
-    if not (math.isfinite(tile) and tile > 0):
-        raise WhugenError(f"--tile must be a size > 0 in metres, got {tile_m}")
+    if not (math.isfinite(tile) and tile >= MIN_TILE_M):
+        raise WhugenError(f"--tile must be a cell size of at least {MIN_TILE_M:g} m, got {tile_m}")
     if origin is not None:
         origin = [float(v) for v in origin]
         if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
