@@ -91,9 +91,10 @@ def test_cells_whose_charts_do_not_fit_one_atlas_become_several_pieces(prod3x2):
     _, objs = prod3x2
     sc = load_meshes(objs[:8])
     off = np.asarray(sc.meta["origin"])
-    pieces = split_to_cells(sc, off, 100.0, max_px=300)
-    assert len(pieces) > len({n.split(".")[0] for n, _ in pieces})      # some cells split
-    assert all(max(p.atlas.shape[:2]) <= 300 for _, p in pieces)
+    # 512 px textures, atlases of 200 px: charts cut, cells split
+    pieces = split_to_cells(sc, off, 100.0, max_px=200)
+    assert len(pieces) > 2 * len({n.split(".")[0] for n, _ in pieces})
+    assert all(max(p.atlas.shape[:2]) <= 200 for _, p in pieces)
     assert sum(p.n_faces for _, p in pieces) == sc.n_faces
     merged = merge_scenes([p for _, p in pieces], dict(sc.meta))
     cam = Camera.nadir(np.array([0.0, 0.0, 300.0]), 2000.0, 600, 600)

@@ -14,7 +14,8 @@ the source tiles are read in. Each cell's faces become a *piece* carrying only t
 * a face of a repeating material whose texture coordinates span more than one repeat keeps the whole
   texture, repeating (e.g. a tiled façade).
 * no atlas is larger than ``MAX_ATLAS_PX`` a side: a cell whose charts do not fit one atlas becomes several
-  pieces (``name``, ``name.1``, ...), each face with its chart.
+  pieces (``name``, ``name.1``, ...), each face with its chart; a chart larger than an atlas is cut by
+  halving its faces where they lie until each part fits.
 
 Vertices are copied, not recomputed: a piece's float32 vertices are the source tile's, relative to the same
 ``offset_world``. A vertex used by faces of two charts is duplicated (its texture coordinates differ).
@@ -151,6 +152,14 @@ def cut_pieces(scene: Scene, fidx: np.ndarray, max_px: int = MAX_ATLAS_PX) -> li
         if len(sel):
             chart[sel] = len(charts)
             charts.append((m, 0, 0, mw, mh, mwrap))
+    if len(fidx) > 1 and any(c[3] > max_px or c[4] > max_px for c in charts):
+        # a chart larger than an atlas (say a DSM window's orthophoto): halve the faces where they lie
+        v = scene.vertices[scene.faces[fidx]].astype(np.float64).mean(axis=1)[:, :2]
+        axis = int(np.ptp(v[:, 1]) > np.ptp(v[:, 0]))
+        order = np.argsort(v[:, axis], kind="stable")
+        half = len(order) // 2
+        return (cut_pieces(scene, np.sort(fidx[order[:half]]), max_px)
+                + cut_pieces(scene, np.sort(fidx[order[half:]]), max_px))
     place, dims = _shelves([(c[3], c[4]) for c in charts], max_px)
     atlas_of_chart = np.array([p[0] for p in place], np.int64)
     out = []
