@@ -8,6 +8,7 @@
 
 Writing is whugen's own (:func:`encode_exr`): the ZIP compression of OpenEXR (16-line chunks, even bytes
 then odd bytes, a byte-delta predictor, zlib), the chunks deflated in parallel with zlib-ng at level 1
+(half-float normal maps with its run-length strategy)
 (ISA-L's level 1 is faster, but its output varies from process to process: files must be byte-identical
 whatever executor wrote them). On a
 5376 x 5376 half-float normal map it is several times faster than the ``openexr`` package's writer
@@ -82,36 +83,37 @@ def _zip_predict(raw, out):
 def _zip_predict_words(words, order, y0, y1, out):
     """:func:`_zip_predict` of scan lines [y0, y1) straight from the array: ``words`` (H, Wn, C) uint16 (each
     pixel value as little-endian 16-bit words), each line the channels ``order`` one after the other. The raw
-    bytes are the words' low and high bytes in turn, so the even bytes are the low bytes, the odd the high."""
+    bytes are the words' low and high bytes in turn, so the even bytes are the low bytes, the odd the high:
+    they are split into a scratch row first, then the differences taken in one pass that vectorises."""
     H, Wn, C = words.shape
     n = (y1 - y0) * C * Wn
+    raw = np.empty(2 * n, np.uint8)
     k = 0
-    prev_lo = np.int64(0)
-    prev_hi = np.int64(0)
     for y in range(y0, y1):
         for ci in range(C):
             c = order[ci]
             for x in range(Wn):
-                v = np.int64(words[y, x, c])
-                lo = v & 255
-                hi = v >> 8
-                if k == 0:
-                    out[0] = np.uint8(lo)
-                    first_hi = hi
-                else:
-                    out[k] = np.uint8((lo - prev_lo + 384) & 255)
-                    out[n + k] = np.uint8((hi - prev_hi + 384) & 255)
-                prev_lo = lo
-                prev_hi = hi
+                v = words[y, x, c]
+                raw[k] = np.uint8(v & 255)
+                raw[n + k] = np.uint8(v >> 8)
                 k += 1
-    out[n] = np.uint8((first_hi - prev_lo + 384) & 255)     # the first high byte follows the last low one
+    out[0] = raw[0]
+    for i in range(1, 2 * n):
+        out[i] = np.uint8((np.int32(raw[i]) - np.int32(raw[i - 1]) + 384) & 255)
 
 
-def _chunk(words, order, y0, y1):
+def _deflate(pred, rle: bool) -> bytes:
+    if not rle:
+        return zlib_ng.compress(pred, 1)
+    c = zlib_ng.compressobj(1, zlib_ng.DEFLATED, 15, 8, zlib_ng.Z_RLE)
+    return c.compress(pred) + c.flush()
+
+
+def _chunk(words, order, y0, y1, rle: bool = False):
     """One ZIP chunk: scan lines [y0, y1), each line the channels in alphabetical order, little-endian."""
     pred = np.empty(2 * (y1 - y0) * words.shape[1] * words.shape[2], np.uint8)
     _zip_predict_words(words, order, y0, y1, pred)
-    comp = zlib_ng.compress(pred, 1)
+    comp = _deflate(pred, rle)
     if len(comp) >= len(pred):      # stored raw: the lines' bytes as they are
         lines = np.ascontiguousarray(words[y0:y1][:, :, order].transpose(0, 2, 1))
         data = lines.astype("<u2").tobytes()
@@ -120,9 +122,13 @@ def _chunk(words, order, y0, y1):
     return struct.pack("<ii", y0, len(data)) + data
 
 
-def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None) -> bytes:
+def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None,
+               rle: bool | None = None) -> bytes:
     """EXR bytes of a float (H, W) or (H, W, 3) array (float32 stays float32, float16 is written as half);
-    ``threads`` for the chunks (default every core; 1 inside thread pools)."""
+    ``threads`` for the chunks (default every core; 1 inside thread pools). ``rle``: deflate the predicted
+    bytes with zlib's run-length strategy instead of level 1, the default for half arrays (whugen's are
+    normal maps, constant over each face: 30 % smaller at the same speed; on smooth float32 depth level 1
+    is 2.4x smaller)."""
     a = np.asarray(array)
     if a.dtype not in (np.float16, np.float32):
         a = a.astype(np.float32)
@@ -143,15 +149,16 @@ def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int |
     if h == 0 or w == 0:
         raise WhugenError(f"{path_for_errors}: an EXR needs at least one pixel")
     head = _header(names, _HALF if a.dtype == np.float16 else _FLOAT, w, h)
+    rle = a.dtype == np.float16 if rle is None else bool(rle)
     starts = list(range(0, h, ZIP_LINES))
     from .png import default_threads
     threads = default_threads() if threads is None else threads
     if len(starts) >= 8 and threads > 1:
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(threads) as ex:
-            chunks = list(ex.map(lambda y: _chunk(words, order, y, min(h, y + ZIP_LINES)), starts))
+            chunks = list(ex.map(lambda y: _chunk(words, order, y, min(h, y + ZIP_LINES), rle), starts))
     else:
-        chunks = [_chunk(words, order, y, min(h, y + ZIP_LINES)) for y in starts]
+        chunks = [_chunk(words, order, y, min(h, y + ZIP_LINES), rle) for y in starts]
     offsets, pos = [], len(head) + 8 * len(chunks)
     for c in chunks:
         offsets.append(pos)
