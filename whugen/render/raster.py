@@ -349,17 +349,27 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
 CLIP_NEAR_M = 0.05
 
 
+@nb.njit(cache=True)
+def _any_crossing(faces, sz, near):
+    """Whether some triangle has vertices on both sides of the plane z-depth = ``near``."""
+    for f in range(faces.shape[0]):
+        a = sz[faces[f, 0]] > near
+        if a != (sz[faces[f, 1]] > near) or a != (sz[faces[f, 2]] > near):
+            return True
+    return False
+
+
 def clip_near(scene, sz):
     """``scene`` with every triangle that crosses the plane z-depth = CLIP_NEAR_M (``sz``: its vertices'
     z-depths) replaced by the one or two triangles of its part in front (new vertices on its edges, their
     texture coordinates interpolated along the edge, which is exact: both are affine on the triangle), or
     ``scene`` itself when no triangle crosses. Tilted views of large triangles (a ground plane, a DSM's
     facets) need it; the nadir views of a town never do."""
+    if (sz > CLIP_NEAR_M).all() or not _any_crossing(scene.faces, sz, CLIP_NEAR_M):
+        return scene            # (the usual case: a vertex test, or one pass over the faces)
     dv = sz[scene.faces]
     front = dv > CLIP_NEAR_M
     cross = front.any(axis=1) & ~front.all(axis=1)
-    if not cross.any():
-        return scene
     from ..scene.core import Scene
     V = scene.vertices.astype(np.float64)
     UV = scene.uvs.astype(np.float64)
