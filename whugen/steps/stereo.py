@@ -169,22 +169,49 @@ def _init(root, cfg_dict, out, splits):
             "splits": splits}
 
 
-@nb.njit(cache=True, nogil=True)
 def _disparity_from_u16(dep, fB, out):
     """d = f B / depth (float32, 0 where the depth is 0) from a depth PNG's values: depth = u / 64 in float32,
-    divided in float64 as :func:`disparity_from_depth` does; returns the largest disparity."""
-    mx = np.float32(0.0)
-    for i in range(dep.shape[0]):
+    divided in float64 as :func:`disparity_from_depth` does; returns the largest disparity. The 65,536
+    possible values are computed once, then looked up (the same bits as dividing pixel by pixel)."""
+    u = np.arange(65536, dtype=np.uint32)
+    lut = np.zeros(65536, np.float32)
+    lut[1:] = (fB / (u[1:].astype(np.float32) / np.float32(64.0)).astype(np.float64)).astype(np.float32)
+    return _lookup_max(dep, lut, out)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _lookup_max(dep, lut, out):
+    """out = lut[dep]; the largest value."""
+    mx = np.zeros(dep.shape[0], np.float32)
+    for i in nb.prange(dep.shape[0]):
+        m = np.float32(0.0)
         for j in range(dep.shape[1]):
-            u = dep[i, j]
-            if u > 0:
-                d = np.float32(fB / np.float64(np.float32(u) / np.float32(64.0)))
-                out[i, j] = d
-                if d > mx:
-                    mx = d
-            else:
-                out[i, j] = 0.0
-    return mx
+            d = lut[dep[i, j]]
+            out[i, j] = d
+            if d > m:
+                m = d
+        mx[i] = m
+    return mx.max()
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _valid_range(disp):
+    """(smallest, largest) disparity above 0, or (inf, 0) when none is."""
+    lo = np.full(disp.shape[0], np.inf, np.float32)
+    hi = np.zeros(disp.shape[0], np.float32)
+    for i in nb.prange(disp.shape[0]):
+        a = np.float32(np.inf)
+        b = np.float32(0.0)
+        for j in range(disp.shape[1]):
+            d = disp[i, j]
+            if d > 0:
+                if d < a:
+                    a = d
+                if d > b:
+                    b = d
+        lo[i] = a
+        hi[i] = b
+    return lo.min(), hi.max()
 
 
 @nb.njit(cache=True, nogil=True)
@@ -262,10 +289,10 @@ def _disparity_report(out, unit, left_n, right_n, split, B, jobs, dropped, disp,
                       "# tile shift_px left_x left_y (right window x = left_x - shift_px; "
                       "full disparity = stored / 256 + shift_px)\n"
                       + "".join(f"{n} {s} {x} {y}\n" for n, s, x, y in jobs))
-    valid = disp > 0
+    lo, hi = _valid_range(np.ascontiguousarray(disp, np.float32))
     rep = {"unit": unit, "left": left_n, "right": right_n, "split": split, "baseline_m": B,
            "tiles": [list(j) for j in jobs], "dropped_pixels": dropped,
-           "disparity_px": [float(disp[valid].min()), float(disp[valid].max())] if valid.any() else None, **extra}
+           "disparity_px": [float(lo), float(hi)] if hi > 0 else None, **extra}
     atomic_write_text(out / "reports" / "disparity" / f"{unit}.json", json.dumps(rep) + "\n")
     return rep
 
