@@ -67,9 +67,12 @@ def test_kill_9_during_render_then_rerun(tmp_path, small_town_dir):
     args = ["render", "--scene", small_town_dir, "-o", out, *CRASH_FLIGHT, "--jobs", 2]
     proc = subprocess.Popen(WHUGEN + [str(a) for a in args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
-    assert _kill_when(proc, lambda: len(list((out / "Cams").glob("*.txt"))) >= 4 if (out / "Cams").is_dir() else False)
-    complete = {p.stem for p in (out / "Cams").glob("*.txt")
+    def complete_frames():     # a frame's three renames run in the background: its camera file may come first
+        return {p.stem for p in (out / "Cams").glob("*.txt")
                 if (out / "Images" / f"{p.stem}.png").is_file() and (out / "Depths" / f"{p.stem}.png").is_file()}
+
+    assert _kill_when(proc, lambda: len(complete_frames()) >= 4 if (out / "Cams").is_dir() else False)
+    complete = complete_frames()
     assert 4 <= len(complete) < 15, "the kill must land part-way"
     before = {n: (out / "Images" / f"{n}.png").stat().st_mtime_ns for n in complete}
     res = _run(args)

@@ -11,6 +11,7 @@ stereo: {tile_w: 768, tile_h: 384}                  # StereoConfig fields; null 
 split: {train: [1, 4, 5, 6], test: [2, 3]}          # region ids per split
 rig: {name: oblique5, tilt_deg: 40}                 # a camera rig (whugen.rig); absent = one nadir camera
 sensor: {vignetting: 0.3, read_noise_dn: 2}         # a sensor model (whugen.render.sensor); absent = exact
+lighting: {sun_azimuth_deg: 135, sun_elevation_deg: 45}   # sun, sky, cast shadows; none (or absent) = unlit
 check: true
 ```
 Unknown keys and wrong types are refused with the key's path in the message.
@@ -38,7 +39,7 @@ PACKAGE_RECIPES = Path(__file__).parent / "recipes"
 LOG = logging.getLogger("whugen.recipe")
 TOP_KEYS = {"seed": int, "scene": dict, "flight": dict, "render": dict, "crop": (dict, type(None)),
             "stereo": (dict, type(None)), "split": (dict, type(None)), "check": bool, "jobs": int,
-            "rig": (dict, str, type(None)), "sensor": (dict, type(None))}
+            "rig": (dict, str, type(None)), "sensor": (dict, type(None)), "lighting": (dict, str, type(None))}
 
 
 def _type_ok(value, hint) -> bool:
@@ -154,6 +155,17 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
         if r.render.sensor is not None:
             raise WhugenError(f"{source}: sensor: given both at the top level and in render")
         r.render.sensor = {"seed": seed, **data["sensor"]}
+    light = data.get("lighting")
+    if isinstance(light, str) and light.strip().lower() != "none":
+        raise WhugenError(f"{source}: lighting: a mapping of LightingConfig fields, or none; got {light!r}")
+    if isinstance(light, dict):             # the top-level lighting block
+        if r.render.lighting is not None:
+            raise WhugenError(f"{source}: lighting: given both at the top level and in render")
+        from .render.lighting import LightingConfig
+        try:
+            r.render.lighting = LightingConfig.of(light).to_dict()
+        except WhugenError as e:
+            raise WhugenError(f"{source}: {e}") from None
     split = data.get("split")
     if split is not None:
         for k, v in split.items():

@@ -72,6 +72,10 @@ def parse_settings(text: str | None, option: str) -> dict | None:
                    "(docs/conventions.md, \"Sensor and haze\"); the ground truth stays exact.")
 @click.option("--haze", "haze_per_km", type=float, default=None, metavar="BETA",
               help="Haze by distance: extinction per km of slant range (colour 200 208 220).")
+@click.option("--sun", "sun", default=None, metavar="AZ,EL[,AMBIENT]",
+              help="Light the images: a sun at azimuth AZ (degrees clockwise from north) and elevation EL, with "
+                   "exact cast shadows and a sky term (AMBIENT, default 0.35); view-independent, so the ground "
+                   "truth stays exact (docs/conventions.md, \"Lighting\").")
 @click.option("--float-depth/--no-float-depth", "float_depth", default=None,
               help="Also write float32 depths (DepthsFloat/); default: on for flights that are not straight "
                    "nadir strips, whose stereo pairs are rectified from them.")
@@ -82,18 +86,21 @@ def parse_settings(text: str | None, option: str) -> dict | None:
 @quiet_opt
 @click.pass_context
 def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, depth_interval_m,
-           layers, lens, sensor, haze_per_km, float_depth, far_m, jobs, scheduler, dask_local, overwrite, quiet, **kw):
+           layers, lens, sensor, haze_per_km, sun, float_depth, far_m, jobs, scheduler, dask_local, overwrite, quiet,
+           **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
 
     `whugen render --strips 11 -o OUT` renders the paper's 11 strips over the built-in town."""
     from ..flight import FlightPlan, plan_flight
+    from ..render.lighting import parse_sun
     from ..steps.render import RenderSettings, render_flight, scene_identity
 
     progress = bars(quiet)
     settings = RenderSettings(renderer, antialias, depth_interval_m, layers=layers or (), far_m=far_m,
                               photos=str(Path(photos_dir).resolve()) if photos_dir else None,
                               float_depth=float_depth, lens=lens, sensor=parse_settings(sensor, "--sensor"),
-                              haze=None if haze_per_km is None else {"beta_per_km": haze_per_km})
+                              haze=None if haze_per_km is None else {"beta_per_km": haze_per_km},
+                              lighting=parse_sun(sun))
     settings.validate()
     if plan_file and cameras_src:
         raise WhugenError("--plan and --cameras both give the cameras: use one")

@@ -31,11 +31,11 @@ class Frame:
         return self.depth_m > 0
 
 
-def _render_once(scene, camera, renderer, background_rgb, out=None, layers=()):
+def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), want_face=False):
     if renderer == "raster":
         from .raster import rasterize
 
-        return rasterize(scene, camera, True, background_rgb, out=out, layers=layers)
+        return rasterize(scene, camera, True, background_rgb, out=out, layers=layers, want_face_id=want_face)
     if renderer == "raycast":
         from .layers import layers_from_hits
         from .raycast import RayCaster
@@ -57,18 +57,28 @@ def _render_once(scene, camera, renderer, background_rgb, out=None, layers=()):
 
 
 def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
-                 background_rgb=(0, 0, 0), out=None, layers=()) -> Frame:
+                 background_rgb=(0, 0, 0), out=None, layers=(), lighting=None) -> Frame:
     """Render one frame, and the ``layers`` asked for (names of :data:`whugen.render.layers.FRAME_LAYERS`).
     ``out`` (a :class:`whugen.render.raster.FrameBuffers`) lends the rasteriser its output arrays: the Frame
-    then holds views of them, valid until the next frame rendered into them."""
+    then holds views of them, valid until the next frame rendered into them. ``lighting``: a sun, sky light
+    and cast shadows (:class:`whugen.render.lighting.LightingConfig` or its mapping; None: unlit)."""
     if renderer not in RENDERERS:
         raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
     if int(antialias) < 1:
         raise WhugenError(f"antialias must be >= 1, got {antialias}")
+    if lighting is not None:
+        from .lighting import LightingConfig
+        lighting = LightingConfig.of(lighting)
+        if renderer == "points" or int(antialias) > 1:
+            raise WhugenError("lighting needs a mesh renderer (raster or raycast) without antialiasing")
     from .layers import FRAME_LAYERS
     layers = tuple(x for x in layers if x in FRAME_LAYERS)
     rgb, depth, face, stats, lay = _render_once(scene, camera, renderer, background_rgb,
-                                                out if antialias == 1 else None, layers)
+                                                out if antialias == 1 else None, layers,
+                                                want_face=lighting is not None)
+    if lighting is not None:
+        from .lighting import apply_lighting
+        stats["lit_share"] = float((apply_lighting(scene, camera, rgb, depth, face, lighting) == 1).mean())
     if antialias > 1:
         n = int(antialias)
         big = camera.scale(n)

@@ -66,6 +66,8 @@ class RenderSettings:
     #: and haze by distance (HazeConfig: beta_per_km, rgb); None: exact images
     sensor: dict | None = None
     haze: dict | None = None
+    #: a sun, sky light and exact cast shadows (whugen.render.lighting.LightingConfig fields); None: unlit
+    lighting: dict | None = None
 
     def validate(self) -> None:
         from ..render import RENDERERS
@@ -92,6 +94,12 @@ class RenderSettings:
         HazeConfig.of(self.haze)
         if self.photos is not None and (self.sensor is not None or self.haze is not None):
             raise WhugenError("the sensor model and haze act on rendered images: not with --photos")
+        if self.lighting is not None:
+            from ..render.lighting import LightingConfig
+            self.lighting = LightingConfig.of(self.lighting).to_dict()
+            if self.renderer == "points" or self.antialias > 1 or self.photos is not None:
+                raise WhugenError("lighting needs a mesh renderer without antialiasing and rendered images "
+                                  "(not --renderer points, --antialias or --photos)")
         if self.lens not in LENS_MODES:
             raise WhugenError(f"unknown lens output {self.lens!r} (choose from {', '.join(LENS_MODES)})")
         if self.float_depth is not None and not isinstance(self.float_depth, bool):
@@ -261,7 +269,7 @@ def _render_one(ctx, name):
     if isinstance(scene, TiledScene):          # only the tiles this camera can see
         scene = scene.for_camera(cam)
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
-                      layers=st.layers)
+                      layers=st.layers, lighting=st.lighting)
     if lens_cam is not None:
         to_distorted_grid(fr, lens_cam, cam)
         cam = lens_cam.camera
@@ -408,7 +416,7 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
     if settings_d.get("lens") == "pinhole":
         settings_d.pop("lens")
-    for key in ("layers", "far_m", "float_depth", "sensor", "haze"):     # unset: recorded as renders before these settings existed
+    for key in ("layers", "far_m", "float_depth", "sensor", "haze", "lighting"):     # unset: recorded as renders before these settings existed
         if not settings_d[key]:
             settings_d.pop(key)
     info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",

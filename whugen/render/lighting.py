@@ -1,0 +1,334 @@
+"""Sun and sky light with exact cast shadows, view-independent (opt-in; ``none`` keeps today's images).
+
+A surface point's colour is its texture colour (as every renderer shades it) times a lighting factor that
+depends only on the point and the world, never on the camera, so every view of a point has the same colour
+and the multi-view ground truth stays exact:
+
+    factor = (ambient + (1 - ambient) * |n . s| * lit) / (ambient + (1 - ambient) * sin(elevation))
+
+``s`` is the unit vector toward the sun (azimuth clockwise from north = +Y, elevation above the horizon),
+``n`` the face's unit normal (two-sided: a face lit from behind is a face whose other side the sun sees;
+closed buildings shadow their own far walls), ``ambient`` the sky's share (a constant sky term), and
+``lit`` 0 where the ray from the point toward the sun hits another face, else 1. The divisor makes a lit
+horizontal surface keep its texture colour. The factor is taken in steps of 1/256 (per face, lit or in
+shadow) and colours are rounded and clamped to 0-255.
+
+Shadows are computed exactly, by ray, with a shadow map only to find candidates: the scene is rasterised
+(face ids only) from far along the sun direction over the frame's visible points, with texels of twice the
+frame's ground sampling distance; for each pixel the faces of the shadow-map texels around the point's own
+(3 x 3) are tested with an exact ray-triangle intersection (float64, Moller-Trumbore) from the point toward
+the sun, ignoring hits closer than ``SHADOW_EPS_M`` (the point's own surface). There is no depth bias, so
+no acne and no peter-panning; an occluder narrower than a shadow-map texel (two pixels) can be missed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numba as nb
+import numpy as np
+
+from .. import WhugenError
+
+#: hits this close to the point (metres along the ray) are its own surface
+SHADOW_EPS_M = 0.01
+#: the shadow map's texel as a share of the frame's ground sampling distance (candidates only: the faces of
+#: the 3 x 3 texels around a point are tested exactly, so every occluder a texel wide is found)
+SHADOW_TEXEL_SHARE = 2.0
+#: the shadow map's camera distance (m): far enough for its rays to be parallel to within 1e-5 rad
+SHADOW_CAMERA_DISTANCE_M = 1.0e5
+#: no shadow map side above this many texels (the texel grows instead)
+MAX_SHADOW_PX = 8192
+
+
+@dataclass
+class LightingConfig:
+    """A sun by azimuth (degrees clockwise from north) and elevation (degrees above the horizon), the sky's
+    share of the light, and cast shadows on or off."""
+
+    sun_azimuth_deg: float = 135.0
+    sun_elevation_deg: float = 45.0
+    ambient: float = 0.35
+    shadows: bool = True
+
+    def validate(self) -> "LightingConfig":
+        for nm in ("sun_azimuth_deg", "sun_elevation_deg", "ambient"):
+            v = getattr(self, nm)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise WhugenError(f"lighting.{nm} must be a finite number, got {v!r}")
+        if not 0.0 < self.sun_elevation_deg <= 90.0:
+            raise WhugenError(f"lighting.sun_elevation_deg must be in (0, 90]: a sun at {self.sun_elevation_deg:g} "
+                              "degrees is below the horizon" if self.sun_elevation_deg <= 0 else
+                              f"lighting.sun_elevation_deg must be in (0, 90], got {self.sun_elevation_deg:g}")
+        if not 0.0 <= self.ambient <= 1.0:
+            raise WhugenError(f"lighting.ambient must be in [0, 1], got {self.ambient:g}")
+        if not isinstance(self.shadows, bool):
+            raise WhugenError(f"lighting.shadows must be true or false, got {self.shadows!r}")
+        return self
+
+    @classmethod
+    def of(cls, d) -> "LightingConfig":
+        if isinstance(d, LightingConfig):
+            return d.validate()
+        if not isinstance(d, dict):
+            raise WhugenError(f"lighting must be a mapping or none, got {d!r}")
+        unknown = sorted(set(d) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise WhugenError(f"lighting.{unknown[0]}: unknown key (known: {', '.join(cls.__dataclass_fields__)})")
+        return cls(**d).validate()
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def sun_dir(self) -> np.ndarray:
+        """Unit vector toward the sun in the scene frame (X east, Y north, Z up)."""
+        az, el = math.radians(self.sun_azimuth_deg), math.radians(self.sun_elevation_deg)
+        return np.array([math.sin(az) * math.cos(el), math.cos(az) * math.cos(el), math.sin(el)])
+
+
+def parse_sun(text: str) -> dict:
+    """``--sun AZ,EL[,AMBIENT]`` (degrees, degrees, share) as a lighting mapping; ``none`` as None."""
+    if text is None or text.strip().lower() == "none":
+        return None
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise WhugenError(f"--sun must be AZIMUTH,ELEVATION[,AMBIENT] in degrees, got {text!r}") from None
+    if len(vals) not in (2, 3):
+        raise WhugenError(f"--sun must be AZIMUTH,ELEVATION[,AMBIENT] in degrees, got {text!r}")
+    d = {"sun_azimuth_deg": vals[0], "sun_elevation_deg": vals[1]}
+    if len(vals) == 3:
+        d["ambient"] = vals[2]
+    LightingConfig.of(d)
+    return d
+
+
+def face_unit_normals(scene) -> np.ndarray:
+    """(F, 3) float64 unit normals of the scene's faces (cached on the scene)."""
+    n = scene._cache.get("face_unit_normals")
+    if n is None:
+        v = scene.vertices.astype(np.float64)
+        f = scene.faces
+        n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        ln = np.linalg.norm(n, axis=1)
+        n = n / np.where(ln > 0, ln, 1.0)[:, None]
+        scene._cache["face_unit_normals"] = n
+    return n
+
+
+def shadow_camera(camera, points_world: np.ndarray, sun: np.ndarray, texel_m: float):
+    """A pinhole far out along the sun direction looking back at the points' centre, its pixels
+    ``texel_m`` wide there, covering every point (nearly orthographic: the rays spread by < 1e-5 rad)."""
+    from ..camera import Camera
+    c = points_world.mean(axis=0)
+    eye = c + sun * SHADOW_CAMERA_DISTANCE_M
+    up = (0.0, 1.0, 0.0) if abs(sun[1]) < 0.99 * np.linalg.norm(sun) else (1.0, 0.0, 0.0)
+    probe = Camera.look_at(eye, c, 1.0, 1, 1, up=up)
+    # the points' extent across the sun direction, in the probe's camera frame
+    Xc = probe.world_to_camera(points_world)
+    ext = np.abs(Xc[:, :2]).max(axis=0) * 2.0 + 4.0 * texel_m
+    f = SHADOW_CAMERA_DISTANCE_M / texel_m
+    w, h = int(math.ceil(ext[0] / texel_m)), int(math.ceil(ext[1] / texel_m))
+    if max(w, h) > MAX_SHADOW_PX:           # a wide view: coarser texels rather than a huge map
+        s = max(w, h) / MAX_SHADOW_PX
+        f, w, h = f / s, int(math.ceil(w / s)), int(math.ceil(h / s))
+    return Camera.look_at(eye, c, f, max(w, 1), max(h, 1), up=up)
+
+
+@nb.njit(cache=True, inline="always")
+def _hits(P, s, E, q, eps):
+    """Whether the ray P + t s, t > eps, crosses face q, given as E[q] = (v0, v1 - v0, v2 - v0, n = e1 x e2,
+    n . v0) (float64): the plane's t first (most candidates are neighbours of the point's own surface, whose
+    plane the ray meets at t ~ 0), then the barycentric test (Moller-Trumbore)."""
+    ns = E[q, 9] * s[0] + E[q, 10] * s[1] + E[q, 11] * s[2]
+    if abs(ns) < 1e-14:
+        return False
+    t = (E[q, 12] - (E[q, 9] * P[0] + E[q, 10] * P[1] + E[q, 11] * P[2])) / ns
+    if not t > eps:
+        return False
+    e1x, e1y, e1z = E[q, 3], E[q, 4], E[q, 5]
+    e2x, e2y, e2z = E[q, 6], E[q, 7], E[q, 8]
+    px = s[1] * e2z - s[2] * e2y
+    py = s[2] * e2x - s[0] * e2z
+    pz = s[0] * e2y - s[1] * e2x
+    det = e1x * px + e1y * py + e1z * pz
+    if abs(det) < 1e-14:
+        return False
+    inv = 1.0 / det
+    tx, ty, tz = P[0] - E[q, 0], P[1] - E[q, 1], P[2] - E[q, 2]
+    u = (tx * px + ty * py + tz * pz) * inv
+    if u < 0.0 or u > 1.0:
+        return False
+    qx = ty * e1z - tz * e1y
+    qy = tz * e1x - tx * e1z
+    qz = tx * e1y - ty * e1x
+    v = (s[0] * qx + s[1] * qy + s[2] * qz) * inv
+    return v >= 0.0 and u + v <= 1.0
+
+
+@nb.njit(parallel=True, cache=True)
+def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, sR_cw, sC, sf, sx0, sy0, E, k_lit, k_dark, s,
+           shadows, eps, tol, lit_out):
+    """Multiply every covered pixel's colour by its face's lighting factor (k / 256: lit or in shadow);
+    lit_out[v, u] = 1 where the sun reaches the point, 0 in shadow, 2 where nothing is. The point is tested
+    exactly against the faces of the shadow-map texels around it that are nearer the sun than it (by more
+    than ``tol``; a face is never in front of a point on itself), its own texel's face first.
+
+    Each row is done in two passes: the points and their shadow-map places in a loop without branches (it
+    vectorises), then the candidates and tests."""
+    H, W = depth.shape
+    sh, sw = sm.shape
+    inv_f = 1.0 / f
+    inv_fy = 1.0 / fy
+    for v in nb.prange(H):
+        PX = np.empty(W)
+        PY = np.empty(W)
+        PZ = np.empty(W)
+        SD = np.empty(W)
+        IU = np.empty(W, np.int64)
+        IV = np.empty(W, np.int64)
+        P = np.empty(3)
+        cand = np.empty(9, np.int64)
+        b = -(v - y0) * inv_fy
+        if shadows:
+            for u in range(W):
+                d = np.float64(depth[v, u])
+                a = (u - x0) * inv_f * d
+                bd = b * d
+                px = C[0] + Rwc[0, 0] * a + Rwc[0, 1] * bd - Rwc[0, 2] * d
+                py = C[1] + Rwc[1, 0] * a + Rwc[1, 1] * bd - Rwc[1, 2] * d
+                pz = C[2] + Rwc[2, 0] * a + Rwc[2, 1] * bd - Rwc[2, 2] * d
+                dx = px - sC[0]
+                dy = py - sC[1]
+                dz = pz - sC[2]
+                xc = sR_cw[0, 0] * dx + sR_cw[0, 1] * dy + sR_cw[0, 2] * dz
+                yc = sR_cw[1, 0] * dx + sR_cw[1, 1] * dy + sR_cw[1, 2] * dz
+                sd = -(sR_cw[2, 0] * dx + sR_cw[2, 1] * dy + sR_cw[2, 2] * dz)
+                r = sf / sd
+                fu = np.floor(sx0 + xc * r + 0.5)
+                fv = np.floor(sy0 - yc * r + 0.5)
+                # one texel in from the border, so that the 3 x 3 around it is inside
+                IU[u] = np.int64(min(max(fu, 1.0), sw - 2.0))
+                IV[u] = np.int64(min(max(fv, 1.0), sh - 2.0))
+                PX[u] = px
+                PY[u] = py
+                PZ[u] = pz
+                SD[u] = sd
+        for u in range(W):
+            g = face[v, u]
+            if g < 0 or depth[v, u] <= 0:
+                lit_out[v, u] = 2
+                continue
+            lit = True
+            if shadows and sh >= 3 and sw >= 3:
+                iu = IU[u]
+                iv = IV[u]
+                lim = SD[u] - tol
+                n_c = 0
+                q0 = sm[iv, iu]
+                if q0 >= 0 and q0 != g and smd[iv, iu] < lim:
+                    cand[0] = q0
+                    n_c = 1
+                for j in range(iv - 1, iv + 2):
+                    for i in range(iu - 1, iu + 2):
+                        q = sm[j, i]
+                        if q < 0 or q == g or smd[j, i] >= lim:
+                            continue
+                        seen = False
+                        for m in range(n_c):
+                            if cand[m] == q:
+                                seen = True
+                                break
+                        if not seen:
+                            cand[n_c] = q
+                            n_c += 1
+                if n_c:
+                    P[0] = PX[u]
+                    P[1] = PY[u]
+                    P[2] = PZ[u]
+                    for m in range(n_c):
+                        if _hits(P, s, E, cand[m], eps):
+                            lit = False
+                            break
+            k = k_lit[g] if lit else k_dark[g]
+            lit_out[v, u] = 1 if lit else 0
+            for c in range(3):
+                x = (np.int64(rgb[v, u, c]) * k + 128) >> 8
+                rgb[v, u, c] = np.uint8(x if x < 255 else 255)
+
+
+def face_edges(scene) -> np.ndarray:
+    """(F, 13) float64: each face's first vertex, its two edges from it, their cross product n and n . v0
+    (cached on the scene)."""
+    e = scene._cache.get("face_edges")
+    if e is None:
+        v = scene.vertices.astype(np.float64)
+        f = scene.faces
+        v0 = v[f[:, 0]]
+        e1, e2 = v[f[:, 1]] - v0, v[f[:, 2]] - v0
+        n = np.cross(e1, e2)
+        e = scene._cache["face_edges"] = np.ascontiguousarray(
+            np.hstack([v0, e1, e2, n, np.einsum("ij,ij->i", n, v0)[:, None]]))
+    return e
+
+
+def face_factors(scene, cfg: "LightingConfig") -> tuple[np.ndarray, np.ndarray]:
+    """Each face's lighting factor in 1/256 steps, lit and in shadow (int64)."""
+    s = cfg.sun_dir
+    ndots = np.abs(face_unit_normals(scene) @ s)
+    norm = cfg.ambient + (1.0 - cfg.ambient) * math.sin(math.radians(cfg.sun_elevation_deg))
+    k_lit = np.rint((cfg.ambient + (1.0 - cfg.ambient) * ndots) / norm * 256.0).astype(np.int64)
+    k_dark = np.full(len(ndots), int(round(cfg.ambient / norm * 256.0)), np.int64)
+    return k_lit, k_dark
+
+
+#: sun-depth tolerance (m) of the shadow map's fast "lit" answer: its float32 depths at 100 km (8 mm steps)
+SHADOW_TOL_M = 0.03
+
+
+#: the shadow maps' arrays, kept from frame to frame (one set per thread)
+_SHADOW_BUFS = None
+
+
+def _shadow_bufs():
+    global _SHADOW_BUFS
+    if _SHADOW_BUFS is None:
+        from .raster import FrameBuffers
+        _SHADOW_BUFS = FrameBuffers()
+    return _SHADOW_BUFS
+
+
+def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, texel_m: float | None = None):
+    """Light a rendered frame in place (``rgb`` uint8, ``depth_m`` z-depth, ``face_id`` the faces of
+    ``scene`` each pixel sees); returns the (H, W) uint8 map of lit (1), shadowed (0) and empty (2) pixels."""
+    from .raster import rasterize
+    cfg = LightingConfig.of(cfg)
+    s = cfg.sun_dir
+    lit = np.empty(depth_m.shape, np.uint8)
+    sm = np.full((1, 1), -1, np.int32)
+    scam = None
+    if cfg.shadows:
+        # the view's points on a coarse grid (and its border), for the shadow map's extent and texel
+        H, W = depth_m.shape
+        step = max(1, int(math.sqrt(depth_m.size / 40000)))
+        rr = np.r_[np.arange(0, H, step), H - 1]
+        cc = np.r_[np.arange(0, W, step), W - 1]
+        d = depth_m[np.ix_(rr, cc)].astype(np.float64)
+        ok = face_id[np.ix_(rr, cc)] >= 0
+        if ok.any():
+            vv, uu = np.nonzero(ok)
+            pts = camera.backproject(cc[uu].astype(np.float64), rr[vv].astype(np.float64), d[vv, uu])
+            if texel_m is None:
+                texel_m = SHADOW_TEXEL_SHARE * float(np.median(d[ok])) / camera.f_px
+            scam = shadow_camera(camera, pts, s, texel_m)
+            _, smd, sm, _, _ = rasterize(scene, scam, shade_rgb=False, want_face_id=True, out=_shadow_bufs())
+    if scam is None:
+        from ..camera import Camera
+        scam = Camera.nadir(np.zeros(3), 1.0, 1, 1)
+        smd = np.zeros((1, 1), np.float32)
+    k_lit, k_dark = face_factors(scene, cfg)
+    _light(rgb, depth_m, face_id, camera.Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
+           camera.y0_px, sm, smd, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px, scam.x0_px, scam.y0_px,
+           face_edges(scene), k_lit, k_dark, s, bool(cfg.shadows and scam.width > 1), SHADOW_EPS_M, SHADOW_TOL_M, lit)
+    return lit
