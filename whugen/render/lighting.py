@@ -18,7 +18,9 @@ Shadows are computed exactly, by ray, with a shadow map only to find candidates:
 frame's ground sampling distance; for each pixel the faces of the shadow-map texels around the point's own
 (3 x 3) are tested with an exact ray-triangle intersection (float64, Moller-Trumbore) from the point toward
 the sun, ignoring hits closer than ``SHADOW_EPS_M`` (the point's own surface). There is no depth bias, so
-no acne and no peter-panning; an occluder narrower than a shadow-map texel (two pixels) can be missed.
+no acne and no peter-panning. The shadow map's texels are about two pixels on the ground whatever the sun's
+elevation (its rows run along the sun's azimuth); an occluder narrower than a texel can be missed, which
+happens only at the corners of an outline (within two texels of it).
 """
 from __future__ import annotations
 
@@ -118,35 +120,44 @@ def face_unit_normals(scene) -> np.ndarray:
 
 
 def shadow_camera(camera, points_world: np.ndarray, sun: np.ndarray, texel_m: float):
-    """A pinhole far out along the sun direction looking back at the points' centre, its pixels
-    ``texel_m`` wide there, covering every point (nearly orthographic: the rays spread by < 1e-5 rad)."""
+    """A pinhole far out along the sun direction looking back at the points' centre (nearly orthographic:
+    its rays spread by < 1e-5 rad a metre), covering every point, its texels ``texel_m`` on the ground:
+    across the sun's azimuth ``texel_m`` wide, along it ``texel_m sin(elevation)`` (image rows run along the
+    azimuth), so a low sun's long shadows are resolved as finely as a high sun's."""
+    import dataclasses
     from ..camera import Camera
     c = points_world.mean(axis=0)
     eye = c + sun * SHADOW_CAMERA_DISTANCE_M
-    up = (0.0, 1.0, 0.0) if abs(sun[1]) < 0.99 * np.linalg.norm(sun) else (1.0, 0.0, 0.0)
+    horiz = np.array([sun[0], sun[1], 0.0])
+    sin_el = float(sun[2])
+    up = horiz / np.linalg.norm(horiz) if np.linalg.norm(horiz) > 1e-6 else np.array([0.0, 1.0, 0.0])
     probe = Camera.look_at(eye, c, 1.0, 1, 1, up=up)
-    # the points' extent across the sun direction, in the probe's camera frame
     Xc = probe.world_to_camera(points_world)
-    ext = np.abs(Xc[:, :2]).max(axis=0) * 2.0 + 4.0 * texel_m
-    f = SHADOW_CAMERA_DISTANCE_M / texel_m
-    w, h = int(math.ceil(ext[0] / texel_m)), int(math.ceil(ext[1] / texel_m))
-    if max(w, h) > MAX_SHADOW_PX:           # a wide view: coarser texels rather than a huge map
-        s = max(w, h) / MAX_SHADOW_PX
-        f, w, h = f / s, int(math.ceil(w / s)), int(math.ceil(h / s))
-    return Camera.look_at(eye, c, f, max(w, 1), max(h, 1), up=up)
+    ext = np.abs(Xc[:, :2]).max(axis=0) + 2.0 * texel_m
+    fx = SHADOW_CAMERA_DISTANCE_M / texel_m
+    fy = fx / max(sin_el, 0.05) if np.linalg.norm(horiz) > 1e-6 else fx
+    w, h = 2.0 * ext[0] * fx / SHADOW_CAMERA_DISTANCE_M, 2.0 * ext[1] * fy / SHADOW_CAMERA_DISTANCE_M
+    big = max(w, h) / MAX_SHADOW_PX
+    if big > 1.0:                   # a wide view: coarser texels rather than a huge map
+        fx, fy, w, h = fx / big, fy / big, w / big, h / big
+    w, h = max(int(math.ceil(w)), 3), max(int(math.ceil(h)), 3)
+    cam = Camera.look_at(eye, c, fx, w, h, up=up)
+    return dataclasses.replace(cam, fy_px=fy)
 
 
 @nb.njit(cache=True, inline="always")
 def _hits(P, s, E, q, eps):
     """Whether the ray P + t s, t > eps, crosses face q, given as E[q] = (v0, v1 - v0, v2 - v0, n = e1 x e2,
     n . v0) (float64): the plane's t first (most candidates are neighbours of the point's own surface, whose
-    plane the ray meets at t ~ 0), then the barycentric test (Moller-Trumbore)."""
+    plane the ray meets at t ~ 0), then the barycentric test (Moller-Trumbore). Returns 1 for a hit, 2 for a
+    near miss (the plane more than NEAR_MISS_T_M in front, the crossing within a quarter of the face's size
+    of it), 0 otherwise."""
     ns = E[q, 9] * s[0] + E[q, 10] * s[1] + E[q, 11] * s[2]
     if abs(ns) < 1e-14:
-        return False
+        return 0
     t = (E[q, 12] - (E[q, 9] * P[0] + E[q, 10] * P[1] + E[q, 11] * P[2])) / ns
     if not t > eps:
-        return False
+        return 0
     e1x, e1y, e1z = E[q, 3], E[q, 4], E[q, 5]
     e2x, e2y, e2z = E[q, 6], E[q, 7], E[q, 8]
     px = s[1] * e2z - s[2] * e2y
@@ -154,22 +165,22 @@ def _hits(P, s, E, q, eps):
     pz = s[0] * e2y - s[1] * e2x
     det = e1x * px + e1y * py + e1z * pz
     if abs(det) < 1e-14:
-        return False
+        return 0
     inv = 1.0 / det
     tx, ty, tz = P[0] - E[q, 0], P[1] - E[q, 1], P[2] - E[q, 2]
     u = (tx * px + ty * py + tz * pz) * inv
-    if u < 0.0 or u > 1.0:
-        return False
     qx = ty * e1z - tz * e1y
     qy = tz * e1x - tx * e1z
     qz = tx * e1y - ty * e1x
     v = (s[0] * qx + s[1] * qy + s[2] * qz) * inv
-    return v >= 0.0 and u + v <= 1.0
+    if u >= 0.0 and v >= 0.0 and u + v <= 1.0:
+        return 1
+    return 2 if t > NEAR_MISS_T_M and u > -0.25 and v > -0.25 and u + v < 1.25 else 0
 
 
 @nb.njit(parallel=True, cache=True)
-def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, sR_cw, sC, sf, sx0, sy0, E, k_lit, k_dark, s,
-           shadows, eps, tol, lit_out):
+def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, sR_cw, sC, sf, sfy, sx0, sy0, E, FW, ring_ptr, ring,
+           k_lit, k_dark, s, shadows, eps, tol, lit_out):
     """Multiply every covered pixel's colour by its face's lighting factor (k / 256: lit or in shadow);
     lit_out[v, u] = 1 where the sun reaches the point, 0 in shadow, 2 where nothing is. The point is tested
     exactly against the faces of the shadow-map texels around it that are nearer the sun than it (by more
@@ -205,9 +216,9 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, sR_cw, sC, sf, sx0,
                 xc = sR_cw[0, 0] * dx + sR_cw[0, 1] * dy + sR_cw[0, 2] * dz
                 yc = sR_cw[1, 0] * dx + sR_cw[1, 1] * dy + sR_cw[1, 2] * dz
                 sd = -(sR_cw[2, 0] * dx + sR_cw[2, 1] * dy + sR_cw[2, 2] * dz)
-                r = sf / sd
-                fu = np.floor(sx0 + xc * r + 0.5)
-                fv = np.floor(sy0 - yc * r + 0.5)
+                r = 1.0 / sd
+                fu = np.floor(sx0 + sf * xc * r + 0.5)
+                fv = np.floor(sy0 - sfy * yc * r + 0.5)
                 # one texel in from the border, so that the 3 x 3 around it is inside
                 IU[u] = np.int64(min(max(fu, 1.0), sw - 2.0))
                 IV[u] = np.int64(min(max(fv, 1.0), sh - 2.0))
@@ -247,10 +258,31 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, sR_cw, sC, sf, sx0,
                     P[0] = PX[u]
                     P[1] = PY[u]
                     P[2] = PZ[u]
+                    n_near = 0
                     for m in range(n_c):
-                        if _hits(P, s, E, cand[m], eps):
+                        h = _hits(P, s, E, cand[m], eps)
+                        if h == 1:
                             lit = False
                             break
+                        if h == 2:          # kept at the front of cand for the search below
+                            cand[n_near] = cand[m]
+                            n_near += 1
+                    if lit and n_near:
+                        # a near miss: the occluder may be a sliver of a face the texels did not show (a
+                        # thin wedge at a vertex): the faces around the near-missed faces' corners
+                        for m in range(n_near):
+                            q = cand[m]
+                            for k in range(3):
+                                w = FW[q, k]
+                                for r_ in range(ring_ptr[w], ring_ptr[w + 1]):
+                                    q2 = ring[r_]
+                                    if q2 != g and _hits(P, s, E, q2, eps) == 1:
+                                        lit = False
+                                        break
+                                if not lit:
+                                    break
+                            if not lit:
+                                break
             k = k_lit[g] if lit else k_dark[g]
             lit_out[v, u] = 1 if lit else 0
             for c in range(3):
@@ -273,6 +305,22 @@ def face_edges(scene) -> np.ndarray:
     return e
 
 
+def face_rings(scene):
+    """(FW (F, 3) welded corner ids, ptr, faces): the faces around every corner, corners welded by position
+    (to 0.1 mm, so a mesh whose faces have vertices of their own still has neighbours); cached."""
+    r = scene._cache.get("face_rings")
+    if r is None:
+        key = np.round(scene.vertices.astype(np.float64) / 1e-4).astype(np.int64)
+        _, wid = np.unique(key, axis=0, return_inverse=True)
+        FW = np.ascontiguousarray(wid.reshape(-1)[scene.faces], np.int64)
+        flat = FW.ravel()
+        order = np.argsort(flat, kind="stable")
+        ptr = np.zeros(int(wid.max()) + 2 if len(wid) else 1, np.int64)
+        np.add.at(ptr, flat + 1, 1)
+        r = scene._cache["face_rings"] = (FW, np.cumsum(ptr), (order // 3).astype(np.int64))
+    return r
+
+
 def face_factors(scene, cfg: "LightingConfig") -> tuple[np.ndarray, np.ndarray]:
     """Each face's lighting factor in 1/256 steps, lit and in shadow (int64)."""
     s = cfg.sun_dir
@@ -283,6 +331,9 @@ def face_factors(scene, cfg: "LightingConfig") -> tuple[np.ndarray, np.ndarray]:
     return k_lit, k_dark
 
 
+#: a face whose plane the ray crosses this far (m) in front of the point, just outside the face, makes the
+#: faces around it candidates too (nearer ones are the point's own surface's neighbours, as on a terrain)
+NEAR_MISS_T_M = 0.1
 #: sun-depth tolerance (m) of the shadow map's fast "lit" answer: its float32 depths at 100 km (8 mm steps)
 SHADOW_TOL_M = 0.03
 
@@ -329,6 +380,7 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
         smd = np.zeros((1, 1), np.float32)
     k_lit, k_dark = face_factors(scene, cfg)
     _light(rgb, depth_m, face_id, camera.Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
-           camera.y0_px, sm, smd, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px, scam.x0_px, scam.y0_px,
-           face_edges(scene), k_lit, k_dark, s, bool(cfg.shadows and scam.width > 1), SHADOW_EPS_M, SHADOW_TOL_M, lit)
+           camera.y0_px, sm, smd, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px, scam.fy_px, scam.x0_px,
+           scam.y0_px,
+           face_edges(scene), *face_rings(scene), k_lit, k_dark, s, bool(cfg.shadows and scam.width > 1), SHADOW_EPS_M, SHADOW_TOL_M, lit)
     return lit

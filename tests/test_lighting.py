@@ -1,0 +1,143 @@
+"""Sun, sky and cast shadows: the shadow of a box on a plane where the geometry puts it (by hand), the
+factors by the formula, every view of a point lit alike, the same bytes on every executor, refusals."""
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from whugen import WhugenError
+from whugen.camera import Camera
+from whugen.flight import FlightConfig, plan_flight
+from whugen.parallel import ExecutorConfig
+from whugen.render import render_frame
+from whugen.render.lighting import LightingConfig, parse_sun
+from whugen.steps.render import RenderSettings, render_flight
+
+from conftest import SMALL_FLIGHT, box_on_plane
+
+BOX = (-10.0, -10.0, 10.0, 10.0)
+HEIGHT = 30.0
+
+
+def _in_box_shadow(P, s):
+    """By hand: the ray from each point toward the sun meets the box [-10, 10]^2 x [0, 30] (slab test)."""
+    t0 = np.full(len(P), 1e-9)
+    t1 = np.full(len(P), np.inf)
+    for k, (lo, hi) in enumerate([(BOX[0], BOX[2]), (BOX[1], BOX[3]), (0.0, HEIGHT)]):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a, b = (lo - P[:, k]) / s[k], (hi - P[:, k]) / s[k]
+        t0 = np.maximum(t0, np.minimum(a, b))
+        t1 = np.minimum(t1, np.maximum(a, b))
+    return t1 > t0
+
+
+@pytest.mark.parametrize("az,el", [(120.0, 35.0), (300.0, 60.0), (45.0, 20.0), (47.0, 20.0)])
+def test_the_shadow_of_a_box_falls_where_the_geometry_says(az, el):
+    sc = box_on_plane(BOX, HEIGHT, 300.0)
+    cfg = LightingConfig(sun_azimuth_deg=az, sun_elevation_deg=el, ambient=0.3)
+    cam = Camera.nadir(np.array([0.0, 0.0, 400.0]), 2000.0, 800, 800)
+    plain = render_frame(sc, cam)
+    fr = render_frame(sc, cam, lighting=cfg)
+    s = cfg.sun_dir
+    X, valid = cam.backproject_depth(fr.depth_m)
+    rows, cols = np.nonzero(valid)
+    ground = np.abs(X[:, 2]) < 1e-3
+    hand = _in_box_shadow(X[ground], s)
+    assert 0.01 < hand.mean() < 0.5
+    norm = 0.3 + 0.7 * math.sin(math.radians(el))
+    k_dark, k_lit = round(0.3 / norm * 256), round((0.3 + 0.7 * s[2]) / norm * 256)
+    base = plain.rgb[rows[ground], cols[ground]].astype(np.int64)
+    want = np.where(hand[:, None], (base * k_dark + 128) >> 8, (base * k_lit + 128) >> 8).clip(0, 255)
+    got = fr.rgb[rows[ground], cols[ground]].astype(np.int64)
+    bad = np.flatnonzero((got != want).any(axis=1))
+    # exact but at the outline: rays that graze the box's edges (at 45 degrees a whole row of pixel centres
+    # does), and the outline's corners (an occluder's tip narrower than a shadow-map texel)
+    assert len(bad) <= (0.01 if az % 45 == 0 else 0.001) * hand.sum()
+    gsd = 400.0 / 2000.0
+    for i in bad:            # each within two shadow-map texels (four pixels) of where the hand-computed shadow changes
+        P = X[ground][i]
+        ring = P + gsd * np.array([[dx, dy, 0.0] for dx in range(-4, 5) for dy in range(-4, 5)])
+        assert len(set(_in_box_shadow(ring, s).tolist())) == 2
+    # the roof (horizontal, lit) keeps its texture colour; the walls follow |n . s|
+    roof = np.abs(X[:, 2] - HEIGHT) < 1e-3
+    assert np.array_equal(fr.rgb[rows[roof], cols[roof]], plain.rgb[rows[roof], cols[roof]])
+
+
+def test_every_view_of_a_point_is_lit_alike():
+    sc = box_on_plane(BOX, HEIGHT, 300.0)
+    cfg = LightingConfig(sun_azimuth_deg=200.0, sun_elevation_deg=40.0)
+    a_cam = Camera.nadir(np.array([0.0, 0.0, 400.0]), 2000.0, 700, 700)
+    b_cam = Camera.look_at(np.array([150.0, -120.0, 300.0]), np.array([0.0, 0.0, 0.0]), 2200.0, 700, 700)
+    a, b = render_frame(sc, a_cam, lighting=cfg), render_frame(sc, b_cam, lighting=cfg)
+    pa, pb = render_frame(sc, a_cam), render_frame(sc, b_cam)
+    X, valid = a_cam.backproject_depth(a.depth_m)
+    rows, cols = np.nonzero(valid)
+    u, v, d = b_cam.project(X)
+    ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+    inside = (ui >= 0) & (ui < 700) & (vi >= 0) & (vi < 700) & (d > 0)
+    seen = inside.copy()
+    seen[inside] = np.abs(b.depth_m[vi[inside], ui[inside]] - d[inside]) < 0.05       # not occluded in b
+    assert seen.mean() > 0.5
+    # the lighting factor (lit / unlit colour ratio) of a point is the same in both views
+    fa = a.rgb[rows[seen], cols[seen]].astype(float) / np.maximum(pa.rgb[rows[seen], cols[seen]], 1)
+    fb = b.rgb[vi[seen], ui[seen]].astype(float) / np.maximum(pb.rgb[vi[seen], ui[seen]], 1)
+    agree = (np.abs(fa - fb) < 0.02).all(axis=1)
+    assert agree.mean() > 0.995          # the rest: pixels at shadow edges sampled at other points
+
+
+def test_lit_renders_are_the_same_bytes_on_every_executor(tmp_path, small_town, small_town_dir):
+    import hashlib
+    plan = plan_flight(FlightConfig(**SMALL_FLIGHT), small_town.bounds_xy, small_town.ground_z_m)
+    plan.images = plan.images[:4]
+    st = RenderSettings(lighting={"sun_azimuth_deg": 150.0, "sun_elevation_deg": 50.0})
+    render_flight(str(small_town_dir), plan, tmp_path / "one", st)
+    render_flight(str(small_town_dir), plan, tmp_path / "two", st, executor=ExecutorConfig(jobs=2))
+    plain = tmp_path / "plain"
+    render_flight(str(small_town_dir), plan, plain)
+
+    def files(d):
+        return {p.relative_to(d).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(d.rglob("*.png"))}
+    one = files(tmp_path / "one")
+    assert one == files(tmp_path / "two")
+    base = files(plain)
+    # the images change, the depth maps do not
+    assert all(one[k] != base[k] for k in one if k.startswith("Images/"))
+    assert all(one[k] == base[k] for k in one if k.startswith("Depths/"))
+    # changed lighting on the finished folder is refused
+    with pytest.raises(WhugenError, match="--overwrite"):
+        render_flight(str(small_town_dir), plan, tmp_path / "one",
+                      RenderSettings(lighting={"sun_azimuth_deg": 10.0, "sun_elevation_deg": 50.0}))
+
+
+@pytest.mark.parametrize("bad,msg", [
+    ({"sun_elevation_deg": -5.0}, "below the horizon"),
+    ({"sun_elevation_deg": 0.0}, "below the horizon"),
+    ({"sun_elevation_deg": 95.0}, r"in \(0, 90\]"),
+    ({"ambient": 1.5}, r"ambient must be in \[0, 1\]"),
+    ({"sun_azimuth_deg": float("nan")}, "finite number"),
+    ({"sun": 3}, "unknown key"),
+])
+def test_impossible_suns_are_refused(bad, msg):
+    with pytest.raises(WhugenError, match=msg):
+        LightingConfig.of(bad)
+
+
+def test_the_sun_on_the_command_line_and_in_a_recipe(tmp_path):
+    assert parse_sun("120,35") == {"sun_azimuth_deg": 120.0, "sun_elevation_deg": 35.0}
+    assert parse_sun("none") is None
+    r = subprocess.run([sys.executable, "-m", "whugen", "render", "--strips", "1", "-o", str(tmp_path / "x"),
+                        "--sun", "120,-3"], capture_output=True, text=True)
+    errs = [ln for ln in r.stderr.splitlines() if ln.startswith("whugen: error:")]
+    assert r.returncode == 2 and len(errs) == 1 and "below the horizon" in errs[0]
+    from whugen.recipe import load_recipe
+    rp = tmp_path / "r.yaml"
+    rp.write_text("seed: 1\nscene: {synth: {size_x_m: 150, size_y_m: 150}}\nlighting: {sun_elevation_deg: 30}\n")
+    assert load_recipe(rp).render.lighting["sun_elevation_deg"] == 30
+    rp.write_text("seed: 1\nscene: {synth: {size_x_m: 150, size_y_m: 150}}\nlighting: none\n")
+    assert load_recipe(rp).render.lighting is None
+    rp.write_text("seed: 1\nscene: {synth: {size_x_m: 150, size_y_m: 150}}\nlighting: {sun_elevation_deg: -1}\n")
+    with pytest.raises(WhugenError, match="below the horizon"):
+        load_recipe(rp)
