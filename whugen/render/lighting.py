@@ -146,16 +146,13 @@ def shadow_camera(camera, points_world: np.ndarray, sun: np.ndarray, texel_m: fl
 
 
 @nb.njit(cache=True, inline="always")
-def _hits(P, s, E, q, eps):
-    """Whether the ray P + t s, t > eps, crosses face q, given as E[q] = (v0, v1 - v0, v2 - v0, n = e1 x e2,
-    n . v0) (float64): the plane's t first (most candidates are neighbours of the point's own surface, whose
-    plane the ray meets at t ~ 0), then the barycentric test (Moller-Trumbore). Returns 1 for a hit, 2 for a
-    near miss (the plane more than NEAR_MISS_T_M in front, the crossing within a quarter of the face's size
-    of it), 0 otherwise."""
-    ns = E[q, 9] * s[0] + E[q, 10] * s[1] + E[q, 11] * s[2]
-    if abs(ns) < 1e-14:
-        return 0
-    t = (E[q, 12] - (E[q, 9] * P[0] + E[q, 10] * P[1] + E[q, 11] * P[2])) / ns
+def _hits(P, s, E, PL, q, eps):
+    """Whether the ray P + t s, t > eps, crosses face q, given as E[q] = (v0, v1 - v0, v2 - v0) and
+    PL[q] = (n, n . v0) / (n . s) (float64, n = e1 x e2): the plane's t first, from PL's compact rows (most
+    candidates are neighbours of the point's own surface, whose plane the ray meets at t ~ 0), then the
+    barycentric test (Moller-Trumbore). Returns 1 for a hit, 2 for a near miss (the plane more than
+    NEAR_MISS_T_M in front, the crossing within a quarter of the face's size of it), 0 otherwise."""
+    t = PL[q, 3] - (PL[q, 0] * P[0] + PL[q, 1] * P[1] + PL[q, 2] * P[2])
     if not t > eps:
         return 0
     e1x, e1y, e1z = E[q, 3], E[q, 4], E[q, 5]
@@ -179,115 +176,129 @@ def _hits(P, s, E, q, eps):
 
 
 @nb.njit(parallel=True, cache=True)
-def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, sR_cw, sC, sf, sfy, sx0, sy0, E, FW, ring_ptr, ring,
-           k_lit, k_dark, s, shadows, eps, tol, lit_out):
+def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, sR_cw, sC, sf, sfy, sx0, sy0, E, PL, FW, ring_ptr,
+           ring, k_lit, k_dark, s, shadows, eps, tol, lit_out):
     """Multiply every covered pixel's colour by its face's lighting factor (k / 256: lit or in shadow);
     lit_out[v, u] = 1 where the sun reaches the point, 0 in shadow, 2 where nothing is. The point is tested
     exactly against the faces of the shadow-map texels around it that are nearer the sun than it (by more
     than ``tol``; a face is never in front of a point on itself), its own texel's face first.
 
-    Each row is done in two passes: the points and their shadow-map places in a loop without branches (it
-    vectorises), then the candidates and tests."""
+    The frame is walked in blocks of BLOCK_PX x BLOCK_PX pixels (one thread each), so that the shadow-map
+    texels a block reads stay in cache; each block row in two passes: the points and their shadow-map places
+    in a loop without branches (it vectorises), then the candidates and tests."""
     H, W = depth.shape
     sh, sw = sm.shape
     inv_f = 1.0 / f
     inv_fy = 1.0 / fy
-    for v in nb.prange(H):
-        PX = np.empty(W)
-        PY = np.empty(W)
-        PZ = np.empty(W)
-        SD = np.empty(W)
-        IU = np.empty(W, np.int64)
-        IV = np.empty(W, np.int64)
+    nbx = (W + BLOCK_PX - 1) // BLOCK_PX
+    nby = (H + BLOCK_PX - 1) // BLOCK_PX
+    for blk in nb.prange(nbx * nby):
+        by_ = blk // nbx
+        bx_ = blk - by_ * nbx
+        u0 = bx_ * BLOCK_PX
+        u1 = min(u0 + BLOCK_PX, W)
+        n = u1 - u0
+        PX = np.empty(n)
+        PY = np.empty(n)
+        PZ = np.empty(n)
+        SD = np.empty(n)
+        IU = np.empty(n, np.int64)
+        IV = np.empty(n, np.int64)
         P = np.empty(3)
         cand = np.empty(9, np.int64)
-        b = -(v - y0) * inv_fy
-        if shadows:
-            for u in range(W):
-                d = np.float64(depth[v, u])
-                a = (u - x0) * inv_f * d
-                bd = b * d
-                px = C[0] + Rwc[0, 0] * a + Rwc[0, 1] * bd - Rwc[0, 2] * d
-                py = C[1] + Rwc[1, 0] * a + Rwc[1, 1] * bd - Rwc[1, 2] * d
-                pz = C[2] + Rwc[2, 0] * a + Rwc[2, 1] * bd - Rwc[2, 2] * d
-                dx = px - sC[0]
-                dy = py - sC[1]
-                dz = pz - sC[2]
-                xc = sR_cw[0, 0] * dx + sR_cw[0, 1] * dy + sR_cw[0, 2] * dz
-                yc = sR_cw[1, 0] * dx + sR_cw[1, 1] * dy + sR_cw[1, 2] * dz
-                sd = -(sR_cw[2, 0] * dx + sR_cw[2, 1] * dy + sR_cw[2, 2] * dz)
-                r = 1.0 / sd
-                fu = np.floor(sx0 + sf * xc * r + 0.5)
-                fv = np.floor(sy0 - sfy * yc * r + 0.5)
-                # one texel in from the border, so that the 3 x 3 around it is inside
-                IU[u] = np.int64(min(max(fu, 1.0), sw - 2.0))
-                IV[u] = np.int64(min(max(fv, 1.0), sh - 2.0))
-                PX[u] = px
-                PY[u] = py
-                PZ[u] = pz
-                SD[u] = sd
-        for u in range(W):
-            g = face[v, u]
-            if g < 0 or depth[v, u] <= 0:
-                lit_out[v, u] = 2
-                continue
-            lit = True
-            if shadows and sh >= 3 and sw >= 3:
-                iu = IU[u]
-                iv = IV[u]
-                lim = SD[u] - tol
-                n_c = 0
-                q0 = sm[iv, iu]
-                if q0 >= 0 and q0 != g and smd[iv, iu] < lim:
-                    cand[0] = q0
-                    n_c = 1
-                for j in range(iv - 1, iv + 2):
-                    for i in range(iu - 1, iu + 2):
-                        q = sm[j, i]
-                        if q < 0 or q == g or smd[j, i] >= lim:
-                            continue
-                        seen = False
+        for v in range(by_ * BLOCK_PX, min(by_ * BLOCK_PX + BLOCK_PX, H)):
+            b = -(v - y0) * inv_fy
+            if shadows:
+                for uu in range(u1 - u0):
+                    u = u0 + uu
+                    d = np.float64(depth[v, u])
+                    a = (u - x0) * inv_f * d
+                    bd = b * d
+                    px = C[0] + Rwc[0, 0] * a + Rwc[0, 1] * bd - Rwc[0, 2] * d
+                    py = C[1] + Rwc[1, 0] * a + Rwc[1, 1] * bd - Rwc[1, 2] * d
+                    pz = C[2] + Rwc[2, 0] * a + Rwc[2, 1] * bd - Rwc[2, 2] * d
+                    dx = px - sC[0]
+                    dy = py - sC[1]
+                    dz = pz - sC[2]
+                    xc = sR_cw[0, 0] * dx + sR_cw[0, 1] * dy + sR_cw[0, 2] * dz
+                    yc = sR_cw[1, 0] * dx + sR_cw[1, 1] * dy + sR_cw[1, 2] * dz
+                    sd = -(sR_cw[2, 0] * dx + sR_cw[2, 1] * dy + sR_cw[2, 2] * dz)
+                    r = 1.0 / sd
+                    fu = np.floor(sx0 + sf * xc * r + 0.5)
+                    fv = np.floor(sy0 - sfy * yc * r + 0.5)
+                    # one texel in from the border, so that the 3 x 3 around it is inside
+                    IU[uu] = np.int64(min(max(fu, 1.0), sw - 2.0))
+                    IV[uu] = np.int64(min(max(fv, 1.0), sh - 2.0))
+                    PX[uu] = px
+                    PY[uu] = py
+                    PZ[uu] = pz
+                    SD[uu] = sd
+            for u in range(u0, u1):
+                g = face[v, u]
+                if g < 0 or depth[v, u] <= 0:
+                    lit_out[v, u] = 2
+                    continue
+                lit = True
+                if shadows and sh >= 3 and sw >= 3:
+                    iu = IU[u - u0]
+                    iv = IV[u - u0]
+                    lim = SD[u - u0] - tol
+                    n_c = 0
+                    q0 = sm[iv, iu]
+                    if q0 >= 0 and q0 != g and smd[iv, iu] < lim:
+                        cand[0] = q0
+                        n_c = 1
+                    for j in range(iv - 1, iv + 2):
+                        for i in range(iu - 1, iu + 2):
+                            q = sm[j, i]
+                            if q < 0 or q == g or smd[j, i] >= lim:
+                                continue
+                            seen = False
+                            for m in range(n_c):
+                                if cand[m] == q:
+                                    seen = True
+                                    break
+                            if not seen:
+                                cand[n_c] = q
+                                n_c += 1
+                    if n_c:
+                        P[0] = PX[u - u0]
+                        P[1] = PY[u - u0]
+                        P[2] = PZ[u - u0]
+                        n_near = 0
                         for m in range(n_c):
-                            if cand[m] == q:
-                                seen = True
+                            h = _hits(P, s, E, PL, cand[m], eps)
+                            if h == 1:
+                                lit = False
                                 break
-                        if not seen:
-                            cand[n_c] = q
-                            n_c += 1
-                if n_c:
-                    P[0] = PX[u]
-                    P[1] = PY[u]
-                    P[2] = PZ[u]
-                    n_near = 0
-                    for m in range(n_c):
-                        h = _hits(P, s, E, cand[m], eps)
-                        if h == 1:
-                            lit = False
-                            break
-                        if h == 2:          # kept at the front of cand for the search below
-                            cand[n_near] = cand[m]
-                            n_near += 1
-                    if lit and n_near:
-                        # a near miss: the occluder may be a sliver of a face the texels did not show (a
-                        # thin wedge at a vertex): the faces around the near-missed faces' corners
-                        for m in range(n_near):
-                            q = cand[m]
-                            for k in range(3):
-                                w = FW[q, k]
-                                for r_ in range(ring_ptr[w], ring_ptr[w + 1]):
-                                    q2 = ring[r_]
-                                    if q2 != g and _hits(P, s, E, q2, eps) == 1:
-                                        lit = False
+                            if h == 2:          # kept at the front of cand for the search below
+                                cand[n_near] = cand[m]
+                                n_near += 1
+                        if lit and n_near:
+                            # a near miss: the occluder may be a sliver of a face the texels did not show (a
+                            # thin wedge at a vertex): the faces around the near-missed faces' corners
+                            for m in range(n_near):
+                                q = cand[m]
+                                for k in range(3):
+                                    w = FW[q, k]
+                                    for r_ in range(ring_ptr[w], ring_ptr[w + 1]):
+                                        q2 = ring[r_]
+                                        if q2 != g and _hits(P, s, E, PL, q2, eps) == 1:
+                                            lit = False
+                                            break
+                                    if not lit:
                                         break
                                 if not lit:
                                     break
-                            if not lit:
-                                break
-            k = k_lit[g] if lit else k_dark[g]
-            lit_out[v, u] = 1 if lit else 0
-            for c in range(3):
-                x = (np.int64(rgb[v, u, c]) * k + 128) >> 8
-                rgb[v, u, c] = np.uint8(x if x < 255 else 255)
+                k = k_lit[g] if lit else k_dark[g]
+                lit_out[v, u] = 1 if lit else 0
+                for c in range(3):
+                    x = (np.int64(rgb[v, u, c]) * k + 128) >> 8
+                    rgb[v, u, c] = np.uint8(x if x < 255 else 255)
+
+
+#: pixels a side of the blocks the lighting pass walks the frame in
+BLOCK_PX = 64
 
 
 def face_edges(scene) -> np.ndarray:
@@ -303,6 +314,19 @@ def face_edges(scene) -> np.ndarray:
         e = scene._cache["face_edges"] = np.ascontiguousarray(
             np.hstack([v0, e1, e2, n, np.einsum("ij,ij->i", n, v0)[:, None]]))
     return e
+
+
+def face_planes(scene, s) -> np.ndarray:
+    """(F, 4) float64: (n, n . v0) / (n . s) of every face (n = e1 x e2), so that the ray P + t s meets its
+    plane at t = PL[3] - PL[:3] . P; a face parallel to the sun's rays gets t = -inf."""
+    E = face_edges(scene)
+    ns = E[:, 9:12] @ s
+    ok = np.abs(ns) > 1e-14
+    PL = np.zeros((len(E), 4))
+    PL[ok, :3] = E[ok, 9:12] / ns[ok, None]
+    PL[ok, 3] = E[ok, 12] / ns[ok]
+    PL[~ok, 3] = -np.inf
+    return PL
 
 
 def face_rings(scene):
@@ -382,5 +406,5 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
     _light(rgb, depth_m, face_id, camera.Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
            camera.y0_px, sm, smd, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px, scam.fy_px, scam.x0_px,
            scam.y0_px,
-           face_edges(scene), *face_rings(scene), k_lit, k_dark, s, bool(cfg.shadows and scam.width > 1), SHADOW_EPS_M, SHADOW_TOL_M, lit)
+           face_edges(scene), face_planes(scene, s), *face_rings(scene), k_lit, k_dark, s, bool(cfg.shadows and scam.width > 1), SHADOW_EPS_M, SHADOW_TOL_M, lit)
     return lit
