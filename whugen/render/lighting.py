@@ -175,9 +175,57 @@ def _hits(P, s, E, PL, q, eps):
     return 2 if t > NEAR_MISS_T_M and u > -0.25 and v > -0.25 and u + v < 1.25 else 0
 
 
+@nb.njit(cache=True, inline="always")
+def _candidates(sm, smd, iu, iv, g, lim, cand):
+    """The faces of the 3 x 3 texels around (iv, iu) nearer the sun than ``lim``, but ``g``, each once, the
+    centre texel's first; their number."""
+    n_c = 0
+    q0 = sm[iv, iu]
+    if q0 >= 0 and q0 != g and smd[iv, iu] < lim:
+        cand[0] = q0
+        n_c = 1
+    for j in range(iv - 1, iv + 2):
+        for i in range(iu - 1, iu + 2):
+            q = sm[j, i]
+            if q < 0 or q == g or smd[j, i] >= lim:
+                continue
+            seen = False
+            for m in range(n_c):
+                if cand[m] == q:
+                    seen = True
+                    break
+            if not seen:
+                cand[n_c] = q
+                n_c += 1
+    return n_c
+
+
 @nb.njit(parallel=True, cache=True)
-def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, sR_cw, sC, sf, sfy, sx0, sy0, E, PL, FW, ring_ptr,
-           ring, k_lit, k_dark, s, shadows, eps, tol, lit_out):
+def _neighbourhoods(sm, smd, uni, mind):
+    """uni[j, i] = 1 where the 3 x 3 texels around (j, i) show one face (or none); mind: their nearest sun
+    depth among those showing a face (border texels: 0, never read)."""
+    h, w = sm.shape
+    for j in nb.prange(h):
+        for i in range(w):
+            if j == 0 or i == 0 or j == h - 1 or i == w - 1:
+                uni[j, i] = 0
+                mind[j, i] = 0.0
+                continue
+            q = sm[j, i]
+            same = True
+            m = np.inf
+            for a in range(j - 1, j + 2):
+                for b in range(i - 1, i + 2):
+                    same = same and sm[a, b] == q
+                    if sm[a, b] >= 0 and smd[a, b] < m:
+                        m = smd[a, b]
+            uni[j, i] = 1 if same else 0
+            mind[j, i] = m
+
+
+@nb.njit(parallel=True, cache=True)
+def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, uni, mind, sR_cw, sC, sf, sfy, sx0, sy0, E, PL, FW,
+           ring_ptr, ring, k_lit, k_dark, s, shadows, eps, tol, lit_out):
     """Multiply every covered pixel's colour by its face's lighting factor (k / 256: lit or in shadow);
     lit_out[v, u] = 1 where the sun reaches the point, 0 in shadow, 2 where nothing is. The point is tested
     exactly against the faces of the shadow-map texels around it that are nearer the sun than it (by more
@@ -243,24 +291,14 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, sR_cw, sC, sf, sfy,
                     iu = IU[u - u0]
                     iv = IV[u - u0]
                     lim = SD[u - u0] - tol
-                    n_c = 0
                     q0 = sm[iv, iu]
-                    if q0 >= 0 and q0 != g and smd[iv, iu] < lim:
-                        cand[0] = q0
-                        n_c = 1
-                    for j in range(iv - 1, iv + 2):
-                        for i in range(iu - 1, iu + 2):
-                            q = sm[j, i]
-                            if q < 0 or q == g or smd[j, i] >= lim:
-                                continue
-                            seen = False
-                            for m in range(n_c):
-                                if cand[m] == q:
-                                    seen = True
-                                    break
-                            if not seen:
-                                cand[n_c] = q
-                                n_c += 1
+                    if uni[iv, iu]:         # the 3 x 3 shows one face (or none): one read decides
+                        n_c = 0
+                        if q0 >= 0 and q0 != g and mind[iv, iu] < lim:
+                            cand[0] = q0
+                            n_c = 1
+                    else:
+                        n_c = _candidates(sm, smd, iu, iv, g, lim, cand)
                     if n_c:
                         P[0] = PX[u - u0]
                         P[1] = PY[u - u0]
@@ -398,13 +436,17 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
                 texel_m = SHADOW_TEXEL_SHARE * float(np.median(d[ok])) / camera.f_px
             scam = shadow_camera(camera, pts, s, texel_m)
             _, smd, sm, _, _ = rasterize(scene, scam, shade_rgb=False, want_face_id=True, out=_shadow_bufs())
+            uni = _shadow_bufs().get("uniform", sm.shape, np.uint8)
+            mind = _shadow_bufs().get("nearest", sm.shape, np.float32)
+            _neighbourhoods(sm, smd, uni, mind)
     if scam is None:
         from ..camera import Camera
         scam = Camera.nadir(np.zeros(3), 1.0, 1, 1)
-        smd = np.zeros((1, 1), np.float32)
+        smd = mind = np.zeros((1, 1), np.float32)
+        uni = np.zeros((1, 1), np.uint8)
     k_lit, k_dark = face_factors(scene, cfg)
     _light(rgb, depth_m, face_id, camera.Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
-           camera.y0_px, sm, smd, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px, scam.fy_px, scam.x0_px,
+           camera.y0_px, sm, smd, uni, mind, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px, scam.fy_px, scam.x0_px,
            scam.y0_px,
            face_edges(scene), face_planes(scene, s), *face_rings(scene), k_lit, k_dark, s, bool(cfg.shadows and scam.width > 1), SHADOW_EPS_M, SHADOW_TOL_M, lit)
     return lit
