@@ -11,23 +11,14 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
-from whugen.flight import FlightConfig, plan_flight  # noqa: E402
-from whugen.formats.atomic import recording  # noqa: E402
-from whugen.render.raster import FrameBuffers  # noqa: E402
-from whugen.scene.synth import SynthConfig, synth_town  # noqa: E402
-from whugen.render.layers import layer_folders  # noqa: E402
-from whugen.steps.render import RenderSettings, _render_one  # noqa: E402
-
-FRAME = "002_3"
+from frametask import FRAME, demo_town_and_plan, interleaved, medians  # noqa: E402
 
 
 def main():
@@ -35,26 +26,10 @@ def main():
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--json", default=str(ROOT / "bench" / "out" / "layers.json"))
     a = ap.parse_args()
-    sc = synth_town(SynthConfig(seed=0))
-    plan = plan_flight(FlightConfig(strips=3, images_per_strip=5), sc.bounds_xy, sc.ground_z_m)
+    sc, plan = demo_town_and_plan()
     tmp = Path(tempfile.mkdtemp(prefix="whugen-bench-layers-"))
-    ctxs = {}
-    for key, layers in (("rgb_depth", ()), ("all_layers", "all")):
-        st = RenderSettings(layers=layers)
-        st.validate()
-        out = tmp / key
-        for sub in ("Images", "Depths", "Cams") + layer_folders(st.layers):
-            (out / sub).mkdir(parents=True)
-        ctxs[key] = {"scene": sc, "plan": plan, "out": out, "settings": st, "buffers": FrameBuffers()}
-        _render_one(ctxs[key], FRAME)           # warm-up: compilation, BVH-free caches, buffers
-    times = {k: [] for k in ctxs}
-    for _ in range(a.runs):
-        for k, ctx in ctxs.items():
-            t = time.perf_counter()
-            with recording():           # as a render task runs: durable writes overlapped, awaited at its end
-                _render_one(ctx, FRAME)
-            times[k].append(time.perf_counter() - t)
-    med = {k: statistics.median(v) for k, v in times.items()}
+    times = interleaved(sc, plan, {"rgb_depth": {}, "all_layers": {"layers": "all"}}, tmp, a.runs)
+    med = medians(times)
     ratio = med["all_layers"] / med["rgb_depth"]
     sizes = {p.parent.name: p.stat().st_size for p in (tmp / "all_layers").glob("*/" + FRAME + ".*")}
     print(f"scene {sc.n_faces} triangles, frame {FRAME} 5376 x 5376, {a.runs} runs interleaved")

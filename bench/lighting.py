@@ -21,16 +21,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
-from whugen.flight import FlightConfig, plan_flight  # noqa: E402
-from whugen.formats.atomic import recording  # noqa: E402
+from frametask import FRAME, demo_town_and_plan, interleaved, medians  # noqa: E402
 from whugen.render import raster  # noqa: E402
 from whugen.render.lighting import apply_lighting, parse_sun  # noqa: E402
 from whugen.render.raster import FrameBuffers  # noqa: E402
-from whugen.scene.synth import SynthConfig, synth_town  # noqa: E402
-from whugen.steps.render import RenderSettings, _render_one  # noqa: E402
-
-FRAME = "002_3"
 
 
 def main():
@@ -39,34 +35,17 @@ def main():
     ap.add_argument("--sun", default="135,45")
     ap.add_argument("--json", default=str(ROOT / "bench" / "out" / "lighting.json"))
     a = ap.parse_args()
-    sc = synth_town(SynthConfig(seed=0))
-    plan = plan_flight(FlightConfig(strips=3, images_per_strip=5), sc.bounds_xy, sc.ground_z_m)
+    sc, plan = demo_town_and_plan()
     tmp = Path(tempfile.mkdtemp(prefix="whugen-bench-lighting-"))
     light = parse_sun(a.sun)
-    ctxs = {}
-    for key, lighting in (("unlit", None), ("sun_and_shadows", light)):
-        st = RenderSettings(lighting=lighting)
-        st.validate()
-        out = tmp / key
-        for sub in ("Images", "Depths", "Cams"):
-            (out / sub).mkdir(parents=True)
-        ctxs[key] = {"scene": sc, "plan": plan, "out": out, "settings": st, "buffers": FrameBuffers()}
-        _render_one(ctxs[key], FRAME)           # warm-up: compilation, caches, buffers
-    times = {k: [] for k in ctxs}
-    alone = []
-    cam = plan.camera(FRAME)
-    bufs = FrameBuffers()
+    times = interleaved(sc, plan, {"unlit": {}, "sun_and_shadows": {"lighting": light}}, tmp, a.runs)
+    cam, bufs, alone = plan.camera(FRAME), FrameBuffers(), []
     for _ in range(a.runs):
-        for k, ctx in ctxs.items():
-            t = time.perf_counter()
-            with recording():
-                _render_one(ctx, FRAME)
-            times[k].append(time.perf_counter() - t)
         rgb, depth, face, _, _ = raster.rasterize(sc, cam, True, out=bufs, want_face_id=True)
         t = time.perf_counter()
         lit = apply_lighting(sc, cam, rgb, depth, face, light)
         alone.append(time.perf_counter() - t)
-    med = {k: statistics.median(v) for k, v in times.items()}
+    med = medians(times)
     ratio = med["sun_and_shadows"] / med["unlit"]
     print(f"scene {sc.n_faces} triangles, frame {FRAME} 5376 x 5376, sun {a.sun}, {a.runs} runs interleaved; "
           f"{(lit == 1).mean():.1%} of the pixels in sunlight, {(lit == 0).mean():.1%} in shadow")

@@ -141,3 +141,19 @@ def test_the_sun_on_the_command_line_and_in_a_recipe(tmp_path):
     rp.write_text("seed: 1\nscene: {synth: {size_x_m: 150, size_y_m: 150}}\nlighting: {sun_elevation_deg: -1}\n")
     with pytest.raises(WhugenError, match="below the horizon"):
         load_recipe(rp)
+
+
+def test_a_tiled_store_loads_the_tiles_whose_shadows_reach_the_view(tmp_path):
+    from whugen.scene.core import open_scene
+    from whugen.steps.render import shadow_margin_m
+    sc = box_on_plane(BOX, HEIGHT, 150.0)
+    sc.save(tmp_path / "tiled", tile_m=20.0)
+    ts = open_scene(tmp_path / "tiled")
+    light = {"sun_azimuth_deg": 90.0, "sun_elevation_deg": 25.0}      # the box's shadow runs 64 m west
+    cam = Camera.nadir(np.array([-50.0, 0.0, 200.0]), 2000.0, 300, 300)   # sees the shadow, not the box
+    whole = render_frame(sc, cam, lighting=light)
+    assert (whole.rgb != render_frame(sc, cam).rgb).any() and whole.stats["lit_share"] < 0.95
+    near = render_frame(ts.for_camera(cam, 1.0), cam, lighting=light)
+    far = render_frame(ts.for_camera(cam, shadow_margin_m(ts, light)), cam, lighting=light)
+    assert not np.array_equal(near.rgb, whole.rgb)          # the box's tiles were not loaded: no shadow
+    assert np.array_equal(far.rgb, whole.rgb) and np.array_equal(far.depth_m, whole.depth_m)

@@ -266,8 +266,8 @@ def _render_one(ctx, name):
     # the distorted grid: a larger pinhole rendered, then resampled through the lens
     cam = plan.camera(name) if lens_cam is None else lens_cam.render_frame_for_distorted()
     scene = ctx["scene"]
-    if isinstance(scene, TiledScene):          # only the tiles this camera can see
-        scene = scene.for_camera(cam)
+    if isinstance(scene, TiledScene):          # only the tiles this camera can see (and what can shade them)
+        scene = scene.for_camera(cam, shadow_margin_m(scene, st.lighting))
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
                       layers=st.layers, lighting=st.lighting)
     if lens_cam is not None:
@@ -331,6 +331,17 @@ def _render_one(ctx, name):
         write_camfile(paths["cam"], CamFile(cam, dmin, dmax, st.depth_interval_m, plan.image_index(name)))
     return {"name": name, "coverage": fr.stats["coverage"], "empty_share": fr.stats["empty_share"], "render_s": t1 - t0,
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
+
+
+def shadow_margin_m(scene, lighting) -> float:
+    """How far beyond a camera's view a tiled store's tiles are loaded: 1 m, or with the sun the length of
+    the longest shadow the scene's height range can cast (up to 2 km)."""
+    if not lighting:
+        return 1.0
+    from ..render.lighting import LightingConfig
+    el = math.radians(LightingConfig.of(lighting).sun_elevation_deg)
+    relief = float(scene.bounds[1, 2] - scene.bounds[0, 2])
+    return float(min(2000.0, max(1.0, relief / math.tan(el) + 1.0)))
 
 
 def to_distorted_grid(fr, lens_cam, pinhole) -> None:
