@@ -157,3 +157,45 @@ def test_a_tiled_store_loads_the_tiles_whose_shadows_reach_the_view(tmp_path):
     far = render_frame(ts.for_camera(cam, shadow_margin_m(ts, light)), cam, lighting=light)
     assert not np.array_equal(near.rgb, whole.rgb)          # the box's tiles were not loaded: no shadow
     assert np.array_equal(far.rgb, whole.rgb) and np.array_equal(far.depth_m, whole.depth_m)
+
+
+def test_the_sun_of_a_date_and_time_over_the_scene():
+    import datetime as dt
+    from pyproj import Transformer
+    from whugen.render.lighting import resolve_sun, solar_position
+    utc = dt.timezone.utc
+    # local solar noon (12:00 plus the equation of time) at the equinox: due south, 90 - latitude high
+    az, el = solar_position(dt.datetime(2026, 3, 20, 12, 7, tzinfo=utc), 30.0, 0.0)
+    assert abs(az - 180.0) < 1.0 and abs(el - 60.0) < 0.6
+    # the June solstice's noon on the tropic of Cancer: overhead; six hours later: on the horizon, in the west
+    assert solar_position(dt.datetime(2026, 6, 21, 12, 2, tzinfo=utc), 23.44, 0.0)[1] > 89.5
+    az, el = solar_position(dt.datetime(2026, 3, 20, 18, 7, tzinfo=utc), 0.0, 0.0)
+    assert abs(el) < 1.0 and abs(az - 270.0) < 1.0
+    # 15 degrees of longitude east is an hour earlier
+    a = solar_position(dt.datetime(2026, 5, 1, 9, 0, tzinfo=utc), 40.0, 15.0)
+    b = solar_position(dt.datetime(2026, 5, 1, 10, 0, tzinfo=utc), 40.0, 0.0)
+    assert abs(a[0] - b[0]) < 0.3 and abs(a[1] - b[1]) < 0.3
+    # over the scene: its origin on the globe through its CRS
+    meta = {"crs": "EPSG:32648", "origin": [450000.0, 3075000.0, 600.0]}
+    d = resolve_sun({"datetime_utc": "2026-06-21T04:00:00Z"}, meta)
+    lon, lat = Transformer.from_crs("EPSG:32648", "EPSG:4326", always_xy=True).transform(450000.0, 3075000.0)
+    assert abs(d["lat_deg"] - lat) < 1e-9 and abs(d["lon_deg"] - lon) < 1e-9
+    assert (d["sun_azimuth_deg"], d["sun_elevation_deg"]) == pytest.approx(
+        solar_position(dt.datetime(2026, 6, 21, 4, tzinfo=utc), lat, lon), abs=1e-5)
+    with pytest.raises(WhugenError, match="below the horizon"):
+        resolve_sun({"datetime_utc": "2026-06-21T16:00:00Z"}, meta)          # midnight there
+    with pytest.raises(WhugenError, match="no time zone"):
+        resolve_sun({"datetime_utc": "2026-06-21T04:00:00"}, meta)
+    with pytest.raises(WhugenError, match="no CRS"):
+        resolve_sun({"datetime_utc": "2026-06-21T04:00:00Z"}, {})
+    assert parse_sun("2026-06-21T04:00:00Z") == {"datetime_utc": "2026-06-21T04:00:00Z"}
+
+
+def test_a_render_by_date_records_the_sun_it_used(tmp_path, small_town, small_town_dir):
+    import json
+    plan = plan_flight(FlightConfig(**SMALL_FLIGHT), small_town.bounds_xy, small_town.ground_z_m)
+    plan.images = plan.images[:1]
+    render_flight(str(small_town_dir), plan, tmp_path / "o",
+                  RenderSettings(lighting={"datetime_utc": "2026-06-21T04:00:00+00:00"}))
+    light = json.loads((tmp_path / "o" / "render.json").read_text())["settings"]["lighting"]
+    assert 70 < light["sun_elevation_deg"] < 80 and light["datetime_utc"] == "2026-06-21T04:00:00+00:00"

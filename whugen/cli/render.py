@@ -72,10 +72,11 @@ def parse_settings(text: str | None, option: str) -> dict | None:
                    "(docs/conventions.md, \"Sensor and haze\"); the ground truth stays exact.")
 @click.option("--haze", "haze_per_km", type=float, default=None, metavar="BETA",
               help="Haze by distance: extinction per km of slant range (colour 200 208 220).")
-@click.option("--sun", "sun", default=None, metavar="AZ,EL[,AMBIENT]",
-              help="Light the images: a sun at azimuth AZ (degrees clockwise from north) and elevation EL, with "
-                   "exact cast shadows and a sky term (AMBIENT, default 0.35); view-independent, so the ground "
-                   "truth stays exact (docs/conventions.md, \"Lighting\").")
+@click.option("--sun", "sun", default=None, metavar="AZ,EL[,AMBIENT] | TIME",
+              help="Light the images: a sun at azimuth AZ (degrees clockwise from north) and elevation EL, or the "
+                   "sun of an ISO 8601 TIME (e.g. 2026-06-21T04:00:00Z) over the scene, with exact cast shadows "
+                   "and a sky term (AMBIENT, default 0.35); view-independent, so the ground truth stays exact "
+                   "(docs/conventions.md, \"Lighting\").")
 @click.option("--float-depth/--no-float-depth", "float_depth", default=None,
               help="Also write float32 depths (DepthsFloat/); default: on for flights that are not straight "
                    "nadir strips, whose stereo pairs are rectified from them.")

@@ -52,8 +52,19 @@ class LightingConfig:
     sun_elevation_deg: float = 45.0
     ambient: float = 0.35
     shadows: bool = True
+    #: the sun of this moment (ISO 8601 with a zone, e.g. 2026-06-21T04:00:00Z) over the scene's latitude and
+    #: longitude instead of the azimuth and elevation (resolved once per render: :func:`resolve_sun`)
+    datetime_utc: str | None = None
+    #: where the sun is seen from (degrees); None: the scene's origin, from its CRS (pyproj)
+    lat_deg: float | None = None
+    lon_deg: float | None = None
 
     def validate(self) -> "LightingConfig":
+        if self.datetime_utc is not None:       # the elevation comes from the moment: checked when resolved
+            if not isinstance(self.datetime_utc, str):
+                raise WhugenError(f"lighting.datetime_utc must be an ISO 8601 time, got {self.datetime_utc!r}")
+            if not (isinstance(self.sun_elevation_deg, (int, float)) and self.sun_elevation_deg > 0):
+                self.sun_elevation_deg = 45.0
         for nm in ("sun_azimuth_deg", "sun_elevation_deg", "ambient"):
             v = getattr(self, nm)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -66,6 +77,13 @@ class LightingConfig:
             raise WhugenError(f"lighting.ambient must be in [0, 1], got {self.ambient:g}")
         if not isinstance(self.shadows, bool):
             raise WhugenError(f"lighting.shadows must be true or false, got {self.shadows!r}")
+        if self.datetime_utc is not None:
+            _parse_time(self.datetime_utc)
+        for nm, lim in (("lat_deg", 90.0), ("lon_deg", 180.0)):
+            v = getattr(self, nm)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                                  or abs(v) > lim):
+                raise WhugenError(f"lighting.{nm} must be a number in [-{lim:g}, {lim:g}], got {v!r}")
         return self
 
     @classmethod
@@ -89,10 +107,93 @@ class LightingConfig:
         return np.array([math.sin(az) * math.cos(el), math.cos(az) * math.cos(el), math.sin(el)])
 
 
+def _parse_time(text: str):
+    import datetime as dt
+    try:
+        t = dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except (TypeError, ValueError):
+        raise WhugenError(f"lighting.datetime_utc must be an ISO 8601 time with its zone, e.g. "
+                          f"2026-06-21T04:00:00Z, got {text!r}") from None
+    if t.tzinfo is None:
+        raise WhugenError(f"lighting.datetime_utc {text!r} has no time zone: add Z (UTC) or an offset")
+    return t.astimezone(dt.timezone.utc)
+
+
+def solar_position(when_utc, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    """(azimuth clockwise from north, elevation) in degrees of the sun at ``when_utc`` (aware datetime) seen
+    from (lat, lon): NOAA's general solar position equations (fractional-year series for the equation of
+    time and the declination; about 0.1 degree), without refraction."""
+    t = when_utc
+    doy = t.timetuple().tm_yday
+    hour = t.hour + t.minute / 60.0 + t.second / 3600.0
+    days = 366 if (t.year % 4 == 0 and (t.year % 100 != 0 or t.year % 400 == 0)) else 365
+    g = 2.0 * math.pi / days * (doy - 1 + (hour - 12.0) / 24.0)
+    eqtime = 229.18 * (0.000075 + 0.001868 * math.cos(g) - 0.032077 * math.sin(g) - 0.014615 * math.cos(2 * g)
+                       - 0.040849 * math.sin(2 * g))
+    decl = (0.006918 - 0.399912 * math.cos(g) + 0.070257 * math.sin(g) - 0.006758 * math.cos(2 * g)
+            + 0.000907 * math.sin(2 * g) - 0.002697 * math.cos(3 * g) + 0.00148 * math.sin(3 * g))
+    tst = hour * 60.0 + eqtime + 4.0 * lon_deg            # true solar time, minutes
+    ha = math.radians(tst / 4.0 - 180.0)
+    lat = math.radians(lat_deg)
+    cz = math.sin(lat) * math.sin(decl) + math.cos(lat) * math.cos(decl) * math.cos(ha)
+    el = math.degrees(math.asin(max(-1.0, min(1.0, cz))))
+    az = math.degrees(math.atan2(math.sin(ha), math.cos(ha) * math.sin(lat) - math.tan(decl) * math.cos(lat)))
+    return (az + 180.0) % 360.0, el
+
+
+def scene_lat_lon(meta: dict) -> tuple[float, float]:
+    """The latitude and longitude (degrees) of a scene's origin: from an ENU production's tangent point, or
+    the CRS through pyproj."""
+    crs, origin = meta.get("crs"), meta.get("origin") or [0.0, 0.0, 0.0]
+    if not crs:
+        raise WhugenError("lighting.datetime_utc needs the scene's latitude and longitude: the scene has no CRS, "
+                          "give lighting.lat_deg and lighting.lon_deg")
+    if str(crs).upper().startswith("ENU"):
+        lat, lon = (float(v) for v in str(crs)[4:].split(","))
+        return lat, lon
+    try:
+        from pyproj import Transformer
+    except ImportError:
+        raise WhugenError("the sun by date needs pyproj for the scene's latitude: pip install pyproj, or give "
+                          "lighting.lat_deg and lighting.lon_deg") from None
+    try:
+        lon, lat = Transformer.from_crs(crs, "EPSG:4326", always_xy=True).transform(origin[0], origin[1])
+    except Exception as e:  # noqa: BLE001 - pyproj raises its own kinds
+        raise WhugenError(f"cannot place the scene's CRS {crs} on the globe: {str(e).splitlines()[0]}") from None
+    return float(lat), float(lon)
+
+
+def resolve_sun(lighting, scene_meta: dict) -> dict | None:
+    """The lighting mapping with a ``datetime_utc`` turned into the sun's azimuth and elevation over the
+    scene (or the given lat/lon); a sun below the horizon then is refused in one line."""
+    if lighting is None:
+        return None
+    cfg = LightingConfig.of(dict(lighting))
+    if cfg.datetime_utc is None:
+        return cfg.to_dict()
+    when = _parse_time(cfg.datetime_utc)
+    if cfg.lat_deg is not None and cfg.lon_deg is not None:
+        lat, lon = cfg.lat_deg, cfg.lon_deg
+    else:
+        lat, lon = scene_lat_lon(scene_meta)
+    az, el = solar_position(when, lat, lon)
+    if el <= 0.0:
+        raise WhugenError(f"lighting: at {cfg.datetime_utc} the sun is {abs(el):.1f} degrees below the horizon at "
+                          f"latitude {lat:.3f}, longitude {lon:.3f}")
+    d = cfg.to_dict()
+    d.update(sun_azimuth_deg=round(az, 6), sun_elevation_deg=round(el, 6), lat_deg=lat, lon_deg=lon)
+    return d
+
+
 def parse_sun(text: str) -> dict:
-    """``--sun AZ,EL[,AMBIENT]`` (degrees, degrees, share) as a lighting mapping; ``none`` as None."""
+    """``--sun AZ,EL[,AMBIENT]`` (degrees, degrees, share), or ``--sun 2026-06-21T04:00:00Z`` (the sun of
+    that moment over the scene), as a lighting mapping; ``none`` as None."""
     if text is None or text.strip().lower() == "none":
         return None
+    if "T" in text and ":" in text:
+        d = {"datetime_utc": text.strip()}
+        LightingConfig.of(d)
+        return d
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:

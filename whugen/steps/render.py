@@ -417,6 +417,10 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
                           "has no lens")
     if settings.float_depth is None:        # rectified stereo pairs need it; a rig's depth is float already
         settings.float_depth = plan.rig is None and (c.perturbed or c.cameras is not None)
+    if settings.lighting is not None and settings.lighting.get("datetime_utc"):    # the sun of that moment
+        from ..render.lighting import resolve_sun
+        meta = scene_meta if scene_meta is not None else getattr(scene, "meta", None) or _scene_meta(scene)
+        settings.lighting = resolve_sun(settings.lighting, meta)
     with step_folder(out, "render") as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
                               scene_id or scene_identity(scene), progress, scene_path)
