@@ -14,13 +14,16 @@ horizontal surface keep its texture colour. The factor is taken in steps of 1/25
 shadow) and colours are rounded and clamped to 0-255.
 
 Shadows are computed exactly, by ray, with a shadow map only to find candidates: the scene is rasterised
-(face ids only) from far along the sun direction over the frame's visible points, with texels of twice the
-frame's ground sampling distance; for each pixel the faces of the shadow-map texels around the point's own
-(3 x 3) are tested with an exact ray-triangle intersection (float64, Moller-Trumbore) from the point toward
-the sun, ignoring hits closer than ``SHADOW_EPS_M`` (the point's own surface). There is no depth bias, so
-no acne and no peter-panning. The shadow map's texels are about two pixels on the ground whatever the sun's
-elevation (its rows run along the sun's azimuth); an occluder narrower than a texel can be missed, which
-happens only at the corners of an outline (within two texels of it).
+(face ids and depths) from far along the sun direction over the frame's visible points, its texels two
+pixels on the ground whatever the sun's elevation (its rows run along the sun's azimuth); for each pixel the
+faces of the 3 x 3 texels around the point's own that are nearer the sun than the point are tested with an
+exact ray-triangle intersection (float64, plane first, then Moller-Trumbore) from the point toward the sun,
+ignoring hits closer than ``SHADOW_EPS_M`` (the point's own surface). Where a face's plane is crossed in
+front of the point just outside the face (a near miss), the faces round its corners are tested too: the
+occluder may be a thin wedge of a face, at a silhouette vertex, that no texel showed. There is no depth
+bias, so no acne and no peter-panning; what can be missed is an occluder narrower than a texel that is not
+next to one the texels show. The sun's position may also come from a date and time over the scene
+(:func:`resolve_sun`, NOAA's solar position equations, the scene's latitude through pyproj).
 """
 from __future__ import annotations
 
@@ -37,7 +40,7 @@ SHADOW_EPS_M = 0.01
 #: the shadow map's texel as a share of the frame's ground sampling distance (candidates only: the faces of
 #: the 3 x 3 texels around a point are tested exactly, so every occluder a texel wide is found)
 SHADOW_TEXEL_SHARE = 2.0
-#: the shadow map's camera distance (m): far enough for its rays to be parallel to within 1e-5 rad
+#: the shadow map's camera distance (m): far enough for its rays to spread by less than 1e-5 rad a metre
 SHADOW_CAMERA_DISTANCE_M = 1.0e5
 #: no shadow map side above this many texels (the texel grows instead)
 MAX_SHADOW_PX = 8192
