@@ -29,11 +29,34 @@ from whugen.render.lighting import apply_lighting, parse_sun  # noqa: E402
 from whugen.render.raster import FrameBuffers  # noqa: E402
 
 
+def sheet(sc, cam, path, crop=1200, panel=640):
+    """The frame's central crop unlit, with the sun at 45 degrees and at 20 degrees (azimuth 135), side by
+    side, each panel ``panel`` px (area-averaged), labelled."""
+    import cv2
+    import numpy as np
+    from whugen.render import render_frame
+    from whugen.report import label
+    H, W = cam.height, cam.width
+    y0, x0 = (H - crop) // 2, (W - crop) // 2
+    panels = []
+    for text, light in (("unlit", None), ("sun 135/45", {"sun_azimuth_deg": 135.0, "sun_elevation_deg": 45.0}),
+                        ("sun 135/20", {"sun_azimuth_deg": 135.0, "sun_elevation_deg": 20.0})):
+        fr = render_frame(sc, cam, lighting=light)
+        p = cv2.resize(np.ascontiguousarray(fr.rgb[y0:y0 + crop, x0:x0 + crop]), (panel, panel),
+                       interpolation=cv2.INTER_AREA)
+        label(p, text)
+        panels += [p, np.full((panel, 6, 3), 255, np.uint8)]
+    img = np.concatenate(panels[:-1], axis=1)
+    cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 88])
+    print(f"wrote {path}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--sun", default="135,45")
     ap.add_argument("--json", default=str(ROOT / "bench" / "out" / "lighting.json"))
+    ap.add_argument("--sheet", default=None, help="Also write a before/after sheet (JPEG) of the frame's centre.")
     a = ap.parse_args()
     sc, plan = demo_town_and_plan()
     tmp = Path(tempfile.mkdtemp(prefix="whugen-bench-lighting-"))
@@ -52,6 +75,8 @@ def main():
     print(f"unlit, rendered and written:               {med['unlit']:.3f} s   [baseline]")
     print(f"sun, sky and cast shadows, the same:       {med['sun_and_shadows']:.3f} s   {ratio:.2f}x (target <= 1.5x)")
     print(f"the lighting alone (shadow map + pixels):  {statistics.median(alone):.3f} s")
+    if a.sheet:
+        sheet(sc, cam, a.sheet)
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps({"times_s": times, "median_s": med, "ratio": ratio,
                                         "lighting_alone_s": alone, "sun": a.sun}, indent=1) + "\n")
