@@ -222,6 +222,25 @@ def _read_arrays(folder: Path, names, optional: bool = False) -> dict:
     return out
 
 
+def face_cells(scene: Scene, tile_m: float, anchor_xy) -> tuple[np.ndarray, np.ndarray]:
+    """(tx, ty): the square XY cell of ``tile_m`` (counted from ``anchor_xy``) of every face's centroid."""
+    v = scene.vertices
+    f = scene.faces
+    cen = (v[f[:, 0], :2].astype(np.float64) + v[f[:, 1], :2] + v[f[:, 2], :2]) / 3.0
+    return (np.floor((cen[:, 0] - anchor_xy[0]) / tile_m).astype(np.int64),
+            np.floor((cen[:, 1] - anchor_xy[1]) / tile_m).astype(np.int64))
+
+
+def cell_groups(tx: np.ndarray, ty: np.ndarray):
+    """(tx, ty, face indices in the scene's order) of every cell that holds faces, rows of cells (ty) first."""
+    order = np.lexsort((np.arange(len(tx)), tx, ty))
+    kx, ky = tx[order], ty[order]
+    starts = np.flatnonzero(np.r_[True, (kx[1:] != kx[:-1]) | (ky[1:] != ky[:-1])])
+    ends = np.r_[starts[1:], len(order)]
+    for s0, s1 in zip(starts, ends):
+        yield int(kx[s0]), int(ky[s0]), np.sort(order[s0:s1])
+
+
 def split_tiles(scene: Scene, tile_m: float, anchor_xy=None):
     """(name, sub-scene) per square XY tile of ``tile_m`` counted from ``anchor_xy`` (default: the scene's
     lower corner), faces assigned by centroid, in name order."""
@@ -229,22 +248,14 @@ def split_tiles(scene: Scene, tile_m: float, anchor_xy=None):
     f = scene.faces
     if len(f) == 0:
         return
-    cen = (v[f[:, 0], :2].astype(np.float64) + v[f[:, 1], :2] + v[f[:, 2], :2]) / 3.0
-    ax, ay = scene.bounds[0, :2] if anchor_xy is None else anchor_xy
-    tx = np.floor((cen[:, 0] - ax) / tile_m).astype(np.int64)
-    ty = np.floor((cen[:, 1] - ay) / tile_m).astype(np.int64)
-    order = np.lexsort((np.arange(len(f)), tx, ty))
-    keys = ty[order] * 1_000_000 + tx[order]
-    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-    ends = np.r_[starts[1:], len(order)]
-    for s0, s1 in zip(starts, ends):
-        faces_idx = np.sort(order[s0:s1])        # keep the scene's face order inside a tile
+    tx, ty = face_cells(scene, tile_m, scene.bounds[0, :2] if anchor_xy is None else anchor_xy)
+    for i, j, faces_idx in cell_groups(tx, ty):       # the scene's face order inside a tile
         used, inv = np.unique(f[faces_idx].ravel(), return_inverse=True)
         part = Scene(v[used], inv.reshape(-1, 3), scene.uvs[used], scene.face_material[faces_idx],
                      scene.face_tint[faces_idx], scene.atlas, scene.materials, {},
                      face_class=scene.face_class[faces_idx], face_instance=scene.face_instance[faces_idx],
                      label_atlas=scene.label_atlas)
-        yield f"{int(tx[order[s0]]):03d}_{int(ty[order[s0]]):03d}", part
+        yield f"{i:03d}_{j:03d}", part
 
 
 class TiledStoreWriter:
@@ -424,9 +435,9 @@ def merge_scenes(parts: list[Scene], meta: dict | None = None) -> Scene:
 def _stack_atlases(parts: list[Scene]):
     """(atlas, materials, label atlas or None, face materials) of parts whose atlases are shelf-packed into one
     (taller first, about square), each part's materials moved with its atlas."""
-    from .pieces import _shelves
+    from .pieces import shelf_pack
     sizes = [(p.atlas.shape[1], p.atlas.shape[0]) for p in parts]
-    place, dims = _shelves(sizes, 1 << 30)
+    place, dims = shelf_pack(sizes, 1 << 30)
     width, height = dims[0]
     atlas = np.zeros((height, width, 3), np.uint8)
     labelled = any(p.label_atlas is not None for p in parts)

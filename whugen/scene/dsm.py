@@ -67,32 +67,37 @@ def read_masked(ds, indexes, window=None, out_shape=None) -> np.ma.MaskedArray:
 SCALE_OVERVIEW_PX = 4096
 
 
-def ortho_scale(ds) -> float | None:
-    """255 / the :data:`ORTHO_PERCENTILE` of an orthophoto's valid values, or None for an 8-bit one."""
-    if all(dt == "uint8" for dt in ds.dtypes[:3]):
-        return None
-    f = max(1, -(-max(ds.height, ds.width) // SCALE_OVERVIEW_PX))
-    bands = read_masked(ds, [1, 2, 3], out_shape=(max(1, ds.height // f), max(1, ds.width // f)) if f > 1 else None)
-    data = np.moveaxis(np.ma.getdata(bands), 0, -1)
-    void = np.moveaxis(np.ma.getmaskarray(bands), 0, -1).any(axis=-1)
+def _rgb_and_void(bands: np.ma.MaskedArray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) data and (H, W) void mask (any band masked) of a masked (3, H, W) read."""
+    return (np.moveaxis(np.ma.getdata(bands), 0, -1),
+            np.moveaxis(np.ma.getmaskarray(bands), 0, -1).any(axis=-1))
+
+
+def _scale_of(data: np.ndarray, void: np.ndarray) -> float:
+    """255 / the :data:`ORTHO_PERCENTILE` of the finite values outside ``void``."""
     vals = data[~void].astype(np.float64)
     vals = vals[np.isfinite(vals)]
     top = float(np.percentile(vals, ORTHO_PERCENTILE)) if vals.size else 1.0
     return 255.0 / max(top, 1e-12)
 
 
+def ortho_scale(ds) -> float | None:
+    """255 / the :data:`ORTHO_PERCENTILE` of an orthophoto's valid values, or None for an 8-bit one."""
+    if all(dt == "uint8" for dt in ds.dtypes[:3]):
+        return None
+    f = max(1, -(-max(ds.height, ds.width) // SCALE_OVERVIEW_PX))
+    bands = read_masked(ds, [1, 2, 3], out_shape=(max(1, ds.height // f), max(1, ds.width // f)) if f > 1 else None)
+    return _scale_of(*_rgb_and_void(bands))
+
+
 def ortho_to_rgb8(bands: np.ma.MaskedArray, scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(H, W, 3) uint8 RGB and the (H, W) void mask (any band masked) of a masked (3, H, W) read; wider
     types scaled by ``scale`` (default: 255 over :data:`ORTHO_PERCENTILE` of these valid values), voids
     painted :data:`VOID_RGB`."""
-    data = np.moveaxis(np.ma.getdata(bands), 0, -1)
-    void = np.moveaxis(np.ma.getmaskarray(bands), 0, -1).any(axis=-1)
+    data, void = _rgb_and_void(bands)
     if data.dtype != np.uint8:
         if scale is None:
-            vals = data[~void].astype(np.float64)
-            vals = vals[np.isfinite(vals)]
-            top = float(np.percentile(vals, ORTHO_PERCENTILE)) if vals.size else 1.0
-            scale = 255.0 / max(top, 1e-12)
+            scale = _scale_of(data, void)
         scaled = np.nan_to_num(data.astype(np.float64), nan=0.0) * scale
         data = np.clip(np.rint(scaled), 0, 255).astype(np.uint8)
     img = np.ascontiguousarray(data)

@@ -114,8 +114,9 @@ def bake_vertex_colours(V: np.ndarray, F: np.ndarray, vcol: np.ndarray):
 
 
 def _pack(images: list[np.ndarray]):
-    """Shelf-pack images into one atlas: (atlas, [(x, y, w, h)])."""
+    """Shelf-pack images (:func:`whugen.scene.pieces.shelf_pack`) into one atlas: (atlas, [(x, y, w, h)])."""
     import cv2
+    from .pieces import shelf_pack
 
     imgs = []
     for im in images:
@@ -124,20 +125,14 @@ def _pack(images: list[np.ndarray]):
         if s < 1.0:
             im = cv2.resize(im, (max(1, int(w * s)), max(1, int(h * s))), interpolation=cv2.INTER_AREA)
         imgs.append(im)
-    width = max([im.shape[1] for im in imgs] + [8])
-    width = max(width, int(math.sqrt(sum(im.shape[0] * im.shape[1] for im in imgs))) + 1)
-    x = y = row_h = 0
+    place, dims = shelf_pack([(im.shape[1], im.shape[0]) for im in imgs], 1 << 30)
+    (width, height), = dims
+    atlas = np.zeros((max(1, height), max(8, width), 3), np.uint8)
     rects = []
-    for im in imgs:
+    for im, (_, x, y) in zip(imgs, place):
         h, w = im.shape[:2]
-        if x + w > width:
-            x, y, row_h = 0, y + row_h, 0
+        atlas[y:y + h, x:x + w] = im
         rects.append((x, y, w, h))
-        x += w
-        row_h = max(row_h, h)
-    atlas = np.zeros((max(1, y + row_h), width, 3), np.uint8)
-    for im, (rx, ry, w, h) in zip(imgs, rects):
-        atlas[ry:ry + h, rx:rx + w] = im
     return atlas, rects
 
 
@@ -146,6 +141,14 @@ def _names_of(geom, node_name: str | None, path: Path) -> list[str]:
     mat = getattr(getattr(geom, "visual", None), "material", None)
     names = [getattr(mat, "name", None), node_name, getattr(geom, "metadata", {}).get("name"), path.stem]
     return [str(n) for n in names if n]
+
+
+def check_mesh_options(up: str, scale: float) -> None:
+    """One-line errors for an up axis other than y or z and a scale that is not a positive number."""
+    if up not in ("y", "z"):
+        raise WhugenError(f"--up must be y or z, got {up!r}")
+    if not (scale > 0) or not math.isfinite(scale):
+        raise WhugenError(f"--scale must be > 0, got {scale}")
 
 
 def mesh_files(paths) -> list[Path]:
@@ -169,10 +172,7 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
     (:func:`whugen.scene.labels.load_class_table`) gives each face the class of its material (or geometry, or
     file) name; without one, every face is ``unknown``."""
     from .labels import class_of_names
-    if up not in ("y", "z"):
-        raise WhugenError(f"--up must be y or z, got {up!r}")
-    if not (scale > 0) or not math.isfinite(scale):
-        raise WhugenError(f"--scale must be > 0, got {scale}")
+    check_mesh_options(up, scale)
     files = mesh_files(paths)
     parts = []          # (V float64 world, F, uv or None, texture index or -1, face tint)
     textures = []

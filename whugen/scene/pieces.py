@@ -26,21 +26,12 @@ import math
 
 import numpy as np
 
-from .core import Scene
+from .core import Scene, cell_groups, face_cells
 
 #: no texture image of a store is larger than this many pixels a side
 MAX_ATLAS_PX = 8192
 #: the grid (texels) on which the texel rectangles of faces are joined into charts
 CHART_CELL_PX = 16
-
-
-def cell_of_faces(scene: Scene, offset_world, tile_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """(i, j) world-grid cell of every face by its centroid (float64 CRS metres)."""
-    v = scene.vertices.astype(np.float64)
-    f = scene.faces
-    cx = (v[f[:, 0], 0] + v[f[:, 1], 0] + v[f[:, 2], 0]) / 3.0 + float(offset_world[0])
-    cy = (v[f[:, 0], 1] + v[f[:, 1], 1] + v[f[:, 2], 1]) / 3.0 + float(offset_world[1])
-    return np.floor(cx / tile_m).astype(np.int64), np.floor(cy / tile_m).astype(np.int64)
 
 
 def cell_name(i: int, j: int) -> str:
@@ -107,7 +98,7 @@ def _charts(x0, x1, y0, y1, w: int, h: int, pad: int):
     return comp, cx0, cx1, cy0, cy1
 
 
-def _shelves(sizes, max_px: int):
+def shelf_pack(sizes, max_px: int):
     """Shelf-pack (w, h) rectangles (taller first) into atlases of at most ``max_px`` a side:
     [(atlas index, x, y)] per rectangle, and each atlas's (width, height)."""
     order = sorted(range(len(sizes)), key=lambda k: (-sizes[k][1], -sizes[k][0], k))
@@ -140,7 +131,7 @@ def cut_pieces(scene: Scene, fidx: np.ndarray, max_px: int = MAX_ATLAS_PX) -> li
     chart = np.empty(len(fidx), np.int64)
     charts = []         # (material, sx, sy, w, h, wrap)
     for m in np.unique(fm):
-        mx, my, mw, mh, _, mwrap = (int(v) for v in scene.materials[m])
+        _, _, mw, mh, _, mwrap = (int(v) for v in scene.materials[m])
         sel = np.flatnonzero((fm == m) & ~whole)
         if len(sel):
             comp, cx0, cx1, cy0, cy1 = _charts(x0[sel], x1[sel], y0[sel], y1[sel], mw, mh,
@@ -160,7 +151,7 @@ def cut_pieces(scene: Scene, fidx: np.ndarray, max_px: int = MAX_ATLAS_PX) -> li
         half = len(order) // 2
         return (cut_pieces(scene, np.sort(fidx[order[:half]]), max_px)
                 + cut_pieces(scene, np.sort(fidx[order[half:]]), max_px))
-    place, dims = _shelves([(c[3], c[4]) for c in charts], max_px)
+    place, dims = shelf_pack([(c[3], c[4]) for c in charts], max_px)
     atlas_of_chart = np.array([p[0] for p in place], np.int64)
     out = []
     for a, (aw, ah) in enumerate(dims):
@@ -193,7 +184,7 @@ def _piece(scene, faces_idx, face_chart, local, charts, su, sv, img, lab, mats) 
     F = scene.faces[faces_idx]                                   # (k, 3) source vertex ids
     keys = np.stack([F.ravel(), np.repeat(face_chart, 3), np.repeat(su, 3).astype(np.int64),
                      np.repeat(sv, 3).astype(np.int64)], 1)
-    ukeys, first, inv = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    ukeys, inv = np.unique(keys, axis=0, return_inverse=True)
     vid, cid = ukeys[:, 0], ukeys[:, 1]
     ch = np.array([charts[c] for c in cid], np.float64).reshape(-1, 6)
     mw = scene.materials[ch[:, 0].astype(np.int64), 2].astype(np.float64)
@@ -214,14 +205,11 @@ def split_to_cells(scene: Scene, offset_world, tile_m: float, max_px: int = MAX_
     needs more than one atlas gives ``name``, ``name.1``, ..."""
     if len(scene.faces) == 0:
         return []
-    ti, tj = cell_of_faces(scene, offset_world, tile_m)
-    order = np.lexsort((np.arange(len(ti)), ti, tj))
-    key_i, key_j = ti[order], tj[order]
-    starts = np.flatnonzero(np.r_[True, (key_i[1:] != key_i[:-1]) | (key_j[1:] != key_j[:-1])])
-    ends = np.r_[starts[1:], len(order)]
+    # cell (i, j) of a face: floor((centroid + offset) / tile_m), the centroid in the tile's own frame
+    tx, ty = face_cells(scene, tile_m, (-float(offset_world[0]), -float(offset_world[1])))
     out = []
-    for s0, s1 in zip(starts, ends):
-        name = cell_name(key_i[s0], key_j[s0])
-        for k, part in enumerate(cut_pieces(scene, np.sort(order[s0:s1]), max_px)):
+    for i, j, faces_idx in cell_groups(tx, ty):
+        name = cell_name(i, j)
+        for k, part in enumerate(cut_pieces(scene, faces_idx, max_px)):
             out.append((name + (f".{k}" if k else ""), part))
     return sorted(out, key=lambda p: p[0])

@@ -174,10 +174,8 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
     kind = source_kind(sources)
     if ortho is not None and kind != "dsm":
         raise WhugenError("--ortho goes with a DSM GeoTIFF source")
-    if up not in ("y", "z"):
-        raise WhugenError(f"--up must be y or z, got {up!r}")
-    if not (scale > 0) or not math.isfinite(scale):
-        raise WhugenError(f"--scale must be > 0, got {scale}")
+    from ..scene.mesh import check_mesh_options
+    check_mesh_options(up, scale)
     tile = DEFAULT_TILE_M if tile_m is None else float(tile_m)
     if not (math.isfinite(tile) and tile >= MIN_TILE_M):
         raise WhugenError(f"--tile must be a cell size of at least {MIN_TILE_M:g} m, got {tile_m}")
@@ -260,11 +258,12 @@ def _run_import(out, ctx, tiles, settings, executor, record, progress) -> dict:
             recs[t["key"]] = rec
         else:
             todo.append(t)
-    up_to_date = False
+    made = None            # the store as a finished run left it, when nothing is to be done
     if not todo and (out / MANIFEST).exists():
         made = read_json_record(out / "scene.json", "scene")
-        up_to_date = made is not None and made.get("source_tiles") == [t["key"] for t in tiles]
-    failed = []
+        if made is not None and made.get("source_tiles") != [t["key"] for t in tiles]:
+            made = None
+    failures = []           # (source tile, error) of the tiles that could not be read
     if todo:
         try:
             for t, r in run_tasks(_import_tile, todo, executor=executor, init=_init, init_args=(ctx,),
@@ -273,24 +272,23 @@ def _run_import(out, ctx, tiles, settings, executor, record, progress) -> dict:
                 recs[t["key"]] = r
         except TaskFailures as e:
             by_key = {_task_key(t): t["key"] for t in todo}
-            failed = [f"{by_key.get(k, k)}: {msg}" for k, msg in e.failures]
-            if recs:
-                for f in failed:
-                    LOG.warning("skipped tile %s", f)
+            failures = [(by_key.get(k, k), msg) for k, msg in e.failures]
+    failed = [f"{k}: {msg}" for k, msg in failures]
     if not recs or not any(r["n_faces"] for r in recs.values()):
-        what = failed[0] if len(tiles) > 1 and failed else (failed[0].split(": ", 1)[1] if failed else "")
-        if failed and len(tiles) == 1:
-            raise WhugenError(what)
-        raise WhugenError(f"{ctx['sources'][0]}: no tile could be imported ({what or 'no surface in the source'})")
-    if up_to_date:
-        info = json.loads((out / "scene.json").read_text())
-    else:
+        if failures and len(tiles) == 1:
+            raise WhugenError(failures[0][1])          # the one source tile's own error
+        raise WhugenError(f"{ctx['sources'][0]}: no tile could be imported "
+                          f"({failed[0] if failed else 'no surface in the source'})")
+    for f in failed:
+        LOG.warning("skipped tile %s", f)
+    info = made
+    if info is None:
         info = _close(out, ctx, tiles, settings, recs, failed)
         record.finalise()
     return {"kind": ctx["kind"], "out": str(out), "triangles": info["n_faces"], "files": len(info["sources"]),
             "tiles": len(recs), "pieces": len(info["tiles"]), "origin": info["origin"],
             "bounds_xy": [round(v, 1) for v in (info["bounds_local_m"][0][:2] + info["bounds_local_m"][1][:2])],
-            "failed_tiles": info.get("failed_tiles", []), "up_to_date": up_to_date}
+            "failed_tiles": info.get("failed_tiles", []), "up_to_date": made is not None}
 
 
 def _ground_z(recs) -> float:
@@ -332,14 +330,13 @@ def _close(out: Path, ctx, tiles, settings, recs: dict, failed: list) -> dict:
         if f.stem not in recs:
             f.unlink()
     kind = ctx["kind"]
-    rec_meta = [recs[k]["meta"] for k in order]
     if kind == "osgb":
         from ..scene.osgb import production_meta
         meta = production_meta(Path(ctx["sources"][0]), ctx["srs"], ctx["srs_origin"], origin,
                                [t["files"][0] for t in tiles], failed, ctx["lod"])
     elif kind == "dsm":
         meta = {"generator": "whugen.scene.dsm", "sources": ctx["sources"] + ([ctx["ortho"]] if ctx["ortho"] else []),
-                "crs": ctx["dsm_crs"], "dsm_pixel_m": rec_meta[0].get("dsm_pixel_m")}
+                "crs": ctx["dsm_crs"], "dsm_pixel_m": recs[order[0]]["meta"].get("dsm_pixel_m")}
     else:
         meta = {"generator": "whugen.scene.mesh", "sources": [t["files"][0] for t in tiles], "crs": settings["crs"],
                 "up": settings["up"], "scale": settings["scale"]}
