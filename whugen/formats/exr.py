@@ -7,10 +7,9 @@
 * ZIP compression (every EXR reader has it), float32 or half, scan lines in increasing y.
 
 Writing is whugen's own (:func:`encode_exr`): the ZIP compression of OpenEXR (16-line chunks, even bytes
-then odd bytes, a byte-delta predictor, zlib), the chunks deflated in parallel with zlib-ng at level 1
-(half-float normal maps with its run-length strategy)
-(ISA-L's level 1 is faster, but its output varies from process to process: files must be byte-identical
-whatever executor wrote them). On a
+then odd bytes, a byte-delta predictor, zlib), the chunks deflated in parallel with zlib-ng at level 1, or
+with its run-length strategy for half-float normal maps (ISA-L's level 1 is faster, but its output varies
+from process to process: files must be byte-identical whatever executor wrote them). On a
 5376 x 5376 half-float normal map it is several times faster than the ``openexr`` package's writer
 (``bench/exr.py``), which it is tested against (``tests/test_exr.py``: the package and OpenCV 4.x read its
 files back to the same values). Reading goes through the ``openexr`` package.

@@ -27,6 +27,7 @@ next to one the texels show. The sun's position may also come from a date and ti
 """
 from __future__ import annotations
 
+import calendar
 import math
 from dataclasses import asdict, dataclass
 
@@ -63,11 +64,8 @@ class LightingConfig:
     lon_deg: float | None = None
 
     def validate(self) -> "LightingConfig":
-        if self.datetime_utc is not None:       # the elevation comes from the moment: checked when resolved
-            if not isinstance(self.datetime_utc, str):
-                raise WhugenError(f"lighting.datetime_utc must be an ISO 8601 time, got {self.datetime_utc!r}")
-            if not (isinstance(self.sun_elevation_deg, (int, float)) and self.sun_elevation_deg > 0):
-                self.sun_elevation_deg = 45.0
+        if self.datetime_utc is not None and not isinstance(self.datetime_utc, str):
+            raise WhugenError(f"lighting.datetime_utc must be an ISO 8601 time, got {self.datetime_utc!r}")
         for nm in ("sun_azimuth_deg", "sun_elevation_deg", "ambient"):
             v = getattr(self, nm)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -129,7 +127,7 @@ def solar_position(when_utc, lat_deg: float, lon_deg: float) -> tuple[float, flo
     t = when_utc
     doy = t.timetuple().tm_yday
     hour = t.hour + t.minute / 60.0 + t.second / 3600.0
-    days = 366 if (t.year % 4 == 0 and (t.year % 100 != 0 or t.year % 400 == 0)) else 365
+    days = 366 if calendar.isleap(t.year) else 365
     g = 2.0 * math.pi / days * (doy - 1 + (hour - 12.0) / 24.0)
     eqtime = 229.18 * (0.000075 + 0.001868 * math.cos(g) - 0.032077 * math.sin(g) - 0.014615 * math.cos(2 * g)
                        - 0.040849 * math.sin(2 * g))
@@ -211,15 +209,12 @@ def parse_sun(text: str) -> dict:
 
 
 def face_unit_normals(scene) -> np.ndarray:
-    """(F, 3) float64 unit normals of the scene's faces (cached on the scene)."""
+    """(F, 3) float64 unit normals of the scene's faces (from :func:`face_edges`' cross products; cached)."""
     n = scene._cache.get("face_unit_normals")
     if n is None:
-        v = scene.vertices.astype(np.float64)
-        f = scene.faces
-        n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        n = face_edges(scene)[:, 9:12]
         ln = np.linalg.norm(n, axis=1)
-        n = n / np.where(ln > 0, ln, 1.0)[:, None]
-        scene._cache["face_unit_normals"] = n
+        n = scene._cache["face_unit_normals"] = n / np.where(ln > 0, ln, 1.0)[:, None]
     return n
 
 
@@ -500,7 +495,8 @@ def face_factors(scene, cfg: "LightingConfig") -> tuple[np.ndarray, np.ndarray]:
 #: a face whose plane the ray crosses this far (m) in front of the point, just outside the face, makes the
 #: faces around it candidates too (nearer ones are the point's own surface's neighbours, as on a terrain)
 NEAR_MISS_T_M = 0.1
-#: sun-depth tolerance (m) of the shadow map's fast "lit" answer: its float32 depths at 100 km (8 mm steps)
+#: a shadow-map texel is a candidate only when nearer the sun than the point by this much (m): its float32
+#: depths at 100 km come in 8 mm steps
 SHADOW_TOL_M = 0.03
 
 
@@ -523,7 +519,6 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
     cfg = LightingConfig.of(cfg)
     s = cfg.sun_dir
     lit = np.empty(depth_m.shape, np.uint8)
-    sm = np.full((1, 1), -1, np.int32)
     scam = None
     if cfg.shadows:
         # the view's points on a coarse grid (and its border), for the shadow map's extent and texel
@@ -543,14 +538,16 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
             uni = _shadow_bufs().get("uniform", sm.shape, np.uint8)
             mind = _shadow_bufs().get("nearest", sm.shape, np.float32)
             _neighbourhoods(sm, smd, uni, mind)
-    if scam is None:
+    shadowed = scam is not None
+    if not shadowed:            # no shadow map: placeholders the kernel does not read
         from ..camera import Camera
         scam = Camera.nadir(np.zeros(3), 1.0, 1, 1)
+        sm = np.full((1, 1), -1, np.int32)
         smd = mind = np.zeros((1, 1), np.float32)
         uni = np.zeros((1, 1), np.uint8)
     k_lit, k_dark = face_factors(scene, cfg)
     _light(rgb, depth_m, face_id, camera.Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
-           camera.y0_px, sm, smd, uni, mind, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px, scam.fy_px, scam.x0_px,
-           scam.y0_px,
-           face_edges(scene), face_planes(scene, s), *face_rings(scene), k_lit, k_dark, s, bool(cfg.shadows and scam.width > 1), SHADOW_EPS_M, SHADOW_TOL_M, lit)
+           camera.y0_px, sm, smd, uni, mind, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px,
+           scam.fy_px, scam.x0_px, scam.y0_px, face_edges(scene), face_planes(scene, s), *face_rings(scene),
+           k_lit, k_dark, s, shadowed, SHADOW_EPS_M, SHADOW_TOL_M, lit)
     return lit

@@ -44,7 +44,7 @@ from .. import rectify as rect
 from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
 from ..depthgeom import visible_mask
 from ..formats.exr import write_exr
-from ..formats.images import write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
+from ..formats.images import depth_u16_to_m, write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
 from ..render.layers import layer_folders
 from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
 from ..formats.png import default_threads
@@ -169,13 +169,10 @@ def _init(root, cfg_dict, out, splits):
             "splits": splits}
 
 
-def _disparity_from_u16(dep, fB, out):
-    """d = f B / depth (float32, 0 where the depth is 0) from a depth PNG's values: depth = u / 64 in float32,
-    divided in float64 as :func:`disparity_from_depth` does; returns the largest disparity. The 65,536
-    possible values are computed once, then looked up (the same bits as dividing pixel by pixel)."""
-    u = np.arange(65536, dtype=np.uint32)
-    lut = np.zeros(65536, np.float32)
-    lut[1:] = (fB / (u[1:].astype(np.float32) / np.float32(64.0)).astype(np.float64)).astype(np.float32)
+def _disparity_from_u16(dep, f_px, baseline_m, out):
+    """:func:`disparity_from_depth` of a depth PNG's values (depth = u / 64, :func:`depth_u16_to_m`) into
+    ``out``; returns the largest disparity. The 65,536 possible values are computed once, then looked up."""
+    lut = disparity_from_depth(depth_u16_to_m(np.arange(65536, dtype=np.uint16)), f_px, baseline_m)
     return _lookup_max(dep, lut, out)
 
 
@@ -308,7 +305,7 @@ def _pair_task(ctx, pair):
     else:
         dep = fs.depth_u16(left_n)
         disp = np.empty(dep.shape, np.float32)
-        dmax = _disparity_from_u16(dep, L.f_px * B, disp)
+        dmax = _disparity_from_u16(dep, L.f_px, B, disp)
         del dep
     split = ctx["splits"][left_n]
     base = out / split / left_n
@@ -323,7 +320,7 @@ def _pair_task(ctx, pair):
     if "visibility" in layers:      # the right view's disparity and the left pixels the right view sees
         rdep = fs.depth_u16(right_n)
         rdisp = np.empty(rdep.shape, np.float32)
-        _disparity_from_u16(rdep, L.f_px * B, rdisp)
+        _disparity_from_u16(rdep, L.f_px, B, rdisp)
         ldep = fs.depth_u16(left_n)
         tol = 2 * fs.camfile(left_n).depth_interval_m
         for sub in ("Occlusion", "RightDisparity"):
