@@ -116,3 +116,29 @@ def test_depth_rounding_is_half_to_even_like_numpy():
     from whugen.formats.images import depth_m_to_u16
     d = np.array([[0.5 / 64, 1.5 / 64, 2.5 / 64, 2.6 / 64]], np.float32)
     assert depth_m_to_u16(d).tolist() == [[0, 2, 2, 3]] == np.round(d * 64).astype(int).tolist()
+
+
+def test_large_pngs_are_read_mapped_and_windows_into_kept_arrays(tmp_path):
+    """Files from MAP_FROM_BYTES on are mapped, not copied: a window reads the same as OpenCV's whole
+    image, into a given array too, and a file replaced by rename while mapped keeps its old bytes for
+    the reader that holds them and gives the new ones to the next read."""
+    from whugen.formats import images
+    from whugen.formats.images import _bytes, read_png_window, write_rgb_png
+    rng = np.random.default_rng(5)
+    a = rng.integers(0, 256, (1400, 1300, 3), dtype=np.uint8)
+    b = rng.integers(0, 256, (1400, 1300, 3), dtype=np.uint8)
+    p = tmp_path / "big.png"
+    write_rgb_png(p, a)
+    assert p.stat().st_size >= images.MAP_FROM_BYTES
+    held = _bytes(p)
+    assert not held.flags.writeable
+    out = np.empty((900, 1000, 3), np.uint8)
+    got = read_png_window(p, (300, 1200), (200, 1200), "rgb", out=out)
+    assert np.shares_memory(got, out)
+    assert np.array_equal(out, cv2.imread(str(p), cv2.IMREAD_COLOR)[300:1200, 200:1200, ::-1])
+    before = held[:4096].copy(), held[-4096:].copy()
+    write_rgb_png(p, b)                          # renamed over the mapped file
+    assert np.array_equal(held[:4096], before[0]) and np.array_equal(held[-4096:], before[1])
+    assert np.array_equal(read_png_window(p, (0, 10), None, "rgb"), b[:10])
+    with pytest.raises(TypeError):
+        read_png_window(p, (0, 10), None, "rgb", out=np.empty((10, 1300, 3), np.uint16))

@@ -54,12 +54,15 @@ def file_digest(path, chunk: int = 1 << 22) -> tuple[int, str]:
 def listed_files(root: Path) -> list[str]:
     """Every file under ``root`` a manifest lists, as sorted POSIX paths relative to ``root``."""
     out = []
-    for dirpath, dirnames, filenames in os.walk(root):
+    top = os.fspath(root)
+    for dirpath, dirnames, filenames in os.walk(top):
         dirnames.sort()
+        rel = os.path.relpath(dirpath, top)
+        prefix = "" if rel == "." else rel.replace(os.sep, "/") + "/"
         for fn in filenames:
-            if TMP_MARK in fn or (Path(dirpath) == root and fn in UNLISTED):
+            if TMP_MARK in fn or (not prefix and fn in UNLISTED):
                 continue
-            out.append((Path(dirpath) / fn).relative_to(root).as_posix())
+            out.append(prefix + fn)
     return sorted(out)
 
 
@@ -126,11 +129,11 @@ class StepRecord:
     def done(self, key, files, info: str = "") -> None:
         """Note a finished task: ``files`` are (absolute path, size, sha256) as atomic writes recorded them."""
         rel = {}
+        top = os.path.join(os.path.abspath(self.out), "")
         for path, size, sha in files:
-            try:
-                rel[Path(path).relative_to(self.out.absolute()).as_posix()] = [size, sha]
-            except ValueError:
-                continue          # written outside this folder
+            path = os.path.abspath(path)
+            if path.startswith(top):          # files written outside this folder are not its own
+                rel[path[len(top):].replace(os.sep, "/")] = [size, sha]
         if self._journal is None:
             self._journal = open(self.journal_path, "a", encoding="utf-8")
         self._journal.write(json.dumps({"task": str(key), "files": rel}, sort_keys=True) + "\n")
@@ -165,9 +168,10 @@ class StepRecord:
         for files in self.entries().values():
             known.update(files)
         files = {}
+        top = os.fspath(self.out)
         for rel in listed_files(self.out):
-            p = self.out / rel
-            size = p.stat().st_size
+            p = os.path.join(top, rel)
+            size = os.stat(p).st_size
             k = known.get(rel)
             files[rel] = {"size": size, "sha256": k[1] if k and k[0] == size else file_digest(p)[1]}
         doc = {"whugen_manifest": 1, "whugen_version": __version__, "step": self.step, **self.meta,

@@ -125,17 +125,18 @@ class FullSet:
     def camera(self, name):
         return self.camfile(name).camera
 
-    def image(self, name, rows=None, cols=None) -> np.ndarray:
-        """The RGB image (H, W, 3), or its window rows [r0, r1) x columns [c0, c1) (read band by band)."""
-        return read_png_window(self.root / "Images" / f"{name}.png", rows, cols, "rgb")
+    def image(self, name, rows=None, cols=None, out=None) -> np.ndarray:
+        """The RGB image (H, W, 3), or its window rows [r0, r1) x columns [c0, c1) (read band by band);
+        ``out``: an array of that shape to read into."""
+        return read_png_window(self.root / "Images" / f"{name}.png", rows, cols, "rgb", out)
 
     def depth(self, name, rows=None, cols=None) -> np.ndarray:
         """The depth map in metres (0 = none), or a window of it as :meth:`image`."""
         return depth_u16_to_m(self.depth_u16(name, rows, cols))
 
-    def depth_u16(self, name, rows=None, cols=None) -> np.ndarray:
-        """The depth PNG's values, round(depth_m * 64) (0 = none), or a window of them."""
-        return read_png_window(self.root / "Depths" / f"{name}.png", rows, cols, "u16")
+    def depth_u16(self, name, rows=None, cols=None, out=None) -> np.ndarray:
+        """The depth PNG's values, round(depth_m * 64) (0 = none), or a window of them (into ``out``)."""
+        return read_png_window(self.root / "Depths" / f"{name}.png", rows, cols, "u16", out)
 
     @cached_property
     def has_float_depth(self) -> bool:

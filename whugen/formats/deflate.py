@@ -142,6 +142,23 @@ def huffman_block(data, final, cl_order, counts):
     aligned at its end (a sync flush unless ``final``); returns the bytes as a uint8 array. ``counts``: how
     often each byte value occurs in ``data`` (256 entries; the filter pass counts them), or an empty array
     to count here."""
+    out = np.empty(huffman_words(data.shape[0]), np.uint64)
+    return huffman_block_into(data, final, cl_order, counts, out, np.empty(65536, np.uint32),
+                              np.empty(65536, np.uint8))
+
+
+@nb.njit(cache=True, inline="always")
+def huffman_words(n):
+    """The 64-bit words :func:`huffman_block_into` may need for ``n`` bytes: header, 15 bits a byte, end of
+    block and flush."""
+    return (n * 15) // 64 + 64
+
+
+@nb.njit(cache=True, nogil=True)
+def huffman_block_into(data, final, cl_order, counts, out, pair_code, pair_len):
+    """:func:`huffman_block` into the caller's arrays (kept ones spare a fresh allocation's page faults):
+    ``out`` of at least :func:`huffman_words` words, whose first bytes are returned (a view), and scratch
+    for the codes of byte pairs: ``pair_code`` (65,536 uint32) and ``pair_len`` (65,536 uint8)."""
     n = data.shape[0]
     freq = np.zeros(257, np.int64)
     if counts.shape[0] == 256:
@@ -165,8 +182,6 @@ def huffman_block(data, final, cl_order, counts):
     hclen = 19
     while hclen > 4 and cl_len[cl_order[hclen - 1]] == 0:
         hclen -= 1
-    # worst case: header + 15 bits a byte + end of block + flush, in 64-bit words
-    out = np.empty((n * 15) // 64 + 64, np.uint64)
     w = 0
     acc = np.uint64(0)
     nb_ = 0
@@ -179,10 +194,19 @@ def huffman_block(data, final, cl_order, counts):
         w, acc, nb_ = _put(out, w, acc, nb_, cl_len[cl_order[i]], 3)
     for s in cl_syms:
         w, acc, nb_ = _put(out, w, acc, nb_, cl_code[s], cl_len[s])
-    lens = lit_len
-    for i in range(n):
+    # two literals at a time: the codes of every pair of byte values joined (at most 30 bits), so the bit
+    # writer runs half as often (the same bits as one code after the other)
+    for b in range(256):
+        for a in range(256):
+            pair_code[b * 256 + a] = np.uint32(lit_code[a]) | (np.uint32(lit_code[b]) << np.uint32(lit_len[a]))
+            pair_len[b * 256 + a] = lit_len[a] + lit_len[b]
+    m = n - n % 2
+    for i in range(0, m, 2):
+        p = np.int64(data[i]) | (np.int64(data[i + 1]) << 8)
+        w, acc, nb_ = _put(out, w, acc, nb_, pair_code[p], pair_len[p])
+    for i in range(m, n):
         v = data[i]
-        w, acc, nb_ = _put(out, w, acc, nb_, lit_code[v], lens[v])
+        w, acc, nb_ = _put(out, w, acc, nb_, lit_code[v], lit_len[v])
     w, acc, nb_ = _put(out, w, acc, nb_, lit_code[256], lit_len[256])
     if not final:        # an empty stored block: 3 header bits, pad to a byte, LEN 0, NLEN 0xFFFF
         w, acc, nb_ = _put(out, w, acc, nb_, 0, 3)

@@ -5,6 +5,8 @@ reading is handled here and nowhere else; writing uses whugen's own parallel enc
 """
 from __future__ import annotations
 
+import mmap
+import os
 import struct
 from pathlib import Path
 from zlib import error as zlib_error
@@ -193,10 +195,21 @@ def verify_png(path, width: int | None = None, height: int | None = None, bits: 
     return None
 
 
+#: files from this size on are mapped rather than read: the pages come straight from the page cache,
+#: without a copy into a freshly zeroed array (a frame's PNG, read once per crop or stereo task)
+MAP_FROM_BYTES = 1 << 22
+
+
 def _bytes(path) -> np.ndarray:
+    """A file's bytes as a read-only uint8 array (large files mapped: whugen replaces files by renaming
+    new ones over them, so a mapped file is never truncated under the reader)."""
     path = Path(path)
     try:
-        return np.fromfile(path, dtype=np.uint8)
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size < MAP_FROM_BYTES:
+                return np.frombuffer(f.read(), np.uint8)
+            return np.frombuffer(mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ), np.uint8)
     except OSError as e:
         raise WhugenError(f"{path}: cannot read: {e.strerror or e}") from None
 
@@ -229,16 +242,17 @@ def _decode_whole(path, data: np.ndarray) -> np.ndarray:
 OWN_DECODER_MAX_RGB_ROWS = 0
 
 
-def _read_any(path, data, rows=None, cols=None):
+def _read_any(path, data, rows=None, cols=None, out=None):
     """Rows x cols (None: all) of a PNG as stored (RGB order for colour): whugen's band decoder for
-    whugen's own PNGs where the benchmark says it wins, libpng (imagecodecs) otherwise."""
+    whugen's own PNGs where the benchmark says it wins, libpng (imagecodecs) otherwise. ``out``: an array of
+    the window's shape and dtype to fill (decoded straight into it by whugen's decoder, copied otherwise)."""
     whole_rgb = rows is None and cols is None and data.size > 26 and data[25] == 2 and data[24] == 8 \
         and int.from_bytes(data[20:24].tobytes(), "big") > OWN_DECODER_MAX_RGB_ROWS
     if not whole_rgb:
         r0, r1 = rows if rows is not None else (0, None)
         c0, c1 = cols if cols is not None else (0, None)
         try:
-            return decode_png_rows(data, r0, r1, x0=c0, x1=c1)
+            return decode_png_rows(data, r0, r1, x0=c0, x1=c1, out=out)
         except NotIndexed:
             pass
         except (ValueError, struct.error, zlib_error) as e:
@@ -248,6 +262,11 @@ def _read_any(path, data, rows=None, cols=None):
         img = img[rows[0]:rows[1]]
     if cols is not None:
         img = img[:, cols[0]:cols[1]]
+    if out is not None:
+        if out.shape != img.shape or out.dtype != img.dtype:
+            raise TypeError(f"out: {out.dtype} {out.shape}, the window needs {img.dtype} {img.shape}")
+        out[...] = img
+        return out
     return img
 
 
@@ -257,14 +276,15 @@ def read_png_stored(path) -> np.ndarray:
     return _read_any(path, _bytes(path))
 
 
-def read_png_window(path, rows=None, cols=None, kind: str = "rgb") -> np.ndarray:
+def read_png_window(path, rows=None, cols=None, kind: str = "rgb", out=None) -> np.ndarray:
     """A window of a PNG: rows [r0, r1) and columns [c0, c1) (None: all) of an 8-bit RGB image
     (``kind="rgb"``, RGB order) or a single-channel 16-bit map (``kind="u16"``).
 
     whugen's own PNGs are read band by band (only the bands under the window are inflated, on every core,
     and only its columns unfiltered); other PNGs, and whole RGB frames, by libpng. One-line errors for a
-    missing, corrupt or wrong kind of file."""
-    img = _read_any(path, _bytes(path), rows, cols)
+    missing, corrupt or wrong kind of file. ``out``: an array of the window's shape and dtype to read into
+    (one kept from frame to frame spares a fresh array's page faults)."""
+    img = _read_any(path, _bytes(path), rows, cols, out)
     if kind == "rgb":
         if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
             k = "grey" if img.ndim == 2 else f"{img.shape[2]}-channel"

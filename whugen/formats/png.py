@@ -26,7 +26,8 @@ import numba as nb
 import numpy as np
 from zlib_ng import zlib_ng
 
-from .deflate import CL_ORDER, huffman_block
+from ..buffers import FrameBuffers
+from .deflate import CL_ORDER, huffman_block_into, huffman_words
 
 BAND_ROWS = 256
 #: (zlib strategy, level) per strategy name; "huffman" is whugen's own Huffman-only block writer
@@ -142,7 +143,7 @@ def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str) -> tuple
     grey, or any other image as its stored bytes (h, row bytes)."""
     kind = _kind(img)
     if kind == "rgb8":
-        filt = np.empty((r1 - r0, img.shape[1] * 3 + 1), np.uint8)
+        filt = _SCRATCH.window("filter", (r1 - r0, img.shape[1] * 3 + 1), np.uint8)
         counts = np.empty(256, np.int64)
         _filter_rgb(img, r0, r1, filt, counts)
     else:
@@ -154,7 +155,10 @@ def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str) -> tuple
             filt = np.empty((r1 - r0, img.shape[1] + 1), np.uint8)
             _filter_bytes(img, r0, r1, filt)
     if strategy == "huffman":
-        out = huffman_block(filt.reshape(-1), last, CL_ORDER, counts).tobytes()
+        out = huffman_block_into(filt.reshape(-1), last, CL_ORDER, counts,
+                                 _SCRATCH.window("huffman", (huffman_words(filt.size),), np.uint64),
+                                 _SCRATCH.window("pair-code", (65536,), np.uint32),
+                                 _SCRATCH.window("pair-len", (65536,), np.uint8)).tobytes()
     else:
         strat, level = _STRATEGIES[strategy]
         comp = zlib_ng.compressobj(level, zlib_ng.DEFLATED, -15, 9, strat)
@@ -246,20 +250,31 @@ def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str |
 
 
 # ------------------------------------------------------------------------------------------ reading
-def _inflate_band(data, size: int) -> bytes:
-    """Inflate one band's raw deflate data to exactly ``size`` bytes: libdeflate (through imagecodecs) when it
-    is there, about 1.3x zlib-ng on this data; a band ends with a sync flush, so an empty final block
-    (0x03 0x00) closes it for libdeflate, which wants a final block."""
+def _inflate_band(data, size: int):
+    """Inflate one band's raw deflate data to exactly ``size`` bytes (a uint8 array: this thread's kept
+    scratch, valid until its next call): libdeflate (through imagecodecs) when it is there, about 1.3x
+    zlib-ng on this data; a band ends with a sync flush, so an empty final block (0x03 0x00) closes it for
+    libdeflate, which wants a final block."""
     if _LIBDEFLATE is not None:
+        n = len(data)
+        src = _SCRATCH.scratch("inflate-in", n + 2)
+        src[:n] = np.frombuffer(data, np.uint8, n)
+        src[n:] = (3, 0)
         try:
-            return _LIBDEFLATE(bytes(data) + b"\x03\x00", raw=True, out=size)
+            out = _LIBDEFLATE(src, raw=True, out=_SCRATCH.scratch("inflate-out", size))
         except Exception as e:  # noqa: BLE001 - imagecodecs raises its own error type
             raise ValueError(f"a band does not inflate ({e})") from None
+        if len(out) != size:
+            raise ValueError("a band of the PNG is truncated")
+        return out
     raw = zlib_ng.decompressobj(-15).decompress(data)
     if len(raw) < size:
         raise ValueError("a band of the PNG is truncated")
-    return raw[:size]
+    return np.frombuffer(raw, np.uint8, size)
 
+
+#: the decoder's scratch (the compressed band with its closing block, the inflated band), kept per thread
+_SCRATCH = FrameBuffers()
 
 try:
     from imagecodecs import deflate_decode as _LIBDEFLATE
@@ -342,11 +357,12 @@ def _parse(data) -> tuple[tuple, tuple, memoryview]:
 
 
 def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | None = None,
-                    x0: int = 0, x1: int | None = None) -> np.ndarray:
+                    x0: int = 0, x1: int | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """Rows [y0, y1) and columns [x0, x1) of a PNG written by :func:`encode_png_fast`: uint8 (rows, cols, 3)
     RGB (in RGB order) or uint16 (rows, cols). Only the bands that cover the rows are inflated, in
     parallel, and only the columns asked for are unfiltered. Raises :class:`NotIndexed` for a PNG without
-    whugen's band index, and ValueError for a damaged one."""
+    whugen's band index, and ValueError for a damaged one. ``out``: an array of the result's shape and
+    dtype (C-contiguous) to decode into, instead of a new one."""
     (w, h, bits, colour, comp, filt_m, interlace), (band_rows, offsets), idat = _parse(data)
     kind = next((k for k, (b, c, _) in KINDS.items() if (b, c) == (bits, colour)), None)
     if kind is None or comp or filt_m or interlace:
@@ -362,13 +378,22 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
         raise NotIndexed
     ends = list(offsets[1:]) + [len(idat) - 4]
     b0, b1 = y0 // band_rows, (y1 - 1) // band_rows + 1 if y1 > y0 else y0 // band_rows
-    out = np.empty((y1 - y0, x1 - x0), np.uint16) if kind == "grey16" else np.empty((y1 - y0, (x1 - x0) * bpp), np.uint8)
+    shape = (y1 - y0, x1 - x0) if kind == "grey16" else (y1 - y0, (x1 - x0) * bpp)
+    dtype = np.uint16 if kind == "grey16" else np.uint8
+    given = out
+    if given is not None:
+        want = (y1 - y0, x1 - x0, 3) if kind == "rgb8" else shape if kind == "grey16" else None
+        if want is None or given.shape != want or given.dtype != dtype or not given.flags.c_contiguous:
+            raise TypeError(f"out: {given.dtype} {given.shape}, the window needs {np.dtype(dtype)} {want}")
+        out = given.reshape(shape)
+    else:
+        out = np.empty(shape, dtype)
 
     def band(k):
         r0 = k * band_rows
         r1 = min(h, r0 + band_rows)
         need = (r1 - r0) * (row_bytes + 1)
-        f = np.frombuffer(_inflate_band(idat[offsets[k]:ends[k]], need), np.uint8, need).reshape(r1 - r0, row_bytes + 1)
+        f = _inflate_band(idat[offsets[k]:ends[k]], need).reshape(r1 - r0, row_bytes + 1)
         if f[0, 0] != 0 or (r1 - r0 > 1 and not (f[1:, 0] == 2).all()):
             raise NotIndexed        # other filters: not a file of this codec
         lo, hi = max(r0, y0), min(r1, y1)

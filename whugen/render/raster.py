@@ -14,34 +14,15 @@
 """
 from __future__ import annotations
 
-import threading
-
 import numba as nb
 import numpy as np
 
+from ..buffers import FrameBuffers  # noqa: F401 - the render's callers import it from here
 from .layers import LayerInputs, layer_buffers
 from .shading import face_params_tab, face_tables, shade_params, texel_label
 
 TILE_PX = 64
 NEAR_M = 1e-3
-
-
-class FrameBuffers:
-    """Output arrays kept from frame to frame (page faults on the first touch of a fresh 5376 x 5376
-    frame's 200 MB cost some of its time). Each thread has its own: a worker that renders two frames at
-    once in two threads (a Dask worker with --nthreads 2) never shares an array between them."""
-
-    def __init__(self):
-        self._local = threading.local()
-
-    def get(self, key, shape, dtype):
-        arrays = getattr(self._local, "arrays", None)
-        if arrays is None:
-            arrays = self._local.arrays = {}
-        a = arrays.get(key)
-        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
-            a = arrays[key] = np.empty(shape, dtype)
-        return a
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")

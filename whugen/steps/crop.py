@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import WhugenError
+from ..buffers import FrameBuffers
 from ..flight import MAX_SIDE_PX
 from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
 from ..formats.camfile import (INTERVAL_RANGE_M, CamFile, outside_share, range_from_u16_min_max,
@@ -207,6 +208,10 @@ def pair_records(unit: Unit, fs: FullSet, cfg: CropConfig):
 LAYOUT_GROUP = 4
 
 
+#: the frame task's decoded windows, kept from task to task (per thread)
+_KEPT = FrameBuffers()
+
+
 def _init(root, cfg_dict, out):
     return {"fs": FullSet.open(root, verify=False), "cfg": CropConfig(**cfg_dict), "out": Path(out)}
 
@@ -241,7 +246,8 @@ def _frame_task(ctx, job):
     if wins:
         rows = (min(y for _, y in wins), max(y for _, y in wins) + cfg.tile_h)
         cols = (min(x for x, _ in wins), max(x for x, _ in wins) + cfg.tile_w)
-        dep = fs.depth_u16(name, rows, cols)
+        shape = (rows[1] - rows[0], cols[1] - cols[0])
+        dep = fs.depth_u16(name, rows, cols, out=_KEPT.window("depth", shape, np.uint16))
         ranges = {}
         for u in uses:
             xy = np.array([t["windows"][u["view"]] for t in u["tiles"]], np.int64).reshape(-1, 2)
@@ -257,7 +263,7 @@ def _frame_task(ctx, job):
                                           f"{lo / 64:.1f}-{hi / 64:.1f} m are outside the fixed range {dmin}-{dmax} "
                                           "m (as loaders read it)")
                 ranges[(u["unit"], t["name"])] = (rng, int(n), d)
-        img = fs.image(name, rows, cols)
+        img = fs.image(name, rows, cols, out=_KEPT.window("image", shape + (3,), np.uint8))
         lay = fs.layers
         sem = fs.semantic(name, rows, cols) if "semantic" in lay else None
         ins = fs.instances(name, rows, cols) if "instance" in lay else None
