@@ -58,25 +58,18 @@ def _chunk(tag: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib_ng.crc32(data, zlib_ng.crc32(tag)))
 
 
-@nb.njit(cache=True, nogil=True)
 def _filter_rgb(img, r0, r1, filt, counts):
-    """PNG filter of rows [r0, r1) of an 8-bit RGB image (any strides) into ``filt`` (one row each, a filter
-    byte first): the first row 'None', the rest 'Up'; ``counts`` gets how often each byte value is written
-    (what the Huffman code is built from). The difference and the count are separate loops, so the first
-    vectorises."""
-    w = img.shape[1]
-    for i in range(r1 - r0):
-        r = r0 + i
-        filt[i, 0] = 0 if i == 0 else 2
-        o = filt[i, 1:]
-        if i == 0:
-            for x in range(w):
-                for c in range(3):
-                    o[3 * x + c] = img[r, x, c]
-        else:
-            for x in range(w):
-                for c in range(3):
-                    o[3 * x + c] = img[r, x, c] - img[r - 1, x, c]
+    """PNG filter of rows [r0, r1) of an 8-bit RGB image (any strides: a window of a frame is read in place)
+    into ``filt`` (one row each, a filter byte first): the first row 'None', the rest 'Up'; ``counts`` gets
+    how often each byte value is written (what the Huffman code is built from). The difference is numpy's,
+    whose loop over a window's contiguous rows vectorises (numba's over a strided (H, W, 3) window did not:
+    1.5x the pass), the count a compiled loop."""
+    h, w = r1 - r0, img.shape[1]
+    filt[0, 0] = 0
+    filt[1:, 0] = 2
+    body = filt[:, 1:].reshape(h, w, 3)
+    body[0] = img[r0]
+    np.subtract(img[r0 + 1:r1], img[r0:r1 - 1], out=body[1:])
     _count_bytes(filt.reshape(-1), counts)
 
 
