@@ -82,6 +82,18 @@ def test_a_streamed_production_renders_like_the_production_in_one_piece(prod3x2,
     source = ref.atlas.shape[0] * ref.atlas.shape[1]
     assert texels < 1.5 * 24 * 256 * 256 and texels < 1.5 * source
     assert verify_manifest(tmp_path / "store")["ok"]
+    # each texel held once: the pieces kept after a camera are windows of its merged atlas, those it does
+    # not see have left the cache, and a piece asked for alone has its own atlas, as stored
+    ts2 = open_scene(tmp_path / "store")
+    for C in [(170.0, 110.0, 350.0), (60.0, 40.0, 150.0), (170.0, 110.0, 350.0)]:
+        cam = Camera.nadir(np.array(C) + np.array(SRS_ORIGIN) - np.asarray(ts2.meta["origin"]), 2500.0, 700, 500)
+        seen = ts2.tiles_for(cam, 1.0)
+        sc = ts2.for_camera(cam)
+        assert 0 < len(seen) < len(ts2.tiles) and sorted(ts2._tiles) == sorted(t["name"] for t in seen)
+        assert all(np.shares_memory(p.atlas, sc.atlas) for p in ts2._tiles.values())
+        again = ts2.tile_scene(seen[-1])
+        stored = cv2.imread(str(tmp_path / "store" / "tiles" / seen[-1]["name"] / "atlas.png"))[:, :, ::-1]
+        assert again.atlas.flags.c_contiguous and np.array_equal(again.atlas, stored)
 
 
 def test_cells_whose_charts_do_not_fit_one_atlas_become_several_pieces(prod3x2):

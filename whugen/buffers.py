@@ -8,9 +8,27 @@ reused. Each thread has its own, so a worker running two tasks at once in two th
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import threading
 
 import numpy as np
+
+try:
+    _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    _MALLOC_TRIM = _LIBC.malloc_trim
+except (OSError, AttributeError):  # pragma: no cover - not glibc
+    _MALLOC_TRIM = None
+
+
+def release_freed_memory() -> None:
+    """Hand the C heap's free pages back to the system (glibc's ``malloc_trim``; nothing elsewhere).
+
+    Arrays of a few MB come from the heap, and the heap keeps what they free: a tiled store's piece atlases
+    (about 1 MB each, a hundred of them a camera), once copied into the camera's atlas, would stay in the
+    process's resident memory, beside what the frame needs next."""
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
 
 
 class FrameBuffers:

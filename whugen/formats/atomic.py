@@ -143,26 +143,32 @@ def _settle(fd: int, tmp: str, path: str):
         _cleanup(tmp, path, e)
 
 
-def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically and durably: a temporary file in the same folder, fdatasync,
-    os.replace, and the folder fsync'ed. Inside a recording task the fdatasync and rename run in the
-    background and the task's end waits for them (and fsyncs the folders once); elsewhere all at once."""
+def atomic_write_bytes(path, data) -> Path:
+    """Write ``data`` (bytes, or a list of bytes-like pieces written one after the other) to ``path``
+    atomically and durably: a temporary file in the same folder, fdatasync, os.replace, and the folder
+    fsync'ed. Inside a recording task the fdatasync and rename run in the background and the task's end
+    waits for them (and fsyncs the folders once); elsewhere all at once."""
     spath = os.fspath(path)
     tmp = temp_name(spath)
     rec = _RECORD.get()
+    pieces = data if isinstance(data, (list, tuple)) else (data,)
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         try:
-            view = memoryview(data)
-            while view:
-                view = view[os.write(fd, view):]
+            for piece in pieces:
+                view = memoryview(piece).cast("B")
+                while view:
+                    view = view[os.write(fd, view):]
         except BaseException:
             os.close(fd)
             raise
     except BaseException as e:
         _cleanup(tmp, spath, e)
     if rec is not None:
-        rec.add(os.path.abspath(spath), len(data), hashlib.sha256(data).hexdigest())
+        h = hashlib.sha256()
+        for piece in pieces:
+            h.update(piece)
+        rec.add(os.path.abspath(spath), sum(memoryview(p).nbytes for p in pieces), h.hexdigest())
         rec.defer(_settle, fd, tmp, spath)
     else:
         _settle(fd, tmp, spath)

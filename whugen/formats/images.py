@@ -67,26 +67,47 @@ def depth_u16_to_m(depth_u16: np.ndarray) -> np.ndarray:
 
 
 def encode_png(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None,
-               strategy: str | None = None) -> bytes:
-    """PNG bytes of a uint8 (H, W, 3) RGB or uint16 (H, W) array (parallel encoder, RGB order)."""
+               strategy: str | None = None, joined: bool = True):
+    """PNG bytes of a uint8 (H, W, 3) RGB or uint16 (H, W) array (parallel encoder, RGB order); with
+    ``joined=False`` the file's pieces, in order, for :func:`atomic_write_bytes`."""
     try:
-        return encode_png_fast(array, threads, strategy)
+        return encode_png_fast(array, threads, strategy, joined)
     except ValueError as e:
         raise WhugenError(f"{path_for_errors}: {e}") from None
 
 
-def encode_rgb_png(rgb: np.ndarray, path_for_errors: str = "image", threads: int | None = None) -> bytes:
+def encode_rgb_png(rgb: np.ndarray, path_for_errors: str = "image", threads: int | None = None,
+                   joined: bool = True):
     rgb = np.asarray(rgb)
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise WhugenError(f"{path_for_errors}: RGB images must be uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
-    return encode_png(rgb, path_for_errors, threads)
+    return encode_png(rgb, path_for_errors, threads, joined=joined)
 
 
 def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth", threads: int | None = None,
-                     out: np.ndarray | None = None) -> bytes:
-    """The depth PNG's bytes; ``out``: a uint16 buffer of the map's shape for the stored values (a renderer
-    writing frame after frame keeps one: fresh 60 MB arrays cost page faults every frame)."""
-    return encode_png(depth_m_to_u16(depth_m, path_for_errors, out), path_for_errors, threads)
+                     joined: bool = True):
+    """The depth PNG's bytes (or pieces, ``joined=False``): round(depth_m * 64) quantised band by band in
+    the encoder's threads, so no uint16 copy of the map is made (a frame's would be 58 MB); refuses depths
+    over 1023.98 m, as :func:`depth_m_to_u16` does."""
+    d = np.ascontiguousarray(depth_m)
+    if d.ndim != 2:
+        raise WhugenError(f"{path_for_errors}: a depth map is (H, W), got {d.shape}")
+    if d.dtype not in (np.float32, np.float64):
+        d = d.astype(np.float64)
+    top = []
+
+    def quantize(rows, out):
+        top.append(_to_u16(rows, out))
+
+    try:
+        data = encode_png_fast(d, threads, None, joined, quantize=quantize)
+    except ValueError as e:
+        raise WhugenError(f"{path_for_errors}: {e}") from None
+    dmax = max(top, default=-1.0)
+    if np.rint(dmax * DEPTH_SCALE) > 65535:
+        raise WhugenError(f"{path_for_errors}: depth {dmax:.2f} m exceeds the 16-bit PNG range "
+                          f"(max {DEPTH_MAX_M:.2f} m); fly lower or write PFM")
+    return data
 
 
 def write_rgb_png(path, rgb: np.ndarray, threads: int | None = None) -> Path:

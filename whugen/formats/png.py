@@ -130,10 +130,15 @@ def _filter_bytes(rows, r0, r1, filt):
                 o[j] = rows[r, j] - rows[r - 1, j]
 
 
-def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str) -> tuple[bytes, int, int]:
+def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str, quantize=None) -> tuple[bytes, int, int]:
     """Filter rows [r0, r1) of the image ('None' for the band's first row, 'Up' below; a strided window of a
     larger image is read in place) and deflate them; (bytes, adler32, length). ``img`` is uint8 RGB, uint16
-    grey, or any other image as its stored bytes (h, row bytes)."""
+    grey, or any other image as its stored bytes (h, row bytes); with ``quantize``, a float map whose rows
+    ``quantize`` turns into the stored uint16 values (into this thread's scratch)."""
+    if quantize is not None:
+        q = _SCRATCH.window("quantized", (r1 - r0, img.shape[1]), np.uint16)
+        quantize(img[r0:r1], q)
+        img, r0, r1 = q, 0, r1 - r0
     kind = _kind(img)
     if kind == "rgb8":
         filt = _SCRATCH.window("filter", (r1 - r0, img.shape[1] * 3 + 1), np.uint8)
@@ -142,7 +147,7 @@ def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str) -> tuple
     else:
         counts = np.empty(0, np.int64)
         if kind == "grey16":
-            filt = np.empty((r1 - r0, img.shape[1] * 2 + 1), np.uint8)
+            filt = _SCRATCH.window("filter", (r1 - r0, img.shape[1] * 2 + 1), np.uint8)
             _filter_u16(img, r0, r1, filt)
         else:
             filt = np.empty((r1 - r0, img.shape[1] + 1), np.uint8)
@@ -201,24 +206,39 @@ def _prepare(img: np.ndarray) -> tuple[str, np.ndarray, bytes]:
     return kind, rows, struct.pack(">IIBBBBB", img.shape[1], img.shape[0], bits, colour, 0, 0, 0)
 
 
-def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str | None = None) -> bytes:
+def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str | None = None,
+                    joined: bool = True, quantize=None):
     """PNG bytes of a uint8 (H, W, 3) RGB image or a uint16 (H, W) grey image (channel order as given).
 
     ``strategy``: "huffman" (no string matching, level 1: about 1.4x faster on photographic images for
     ~15 % larger files) or "default" (level 2). None picks huffman for 8-bit RGB and default for 16-bit
-    maps, whose smooth rows compress well with matching. ``threads``: default, every core.
+    maps, whose smooth rows compress well with matching. ``threads``: default, every core. ``joined=False``:
+    the file's pieces as a list, in order (:func:`whugen.formats.atomic.atomic_write_bytes` writes them
+    without the one copy, as large as the file, that joining them takes). ``quantize``: for a float (H, W)
+    map, a function ``(rows, out)`` that writes the rows' stored uint16 values into ``out``; it is called
+    band by band in the encoder's threads, so the map is written as 16-bit grey without a uint16 copy of it.
     """
     img = np.asarray(img)
+    if quantize is not None:
+        if img.ndim != 2 or img.dtype.kind != "f":
+            raise ValueError(f"quantize takes a float (H, W) map, got {img.dtype} {img.shape}")
+        ihdr = struct.pack(">IIBBBBB", img.shape[1], img.shape[0], 16, 0, 0, 0, 0)
+        return _encode(img, "grey16", img, ihdr, threads, strategy, joined, quantize)
+
     if img.dtype.kind == "u" and img.dtype.itemsize == 2 and img.dtype.byteorder == ">" and img.ndim == 2:
         img = img.astype(np.uint16)
     kind, rows, ihdr = _prepare(img)
+    return _encode(img, kind, rows, ihdr, threads, strategy, joined, None)
+
+
+def _encode(img, kind, rows, ihdr, threads, strategy, joined, quantize):
     h = img.shape[0]
     if strategy is None:
         strategy = "huffman" if kind == "rgb8" else "default"
     if strategy not in _STRATEGIES:
         raise ValueError(f"unknown PNG strategy {strategy!r}")
     starts = list(range(0, h, BAND_ROWS))
-    jobs = [(rows, s, min(h, s + BAND_ROWS), i == len(starts) - 1, strategy) for i, s in enumerate(starts)]
+    jobs = [(rows, s, min(h, s + BAND_ROWS), i == len(starts) - 1, strategy, quantize) for i, s in enumerate(starts)]
     threads = default_threads() if threads is None else threads
     if threads > 1 and len(jobs) >= MIN_BANDS_FOR_THREADS:
         with ThreadPoolExecutor(min(threads, len(jobs))) as ex:
@@ -238,8 +258,9 @@ def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str |
     for piece in idat:
         crc = zlib_ng.crc32(piece, crc)
     length = sum(len(piece) for piece in idat)
-    return b"".join([_SIG, _chunk(b"IHDR", ihdr), _chunk(INDEX_CHUNK, index), struct.pack(">I", length), b"IDAT",
-                     *idat, struct.pack(">I", crc), _chunk(b"IEND", b"")])
+    pieces = [_SIG + _chunk(b"IHDR", ihdr) + _chunk(INDEX_CHUNK, index) + struct.pack(">I", length) + b"IDAT",
+              *idat, struct.pack(">I", crc) + _chunk(b"IEND", b"")]
+    return b"".join(pieces) if joined else pieces
 
 
 # ------------------------------------------------------------------------------------------ reading

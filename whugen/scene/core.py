@@ -18,12 +18,13 @@ Store layout (byte-identical for the same content: plain .npy files, sorted JSON
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from .. import WhugenError
+from ..buffers import release_freed_memory
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.images import read_rgb_png, write_grey8_png, write_rgb_png
 
@@ -348,7 +349,10 @@ class TiledScene:
 
     def tile_scene(self, t) -> Scene:
         """The Scene of one tile piece (an entry of ``tiles``), through the bounded cache."""
-        return self._tile(t)
+        sc = self._tile(t)
+        if not sc.atlas.flags.c_contiguous:         # a window of the last camera's atlas (for_camera)
+            sc = replace(sc)                         # its own contiguous copy, as the piece was read
+        return sc
 
     def _tile(self, t) -> Scene:
         name = t["name"]
@@ -393,10 +397,27 @@ class TiledScene:
         return out
 
     def for_camera(self, camera, margin_m: float = 1.0) -> Scene:
+        """The merged Scene of the tiles the camera can see. In a store whose pieces have atlases of their
+        own, the pieces kept for the next camera hold windows of this camera's merged atlas rather than
+        arrays of their own (each texel is held once), and pieces this camera does not see leave the cache:
+        the next camera copies its shared pieces' texels from here and reads only the new ones."""
         picked = self.tiles_for(camera, margin_m)
         if not picked:
             return empty_scene(self.atlas, self.materials, dict(self.meta), self.label_atlas)
-        return merge_scenes([self._tile(t) for t in picked], dict(self.meta))
+        parts = [self._tile(t) for t in picked]
+        sc, place = _merged(parts, dict(self.meta), stack=self.atlas is None)
+        if place is not None:
+            for p, (_, x, y) in zip(parts, place):
+                h, w = p.atlas.shape[:2]
+                p.atlas = sc.atlas[y:y + h, x:x + w]
+                if p.label_atlas is not None:
+                    p.label_atlas = sc.label_atlas[y:y + h, x:x + w]
+            seen = {t["name"] for t in picked}
+            for name in [n for n in self._tiles if n not in seen and self._tiles[n].atlas is not self.atlas]:
+                del self._tiles[name]
+                self._lru.remove(name)
+            release_freed_memory()
+        return sc
 
     def load_all(self) -> Scene:
         return merge_scenes([self._tile(t) for t in self.tiles], dict(self.meta))
@@ -412,13 +433,20 @@ def merge_scenes(parts: list[Scene], meta: dict | None = None) -> Scene:
     """Concatenate scenes. Parts that share one atlas and material table keep it; parts with atlases of their
     own (imported store pieces) get one atlas of theirs packed side by side, their materials moved with
     them."""
+    return _merged(parts, meta)[0]
+
+
+def _merged(parts: list[Scene], meta: dict | None, stack: bool = False):
+    """:func:`merge_scenes`, and where each part's atlas went in the merged one ([(0, x, y)] per part), or
+    None when the parts share one atlas (``stack``: pack them into a new one even so)."""
     offs = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
-    shared = all(p.atlas is parts[0].atlas and p.materials is parts[0].materials for p in parts)
+    shared = not stack and all(p.atlas is parts[0].atlas and p.materials is parts[0].materials for p in parts)
+    place = None
     if shared:
         atlas, materials, label_atlas = parts[0].atlas, parts[0].materials, parts[0].label_atlas
         face_material = np.concatenate([p.face_material for p in parts])
     else:
-        atlas, materials, label_atlas, face_material = _stack_atlases(parts)
+        atlas, materials, label_atlas, face_material, place = _stack_atlases(parts)
     return Scene(
         vertices=np.concatenate([p.vertices for p in parts]),
         faces=np.concatenate([p.faces + o for p, o in zip(parts, offs)]),
@@ -429,12 +457,12 @@ def merge_scenes(parts: list[Scene], meta: dict | None = None) -> Scene:
         meta=dict(parts[0].meta if meta is None else meta),
         face_class=np.concatenate([p.face_class for p in parts]),
         face_instance=np.concatenate([p.face_instance for p in parts]),
-        label_atlas=label_atlas)
+        label_atlas=label_atlas), place
 
 
 def _stack_atlases(parts: list[Scene]):
-    """(atlas, materials, label atlas or None, face materials) of parts whose atlases are shelf-packed into one
-    (taller first, about square), each part's materials moved with its atlas."""
+    """(atlas, materials, label atlas or None, face materials, placements) of parts whose atlases are
+    shelf-packed into one (taller first, about square), each part's materials moved with its atlas."""
     from .pieces import shelf_pack
     sizes = [(p.atlas.shape[1], p.atlas.shape[0]) for p in parts]
     place, dims = shelf_pack(sizes, 1 << 30)
@@ -455,7 +483,7 @@ def _stack_atlases(parts: list[Scene]):
         mats.append(m)
         fms.append(p.face_material + nm)
         nm += len(m)
-    return atlas, np.concatenate(mats), label_atlas, np.concatenate(fms)
+    return atlas, np.concatenate(mats), label_atlas, np.concatenate(fms), place
 
 
 def empty_scene(atlas=None, materials=None, meta=None, label_atlas=None) -> Scene:

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import WhugenError, __version__
+from ..buffers import release_freed_memory
 from ..flight import FlightPlan
 from ..formats.atomic import atomic_write_bytes, atomic_write_text, step_folder, sweep_temporaries
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
@@ -270,6 +271,9 @@ def _render_one(ctx, name):
         scene = scene.for_camera(cam, shadow_margin_m(scene, st.lighting))
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
                       layers=st.layers, lighting=st.lighting)
+    if scene is not ctx["scene"]:   # a tiled store's merged geometry for this camera: freed before the encoders
+        del scene
+        release_freed_memory()
     if lens_cam is not None:
         to_distorted_grid(fr, lens_cam, cam)
         cam = lens_cam.camera
@@ -289,20 +293,22 @@ def _render_one(ctx, name):
     rig = plan.rig is not None
     paths = frame_paths(out, name, st.layers, rig, bool(st.float_depth), lens_cam is not None)
     bufs = ctx.get("buffers")
+    # the image and depth PNGs as their pieces (written one after the other: no joined copy of a 55 MB file)
     if rig:
         encode_depth = _encode_depth_exr
-    else:       # the stored values into a buffer of this thread's, kept from frame to frame
-        keep = None if bufs is None else bufs.get("depth_u16", fr.depth_m.shape, np.uint16)
-
+    else:
         def encode_depth(d, path, threads=None):
-            return encode_depth_png(d, path, threads, keep)
+            return encode_depth_png(d, path, threads, joined=False)
+
+    def encode_image(rgb, path, threads=None):
+        return encode_rgb_png(rgb, path, threads, joined=False)
     if st.layers or "depth_float" in paths:   # several files: one encoder per core, each single-threaded
         layer_jobs = _encode_layers(fr, paths, threads=1, bufs=bufs)
         if "depth_float" in paths:
             layer_jobs[paths["depth_float"]] = lambda: _encode_depth_exr(fr.depth_m, str(paths["depth_float"]), 1)
         with ThreadPoolExecutor(default_threads()) as ex:
             futs = {"normals": ex.submit(layer_jobs.pop(paths["normals"])) if "normals" in paths else None}
-            rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]), 1)
+            rgb_f = ex.submit(encode_image, fr.rgb, str(paths["image"]), 1)
             dep_f = ex.submit(encode_depth, fr.depth_m, str(paths["depth"]), 1)
             lay_f = {p: ex.submit(job) for p, job in layer_jobs.items()}
             if futs["normals"] is not None:
@@ -312,7 +318,7 @@ def _render_one(ctx, name):
     else:               # two files: each encoder on every core
         layer_bytes = {}
         with ThreadPoolExecutor(2) as ex:   # the encoders release the GIL
-            rgb_f = ex.submit(encode_rgb_png, fr.rgb, str(paths["image"]))
+            rgb_f = ex.submit(encode_image, fr.rgb, str(paths["image"]))
             dep_f = ex.submit(encode_depth, fr.depth_m, str(paths["depth"]))
             rgb_png, dep_png = rgb_f.result(), dep_f.result()
     for p, data in layer_bytes.items():
