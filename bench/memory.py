@@ -47,7 +47,7 @@ def render(scene_dir, out):
     mid = n_images // 2
     plan.images = plan.images[mid:mid + 2]
     t = time.perf_counter()
-    render_flight(str(scene_dir), plan, out, quiet=True, scene_zmin_m=float(ts.bounds[0, 2]))
+    render_flight(str(scene_dir), plan, out, scene_zmin_m=float(ts.bounds[0, 2]))
     print(json.dumps({"frames": 2, "frame_s": (time.perf_counter() - t) / 2, "render_peak_rss_mib": peak_rss_mib(),
                       "flight_images": n_images}))
 
