@@ -177,6 +177,18 @@ def test_executors_give_the_same_store(prod3x2, tmp_path, dask_cluster):
     import_scene([prod], tmp_path / "dask", executor=ExecutorConfig(scheduler=dask_cluster))
     a = _files(tmp_path / "one")
     assert a == _files(tmp_path / "two") == _files(tmp_path / "dask")
+    # rendering from the store: the worker's two threads share its piece cache, each camera's atlas built
+    # from the pieces the other left; the frames are the same bytes as one process's
+    from whugen.flight import FlightConfig, plan_flight
+    from whugen.steps.render import render_flight
+    ts = open_scene(tmp_path / "one")
+    plan = plan_flight(FlightConfig(height_agl_m=150.0, gsd_m=0.1, width_px=640, height_px=480, strips=2,
+                                    images_per_strip=4), ts.bounds_xy, ts.ground_z_m)
+    render_flight(str(tmp_path / "one"), plan, tmp_path / "r1")
+    render_flight(str(tmp_path / "one"), plan, tmp_path / "rd", executor=ExecutorConfig(scheduler=dask_cluster))
+    for sub in ("Images", "Depths"):
+        one = {p.name: p.read_bytes() for p in (tmp_path / "r1" / sub).iterdir()}
+        assert len(one) == 8 and one == {p.name: p.read_bytes() for p in (tmp_path / "rd" / sub).iterdir()}
 
 
 def test_a_dsm_read_by_windows_is_the_dsm_read_whole(tmp_path, monkeypatch):

@@ -18,6 +18,7 @@ Store layout (byte-identical for the same content: plain .npy files, sorted JSON
 from __future__ import annotations
 
 import json
+import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -331,6 +332,9 @@ class TiledScene:
         self._fingerprint = None
         self._tiles: dict[str, Scene] = {}
         self._lru: list[str] = []
+        # the cache is shared by the threads of a worker (a Dask worker with --nthreads 2 renders two
+        # cameras at once): reading pieces and handing the texels to a camera's atlas take turns
+        self._lock = threading.RLock()
 
     @property
     def bounds_xy(self):
@@ -355,6 +359,10 @@ class TiledScene:
         return sc
 
     def _tile(self, t) -> Scene:
+        with self._lock:
+            return self._tile_locked(t)
+
+    def _tile_locked(self, t) -> Scene:
         name = t["name"]
         if name not in self._tiles:
             self._tiles[name] = self._read_tile(t)
@@ -404,7 +412,11 @@ class TiledScene:
         picked = self.tiles_for(camera, margin_m)
         if not picked:
             return empty_scene(self.atlas, self.materials, dict(self.meta), self.label_atlas)
-        parts = [self._tile(t) for t in picked]
+        with self._lock:
+            return self._for_picked(picked)
+
+    def _for_picked(self, picked) -> Scene:
+        parts = [self._tile_locked(t) for t in picked]
         sc, place = _merged(parts, dict(self.meta), stack=self.atlas is None)
         if place is not None:
             for p, (_, x, y) in zip(parts, place):
