@@ -8,7 +8,9 @@ zlib, libdeflate, libpng, OpenCV and Pillow read (``tests/test_png.py``).
 A block is: the 3-bit header (BFINAL, BTYPE = 2), HLIT = 0 (257 literal/length codes: the 256 literals and
 end-of-block), HDIST = 0 (one distance code, of length 1, never used), HCLEN, the code-length code lengths,
 the 258 code lengths (plain, no run-length codes), the literals and end-of-block. Huffman codes are at most
-15 bits (7 for the code-length code), limited by halving the counts until they fit. A block that is not
+15 bits (7 for the code-length code), limited by halving the counts until they fit. Literals are written two
+at a time from a table of the joined codes of every pair of byte values (made per block: 65,536 entries
+against hundreds of thousands of bytes), so the bit writer runs once per two bytes. A block that is not
 the stream's last is followed by an empty stored block (a sync flush), so the next one starts on a byte.
 """
 from __future__ import annotations
