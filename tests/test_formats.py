@@ -140,5 +140,7 @@ def test_large_pngs_are_read_mapped_and_windows_into_kept_arrays(tmp_path):
     write_rgb_png(p, b)                          # renamed over the mapped file
     assert np.array_equal(held[:4096], before[0]) and np.array_equal(held[-4096:], before[1])
     assert np.array_equal(read_png_window(p, (0, 10), None, "rgb"), b[:10])
-    with pytest.raises(TypeError):
+    with pytest.raises(WhugenError, match="big.png: out"):
         read_png_window(p, (0, 10), None, "rgb", out=np.empty((10, 1300, 3), np.uint16))
+    with pytest.raises(WhugenError, match="big.png: out"):          # a file of another size than expected
+        read_png_window(p, None, None, "rgb", out=np.empty((1400, 1299, 3), np.uint8))

@@ -251,7 +251,7 @@ def _decode_whole(path, data: np.ndarray) -> np.ndarray:
         img = _decode(path, data, cv2.IMREAD_UNCHANGED)
         return img[:, :, ::-1] if img.ndim == 3 else img
     try:
-        return imagecodecs.png_decode(data.tobytes() if hasattr(data, "tobytes") else data)
+        return imagecodecs.png_decode(data)       # the file's bytes as they are (mapped: no copy)
     except Exception:  # noqa: BLE001 - imagecodecs raises its own error types
         raise WhugenError(f"{path}: not a readable image (truncated or corrupt)") from None
 
@@ -305,7 +305,10 @@ def read_png_window(path, rows=None, cols=None, kind: str = "rgb", out=None) -> 
     and only its columns unfiltered); other PNGs, and whole RGB frames, by libpng. One-line errors for a
     missing, corrupt or wrong kind of file. ``out``: an array of the window's shape and dtype to read into
     (one kept from frame to frame spares a fresh array's page faults)."""
-    img = _read_any(path, _bytes(path), rows, cols, out)
+    try:
+        img = _read_any(path, _bytes(path), rows, cols, out)
+    except TypeError as e:          # ``out`` is not the window's shape: the file is not the size expected
+        raise WhugenError(f"{path}: {e}") from None
     if kind == "rgb":
         if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
             k = "grey" if img.ndim == 2 else f"{img.shape[2]}-channel"
