@@ -228,9 +228,12 @@ def _bytes(path) -> np.ndarray:
     try:
         with open(path, "rb") as f:
             size = os.fstat(f.fileno()).st_size
-            if size < MAP_FROM_BYTES:
-                return np.frombuffer(f.read(), np.uint8)
-            return np.frombuffer(mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ), np.uint8)
+            if size >= MAP_FROM_BYTES:
+                try:
+                    return np.frombuffer(mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ), np.uint8)
+                except (OSError, ValueError):       # a file system that cannot map files: read it
+                    pass
+            return np.frombuffer(f.read(), np.uint8)
     except OSError as e:
         raise WhugenError(f"{path}: cannot read: {e.strerror or e}") from None
 
