@@ -38,10 +38,14 @@ class FrameBuffers:
     def __init__(self):
         self._local = threading.local()
 
-    def get(self, key, shape, dtype) -> np.ndarray:
+    def _arrays(self) -> dict:
         arrays = getattr(self._local, "arrays", None)
         if arrays is None:
             arrays = self._local.arrays = {}
+        return arrays
+
+    def get(self, key, shape, dtype) -> np.ndarray:
+        arrays = self._arrays()
         a = arrays.get(key)
         if a is None or a.shape != tuple(shape) or a.dtype != dtype:
             a = arrays[key] = np.empty(shape, dtype)
@@ -50,9 +54,7 @@ class FrameBuffers:
     def scratch(self, key, nbytes: int) -> np.ndarray:
         """At least ``nbytes`` uint8 of this thread's scratch under ``key`` (grown, never shrunk; a view of
         exactly ``nbytes`` is returned)."""
-        arrays = getattr(self._local, "arrays", None)
-        if arrays is None:
-            arrays = self._local.arrays = {}
+        arrays = self._arrays()
         a = arrays.get(key)
         if a is None or a.size < nbytes:
             a = arrays[key] = np.empty(max(nbytes, 2 * a.size if a is not None else nbytes), np.uint8)

@@ -43,22 +43,29 @@ def _to_u16(d, out):
     return m
 
 
-def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map", out: np.ndarray | None = None) -> np.ndarray:
+def depth_m_to_u16(depth_m: np.ndarray, source: str = "depth map") -> np.ndarray:
     """Metres -> uint16 round(depth * 64); 0, negative or non-finite depths become 0 (invalid).
 
     Refuses (WhugenError naming ``source``) a map whose largest depth does not fit in 16 bits. One pass,
     no float64 copy of the map (a 5376 x 5376 frame would need 230 MB for each).
     """
+    d = _float_map(depth_m)
+    out = np.empty(d.shape, np.uint16)
+    _refuse_too_deep(_to_u16(d, out), source)
+    return out
+
+
+def _float_map(depth_m) -> np.ndarray:
+    """A depth map as the quantiser reads it: C-contiguous float32 or float64."""
     d = np.ascontiguousarray(depth_m)
-    if d.dtype not in (np.float32, np.float64):
-        d = d.astype(np.float64)
-    if out is None or out.shape != d.shape or out.dtype != np.uint16:
-        out = np.empty(d.shape, np.uint16)      # (``out``: a buffer kept from frame to frame)
-    dmax = _to_u16(d, out)
+    return d if d.dtype in (np.float32, np.float64) else d.astype(np.float64)
+
+
+def _refuse_too_deep(dmax: float, source: str) -> None:
+    """The one-line error for a map whose largest depth (``dmax``, from :func:`_to_u16`) has no 16-bit value."""
     if np.rint(dmax * DEPTH_SCALE) > 65535:
         raise WhugenError(f"{source}: depth {dmax:.2f} m exceeds the 16-bit PNG range "
                           f"(max {DEPTH_MAX_M:.2f} m); fly lower or write PFM")
-    return out
 
 
 def depth_u16_to_m(depth_u16: np.ndarray) -> np.ndarray:
@@ -89,11 +96,9 @@ def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth", thread
     """The depth PNG's bytes (or pieces, ``joined=False``): round(depth_m * 64) quantised band by band in
     the encoder's threads, so no uint16 copy of the map is made (a frame's would be 58 MB); refuses depths
     over 1023.98 m, as :func:`depth_m_to_u16` does."""
-    d = np.ascontiguousarray(depth_m)
+    d = _float_map(depth_m)
     if d.ndim != 2:
         raise WhugenError(f"{path_for_errors}: a depth map is (H, W), got {d.shape}")
-    if d.dtype not in (np.float32, np.float64):
-        d = d.astype(np.float64)
     top = []
 
     def quantize(rows, out):
@@ -103,10 +108,7 @@ def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth", thread
         data = encode_png_fast(d, threads, None, joined, quantize=quantize)
     except ValueError as e:
         raise WhugenError(f"{path_for_errors}: {e}") from None
-    dmax = max(top, default=-1.0)
-    if np.rint(dmax * DEPTH_SCALE) > 65535:
-        raise WhugenError(f"{path_for_errors}: depth {dmax:.2f} m exceeds the 16-bit PNG range "
-                          f"(max {DEPTH_MAX_M:.2f} m); fly lower or write PFM")
+    _refuse_too_deep(max(top, default=-1.0), path_for_errors)
     return data
 
 
