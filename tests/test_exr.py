@@ -63,5 +63,5 @@ def test_the_one_pass_predictor_is_openexrs_split_and_delta():
             ref = np.empty_like(raw)
             _zip_predict(raw, ref)
             got = np.empty_like(raw)
-            _zip_predict_words(a, order, y0, y1, got)
+            _zip_predict_words(a, order, y0, y1, got, np.empty_like(raw))
             assert np.array_equal(got, ref)

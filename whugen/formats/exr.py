@@ -24,7 +24,11 @@ import numpy as np
 from zlib_ng import zlib_ng
 
 from .. import WhugenError
+from ..buffers import FrameBuffers
 from .atomic import atomic_write_bytes
+
+#: the predictor's kept scratch, one per thread
+_SCRATCH = FrameBuffers()
 
 
 def _exr():
@@ -79,14 +83,14 @@ def _zip_predict(raw, out):
 
 
 @nb.njit(cache=True, nogil=True)
-def _zip_predict_words(words, order, y0, y1, out):
+def _zip_predict_words(words, order, y0, y1, out, raw):
     """:func:`_zip_predict` of scan lines [y0, y1) straight from the array: ``words`` (H, Wn, C) uint16 (each
     pixel value as little-endian 16-bit words), each line the channels ``order`` one after the other. The raw
     bytes are the words' low and high bytes in turn, so the even bytes are the low bytes, the odd the high:
-    they are split into a scratch row first, then the differences taken in one pass that vectorises."""
+    they are split into ``raw`` (scratch of ``out``'s size) first, then the differences taken in one pass
+    that vectorises."""
     H, Wn, C = words.shape
     n = (y1 - y0) * C * Wn
-    raw = np.empty(2 * n, np.uint8)
     k = 0
     for y in range(y0, y1):
         for ci in range(C):
@@ -109,9 +113,12 @@ def _deflate(pred, rle: bool) -> bytes:
 
 
 def _chunk(words, order, y0, y1, rle: bool = False):
-    """One ZIP chunk: scan lines [y0, y1), each line the channels in alphabetical order, little-endian."""
-    pred = np.empty(2 * (y1 - y0) * words.shape[1] * words.shape[2], np.uint8)
-    _zip_predict_words(words, order, y0, y1, pred)
+    """One ZIP chunk: scan lines [y0, y1), each line the channels in alphabetical order, little-endian. The
+    predicted bytes go into this thread's kept scratch (two fresh 0.5 MB arrays a chunk cost a third of
+    the predictor's time on a 5376-wide normal map)."""
+    nbytes = 2 * (y1 - y0) * words.shape[1] * words.shape[2]
+    pred = _SCRATCH.scratch("exr-predicted", nbytes)
+    _zip_predict_words(words, order, y0, y1, pred, _SCRATCH.scratch("exr-split", nbytes))
     comp = _deflate(pred, rle)
     if len(comp) >= len(pred):      # stored raw: the lines' bytes as they are
         lines = np.ascontiguousarray(words[y0:y1][:, :, order].transpose(0, 2, 1))
@@ -121,6 +128,53 @@ def _chunk(words, order, y0, y1, rle: bool = False):
     return struct.pack("<ii", y0, len(data)) + data
 
 
+class ExrParts:
+    """An EXR file made in ``parts`` pieces of work: ``ExrParts(array, path, parts)``, then ``run(i)`` for
+    every ``i in range(parts)`` (in any threads, in any order: each deflates its own run of chunks) and
+    ``join()`` for the file's bytes. A pool that has several files to write balances them better with a
+    large file cut in parts (:func:`whugen.steps.render._render_one`)."""
+
+    def __init__(self, array: np.ndarray, path_for_errors: str = "image", parts: int = 1, rle: bool | None = None):
+        a = np.asarray(array)
+        if a.dtype not in (np.float16, np.float32):
+            a = a.astype(np.float32)
+        a = np.ascontiguousarray(a, a.dtype.newbyteorder("<"))
+        if a.ndim == 2:                 # a float32 value is two 16-bit words, low word first
+            names, self.order = ["Y"], np.array([0])
+            self.words = a.view(np.uint16).reshape(a.shape[0], -1, 1)
+        elif a.ndim == 3 and a.shape[2] == 3:
+            names, self.order = ["B", "G", "R"], np.array([2, 1, 0])
+            if a.dtype == np.float16:
+                self.words = a.view(np.uint16)
+            else:                       # (H, W, 3) float32 -> per channel words interleaved: split them out
+                self.words = np.ascontiguousarray(a.view(np.uint16).reshape(a.shape[0], a.shape[1], 3, 2)
+                                                  .transpose(0, 1, 3, 2).reshape(a.shape[0], a.shape[1] * 2, 3))
+        else:
+            raise WhugenError(f"{path_for_errors}: EXR takes (H, W) or (H, W, 3) arrays, got {a.shape}")
+        h, w = a.shape[:2]
+        if h == 0 or w == 0:
+            raise WhugenError(f"{path_for_errors}: an EXR needs at least one pixel")
+        self.h = h
+        self.head = _header(names, _HALF if a.dtype == np.float16 else _FLOAT, w, h)
+        self.rle = a.dtype == np.float16 if rle is None else bool(rle)
+        starts = list(range(0, h, ZIP_LINES))
+        cuts = [len(starts) * i // max(1, parts) for i in range(max(1, parts) + 1)]
+        self.starts = [starts[cuts[i]:cuts[i + 1]] for i in range(max(1, parts))]
+        self.chunks = [None] * len(self.starts)
+
+    def run(self, i: int) -> None:
+        h = self.h
+        self.chunks[i] = [_chunk(self.words, self.order, y, min(h, y + ZIP_LINES), self.rle) for y in self.starts[i]]
+
+    def join(self) -> bytes:
+        chunks = [c for part in self.chunks for c in part]
+        offsets, pos = [], len(self.head) + 8 * len(chunks)
+        for c in chunks:
+            offsets.append(pos)
+            pos += len(c)
+        return b"".join([self.head, struct.pack(f"<{len(offsets)}Q", *offsets), *chunks])
+
+
 def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None,
                rle: bool | None = None) -> bytes:
     """EXR bytes of a float (H, W) or (H, W, 3) array (float32 stays float32, float16 is written as half);
@@ -128,41 +182,17 @@ def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int |
     bytes with zlib's run-length strategy instead of level 1, the default for half arrays (whugen's are
     normal maps, constant over each face: 30 % smaller at the same speed; on smooth float32 depth level 1
     is 2.4x smaller)."""
-    a = np.asarray(array)
-    if a.dtype not in (np.float16, np.float32):
-        a = a.astype(np.float32)
-    a = np.ascontiguousarray(a, a.dtype.newbyteorder("<"))
-    if a.ndim == 2:                 # a float32 value is two 16-bit words, low word first
-        names, order = ["Y"], np.array([0])
-        words = a.view(np.uint16).reshape(a.shape[0], -1, 1)
-    elif a.ndim == 3 and a.shape[2] == 3:
-        names, order = ["B", "G", "R"], np.array([2, 1, 0])
-        if a.dtype == np.float16:
-            words = a.view(np.uint16)
-        else:                       # (H, W, 3) float32 -> per channel words interleaved: split them out
-            words = np.ascontiguousarray(a.view(np.uint16).reshape(a.shape[0], a.shape[1], 3, 2)
-                                         .transpose(0, 1, 3, 2).reshape(a.shape[0], a.shape[1] * 2, 3))
-    else:
-        raise WhugenError(f"{path_for_errors}: EXR takes (H, W) or (H, W, 3) arrays, got {a.shape}")
-    h, w = a.shape[:2]
-    if h == 0 or w == 0:
-        raise WhugenError(f"{path_for_errors}: an EXR needs at least one pixel")
-    head = _header(names, _HALF if a.dtype == np.float16 else _FLOAT, w, h)
-    rle = a.dtype == np.float16 if rle is None else bool(rle)
-    starts = list(range(0, h, ZIP_LINES))
     from .png import default_threads
     threads = default_threads() if threads is None else threads
-    if len(starts) >= 8 and threads > 1:
+    n_chunks = -(-np.asarray(array).shape[0] // ZIP_LINES) if np.ndim(array) >= 2 else 0
+    parts = ExrParts(array, path_for_errors, min(n_chunks, 4 * threads) if n_chunks >= 8 and threads > 1 else 1, rle)
+    if len(parts.starts) > 1:
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(threads) as ex:
-            chunks = list(ex.map(lambda y: _chunk(words, order, y, min(h, y + ZIP_LINES), rle), starts))
+            list(ex.map(parts.run, range(len(parts.starts))))
     else:
-        chunks = [_chunk(words, order, y, min(h, y + ZIP_LINES), rle) for y in starts]
-    offsets, pos = [], len(head) + 8 * len(chunks)
-    for c in chunks:
-        offsets.append(pos)
-        pos += len(c)
-    return b"".join([head, struct.pack(f"<{len(offsets)}Q", *offsets), *chunks])
+        parts.run(0)
+    return parts.join()
 
 
 def write_exr(path, array: np.ndarray, threads: int | None = None) -> Path:

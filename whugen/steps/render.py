@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
@@ -28,7 +29,8 @@ import numpy as np
 from .. import WhugenError, __version__
 from ..buffers import release_freed_memory
 from ..flight import FlightPlan
-from ..formats.atomic import atomic_write_bytes, atomic_write_text, step_folder, sweep_temporaries
+from ..formats.atomic import (atomic_write_bytes, atomic_write_text, copy_task_context, step_folder,
+                              sweep_temporaries)
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
 from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
 from ..formats.png import default_threads
@@ -169,24 +171,67 @@ def instance_rgb16(semantic: np.ndarray, instance: np.ndarray, out: np.ndarray |
     return out.view(">u2")
 
 
-def _encode_layers(fr, paths, threads: int | None = None, bufs=None) -> dict:
-    """(path -> a function making its bytes) for a frame's layer files (``bufs``: the task's FrameBuffers,
+#: parts a float map's EXR is cut into when it is written beside other files: small pieces of work that
+#: let a pool of one encoder per core finish all the frame's files at about the same time
+EXR_PARTS = 8
+
+
+def _exr_work(array, path) -> tuple[list, object]:
+    """(calls, join) of an EXR cut in :data:`EXR_PARTS` (see :func:`_encode_layers`)."""
+    from functools import partial
+    from ..formats.exr import ExrParts
+    parts = ExrParts(array, str(path), EXR_PARTS)
+    return [partial(parts.run, i) for i in range(len(parts.starts))], lambda _results: parts.join()
+
+
+def _one_call(call) -> tuple[list, object]:
+    return [call], lambda results: results[0]
+
+
+def _encode_layers(fr, paths, bufs=None) -> dict:
+    """(path -> (calls, join)) for a frame's layer files: the calls (each single-threaded, run in any
+    threads) make the file's pieces, ``join(their results)`` its bytes (``bufs``: the task's FrameBuffers,
     taken in its own thread, for the packed instances)."""
-    from ..formats.exr import encode_exr
     from ..formats.images import encode_png
-    jobs = {}
-    if "semantic" in fr.layers:
-        jobs[paths["semantic"]] = lambda: encode_png(fr.layers["semantic"], str(paths["semantic"]), threads, "fast")
+    work = {}
     if "instance" in fr.layers:
         sem = fr.layers.get("semantic")
         if sem is None:
             raise WhugenError("the instance layer is written with its class: render the semantic layer too")
         keep = None if bufs is None else bufs.get("instances_rgb16", sem.shape + (3,), np.uint16)
-        jobs[paths["instance"]] = lambda: encode_png(instance_rgb16(sem, fr.layers["instance"], keep),
-                                                     str(paths["instance"]), threads, "fast")
+        work[paths["instance"]] = _one_call(lambda: encode_png(instance_rgb16(sem, fr.layers["instance"], keep),
+                                                               str(paths["instance"]), 1, "fast"))
     if "normals" in fr.layers:
-        jobs[paths["normals"]] = lambda: encode_exr(fr.layers["normals"], str(paths["normals"]), threads)
-    return jobs
+        work[paths["normals"]] = _exr_work(fr.layers["normals"], paths["normals"])
+    if "semantic" in fr.layers:
+        work[paths["semantic"]] = _one_call(lambda: encode_png(fr.layers["semantic"], str(paths["semantic"]), 1, "fast"))
+    return work
+
+
+def _write_all(work: dict, threads: int | None = None) -> None:
+    """Encode and write ``work`` (path -> (calls, join)): the calls on ``threads`` threads (default one per
+    core) in the order given (the largest pieces first, the many small ones after: the threads end
+    together); each file is written by the thread that finishes its last piece, while the others still
+    encode (writing into the page cache is work of its own on a virtual machine)."""
+    lock = threading.Lock()
+    results = {p: [None] * len(cs) for p, (cs, _) in work.items()}
+    left = {p: len(cs) for p, (cs, _) in work.items()}
+
+    def run(path, i, call):
+        got = call()
+        with lock:
+            results[path][i] = got
+            left[path] -= 1
+            last = left[path] == 0
+        if last:
+            path.parent.mkdir(exist_ok=True)
+            atomic_write_bytes(path, work[path][1](results[path]))
+
+    with ThreadPoolExecutor(threads or default_threads()) as ex:
+        futs = [ex.submit(copy_task_context().run, run, p, i, c)
+                for p, (cs, _) in work.items() for i, c in enumerate(cs)]
+        for f in futs:
+            f.result()
 
 
 def check_depth_range(plan: FlightPlan, scene_zmin_m: float) -> None:
@@ -303,29 +348,16 @@ def _render_one(ctx, name):
     def encode_image(rgb, path, threads=None):
         return encode_rgb_png(rgb, path, threads, joined=False)
     if st.layers or "depth_float" in paths:   # several files: one encoder per core, each single-threaded
-        layer_jobs = _encode_layers(fr, paths, threads=1, bufs=bufs)
+        work = {paths["image"]: _one_call(lambda: encode_image(fr.rgb, str(paths["image"]), 1)),
+                paths["depth"]: (_exr_work(np.asarray(fr.depth_m, np.float32), paths["depth"]) if rig else
+                                 _one_call(lambda: encode_depth(fr.depth_m, str(paths["depth"]), 1)))}
+        work.update(_encode_layers(fr, paths, bufs))
         if "depth_float" in paths:
-            layer_jobs[paths["depth_float"]] = lambda: _encode_depth_exr(fr.depth_m, str(paths["depth_float"]), 1)
-        with ThreadPoolExecutor(default_threads()) as ex:
-            futs = {"normals": ex.submit(layer_jobs.pop(paths["normals"])) if "normals" in paths else None}
-            rgb_f = ex.submit(encode_image, fr.rgb, str(paths["image"]), 1)
-            dep_f = ex.submit(encode_depth, fr.depth_m, str(paths["depth"]), 1)
-            lay_f = {p: ex.submit(job) for p, job in layer_jobs.items()}
-            if futs["normals"] is not None:
-                lay_f[paths["normals"]] = futs["normals"]
-            rgb_png, dep_png = rgb_f.result(), dep_f.result()
-            layer_bytes = {p: f.result() for p, f in lay_f.items()}
-    else:               # two files: each encoder on every core
-        layer_bytes = {}
-        with ThreadPoolExecutor(2) as ex:   # the encoders release the GIL
-            rgb_f = ex.submit(encode_image, fr.rgb, str(paths["image"]))
-            dep_f = ex.submit(encode_depth, fr.depth_m, str(paths["depth"]))
-            rgb_png, dep_png = rgb_f.result(), dep_f.result()
-    for p, data in layer_bytes.items():
-        p.parent.mkdir(exist_ok=True)
-        atomic_write_bytes(p, data)
-    atomic_write_bytes(paths["image"], rgb_png)
-    atomic_write_bytes(paths["depth"], dep_png)
+            work[paths["depth_float"]] = _exr_work(np.asarray(fr.depth_m, np.float32), paths["depth_float"])
+        _write_all(work)
+    else:               # two files: each encoder on every core (they release the GIL)
+        _write_all({paths["image"]: _one_call(lambda: encode_image(fr.rgb, str(paths["image"]))),
+                    paths["depth"]: _one_call(lambda: encode_depth(fr.depth_m, str(paths["depth"])))}, 2)
     dmin, dmax = depth_range_m(fr.depth_m, st.depth_interval_m)
     if lens_cam is not None:        # the lens beside the camera file, which is written last
         from ..lens import lens_file_dict
