@@ -74,6 +74,51 @@ def test_a_file_is_on_disk_before_it_is_renamed(tmp_path, monkeypatch):
     assert events == ["sync", "rename"] and (tmp_path / "x.txt").read_text() == "hello\n"
 
 
+def test_a_tasks_files_are_flushed_together_before_any_is_renamed(tmp_path, monkeypatch):
+    """Inside a task nothing reaches its final name until the task ends; then the file system is flushed
+    once (syncfs), before the first rename, and every file is complete with no temporary left."""
+    import whugen.formats.atomic as atomic
+    events = []
+    real_sync, real_replace = atomic.sync_files, os.replace
+    monkeypatch.setattr(atomic, "sync_files", lambda paths: (events.append("sync"), real_sync(paths))[1])
+    monkeypatch.setattr(os, "replace", lambda a, b: (events.append("rename"), real_replace(a, b))[1])
+    with recording() as rec:
+        for i in range(30):
+            atomic_write_text(tmp_path / f"t{i}.txt", f"tile {i}\n" * 1000)
+        assert not list(tmp_path.glob("t*.txt")) and len(_temporaries(tmp_path)) == 30
+    assert events == ["sync"] + ["rename"] * 30
+    assert [(tmp_path / f"t{i}.txt").read_text() for i in range(30)] == [f"tile {i}\n" * 1000 for i in range(30)]
+    assert not _temporaries(tmp_path) and len(rec.files) == 30
+
+
+def test_the_flush_is_real_syncfs_or_each_file(tmp_path, monkeypatch):
+    """sync_files reaches the disk: through syncfs where the C library has it, else an fdatasync a file."""
+    import whugen.formats.atomic as atomic
+    files = [tmp_path / f"f{i}" for i in range(3)]
+    for f in files:
+        f.write_bytes(b"x" * 4096)
+    calls = []
+    real = os.fdatasync
+    monkeypatch.setattr(os, "fdatasync", lambda fd: (calls.append(fd), real(fd))[1])
+    atomic.sync_files(files)
+    assert calls == [] if atomic._SYNCFS is not None else len(calls) == 3
+    monkeypatch.setattr(atomic, "_SYNCFS", None)
+    atomic.sync_files(files)
+    assert len(calls) == 3
+
+
+def test_a_task_that_fails_leaves_none_of_its_files(tmp_path):
+    """A failing task: no file under a final name, no temporary; the step re-runs it whole."""
+    (tmp_path / "old.txt").write_text("kept\n")
+    with pytest.raises(RuntimeError, match="encoder broke"):
+        with recording():
+            atomic_write_text(tmp_path / "a.txt", "a\n")
+            atomic_write_text(tmp_path / "old.txt", "replaced\n")
+            raise RuntimeError("encoder broke")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.txt"]
+    assert (tmp_path / "old.txt").read_text() == "kept\n"
+
+
 # ------------------------------------------------------------------------------------------ one writer
 def test_a_second_writer_is_refused_naming_the_first(tmp_path, small_town_dir):
     out = tmp_path / "fs"

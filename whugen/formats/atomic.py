@@ -2,8 +2,9 @@
 
 * Every file is written under a temporary name, flushed to the disk (``fsync``) and renamed into place,
   so a reader, a re-run after ``kill -9`` or a machine that lost power sees either the complete file or no
-  file at all under its final name, never a renamed but empty one. The folders a task renamed files into
-  are fsync'ed once when the task ends (:func:`recording`), before the step notes the task as done.
+  file at all under its final name, never a renamed but empty one. Inside a task (:func:`recording`) the
+  temporaries stay until the task ends; then all of them are flushed at once (one ``syncfs``), renamed,
+  and the folders fsync'ed, before the step notes the task as done.
   Temporary names start with '.' and contain '.tmp-', so they are easy to find and sweep.
 * While a task runs inside :func:`recording`, every atomic write is noted as (absolute path, size,
   SHA-256) in that task's own list. The list lives in a :mod:`contextvars` variable, so tasks running at the
@@ -34,49 +35,99 @@ LOCK_NAME = ".whugen.lock"
 _RECORD: contextvars.ContextVar = contextvars.ContextVar("whugen_task_record", default=None)
 
 
+def _load_syncfs():
+    try:
+        import ctypes
+        import ctypes.util
+        fn = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).syncfs
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return None
+    fn.argtypes = [ctypes.c_int]
+    return fn
+
+
+_SYNCFS = _load_syncfs()
+
+
+def sync_files(paths) -> None:
+    """Every file of ``paths`` on the disk: one ``syncfs`` per file system they lie on (Linux), else an
+    ``fdatasync`` of each. A task's hundreds of tiles cost one journal commit instead of one each."""
+    paths = list(paths)
+    by_dev = {}
+    for p in paths:
+        by_dev.setdefault(os.stat(p).st_dev, p)
+    for p in by_dev.values():
+        if _SYNCFS is not None:
+            fd = os.open(p, os.O_RDONLY)
+            try:
+                if _SYNCFS(fd) == 0:
+                    continue
+            finally:
+                os.close(fd)
+        for q in paths:               # no syncfs here: file by file
+            fd = os.open(q, os.O_RDONLY)
+            try:
+                os.fdatasync(fd)
+            finally:
+                os.close(fd)
+        return
+
+
 class TaskRecord:
     """What one task wrote: files (absolute path, size, SHA-256 hex) and the folders to fsync.
 
-    The durable half of a write (fdatasync of the temporary, then the rename) runs on a small pool of
-    background threads, so the task's encoding overlaps with the disk; :meth:`finish` waits for all of it
-    (the task's files are then all at their final names) and fsyncs the folders."""
-
-    SYNC_THREADS = 2
+    Inside a task a write leaves its temporary in place; :meth:`finish` makes all of them durable at once
+    (:func:`sync_files`), then renames them to their final names and fsyncs the folders. A task that fails
+    or is killed leaves no file of its own under a final name (its temporaries are removed, or swept by the
+    next run), and the step re-runs it whole."""
 
     def __init__(self):
         self.files: list[tuple[str, int, str]] = []
         self.dirs: set[str] = set()
         self._lock = threading.Lock()
-        self._pool = None
-        self._pending = []
+        self._pending: list[tuple[str, str]] = []
 
     def add(self, path: str, size: int, sha: str):
         with self._lock:
             self.files.append((path, size, sha))
             self.dirs.add(os.path.dirname(path))
 
-    def defer(self, fn, *args):
-        from concurrent.futures import ThreadPoolExecutor
+    def pend(self, tmp: str, path: str):
+        """A temporary, written and closed, to be synced and renamed to ``path`` when the task ends."""
         with self._lock:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(self.SYNC_THREADS, thread_name_prefix="whugen-sync")
-            self._pending.append(self._pool.submit(fn, *args))
+            self._pending.append((tmp, path))
 
-    def finish(self, raise_errors: bool = True):
-        """Wait for every deferred write (the first error is raised, after the rest finished), fsync the
-        folders and stop the pool."""
-        first = None
-        for f in self._pending:
-            try:
-                f.result()
-            except BaseException as e:  # noqa: BLE001 - reported once all writes are settled
-                first = first or e
-        self._pending.clear()
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
-        if first is not None and raise_errors:
-            raise first
+    def finish(self, ok: bool = True):
+        """The task's temporaries to the disk, then to their final names, and the folders fsync'ed; when the
+        task did not end well (``ok`` false), its temporaries removed instead."""
+        with self._lock:
+            pending, self._pending = self._pending, []
+        if not ok:
+            for tmp, _ in pending:
+                try:
+                    os.unlink(tmp)
+                except OSError:
+                    pass
+            return
+        try:
+            sync_files(tmp for tmp, _ in pending)
+            for i, (tmp, path) in enumerate(pending):
+                try:
+                    os.replace(tmp, path)
+                except OSError as e:
+                    for t, _ in pending[i + 1:]:
+                        try:
+                            os.unlink(t)
+                        except OSError:
+                            pass
+                    _cleanup(tmp, path, e)
+        except BaseException:
+            for tmp, _ in pending:
+                try:
+                    os.unlink(tmp)
+                except OSError:
+                    pass
+            raise
         for d in sorted(self.dirs):
             fsync_dir(d)
 
@@ -93,7 +144,7 @@ def recording():
         ok = True
     finally:
         _RECORD.reset(token)
-        rec.finish(raise_errors=ok)
+        rec.finish(ok)
 
 
 def copy_task_context() -> contextvars.Context:
@@ -131,23 +182,11 @@ def _cleanup(tmp: str, path, e: BaseException):
     raise e
 
 
-def _settle(fd: int, tmp: str, path: str):
-    """The durable half of a write: the temporary's data to the disk, then the rename."""
-    try:
-        try:
-            os.fdatasync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException as e:
-        _cleanup(tmp, path, e)
-
-
 def atomic_write_bytes(path, data) -> Path:
     """Write ``data`` (bytes, or a list of bytes-like pieces written one after the other) to ``path``
     atomically and durably: a temporary file in the same folder, fdatasync, os.replace, and the folder
-    fsync'ed. Inside a recording task the fdatasync and rename run in the background and the task's end
-    waits for them (and fsyncs the folders once); elsewhere all at once."""
+    fsync'ed. Inside a recording task the temporary is synced and renamed when the task ends, with all the
+    task's others (:meth:`TaskRecord.finish`); elsewhere at once."""
     spath = os.fspath(path)
     tmp = temp_name(spath)
     rec = _RECORD.get()
@@ -159,9 +198,12 @@ def atomic_write_bytes(path, data) -> Path:
                 view = memoryview(piece).cast("B")
                 while view:
                     view = view[os.write(fd, view):]
-        except BaseException:
+            if rec is None:
+                os.fdatasync(fd)
+        finally:
             os.close(fd)
-            raise
+        if rec is None:
+            os.replace(tmp, spath)
     except BaseException as e:
         _cleanup(tmp, spath, e)
     if rec is not None:
@@ -169,9 +211,8 @@ def atomic_write_bytes(path, data) -> Path:
         for piece in pieces:
             h.update(piece)
         rec.add(os.path.abspath(spath), sum(memoryview(p).nbytes for p in pieces), h.hexdigest())
-        rec.defer(_settle, fd, tmp, spath)
+        rec.pend(tmp, spath)
     else:
-        _settle(fd, tmp, spath)
         fsync_dir(os.path.dirname(spath) or ".")
     return Path(spath)
 

@@ -96,7 +96,17 @@ def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth", thread
     """The depth PNG's bytes (or pieces, ``joined=False``): round(depth_m * 64) quantised band by band in
     the encoder's threads, so no uint16 copy of the map is made (a frame's would be 58 MB); refuses depths
     over 1023.98 m, as :func:`depth_m_to_u16` does."""
-    d = _float_map(depth_m)
+    data, top = encode_x64_png(depth_m, path_for_errors, threads, joined)
+    _refuse_too_deep(top, path_for_errors)
+    return data
+
+
+def encode_x64_png(values: np.ndarray, path_for_errors: str = "map", threads: int | None = None,
+                   joined: bool = True):
+    """(PNG bytes or pieces, largest value) of a float (H, W) map stored as 16-bit round(value * 64), 0 where
+    the value is <= 0 or not finite, values past 65535 / 64 clipped (the caller refuses those): the depth
+    PNG's encoding, also that of the stereo set's full-size disparity maps."""
+    d = _float_map(values)
     if d.ndim != 2:
         raise WhugenError(f"{path_for_errors}: a depth map is (H, W), got {d.shape}")
     top = []
@@ -108,8 +118,7 @@ def encode_depth_png(depth_m: np.ndarray, path_for_errors: str = "depth", thread
         data = encode_png_fast(d, threads, None, joined, quantize=quantize)
     except ValueError as e:
         raise WhugenError(f"{path_for_errors}: {e}") from None
-    _refuse_too_deep(max(top, default=-1.0), path_for_errors)
-    return data
+    return data, max(top, default=-1.0)
 
 
 def write_rgb_png(path, rgb: np.ndarray, threads: int | None = None) -> Path:

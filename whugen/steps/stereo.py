@@ -41,17 +41,23 @@ import numpy as np
 
 from .. import WhugenError
 from .. import rectify as rect
-from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
+from ..buffers import FrameBuffers
+from ..formats.atomic import atomic_write_bytes, atomic_write_text, same_or_nested, step_folder, sweep_temporaries
 from ..depthgeom import visible_mask
 from ..formats.exr import write_exr
-from ..formats.images import depth_u16_to_m, write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
+from ..formats.images import (DEPTH_SCALE, depth_u16_to_m, encode_x64_png, write_grey8_png, write_rgb16_png,
+                              write_rgb_png, write_u16_png)
 from ..render.layers import layer_folders
 from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
 from ..formats.png import default_threads
 from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..dataset.fullset import FullSet
 
+#: arrays kept from one pair (or frame) to the next, per thread
+_KEPT = FrameBuffers()
+
 DISP_FULL_SCALE = 64.0
+assert DISP_FULL_SCALE == DEPTH_SCALE     # the full maps are stored as the depth PNGs are
 DISP_TILE_SCALE = 256.0
 DISP_TILE_MAX = 65535 / DISP_TILE_SCALE
 PAIR_MODES = ("strip", "overlap")
@@ -171,24 +177,32 @@ def _init(root, cfg_dict, out, splits):
 
 def _disparity_from_u16(dep, f_px, baseline_m, out):
     """:func:`disparity_from_depth` of a depth PNG's values (depth = u / 64, :func:`depth_u16_to_m`) into
-    ``out``; returns the largest disparity. The 65,536 possible values are computed once, then looked up."""
+    ``out``; returns (smallest, largest) disparity above 0 as :func:`_valid_range` does. The 65,536
+    possible values are computed once, then looked up."""
     lut = disparity_from_depth(depth_u16_to_m(np.arange(65536, dtype=np.uint16)), f_px, baseline_m)
-    return _lookup_max(dep, lut, out)
+    lo, hi = _lookup_range(dep, lut, out)
+    return float(lo), float(hi)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _lookup_max(dep, lut, out):
-    """out = lut[dep]; the largest value."""
-    mx = np.zeros(dep.shape[0], np.float32)
+def _lookup_range(dep, lut, out):
+    """out = lut[dep]; (smallest value above 0, or inf, and largest value, or 0)."""
+    lo = np.full(dep.shape[0], np.inf, np.float32)
+    hi = np.zeros(dep.shape[0], np.float32)
     for i in nb.prange(dep.shape[0]):
-        m = np.float32(0.0)
+        a = np.float32(np.inf)
+        b = np.float32(0.0)
         for j in range(dep.shape[1]):
             d = lut[dep[i, j]]
             out[i, j] = d
-            if d > m:
-                m = d
-        mx[i] = m
-    return mx.max()
+            if d > 0:
+                if d < a:
+                    a = d
+                if d > b:
+                    b = d
+        lo[i] = a
+        hi[i] = b
+    return lo.min(), hi.max()
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -209,14 +223,6 @@ def _valid_range(disp):
         lo[i] = a
         hi[i] = b
     return lo.min(), hi.max()
-
-
-@nb.njit(cache=True, nogil=True)
-def _to_u16_scaled(a, scale, out):
-    """round(a * scale) (half to even, in float64) into uint16."""
-    for i in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            out[i, j] = np.uint16(np.rint(np.float64(a[i, j]) * scale))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -252,23 +258,33 @@ def _tile_stored(disp, x, y, w, h, s, hi32, out):
     return dropped
 
 
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _tile_mins(disp, xs, ys, w, h):
+    """:func:`_tile_min` of the windows at (xs[k], ys[k]), in parallel."""
+    out = np.empty(xs.shape[0], np.float32)
+    for k in nb.prange(xs.shape[0]):
+        out[k] = _tile_min(disp, xs[k], ys[k], w, h)
+    return out
+
+
 def _tile_jobs(disp, W, H, cfg, inside=None) -> list[tuple[str, int, int, int]]:
     """(tile name, shift s, x, y) of every tile with a valid disparity whose right window (moved left by s)
     stays in the image, and with ``inside(x, y, s)`` (the rectified pairs' coverage) true."""
     sx, sy = cfg.stride_x or cfg.tile_w, cfg.stride_y or cfg.tile_h
+    grid = [(r, c) for r in range((H - cfg.tile_h) // sy + 1) for c in range((W - cfg.tile_w) // sx + 1)]
+    mins = _tile_mins(disp, np.array([c * sx for _, c in grid], np.int64), np.array([r * sy for r, _ in grid], np.int64),
+                      cfg.tile_w, cfg.tile_h)
     jobs = []
-    for r in range((H - cfg.tile_h) // sy + 1):
-        for c in range((W - cfg.tile_w) // sx + 1):
-            x, y = c * sx, r * sy
-            mn = float(_tile_min(disp, x, y, cfg.tile_w, cfg.tile_h))
-            if mn == 0.0:
-                continue
-            s = int(math.floor(mn - cfg.margin_px))
-            if x - s < 0 or x - s + cfg.tile_w > W:
-                continue     # the right window would leave the right image
-            if inside is not None and not inside(x, y, s):
-                continue
-            jobs.append((f"{r:03d}{c:03d}", s, x, y))
+    for (r, c), mn in zip(grid, mins.tolist()):
+        x, y = c * sx, r * sy
+        if mn == 0.0:
+            continue
+        s = int(math.floor(mn - cfg.margin_px))
+        if x - s < 0 or x - s + cfg.tile_w > W:
+            continue     # the right window would leave the right image
+        if inside is not None and not inside(x, y, s):
+            continue
+        jobs.append((f"{r:03d}{c:03d}", s, x, y))
     return jobs
 
 
@@ -276,17 +292,17 @@ def _full_map(out, unit_l, unit_r, disp, dmax, cfg):
     if cfg.full_maps:
         if dmax * DISP_FULL_SCALE > 65535:
             raise WhugenError(f"{unit_l}: disparity {dmax:.1f} px does not fit the x64 16-bit map")
-        full = np.empty(disp.shape, np.uint16)
-        _to_u16_scaled(disp, DISP_FULL_SCALE, full)
-        write_u16_png(out / "full" / f"{unit_l}-{unit_r}.png", full)
+        # round(d * 64) quantised band by band inside the encoder: no uint16 copy of the map
+        path = out / "full" / f"{unit_l}-{unit_r}.png"
+        atomic_write_bytes(path, encode_x64_png(disp, str(path), joined=False)[0])
 
 
-def _disparity_report(out, unit, left_n, right_n, split, B, jobs, dropped, disp, **extra) -> dict:
+def _disparity_report(out, unit, left_n, right_n, split, B, jobs, dropped, disp, valid_range=None, **extra) -> dict:
     atomic_write_text(out / split / unit / "shifts.txt",
                       "# tile shift_px left_x left_y (right window x = left_x - shift_px; "
                       "full disparity = stored / 256 + shift_px)\n"
                       + "".join(f"{n} {s} {x} {y}\n" for n, s, x, y in jobs))
-    lo, hi = _valid_range(np.ascontiguousarray(disp, np.float32))
+    lo, hi = valid_range or _valid_range(np.ascontiguousarray(disp, np.float32))
     rep = {"unit": unit, "left": left_n, "right": right_n, "split": split, "baseline_m": B,
            "tiles": [list(j) for j in jobs], "dropped_pixels": dropped,
            "disparity_px": [float(lo), float(hi)] if hi > 0 else None, **extra}
@@ -299,14 +315,15 @@ def _pair_task(ctx, pair):
     left_n, right_n = pair
     L, R = fs.camera(left_n), fs.camera(right_n)
     B = epipolar_baseline(L, R)
+    shape = (L.height, L.width)
     if fs.has_float_depth:          # the render's float depth, where the set keeps it
         disp = disparity_from_depth(fs.depth_float(left_n), L.f_px, B)
-        dmax = float(disp.max())
-    else:
-        dep = fs.depth_u16(left_n)
-        disp = np.empty(dep.shape, np.float32)
-        dmax = _disparity_from_u16(dep, L.f_px, B, disp)
-        del dep
+        valid = _valid_range(disp)
+    else:                           # into arrays kept from pair to pair (fresh ones fault in page by page)
+        dep = fs.depth_u16(left_n, out=_KEPT.get("depth", shape, np.uint16))
+        disp = _KEPT.get("disparity", shape, np.float32)
+        valid = _disparity_from_u16(dep, L.f_px, B, disp)
+    dmax = float(valid[1])
     split = ctx["splits"][left_n]
     base = out / split / left_n
     for sub in ("Left", "Right", "Disparity"):
@@ -318,10 +335,10 @@ def _pair_task(ctx, pair):
 
     layers = fs.layers
     if "visibility" in layers:      # the right view's disparity and the left pixels the right view sees
-        rdep = fs.depth_u16(right_n)
-        rdisp = np.empty(rdep.shape, np.float32)
+        rdep = fs.depth_u16(right_n, out=_KEPT.get("right-depth", shape, np.uint16))
+        rdisp = _KEPT.get("right-disparity", shape, np.float32)
         _disparity_from_u16(rdep, L.f_px, B, rdisp)
-        ldep = fs.depth_u16(left_n)
+        ldep = fs.depth_u16(left_n) if fs.has_float_depth else dep
         tol = 2 * fs.camfile(left_n).depth_interval_m
         for sub in ("Occlusion", "RightDisparity"):
             (base / sub).mkdir(parents=True, exist_ok=True)
@@ -342,7 +359,7 @@ def _pair_task(ctx, pair):
         return dropped
 
     dropped = sum(thread_map(tile, jobs, default_threads()))
-    return _disparity_report(out, left_n, left_n, right_n, split, B, jobs, dropped, disp)
+    return _disparity_report(out, left_n, left_n, right_n, split, B, jobs, dropped, disp, valid)
 
 
 def _rect_task(ctx, job):
@@ -408,7 +425,7 @@ def _frame_task(ctx, job):
     if cuts:
         rows = (min(c[2] for c in cuts), max(c[2] for c in cuts) + cfg.tile_h)
         cols = (min(c[1] for c in cuts), max(c[1] for c in cuts) + cfg.tile_w)
-        img = fs.image(name, rows, cols)
+        img = fs.image(name, rows, cols, out=_KEPT.window("image", (rows[1] - rows[0], cols[1] - cols[0], 3), np.uint8))
         lay = fs.layers if lefts else ()
         sem = fs.semantic(name, rows, cols) if "semantic" in lay else None
         ins = fs.instances(name, rows, cols) if "instance" in lay else None
