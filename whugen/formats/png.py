@@ -150,7 +150,7 @@ def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str, quantize
             filt = _SCRATCH.window("filter", (r1 - r0, img.shape[1] * 2 + 1), np.uint8)
             _filter_u16(img, r0, r1, filt)
         else:
-            filt = np.empty((r1 - r0, img.shape[1] + 1), np.uint8)
+            filt = _SCRATCH.window("filter", (r1 - r0, img.shape[1] + 1), np.uint8)
             _filter_bytes(img, r0, r1, filt)
     if strategy == "huffman":
         out = huffman_block_into(filt.reshape(-1), last, CL_ORDER, counts,

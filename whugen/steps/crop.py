@@ -134,11 +134,11 @@ def _offset(ref, cam, u, v, z):
     return pu[0] - u, pv[0] - v
 
 
-def layout_unit(fs: FullSet, unit: Unit, cfg: CropConfig, ref_depth_m: np.ndarray | None = None) -> Unit:
+def layout_unit(fs: FullSet, unit: Unit, cfg: CropConfig, ref_depth_u16: np.ndarray | None = None) -> Unit:
     """The unit's mean ground height (from every fourth pixel of the reference depth, which may be given, in
     metres or as the depth PNG's uint16 values), tile grid and per-view windows (whole-pixel shifts)."""
     ref = fs.camera(unit.views[1])
-    depth = fs.depth_u16(unit.views[1]) if ref_depth_m is None else ref_depth_m
+    depth = fs.depth_u16(unit.views[1]) if ref_depth_u16 is None else ref_depth_u16
     z_mean = mean_height_m(ref, depth, stride=4)
     if z_mean is None:
         raise WhugenError(f"unit {unit.name}: the reference depth map is empty")
@@ -222,7 +222,9 @@ def _layout_task(ctx, group):
 
     def one(unit_dict):
         unit = Unit(**unit_dict)
-        layout_unit(fs, unit, cfg, fs.depth_u16(unit.views[1]))
+        ref = fs.camera(unit.views[1])          # its depth into an array kept by this thread
+        dep = fs.depth_u16(unit.views[1], out=_KEPT.get("layout-depth", (ref.height, ref.width), np.uint16))
+        layout_unit(fs, unit, cfg, dep)
         doc = {"unit": unit.name, "ground_z_m": unit.ground_z_m, "tiles": unit.tiles}
         atomic_write_text(out / "reports" / "layouts" / f"{unit.name}.json", json.dumps(doc) + "\n")
         return doc
