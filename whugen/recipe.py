@@ -143,6 +143,11 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
         if "seed" in syn:
             raise WhugenError(f"{source}: scene.synth.seed: the seed is the recipe's top-level 'seed'")
         r.synth = build_dataclass(SynthConfig, {**syn, "seed": seed}, "scene.synth", source)
+        from .scene.synth import check_config
+        try:                                # sizes, detail, materials: refused before any work
+            check_config(r.synth)
+        except WhugenError as e:
+            raise WhugenError(f"{source}: scene.synth: {e}") from None
     r.flight = build_dataclass(FlightConfig, data.get("flight"), "flight", source)
     if data.get("rig") is not None:         # the top-level rig block (or name) is the flight's rig
         if r.flight.rig is not None:
@@ -240,7 +245,10 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
         have = None
         if (scene_dir / "scene.json").exists():
             stored = json.loads((scene_dir / "scene.json").read_text())
-            have = (stored.get("synth_config"), stored.get("tile_m"))
+            cfg = stored.get("synth_config")
+            if isinstance(cfg, dict):       # towns built before the materials option had repeating ones
+                cfg = {"materials": "repeating", **cfg}
+            have = (cfg, stored.get("tile_m"))
         if have == (want, recipe.scene_tile_m):
             log(f"scene: reusing {scene_dir}")
             sc = open_scene(scene_dir)

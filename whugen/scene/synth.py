@@ -47,6 +47,10 @@ class SynthConfig:
     tree_density: float = 1.0
     #: 1.0 = full detail; smaller values thin out buildings, trees and cars (for quick tests)
     detail: float = 1.0
+    #: "repeating": every material tile laid out on one grid (the default images); "varied": each patch of
+    #: ground (6 m) and each building's walls and roof take the tile turned and shifted at random, so no
+    #: texture window repeats within a matcher's search distances (see docs/scenes.md)
+    materials: str = "repeating"
 
 
 def _tint(rng, lum, hue):
@@ -59,6 +63,13 @@ def _snap(x, step=4.0):
 
 
 # ============================================================================ mesh building
+#: "varied" materials: ground patches of this many cells a side share one turn and shift of their tile
+VARY_PATCH = 3
+#: the ground materials whose tiles may be turned and shifted (no direction of their own)
+VARIED_GROUND = ("grass", "asphalt", "pavement", "concrete", "soil", "forest_floor")
+#: the values of SynthConfig.materials
+MATERIAL_MODES = ("repeating", "varied")
+
 #: the class of the ground materials (everything the town builds outside an object)
 GROUND_CLASS = {"grass": "low vegetation", "forest_floor": "low vegetation", "asphalt": "road", "road": "road",
                 "pavement": "pavement", "concrete": "ground", "soil": "ground", "field_green": "field",
@@ -134,6 +145,8 @@ class TownBuilder:
     def __init__(self, cfg: SynthConfig):
         self.cfg = cfg
         self.rng = np.random.default_rng([cfg.seed, 1])
+        #: draws for "varied" materials only, so the repeating town stays as it was
+        self.vrng = np.random.default_rng([cfg.seed, 9]) if cfg.materials == "varied" else None
         self.atlas, self.mi, self.materials, self.label_atlas = build_atlas(cfg.seed)
         self.mb = None
         self.footprints = []
@@ -313,8 +326,29 @@ class TownBuilder:
         inter = road_axis == 3
         mat[inter] = self.mi["asphalt"]
         coef[inter] = [1 / 12.8, 0, 0, 0, -1 / 12.8, 0]
+        if self.vrng is not None:
+            self._vary_ground(mat, coef)
         self.road_axis = road_axis
         self.g_mat, self.g_coef, self.g_tint = mat, coef, tint
+
+    def _vary_ground(self, mat, coef):
+        """"varied" materials: each patch of VARY_PATCH x VARY_PATCH cells of an isotropic ground material
+        takes its tile turned by a random quarter turn and shifted by a random fraction of it (road
+        markings and field rows keep their layout)."""
+        ny, nx = mat.shape
+        pj, pi = -(-ny // VARY_PATCH), -(-nx // VARY_PATCH)
+        turn = self.vrng.integers(0, 4, (pj, pi))
+        shift = self.vrng.random((pj, pi, 2))
+        J, I = np.meshgrid(np.arange(ny) // VARY_PATCH, np.arange(nx) // VARY_PATCH, indexing="ij")
+        k, du, dv = turn[J, I], shift[J, I, 0], shift[J, I, 1]
+        ok = np.isin(mat, [self.mi[m] for m in VARIED_GROUND])
+        u, v = coef[..., 0:3].copy(), coef[..., 3:6].copy()
+        # (u, v) turned by k quarter turns: (u, v), (-v, u), (-u, -v), (v, -u); then shifted
+        cu = np.where((k == 0)[..., None], u, np.where((k == 1)[..., None], -v, np.where((k == 2)[..., None], -u, v)))
+        cv = np.where((k == 0)[..., None], v, np.where((k == 1)[..., None], u, np.where((k == 2)[..., None], -v, -u)))
+        cu[..., 2] += du
+        cv[..., 2] += dv
+        coef[ok] = np.concatenate([cu, cv], axis=-1)[ok]
 
     def hidden_cells(self, i0, i1, j0, j1):
         """Cells [j0:j1, i0:i1] whose four corners lie inside a building footprint: walls reach below the
@@ -405,9 +439,10 @@ class TownBuilder:
         if base_z is None:
             self.footprints.append(np.column_stack([X, Y]))
         su, sv = _uv_scale(facade)
-        # walls (up to the parapet top)
+        # walls (up to the parapet top); "varied" materials start the facade's tile at a random phase
         z_wall_top = z_eave + parapet
-        s = 0.0
+        s = 0.0 if self.vrng is None else float(self.vrng.uniform(0.0, su))
+        roof_shift = (0.0, 0.0) if self.vrng is None else tuple(self.vrng.random(2))
         for k in range(4):
             a, b = k, (k + 1) % 4
             L = math.hypot(X[b] - X[a], Y[b] - Y[a])
@@ -423,7 +458,7 @@ class TownBuilder:
             IX, IY = self._place(inner, cx, cy, ang)
             ru, rv = _uv_scale(roof_mat)
             p = [[IX[k], IY[k], z_eave] for k in range(4)]
-            uv = [[inner[k, 0] / ru, -inner[k, 1] / rv] for k in range(4)]
+            uv = [[inner[k, 0] / ru + roof_shift[0], -inner[k, 1] / rv + roof_shift[1]] for k in range(4)]
             mb.quad(p, uv, roof_mat, rtint)
             if parapet > 0:
                 for k in range(4):
@@ -474,7 +509,7 @@ class TownBuilder:
                 for k, vv in zip(keys, vs):
                     w, (a, b) = world(k)
                     P.append(w)
-                    UV.append([a / ru, vv / rv])
+                    UV.append([a / ru + roof_shift[0], vv / rv + roof_shift[1]])
                 if len(P) == 4:
                     mb.quad(P, UV, roof_mat, rtint)
                 else:
@@ -878,7 +913,7 @@ def build_town(out, config: SynthConfig, tile_m: float | None = None) -> dict:
     never sits in memory whole); returns {triangles, tiles, ground_z_m, bounds_xy}."""
     from ..formats.atomic import step_folder
 
-    _check_size(config)
+    check_config(config)
     if tile_m is not None and not (math.isfinite(tile_m) and tile_m > 0):
         from .. import WhugenError
         raise WhugenError(f"scene tile size must be a number > 0 m, got {tile_m}")
@@ -900,7 +935,7 @@ def _jsonable(d):
 def synth_town_to_store(folder, config: SynthConfig | None = None, tile_m: float = 100.0, **kw) -> dict:
     """Build the town straight into a tiled store at ``folder``, region by region (bounded memory)."""
     cfg = config or SynthConfig(**kw)
-    _check_size(cfg)
+    check_config(cfg)
     return TownBuilder(cfg).build_to_store(folder, tile_m)
 
 
@@ -908,7 +943,8 @@ def synth_town_to_store(folder, config: SynthConfig | None = None, tile_m: float
 TOWN_SIZE_RANGE_M = (120.0, 50_000.0)
 
 
-def _check_size(cfg):
+def check_config(cfg):
+    """Refuse (one line) a town that cannot be built: sides, detail, tree density, materials."""
     from .. import WhugenError
     lo, hi = TOWN_SIZE_RANGE_M
     for v in (cfg.size_x_m, cfg.size_y_m):
@@ -918,10 +954,12 @@ def _check_size(cfg):
         raise WhugenError(f"detail must be in [0.05, 1], got {cfg.detail}")
     if not (isinstance(cfg.tree_density, (int, float)) and math.isfinite(cfg.tree_density) and 0 <= cfg.tree_density <= 10):
         raise WhugenError(f"tree density must be in [0, 10], got {cfg.tree_density}")
+    if cfg.materials not in MATERIAL_MODES:
+        raise WhugenError(f"unknown materials {cfg.materials!r} (choose from {', '.join(MATERIAL_MODES)})")
 
 
 def synth_town(config: SynthConfig | None = None, **kw) -> Scene:
     """Build the procedural town (see the module docstring). Same config and seed -> identical arrays."""
     cfg = config or SynthConfig(**kw)
-    _check_size(cfg)
+    check_config(cfg)
     return TownBuilder(cfg).build()
