@@ -92,9 +92,15 @@ def measure(rec, fs) -> dict:
     id_to_name = {im.image_id: im.name for im in rec.images.values()}
     depth = {}
     diffs = []
+    b_over_z = []       # per observation: its point's widest baseline over its depth
+    reproj_px = []
     n_points = 0
     for p in rec.points3D.values():
         X = M[:, :3] @ np.asarray(p.xyz) + M[:, 3]
+        seen = [cams[id_to_name[el.image_id]] for el in p.track.elements if id_to_name.get(el.image_id) in cams]
+        Cs = np.array([c.C_world for c in seen]) if seen else np.zeros((1, 3))
+        widest = float(np.max(np.linalg.norm(Cs[:, None] - Cs[None], axis=-1)))
+        reproj_px.append(float(p.error))
         used = False
         for el in p.track.elements:
             n = id_to_name.get(el.image_id)
@@ -110,15 +116,25 @@ def measure(rec, fs) -> dict:
             gt = float(depth[n][iv, iu])
             if gt > 0:
                 diffs.append(z - gt)
+                b_over_z.append(widest / gt)
                 used = True
         n_points += used
     d = np.abs(np.array(diffs))
+    bz = np.array(b_over_z)
+    by_baseline = {}
+    for lo, hi in ((0.0, 0.15), (0.15, 0.25), (0.25, 0.35), (0.35, 10.0)):
+        sel = (bz >= lo) & (bz < hi)
+        if sel.sum() >= 50:
+            by_baseline[f"{lo:.2f}-{hi:.2f}"] = {"observations": int(sel.sum()), "median_m": float(np.median(d[sel]))}
     return {"images": len(fs._camfiles), "registered": len(names), "aligned_on": len(stems),
             "centre_error_m": {"median": float(np.median(centre_err)), "max": float(np.max(centre_err))},
             "focal_px": [float(c.params[0]) for c in rec.cameras.values()],
             "points": n_points, "observations": int(d.size),
             "abs_depth_diff_m": {"median": float(np.median(d)), "p90": float(np.percentile(d, 90)),
-                                 "share_within_0.10": float(np.mean(d <= 0.10))}}
+                                 "share_within_0.10": float(np.mean(d <= 0.10))},
+            "signed_depth_diff_median_m": float(np.median(diffs)),
+            "reprojection_error_px_median": float(np.median(reproj_px)),
+            "by_widest_baseline_over_depth": by_baseline}
 
 
 def main():
@@ -152,6 +168,9 @@ def main():
           f"alignment; focal {res['focal_px'][0]:.1f} px")
     print(f"{res['points']} points, {res['observations']} observations: |z - depth| median {dd['median']:.3f} m, "
           f"p90 {dd['p90']:.3f} m, {100 * dd['share_within_0.10']:.1f} % within 0.10 m (issue #15: median <= 0.10 m)")
+    print(f"signed median {res['signed_depth_diff_median_m']:+.3f} m; reprojection error median "
+          f"{res['reprojection_error_px_median']:.2f} px; median |z - depth| by the point's widest baseline / depth: "
+          + ", ".join(f"{k}: {v['median_m']:.3f} m ({v['observations']})" for k, v in res["by_widest_baseline_over_depth"].items()))
     print(f"features {res['features_s']:.0f} s, matching {res['matching_s']:.0f} s, mapping {res['mapping_s']:.0f} s")
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
