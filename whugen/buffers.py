@@ -14,11 +14,17 @@ import threading
 
 import numpy as np
 
-try:
-    _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-    _MALLOC_TRIM = _LIBC.malloc_trim
-except (OSError, AttributeError):  # pragma: no cover - not glibc
-    _MALLOC_TRIM = None
+
+
+def libc_function(name: str):
+    """The C library's function ``name`` (ctypes), or None where there is no such library or function."""
+    try:
+        return getattr(ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6"), name)
+    except (OSError, AttributeError):  # pragma: no cover - not glibc
+        return None
+
+
+_MALLOC_TRIM = libc_function("malloc_trim")
 
 
 def release_freed_memory() -> None:

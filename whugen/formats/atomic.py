@@ -27,6 +27,7 @@ import threading
 from pathlib import Path
 
 from .. import WhugenError
+from ..buffers import libc_function
 
 TMP_MARK = ".tmp-"
 LOCK_NAME = ".whugen.lock"
@@ -36,13 +37,10 @@ _RECORD: contextvars.ContextVar = contextvars.ContextVar("whugen_task_record", d
 
 
 def _load_syncfs():
-    try:
-        import ctypes
-        import ctypes.util
-        fn = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).syncfs
-    except (OSError, AttributeError):  # pragma: no cover - not Linux
-        return None
-    fn.argtypes = [ctypes.c_int]
+    import ctypes
+    fn = libc_function("syncfs")
+    if fn is not None:
+        fn.argtypes = [ctypes.c_int]
     return fn
 
 
@@ -53,24 +51,33 @@ def sync_files(paths) -> None:
     """Every file of ``paths`` on the disk: one ``syncfs`` per file system they lie on (Linux), else an
     ``fdatasync`` of each. A task's hundreds of tiles cost one journal commit instead of one each."""
     paths = list(paths)
-    by_dev = {}
+    one_per_fs = {}
     for p in paths:
-        by_dev.setdefault(os.stat(p).st_dev, p)
-    for p in by_dev.values():
-        if _SYNCFS is not None:
-            fd = os.open(p, os.O_RDONLY)
-            try:
-                if _SYNCFS(fd) == 0:
-                    continue
-            finally:
-                os.close(fd)
-        for q in paths:               # no syncfs here: file by file
-            fd = os.open(q, os.O_RDONLY)
-            try:
-                os.fdatasync(fd)
-            finally:
-                os.close(fd)
+        one_per_fs.setdefault(os.stat(p).st_dev, p)
+    if _SYNCFS is not None and all(_syncfs(p) for p in one_per_fs.values()):
         return
+    for p in paths:                 # no syncfs here: file by file
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fdatasync(fd)
+        finally:
+            os.close(fd)
+
+
+def _syncfs(path) -> bool:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        return _SYNCFS(fd) == 0
+    finally:
+        os.close(fd)
+
+
+def _remove_quietly(paths) -> None:
+    for p in paths:
+        try:
+            os.unlink(p)
+        except OSError:
+            pass
 
 
 class TaskRecord:
@@ -103,30 +110,17 @@ class TaskRecord:
         with self._lock:
             pending, self._pending = self._pending, []
         if not ok:
-            for tmp, _ in pending:
-                try:
-                    os.unlink(tmp)
-                except OSError:
-                    pass
+            _remove_quietly(tmp for tmp, _ in pending)
             return
         try:
             sync_files(tmp for tmp, _ in pending)
-            for i, (tmp, path) in enumerate(pending):
+            for tmp, path in pending:
                 try:
                     os.replace(tmp, path)
                 except OSError as e:
-                    for t, _ in pending[i + 1:]:
-                        try:
-                            os.unlink(t)
-                        except OSError:
-                            pass
-                    _cleanup(tmp, path, e)
+                    _cleanup(tmp, path, e)      # raises, naming the file
         except BaseException:
-            for tmp, _ in pending:
-                try:
-                    os.unlink(tmp)
-                except OSError:
-                    pass
+            _remove_quietly(tmp for tmp, _ in pending)     # those not yet renamed
             raise
         for d in sorted(self.dirs):
             fsync_dir(d)
