@@ -13,7 +13,9 @@ IMWRITE_PNG_COMPRESSION 1 with the default strategy and with IMWRITE_PNG_STRATEG
 imagecodecs `png_encode` (libpng) at level 1 with the Huffman-only strategy and the Up filter, and
 imagecodecs `spng_encode` (libspng) at level 1. Decoders: OpenCV `imdecode`, imagecodecs `png_decode` and
 `spng_decode`, whugen's band decoder (whole image, and the 60 % of rows a five-view unit's view needs).
-Every decoder must give the same pixels. The rule (issue #19): keep whugen's own codec only where it is at
+The whugen decoder and libpng also decode into an array kept per thread, as the steps do (a fresh 58 MB
+output faults its pages in on a virtual machine, which can cost more than the decoding); the 60 % window
+decodes into a kept array. Every decoder must give the same pixels. The rule (issue #19): keep whugen's own codec only where it is at
 least 1.5x faster than the best library.
 """
 from __future__ import annotations
@@ -21,7 +23,9 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import struct
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -65,12 +69,32 @@ def encoders():
     }
 
 
+_KEPT = threading.local()
+
+
+def kept_output(b: bytes, rows=None) -> np.ndarray:
+    """This thread's array for the decoded image of PNG ``b`` (its rows [r0, r1) only, with ``rows``), kept
+    from call to call as the steps keep theirs: a fresh 58 MB array faults its pages in on this machine."""
+    w, h = struct.unpack(">II", b[16:24])
+    bits, colour = b[24], b[25]
+    n = h if rows is None else rows[1] - rows[0]
+    shape, dtype = ((n, w, 3), np.uint8) if (bits, colour) == (8, 2) else ((n, w), np.uint16)
+    key = (shape, dtype)
+    arrays = getattr(_KEPT, "arrays", None) or {}
+    _KEPT.arrays = arrays
+    if key not in arrays:
+        arrays[key] = np.empty(shape, dtype)
+    return arrays[key]
+
+
 def decoders():
     import imagecodecs
     return {
         "whugen": lambda b: decode_png_rows(b, threads=1),
+        "whugen, into a kept array": lambda b: decode_png_rows(b, threads=1, out=kept_output(b)),
         "opencv": lambda b: cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_UNCHANGED),
         "imagecodecs libpng": lambda b: imagecodecs.png_decode(b),
+        "imagecodecs libpng, into a kept array": lambda b: imagecodecs.png_decode(b, out=kept_output(b)),
         "imagecodecs libspng": lambda b: imagecodecs.spng_decode(b),
     }
 
@@ -138,15 +162,19 @@ def main(argv=None):
             except Exception as e:  # noqa: BLE001 - a decoder that cannot read this kind of PNG
                 row[name] = {"unsupported": f"{type(e).__name__}: {e}"}
                 continue
-            a0 = outs[0][..., ::-1] if name == "opencv" and outs[0].ndim == 3 else outs[0]
+            first = dec(blobs[0])           # decoded again: a kept array holds the batch's last image
+            a0 = first[..., ::-1] if name == "opencv" and first.ndim == 3 else first
             assert np.array_equal(np.asarray(a0).reshape(items[0].shape), items[0]), f"{name} decodes other pixels"
             row[name] = {"seconds": t, "mb_per_s": raw_mb / t}
         if batch.startswith("frame"):
             h = items[0].shape[0]
-            t, _ = pool_time(lambda b: decode_png_rows(b, int(0.2 * h), int(0.8 * h), threads=1), blobs, args.runs)
+            r0, r1 = int(0.2 * h), int(0.8 * h)
+            t, _ = pool_time(lambda b: decode_png_rows(b, r0, r1, threads=1, out=kept_output(b, (r0, r1))), blobs,
+                             args.runs)
             row["whugen, 60 % of the rows"] = {"seconds": t, "mb_per_s": raw_mb / t}
         best = max((v["mb_per_s"], k) for k, v in row.items() if not k.startswith("whugen") and "mb_per_s" in v)
-        row["_verdict"] = {"best_library": best[1], "whugen_vs_best": row["whugen"]["mb_per_s"] / best[0]}
+        own = max(v["mb_per_s"] for k, v in row.items() if k.startswith("whugen") and "60 %" not in k)
+        row["_verdict"] = {"best_library": best[1], "whugen_vs_best": own / best[0]}
         if "whugen, 60 % of the rows" in row:
             row["_verdict"]["whugen_window_vs_best_whole"] = row["whugen, 60 % of the rows"]["mb_per_s"] / best[0]
         res["decode"][batch] = row

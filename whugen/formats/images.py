@@ -270,11 +270,12 @@ def _decode_whole(path, data: np.ndarray) -> np.ndarray:
         raise WhugenError(f"{path}: not a readable image (truncated or corrupt)") from None
 
 
-#: whole 8-bit RGB images taller than this go to libpng: whugen's band decoder measured 1.16x libpng on
-#: whole frames and 1.44x on 768 x 384 tiles (bench/png.py, 2026-12-16), short of the 1.5x that keeps
-#: whugen's own codec, so every whole RGB image goes to libpng; depth maps (2.5x-3.3x) and windows of a
-#: frame (2.6x-5.5x the library's whole image) stay with whugen's decoder
-OWN_DECODER_MAX_RGB_ROWS = 0
+#: whole 8-bit RGB images taller than this go to libpng unless they are read into a kept array: in
+#: bench/png.py (2026-12-18, fifth session) whugen's band decoder read 768 x 384 tiles 2.2x faster than
+#: libpng and whole frames 1.9x faster into a kept array, but 0.8x into a fresh one (whose page faults
+#: it pays up front); depth maps (2.0-2.7x) and windows of a frame (3.7-4.4x the library's whole image)
+#: stay with whugen's decoder
+OWN_DECODER_MAX_RGB_ROWS = 1024
 
 
 def _read_any(path, data, rows=None, cols=None, out=None):
@@ -283,7 +284,7 @@ def _read_any(path, data, rows=None, cols=None, out=None):
     the window's shape and dtype to fill (decoded straight into it by whugen's decoder, copied otherwise)."""
     whole_rgb = rows is None and cols is None and data.size > 26 and data[25] == 2 and data[24] == 8 \
         and int.from_bytes(data[20:24].tobytes(), "big") > OWN_DECODER_MAX_RGB_ROWS
-    if not whole_rgb:
+    if not whole_rgb or out is not None:
         r0, r1 = rows if rows is not None else (0, None)
         c0, c1 = cols if cols is not None else (0, None)
         try:
