@@ -33,7 +33,7 @@ from .steps.crop import CropConfig
 from .steps.stereo import StereoConfig
 from .flight import FlightConfig
 from .steps.render import RenderSettings
-from .scene.synth import SynthConfig
+from .scene.synth import SynthConfig, check_config
 
 PACKAGE_RECIPES = Path(__file__).parent / "recipes"
 LOG = logging.getLogger("whugen.recipe")
@@ -143,7 +143,6 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
         if "seed" in syn:
             raise WhugenError(f"{source}: scene.synth.seed: the seed is the recipe's top-level 'seed'")
         r.synth = build_dataclass(SynthConfig, {**syn, "seed": seed}, "scene.synth", source)
-        from .scene.synth import check_config
         try:                                # sizes, detail, materials: refused before any work
             check_config(r.synth)
         except WhugenError as e:

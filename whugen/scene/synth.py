@@ -49,7 +49,7 @@ class SynthConfig:
     detail: float = 1.0
     #: "repeating": every material tile laid out on one grid (the default images); "varied": each patch of
     #: ground (6 m) and each building's walls and roof take the tile turned and shifted at random, so no
-    #: texture window repeats within a matcher's search distances (see docs/scenes.md)
+    #: texture window repeats within a matcher's search distances (see docs/scene.md)
     materials: str = "repeating"
 
 
@@ -339,15 +339,15 @@ class TownBuilder:
         pj, pi = -(-ny // VARY_PATCH), -(-nx // VARY_PATCH)
         turn = self.vrng.integers(0, 4, (pj, pi))
         shift = self.vrng.random((pj, pi, 2))
-        J, I = np.meshgrid(np.arange(ny) // VARY_PATCH, np.arange(nx) // VARY_PATCH, indexing="ij")
-        k, du, dv = turn[J, I], shift[J, I, 0], shift[J, I, 1]
-        ok = np.isin(mat, [self.mi[m] for m in VARIED_GROUND])
-        u, v = coef[..., 0:3].copy(), coef[..., 3:6].copy()
+        J, I = np.indices((ny, nx))
+        k = turn[J // VARY_PATCH, I // VARY_PATCH]
+        u, v = coef[..., 0:3], coef[..., 3:6]
         # (u, v) turned by k quarter turns: (u, v), (-v, u), (-u, -v), (v, -u); then shifted
-        cu = np.where((k == 0)[..., None], u, np.where((k == 1)[..., None], -v, np.where((k == 2)[..., None], -u, v)))
-        cv = np.where((k == 0)[..., None], v, np.where((k == 1)[..., None], u, np.where((k == 2)[..., None], -v, -u)))
-        cu[..., 2] += du
-        cv[..., 2] += dv
+        cu = np.stack([u, -v, -u, v])[k, J, I]
+        cv = np.stack([v, u, -v, -u])[k, J, I]
+        cu[..., 2] += shift[J // VARY_PATCH, I // VARY_PATCH, 0]
+        cv[..., 2] += shift[J // VARY_PATCH, I // VARY_PATCH, 1]
+        ok = np.isin(mat, [self.mi[m] for m in VARIED_GROUND])
         coef[ok] = np.concatenate([cu, cv], axis=-1)[ok]
 
     def hidden_cells(self, i0, i1, j0, j1):

@@ -184,44 +184,42 @@ def _disparity_from_u16(dep, f_px, baseline_m, out):
     return float(lo), float(hi)
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _widen(a, b, d):
+    """(a, b), the smallest and largest value above 0 so far, widened by ``d``."""
+    if d > 0:
+        if d < a:
+            a = d
+        if d > b:
+            b = d
+    return a, b
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _lookup_range(dep, lut, out):
-    """out = lut[dep]; (smallest value above 0, or inf, and largest value, or 0)."""
-    lo = np.full(dep.shape[0], np.inf, np.float32)
-    hi = np.zeros(dep.shape[0], np.float32)
+    """out = lut[dep]; its :func:`_valid_range`, taken in the same pass."""
+    lo = np.empty(dep.shape[0], np.float32)
+    hi = np.empty(dep.shape[0], np.float32)
     for i in nb.prange(dep.shape[0]):
-        a = np.float32(np.inf)
-        b = np.float32(0.0)
+        a, b = np.float32(np.inf), np.float32(0.0)
         for j in range(dep.shape[1]):
             d = lut[dep[i, j]]
             out[i, j] = d
-            if d > 0:
-                if d < a:
-                    a = d
-                if d > b:
-                    b = d
-        lo[i] = a
-        hi[i] = b
+            a, b = _widen(a, b, d)
+        lo[i], hi[i] = a, b
     return lo.min(), hi.max()
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _valid_range(disp):
     """(smallest, largest) disparity above 0, or (inf, 0) when none is."""
-    lo = np.full(disp.shape[0], np.inf, np.float32)
-    hi = np.zeros(disp.shape[0], np.float32)
+    lo = np.empty(disp.shape[0], np.float32)
+    hi = np.empty(disp.shape[0], np.float32)
     for i in nb.prange(disp.shape[0]):
-        a = np.float32(np.inf)
-        b = np.float32(0.0)
+        a, b = np.float32(np.inf), np.float32(0.0)
         for j in range(disp.shape[1]):
-            d = disp[i, j]
-            if d > 0:
-                if d < a:
-                    a = d
-                if d > b:
-                    b = d
-        lo[i] = a
-        hi[i] = b
+            a, b = _widen(a, b, disp[i, j])
+        lo[i], hi[i] = a, b
     return lo.min(), hi.max()
 
 
@@ -386,7 +384,8 @@ def _rect_task(ctx, job):
     tw, th = cfg.tile_w, cfg.tile_h
     jobs = _tile_jobs(disp, W, H, cfg, lambda x, y, s: bool(cov_l[y:y + th, x:x + tw].all()
                                                               and cov_r[y:y + th, x - s:x - s + tw].all()))
-    _full_map(out, L.name, R.name, disp, float(disp.max()), cfg)
+    valid = _valid_range(disp)
+    _full_map(out, L.name, R.name, disp, float(valid[1]), cfg)
     hi32 = np.float32(DISP_TILE_MAX - cfg.margin_px)
 
     def tile(j):
@@ -400,7 +399,7 @@ def _rect_task(ctx, job):
 
     dropped = sum(thread_map(tile, jobs, default_threads()))
     atomic_write_text(out / "rectified" / f"{unit}.json", json.dumps(rc.to_dict(), indent=1) + "\n")
-    rep = _disparity_report(out, unit, L.name, R.name, split, rc.baseline_m, jobs, dropped, disp,
+    rep = _disparity_report(out, unit, L.name, R.name, split, rc.baseline_m, jobs, dropped, disp, valid,
                             rectified=True)
     return _report_task(ctx, rep)
 
