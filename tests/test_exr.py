@@ -29,6 +29,7 @@ def test_exr_round_trip_half_and_float(tmp_path):
 def test_opencv4_reads_our_exr_exactly(tmp_path):
     rng = np.random.default_rng(4)
     n = rng.normal(size=(96, 130, 3))
+    n[:48] = np.repeat(np.repeat(n[:48:6, ::5], 6, 0), 5, 1)[:, :130]   # blocky lines: the run-coded chunks
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     write_exr(tmp_path / "n.exr", n.astype(np.float16))
     d = (rng.random((96, 130)) * 600).astype(np.float32)

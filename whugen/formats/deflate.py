@@ -220,3 +220,201 @@ def huffman_block_into(data, final, cl_order, counts, out, pair_code, pair_len):
     # the bytes of the last, partial word
     out[w] = acc
     return out[:w + 1].view(np.uint8)[:w * 8 + nb_ // 8]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Run blocks: a byte stream that holds one fill value everywhere but at listed positions ("events"), coded as
+# literals and distance-1 matches (what zlib's run-length strategy finds, found here from the events without
+# reading the stream byte by byte). The EXR writer lists the events of a normal map's predicted bytes from
+# where the pixels change (:func:`whugen.formats.exr._run_events`).
+
+#: deflate's length codes (RFC 1951, 3.2.5): the first length of codes 257-285 and their extra bits
+_LEN_BASE = np.array([3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43, 51, 59, 67, 83, 99, 115,
+                      131, 163, 195, 227, 258], np.int64)
+_LEN_EXTRA = np.array([0] * 8 + [1] * 4 + [2] * 4 + [3] * 4 + [4] * 4 + [5] * 4 + [0], np.int64)
+
+
+def _length_table() -> np.ndarray:
+    """(259, 3) int64: for a match length 3-258, its code (257-285), its extra bits' count and value."""
+    t = np.zeros((259, 3), np.int64)
+    for ln in range(3, 259):
+        i = 28 if ln == 258 else int(np.searchsorted(_LEN_BASE[:28], ln, side="right")) - 1
+        t[ln] = (257 + i, _LEN_EXTRA[i], ln - _LEN_BASE[i])
+    return t
+
+
+LENGTH_TABLE = _length_table()
+_ADLER_MOD = 65521
+#: Adler-32's sums are reduced only once they pass these (a division is slow): below them, a run of fewer
+#: than 2^24 bytes adds less than 2^24 * 2^32 + 255 * 2^47 to the second, far from int64's end
+_ADLER_LAZY = 1 << 47
+_ADLER_LAZY_A = 1 << 32
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def run_fill(tok, nt, freq, run, prev, fill):
+    """Tokens for ``run`` (> 0) fill bytes after a byte ``prev`` (-1: none): a literal first unless ``prev``
+    is the fill (a distance-1 match copies the byte before it), then matches of up to 258, then the rest
+    (fewer than 3) as literals. Returns the tokens' new count."""
+    if prev != fill:
+        tok[nt] = fill
+        nt += 1
+        freq[fill] += 1
+        run -= 1
+    while run >= 3:
+        ln = run if run < 258 else 258
+        tok[nt] = 256 + ln
+        nt += 1
+        freq[LENGTH_TABLE[ln, 0]] += 1
+        run -= ln
+    for _ in range(run):
+        tok[nt] = fill
+        nt += 1
+        freq[fill] += 1
+    return nt
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def adler_run(a, b, run, v):
+    """Adler-32's two sums (unreduced, see :data:`_ADLER_LAZY`) after ``run`` bytes of value ``v``."""
+    b += run * a + v * ((run * (run + 1)) // 2)
+    a += run * v
+    if b >= _ADLER_LAZY or a >= _ADLER_LAZY_A:
+        a %= _ADLER_MOD
+        b %= _ADLER_MOD
+    return a, b
+
+
+@nb.njit(cache=True, nogil=True)
+def run_tokens(ev_pos, ev_val, n_ev, total, fill, tok, freq):
+    """The tokens of a ``total``-byte stream (fewer than 2^24) that is ``fill`` but at the ``n_ev`` events
+    (positions increasing, each with its byte): ``tok`` gets a literal as its byte value (0-255) and a
+    distance-1 match of length L (3-258) as 256 + L; ``freq`` (286, zeroed here) the literal/length
+    symbols' counts, the end-of-block's included. Returns (tokens, the stream's Adler-32), the checksum
+    taken run by run. (The EXR writer makes its tokens in one pass with the same helpers.)"""
+    for i in range(freq.shape[0]):
+        freq[i] = 0
+    nt = 0
+    a = np.int64(1)
+    b = np.int64(0)
+    pos = 0
+    prev = -1                       # the byte before ``pos`` (-1: none yet)
+    for e in range(n_ev):
+        p = ev_pos[e]
+        v = ev_val[e]
+        if p > pos:
+            a, b = adler_run(a, b, p - pos, fill)
+            nt = run_fill(tok, nt, freq, p - pos, prev, fill)
+        a, b = adler_run(a, b, 1, v)
+        tok[nt] = v
+        nt += 1
+        freq[v] += 1
+        prev = v
+        pos = p + 1
+    if total > pos:
+        a, b = adler_run(a, b, total - pos, fill)
+        nt = run_fill(tok, nt, freq, total - pos, prev, fill)
+    freq[256] += 1
+    return nt, ((b % _ADLER_MOD) << 16) | (a % _ADLER_MOD)
+
+
+@nb.njit(cache=True, inline="always")
+def run_block_bytes(total):
+    """The bytes :func:`zlib_run_stream_into` may need for a ``total``-byte stream: the zlib header, a block
+    header, at most 21 bits a token (a token covers a byte or more), the checksum."""
+    return ((total * 21) // 64 + 160) * 8
+
+
+@nb.njit(cache=True, nogil=True)
+def zlib_run_stream_into(tok, nt, freq, adler, cl_order, out):
+    """A whole zlib stream (RFC 1950: header, one final dynamic-Huffman block of :func:`run_tokens`' tokens,
+    the Adler-32) into ``out`` (uint8, at least :func:`run_block_bytes` bytes, its length a multiple of 8);
+    returns its length. Distances are all 1: the distance code has two codes of one bit (a complete code,
+    as every inflate accepts), only the first used."""
+    words = out.view(np.uint64)
+    lit_len = _huffman_lengths(freq, 15)
+    lit_code = _canonical_codes(lit_len)
+    nlit = 286
+    while nlit > 257 and lit_len[nlit - 1] == 0:
+        nlit -= 1
+    # the code lengths to send (nlit literal/length, then 2 distance) with runs of zeros as codes 17 / 18
+    seq = np.empty(nlit + 2, np.int64)
+    for i in range(nlit):
+        seq[i] = lit_len[i]
+    seq[nlit] = 1
+    seq[nlit + 1] = 1
+    cl_sym = np.empty(nlit + 2, np.int64)
+    cl_ext = np.empty(nlit + 2, np.int64)
+    ns = 0
+    i = 0
+    while i < nlit + 2:
+        if seq[i] == 0:
+            j = i
+            while j < nlit + 2 and seq[j] == 0 and j - i < 138:
+                j += 1
+            z = j - i
+            if z >= 11:
+                cl_sym[ns] = 18
+                cl_ext[ns] = z - 11
+                ns += 1
+                i = j
+                continue
+            if z >= 3:
+                cl_sym[ns] = 17
+                cl_ext[ns] = z - 3
+                ns += 1
+                i = j
+                continue
+        cl_sym[ns] = seq[i]
+        cl_ext[ns] = 0
+        ns += 1
+        i += 1
+    cl_freq = np.zeros(19, np.int64)
+    for k in range(ns):
+        cl_freq[cl_sym[k]] += 1
+    cl_len = _huffman_lengths(cl_freq, 7)
+    cl_code = _canonical_codes(cl_len)
+    hclen = 19
+    while hclen > 4 and cl_len[cl_order[hclen - 1]] == 0:
+        hclen -= 1
+    w = 0
+    acc = np.uint64(0)
+    nb_ = 0
+    w, acc, nb_ = _put(words, w, acc, nb_, 0x0178, 16)   # zlib header 78 01: deflate, 32 KB window
+    w, acc, nb_ = _put(words, w, acc, nb_, 1, 1)          # final block
+    w, acc, nb_ = _put(words, w, acc, nb_, 2, 2)          # dynamic Huffman
+    w, acc, nb_ = _put(words, w, acc, nb_, nlit - 257, 5)
+    w, acc, nb_ = _put(words, w, acc, nb_, 1, 5)          # HDIST: 2 distance codes
+    w, acc, nb_ = _put(words, w, acc, nb_, hclen - 4, 4)
+    for k in range(hclen):
+        w, acc, nb_ = _put(words, w, acc, nb_, cl_len[cl_order[k]], 3)
+    for k in range(ns):
+        s = cl_sym[k]
+        w, acc, nb_ = _put(words, w, acc, nb_, cl_code[s], cl_len[s])
+        if s == 17:
+            w, acc, nb_ = _put(words, w, acc, nb_, cl_ext[k], 3)
+        elif s == 18:
+            w, acc, nb_ = _put(words, w, acc, nb_, cl_ext[k], 7)
+    # every token's bits from one table: a literal's code, or a match's length code, its extra bits and
+    # distance code 0 (the bit 0) joined
+    tab_code = np.zeros(515, np.uint64)
+    tab_len = np.zeros(515, np.int64)
+    for t in range(256):
+        tab_code[t] = lit_code[t]
+        tab_len[t] = lit_len[t]
+    for ln in range(3, 259):
+        c = LENGTH_TABLE[ln, 0]
+        if lit_len[c] > 0:
+            tab_code[256 + ln] = lit_code[c] | np.uint64(LENGTH_TABLE[ln, 2] << lit_len[c])
+            tab_len[256 + ln] = lit_len[c] + LENGTH_TABLE[ln, 1] + 1
+    for k in range(nt):
+        t = tok[k]
+        w, acc, nb_ = _put(words, w, acc, nb_, tab_code[t], tab_len[t])
+    w, acc, nb_ = _put(words, w, acc, nb_, lit_code[256], lit_len[256])
+    if nb_ % 8:
+        w, acc, nb_ = _put(words, w, acc, nb_, 0, 8 - nb_ % 8)
+    words[w] = acc
+    n = w * 8 + nb_ // 8
+    for k in range(4):                                    # Adler-32, big-endian
+        out[n + k] = (adler >> (24 - 8 * k)) & 255
+    return n + 4

@@ -7,9 +7,13 @@
 * ZIP compression (every EXR reader has it), float32 or half, scan lines in increasing y.
 
 Writing is whugen's own (:func:`encode_exr`): the ZIP compression of OpenEXR (16-line chunks, even bytes
-then odd bytes, a byte-delta predictor, zlib), the chunks deflated in parallel with zlib-ng at level 1, or
-with its run-length strategy for half-float normal maps (ISA-L's level 1 is faster, but its output varies
-from process to process: files must be byte-identical whatever executor wrote them). On a
+then odd bytes, a byte-delta predictor, zlib), the chunks deflated in parallel with zlib-ng at level 1
+(ISA-L's level 1 is faster, but its output varies from process to process: files must be byte-identical
+whatever executor wrote them). Half-float maps (whugen's are normal maps, constant over each face) are
+run-coded instead: their predicted bytes are 128 but where a pixel differs from its left neighbour, so the
+chunk's deflate stream (literals and distance-1 matches, one dynamic-Huffman block: what zlib's run-length
+strategy finds) is made from the pixels' changes without making or scanning the bytes
+(:func:`_run_tokens`, :mod:`whugen.formats.deflate`), about twice as fast as predicting and deflating. On a
 5376 x 5376 half-float normal map it is several times faster than the ``openexr`` package's writer
 (``bench/exr.py``), which it is tested against (``tests/test_exr.py``: the package and OpenCV 4.x read its
 files back to the same values). Reading goes through the ``openexr`` package.
@@ -26,6 +30,7 @@ from zlib_ng import zlib_ng
 from .. import WhugenError
 from ..buffers import FrameBuffers
 from .atomic import atomic_write_bytes
+from .deflate import adler_run, run_fill
 
 #: the predictor's kept scratch, one per thread
 _SCRATCH = FrameBuffers()
@@ -105,6 +110,102 @@ def _zip_predict_words(words, order, y0, y1, out, raw):
         out[i] = np.uint8((np.int32(raw[i]) - np.int32(raw[i - 1]) + 384) & 255)
 
 
+@nb.njit(cache=True, nogil=True)
+def _run_tokens(words, order, y0, y1, xs, tok, freq):
+    """The deflate tokens (:func:`whugen.formats.deflate.run_tokens`) and Adler-32 of scan lines [y0, y1)'s
+    predicted bytes (:func:`_zip_predict_words`) without making the bytes: every byte is 128 (no change
+    from the byte before) but where a pixel differs from its left neighbour and at each channel line's
+    start. The pixels' changes are found once per line (``xs``: scratch of a pixel per byte), then each of
+    the stream's channel lines (low bytes, then high bytes) is walked from change to change."""
+    H, Wn, C = words.shape
+    R = y1 - y0
+    offs = np.empty(R + 1, np.int64)
+    k = 0
+    for r in range(R):
+        offs[r] = k
+        row = words[y0 + r]
+        if C == 3:                  # branch-free: x is kept where any channel differs
+            for x in range(1, Wn):
+                diff = (row[x, 0] ^ row[x - 1, 0]) | (row[x, 1] ^ row[x - 1, 1]) | (row[x, 2] ^ row[x - 1, 2])
+                xs[k] = x
+                k += diff != 0
+        else:
+            for x in range(1, Wn):
+                diff = 0
+                for c in range(C):
+                    diff |= row[x, c] ^ row[x - 1, c]
+                xs[k] = x
+                k += diff != 0
+    offs[R] = k
+    for i in range(freq.shape[0]):
+        freq[i] = 0
+    nt = 0
+    a = np.int64(1)
+    b = np.int64(0)
+    prev = -1                       # the stream's last byte written (-1: none)
+    pos = 0                         # the stream position tokens cover up to
+    line_start_raw = -1             # the raw byte before this channel line
+    for h in range(2):
+        sh = 8 * h
+        for r in range(R):
+            y = y0 + r
+            for ci in range(C):
+                c = order[ci]
+                base = (h * R + r) * C * Wn + ci * Wn
+                last = np.int64((words[y, 0, c] >> sh) & 255)
+                d = last if line_start_raw < 0 else (last - line_start_raw + 384) & 255
+                if d != 128 or line_start_raw < 0:
+                    if base > pos:
+                        a, b = adler_run(a, b, base - pos, 128)
+                        nt = run_fill(tok, nt, freq, base - pos, prev, 128)
+                    a, b = adler_run(a, b, 1, d)
+                    tok[nt] = d
+                    nt += 1
+                    freq[d] += 1
+                    prev = d
+                    pos = base + 1
+                for j in range(offs[r], offs[r + 1]):
+                    x = xs[j]
+                    v = np.int64((words[y, x, c] >> sh) & 255)
+                    if v != last:
+                        d = (v - last + 384) & 255
+                        last = v
+                        p = base + x
+                        if p > pos:
+                            a, b = adler_run(a, b, p - pos, 128)
+                            nt = run_fill(tok, nt, freq, p - pos, prev, 128)
+                        a, b = adler_run(a, b, 1, d)
+                        tok[nt] = d
+                        nt += 1
+                        freq[d] += 1
+                        prev = d
+                        pos = p + 1
+                line_start_raw = last
+    total = 2 * R * C * Wn
+    if total > pos:
+        a, b = adler_run(a, b, total - pos, 128)
+        nt = run_fill(tok, nt, freq, total - pos, prev, 128)
+    freq[256] += 1
+    return nt, ((b % 65521) << 16) | (a % 65521)
+
+
+def _run_deflate(words, order, y0, y1) -> bytes | None:
+    """The zlib stream of scan lines [y0, y1)'s predicted bytes, coded from their runs without making the
+    bytes (decoded, the stream :func:`_zip_predict_words` gives); None for chunks of 2^24 bytes or more."""
+    from .deflate import CL_ORDER, run_block_bytes, zlib_run_stream_into
+    H, Wn, C = words.shape
+    total = 2 * (y1 - y0) * C * Wn
+    if total >= 1 << 24:
+        return None
+    xs = _SCRATCH.window("exr-run-xs", ((y1 - y0) * Wn,), np.int32)
+    tok = _SCRATCH.window("exr-run-tok", (total,), np.uint16)
+    freq = _SCRATCH.window("exr-run-freq", (286,), np.int64)
+    out = _SCRATCH.scratch("exr-run-out", run_block_bytes(total))
+    nt, adler = _run_tokens(words, order, y0, y1, xs, tok, freq)
+    n = zlib_run_stream_into(tok, nt, freq, adler, CL_ORDER, out)
+    return out[:n].tobytes()
+
+
 def _deflate(pred, rle: bool) -> bytes:
     if not rle:
         return zlib_ng.compress(pred, 1)
@@ -117,10 +218,12 @@ def _chunk(words, order, y0, y1, rle: bool = False):
     predicted bytes go into this thread's kept scratch (two fresh 0.5 MB arrays a chunk cost a third of
     the predictor's time on a 5376-wide normal map)."""
     nbytes = 2 * (y1 - y0) * words.shape[1] * words.shape[2]
-    pred = _SCRATCH.scratch("exr-predicted", nbytes)
-    _zip_predict_words(words, order, y0, y1, pred, _SCRATCH.scratch("exr-split", nbytes))
-    comp = _deflate(pred, rle)
-    if len(comp) >= len(pred):      # stored raw: the lines' bytes as they are
+    comp = _run_deflate(words, order, y0, y1) if rle else None
+    if comp is None:
+        pred = _SCRATCH.scratch("exr-predicted", nbytes)
+        _zip_predict_words(words, order, y0, y1, pred, _SCRATCH.scratch("exr-split", nbytes))
+        comp = _deflate(pred, rle)
+    if len(comp) >= nbytes:         # stored raw: the lines' bytes as they are
         lines = np.ascontiguousarray(words[y0:y1][:, :, order].transpose(0, 2, 1))
         data = lines.astype("<u2").tobytes()
     else:
@@ -178,10 +281,10 @@ class ExrParts:
 def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None,
                rle: bool | None = None) -> bytes:
     """EXR bytes of a float (H, W) or (H, W, 3) array (float32 stays float32, float16 is written as half);
-    ``threads`` for the chunks (default every core; 1 inside thread pools). ``rle``: deflate the predicted
-    bytes with zlib's run-length strategy instead of level 1, the default for half arrays (whugen's are
-    normal maps, constant over each face: 30 % smaller at the same speed; on smooth float32 depth level 1
-    is 2.4x smaller)."""
+    ``threads`` for the chunks (default every core; 1 inside thread pools). ``rle``: code the predicted
+    bytes' runs (literals and distance-1 matches, made from the pixels' changes) instead of zlib-ng's level
+    1, the default for half arrays (whugen's are normal maps, constant over each face: 30 % smaller and
+    about twice as fast; on smooth float32 depth level 1 is 2.4x smaller)."""
     from .png import default_threads
     threads = default_threads() if threads is None else threads
     n_chunks = -(-np.asarray(array).shape[0] // ZIP_LINES) if np.ndim(array) >= 2 else 0
