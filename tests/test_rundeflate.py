@@ -21,7 +21,7 @@ def _deflate_events(total, fill, pos, val):
     freq = np.empty(286, np.int64)
     nt, adler = run_tokens(pos.astype(np.int32), val.astype(np.int16), len(pos), total, fill, tok, freq)
     out = np.empty(run_block_bytes(total), np.uint8)
-    n = zlib_run_stream_into(tok, nt, freq, adler, CL_ORDER, out)
+    n = zlib_run_stream_into(tok, nt, freq, fill, adler, CL_ORDER, out)
     return out[:n].tobytes(), nt
 
 
@@ -79,3 +79,20 @@ def test_blocky_half_maps_round_trip(tmp_path):
         write_exr(tmp_path / "a.exr", a)
         b = read_exr(tmp_path / "a.exr")
         assert b.dtype == np.float16 and b.shape == a.shape and np.array_equal(a.view(np.uint16), b.view(np.uint16))
+
+
+def test_a_normal_map_kept_as_face_ids_writes_the_same_file():
+    """A FaceLayer (face ids and a per-face table: the rasteriser's form) is run-coded from the face ids;
+    the file is byte for byte the one its per-pixel array gives (faces that share a value included)."""
+    from whugen.formats.exr import encode_exr
+    from whugen.render.layers import FaceLayer
+    rng = np.random.default_rng(5)
+    for h, w in ((70, 131), (16, 16), (5, 1)):
+        fid = np.repeat(np.repeat(rng.integers(-1, 40, size=(-(-h // 4), -(-w // 3))), 4, 0), 3, 1)[:h, :w]
+        fid = np.ascontiguousarray(fid, np.int32)
+        table = rng.normal(size=(40, 3)).astype(np.float16)
+        table[7] = table[3]                                  # two faces, one normal
+        layer = FaceLayer(fid, table)
+        a = np.asarray(layer)
+        assert a.dtype == np.float16 and a.shape == (h, w, 3) and (a[fid < 0] == 0).all()
+        assert encode_exr(layer, threads=1) == encode_exr(a, threads=1)

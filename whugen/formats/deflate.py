@@ -244,6 +244,8 @@ def _length_table() -> np.ndarray:
 
 
 LENGTH_TABLE = _length_table()
+#: a run token PAIR + v: the literal v, then a literal of the stream's fill value
+PAIR = 515
 _ADLER_MOD = 65521
 #: Adler-32's sums are reduced only once they pass these (a division is slow): below them, a run of fewer
 #: than 2^24 bytes adds less than 2^24 * 2^32 + 255 * 2^47 to the second, far from int64's end
@@ -253,12 +255,16 @@ _ADLER_LAZY_A = 1 << 32
 
 @nb.njit(cache=True, nogil=True, inline="always")
 def run_fill(tok, nt, freq, run, prev, fill):
-    """Tokens for ``run`` (> 0) fill bytes after a byte ``prev`` (-1: none): a literal first unless ``prev``
-    is the fill (a distance-1 match copies the byte before it), then matches of up to 258, then the rest
-    (fewer than 3) as literals. Returns the tokens' new count."""
+    """Tokens for ``run`` (> 0) fill bytes after a byte ``prev`` (-1: none; else the last token written is
+    its literal): a literal first unless ``prev`` is the fill (a distance-1 match copies the byte before
+    it), joined with that last literal into one token, then matches of up to 258, then the rest (fewer
+    than 3) as literals. Returns the tokens' new count."""
     if prev != fill:
-        tok[nt] = fill
-        nt += 1
+        if prev >= 0:               # the literal just written and this one as one token (PAIR + prev)
+            tok[nt - 1] = PAIR + prev
+        else:
+            tok[nt] = fill
+            nt += 1
         freq[fill] += 1
         run -= 1
     while run >= 3:
@@ -285,37 +291,44 @@ def adler_run(a, b, run, v):
     return a, b
 
 
-@nb.njit(cache=True, nogil=True)
-def run_tokens(ev_pos, ev_val, n_ev, total, fill, tok, freq):
-    """The tokens of a ``total``-byte stream (fewer than 2^24) that is ``fill`` but at the ``n_ev`` events
-    (positions increasing, each with its byte): ``tok`` gets a literal as its byte value (0-255) and a
-    distance-1 match of length L (3-258) as 256 + L; ``freq`` (286, zeroed here) the literal/length
-    symbols' counts, the end-of-block's included. Returns (tokens, the stream's Adler-32), the checksum
-    taken run by run. (The EXR writer makes its tokens in one pass with the same helpers.)"""
-    for i in range(freq.shape[0]):
-        freq[i] = 0
-    nt = 0
-    a = np.int64(1)
-    b = np.int64(0)
-    pos = 0
-    prev = -1                       # the byte before ``pos`` (-1: none yet)
-    for e in range(n_ev):
-        p = ev_pos[e]
-        v = ev_val[e]
-        if p > pos:
-            a, b = adler_run(a, b, p - pos, fill)
-            nt = run_fill(tok, nt, freq, p - pos, prev, fill)
-        a, b = adler_run(a, b, 1, v)
-        tok[nt] = v
-        nt += 1
-        freq[v] += 1
-        prev = v
-        pos = p + 1
+@nb.njit(cache=True, nogil=True, inline="always")
+def run_event(tok, nt, freq, pos, prev, a, b, p, v, fill):
+    """Tokens up to the event at ``p`` (> = ``pos``, the first byte no token covers yet) of byte ``v``: the
+    fill bytes before it (:func:`run_fill`), then ``v`` as a literal; the Adler-32 sums ``a``, ``b`` taken
+    along. Returns (nt, pos, prev, a, b) after it."""
+    if p > pos:
+        a, b = adler_run(a, b, p - pos, fill)
+        nt = run_fill(tok, nt, freq, p - pos, prev, fill)
+    a, b = adler_run(a, b, 1, v)
+    tok[nt] = v
+    freq[v] += 1
+    return nt + 1, p + 1, v, a, b
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def run_end(tok, nt, freq, pos, prev, a, b, total, fill):
+    """The tokens of the fill bytes from ``pos`` to the stream's end, and end-of-block counted; returns
+    (tokens, Adler-32)."""
     if total > pos:
         a, b = adler_run(a, b, total - pos, fill)
         nt = run_fill(tok, nt, freq, total - pos, prev, fill)
     freq[256] += 1
     return nt, ((b % _ADLER_MOD) << 16) | (a % _ADLER_MOD)
+
+
+@nb.njit(cache=True, nogil=True)
+def run_tokens(ev_pos, ev_val, n_ev, total, fill, tok, freq):
+    """The tokens of a ``total``-byte stream (fewer than 2^24) that is ``fill`` but at the ``n_ev`` events
+    (positions increasing, each with its byte): ``tok`` (``total`` entries) gets a literal as its byte value
+    (0-255) and a distance-1 match of length L (3-258) as 256 + L; ``freq`` (286, zeroed here) the
+    literal/length symbols' counts, the end-of-block's included. Returns (tokens, the stream's Adler-32),
+    the checksum taken run by run. (The EXR and PNG writers find their events and make the tokens in one
+    pass, with the same helpers.)"""
+    freq[:] = 0
+    nt, pos, prev, a, b = 0, 0, -1, np.int64(1), np.int64(0)
+    for e in range(n_ev):
+        nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, ev_pos[e], np.int64(ev_val[e]), fill)
+    return run_end(tok, nt, freq, pos, prev, a, b, total, fill)
 
 
 @nb.njit(cache=True, inline="always")
@@ -326,11 +339,19 @@ def run_block_bytes(total):
 
 
 @nb.njit(cache=True, nogil=True)
-def zlib_run_stream_into(tok, nt, freq, adler, cl_order, out):
-    """A whole zlib stream (RFC 1950: header, one final dynamic-Huffman block of :func:`run_tokens`' tokens,
-    the Adler-32) into ``out`` (uint8, at least :func:`run_block_bytes` bytes, its length a multiple of 8);
-    returns its length. Distances are all 1: the distance code has two codes of one bit (a complete code,
-    as every inflate accepts), only the first used."""
+def zlib_run_stream_into(tok, nt, freq, fill, adler, cl_order, out):
+    """A whole zlib stream (RFC 1950: header, one final block of :func:`run_tokens`' tokens, the Adler-32)
+    into ``out`` (:func:`run_block_into`); returns its length."""
+    return run_block_into(tok, nt, freq, fill, adler, True, True, cl_order, out)
+
+
+@nb.njit(cache=True, nogil=True)
+def run_block_into(tok, nt, freq, fill, adler, final, zlib_wrap, cl_order, out):
+    """One dynamic-Huffman deflate block of :func:`run_tokens`' tokens into ``out`` (uint8, at least
+    :func:`run_block_bytes` bytes, its length a multiple of 8), byte-aligned at its end: a sync flush (an
+    empty stored block) unless ``final``; with ``zlib_wrap`` (and ``final``) a whole zlib stream, its header
+    before and ``adler`` after. Returns the bytes' count. Distances are all 1: the distance code has two
+    codes of one bit (a complete code, as every inflate accepts), only the first used."""
     words = out.view(np.uint64)
     lit_len = _huffman_lengths(freq, 15)
     lit_code = _canonical_codes(lit_len)
@@ -380,8 +401,9 @@ def zlib_run_stream_into(tok, nt, freq, adler, cl_order, out):
     w = 0
     acc = np.uint64(0)
     nb_ = 0
-    w, acc, nb_ = _put(words, w, acc, nb_, 0x0178, 16)   # zlib header 78 01: deflate, 32 KB window
-    w, acc, nb_ = _put(words, w, acc, nb_, 1, 1)          # final block
+    if zlib_wrap:
+        w, acc, nb_ = _put(words, w, acc, nb_, 0x0178, 16)   # zlib header 78 01: deflate, 32 KB window
+    w, acc, nb_ = _put(words, w, acc, nb_, 1 if final else 0, 1)
     w, acc, nb_ = _put(words, w, acc, nb_, 2, 2)          # dynamic Huffman
     w, acc, nb_ = _put(words, w, acc, nb_, nlit - 257, 5)
     w, acc, nb_ = _put(words, w, acc, nb_, 1, 5)          # HDIST: 2 distance codes
@@ -395,13 +417,16 @@ def zlib_run_stream_into(tok, nt, freq, adler, cl_order, out):
             w, acc, nb_ = _put(words, w, acc, nb_, cl_ext[k], 3)
         elif s == 18:
             w, acc, nb_ = _put(words, w, acc, nb_, cl_ext[k], 7)
-    # every token's bits from one table: a literal's code, or a match's length code, its extra bits and
-    # distance code 0 (the bit 0) joined
-    tab_code = np.zeros(515, np.uint64)
-    tab_len = np.zeros(515, np.int64)
+    # every token's bits from one table: a literal's code, a literal's and the fill's joined, or a match's
+    # length code, its extra bits and distance code 0 (the bit 0) joined
+    tab_code = np.zeros(PAIR + 256, np.uint64)
+    tab_len = np.zeros(PAIR + 256, np.int64)
     for t in range(256):
         tab_code[t] = lit_code[t]
         tab_len[t] = lit_len[t]
+        if lit_len[t] > 0:
+            tab_code[PAIR + t] = lit_code[t] | (lit_code[fill] << np.uint64(lit_len[t]))
+            tab_len[PAIR + t] = lit_len[t] + lit_len[fill]
     for ln in range(3, 259):
         c = LENGTH_TABLE[ln, 0]
         if lit_len[c] > 0:
@@ -411,10 +436,16 @@ def zlib_run_stream_into(tok, nt, freq, adler, cl_order, out):
         t = tok[k]
         w, acc, nb_ = _put(words, w, acc, nb_, tab_code[t], tab_len[t])
     w, acc, nb_ = _put(words, w, acc, nb_, lit_code[256], lit_len[256])
+    if not final:        # an empty stored block: 3 header bits, pad to a byte, LEN 0, NLEN 0xFFFF
+        w, acc, nb_ = _put(words, w, acc, nb_, 0, 3)
     if nb_ % 8:
         w, acc, nb_ = _put(words, w, acc, nb_, 0, 8 - nb_ % 8)
+    if not final:
+        w, acc, nb_ = _put(words, w, acc, nb_, 0xFFFF0000, 32)
     words[w] = acc
     n = w * 8 + nb_ // 8
-    for k in range(4):                                    # Adler-32, big-endian
-        out[n + k] = (adler >> (24 - 8 * k)) & 255
-    return n + 4
+    if zlib_wrap:
+        for k in range(4):                                # Adler-32, big-endian
+            out[n + k] = (adler >> (24 - 8 * k)) & 255
+        n += 4
+    return n

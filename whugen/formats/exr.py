@@ -30,7 +30,7 @@ from zlib_ng import zlib_ng
 from .. import WhugenError
 from ..buffers import FrameBuffers
 from .atomic import atomic_write_bytes
-from .deflate import adler_run, run_fill
+from .deflate import run_end, run_event
 
 #: the predictor's kept scratch, one per thread
 _SCRATCH = FrameBuffers()
@@ -111,19 +111,17 @@ def _zip_predict_words(words, order, y0, y1, out, raw):
 
 
 @nb.njit(cache=True, nogil=True)
-def _run_tokens(words, order, y0, y1, xs, tok, freq):
-    """The deflate tokens (:func:`whugen.formats.deflate.run_tokens`) and Adler-32 of scan lines [y0, y1)'s
-    predicted bytes (:func:`_zip_predict_words`) without making the bytes: every byte is 128 (no change
-    from the byte before) but where a pixel differs from its left neighbour and at each channel line's
-    start. The pixels' changes are found once per line (``xs``: scratch of a pixel per byte), then each of
-    the stream's channel lines (low bytes, then high bytes) is walked from change to change."""
+def _changes_words(words, y0, y1, xs, vals, offs):
+    """Where the pixels of lines [y0, y1) change: for line r, entries offs[r]:offs[r + 1] of ``xs`` (the x of
+    the line's first pixel, 0, and of every pixel that differs from its left neighbour) and ``vals`` (those
+    pixels' words, (n, C)). ``words``: (H, Wn, C) uint16."""
     H, Wn, C = words.shape
-    R = y1 - y0
-    offs = np.empty(R + 1, np.int64)
     k = 0
-    for r in range(R):
+    for r in range(y1 - y0):
         offs[r] = k
         row = words[y0 + r]
+        xs[k] = 0
+        k += 1
         if C == 3:                  # branch-free: x is kept where any channel differs
             for x in range(1, Wn):
                 diff = (row[x, 0] ^ row[x - 1, 0]) | (row[x, 1] ^ row[x - 1, 1]) | (row[x, 2] ^ row[x - 1, 2])
@@ -136,73 +134,91 @@ def _run_tokens(words, order, y0, y1, xs, tok, freq):
                     diff |= row[x, c] ^ row[x - 1, c]
                 xs[k] = x
                 k += diff != 0
-    offs[R] = k
-    for i in range(freq.shape[0]):
-        freq[i] = 0
-    nt = 0
-    a = np.int64(1)
-    b = np.int64(0)
-    prev = -1                       # the stream's last byte written (-1: none)
-    pos = 0                         # the stream position tokens cover up to
-    line_start_raw = -1             # the raw byte before this channel line
+        for j in range(offs[r], k):
+            for c in range(C):
+                vals[j, c] = row[xs[j], c]
+    offs[y1 - y0] = k
+
+
+@nb.njit(cache=True, nogil=True)
+def _changes_faces(face_id, table, y0, y1, xs, vals, offs):
+    """:func:`_changes_words` of a :class:`whugen.render.layers.FaceLayer`: where the face id changes (the
+    value may not, which costs nothing), the values from the face's row of ``table`` ((M, C) uint16; 0
+    where no face is seen)."""
+    C = table.shape[1]
+    Wn = face_id.shape[1]
+    k = 0
+    for r in range(y1 - y0):
+        offs[r] = k
+        row = face_id[y0 + r]
+        xs[k] = 0
+        k += 1
+        for x in range(1, Wn):
+            xs[k] = x
+            k += row[x] != row[x - 1]
+        for j in range(offs[r], k):
+            f = row[xs[j]]
+            for c in range(C):
+                vals[j, c] = table[f, c] if f >= 0 else 0
+    offs[y1 - y0] = k
+
+
+@nb.njit(cache=True, nogil=True)
+def _run_tokens(xs, vals, offs, order, R, Wn, tok, freq):
+    """The deflate tokens (:func:`whugen.formats.deflate.run_tokens`) and Adler-32 of R lines' predicted
+    bytes (:func:`_zip_predict_words`) from where their pixels change (:func:`_changes_words`), without
+    making the bytes: every byte is 128 (no change from the byte before) but where a pixel differs from its
+    left neighbour and at each channel line's start. Each of the stream's channel lines (low bytes, then
+    high bytes) is walked from change to change."""
+    C = vals.shape[1]
+    freq[:] = 0
+    nt, pos, prev, a, b = 0, 0, -1, np.int64(1), np.int64(0)
+    line_start_raw = -1             # the raw byte before this channel line (-1: none)
     for h in range(2):
         sh = 8 * h
         for r in range(R):
-            y = y0 + r
             for ci in range(C):
                 c = order[ci]
                 base = (h * R + r) * C * Wn + ci * Wn
-                last = np.int64((words[y, 0, c] >> sh) & 255)
+                j0 = offs[r]
+                last = np.int64((vals[j0, c] >> sh) & 255)
                 d = last if line_start_raw < 0 else (last - line_start_raw + 384) & 255
                 if d != 128 or line_start_raw < 0:
-                    if base > pos:
-                        a, b = adler_run(a, b, base - pos, 128)
-                        nt = run_fill(tok, nt, freq, base - pos, prev, 128)
-                    a, b = adler_run(a, b, 1, d)
-                    tok[nt] = d
-                    nt += 1
-                    freq[d] += 1
-                    prev = d
-                    pos = base + 1
-                for j in range(offs[r], offs[r + 1]):
-                    x = xs[j]
-                    v = np.int64((words[y, x, c] >> sh) & 255)
+                    nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, base, d, 128)
+                for j in range(j0 + 1, offs[r + 1]):
+                    v = np.int64((vals[j, c] >> sh) & 255)
                     if v != last:
-                        d = (v - last + 384) & 255
+                        nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, base + xs[j],
+                                                        (v - last + 384) & 255, 128)
                         last = v
-                        p = base + x
-                        if p > pos:
-                            a, b = adler_run(a, b, p - pos, 128)
-                            nt = run_fill(tok, nt, freq, p - pos, prev, 128)
-                        a, b = adler_run(a, b, 1, d)
-                        tok[nt] = d
-                        nt += 1
-                        freq[d] += 1
-                        prev = d
-                        pos = p + 1
                 line_start_raw = last
-    total = 2 * R * C * Wn
-    if total > pos:
-        a, b = adler_run(a, b, total - pos, 128)
-        nt = run_fill(tok, nt, freq, total - pos, prev, 128)
-    freq[256] += 1
-    return nt, ((b % 65521) << 16) | (a % 65521)
+    return run_end(tok, nt, freq, pos, prev, a, b, 2 * R * C * Wn, 128)
 
 
-def _run_deflate(words, order, y0, y1) -> bytes | None:
-    """The zlib stream of scan lines [y0, y1)'s predicted bytes, coded from their runs without making the
-    bytes (decoded, the stream :func:`_zip_predict_words` gives); None for chunks of 2^24 bytes or more."""
+def _run_deflate(src, order, y0, y1) -> bytes | None:
+    """The zlib stream of lines [y0, y1)'s predicted bytes, coded from their runs without making the bytes
+    (decoded, the stream :func:`_zip_predict_words` gives); ``src``: the (H, Wn, C) words or a FaceLayer's
+    (face ids, uint16 table). None for chunks of 2^24 bytes or more."""
     from .deflate import CL_ORDER, run_block_bytes, zlib_run_stream_into
-    H, Wn, C = words.shape
-    total = 2 * (y1 - y0) * C * Wn
+    faces = isinstance(src, tuple)
+    H, Wn = (src[0] if faces else src).shape[:2]
+    C = src[1].shape[1] if faces else src.shape[2]
+    R = y1 - y0
+    total = 2 * R * C * Wn
     if total >= 1 << 24:
         return None
-    xs = _SCRATCH.window("exr-run-xs", ((y1 - y0) * Wn,), np.int32)
+    xs = _SCRATCH.window("exr-run-xs", (R * Wn,), np.int32)
+    vals = _SCRATCH.window("exr-run-vals", (R * Wn, C), np.uint16)
+    offs = _SCRATCH.window("exr-run-offs", (R + 1,), np.int64)
+    if faces:
+        _changes_faces(src[0], src[1], y0, y1, xs, vals, offs)
+    else:
+        _changes_words(src, y0, y1, xs, vals, offs)
     tok = _SCRATCH.window("exr-run-tok", (total,), np.uint16)
     freq = _SCRATCH.window("exr-run-freq", (286,), np.int64)
+    nt, adler = _run_tokens(xs, vals, offs, order, R, Wn, tok, freq)
     out = _SCRATCH.scratch("exr-run-out", run_block_bytes(total))
-    nt, adler = _run_tokens(words, order, y0, y1, xs, tok, freq)
-    n = zlib_run_stream_into(tok, nt, freq, adler, CL_ORDER, out)
+    n = zlib_run_stream_into(tok, nt, freq, 128, adler, CL_ORDER, out)
     return out[:n].tobytes()
 
 
@@ -213,22 +229,31 @@ def _deflate(pred, rle: bool) -> bytes:
     return c.compress(pred) + c.flush()
 
 
-def _chunk(words, order, y0, y1, rle: bool = False):
-    """One ZIP chunk: scan lines [y0, y1), each line the channels in alphabetical order, little-endian. The
-    predicted bytes go into this thread's kept scratch (two fresh 0.5 MB arrays a chunk cost a third of
-    the predictor's time on a 5376-wide normal map)."""
-    nbytes = 2 * (y1 - y0) * words.shape[1] * words.shape[2]
-    comp = _run_deflate(words, order, y0, y1) if rle else None
-    if comp is None:
-        pred = _SCRATCH.scratch("exr-predicted", nbytes)
-        _zip_predict_words(words, order, y0, y1, pred, _SCRATCH.scratch("exr-split", nbytes))
-        comp = _deflate(pred, rle)
-    if len(comp) >= nbytes:         # stored raw: the lines' bytes as they are
-        lines = np.ascontiguousarray(words[y0:y1][:, :, order].transpose(0, 2, 1))
-        data = lines.astype("<u2").tobytes()
-    else:
-        data = comp
-    return struct.pack("<ii", y0, len(data)) + data
+def _face_words(src, y0, y1) -> np.ndarray:
+    """Lines [y0, y1) of a FaceLayer's (face ids, uint16 table) as (y1 - y0, W, C) words."""
+    f = src[0][y0:y1]
+    return np.where((f >= 0)[:, :, None], src[1][np.maximum(f, 0)], np.uint16(0)) if len(src[1]) else \
+        np.zeros(f.shape + (src[1].shape[1],), np.uint16)
+
+
+def _chunk(src, order, y0, y1, rle: bool = False):
+    """One ZIP chunk: scan lines [y0, y1), each line the channels in alphabetical order, little-endian.
+    ``src``: the (H, Wn, C) words, or a FaceLayer's (face ids, uint16 table) (run-coded). The predicted
+    bytes go into this thread's kept scratch (two fresh 0.5 MB arrays a chunk cost a third of the
+    predictor's time on a 5376-wide normal map)."""
+    faces = isinstance(src, tuple)
+    nbytes = 2 * (y1 - y0) * (src[0] if faces else src).shape[1] * (src[1] if faces else src).shape[-1]
+    comp = _run_deflate(src, order, y0, y1) if rle else None
+    if comp is None or len(comp) >= nbytes:     # the lines' words themselves are needed
+        words, w0 = (_face_words(src, y0, y1), 0) if faces else (src, y0)
+        w1 = w0 + y1 - y0
+        if comp is None:
+            pred = _SCRATCH.scratch("exr-predicted", nbytes)
+            _zip_predict_words(words, order, w0, w1, pred, _SCRATCH.scratch("exr-split", nbytes))
+            comp = _deflate(pred, rle)
+        if len(comp) >= nbytes:     # stored raw: the lines' bytes as they are
+            comp = np.ascontiguousarray(words[w0:w1][:, :, order].transpose(0, 2, 1)).astype("<u2").tobytes()
+    return struct.pack("<ii", y0, len(comp)) + comp
 
 
 class ExrParts:
@@ -237,7 +262,16 @@ class ExrParts:
     ``join()`` for the file's bytes. A pool that has several files to write balances them better with a
     large file cut in parts (:func:`whugen.steps.render._render_one`)."""
 
-    def __init__(self, array: np.ndarray, path_for_errors: str = "image", parts: int = 1, rle: bool | None = None):
+    def __init__(self, array, path_for_errors: str = "image", parts: int = 1, rle: bool | None = None):
+        from ..render.layers import FaceLayer
+        if isinstance(array, FaceLayer) and array.dtype == np.float16 and array.table.ndim == 2 \
+                and array.table.shape[1] == 3:      # a normal map kept as face ids: run-coded from them
+            self.src = (np.ascontiguousarray(array.face_id, np.int32),
+                        np.ascontiguousarray(array.table).view(np.uint16))
+            self.order = np.array([2, 1, 0])
+            self._setup(["B", "G", "R"], _HALF, array.shape[0], array.shape[1], parts, True if rle is None else rle,
+                        path_for_errors)
+            return
         a = np.asarray(array)
         if a.dtype not in (np.float16, np.float32):
             a = a.astype(np.float32)
@@ -254,12 +288,16 @@ class ExrParts:
                                                   .transpose(0, 1, 3, 2).reshape(a.shape[0], a.shape[1] * 2, 3))
         else:
             raise WhugenError(f"{path_for_errors}: EXR takes (H, W) or (H, W, 3) arrays, got {a.shape}")
-        h, w = a.shape[:2]
+        self.src = self.words
+        self._setup(names, _HALF if a.dtype == np.float16 else _FLOAT, a.shape[0], a.shape[1], parts,
+                    a.dtype == np.float16 if rle is None else rle, path_for_errors)
+
+    def _setup(self, names, ptype, h, w, parts, rle, path_for_errors) -> None:
         if h == 0 or w == 0:
             raise WhugenError(f"{path_for_errors}: an EXR needs at least one pixel")
         self.h = h
-        self.head = _header(names, _HALF if a.dtype == np.float16 else _FLOAT, w, h)
-        self.rle = a.dtype == np.float16 if rle is None else bool(rle)
+        self.head = _header(names, ptype, w, h)
+        self.rle = bool(rle)
         starts = list(range(0, h, ZIP_LINES))
         cuts = [len(starts) * i // max(1, parts) for i in range(max(1, parts) + 1)]
         self.starts = [starts[cuts[i]:cuts[i + 1]] for i in range(max(1, parts))]
@@ -267,7 +305,7 @@ class ExrParts:
 
     def run(self, i: int) -> None:
         h = self.h
-        self.chunks[i] = [_chunk(self.words, self.order, y, min(h, y + ZIP_LINES), self.rle) for y in self.starts[i]]
+        self.chunks[i] = [_chunk(self.src, self.order, y, min(h, y + ZIP_LINES), self.rle) for y in self.starts[i]]
 
     def join(self) -> bytes:
         chunks = [c for part in self.chunks for c in part]
@@ -278,7 +316,7 @@ class ExrParts:
         return b"".join([self.head, struct.pack(f"<{len(offsets)}Q", *offsets), *chunks])
 
 
-def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int | None = None,
+def encode_exr(array, path_for_errors: str = "image", threads: int | None = None,
                rle: bool | None = None) -> bytes:
     """EXR bytes of a float (H, W) or (H, W, 3) array (float32 stays float32, float16 is written as half);
     ``threads`` for the chunks (default every core; 1 inside thread pools). ``rle``: code the predicted
@@ -287,7 +325,8 @@ def encode_exr(array: np.ndarray, path_for_errors: str = "image", threads: int |
     about twice as fast; on smooth float32 depth level 1 is 2.4x smaller)."""
     from .png import default_threads
     threads = default_threads() if threads is None else threads
-    n_chunks = -(-np.asarray(array).shape[0] // ZIP_LINES) if np.ndim(array) >= 2 else 0
+    shape = getattr(array, "shape", None) or np.shape(array)     # a FaceLayer's without making its values
+    n_chunks = -(-shape[0] // ZIP_LINES) if len(shape) >= 2 else 0
     parts = ExrParts(array, path_for_errors, min(n_chunks, 4 * threads) if n_chunks >= 8 and threads > 1 else 1, rle)
     if len(parts.starts) > 1:
         from concurrent.futures import ThreadPoolExecutor

@@ -27,7 +27,7 @@ import numpy as np
 from zlib_ng import zlib_ng
 
 from ..buffers import FrameBuffers
-from .deflate import CL_ORDER, huffman_block_into, huffman_words
+from .deflate import CL_ORDER, huffman_block_into, huffman_words, run_block_bytes, run_block_into, run_end, run_event
 
 BAND_ROWS = 256
 #: (zlib strategy, level) per strategy name; "huffman" is whugen's own Huffman-only block writer
@@ -36,8 +36,11 @@ BAND_ROWS = 256
 #: about 40 % larger (a depth tile is some 4 % of its RGB tile). (ISA-L's level 1 was 1.5-2x faster for the
 #: same size, but its output is not reproducible: it varies from process to process, and the files must be
 #: byte-identical whatever executor wrote them.)
+#: "runs" is for label maps (classes, instance ids), constant over whole objects: the filtered bytes are 0
+#: but where a pixel differs from the one above, and whugen's run-block writer (formats/deflate.py) codes
+#: their runs from those pixels alone (literals and distance-1 matches); it falls back to "fast" for RGB
 _STRATEGIES = {"huffman": (zlib_ng.Z_HUFFMAN_ONLY, 1), "default": (zlib_ng.Z_DEFAULT_STRATEGY, 2),
-               "fast": (zlib_ng.Z_DEFAULT_STRATEGY, 1)}
+               "fast": (zlib_ng.Z_DEFAULT_STRATEGY, 1), "runs": (zlib_ng.Z_DEFAULT_STRATEGY, 1)}
 _SIG = b"\x89PNG\r\n\x1a\n"
 INDEX_CHUNK = b"whIX"
 #: bands are coded or decoded in a thread pool only from this many on: for a tile (two bands of a 768 x 384
@@ -130,6 +133,183 @@ def _filter_bytes(rows, r0, r1, filt):
                 o[j] = rows[r, j] - rows[r - 1, j]
 
 
+@nb.njit(cache=True, nogil=True)
+def _runs_u16(img, r0, r1, tok, freq):
+    """The run tokens (:func:`whugen.formats.deflate.run_tokens`) and Adler-32 of rows [r0, r1) of a 16-bit
+    grey image as :func:`_filter_u16` filters them ('None' first, 'Up' below; 0 but where a pixel differs
+    from the one above), found from those pixels without making the filtered bytes."""
+    w = img.shape[1]
+    stride = 2 * w + 1
+    freq[:] = 0
+    nt, pos, prev, a, b = 0, 0, -1, np.int64(1), np.int64(0)
+    for i in range(r1 - r0):
+        r = r0 + i
+        o = i * stride + 1
+        if i > 0:
+            nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o - 1, 2, 0)
+        for x in range(w):
+            v = np.int64(img[r, x])
+            u = np.int64(img[r - 1, x]) if i > 0 else np.int64(0)
+            if v != u:
+                hi = ((v >> 8) - (u >> 8)) & 255
+                lo = (v - u) & 255
+                if hi:
+                    nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o + 2 * x, hi, 0)
+                if lo:
+                    nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o + 2 * x + 1, lo, 0)
+    return run_end(tok, nt, freq, pos, prev, a, b, (r1 - r0) * stride, 0)
+
+
+@nb.njit(cache=True, nogil=True)
+def _runs_bytes(rows, r0, r1, tok, freq):
+    """:func:`_runs_u16` for an image given as its rows of stored bytes (:func:`_filter_bytes`)."""
+    n = rows.shape[1]
+    stride = n + 1
+    freq[:] = 0
+    nt, pos, prev, a, b = 0, 0, -1, np.int64(1), np.int64(0)
+    for i in range(r1 - r0):
+        r = r0 + i
+        o = i * stride + 1
+        if i > 0:
+            nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o - 1, 2, 0)
+        for j in range(n):
+            v = np.int64(rows[r, j])
+            u = np.int64(rows[r - 1, j]) if i > 0 else np.int64(0)
+            if v != u:
+                nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o + j, (v - u) & 255, 0)
+    return run_end(tok, nt, freq, pos, prev, a, b, (r1 - r0) * stride, 0)
+
+
+@nb.njit(cache=True, nogil=True)
+def _runs_words(words, r0, r1, unit, tok, freq):
+    """:func:`_runs_u16` (``unit`` 2: a word is 4 pixels of a 16-bit grey image) or :func:`_runs_bytes`
+    (``unit`` 1: a word is 8 stored bytes) reading the rows as 64-bit words (H, words a row): a row is
+    compared with the one above eight bytes at a time, and only the words that differ are looked into."""
+    n8 = words.shape[1]
+    stride = 8 * n8 + 1
+    per = 8 // unit
+    mask = np.uint64((1 << (8 * unit)) - 1)
+    freq[:] = 0
+    nt, pos, prev, a, b = 0, 0, -1, np.int64(1), np.int64(0)
+    zero = np.uint64(0)
+    for i in range(r1 - r0):
+        r = r0 + i
+        o = i * stride + 1
+        if i > 0:
+            nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o - 1, 2, 0)
+        for j in range(n8):
+            v = words[r, j]
+            u = words[r - 1, j] if i > 0 else zero
+            if v == u:
+                continue
+            for k in range(per):         # the word's values in the image's order, each as its stored bytes
+                sh = np.uint64(8 * unit * k)
+                pv = np.int64((v >> sh) & mask)
+                pu = np.int64((u >> sh) & mask)
+                if pv == pu:
+                    continue
+                q = o + 8 * j + unit * k
+                if unit == 2:            # a 16-bit value is stored high byte first
+                    hi = ((pv >> 8) - (pu >> 8)) & 255
+                    lo = (pv - pu) & 255
+                    if hi:
+                        nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, q, hi, 0)
+                    if lo:
+                        nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, q + 1, lo, 0)
+                else:
+                    nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, q, (pv - pu) & 255, 0)
+    return run_end(tok, nt, freq, pos, prev, a, b, (r1 - r0) * stride, 0)
+
+
+@nb.njit(cache=True, nogil=True)
+def _runs_instances(sem, face_id, table, r0, r1, ring, tok, freq):
+    """:func:`_runs_bytes` of the Instances/ image (16-bit RGB of class, id >> 16, id & 0xFFFF) of rows
+    [r0, r1), straight from the class map and the face ids with their instance ids (``table``, uint32 per
+    face): each row's pixels are made as 48-bit values (class << 32 | id) into ``ring`` ((2, W) int64, kept
+    in cache), and a pixel is looked into only where its value differs from the one above."""
+    w = sem.shape[1]
+    stride = 6 * w + 1
+    freq[:] = 0
+    nt, pos, prev, a, b = 0, 0, -1, np.int64(1), np.int64(0)
+    for x in range(w):
+        ring[1, x] = 0                  # above the band's first row ('None' filter): zeros
+    for i in range(r1 - r0):
+        r = r0 + i
+        o = i * stride + 1
+        cur = ring[i % 2]
+        up = ring[(i + 1) % 2]
+        for x in range(w):
+            f = face_id[r, x]
+            cur[x] = (np.int64(sem[r, x]) << 32) | (np.int64(table[f]) if f >= 0 else 0)
+        if i > 0:
+            nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o - 1, 2, 0)
+        for x in range(w):
+            p1 = cur[x]
+            p0 = up[x]
+            if p1 == p0:
+                continue
+            for k in range(6):          # the pixel's six stored bytes, high first
+                sh = 40 - 8 * k
+                d = ((p1 >> sh) - (p0 >> sh)) & 255
+                if d:
+                    nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o + 6 * x + k, d, 0)
+    return run_end(tok, nt, freq, pos, prev, a, b, (r1 - r0) * stride, 0)
+
+
+def _instance_band(sem, layer, r0: int, r1: int, last: bool):
+    """A band of the Instances/ PNG from the class map and a FaceLayer of instance ids: run-coded, or for a
+    band of 2^24 bytes or more its rows packed and deflated by zlib-ng."""
+    total = (r1 - r0) * (6 * sem.shape[1] + 1)
+    if total >= 1 << 24:
+        from ..render.layers import pack_instances
+        rows = np.empty((r1 - r0, sem.shape[1], 3), np.uint16)
+        pack_instances(np.ascontiguousarray(sem[r0:r1]), np.ascontiguousarray(layer.values(slice(r0, r1))),
+                       rows, True)
+        return _band(rows.view(np.uint8).reshape(r1 - r0, -1), 0, r1 - r0, last, "fast")
+    tok = _SCRATCH.window("run-tok", (total,), np.uint16)
+    freq = _SCRATCH.window("run-freq", (286,), np.int64)
+    ring = _SCRATCH.window("run-ring", (2, sem.shape[1]), np.int64)
+    nt, adler = _runs_instances(sem, layer.face_id, layer.table, r0, r1, ring, tok, freq)
+    out = _SCRATCH.scratch("run-out", run_block_bytes(total))
+    n = run_block_into(tok, nt, freq, 0, adler, last, False, CL_ORDER, out)
+    return out[:n].tobytes(), adler, total
+
+
+def encode_instances_png(sem: np.ndarray, layer, threads: int | None = None, joined: bool = True):
+    """The Instances/ PNG (16-bit RGB: class, instance id >> 16, instance id & 0xFFFF) of a class map
+    (uint16 (H, W)) and a :class:`whugen.render.layers.FaceLayer` of instance ids, without making the
+    per-pixel image: the same pixels as :func:`encode_png_fast` of the packed image."""
+    sem = np.ascontiguousarray(sem, np.uint16)
+    if layer.face_id.shape != sem.shape or layer.table.dtype != np.uint32 or layer.table.ndim != 1:
+        raise ValueError(f"instances: a uint32 FaceLayer of the class map's shape {sem.shape} is needed")
+    table = layer.table if len(layer.table) else np.zeros(1, np.uint32)
+    from ..render.layers import FaceLayer
+    layer = FaceLayer(np.ascontiguousarray(layer.face_id, np.int32), table)
+    ihdr = struct.pack(">IIBBBBB", sem.shape[1], sem.shape[0], 16, 2, 0, 0, 0)
+    return _encode(sem, "rgb16", None, ihdr, threads, "runs", joined, None,
+                   band=lambda r0, r1, last: _instance_band(sem, layer, r0, r1, last))
+
+
+def _run_band(img, kind: str, r0: int, r1: int, last: bool):
+    """(bytes, adler32, length) of a band by the "runs" strategy, or None where it does not apply (RGB, or a
+    band of 2^24 bytes or more)."""
+    if kind == "rgb8":
+        return None
+    total = (r1 - r0) * ((img.shape[1] * 2 if kind == "grey16" else img.shape[1]) + 1)
+    if total >= 1 << 24:
+        return None
+    tok = _SCRATCH.window("run-tok", (total,), np.uint16)
+    freq = _SCRATCH.window("run-freq", (286,), np.int64)
+    unit = 2 if kind == "grey16" else 1
+    if img.flags.c_contiguous and (img.shape[1] * unit) % 8 == 0 and img.dtype.byteorder in "=|":
+        nt, adler = _runs_words(img.view(np.uint64), r0, r1, unit, tok, freq)
+    else:
+        nt, adler = (_runs_u16 if kind == "grey16" else _runs_bytes)(img, r0, r1, tok, freq)
+    out = _SCRATCH.scratch("run-out", run_block_bytes(total))
+    n = run_block_into(tok, nt, freq, 0, adler, last, False, CL_ORDER, out)
+    return out[:n].tobytes(), adler, total
+
+
 def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str, quantize=None) -> tuple[bytes, int, int]:
     """Filter rows [r0, r1) of the image ('None' for the band's first row, 'Up' below; a strided window of a
     larger image is read in place) and deflate them; (bytes, adler32, length). ``img`` is uint8 RGB, uint16
@@ -140,6 +320,10 @@ def _band(img: np.ndarray, r0: int, r1: int, last: bool, strategy: str, quantize
         quantize(img[r0:r1], q)
         img, r0, r1 = q, 0, r1 - r0
     kind = _kind(img)
+    if strategy == "runs":
+        got = _run_band(img, kind, r0, r1, last)
+        if got is not None:
+            return got
     if kind == "rgb8":
         filt = _SCRATCH.window("filter", (r1 - r0, img.shape[1] * 3 + 1), np.uint8)
         counts = np.empty(256, np.int64)
@@ -231,7 +415,8 @@ def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str |
     return _encode(img, kind, rows, ihdr, threads, strategy, joined, None)
 
 
-def _encode(img, kind, rows, ihdr, threads, strategy, joined, quantize):
+def _encode(img, kind, rows, ihdr, threads, strategy, joined, quantize, band=None):
+    """The PNG of ``img``'s bands (``band(r0, r1, last)`` makes one where given, else :func:`_band`)."""
     h = img.shape[0]
     if strategy is None:
         strategy = "huffman" if kind == "rgb8" else "default"
@@ -239,12 +424,13 @@ def _encode(img, kind, rows, ihdr, threads, strategy, joined, quantize):
         raise ValueError(f"unknown PNG strategy {strategy!r}")
     starts = list(range(0, h, BAND_ROWS))
     jobs = [(rows, s, min(h, s + BAND_ROWS), i == len(starts) - 1, strategy, quantize) for i, s in enumerate(starts)]
+    one = (lambda j: _band(*j)) if band is None else (lambda j: band(j[1], j[2], j[3]))
     threads = default_threads() if threads is None else threads
     if threads > 1 and len(jobs) >= MIN_BANDS_FOR_THREADS:
         with ThreadPoolExecutor(min(threads, len(jobs))) as ex:
-            parts = list(ex.map(lambda j: _band(*j), jobs))
+            parts = list(ex.map(one, jobs))
     else:
-        parts = [_band(*j) for j in jobs]
+        parts = [one(j) for j in jobs]
     adler = 1
     offsets, pos = [], 2
     for p, a, n in parts:

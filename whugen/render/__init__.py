@@ -23,7 +23,8 @@ class Frame:
     depth_m: np.ndarray      # (H, W) float32 z-depth, 0 = no surface
     face_id: np.ndarray | None   # (H, W) int32, -1 = no surface (None from the rasteriser unless asked)
     stats: dict = field(default_factory=dict)
-    #: the requested layers (whugen.render.layers): semantic, instance, normals
+    #: the requested layers (whugen.render.layers): semantic, instance, normals (arrays, or FaceLayers where
+    #: render_frame was asked for them)
     layers: dict = field(default_factory=dict)
 
     @property
@@ -31,11 +32,12 @@ class Frame:
         return self.depth_m > 0
 
 
-def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), want_face=False):
+def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), want_face=False, face_layers=False):
     if renderer == "raster":
         from .raster import rasterize
 
-        return rasterize(scene, camera, True, background_rgb, out=out, layers=layers, want_face_id=want_face)
+        return rasterize(scene, camera, True, background_rgb, out=out, layers=layers, want_face_id=want_face,
+                         face_layers=face_layers)
     if renderer == "raycast":
         from .layers import layers_from_hits
         from .raycast import RayCaster
@@ -57,8 +59,10 @@ def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), w
 
 
 def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
-                 background_rgb=(0, 0, 0), out=None, layers=(), lighting=None) -> Frame:
-    """Render one frame, and the ``layers`` asked for (names of :data:`whugen.render.layers.FRAME_LAYERS`).
+                 background_rgb=(0, 0, 0), out=None, layers=(), lighting=None, face_layers: bool = False) -> Frame:
+    """Render one frame, and the ``layers`` asked for (names of :data:`whugen.render.layers.FRAME_LAYERS`):
+    arrays, or with ``face_layers`` (the raster renderer) the per-face ones (instance, normals) as
+    :class:`whugen.render.layers.FaceLayer` s, which the render step's encoders read as they are.
     ``out`` (a :class:`whugen.render.raster.FrameBuffers`) lends the rasteriser its output arrays: the Frame
     then holds views of them, valid until the next frame rendered into them. ``lighting``: a sun, sky light
     and cast shadows (:class:`whugen.render.lighting.LightingConfig` or its mapping; None: unlit)."""
@@ -75,7 +79,7 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
     layers = tuple(x for x in layers if x in FRAME_LAYERS)
     rgb, depth, face, stats, lay = _render_once(scene, camera, renderer, background_rgb,
                                                 out if antialias == 1 else None, layers,
-                                                want_face=lighting is not None)
+                                                want_face=lighting is not None, face_layers=face_layers)
     if lighting is not None:
         from .lighting import apply_lighting
         stats["lit_share"] = float((apply_lighting(scene, camera, rgb, depth, face, lighting) == 1).mean())

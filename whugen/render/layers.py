@@ -11,7 +11,10 @@ normals    float16 (H, W, 3)        the surface's unit normal in the camera's Xr
 ========== ======================== ====================================================================
 
 Pixels that see nothing hold 0 in every layer (their depth is 0). Normals are per face: exact for the
-planar triangles of a mesh. Visibility, the fourth layer of ``--layers``, needs other views and is made by
+planar triangles of a mesh. The rasteriser writes a class and a face id per pixel; instance ids and normals,
+constant over each face, are :class:`FaceLayer` s (the face ids and a per-face table: 4 bytes a pixel for
+both instead of 10), made per pixel only where asked (``render_frame(..., face_layers=False)``, the
+default, or ``np.asarray``); the render step's encoders read them as they are. Visibility, the fourth layer of ``--layers``, needs other views and is made by
 crop and stereo (:mod:`whugen.steps.crop`).
 """
 from __future__ import annotations
@@ -76,6 +79,44 @@ def face_normals_camera(scene, camera) -> np.ndarray:
 
 
 @dataclass
+class FaceLayer:
+    """A layer constant over each face: the frame's face ids (int32 (H, W), -1 = nothing seen) and a table
+    of the faces' values ((M,) or (M, C)). ``values()`` or ``np.asarray`` gives the per-pixel array (0
+    where nothing is seen); ``shape`` and ``dtype`` are that array's."""
+
+    face_id: np.ndarray
+    table: np.ndarray
+
+    @property
+    def shape(self) -> tuple:
+        return self.face_id.shape + self.table.shape[1:]
+
+    @property
+    def dtype(self):
+        return self.table.dtype
+
+    def values(self, rows: slice = slice(None)) -> np.ndarray:
+        """The per-pixel values of ``rows`` (all by default)."""
+        f = self.face_id[rows]
+        if self.table.shape[0] == 0:
+            return np.zeros(f.shape + self.table.shape[1:], self.table.dtype)
+        hit = (f >= 0).reshape(f.shape + (1,) * (self.table.ndim - 1))
+        return np.where(hit, self.table[np.maximum(f, 0)], self.table.dtype.type(0))
+
+    def __array__(self, dtype=None, copy=None):
+        v = self.values()
+        return v if dtype is None else v.astype(dtype)
+
+    def resampled(self, face_id: np.ndarray) -> "FaceLayer":
+        return FaceLayer(face_id, self.table)
+
+
+def materialized(layers: dict) -> dict:
+    """``layers`` with every :class:`FaceLayer` made a per-pixel array."""
+    return {k: (v.values() if isinstance(v, FaceLayer) else v) for k, v in layers.items()}
+
+
+@dataclass
 class LayerInputs:
     """What the rasteriser's layer pass reads, per face and per material."""
 
@@ -100,12 +141,6 @@ class LayerInputs:
     def none(cls, scene) -> "LayerInputs":
         return cls(np.zeros(1, np.uint8), np.zeros(1, np.uint32), np.zeros((1, 3), np.uint16),
                    np.zeros((1, 1), np.uint8), np.zeros(max(1, len(scene.materials)), np.uint8))
-
-
-def layer_buffers(bufs, shape):
-    """(semantic uint16, instance uint32, normals as uint16 bits (H, W, 3)) arrays of ``bufs``."""
-    return (bufs.get("semantic", shape, np.uint16), bufs.get("instance", shape, np.uint32),
-            bufs.get("normals", shape + (3,), np.uint16))
 
 
 def layers_from_hits(scene, camera, face: np.ndarray, bary: np.ndarray | None, layers) -> dict:

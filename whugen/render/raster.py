@@ -18,7 +18,7 @@ import numba as nb
 import numpy as np
 
 from ..buffers import FrameBuffers  # noqa: F401 - the render's callers import it from here
-from .layers import LayerInputs, layer_buffers
+from .layers import FaceLayer, LayerInputs, materialized
 from .shading import face_params_tab, face_tables, shade_params, texel_label
 
 TILE_PX = 64
@@ -180,12 +180,12 @@ def bin_triangles(faces, su, sv, sz, width, height, tile):
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out, want_face,
                  covered, shade_rgb, ftab, itab, face_material, atlas, bg, rgb_flat,
-                 want_layers, face_class, face_inst, face_nrm, label_atlas, mat_labelled, sem_out, inst_out, nrm_out):
+                 want_layers, face_class, label_atlas, mat_labelled, sem_out):
     """Rasterise every screen tile (one thread each) and, if ``shade_rgb``, colour its pixels at once
     while the tile's triangles are hot in cache. ``rgb_flat`` is the (H * W, 3) view of the RGB image.
 
-    With ``want_layers`` it also writes each pixel's class (the face's, or its material's texel label),
-    instance id and normal (the face's, as half-float bits, already in the camera frame and facing it)."""
+    With ``want_layers`` it also writes each pixel's class (the face's, or its material's texel label); the
+    layers that are constant over a face come from the face ids (``want_face``, :class:`FaceLayer`)."""
     ntx = (width + tile - 1) // tile
     nty = (height + tile - 1) // tile
     for t in nb.prange(ntx * nty):
@@ -269,13 +269,9 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
         last = -1
         n_cov = 0
         P = face_params_tab(0, ftab, itab)
-        # the winner face's layer values, gathered when the face changes (every dozen pixels or so)
+        # the winner face's class, gathered when the face changes (every dozen pixels or so)
         f_cls = np.uint16(0)
         f_lab = False
-        f_inst = np.uint32(0)
-        n0 = np.uint16(0)
-        n1 = np.uint16(0)
-        n2 = np.uint16(0)
         for py in range(Y0, Y1 + 1):
             for px in range(X0, X1 + 1):
                 f = fb[py - Y0, px - X0]
@@ -285,10 +281,6 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                     depth_out[py, px] = 0.0
                     if want_layers:
                         sem_out[py, px] = 0
-                        inst_out[py, px] = 0
-                        nrm_out[py, px, 0] = 0
-                        nrm_out[py, px, 1] = 0
-                        nrm_out[py, px, 2] = 0
                     if shade_rgb:
                         o = py * width + px
                         rgb_flat[o, 0] = bg[0]
@@ -303,10 +295,6 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                     if want_layers:
                         f_cls = face_class[f]
                         f_lab = mat_labelled[face_material[f]] != 0
-                        f_inst = face_inst[f]
-                        n0 = face_nrm[f, 0]
-                        n1 = face_nrm[f, 1]
-                        n2 = face_nrm[f, 2]
                 b1 = wb1[py - Y0, px - X0]
                 b2 = wb2[py - Y0, px - X0]
                 if want_layers:
@@ -316,10 +304,6 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                         if lab > 0:
                             cls = lab
                     sem_out[py, px] = cls
-                    inst_out[py, px] = f_inst
-                    nrm_out[py, px, 0] = n0
-                    nrm_out[py, px, 1] = n1
-                    nrm_out[py, px, 2] = n2
                 if shade_rgb:
                     shade_params(P, 1.0 - b1 - b2, b1, b2, atlas, rgb_flat, py * width + px)
         covered[t] = n_cov
@@ -390,10 +374,12 @@ def clip_near(scene, sz):
 
 
 def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX,
-              want_face_id: bool = False, out=None, layers=()):
+              want_face_id: bool = False, out=None, layers=(), face_layers: bool = False):
     """Render one camera: (rgb uint8 (H, W, 3) or None, depth float32 m (0 = nothing),
     face id int32 (-1 = nothing; None unless ``want_face_id``), stats with the covered share, the requested
-    ``layers`` as a dict (see :mod:`whugen.render.layers`)).
+    ``layers`` as a dict (see :mod:`whugen.render.layers`): arrays, or with ``face_layers`` the instance
+    and normal layers as :class:`FaceLayer` s of the frame's face ids (the face ids of ``scene``, or of the
+    near-clipped copy the camera needed: the FaceLayer's table is that scene's).
 
     ``out``: a :class:`FrameBuffers` whose arrays are filled instead of new ones (every pixel is written),
     for a caller that renders frame after frame and is done with each before the next."""
@@ -409,32 +395,28 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
     bbox, offsets, items, skipped = bin_triangles(scene.faces, su, sv, sz, W, H, tile)
     bufs = out if out is not None else FrameBuffers()
     depth = bufs.get("depth", (H, W), np.float32)
-    face_id = bufs.get("face", (H, W) if want_face_id else (1, 1), np.int32)
-    rgb = bufs.get("rgb", (H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
     want_layers = bool(layers)
-    sem, inst, nrm = layer_buffers(bufs, (H, W) if want_layers else (1, 1))
+    want_face = want_face_id or want_layers
+    face_id = bufs.get("face", (H, W) if want_face else (1, 1), np.int32)
+    rgb = bufs.get("rgb", (H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
+    sem = bufs.get("semantic", (H, W) if want_layers else (1, 1), np.uint16)
+    li = LayerInputs.of(scene, camera) if want_layers else LayerInputs.none(scene)
     if scene.n_faces == 0:      # nothing to draw (face_params needs a face to exist)
         depth[:] = 0
         face_id[:] = -1
         rgb[:] = np.asarray(background_rgb, np.uint8)
-        for a in (sem, inst, nrm):
-            a[:] = 0
-        return (rgb if shade_rgb else None), depth, (face_id if want_face_id else None), \
-            {"skipped_near_triangles": 0, "coverage": 0.0}, _pick(layers, sem, inst, nrm)
-    li = LayerInputs.of(scene, camera) if want_layers else LayerInputs.none(scene)
-    ntiles = ((W + tile - 1) // tile) * ((H + tile - 1) // tile)
-    covered = np.zeros(ntiles, np.int64)
-    ftab, itab = face_tables(scene)
-    raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face_id,
-                 covered, shade_rgb, ftab, itab, scene.face_material, scene.atlas,
-                 np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3),
-                 want_layers, li.face_class, li.face_instance, li.face_normal16, li.label_atlas,
-                 li.mat_labelled, sem, inst, nrm)
-    return (rgb if shade_rgb else None), depth, (face_id if want_face_id else None), \
-        {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}, \
-        _pick(layers, sem, inst, nrm)
-
-
-def _pick(layers, sem, inst, nrm) -> dict:
-    got = {"semantic": sem, "instance": inst, "normals": nrm.view(np.float16) if nrm.dtype == np.uint16 else nrm}
-    return {k: got[k] for k in layers}
+        sem[:] = 0
+        stats = {"skipped_near_triangles": 0, "coverage": 0.0}
+    else:
+        ntiles = ((W + tile - 1) // tile) * ((H + tile - 1) // tile)
+        covered = np.zeros(ntiles, np.int64)
+        ftab, itab = face_tables(scene)
+        raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face,
+                     covered, shade_rgb, ftab, itab, scene.face_material, scene.atlas,
+                     np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3),
+                     want_layers, li.face_class, li.label_atlas, li.mat_labelled, sem)
+        stats = {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}
+    got = {"semantic": sem, "instance": FaceLayer(face_id, li.face_instance),
+           "normals": FaceLayer(face_id, li.face_normal16.view(np.float16))}
+    lay = {k: got[k] for k in layers}
+    return (rgb if shade_rgb else None), depth, (face_id if want_face_id else None), stats, (lay if face_layers else materialized(lay))

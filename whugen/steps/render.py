@@ -34,7 +34,7 @@ from ..formats.atomic import (atomic_write_bytes, atomic_write_text, copy_task_c
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
 from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
 from ..formats.png import default_threads
-from ..render.layers import LAYER_FILES, layer_folders, parse_layers
+from ..render.layers import LAYER_FILES, FaceLayer, layer_folders, parse_layers
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 
@@ -193,18 +193,24 @@ def _encode_layers(fr, paths, bufs=None) -> dict:
     threads) make the file's pieces, ``join(their results)`` its bytes (``bufs``: the task's FrameBuffers,
     taken in its own thread, for the packed instances)."""
     from ..formats.images import encode_png
+    from ..formats.png import encode_instances_png
+    from ..render.layers import FaceLayer
     work = {}
     if "instance" in fr.layers:
         sem = fr.layers.get("semantic")
         if sem is None:
             raise WhugenError("the instance layer is written with its class: render the semantic layer too")
-        keep = None if bufs is None else bufs.get("instances_rgb16", sem.shape + (3,), np.uint16)
-        work[paths["instance"]] = _one_call(lambda: encode_png(instance_rgb16(sem, fr.layers["instance"], keep),
-                                                               str(paths["instance"]), 1, "fast"))
+        inst = fr.layers["instance"]
+        if isinstance(inst, FaceLayer):     # the rasteriser's face ids: coded without a per-pixel image
+            work[paths["instance"]] = _one_call(lambda: encode_instances_png(sem, inst, 1))
+        else:
+            keep = None if bufs is None else bufs.get("instances_rgb16", sem.shape + (3,), np.uint16)
+            work[paths["instance"]] = _one_call(lambda: encode_png(instance_rgb16(sem, inst, keep),
+                                                                   str(paths["instance"]), 1, "runs"))
     if "normals" in fr.layers:
         work[paths["normals"]] = _exr_work(fr.layers["normals"], paths["normals"])
     if "semantic" in fr.layers:
-        work[paths["semantic"]] = _one_call(lambda: encode_png(fr.layers["semantic"], str(paths["semantic"]), 1, "fast"))
+        work[paths["semantic"]] = _one_call(lambda: encode_png(fr.layers["semantic"], str(paths["semantic"]), 1, "runs"))
     return work
 
 
@@ -315,7 +321,7 @@ def _render_one(ctx, name):
     if isinstance(scene, TiledScene):          # only the tiles this camera can see (and what can shade them)
         scene = scene.for_camera(cam, shadow_margin_m(scene, st.lighting))
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
-                      layers=st.layers, lighting=st.lighting)
+                      layers=st.layers, lighting=st.lighting, face_layers=True)
     if scene is not ctx["scene"]:   # a tiled store's merged geometry for this camera: freed before the encoders
         del scene
         release_freed_memory()
@@ -390,7 +396,15 @@ def to_distorted_grid(fr, lens_cam, pinhole) -> None:
     mu, mv = lens_cam.from_pinhole_maps(pinhole)
     fr.rgb = cv2.remap(np.ascontiguousarray(fr.rgb), mu, mv, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
     fr.depth_m = nearest_resample(fr.depth_m, mu, mv)
-    fr.layers = {k: nearest_resample(a, mu, mv) for k, a in fr.layers.items()}
+    faces = {}                      # the FaceLayers' shared face ids, resampled once
+
+    def resampled(a):
+        if not isinstance(a, FaceLayer):
+            return nearest_resample(a, mu, mv)
+        if id(a.face_id) not in faces:
+            faces[id(a.face_id)] = nearest_resample(a.face_id, mu, mv)
+        return a.resampled(faces[id(a.face_id)])
+    fr.layers = {k: resampled(a) for k, a in fr.layers.items()}
     fr.stats["coverage"] = float((fr.depth_m > 0).mean())
     fr.stats["empty_share"] = 1.0 - fr.stats["coverage"]
 
@@ -407,7 +421,10 @@ def _cut_far(fr, far_m: float, background_rgb) -> None:
         fr.depth_m[far] = 0.0
         fr.rgb[far] = np.asarray(background_rgb, np.uint8)
         for a in fr.layers.values():
-            a[far] = 0
+            if isinstance(a, FaceLayer):
+                a.face_id[far] = -1
+            else:
+                a[far] = 0
 
 
 def scene_identity(scene) -> str:
