@@ -72,10 +72,23 @@ def face_normals_camera(scene, camera) -> np.ndarray:
     n = scene._cache.get("face_normals")
     if n is None:
         n = scene._cache["face_normals"] = face_normals_world(scene.vertices, scene.faces)
-    v0 = scene.vertices[scene.faces[:, 0]].astype(np.float64)
-    s = np.einsum("ij,ij->i", camera.C_world[None, :] - v0, n)
-    nc = np.where((s < 0)[:, None], -n, n) @ camera.Rwc
-    return nc
+    out = np.empty(n.shape, np.float64)
+    _normals_to_camera(n, scene.vertices, scene.faces, np.asarray(camera.C_world, np.float64),
+                       np.ascontiguousarray(camera.Rwc, np.float64), out)
+    return out
+
+
+@nb.njit(cache=True, parallel=True)
+def _normals_to_camera(n, vertices, faces, C, Rwc, out):
+    """out[i] = n[i] @ Rwc, negated where the camera centre C is behind face i's plane (through its vertex
+    0): the per-face sign and rotation in one pass over the faces."""
+    for i in nb.prange(n.shape[0]):
+        v = faces[i, 0]
+        s = ((C[0] - np.float64(vertices[v, 0])) * n[i, 0] + (C[1] - np.float64(vertices[v, 1])) * n[i, 1]
+             + (C[2] - np.float64(vertices[v, 2])) * n[i, 2])
+        g = -1.0 if s < 0 else 1.0
+        for k in range(3):
+            out[i, k] = g * (n[i, 0] * Rwc[0, k] + n[i, 1] * Rwc[1, k] + n[i, 2] * Rwc[2, k])
 
 
 @dataclass
@@ -133,7 +146,10 @@ class LayerInputs:
         if lab is None:
             lab, flags = np.zeros((1, 1), np.uint8), np.zeros(len(mats), np.uint8)
         else:
-            flags = np.array([bool(lab[y:y + h, x:x + w].any()) for x, y, w, h in mats[:, :4]], np.uint8)
+            flags = scene._cache.get("mat_labelled")
+            if flags is None:       # per scene: which materials paint labels on their texels
+                flags = scene._cache["mat_labelled"] = np.array(
+                    [bool(lab[y:y + h, x:x + w].any()) for x, y, w, h in mats[:, :4]], np.uint8)
         n16 = face_normals_camera(scene, camera).astype(np.float16).view(np.uint16)
         return cls(scene.face_class, scene.face_instance, np.ascontiguousarray(n16), lab, flags)
 

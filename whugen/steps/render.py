@@ -196,6 +196,8 @@ def _encode_layers(fr, paths, bufs=None) -> dict:
     from ..formats.png import encode_instances_png
     from ..render.layers import FaceLayer
     work = {}
+    if "normals" in fr.layers:      # first: the largest file, written while the others still encode
+        work[paths["normals"]] = _exr_work(fr.layers["normals"], paths["normals"])
     if "instance" in fr.layers:
         sem = fr.layers.get("semantic")
         if sem is None:
@@ -207,8 +209,6 @@ def _encode_layers(fr, paths, bufs=None) -> dict:
             keep = None if bufs is None else bufs.get("instances_rgb16", sem.shape + (3,), np.uint16)
             work[paths["instance"]] = _one_call(lambda: encode_png(instance_rgb16(sem, inst, keep),
                                                                    str(paths["instance"]), 1, "runs"))
-    if "normals" in fr.layers:
-        work[paths["normals"]] = _exr_work(fr.layers["normals"], paths["normals"])
     if "semantic" in fr.layers:
         work[paths["semantic"]] = _one_call(lambda: encode_png(fr.layers["semantic"], str(paths["semantic"]), 1, "runs"))
     return work
