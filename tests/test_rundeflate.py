@@ -96,3 +96,18 @@ def test_a_normal_map_kept_as_face_ids_writes_the_same_file():
         a = np.asarray(layer)
         assert a.dtype == np.float16 and a.shape == (h, w, 3) and (a[fid < 0] == 0).all()
         assert encode_exr(layer, threads=1) == encode_exr(a, threads=1)
+    # a face a pixel, each of random bits: no runs, the chunks stored raw (their words gathered from the table)
+    fid = rng.integers(-1, 4000, size=(20, 37)).astype(np.int32)
+    table = (rng.integers(0, 65536, size=(4000, 3)) & 0x7BFF).astype(np.uint16).view(np.float16)
+    layer = FaceLayer(fid, table)
+    assert len(_run_deflate((fid, table.view(np.uint16)), np.array([2, 1, 0]), 0, 16)) >= 2 * 16 * 37 * 3
+    assert encode_exr(layer, threads=1) == encode_exr(np.asarray(layer), threads=1)
+    assert np.array_equal(read_exr_bits(encode_exr(layer, threads=1)), np.asarray(layer).view(np.uint16))
+
+
+def read_exr_bits(data: bytes) -> np.ndarray:
+    import tempfile
+    from pathlib import Path
+    with tempfile.TemporaryDirectory() as d:
+        (Path(d) / "a.exr").write_bytes(data)
+        return read_exr(Path(d) / "a.exr").view(np.uint16)

@@ -231,9 +231,8 @@ def _deflate(pred, rle: bool) -> bytes:
 
 def _face_words(src, y0, y1) -> np.ndarray:
     """Lines [y0, y1) of a FaceLayer's (face ids, uint16 table) as (y1 - y0, W, C) words."""
-    f = src[0][y0:y1]
-    return np.where((f >= 0)[:, :, None], src[1][np.maximum(f, 0)], np.uint16(0)) if len(src[1]) else \
-        np.zeros(f.shape + (src[1].shape[1],), np.uint16)
+    from ..render.layers import FaceLayer
+    return FaceLayer(src[0], src[1]).values(slice(y0, y1))
 
 
 def _chunk(src, order, y0, y1, rle: bool = False):

@@ -109,12 +109,15 @@ class FaceLayer:
         return self.table.dtype
 
     def values(self, rows: slice = slice(None)) -> np.ndarray:
-        """The per-pixel values of ``rows`` (all by default)."""
-        f = self.face_id[rows]
-        if self.table.shape[0] == 0:
-            return np.zeros(f.shape + self.table.shape[1:], self.table.dtype)
-        hit = (f >= 0).reshape(f.shape + (1,) * (self.table.ndim - 1))
-        return np.where(hit, self.table[np.maximum(f, 0)], self.table.dtype.type(0))
+        """The per-pixel values of ``rows`` (all by default), gathered in one compiled pass."""
+        f = np.ascontiguousarray(self.face_id[rows], np.int32)
+        t = self.table
+        out = np.zeros(f.shape + t.shape[1:], t.dtype)
+        if t.shape[0] and f.size:
+            raw = np.dtype(f"u{t.dtype.itemsize}")     # the values' bits (float16 included)
+            _gather(f, np.ascontiguousarray(t).view(raw).reshape(t.shape[0], -1),
+                    out.view(raw).reshape(f.shape + (-1,)))
+        return out
 
     def __array__(self, dtype=None, copy=None):
         v = self.values()
@@ -122,6 +125,19 @@ class FaceLayer:
 
     def resampled(self, face_id: np.ndarray) -> "FaceLayer":
         return FaceLayer(face_id, self.table)
+
+
+@nb.njit(cache=True, parallel=True)
+def _gather(face_id, table, out):
+    """out[y, x] = table[face_id[y, x]] (rows of C values), left as it is (zeros) where the id is -1."""
+    H, W = face_id.shape
+    C = table.shape[1]
+    for y in nb.prange(H):
+        for x in range(W):
+            f = face_id[y, x]
+            if f >= 0:
+                for c in range(C):
+                    out[y, x, c] = table[f, c]
 
 
 def materialized(layers: dict) -> dict:
