@@ -72,3 +72,51 @@ def test_windows_decode_into_a_given_array():
         assert np.array_equal(out, img[100:650, 7:80])
         with pytest.raises(TypeError):
             decode_png_rows(data, 100, 650, x0=7, x1=81, out=out)
+
+
+def _label_maps():
+    """Blocky label maps as the layers are (constant over objects), in every kind the "runs" strategy
+    codes: 16-bit grey, 8-bit grey, 16-bit RGB; widths that fill 64-bit words and widths that do not."""
+    rng = np.random.default_rng(9)
+    for h, w in ((600, 260), (300, 131), (3, 1), (257, 16)):
+        blocks = rng.integers(0, 2000, size=(-(-h // 7), -(-w // 5)))
+        lab = np.repeat(np.repeat(blocks, 7, 0), 5, 1)[:h, :w]
+        lab[rng.random((h, w)) < 0.01] = 65535
+        yield lab.astype(np.uint16)
+        yield (lab % 251).astype(np.uint8)
+        yield np.stack([lab, lab * 7, lab ^ 0x5A5A], -1).astype(np.uint16)
+
+
+@pytest.mark.parametrize("img", list(_label_maps()), ids=lambda a: f"{a.dtype}{a.shape}")
+def test_run_coded_label_maps_read_back_exactly(img):
+    """The "runs" strategy's PNGs read back by Pillow (grey), OpenCV and whugen's band decoder (its band
+    layout is the others'), on whole arrays and on a strided window (coded byte by byte)."""
+    for a in (img, img[1:, 1:]) if img.shape[1] > 1 else (img,):
+        data = encode_png_fast(a, threads=2, strategy="runs")
+        if a.ndim == 2:                                      # (Pillow reads 16-bit RGB as 8-bit)
+            assert np.array_equal(np.array(Image.open(io.BytesIO(data))).astype(a.dtype), a)
+        cvimg = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert np.array_equal(cvimg, a[:, :, ::-1] if a.ndim == 3 else a)
+        assert np.array_equal(decode_png_rows(data), a)
+    assert encode_png_fast(img, threads=1, strategy="runs") == encode_png_fast(img, threads=3, strategy="runs")
+
+
+def test_instances_png_from_face_ids_is_the_packed_images():
+    """The Instances/ PNG made from the class map and a FaceLayer of instance ids (no packed image) is byte
+    for byte the run-coded PNG of the packed image (class, id >> 16, id & 0xFFFF)."""
+    from whugen.formats.png import encode_instances_png
+    from whugen.render.layers import FaceLayer
+    from whugen.steps.render import instance_rgb16
+    rng = np.random.default_rng(10)
+    for h, w in ((520, 97), (16, 64), (1, 1)):
+        fid = np.repeat(np.repeat(rng.integers(-1, 300, size=(-(-h // 6), -(-w // 4))), 6, 0), 4, 1)[:h, :w]
+        fid = np.ascontiguousarray(fid, np.int32)
+        sem = rng.integers(0, 12, size=300).astype(np.uint16)[np.maximum(fid, 0)] * (fid >= 0)
+        sem[rng.random((h, w)) < 0.02] = 3                   # texel labels inside a face
+        table = rng.integers(0, 2**32, size=300, dtype=np.uint64).astype(np.uint32)
+        layer = FaceLayer(fid, table)
+        packed = instance_rgb16(sem.astype(np.uint16), np.asarray(layer))
+        data = encode_instances_png(sem.astype(np.uint16), layer, threads=2)
+        assert data == encode_png_fast(packed, threads=1, strategy="runs")
+        cvimg = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)[:, :, ::-1]
+        assert np.array_equal(cvimg, np.asarray(packed).astype(np.uint16))

@@ -3,7 +3,8 @@
 Writing: rows are cut into fixed bands of ``BAND_ROWS`` rows. Inside a band every row is filtered with
 PNG's 'Up' filter; the first row of a band is stored unfiltered ('None'), so a band depends on no other.
 Each band is deflated on its own in a thread (RGB: one Huffman-only block by whugen's numba block writer,
-:mod:`.deflate`; 16-bit maps: zlib-ng level 2, whose string matching pays on smooth depth rows; both
+:mod:`.deflate`; 16-bit maps: zlib-ng level 2, whose string matching pays on smooth depth rows; label maps,
+strategy "runs": a run block made from the pixels that differ from the row above, :mod:`.deflate` too; all
 release the GIL), and the raw deflate streams are joined with sync flushes into one valid zlib stream
 (as pigz does). The band size is fixed,
 not tied to the thread count, so the bytes are the same whatever the number of threads. Any PNG reader
