@@ -14,13 +14,17 @@ horizontal surface keep its texture colour. The factor is taken in steps of 1/25
 shadow) and colours are rounded and clamped to 0-255.
 
 Shadows are computed exactly, by ray, with a shadow map only to find candidates: the scene is rasterised
-(face ids and depths) from far along the sun direction over the frame's visible points, its texels two
-pixels on the ground whatever the sun's elevation (its rows run along the sun's azimuth); for each pixel the
+(face ids and depths) from far along the sun direction over the frame's visible points (or once for a run
+of a strip's frames: :func:`flight_shadow_map`), its texels two pixels square on the ground whatever the
+sun's azimuth and elevation (its image plane is horizontal, its rows along the scene's X); for each pixel the
 faces of the 3 x 3 texels around the point's own that are nearer the sun than the point are tested with an
 exact ray-triangle intersection (float64, plane first, then Moller-Trumbore) from the point toward the sun,
 ignoring hits closer than ``SHADOW_EPS_M`` (the point's own surface). Where a face's plane is crossed in
 front of the point just outside the face (a near miss), the faces round its corners are tested too: the
-occluder may be a thin wedge of a face, at a silhouette vertex, that no texel showed. There is no depth
+occluder may be a thin wedge of a face, at a silhouette vertex, that no texel showed. A pixel whose texel
+shows its own face, among faces that cannot shade that face (each on the far side of its plane from the
+sun, as a flat ground's or a roof's neighbours are), needs no test: that is decided once per texel, exactly
+as the tests would decide it. There is no depth
 bias, so no acne and no peter-panning; what can be missed is an occluder narrower than a texel that is not
 next to one the texels show. The sun's position may also come from a date and time over the scene
 (:func:`resolve_sun`, NOAA's solar position equations, the scene's latitude through pyproj).
@@ -218,30 +222,107 @@ def face_unit_normals(scene) -> np.ndarray:
     return n
 
 
-def shadow_camera(camera, points_world: np.ndarray, sun: np.ndarray, texel_m: float):
-    """A pinhole far out along the sun direction looking back at the points' centre (nearly orthographic:
-    its rays spread by < 1e-5 rad a metre), covering every point, its texels ``texel_m`` on the ground:
-    across the sun's azimuth ``texel_m`` wide, along it ``texel_m sin(elevation)`` (image rows run along the
-    azimuth), so a low sun's long shadows are resolved as finely as a high sun's."""
-    import dataclasses
+def shadow_camera(points_world: np.ndarray, sun: np.ndarray, texel_m: float):
+    """A pinhole far out along the sun direction (its rays spread by < 1e-5 rad a metre), covering every
+    point, with a horizontal image plane (a nadir rotation, its principal point far off the image): its
+    texels are ``texel_m`` x ``texel_m`` on the ground at the points' mean height whatever the sun's azimuth
+    and elevation, and its columns and rows run along the scene's X and Y, so that a view's or a strip's
+    footprint fills the map (a low sun's long shadows are resolved as finely as a high sun's). Its z-depth
+    is the height of the eye above a point, which orders the points along each of its rays as the distance
+    from the sun does."""
     from ..camera import Camera
     c = points_world.mean(axis=0)
-    eye = c + sun * SHADOW_CAMERA_DISTANCE_M
-    horiz = np.array([sun[0], sun[1], 0.0])
-    sin_el = float(sun[2])
-    up = horiz / np.linalg.norm(horiz) if np.linalg.norm(horiz) > 1e-6 else np.array([0.0, 1.0, 0.0])
-    probe = Camera.look_at(eye, c, 1.0, 1, 1, up=up)
-    Xc = probe.world_to_camera(points_world)
-    ext = np.abs(Xc[:, :2]).max(axis=0) + 2.0 * texel_m
-    fx = SHADOW_CAMERA_DISTANCE_M / texel_m
-    fy = fx / max(sin_el, 0.05) if np.linalg.norm(horiz) > 1e-6 else fx
-    w, h = 2.0 * ext[0] * fx / SHADOW_CAMERA_DISTANCE_M, 2.0 * ext[1] * fy / SHADOW_CAMERA_DISTANCE_M
-    big = max(w, h) / MAX_SHADOW_PX
-    if big > 1.0:                   # a wide view: coarser texels rather than a huge map
-        fx, fy, w, h = fx / big, fy / big, w / big, h / big
-    w, h = max(int(math.ceil(w)), 3), max(int(math.ceil(h)), 3)
-    cam = Camera.look_at(eye, c, fx, w, h, up=up)
-    return dataclasses.replace(cam, fy_px=fy)
+    # far out, and at least 1 km above the highest point however low the sun
+    dist = max(SHADOW_CAMERA_DISTANCE_M, (float(points_world[:, 2].max() - c[2]) + 1000.0) / float(sun[2]))
+    eye = c + sun * dist
+    for _ in range(2):                  # a wide view: coarser texels rather than a huge map
+        f = float(eye[2] - c[2]) / texel_m
+        u, v, _ = Camera(np.eye(3), eye, f, 0.0, 0.0, 1, 1).project(points_world)
+        w, h = float(u.max() - u.min()) + 5.0, float(v.max() - v.min()) + 5.0
+        big = max(w, h) / MAX_SHADOW_PX
+        if big <= 1.0:
+            break
+        texel_m *= big * (1.0 + 1e-9)
+    return Camera(np.eye(3), eye, f, 2.0 - float(u.min()), 2.0 - float(v.min()), max(int(math.ceil(w)), 3),
+                  max(int(math.ceil(h)), 3))
+
+
+@dataclass
+class ShadowMap:
+    """The scene seen from the sun over a set of points (a view's, or a strip's: :func:`flight_shadow_map`),
+    to find each point's shadow candidates: the faces (int32, -1 none) and z-depths (float32, m) of the
+    sun's pinhole (:func:`shadow_camera`), per texel ``flags`` (bit 0: its 3 x 3 show one face or none;
+    bit 1: no face its 3 x 3 show can shade a point of its own face) and ``nearest`` (the least depth of
+    the faces its 3 x 3 show)."""
+
+    camera: object
+    face: np.ndarray
+    depth: np.ndarray
+    flags: np.ndarray
+    nearest: np.ndarray
+    sun: tuple
+
+    def covers(self, points_world: np.ndarray) -> bool:
+        """Whether every point falls on the map one texel in from its border (its 3 x 3 inside)."""
+        u, v, d = self.camera.project(points_world)
+        h, w = self.face.shape
+        return bool(((d > 0) & (u >= 0.5) & (u < w - 1.5) & (v >= 0.5) & (v < h - 1.5)).all())
+
+
+def make_shadow_map(scene, points_world: np.ndarray, sun: np.ndarray, texel_m: float, out=None) -> ShadowMap:
+    """The :class:`ShadowMap` over ``points_world`` (texels ``texel_m`` on the ground), its arrays from
+    ``out`` (a FrameBuffers; None: its own)."""
+    from .raster import FrameBuffers, rasterize
+    scam = shadow_camera(points_world, sun, texel_m)
+    out = out if out is not None else FrameBuffers()
+    _, smd, sm, _, _ = rasterize(scene, scam, shade_rgb=False, want_face_id=True, out=out)
+    flags = out.get("shadow_flags", sm.shape, np.uint8)
+    nearest = out.get("shadow_nearest", sm.shape, np.float32)
+    _neighbourhoods(sm, smd, face_edges(scene), face_unit_normals(scene), np.asarray(sun, np.float64),
+                    SHADOW_EPS_M, flags, nearest)
+    return ShadowMap(scam, sm, smd, flags, nearest, tuple(float(x) for x in sun))
+
+
+def view_points(camera, depth_m: np.ndarray, face_id: np.ndarray):
+    """A rendered view's points on a coarse grid (and its border), and their median z-depth (None, None
+    where it sees nothing): a view's shadow map's extent and texel."""
+    H, W = depth_m.shape
+    step = max(1, int(math.sqrt(depth_m.size / 40000)))
+    rr = np.r_[np.arange(0, H, step), H - 1]
+    cc = np.r_[np.arange(0, W, step), W - 1]
+    d = depth_m[np.ix_(rr, cc)].astype(np.float64)
+    ok = face_id[np.ix_(rr, cc)] >= 0
+    if not ok.any():
+        return None, None
+    vv, uu = np.nonzero(ok)
+    return camera.backproject(cc[uu].astype(np.float64), rr[vv].astype(np.float64), d[vv, uu]), float(
+        np.median(d[ok]))
+
+
+def footprint_points(cameras, z_lo: float, z_hi: float):
+    """The points where the corner rays (pixel edges) of every camera meet the heights ``z_lo`` and
+    ``z_hi``: every point between those heights that one of the cameras sees lies in their convex hull.
+    None where a camera is not above ``z_hi`` or a corner ray does not look down by at least 5 degrees."""
+    out = []
+    for cam in cameras:
+        W, H = cam.width, cam.height
+        d = cam.rays(np.array([-0.5, W - 0.5, W - 0.5, -0.5]), np.array([-0.5, -0.5, H - 0.5, H - 0.5]))
+        down = -d[:, 2] / np.linalg.norm(d, axis=1)
+        if not cam.C_world[2] > z_hi or not (down > math.sin(math.radians(5.0))).all():
+            return None
+        for z in (z_lo, z_hi):
+            out.append(cam.C_world + d * ((z - cam.C_world[2]) / d[:, 2])[:, None])
+    return np.concatenate(out)
+
+
+def flight_shadow_map(scene, cameras, sun: np.ndarray, texel_m: float) -> ShadowMap | None:
+    """One :class:`ShadowMap` for several views (a run of a strip's images, made once and lit from
+    frame after frame): over everything those cameras can see between the scene's lowest and highest
+    points; None where a camera looks too far sideways for that to be bounded."""
+    if scene.n_faces == 0:
+        return None
+    pts = footprint_points(cameras, float(scene.bounds[0, 2]), float(scene.bounds[1, 2]))
+    return None if pts is None else make_shadow_map(scene, pts, sun, texel_m)
 
 
 @nb.njit(cache=True, inline="always")
@@ -300,35 +381,62 @@ def _candidates(sm, smd, iu, iv, g, lim, cand):
 
 
 @nb.njit(parallel=True, cache=True)
-def _neighbourhoods(sm, smd, uni, mind):
-    """uni[j, i] = 1 where the 3 x 3 texels around (j, i) show one face (or none); mind: their nearest sun
-    depth among those showing a face (border texels: 0, never read)."""
+def _neighbourhoods(sm, smd, E, N, s, eps, flags, nearest):
+    """Per texel (j, i): flags bit 0 where its 3 x 3 show one face (or none); bit 1 where no face its 3 x 3
+    show can shade a point of its own face c: each lies on the far side of c's plane from the sun, or
+    within half of ``eps`` |n . s| in front of it (a ray from a point of c toward the sun is then that far
+    above the plane only after ``eps``, whose hits are the point's own surface), and c faces the sun by
+    at least |n . s| > 0.1 (so that a point a depth map's rounding puts off c's plane still gets no hit
+    there); nearest: the least sun depth among its 3 x 3 showing a face (border texels: 0, never read)."""
     h, w = sm.shape
     for j in nb.prange(h):
         for i in range(w):
             if j == 0 or i == 0 or j == h - 1 or i == w - 1:
-                uni[j, i] = 0
-                mind[j, i] = 0.0
+                flags[j, i] = 0
+                nearest[j, i] = 0.0
                 continue
-            q = sm[j, i]
+            c = sm[j, i]
             same = True
             m = np.inf
             for a in range(j - 1, j + 2):
                 for b in range(i - 1, i + 2):
-                    same = same and sm[a, b] == q
+                    same = same and sm[a, b] == c
                     if sm[a, b] >= 0 and smd[a, b] < m:
                         m = smd[a, b]
-            uni[j, i] = 1 if same else 0
-            mind[j, i] = m
+            nearest[j, i] = m
+            fl = 1 if same else 0
+            if c >= 0:
+                ns = N[c, 0] * s[0] + N[c, 1] * s[1] + N[c, 2] * s[2]
+                clear = same or abs(ns) > 0.1
+                if not same and clear:
+                    sg = 1.0 if ns > 0 else -1.0
+                    lim = 0.5 * eps * abs(ns)
+                    off = N[c, 0] * E[c, 0] + N[c, 1] * E[c, 1] + N[c, 2] * E[c, 2]
+                    last = c
+                    for a in range(j - 1, j + 2):
+                        for b in range(i - 1, i + 2):
+                            q = sm[a, b]
+                            if q < 0 or q == c or q == last or not clear:
+                                continue
+                            last = q
+                            h0 = N[c, 0] * E[q, 0] + N[c, 1] * E[q, 1] + N[c, 2] * E[q, 2] - off
+                            h1 = h0 + N[c, 0] * E[q, 3] + N[c, 1] * E[q, 4] + N[c, 2] * E[q, 5]
+                            h2 = h0 + N[c, 0] * E[q, 6] + N[c, 1] * E[q, 7] + N[c, 2] * E[q, 8]
+                            if sg * h0 > lim or sg * h1 > lim or sg * h2 > lim:
+                                clear = False
+                if clear:
+                    fl |= 2
+            flags[j, i] = fl
 
 
 @nb.njit(parallel=True, cache=True)
-def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, uni, mind, sR_cw, sC, sf, sfy, sx0, sy0, E, PL, FW,
+def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sR_cw, sC, sf, sfy, sx0, sy0, E, PL, FW,
            ring_ptr, ring, k_lit, k_dark, s, shadows, eps, tol, lit_out):
     """Multiply every covered pixel's colour by its face's lighting factor (k / 256: lit or in shadow);
     lit_out[v, u] = 1 where the sun reaches the point, 0 in shadow, 2 where nothing is. The point is tested
     exactly against the faces of the shadow-map texels around it that are nearer the sun than it (by more
-    than ``tol``; a face is never in front of a point on itself), its own texel's face first.
+    than ``tol``; a face is never in front of a point on itself), its own texel's face first; none where
+    the texel shows the point's own face and no face around it can shade that face (``flags`` bit 1).
 
     The frame is walked in blocks of BLOCK_PX x BLOCK_PX pixels (one thread each), so that the shadow-map
     texels a block reads stay in cache; each block row in two passes: the points and their shadow-map places
@@ -391,9 +499,12 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, uni, mind, sR_cw, s
                     iv = IV[u - u0]
                     lim = SD[u - u0] - tol
                     q0 = sm[iv, iu]
-                    if uni[iv, iu]:         # the 3 x 3 shows one face (or none): one read decides
+                    fl = flags[iv, iu]
+                    if q0 == g and fl & 2:  # no face the 3 x 3 shows can shade the texel's own face
                         n_c = 0
-                        if q0 >= 0 and q0 != g and mind[iv, iu] < lim:
+                    elif fl & 1:            # the 3 x 3 shows one face (or none): one read decides
+                        n_c = 0
+                        if q0 >= 0 and q0 != g and nearest[iv, iu] < lim:
                             cand[0] = q0
                             n_c = 1
                     else:
@@ -455,7 +566,14 @@ def face_edges(scene) -> np.ndarray:
 
 def face_planes(scene, s) -> np.ndarray:
     """(F, 4) float64: (n, n . v0) / (n . s) of every face (n = e1 x e2), so that the ray P + t s meets its
-    plane at t = PL[3] - PL[:3] . P; a face parallel to the sun's rays gets t = -inf."""
+    plane at t = PL[3] - PL[:3] . P; a face parallel to the sun's rays gets t = -inf (cached for the last
+    sun)."""
+    key = ("face_planes", tuple(float(x) for x in s))
+    PL = scene._cache.get(key)
+    if PL is not None:
+        return PL
+    for k in [k for k in scene._cache if isinstance(k, tuple) and k[0] == "face_planes"]:
+        del scene._cache[k]             # another sun's
     E = face_edges(scene)
     ns = E[:, 9:12] @ s
     ok = np.abs(ns) > 1e-14
@@ -463,6 +581,7 @@ def face_planes(scene, s) -> np.ndarray:
     PL[ok, :3] = E[ok, 9:12] / ns[ok, None]
     PL[ok, 3] = E[ok, 12] / ns[ok]
     PL[~ok, 3] = -np.inf
+    scene._cache[key] = PL
     return PL
 
 
@@ -495,8 +614,9 @@ def face_factors(scene, cfg: "LightingConfig") -> tuple[np.ndarray, np.ndarray]:
 #: a face whose plane the ray crosses this far (m) in front of the point, just outside the face, makes the
 #: faces around it candidates too (nearer ones are the point's own surface's neighbours, as on a terrain)
 NEAR_MISS_T_M = 0.1
-#: a shadow-map texel is a candidate only when nearer the sun than the point by this much (m): its float32
-#: depths at 100 km come in 8 mm steps
+#: a shadow-map texel is a candidate only when nearer the sun than the point by this much (m along the ray):
+#: the map's depths are heights below its eye (a length along the ray times sin(elevation)), float32, in
+#: steps of at most 8 mm times sin(elevation)
 SHADOW_TOL_M = 0.03
 
 
@@ -512,42 +632,37 @@ def _shadow_bufs():
     return _SHADOW_BUFS
 
 
-def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, texel_m: float | None = None):
+def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, texel_m: float | None = None,
+                   shadow: ShadowMap | None = None):
     """Light a rendered frame in place (``rgb`` uint8, ``depth_m`` z-depth, ``face_id`` the faces of
-    ``scene`` each pixel sees); returns the (H, W) uint8 map of lit (1), shadowed (0) and empty (2) pixels."""
-    from .raster import rasterize
+    ``scene`` each pixel sees); returns the (H, W) uint8 map of lit (1), shadowed (0) and empty (2) pixels.
+    ``shadow``: a :class:`ShadowMap` of ``scene`` for this sun that covers the view (a strip's,
+    :func:`flight_shadow_map`); None, or one that does not cover it: the view's own, its texels
+    ``texel_m`` (None: SHADOW_TEXEL_SHARE times the view's median ground sampling distance)."""
     cfg = LightingConfig.of(cfg)
     s = cfg.sun_dir
     lit = np.empty(depth_m.shape, np.uint8)
-    scam = None
+    sm_ = None
     if cfg.shadows:
-        # the view's points on a coarse grid (and its border), for the shadow map's extent and texel
-        H, W = depth_m.shape
-        step = max(1, int(math.sqrt(depth_m.size / 40000)))
-        rr = np.r_[np.arange(0, H, step), H - 1]
-        cc = np.r_[np.arange(0, W, step), W - 1]
-        d = depth_m[np.ix_(rr, cc)].astype(np.float64)
-        ok = face_id[np.ix_(rr, cc)] >= 0
-        if ok.any():
-            vv, uu = np.nonzero(ok)
-            pts = camera.backproject(cc[uu].astype(np.float64), rr[vv].astype(np.float64), d[vv, uu])
-            if texel_m is None:
-                texel_m = SHADOW_TEXEL_SHARE * float(np.median(d[ok])) / camera.f_px
-            scam = shadow_camera(camera, pts, s, texel_m)
-            _, smd, sm, _, _ = rasterize(scene, scam, shade_rgb=False, want_face_id=True, out=_shadow_bufs())
-            uni = _shadow_bufs().get("uniform", sm.shape, np.uint8)
-            mind = _shadow_bufs().get("nearest", sm.shape, np.float32)
-            _neighbourhoods(sm, smd, uni, mind)
-    shadowed = scam is not None
-    if not shadowed:            # no shadow map: placeholders the kernel does not read
+        pts, d_med = view_points(camera, depth_m, face_id)
+        if pts is not None:
+            if shadow is not None and np.allclose(shadow.sun, s, rtol=0, atol=1e-12) and shadow.covers(pts):
+                sm_ = shadow
+            else:
+                if texel_m is None:
+                    texel_m = SHADOW_TEXEL_SHARE * d_med / camera.f_px
+                sm_ = make_shadow_map(scene, pts, s, texel_m, _shadow_bufs())
+    if sm_ is None:             # no shadow map: placeholders the kernel does not read
         from ..camera import Camera
         scam = Camera.nadir(np.zeros(3), 1.0, 1, 1)
         sm = np.full((1, 1), -1, np.int32)
-        smd = mind = np.zeros((1, 1), np.float32)
-        uni = np.zeros((1, 1), np.uint8)
+        smd = nearest = np.zeros((1, 1), np.float32)
+        flags = np.zeros((1, 1), np.uint8)
+    else:
+        scam, sm, smd, flags, nearest = sm_.camera, sm_.face, sm_.depth, sm_.flags, sm_.nearest
     k_lit, k_dark = face_factors(scene, cfg)
     _light(rgb, depth_m, face_id, camera.Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
-           camera.y0_px, sm, smd, uni, mind, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px,
+           camera.y0_px, sm, smd, flags, nearest, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px,
            scam.fy_px, scam.x0_px, scam.y0_px, face_edges(scene), face_planes(scene, s), *face_rings(scene),
-           k_lit, k_dark, s, shadowed, SHADOW_EPS_M, SHADOW_TOL_M, lit)
+           k_lit, k_dark, s, sm_ is not None, SHADOW_EPS_M, SHADOW_TOL_M * float(s[2]), lit)
     return lit
