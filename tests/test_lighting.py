@@ -12,7 +12,9 @@ from whugen.camera import Camera
 from whugen.flight import FlightConfig, plan_flight
 from whugen.parallel import ExecutorConfig
 from whugen.render import render_frame
-from whugen.render.lighting import LightingConfig, parse_sun
+from whugen.render import raster
+from whugen.render.lighting import (LightingConfig, ShadowMapCache, apply_lighting, flight_shadow_map,
+                                    make_shadow_map, parse_sun, view_points)
 from whugen.steps.render import RenderSettings, render_flight
 
 from conftest import SMALL_FLIGHT, box_on_plane
@@ -33,13 +35,106 @@ def _in_box_shadow(P, s):
     return t1 > t0
 
 
-@pytest.mark.parametrize("az,el", [(120.0, 35.0), (300.0, 60.0), (45.0, 20.0), (47.0, 20.0)])
+@pytest.mark.parametrize("az,el", [(120.0, 35.0), (300.0, 60.0), (45.0, 20.0), (47.0, 20.0), (200.0, 4.0)])
 def test_the_shadow_of_a_box_falls_where_the_geometry_says(az, el):
-    sc = box_on_plane(BOX, HEIGHT, 300.0)
+    sc = box_on_plane(BOX, HEIGHT, 300.0 if el > 10 else 600.0)
     cfg = LightingConfig(sun_azimuth_deg=az, sun_elevation_deg=el, ambient=0.3)
     cam = Camera.nadir(np.array([0.0, 0.0, 400.0]), 2000.0, 800, 800)
+    _assert_box_shadow(sc, cam, cfg, render_frame(sc, cam, lighting=cfg))
+
+
+def test_a_strip_of_views_shares_one_shadow_map():
+    """A shadow map made once for three views along a strip lights each as the geometry says; a view it
+    does not cover gets its own map (the same image as with none given)."""
+    sc = box_on_plane(BOX, HEIGHT, 300.0)
+    cfg = LightingConfig(sun_azimuth_deg=120.0, sun_elevation_deg=35.0, ambient=0.3)
+    cams = [Camera.nadir(np.array([x, 5.0, 400.0]), 2000.0, 800, 800) for x in (-40.0, 0.0, 40.0)]
+    shared = flight_shadow_map(sc, cams, cfg.sun_dir, 2 * 400.0 / 2000.0)
+    assert shared is not None and shared.face.shape[1] > shared.face.shape[0]     # wider along the strip
+    for cam in cams:
+        fr = render_frame(sc, cam, lighting=cfg, shadow_map=shared)
+        _assert_box_shadow(sc, cam, cfg, fr)
+    away = Camera.nadir(np.array([150.0, 150.0, 400.0]), 2000.0, 800, 800)
+    depth_a, face_a = raster.rasterize(sc, away, False, want_face_id=True)[1:3]
+    assert not shared.covers(view_points(away, depth_a, face_a)[0])
+    assert np.array_equal(render_frame(sc, away, lighting=cfg, shadow_map=shared).rgb,
+                          render_frame(sc, away, lighting=cfg).rgb)
+    # a view that looks too far sideways for its footprint to be bounded gets no shared map
+    side = Camera.look_at(np.array([0.0, -3000.0, 300.0]), np.zeros(3), 2000.0, 800, 800)
+    assert flight_shadow_map(sc, [side], cfg.sun_dir, 0.4) is None
+
+
+def test_texels_that_cannot_shade_their_face_decide_as_the_tests_would(small_town):
+    """The one-read decision (flags bit 1) gives the same bits as testing every candidate, on the town."""
+    plan = plan_flight(FlightConfig(**SMALL_FLIGHT), small_town.bounds_xy, small_town.ground_z_m)
+    cam = plan.camera(plan.images[7])
+    for az, el in ((135.0, 45.0), (250.0, 15.0)):
+        cfg = LightingConfig(sun_azimuth_deg=az, sun_elevation_deg=el)
+        fr = render_frame(small_town, cam)
+        rgb, depth, face = raster.rasterize(small_town, cam, True, want_face_id=True)[:3]
+        pts, d_med = view_points(cam, depth, face)
+        sm = make_shadow_map(small_town, pts, cfg.sun_dir, 2 * d_med / cam.f_px)
+        assert (sm.flags & 2).mean() > 0.6 and (sm.flags == 2).mean() > 0.1     # used, beyond uniform texels
+        fast, lit_fast = rgb.copy(), None
+        lit_fast = apply_lighting(small_town, cam, fast, depth, face, cfg, shadow=sm)
+        sm.flags &= 1
+        slow = rgb.copy()
+        lit_slow = apply_lighting(small_town, cam, slow, depth, face, cfg, shadow=sm)
+        assert np.array_equal(lit_fast, lit_slow) and np.array_equal(fast, slow)
+        assert 0.05 < (lit_fast == 0).mean() < 0.6 and np.array_equal(fr.rgb, rgb)
+
+
+def test_the_render_step_lights_a_strip_from_one_shadow_map(tmp_path, small_town, small_town_dir):
+    """Each frame of a lit render is the frame lit from its run's shadow map (made once per process)."""
+    import cv2
+    from whugen.steps.render import run_shadow_map, shadow_runs
+    plan = plan_flight(FlightConfig(**SMALL_FLIGHT), small_town.bounds_xy, small_town.ground_z_m)
+    plan.images = plan.images[:6]
+    light = {"sun_azimuth_deg": 150.0, "sun_elevation_deg": 50.0}
+    runs = shadow_runs(plan)
+    assert len(set(runs.values())) == 2                  # 90 % forward overlap: runs of ten, by strip
+    render_flight(str(small_town_dir), plan, tmp_path / "lit", RenderSettings(lighting=light))
+    ctx = {"scene": small_town, "plan": plan, "settings": RenderSettings(lighting=light),
+           "shadow_maps": ShadowMapCache()}
+    maps = {im.name: run_shadow_map(ctx, im.name) for im in plan.images}
+    assert maps[plan.images[0].name] is maps[plan.images[4].name] is not maps[plan.images[5].name]
+    for im in (plan.images[1], plan.images[5]):
+        want = render_frame(small_town, plan.camera(im), lighting=light, shadow_map=maps[im.name]).rgb
+        got = cv2.cvtColor(cv2.imread(str(tmp_path / "lit" / "Images" / f"{im.name}.png")), cv2.COLOR_BGR2RGB)
+        assert np.array_equal(got, want)
+
+
+def test_the_shadow_map_cache_makes_each_map_once_for_all_threads():
+    import threading
+    import time
+    cache, made = ShadowMapCache(keep=2), []
+
+    def make(key):
+        def f():
+            made.append(key)
+            time.sleep(0.05)
+            if key == "bad" and made.count("bad") == 1:
+                raise RuntimeError("first try fails")
+            return {"map": key}
+        return f
+    got = []
+    threads = [threading.Thread(target=lambda: got.append(cache.get("a", make("a")))) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert made == ["a"] and all(g is got[0] for g in got)
+    with pytest.raises(RuntimeError):
+        cache.get("bad", make("bad"))
+    assert cache.get("bad", make("bad")) == {"map": "bad"}          # a failed make is made again
+    cache.get("c", make("c"))
+    assert cache.get("a", make("a")) == {"map": "a"} and made.count("a") == 2   # the least recent left
+
+
+def _assert_box_shadow(sc, cam, cfg, fr):
+    """The lit frame of the box on its plane against the shadow computed by hand."""
+    el = cfg.sun_elevation_deg
     plain = render_frame(sc, cam)
-    fr = render_frame(sc, cam, lighting=cfg)
     s = cfg.sun_dir
     X, valid = cam.backproject_depth(fr.depth_m)
     rows, cols = np.nonzero(valid)
@@ -54,7 +149,7 @@ def test_the_shadow_of_a_box_falls_where_the_geometry_says(az, el):
     bad = np.flatnonzero((got != want).any(axis=1))
     # exact but at the outline: rays that graze the box's edges (at 45 degrees a whole row of pixel centres
     # does), and the outline's corners (an occluder's tip narrower than a shadow-map texel)
-    assert len(bad) <= (0.01 if az % 45 == 0 else 0.001) * hand.sum()
+    assert len(bad) <= (0.01 if cfg.sun_azimuth_deg % 45 == 0 else 0.001) * hand.sum()
     gsd = 400.0 / 2000.0
     for i in bad:            # each within two shadow-map texels (four pixels) of where the hand-computed shadow changes
         P = X[ground][i]

@@ -59,13 +59,16 @@ def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), w
 
 
 def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
-                 background_rgb=(0, 0, 0), out=None, layers=(), lighting=None, face_layers: bool = False) -> Frame:
+                 background_rgb=(0, 0, 0), out=None, layers=(), lighting=None, face_layers: bool = False,
+                 shadow_map=None) -> Frame:
     """Render one frame, and the ``layers`` asked for (names of :data:`whugen.render.layers.FRAME_LAYERS`):
     arrays, or with ``face_layers`` (the raster renderer) the per-face ones (instance, normals) as
     :class:`whugen.render.layers.FaceLayer` s, which the render step's encoders read as they are.
     ``out`` (a :class:`whugen.render.raster.FrameBuffers`) lends the rasteriser its output arrays: the Frame
     then holds views of them, valid until the next frame rendered into them. ``lighting``: a sun, sky light
-    and cast shadows (:class:`whugen.render.lighting.LightingConfig` or its mapping; None: unlit)."""
+    and cast shadows (:class:`whugen.render.lighting.LightingConfig` or its mapping; None: unlit);
+    ``shadow_map``: a :class:`whugen.render.lighting.ShadowMap` of this scene and sun shared with other
+    frames (None: the frame's own)."""
     if renderer not in RENDERERS:
         raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
     if int(antialias) < 1:
@@ -82,7 +85,8 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
                                                 want_face=lighting is not None, face_layers=face_layers)
     if lighting is not None:
         from .lighting import apply_lighting
-        stats["lit_share"] = float((apply_lighting(scene, camera, rgb, depth, face, lighting) == 1).mean())
+        stats["lit_share"] = float((apply_lighting(scene, camera, rgb, depth, face, lighting,
+                                                   shadow=shadow_map) == 1).mean())
     if antialias > 1:
         n = int(antialias)
         big = camera.scale(n)

@@ -283,6 +283,44 @@ def make_shadow_map(scene, points_world: np.ndarray, sun: np.ndarray, texel_m: f
     return ShadowMap(scam, sm, smd, flags, nearest, tuple(float(x) for x in sun))
 
 
+class ShadowMapCache:
+    """Shadow maps by key (a run of a strip's frames), each made once and shared by the threads of a process
+    (a thread that wants a map another is making waits for it); the ``keep`` most recently used are kept."""
+
+    def __init__(self, keep: int = 2):
+        import threading
+        from collections import OrderedDict
+        self.keep = keep
+        self._lock = threading.Lock()
+        self._maps: OrderedDict = OrderedDict()
+        self._making: dict = {}
+
+    def get(self, key, make):
+        """The map under ``key``, made by ``make()`` (which may return None: nothing kept) where missing."""
+        import threading
+        while True:
+            with self._lock:
+                if key in self._maps:
+                    self._maps.move_to_end(key)
+                    return self._maps[key]
+                ev = self._making.get(key)
+                if ev is None:
+                    ev = self._making[key] = threading.Event()
+                    break
+            ev.wait()           # another thread is making it: then it is here (or that thread failed: make it)
+        try:
+            m = make()
+            with self._lock:
+                self._maps[key] = m
+                while len(self._maps) > self.keep:
+                    self._maps.popitem(last=False)
+            return m
+        finally:
+            with self._lock:
+                del self._making[key]
+            ev.set()
+
+
 def view_points(camera, depth_m: np.ndarray, face_id: np.ndarray):
     """A rendered view's points on a coarse grid (and its border), and their median z-depth (None, None
     where it sees nothing): a view's shadow map's extent and texel."""
@@ -389,21 +427,33 @@ def _neighbourhoods(sm, smd, E, N, s, eps, flags, nearest):
     at least |n . s| > 0.1 (so that a point a depth map's rounding puts off c's plane still gets no hit
     there); nearest: the least sun depth among its 3 x 3 showing a face (border texels: 0, never read)."""
     h, w = sm.shape
-    for j in nb.prange(h):
+    flags[0, :] = 0
+    flags[h - 1, :] = 0
+    nearest[0, :] = 0.0
+    nearest[h - 1, :] = 0.0
+    for j in nb.prange(1, h - 1):
+        # each column's three texels: their face where they show one (-2 where they differ), least depth
+        colface = np.empty(w, np.int64)
+        colmin = np.empty(w, np.float32)
         for i in range(w):
-            if j == 0 or i == 0 or j == h - 1 or i == w - 1:
-                flags[j, i] = 0
-                nearest[j, i] = 0.0
-                continue
-            c = sm[j, i]
-            same = True
-            m = np.inf
+            a0, a1, a2 = sm[j - 1, i], sm[j, i], sm[j + 1, i]
+            colface[i] = a1 if a0 == a1 and a1 == a2 else -2
+            m = np.float32(np.inf)
             for a in range(j - 1, j + 2):
-                for b in range(i - 1, i + 2):
-                    same = same and sm[a, b] == c
-                    if sm[a, b] >= 0 and smd[a, b] < m:
-                        m = smd[a, b]
-            nearest[j, i] = m
+                if sm[a, i] >= 0 and smd[a, i] < m:
+                    m = smd[a, i]
+            colmin[i] = m
+        flags[j, 0] = 0
+        flags[j, w - 1] = 0
+        nearest[j, 0] = 0.0
+        nearest[j, w - 1] = 0.0
+        pc = -1                 # the last pair of faces tested, and its answer
+        pq = -1
+        pok = False
+        for i in range(1, w - 1):
+            c = sm[j, i]
+            same = colface[i - 1] == c and colface[i] == c and colface[i + 1] == c
+            nearest[j, i] = min(colmin[i - 1], colmin[i], colmin[i + 1])
             fl = 1 if same else 0
             if c >= 0:
                 ns = N[c, 0] * s[0] + N[c, 1] * s[1] + N[c, 2] * s[2]
@@ -412,18 +462,24 @@ def _neighbourhoods(sm, smd, E, N, s, eps, flags, nearest):
                     sg = 1.0 if ns > 0 else -1.0
                     lim = 0.5 * eps * abs(ns)
                     off = N[c, 0] * E[c, 0] + N[c, 1] * E[c, 1] + N[c, 2] * E[c, 2]
-                    last = c
-                    for a in range(j - 1, j + 2):
-                        for b in range(i - 1, i + 2):
+                    for b in range(i - 1, i + 2):
+                        if not clear:
+                            break
+                        for a in range(j - 1, j + 2):
                             q = sm[a, b]
-                            if q < 0 or q == c or q == last or not clear:
+                            if q < 0 or q == c:
                                 continue
-                            last = q
-                            h0 = N[c, 0] * E[q, 0] + N[c, 1] * E[q, 1] + N[c, 2] * E[q, 2] - off
-                            h1 = h0 + N[c, 0] * E[q, 3] + N[c, 1] * E[q, 4] + N[c, 2] * E[q, 5]
-                            h2 = h0 + N[c, 0] * E[q, 6] + N[c, 1] * E[q, 7] + N[c, 2] * E[q, 8]
-                            if sg * h0 > lim or sg * h1 > lim or sg * h2 > lim:
+                            if q == pq and c == pc:
+                                ok = pok
+                            else:
+                                h0 = N[c, 0] * E[q, 0] + N[c, 1] * E[q, 1] + N[c, 2] * E[q, 2] - off
+                                h1 = h0 + N[c, 0] * E[q, 3] + N[c, 1] * E[q, 4] + N[c, 2] * E[q, 5]
+                                h2 = h0 + N[c, 0] * E[q, 6] + N[c, 1] * E[q, 7] + N[c, 2] * E[q, 8]
+                                ok = sg * h0 <= lim and sg * h1 <= lim and sg * h2 <= lim
+                                pc, pq, pok = c, q, ok
+                            if not ok:
                                 clear = False
+                                break
                 if clear:
                     fl |= 2
             flags[j, i] = fl

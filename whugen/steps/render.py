@@ -304,8 +304,9 @@ def _load_scene(scene_ref):
 def _init(scene_ref, plan_dict, out, settings_dict):
     from ..render.raster import FrameBuffers
     plan = FlightPlan.load_dict(plan_dict)
+    from ..render.lighting import ShadowMapCache
     return {"scene": _load_scene(scene_ref), "plan": plan, "out": Path(out),
-            "settings": RenderSettings(**settings_dict), "buffers": FrameBuffers()}
+            "settings": RenderSettings(**settings_dict), "buffers": FrameBuffers(), "shadow_maps": ShadowMapCache()}
 
 
 def _render_one(ctx, name):
@@ -321,7 +322,8 @@ def _render_one(ctx, name):
     if isinstance(scene, TiledScene):          # only the tiles this camera can see (and what can shade them)
         scene = scene.for_camera(cam, shadow_margin_m(scene, st.lighting))
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
-                      layers=st.layers, lighting=st.lighting, face_layers=True)
+                      layers=st.layers, lighting=st.lighting, face_layers=True,
+                      shadow_map=run_shadow_map(ctx, name))
     if scene is not ctx["scene"]:   # a tiled store's merged geometry for this camera: freed before the encoders
         del scene
         release_freed_memory()
@@ -375,6 +377,44 @@ def _render_one(ctx, name):
         write_camfile(paths["cam"], CamFile(cam, dmin, dmax, st.depth_interval_m, plan.image_index(name)))
     return {"name": name, "coverage": fr.stats["coverage"], "empty_share": fr.stats["empty_share"], "render_s": t1 - t0,
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
+
+
+def shadow_runs(plan: FlightPlan) -> dict:
+    """{name: (strip, run)}: the runs of a strip's frames that share one shadow map, each
+    round(1 / (1 - forward overlap)) frames (about two footprints along the strip); {} where each frame
+    makes its own (a rig, cameras from a source)."""
+    if plan.rig is not None or any(im.given is not None or im.camera_id is not None for im in plan.images):
+        return {}
+    k = max(1, int(round(1.0 / (1.0 - plan.config.forward_overlap))))
+    return {im.name: (im.strip, im.index // k) for im in plan.images}
+
+
+def run_shadow_map(ctx, name: str):
+    """The shadow map the frame ``name`` shares with its run (:func:`shadow_runs`), made once per process;
+    None where it makes its own: unlit or without shadows, a tiled store (each frame's geometry is its
+    own), a distorted lens, or a run whose view is not bounded (:func:`whugen.render.lighting.flight_shadow_map`)."""
+    from ..render.lighting import SHADOW_TEXEL_SHARE, LightingConfig, flight_shadow_map
+    from ..scene.core import Scene
+    st, plan, scene = ctx["settings"], ctx["plan"], ctx["scene"]
+    if not st.lighting or st.lens == "distorted" or not isinstance(scene, Scene) or "shadow_maps" not in ctx:
+        return None
+    cfg = LightingConfig.of(st.lighting)
+    if not cfg.shadows:
+        return None
+    runs = ctx.get("shadow_runs")
+    if runs is None:
+        runs = ctx["shadow_runs"] = shadow_runs(plan)
+    key = runs.get(name)
+    if key is None:
+        return None
+
+    def make():
+        cams = [plan.camera(n) for n, k in runs.items() if k == key]
+        heights = [float(c.C_world[2] - plan.ground_z_m) / c.f_px for c in cams]
+        if min(heights) <= 0:
+            return None
+        return flight_shadow_map(scene, cams, cfg.sun_dir, SHADOW_TEXEL_SHARE * float(np.mean(heights)))
+    return ctx["shadow_maps"].get(key, make)
 
 
 def shadow_margin_m(scene, lighting) -> float:
