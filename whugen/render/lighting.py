@@ -486,8 +486,8 @@ def _neighbourhoods(sm, smd, E, N, s, eps, flags, nearest):
 
 
 @nb.njit(parallel=True, cache=True)
-def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sR_cw, sC, sf, sfy, sx0, sy0, E, PL, FW,
-           ring_ptr, ring, k_lit, k_dark, s, shadows, eps, tol, lit_out):
+def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC, sf, sfy, sx0, sy0, E, PL, nb_ptr,
+           nbrs, k_lit, k_dark, s, shadows, eps, tol, lit_out):
     """Multiply every covered pixel's colour by its face's lighting factor (k / 256: lit or in shadow);
     lit_out[v, u] = 1 where the sun reaches the point, 0 in shadow, 2 where nothing is. The point is tested
     exactly against the faces of the shadow-map texels around it that are nearer the sun than it (by more
@@ -513,8 +513,8 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sR_
         PY = np.empty(n)
         PZ = np.empty(n)
         SD = np.empty(n)
-        IU = np.empty(n, np.int64)
-        IV = np.empty(n, np.int64)
+        IU = np.empty(n, np.int32)
+        IV = np.empty(n, np.int32)
         P = np.empty(3)
         cand = np.empty(9, np.int64)
         for v in range(by_ * BLOCK_PX, min(by_ * BLOCK_PX + BLOCK_PX, H)):
@@ -528,18 +528,14 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sR_
                     px = C[0] + Rwc[0, 0] * a + Rwc[0, 1] * bd - Rwc[0, 2] * d
                     py = C[1] + Rwc[1, 0] * a + Rwc[1, 1] * bd - Rwc[1, 2] * d
                     pz = C[2] + Rwc[2, 0] * a + Rwc[2, 1] * bd - Rwc[2, 2] * d
-                    dx = px - sC[0]
-                    dy = py - sC[1]
-                    dz = pz - sC[2]
-                    xc = sR_cw[0, 0] * dx + sR_cw[0, 1] * dy + sR_cw[0, 2] * dz
-                    yc = sR_cw[1, 0] * dx + sR_cw[1, 1] * dy + sR_cw[1, 2] * dz
-                    sd = -(sR_cw[2, 0] * dx + sR_cw[2, 1] * dy + sR_cw[2, 2] * dz)
+                    # the sun's pinhole has the identity rotation (shadow_camera)
+                    sd = sC[2] - pz
                     r = 1.0 / sd
-                    fu = np.floor(sx0 + sf * xc * r + 0.5)
-                    fv = np.floor(sy0 - sfy * yc * r + 0.5)
+                    fu = np.floor(sx0 + sf * (px - sC[0]) * r + 0.5)
+                    fv = np.floor(sy0 - sfy * (py - sC[1]) * r + 0.5)
                     # one texel in from the border, so that the 3 x 3 around it is inside
-                    IU[uu] = np.int64(min(max(fu, 1.0), sw - 2.0))
-                    IV[uu] = np.int64(min(max(fv, 1.0), sh - 2.0))
+                    IU[uu] = np.int32(min(max(fu, 1.0), sw - 2.0))
+                    IV[uu] = np.int32(min(max(fv, 1.0), sh - 2.0))
                     PX[uu] = px
                     PY[uu] = py
                     PZ[uu] = pz
@@ -580,17 +576,13 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sR_
                                 n_near += 1
                         if lit and n_near:
                             # a near miss: the occluder may be a sliver of a face the texels did not show (a
-                            # thin wedge at a vertex): the faces around the near-missed faces' corners
+                            # thin wedge at a vertex): the faces round the near-missed faces' corners
                             for m in range(n_near):
                                 q = cand[m]
-                                for k in range(3):
-                                    w = FW[q, k]
-                                    for r_ in range(ring_ptr[w], ring_ptr[w + 1]):
-                                        q2 = ring[r_]
-                                        if q2 != g and _hits(P, s, E, PL, q2, eps) == 1:
-                                            lit = False
-                                            break
-                                    if not lit:
+                                for r_ in range(nb_ptr[q], nb_ptr[q + 1]):
+                                    q2 = nbrs[r_]
+                                    if q2 != g and _hits(P, s, E, PL, q2, eps) == 1:
+                                        lit = False
                                         break
                                 if not lit:
                                     break
@@ -647,13 +639,74 @@ def face_rings(scene):
     r = scene._cache.get("face_rings")
     if r is None:
         key = np.round(scene.vertices.astype(np.float64) / 1e-4).astype(np.int64)
-        _, wid = np.unique(key, axis=0, return_inverse=True)
-        FW = np.ascontiguousarray(wid.reshape(-1)[scene.faces], np.int64)
+        # the rows' ranks among the distinct rows in lexicographic order (np.unique(axis=0)'s inverse)
+        order = np.lexsort(key.T[::-1])
+        ks = key[order]
+        step = np.ones(len(ks), bool)
+        step[1:] = (ks[1:] != ks[:-1]).any(axis=1)
+        wid = np.empty(len(ks), np.int64)
+        wid[order] = np.cumsum(step) - 1
+        FW = np.ascontiguousarray(wid[scene.faces], np.int64)
         flat = FW.ravel()
         order = np.argsort(flat, kind="stable")
         ptr = np.zeros(int(wid.max()) + 2 if len(wid) else 1, np.int64)
         np.add.at(ptr, flat + 1, 1)
         r = scene._cache["face_rings"] = (FW, np.cumsum(ptr), (order // 3).astype(np.int64))
+    return r
+
+
+@nb.njit(cache=True)
+def _unique_neighbours(FW, ptr, ring, scratch, out_ptr, out):
+    """The faces that share a corner with each face, each once, but the face itself: counted into out_ptr
+    (out empty) or written into out."""
+    F = FW.shape[0]
+    fill = out.shape[0] > 0
+    pos = 0
+    for f in range(F):
+        n = 0
+        for k in range(3):
+            w = FW[f, k]
+            for r in range(ptr[w], ptr[w + 1]):
+                q = ring[r]
+                if q == f:
+                    continue
+                seen = False
+                if n <= 48:
+                    for m in range(n):
+                        if scratch[m] == q:
+                            seen = True
+                            break
+                if not seen:
+                    scratch[n] = q
+                    n += 1
+        if n > 48:              # a crowded corner: sorted, then each once
+            srt = np.sort(scratch[:n])
+            m = 0
+            for i in range(n):
+                if i == 0 or srt[i] != srt[i - 1]:
+                    scratch[m] = srt[i]
+                    m += 1
+            n = m
+        if fill:
+            for m in range(n):
+                out[pos + m] = scratch[m]
+        pos += n
+        out_ptr[f + 1] = pos
+
+
+def face_neighbours(scene):
+    """(ptr, faces) int64: the faces sharing a corner with each face (corners welded as in
+    :func:`face_rings`), each once, the face itself left out; cached."""
+    r = scene._cache.get("face_neighbours")
+    if r is None:
+        FW, ptr, ring = face_rings(scene)
+        sizes = np.diff(ptr)
+        scratch = np.empty(int(sizes[FW].sum(axis=1).max()) if len(FW) else 1, np.int64)
+        out_ptr = np.zeros(len(FW) + 1, np.int64)
+        _unique_neighbours(FW, ptr, ring, scratch, out_ptr, np.empty(0, np.int64))
+        out = np.empty(int(out_ptr[-1]), np.int64)
+        _unique_neighbours(FW, ptr, ring, scratch, out_ptr, out)
+        r = scene._cache["face_neighbours"] = (out_ptr, out)
     return r
 
 
@@ -716,9 +769,10 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
         flags = np.zeros((1, 1), np.uint8)
     else:
         scam, sm, smd, flags, nearest = sm_.camera, sm_.face, sm_.depth, sm_.flags, sm_.nearest
+        assert np.array_equal(scam.Rwc, np.eye(3))          # as the kernel takes it
     k_lit, k_dark = face_factors(scene, cfg)
     _light(rgb, depth_m, face_id, camera.Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
-           camera.y0_px, sm, smd, flags, nearest, np.ascontiguousarray(scam.Rwc.T), scam.C_world, scam.f_px,
-           scam.fy_px, scam.x0_px, scam.y0_px, face_edges(scene), face_planes(scene, s), *face_rings(scene),
+           camera.y0_px, sm, smd, flags, nearest, scam.C_world, scam.f_px,
+           scam.fy_px, scam.x0_px, scam.y0_px, face_edges(scene), face_planes(scene, s), *face_neighbours(scene),
            k_lit, k_dark, s, sm_ is not None, SHADOW_EPS_M, SHADOW_TOL_M * float(s[2]), lit)
     return lit
