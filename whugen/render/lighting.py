@@ -515,6 +515,7 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC,
         SD = np.empty(n)
         IU = np.empty(n, np.int32)
         IV = np.empty(n, np.int32)
+        K = np.empty(n, np.int32)
         P = np.empty(3)
         cand = np.empty(9, np.int64)
         for v in range(by_ * BLOCK_PX, min(by_ * BLOCK_PX + BLOCK_PX, H)):
@@ -544,6 +545,7 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC,
                 g = face[v, u]
                 if g < 0 or depth[v, u] <= 0:
                     lit_out[v, u] = 2
+                    K[u - u0] = 256     # the background keeps its colour
                     continue
                 lit = True
                 if shadows and sh >= 3 and sw >= 3:
@@ -586,11 +588,13 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC,
                                         break
                                 if not lit:
                                     break
-                k = k_lit[g] if lit else k_dark[g]
+                K[u - u0] = k_lit[g] if lit else k_dark[g]
                 lit_out[v, u] = 1 if lit else 0
+            for uu in range(n):         # the colours, in a loop without branches but the clamp (it vectorises)
+                k = K[uu]
                 for c in range(3):
-                    x = (np.int64(rgb[v, u, c]) * k + 128) >> 8
-                    rgb[v, u, c] = np.uint8(x if x < 255 else 255)
+                    x = (np.int32(rgb[v, u0 + uu, c]) * k + 128) >> 8
+                    rgb[v, u0 + uu, c] = np.uint8(min(x, 255))
 
 
 #: pixels a side of the blocks the lighting pass walks the frame in
@@ -711,12 +715,13 @@ def face_neighbours(scene):
 
 
 def face_factors(scene, cfg: "LightingConfig") -> tuple[np.ndarray, np.ndarray]:
-    """Each face's lighting factor in 1/256 steps, lit and in shadow (int64)."""
+    """Each face's lighting factor in 1/256 steps, lit and in shadow (int32)."""
     s = cfg.sun_dir
     ndots = np.abs(face_unit_normals(scene) @ s)
     norm = cfg.ambient + (1.0 - cfg.ambient) * math.sin(math.radians(cfg.sun_elevation_deg))
-    k_lit = np.rint((cfg.ambient + (1.0 - cfg.ambient) * ndots) / norm * 256.0).astype(np.int64)
-    k_dark = np.full(len(ndots), int(round(cfg.ambient / norm * 256.0)), np.int64)
+    # 65535 or more brightens every non-zero channel to 255 alike: kept at that (the kernel's int32 products)
+    k_lit = np.minimum(np.rint((cfg.ambient + (1.0 - cfg.ambient) * ndots) / norm * 256.0), 65535).astype(np.int32)
+    k_dark = np.full(len(ndots), min(int(round(cfg.ambient / norm * 256.0)), 65535), np.int32)
     return k_lit, k_dark
 
 
