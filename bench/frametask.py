@@ -17,7 +17,7 @@ from whugen.render.layers import layer_folders  # noqa: E402
 from whugen.render.lighting import ShadowMapCache  # noqa: E402
 from whugen.render.raster import FrameBuffers  # noqa: E402
 from whugen.scene.synth import SynthConfig, synth_town  # noqa: E402
-from whugen.steps.render import RenderSettings, _render_one  # noqa: E402
+from whugen.steps.render import RenderSettings, _render_one, shadow_run_order  # noqa: E402
 
 FRAME = "002_3"     # the centre image of the demo flight
 
@@ -36,20 +36,20 @@ def _contexts(sc, plan, variants: dict, tmp: Path) -> dict:
         for sub in ("Images", "Depths", "Cams") + layer_folders(st.layers):
             (out / sub).mkdir(parents=True)
         ctxs[key] = {"scene": sc, "plan": plan, "out": out, "settings": st, "buffers": FrameBuffers(),
-                     "shadow_maps": ShadowMapCache()}
+                     "shadow_maps": ShadowMapCache(keep=1)}
     return ctxs
 
 
 def interleaved_flight(sc, plan, variants: dict, tmp: Path, runs: int) -> dict:
-    """{name: [seconds per run]} of the whole flight rendered frame after frame in the plan's order, as one
-    worker renders it (its step context kept from frame to frame, the shadow maps made anew each run),
+    """{name: [seconds per run]} of the whole flight rendered frame after frame in the render step's order,
+    as one worker renders it (its step context kept from frame to frame, the shadow maps made anew each run),
     every variant once per run, after a warm-up flight of each."""
     ctxs = _contexts(sc, plan, variants, tmp)
-    names = [im.name for im in plan.images]
     times = {k: [] for k in ctxs}
     for run in range(runs + 1):
         for k, ctx in ctxs.items():
-            ctx["shadow_maps"] = ShadowMapCache()
+            names = shadow_run_order(plan, [im.name for im in plan.images], ctx["settings"].lighting)
+            ctx["shadow_maps"] = ShadowMapCache(keep=1)
             t = time.perf_counter()
             for name in names:
                 with recording():

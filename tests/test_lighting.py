@@ -84,23 +84,29 @@ def test_texels_that_cannot_shade_their_face_decide_as_the_tests_would(small_tow
         assert 0.05 < (lit_fast == 0).mean() < 0.6 and np.array_equal(fr.rgb, rgb)
 
 
-def test_the_render_step_lights_a_strip_from_one_shadow_map(tmp_path, small_town, small_town_dir):
-    """Each frame of a lit render is the frame lit from its run's shadow map (made once per process)."""
+def test_the_render_step_lights_each_block_of_frames_from_one_shadow_map(tmp_path, small_town, small_town_dir):
+    """Frames are rendered block by block (about two footprints each way), each frame lit from its block's
+    shadow map, made once per process."""
     import cv2
-    from whugen.steps.render import run_shadow_map, shadow_runs
-    plan = plan_flight(FlightConfig(**SMALL_FLIGHT), small_town.bounds_xy, small_town.ground_z_m)
-    plan.images = plan.images[:6]
+    from whugen.steps.render import run_shadow_map, shadow_run_order, shadow_runs
+    cfg = dict(SMALL_FLIGHT, images_per_strip=7, forward_overlap=0.8, side_overlap=0.6)    # 5 frames by 2 strips
+    plan = plan_flight(FlightConfig(**cfg), small_town.bounds_xy, small_town.ground_z_m)
     light = {"sun_azimuth_deg": 150.0, "sun_elevation_deg": 50.0}
     runs = shadow_runs(plan)
-    assert len(set(runs.values())) == 2                  # 90 % forward overlap: runs of ten, by strip
+    assert len(set(runs.values())) == 4
+    names = [im.name for im in plan.images]
+    order = shadow_run_order(plan, names[::-1], light)
+    assert order[:12] == [f"{s:03d}_{i}" for s in (1, 2) for i in range(1, 6)] + ["001_6", "001_7"]
+    assert shadow_run_order(plan, names[::-1], None) == names[::-1]
+    plan.images = [im for im in plan.images if im.strip <= 2 and im.index <= 6]
     render_flight(str(small_town_dir), plan, tmp_path / "lit", RenderSettings(lighting=light))
     ctx = {"scene": small_town, "plan": plan, "settings": RenderSettings(lighting=light),
            "shadow_maps": ShadowMapCache()}
     maps = {im.name: run_shadow_map(ctx, im.name) for im in plan.images}
-    assert maps[plan.images[0].name] is maps[plan.images[4].name] is not maps[plan.images[5].name]
-    for im in (plan.images[1], plan.images[5]):
-        want = render_frame(small_town, plan.camera(im), lighting=light, shadow_map=maps[im.name]).rgb
-        got = cv2.cvtColor(cv2.imread(str(tmp_path / "lit" / "Images" / f"{im.name}.png")), cv2.COLOR_BGR2RGB)
+    assert maps["001_1"] is maps["002_5"] is not maps["001_6"] and maps["001_6"] is maps["002_6"]
+    for name in ("001_2", "002_6"):
+        want = render_frame(small_town, plan.camera(name), lighting=light, shadow_map=maps[name]).rgb
+        got = cv2.cvtColor(cv2.imread(str(tmp_path / "lit" / "Images" / f"{name}.png")), cv2.COLOR_BGR2RGB)
         assert np.array_equal(got, want)
 
 

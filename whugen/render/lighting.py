@@ -520,15 +520,20 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC,
         cand = np.empty(9, np.int64)
         for v in range(by_ * BLOCK_PX, min(by_ * BLOCK_PX + BLOCK_PX, H)):
             b = -(v - y0) * inv_fy
+            # the pixel's ray (z-depth 1) is base + u step: the point is C + d (base + u step)
+            bx = Rwc[0, 1] * b - Rwc[0, 2] - Rwc[0, 0] * x0 * inv_f
+            by = Rwc[1, 1] * b - Rwc[1, 2] - Rwc[1, 0] * x0 * inv_f
+            bz = Rwc[2, 1] * b - Rwc[2, 2] - Rwc[2, 0] * x0 * inv_f
+            tx = Rwc[0, 0] * inv_f
+            ty = Rwc[1, 0] * inv_f
+            tz = Rwc[2, 0] * inv_f
             if shadows:
                 for uu in range(u1 - u0):
                     u = u0 + uu
                     d = np.float64(depth[v, u])
-                    a = (u - x0) * inv_f * d
-                    bd = b * d
-                    px = C[0] + Rwc[0, 0] * a + Rwc[0, 1] * bd - Rwc[0, 2] * d
-                    py = C[1] + Rwc[1, 0] * a + Rwc[1, 1] * bd - Rwc[1, 2] * d
-                    pz = C[2] + Rwc[2, 0] * a + Rwc[2, 1] * bd - Rwc[2, 2] * d
+                    px = C[0] + d * (bx + u * tx)
+                    py = C[1] + d * (by + u * ty)
+                    pz = C[2] + d * (bz + u * tz)
                     # the sun's pinhole has the identity rotation (shadow_camera)
                     sd = sC[2] - pz
                     r = 1.0 / sd

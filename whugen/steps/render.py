@@ -306,7 +306,8 @@ def _init(scene_ref, plan_dict, out, settings_dict):
     plan = FlightPlan.load_dict(plan_dict)
     from ..render.lighting import ShadowMapCache
     return {"scene": _load_scene(scene_ref), "plan": plan, "out": Path(out),
-            "settings": RenderSettings(**settings_dict), "buffers": FrameBuffers(), "shadow_maps": ShadowMapCache()}
+            "settings": RenderSettings(**settings_dict), "buffers": FrameBuffers(),
+            "shadow_maps": ShadowMapCache(keep=1)}
 
 
 def _render_one(ctx, name):
@@ -379,14 +380,43 @@ def _render_one(ctx, name):
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
 
 
+#: a run's shadow map no more than this many texels a side (fewer frames per run otherwise)
+SHADOW_RUN_MAX_TEXELS = 6144
+
+
 def shadow_runs(plan: FlightPlan) -> dict:
-    """{name: (strip, run)}: the runs of a strip's frames that share one shadow map, each
-    round(1 / (1 - forward overlap)) frames (about two footprints along the strip); {} where each frame
-    makes its own (a rig, cameras from a source)."""
+    """{name: run}: the blocks of frames that share one shadow map, round(1 / (1 - forward overlap)) frames
+    along the strips by round(1 / (1 - side overlap)) strips (about two footprints each way), fewer where
+    its map would have more than SHADOW_RUN_MAX_TEXELS a side; {} where each frame makes its own (a rig,
+    cameras from a source)."""
     if plan.rig is not None or any(im.given is not None or im.camera_id is not None for im in plan.images):
         return {}
-    k = max(1, int(round(1.0 / (1.0 - plan.config.forward_overlap))))
-    return {im.name: (im.strip, im.index // k) for im in plan.images}
+    from ..render.lighting import SHADOW_TEXEL_SHARE
+    c = plan.config
+    k = max(1, int(round(1.0 / (1.0 - c.forward_overlap))))
+    j = max(1, int(round(1.0 / (1.0 - c.side_overlap))))
+
+    def side(px, n, overlap):
+        return px * (1.0 + (n - 1) * (1.0 - overlap)) / SHADOW_TEXEL_SHARE
+    while k > 1 and side(c.width_px, k, c.forward_overlap) > SHADOW_RUN_MAX_TEXELS:
+        k -= 1
+    while j > 1 and side(c.height_px, j, c.side_overlap) > SHADOW_RUN_MAX_TEXELS:
+        j -= 1
+    return {im.name: ((im.strip - 1) // j, (im.index - 1) // k) for im in plan.images}
+
+
+def shadow_run_order(plan: FlightPlan, names: list[str], lighting) -> list[str]:
+    """``names`` ordered run by run (in the plan's order within each), where the frames share shadow maps:
+    a process then makes each run's map once and keeps one at a time."""
+    from ..render.lighting import LightingConfig
+    runs = shadow_runs(plan) if lighting and LightingConfig.of(lighting).shadows else {}
+    if not runs:
+        return list(names)
+    first: dict = {}
+    for im in plan.images:
+        first.setdefault(runs[im.name], len(first))
+    pos = {im.name: i for i, im in enumerate(plan.images)}
+    return sorted(names, key=lambda n: (first[runs[n]], pos[n]))
 
 
 def run_shadow_map(ctx, name: str):
@@ -563,6 +593,7 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
                                                                            bool(settings.float_depth),
                                                                            settings.lens == "distorted")
                                     or n in damaged]
+    todo = shadow_run_order(plan, todo, settings.lighting)
     t0 = time.perf_counter()
     results = []
     scene_ref = str(scene) if isinstance(scene, (str, Path)) else scene
