@@ -567,7 +567,16 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC,
                             cand[0] = q0
                             n_c = 1
                     else:
-                        n_c = _candidates(sm, smd, iu, iv, g, lim, cand)
+                        P[0] = PX[u - u0]
+                        P[1] = PY[u - u0]
+                        P[2] = PZ[u - u0]
+                        # the texel's own face first (the first candidate): where it shades the point, the
+                        # others need not be gathered
+                        if q0 >= 0 and q0 != g and smd[iv, iu] < lim and _hits(P, s, E, PL, q0, eps) == 1:
+                            lit = False
+                            n_c = 0
+                        else:
+                            n_c = _candidates(sm, smd, iu, iv, g, lim, cand)
                     if n_c:
                         P[0] = PX[u - u0]
                         P[1] = PY[u - u0]
