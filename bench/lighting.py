@@ -6,10 +6,10 @@ task frame after frame as one worker runs it; and its centre frame alone.
 
 Baseline: the same frame task without lighting (RGB PNG + depth PNG + camera file), in the same run,
 interleaved, each as the render step runs it (its writes recorded and made durable before it ends).
-Target: with shadows <= 1.5x the baseline's time, over the flight (where a run of a strip's frames shares
+Target: with shadows <= 1.5x the baseline's time, over the flight (where a block of frames shares
 one shadow map, made when its first frame is rendered). Also times the centre frame alone with its own
 shadow map, and the lighting alone (shadow map and the per-pixel pass) on the rendered frame, with the
-frame's own map and with its run's.
+frame's own map and with its block's.
 """
 from __future__ import annotations
 
@@ -72,7 +72,7 @@ def main():
     cam, bufs = plan.camera(FRAME), FrameBuffers()
     ctx = {"scene": sc, "plan": plan, "settings": RenderSettings(lighting=light), "shadow_maps": ShadowMapCache()}
     run_map = run_shadow_map(ctx, FRAME)
-    alone = {"own map": [], "the run's map": []}
+    alone = {"own map": [], "its block's map": []}
     for _ in range(a.runs):
         for k in alone:
             rgb, depth, face, _, _ = raster.rasterize(sc, cam, True, out=bufs, want_face_id=True)

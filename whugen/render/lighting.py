@@ -14,8 +14,8 @@ horizontal surface keep its texture colour. The factor is taken in steps of 1/25
 shadow) and colours are rounded and clamped to 0-255.
 
 Shadows are computed exactly, by ray, with a shadow map only to find candidates: the scene is rasterised
-(face ids and depths) from far along the sun direction over the frame's visible points (or once for a run
-of a strip's frames: :func:`flight_shadow_map`), its texels two pixels square on the ground whatever the
+(face ids and depths) from far along the sun direction over the frame's visible points (or once for a block
+of frames: :func:`flight_shadow_map`), its texels two pixels square on the ground whatever the
 sun's azimuth and elevation (its image plane is horizontal, its rows along the scene's X); for each pixel the
 faces of the 3 x 3 texels around the point's own that are nearer the sun than the point are tested with an
 exact ray-triangle intersection (float64, plane first, then Moller-Trumbore) from the point toward the sun,
@@ -284,7 +284,7 @@ def make_shadow_map(scene, points_world: np.ndarray, sun: np.ndarray, texel_m: f
 
 
 class ShadowMapCache:
-    """Shadow maps by key (a run of a strip's frames), each made once and shared by the threads of a process
+    """Shadow maps by key (a block of frames), each made once and shared by the threads of a process
     (a thread that wants a map another is making waits for it); the ``keep`` most recently used are kept."""
 
     def __init__(self, keep: int = 2):
@@ -354,7 +354,7 @@ def footprint_points(cameras, z_lo: float, z_hi: float):
 
 
 def flight_shadow_map(scene, cameras, sun: np.ndarray, texel_m: float) -> ShadowMap | None:
-    """One :class:`ShadowMap` for several views (a run of a strip's images, made once and lit from
+    """One :class:`ShadowMap` for several views (a block of frames, made once and lit from
     frame after frame): over everything those cameras can see between the scene's lowest and highest
     points; None where a camera looks too far sideways for that to be bounded."""
     if scene.n_faces == 0:

@@ -302,9 +302,9 @@ def _load_scene(scene_ref):
 
 
 def _init(scene_ref, plan_dict, out, settings_dict):
+    from ..render.lighting import ShadowMapCache
     from ..render.raster import FrameBuffers
     plan = FlightPlan.load_dict(plan_dict)
-    from ..render.lighting import ShadowMapCache
     return {"scene": _load_scene(scene_ref), "plan": plan, "out": Path(out),
             "settings": RenderSettings(**settings_dict), "buffers": FrameBuffers(),
             "shadow_maps": ShadowMapCache(keep=1)}
@@ -380,7 +380,7 @@ def _render_one(ctx, name):
             "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
 
 
-#: a run's shadow map no more than this many texels a side (fewer frames per run otherwise)
+#: a block's shadow map no more than this many texels a side (fewer frames per run otherwise)
 SHADOW_RUN_MAX_TEXELS = 6144
 
 
@@ -420,7 +420,7 @@ def shadow_run_order(plan: FlightPlan, names: list[str], lighting) -> list[str]:
 
 
 def run_shadow_map(ctx, name: str):
-    """The shadow map the frame ``name`` shares with its run (:func:`shadow_runs`), made once per process;
+    """The shadow map the frame ``name`` shares with its block (:func:`shadow_runs`), made once per process;
     None where it makes its own: unlit or without shadows, a tiled store (each frame's geometry is its
     own), a distorted lens, or a run whose view is not bounded (:func:`whugen.render.lighting.flight_shadow_map`)."""
     from ..render.lighting import SHADOW_TEXEL_SHARE, LightingConfig, flight_shadow_map
