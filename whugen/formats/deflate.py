@@ -138,6 +138,40 @@ def _put(out, w, acc, nbits, value, n):
     return w, acc, nbits
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _block_header(out, w, acc, nb_, final, hlit, hdist, cl_freq, cl_order):
+    """A dynamic-Huffman block's header: BFINAL, BTYPE 2, HLIT, HDIST, HCLEN and the lengths of the
+    code-length code made for ``cl_freq`` (how often each of the 19 code-length symbols is sent). Returns
+    (w, acc, nb_, cl_len, cl_code): that code, for the code lengths that follow."""
+    cl_len = _huffman_lengths(cl_freq, 7)
+    cl_code = _canonical_codes(cl_len)
+    hclen = 19
+    while hclen > 4 and cl_len[cl_order[hclen - 1]] == 0:
+        hclen -= 1
+    w, acc, nb_ = _put(out, w, acc, nb_, 1 if final else 0, 1)
+    w, acc, nb_ = _put(out, w, acc, nb_, 2, 2)          # dynamic Huffman
+    w, acc, nb_ = _put(out, w, acc, nb_, hlit, 5)
+    w, acc, nb_ = _put(out, w, acc, nb_, hdist, 5)
+    w, acc, nb_ = _put(out, w, acc, nb_, hclen - 4, 4)
+    for i in range(hclen):
+        w, acc, nb_ = _put(out, w, acc, nb_, cl_len[cl_order[i]], 3)
+    return w, acc, nb_, cl_len, cl_code
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _block_end(out, w, acc, nb_, eob_code, eob_len, final):
+    """The end-of-block code, then the stream made byte-aligned: unless ``final``, by a sync flush (an empty
+    stored block: 3 header bits, pad to a byte, LEN 0, NLEN 0xFFFF), else by padding. Returns (w, acc, nb_)."""
+    w, acc, nb_ = _put(out, w, acc, nb_, eob_code, eob_len)
+    if not final:
+        w, acc, nb_ = _put(out, w, acc, nb_, 0, 3)
+    if nb_ % 8:
+        w, acc, nb_ = _put(out, w, acc, nb_, 0, 8 - nb_ % 8)
+    if not final:
+        w, acc, nb_ = _put(out, w, acc, nb_, 0xFFFF0000, 32)
+    return w, acc, nb_
+
+
 @nb.njit(cache=True, nogil=True)
 def huffman_block(data, final, cl_order, counts):
     """One deflate stream piece coding ``data`` (uint8, 1-D) as a dynamic-Huffman block of literals, byte
@@ -179,21 +213,8 @@ def huffman_block_into(data, final, cl_order, counts, out, pair_code, pair_len):
     cl_freq = np.zeros(19, np.int64)
     for s in cl_syms:
         cl_freq[s] += 1
-    cl_len = _huffman_lengths(cl_freq, 7)
-    cl_code = _canonical_codes(cl_len)
-    hclen = 19
-    while hclen > 4 and cl_len[cl_order[hclen - 1]] == 0:
-        hclen -= 1
-    w = 0
-    acc = np.uint64(0)
-    nb_ = 0
-    w, acc, nb_ = _put(out, w, acc, nb_, 1 if final else 0, 1)
-    w, acc, nb_ = _put(out, w, acc, nb_, 2, 2)          # dynamic Huffman
-    w, acc, nb_ = _put(out, w, acc, nb_, 0, 5)          # HLIT: 257 codes
-    w, acc, nb_ = _put(out, w, acc, nb_, 0, 5)          # HDIST: 1 code
-    w, acc, nb_ = _put(out, w, acc, nb_, hclen - 4, 4)
-    for i in range(hclen):
-        w, acc, nb_ = _put(out, w, acc, nb_, cl_len[cl_order[i]], 3)
+    # HLIT 0: 257 codes; HDIST 0: 1 code
+    w, acc, nb_, cl_len, cl_code = _block_header(out, 0, np.uint64(0), 0, final, 0, 0, cl_freq, cl_order)
     for s in cl_syms:
         w, acc, nb_ = _put(out, w, acc, nb_, cl_code[s], cl_len[s])
     # two literals at a time: the codes of every pair of byte values joined (at most 30 bits), so the bit
@@ -209,13 +230,7 @@ def huffman_block_into(data, final, cl_order, counts, out, pair_code, pair_len):
     for i in range(m, n):
         v = data[i]
         w, acc, nb_ = _put(out, w, acc, nb_, lit_code[v], lit_len[v])
-    w, acc, nb_ = _put(out, w, acc, nb_, lit_code[256], lit_len[256])
-    if not final:        # an empty stored block: 3 header bits, pad to a byte, LEN 0, NLEN 0xFFFF
-        w, acc, nb_ = _put(out, w, acc, nb_, 0, 3)
-    if nb_ % 8:
-        w, acc, nb_ = _put(out, w, acc, nb_, 0, 8 - nb_ % 8)
-    if not final:
-        w, acc, nb_ = _put(out, w, acc, nb_, 0xFFFF0000, 32)
+    w, acc, nb_ = _block_end(out, w, acc, nb_, lit_code[256], lit_len[256], final)
     # the words as little-endian bytes (LSB first, the byte order of every machine numba runs on here), and
     # the bytes of the last, partial word
     out[w] = acc
@@ -393,23 +408,13 @@ def run_block_into(tok, nt, freq, fill, adler, final, zlib_wrap, cl_order, out):
     cl_freq = np.zeros(19, np.int64)
     for k in range(ns):
         cl_freq[cl_sym[k]] += 1
-    cl_len = _huffman_lengths(cl_freq, 7)
-    cl_code = _canonical_codes(cl_len)
-    hclen = 19
-    while hclen > 4 and cl_len[cl_order[hclen - 1]] == 0:
-        hclen -= 1
     w = 0
     acc = np.uint64(0)
     nb_ = 0
     if zlib_wrap:
         w, acc, nb_ = _put(words, w, acc, nb_, 0x0178, 16)   # zlib header 78 01: deflate, 32 KB window
-    w, acc, nb_ = _put(words, w, acc, nb_, 1 if final else 0, 1)
-    w, acc, nb_ = _put(words, w, acc, nb_, 2, 2)          # dynamic Huffman
-    w, acc, nb_ = _put(words, w, acc, nb_, nlit - 257, 5)
-    w, acc, nb_ = _put(words, w, acc, nb_, 1, 5)          # HDIST: 2 distance codes
-    w, acc, nb_ = _put(words, w, acc, nb_, hclen - 4, 4)
-    for k in range(hclen):
-        w, acc, nb_ = _put(words, w, acc, nb_, cl_len[cl_order[k]], 3)
+    # HDIST 1: 2 distance codes
+    w, acc, nb_, cl_len, cl_code = _block_header(words, w, acc, nb_, final, nlit - 257, 1, cl_freq, cl_order)
     for k in range(ns):
         s = cl_sym[k]
         w, acc, nb_ = _put(words, w, acc, nb_, cl_code[s], cl_len[s])
@@ -435,13 +440,7 @@ def run_block_into(tok, nt, freq, fill, adler, final, zlib_wrap, cl_order, out):
     for k in range(nt):
         t = tok[k]
         w, acc, nb_ = _put(words, w, acc, nb_, tab_code[t], tab_len[t])
-    w, acc, nb_ = _put(words, w, acc, nb_, lit_code[256], lit_len[256])
-    if not final:        # an empty stored block: 3 header bits, pad to a byte, LEN 0, NLEN 0xFFFF
-        w, acc, nb_ = _put(words, w, acc, nb_, 0, 3)
-    if nb_ % 8:
-        w, acc, nb_ = _put(words, w, acc, nb_, 0, 8 - nb_ % 8)
-    if not final:
-        w, acc, nb_ = _put(words, w, acc, nb_, 0xFFFF0000, 32)
+    w, acc, nb_ = _block_end(words, w, acc, nb_, lit_code[256], lit_len[256], final)
     words[w] = acc
     n = w * 8 + nb_ // 8
     if zlib_wrap:
