@@ -134,38 +134,27 @@ def _filter_bytes(rows, r0, r1, filt):
                 o[j] = rows[r, j] - rows[r - 1, j]
 
 
-@nb.njit(cache=True, nogil=True)
-def _runs_u16(img, r0, r1, tok, freq):
-    """The run tokens (:func:`whugen.formats.deflate.run_tokens`) and Adler-32 of rows [r0, r1) of a 16-bit
-    grey image as :func:`_filter_u16` filters them ('None' first, 'Up' below; 0 but where a pixel differs
-    from the one above), found from those pixels without making the filtered bytes."""
-    w = img.shape[1]
-    stride = 2 * w + 1
-    freq[:] = 0
-    nt, pos, prev, a, b = 0, 0, -1, np.int64(1), np.int64(0)
-    for i in range(r1 - r0):
-        r = r0 + i
-        o = i * stride + 1
-        if i > 0:
-            nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o - 1, 2, 0)
-        for x in range(w):
-            v = np.int64(img[r, x])
-            u = np.int64(img[r - 1, x]) if i > 0 else np.int64(0)
-            if v != u:
-                hi = ((v >> 8) - (u >> 8)) & 255
-                lo = (v - u) & 255
-                if hi:
-                    nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o + 2 * x, hi, 0)
-                if lo:
-                    nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o + 2 * x + 1, lo, 0)
-    return run_end(tok, nt, freq, pos, prev, a, b, (r1 - r0) * stride, 0)
+@nb.njit(cache=True, nogil=True, inline="always")
+def _value_events(tok, nt, freq, pos, prev, a, b, q, v, u, nbytes):
+    """The run events (:func:`whugen.formats.deflate.run_event`) of a value ``v`` stored as ``nbytes``
+    bytes, high first, at stream position ``q``, 'Up'-filtered against the value above it, ``u``: one for
+    each byte that differs."""
+    for k in range(nbytes):
+        sh = 8 * (nbytes - 1 - k)
+        d = ((v >> sh) - (u >> sh)) & 255
+        if d:
+            nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, q + k, d, 0)
+    return nt, pos, prev, a, b
 
 
 @nb.njit(cache=True, nogil=True)
-def _runs_bytes(rows, r0, r1, tok, freq):
-    """:func:`_runs_u16` for an image given as its rows of stored bytes (:func:`_filter_bytes`)."""
-    n = rows.shape[1]
-    stride = n + 1
+def _runs_values(img, r0, r1, unit, tok, freq):
+    """The run tokens (:func:`whugen.formats.deflate.run_tokens`) and Adler-32 of rows [r0, r1) as
+    :func:`_filter_u16` (``unit`` 2: a 16-bit grey image) or :func:`_filter_bytes` (``unit`` 1: an image
+    given as its rows of stored bytes) filters them ('None' first, 'Up' below; 0 but where a value differs
+    from the one above), found from those values without making the filtered bytes."""
+    n = img.shape[1]
+    stride = unit * n + 1
     freq[:] = 0
     nt, pos, prev, a, b = 0, 0, -1, np.int64(1), np.int64(0)
     for i in range(r1 - r0):
@@ -174,17 +163,17 @@ def _runs_bytes(rows, r0, r1, tok, freq):
         if i > 0:
             nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o - 1, 2, 0)
         for j in range(n):
-            v = np.int64(rows[r, j])
-            u = np.int64(rows[r - 1, j]) if i > 0 else np.int64(0)
+            v = np.int64(img[r, j])
+            u = np.int64(img[r - 1, j]) if i > 0 else np.int64(0)
             if v != u:
-                nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o + j, (v - u) & 255, 0)
+                nt, pos, prev, a, b = _value_events(tok, nt, freq, pos, prev, a, b, o + unit * j, v, u, unit)
     return run_end(tok, nt, freq, pos, prev, a, b, (r1 - r0) * stride, 0)
 
 
 @nb.njit(cache=True, nogil=True)
 def _runs_words(words, r0, r1, unit, tok, freq):
-    """:func:`_runs_u16` (``unit`` 2: a word is 4 pixels of a 16-bit grey image) or :func:`_runs_bytes`
-    (``unit`` 1: a word is 8 stored bytes) reading the rows as 64-bit words (H, words a row): a row is
+    """:func:`_runs_values` (``unit`` 2: a word is 4 pixels of a 16-bit grey image; ``unit`` 1: a word is 8
+    stored bytes) reading the rows as 64-bit words (H, words a row): a row is
     compared with the one above eight bytes at a time, and only the words that differ are looked into."""
     n8 = words.shape[1]
     stride = 8 * n8 + 1
@@ -209,22 +198,14 @@ def _runs_words(words, r0, r1, unit, tok, freq):
                 pu = np.int64((u >> sh) & mask)
                 if pv == pu:
                     continue
-                q = o + 8 * j + unit * k
-                if unit == 2:            # a 16-bit value is stored high byte first
-                    hi = ((pv >> 8) - (pu >> 8)) & 255
-                    lo = (pv - pu) & 255
-                    if hi:
-                        nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, q, hi, 0)
-                    if lo:
-                        nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, q + 1, lo, 0)
-                else:
-                    nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, q, (pv - pu) & 255, 0)
+                nt, pos, prev, a, b = _value_events(tok, nt, freq, pos, prev, a, b, o + 8 * j + unit * k,
+                                                    pv, pu, unit)
     return run_end(tok, nt, freq, pos, prev, a, b, (r1 - r0) * stride, 0)
 
 
 @nb.njit(cache=True, nogil=True)
 def _runs_instances(sem, face_id, table, r0, r1, ring, tok, freq):
-    """:func:`_runs_bytes` of the Instances/ image (16-bit RGB of class, id >> 16, id & 0xFFFF) of rows
+    """:func:`_runs_values` of the Instances/ image (16-bit RGB of class, id >> 16, id & 0xFFFF) of rows
     [r0, r1), straight from the class map and the face ids with their instance ids (``table``, uint32 per
     face): each row's pixels are made as 48-bit values (class << 32 | id) into ``ring`` ((2, W) int64, kept
     in cache), and a pixel is looked into only where its value differs from the one above."""
@@ -249,11 +230,8 @@ def _runs_instances(sem, face_id, table, r0, r1, ring, tok, freq):
             p0 = up[x]
             if p1 == p0:
                 continue
-            for k in range(6):          # the pixel's six stored bytes, high first
-                sh = 40 - 8 * k
-                d = ((p1 >> sh) - (p0 >> sh)) & 255
-                if d:
-                    nt, pos, prev, a, b = run_event(tok, nt, freq, pos, prev, a, b, o + 6 * x + k, d, 0)
+            # the pixel's six stored bytes, high first
+            nt, pos, prev, a, b = _value_events(tok, nt, freq, pos, prev, a, b, o + 6 * x, p1, p0, 6)
     return run_end(tok, nt, freq, pos, prev, a, b, (r1 - r0) * stride, 0)
 
 
@@ -305,7 +283,7 @@ def _run_band(img, kind: str, r0: int, r1: int, last: bool):
     if img.flags.c_contiguous and (img.shape[1] * unit) % 8 == 0 and img.dtype.byteorder in "=|":
         nt, adler = _runs_words(img.view(np.uint64), r0, r1, unit, tok, freq)
     else:
-        nt, adler = (_runs_u16 if kind == "grey16" else _runs_bytes)(img, r0, r1, tok, freq)
+        nt, adler = _runs_values(img, r0, r1, unit, tok, freq)
     out = _SCRATCH.scratch("run-out", run_block_bytes(total))
     n = run_block_into(tok, nt, freq, 0, adler, last, False, CL_ORDER, out)
     return out[:n].tobytes(), adler, total
