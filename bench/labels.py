@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import statistics
 import sys
 import tempfile
@@ -141,7 +142,6 @@ def main():
             print(f"  {k:32s} {med[k]:.3f} s  {sizes[k] / 2**20:6.2f} MiB  {med[best] / med[k]:.2f}x the best library")
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
-    import shutil
     shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -407,15 +407,18 @@ def _candidates(sm, smd, iu, iv, g, lim, cand):
             q = sm[j, i]
             if q < 0 or q == g or smd[j, i] >= lim:
                 continue
-            seen = False
-            for m in range(n_c):
-                if cand[m] == q:
-                    seen = True
-                    break
-            if not seen:
-                cand[n_c] = q
-                n_c += 1
+            n_c = _add_once(cand, n_c, q)
     return n_c
+
+
+@nb.njit(cache=True, inline="always")
+def _add_once(buf, n, q):
+    """``q`` appended to the ``n`` entries of ``buf`` unless it is among them; their new number."""
+    for m in range(n):
+        if buf[m] == q:
+            return n
+    buf[n] = q
+    return n + 1
 
 
 @nb.njit(parallel=True, cache=True)
@@ -688,13 +691,9 @@ def _unique_neighbours(FW, ptr, ring, scratch, out_ptr, out):
                 q = ring[r]
                 if q == f:
                     continue
-                seen = False
                 if n <= 48:
-                    for m in range(n):
-                        if scratch[m] == q:
-                            seen = True
-                            break
-                if not seen:
+                    n = _add_once(scratch, n, q)
+                else:               # sorted out below
                     scratch[n] = q
                     n += 1
         if n > 48:              # a crowded corner: sorted, then each once
