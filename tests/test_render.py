@@ -99,7 +99,7 @@ def test_box_roof_depth_exact_and_facades_where_geometry_says(renderer):
     # camera 120 m east of the box: its west wall faces away, its east wall faces the camera
     cam = Camera.nadir([120.0, 5.0, 550.0], 5500.0, 1024, 640)
     cam = cam.crop(-1400, 0, 1024 + 1400, 640)   # widen the view westwards so the box is in it
-    fr = render_frame(sc, cam, renderer)
+    fr = render_frame(sc, cam, renderer, texture_filter="point")   # each pixel centre's own surface colour
     exp_depth, exp_surf = _analytic_box_depth(cam, box, h)
     colour = fr.rgb[..., :]
     surf = np.select([colour[..., 1] == 200, colour[..., 0] == 200, colour[..., 2] == 200], [0, 1, 2], -1)

@@ -5,7 +5,7 @@ performs every step, resuming where it stopped.
 seed: 0
 scene: {synth: {size_x_m: 800, size_y_m: 800}}     # or {path: SCENE_DIR}; tile_m: 100 stores it tiled
 flight: {strips: 3, images_per_strip: 5}            # FlightConfig fields (defaults: the paper's)
-render: {renderer: raster, antialias: 1}            # RenderSettings fields
+render: {renderer: raster, texture_filter: area}   # RenderSettings fields
 crop: {views: 5, tile_w: 768, tile_h: 384}          # CropConfig fields; null = no multi-view set
 stereo: {tile_w: 768, tile_h: 384}                  # StereoConfig fields; null = no stereo set
 split: {train: [1, 4, 5, 6], test: [2, 3]}          # region ids per split

@@ -57,7 +57,12 @@ def parse_settings(text: str | None, option: str) -> dict | None:
 @click.option("--points", "points_dir", type=click.Path(exists=True, file_okay=False), default=None,
               help="Point folder from `whugen sample`, for --renderer points.")
 @click.option("--antialias", type=click.IntRange(1, 8), default=1, show_default=True,
-              help="RGB supersampling per axis (depth stays point-sampled).")
+              help="Brute-force RGB supersampling per axis, box-filtered: the reference for --filter area "
+                   "(depth stays point-sampled).")
+@click.option("--filter", "texture_filter", type=click.Choice(["area", "point"]), default="area", show_default=True,
+              help="area: textures integrated over each pixel's footprint and edges mixed from their coverage, "
+                   "as a camera records them; point: one texture lookup at each pixel centre (whugen's images "
+                   "before filtering). Depth and layers are exact either way.")
 @click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True,
               help="DEPTH_INTERVAL written to camera files, metres.")
 @click.option("--layers", default=None, metavar="LIST",
@@ -86,7 +91,8 @@ def parse_settings(text: str | None, option: str) -> dict | None:
 @overwrite_opt
 @quiet_opt
 @click.pass_context
-def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, depth_interval_m,
+def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, texture_filter,
+           depth_interval_m,
            layers, lens, sensor, haze_per_km, sun, float_depth, far_m, jobs, scheduler, dask_local, overwrite, quiet,
            **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
@@ -101,7 +107,7 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
                               photos=str(Path(photos_dir).resolve()) if photos_dir else None,
                               float_depth=float_depth, lens=lens, sensor=parse_settings(sensor, "--sensor"),
                               haze=None if haze_per_km is None else {"beta_per_km": haze_per_km},
-                              lighting=parse_sun(sun))
+                              lighting=parse_sun(sun), texture_filter=texture_filter)
     settings.validate()
     if plan_file and cameras_src:
         raise WhugenError("--plan and --cameras both give the cameras: use one")

@@ -12,7 +12,7 @@ flight:
   side_overlap: 0.8
   strips: 3
   images_per_strip: 5
-render: {renderer: raster, antialias: 1, depth_interval_m: 0.1}
+render: {renderer: raster, antialias: 1, texture_filter: area, depth_interval_m: 0.1}
 crop: {views: 5, tile_w: 768, tile_h: 384, pairs: default, depth_range: tile, depth_interval_m: 0.1}
 stereo: {tile_w: 768, tile_h: 384}
 split: {train: [1, 4, 5, 6], test: [2, 3]}

@@ -12,7 +12,7 @@ flight:
   forward_overlap: 0.9
   side_overlap: 0.1
   strips: 5
-render: {renderer: raster, antialias: 1, depth_interval_m: 0.1}
+render: {renderer: raster, antialias: 1, texture_filter: point, depth_interval_m: 0.1}   # as the bundled checkpoint was trained
 crop: {views: 3, tile_w: 768, tile_h: 384, pairs: default, depth_range: tile, depth_interval_m: 0.1}
 stereo: null
 split: {train: [1, 4, 5, 6], test: [2, 3]}

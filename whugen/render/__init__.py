@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from .. import WhugenError
+from .filtering import DEFAULT_FILTER, FILTERS, check_filter  # noqa: F401 - the filter names, from here
 
 RENDERERS = ("raster", "raycast", "points")
 
@@ -21,7 +22,7 @@ RENDERERS = ("raster", "raycast", "points")
 class Frame:
     rgb: np.ndarray          # (H, W, 3) uint8 RGB
     depth_m: np.ndarray      # (H, W) float32 z-depth, 0 = no surface
-    face_id: np.ndarray | None   # (H, W) int32, -1 = no surface (None from the rasteriser unless asked)
+    face_id: np.ndarray | None   # (H, W) int32, -1 = no surface (None from the rasteriser unless asked or needed)
     stats: dict = field(default_factory=dict)
     #: the requested layers (whugen.render.layers): semantic, instance, normals (arrays, or FaceLayers where
     #: render_frame was asked for them)
@@ -32,18 +33,19 @@ class Frame:
         return self.depth_m > 0
 
 
-def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), want_face=False, face_layers=False):
+def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), want_face=False, face_layers=False,
+                 texture_filter="point"):
     if renderer == "raster":
         from .raster import rasterize
 
         return rasterize(scene, camera, True, background_rgb, out=out, layers=layers, want_face_id=want_face,
-                         face_layers=face_layers)
+                         face_layers=face_layers, texture_filter=texture_filter)
     if renderer == "raycast":
         from .layers import layers_from_hits
         from .raycast import RayCaster
 
         rc = RayCaster(scene)
-        rgb, depth, face = rc.render(camera, background_rgb)
+        rgb, depth, face = rc.render(camera, background_rgb, texture_filter=texture_filter)
         return rgb, depth, face, {}, layers_from_hits(scene, camera, face, rc.last_bary, layers) if layers else {}
     if renderer == "points":
         from ..formats.points import PointCloud
@@ -60,7 +62,7 @@ def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), w
 
 def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
                  background_rgb=(0, 0, 0), out=None, layers=(), lighting=None, face_layers: bool = False,
-                 shadow_map=None) -> Frame:
+                 shadow_map=None, texture_filter: str = DEFAULT_FILTER) -> Frame:
     """Render one frame, and the ``layers`` asked for (names of :data:`whugen.render.layers.FRAME_LAYERS`):
     arrays, or with ``face_layers`` (the raster renderer) the per-face ones (instance, normals) as
     :class:`whugen.render.layers.FaceLayer` s, which the render step's encoders read as they are.
@@ -68,29 +70,50 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
     then holds views of them, valid until the next frame rendered into them. ``lighting``: a sun, sky light
     and cast shadows (:class:`whugen.render.lighting.LightingConfig` or its mapping; None: unlit);
     ``shadow_map``: a :class:`whugen.render.lighting.ShadowMap` of this scene and sun shared with other
-    frames (None: the frame's own)."""
+    frames (None: the frame's own). ``texture_filter``: "area" (the default: textures integrated over each
+    pixel's footprint and edge pixels mixed from their sub-pixel coverage, :mod:`whugen.render.filtering` and
+    :mod:`whugen.render.edges`) or "point" (one lookup at each pixel centre); the points renderer always
+    point-samples. Depth, face ids and layers are the pixel centre's either way."""
     if renderer not in RENDERERS:
         raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
-    if int(antialias) < 1:
-        raise WhugenError(f"antialias must be >= 1, got {antialias}")
+    if isinstance(antialias, bool) or int(antialias) != antialias or not 1 <= int(antialias) <= 16:
+        raise WhugenError(f"antialias must be an integer in [1, 16], got {antialias}")
+    antialias = int(antialias)
+    check_filter(texture_filter)
+    if renderer == "points":
+        texture_filter = "point"
     if lighting is not None:
         from .lighting import LightingConfig
         lighting = LightingConfig.of(lighting)
-        if renderer == "points" or int(antialias) > 1:
-            raise WhugenError("lighting needs a mesh renderer (raster or raycast) without antialiasing")
+        if renderer == "points":
+            raise WhugenError("lighting needs a mesh renderer (raster or raycast)")
     from .layers import FRAME_LAYERS
     layers = tuple(x for x in layers if x in FRAME_LAYERS)
+    area = texture_filter == "area" and antialias == 1
     rgb, depth, face, stats, lay = _render_once(scene, camera, renderer, background_rgb,
                                                 out if antialias == 1 else None, layers,
-                                                want_face=lighting is not None, face_layers=face_layers)
+                                                want_face=lighting is not None or area, face_layers=face_layers,
+                                                texture_filter="area" if area else "point")
+    scene_drawn = stats.pop("scene", scene)
+    kpix = None
     if lighting is not None:
-        from .lighting import apply_lighting
-        stats["lit_share"] = float((apply_lighting(scene, camera, rgb, depth, face, lighting,
-                                                   shadow=shadow_map) == 1).mean())
-    if antialias > 1:
-        n = int(antialias)
-        big = camera.scale(n)
-        rgb_big = _render_once(scene, big, renderer, background_rgb)[0]
+        from .lighting import apply_lighting, face_factors
+        lit = apply_lighting(scene_drawn, camera, rgb, depth, face, lighting, shadow=shadow_map)
+        stats["lit_share"] = float((lit == 1).mean())
+        if area:
+            k_lit, k_dark = face_factors(scene_drawn, lighting)
+            g = np.maximum(face, 0)
+            kpix = np.where(lit == 1, k_lit[g], np.where(lit == 0, k_dark[g], 256)).astype(np.int32)
+    if area:
+        from .edges import antialias_edges
+        stats["edge_share"] = antialias_edges(scene_drawn, camera, rgb, depth, face, background_rgb, kpix) / face.size
+    if antialias > 1:           # the brute-force reference: N x N point samples a pixel, box-filtered
+        big = camera.scale(antialias)
+        rgb_big, d_big, f_big, st_big, _ = _render_once(scene, big, renderer, background_rgb,
+                                                        want_face=lighting is not None)
+        if lighting is not None:
+            from .lighting import apply_lighting
+            apply_lighting(st_big.pop("scene", scene), big, rgb_big, d_big, f_big, lighting)
         rgb = cv2.resize(rgb_big, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
     if "coverage" not in stats:
         stats["coverage"] = float((depth > 0).mean())

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..buffers import FrameBuffers  # noqa: F401 - the render's callers import it from here
 from .layers import FaceLayer, LayerInputs, materialized
+from .filtering import face_footprints, face_uv_gradients, scene_pyramid, shade_footprint
 from .shading import face_params_tab, face_tables, shade_params, texel_label
 
 TILE_PX = 64
@@ -180,12 +181,16 @@ def bin_triangles(faces, su, sv, sz, width, height, tile):
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, depth_out, face_out, want_face,
                  covered, shade_rgb, ftab, itab, face_material, atlas, bg, rgb_flat,
-                 want_layers, face_class, label_atlas, mat_labelled, sem_out):
+                 want_layers, face_class, label_atlas, mat_labelled, sem_out,
+                 filt, G, FP, Rwc, cam_f, cam_fy, cam_x0, cam_y0, ptex, pchart, prect, pnlev, pmulti, pface_chart):
     """Rasterise every screen tile (one thread each) and, if ``shade_rgb``, colour its pixels at once
     while the tile's triangles are hot in cache. ``rgb_flat`` is the (H * W, 3) view of the RGB image.
 
     With ``want_layers`` it also writes each pixel's class (the face's, or its material's texel label); the
-    layers that are constant over a face come from the face ids (``want_face``, :class:`FaceLayer`)."""
+    layers that are constant over a face come from the face ids (``want_face``, :class:`FaceLayer`).
+
+    With ``filt`` the colour is the texture integrated over the pixel footprint (:mod:`.filtering`: the
+    face's uv gradients ``G``, the camera, the scene's pyramid); otherwise one bilinear lookup."""
     ntx = (width + tile - 1) // tile
     nty = (height + tile - 1) // tile
     for t in nb.prange(ntx * nty):
@@ -272,6 +277,8 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
         # the winner face's class, gathered when the face changes (every dozen pixels or so)
         f_cls = np.uint16(0)
         f_lab = False
+        f_mat = 0
+        f_want = -1
         for py in range(Y0, Y1 + 1):
             for px in range(X0, X1 + 1):
                 f = fb[py - Y0, px - X0]
@@ -292,6 +299,9 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                 if f != last:
                     P = face_params_tab(f, ftab, itab)
                     last = f
+                    if filt:
+                        f_mat = face_material[f]
+                        f_want = pface_chart[f] if pmulti[f_mat] else -1
                     if want_layers:
                         f_cls = face_class[f]
                         f_lab = mat_labelled[face_material[f]] != 0
@@ -305,8 +315,24 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
                             cls = lab
                     sem_out[py, px] = cls
                 if shade_rgb:
-                    shade_params(P, 1.0 - b1 - b2, b1, b2, atlas, rgb_flat, py * width + px)
+                    if filt:
+                        shade_footprint(P, 1.0 - b1 - b2, b1, b2, FP, f, G, Rwc, cam_f, cam_fy, cam_x0, cam_y0,
+                                        np.float64(px), np.float64(py), np.float64(zd[py - Y0, px - X0]), f_mat,
+                                        f_want, ptex, pchart, prect, pnlev, rgb_flat, py * width + px)
+                    else:
+                        shade_params(P, 1.0 - b1 - b2, b1, b2, atlas, rgb_flat, py * width + px)
         covered[t] = n_cov
+
+
+def _filter_args(scene, filt: bool, camera, bbox):
+    """(uv gradients, face footprints, pyramid texels, charts, rects, level counts, multi-chart flags, face
+    charts) for the kernels, or small placeholders they do not read."""
+    if filt:
+        p = scene_pyramid(scene)
+        return (face_uv_gradients(scene), face_footprints(scene, camera, bbox[:, 0] <= bbox[:, 1]), p.tex, p.chart,
+                p.rect, p.nlev, p.multi, p.face_chart)
+    return (np.zeros((1, 10)), np.zeros((1, 5)), np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1), np.int32),
+            np.zeros((1, 1, 4), np.int32), np.ones(1, np.int32), np.zeros(1, np.uint8), np.zeros(1, np.int32))
 
 
 #: where triangles that reach behind the camera are cut (m of z-depth): well in front of NEAR_M, and close
@@ -374,7 +400,7 @@ def clip_near(scene, sz):
 
 
 def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX,
-              want_face_id: bool = False, out=None, layers=(), face_layers: bool = False):
+              want_face_id: bool = False, out=None, layers=(), face_layers: bool = False, texture_filter: str = "point"):
     """Render one camera: (rgb uint8 (H, W, 3) or None, depth float32 m (0 = nothing),
     face id int32 (-1 = nothing; None unless ``want_face_id``), stats with the covered share, the requested
     ``layers`` as a dict (see :mod:`whugen.render.layers`): arrays, or with ``face_layers`` the instance
@@ -411,11 +437,16 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
         ntiles = ((W + tile - 1) // tile) * ((H + tile - 1) // tile)
         covered = np.zeros(ntiles, np.int64)
         ftab, itab = face_tables(scene)
+        filt = shade_rgb and texture_filter == "area"
+        pa = _filter_args(scene, filt, camera, bbox)
         raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face,
                      covered, shade_rgb, ftab, itab, scene.face_material, scene.atlas,
                      np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3),
-                     want_layers, li.face_class, li.label_atlas, li.mat_labelled, sem)
+                     want_layers, li.face_class, li.label_atlas, li.mat_labelled, sem,
+                     filt, pa[0], pa[1], np.ascontiguousarray(camera.Rwc), camera.f_px, camera.fy_px, camera.x0_px,
+                     camera.y0_px, *pa[2:])
         stats = {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}
+    stats["scene"] = scene          # the scene the face ids index (the near-clipped copy where one was needed)
     got = {"semantic": sem, "instance": FaceLayer(face_id, li.face_instance),
            "normals": FaceLayer(face_id, li.face_normal16.view(np.float16))}
     lay = {k: got[k] for k in layers}

@@ -9,7 +9,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .shading import shade, vertex_gain
+from .filtering import pixel_rgb
+from .shading import face_params_tab, shade, vertex_gain
 
 RAYS_PER_CHUNK = 1 << 21
 
@@ -75,6 +76,44 @@ def shade_hits(prim, bary, vgain, faces, uvs, face_material, face_tint, atlas, m
         else:
             shade(f, bary[i, 0], bary[i, 1], bary[i, 2], vgain, faces, uvs, face_material, face_tint,
                   atlas, materials, rgb_out, i)
+
+
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def shade_hits_footprint(prim, bary, t, r0, W, ftab, itab, face_material, G, FP, Rwc, f, fy, x0, y0, ptex, pchart,
+                         prect, pnlev, pmulti, pface_chart, bg, rgb_out):
+    """:func:`shade_hits` with each texture integrated over the pixel's footprint (ray differentials: the
+    rays through the neighbouring pixels met on the hit face's plane, :func:`whugen.render.filtering.uv_jacobian`),
+    for the hits of rows r0.. of a W-wide image, in row order."""
+    for i in nb.prange(prim.shape[0]):
+        fc = prim[i]
+        if fc < 0:
+            rgb_out[i, 0] = bg[0]
+            rgb_out[i, 1] = bg[1]
+            rgb_out[i, 2] = bg[2]
+            continue
+        py = np.float64(r0 + i // W)
+        px = np.float64(i % W)
+        P = face_params_tab(fc, ftab, itab)
+        b0 = bary[i, 0]
+        b1 = bary[i, 1]
+        b2 = bary[i, 2]
+        u = b0 * P[0] + b1 * P[1] + b2 * P[2]
+        v = b0 * P[3] + b1 * P[4] + b2 * P[5]
+        wrap = P[13]
+        if wrap:
+            u = u - np.floor(u)
+            v = v - np.floor(v)
+        m = face_material[fc]
+        want = pface_chart[fc] if pmulti[m] else -1
+        col = pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, np.float64(np.float32(t[i])), ptex, pchart, prect,
+                        pnlev, m, wrap, want, u, v)
+        gain = (b0 * P[6] + b1 * P[7] + b2 * P[8]) * (1.0 / 128.0)
+        tint = (P[14], P[15], P[16])
+        for c in range(3):
+            val = col[c] * (tint[c] * gain)
+            if val > 255.0:
+                val = 255.0
+            rgb_out[i, c] = np.uint8(val + 0.5)
 
 
 #: one BVH is built (and committed) at a time in a process
@@ -159,8 +198,9 @@ class RayCaster:
         prim[~np.isfinite(t)] = -1
         return t, bary, prim
 
-    def render(self, camera, background_rgb=(0, 0, 0)):
-        """(rgb uint8 (H, W, 3), depth float32 m (0 = nothing), face id int32 (-1 = nothing))."""
+    def render(self, camera, background_rgb=(0, 0, 0), texture_filter: str = "point"):
+        """(rgb uint8 (H, W, 3), depth float32 m (0 = nothing), face id int32 (-1 = nothing)); with
+        ``texture_filter="area"`` each texture integrated over its pixel's footprint."""
         W, H = camera.width, camera.height
         depth = np.zeros((H, W), np.float32)
         face = np.full((H, W), -1, np.int32)
@@ -170,6 +210,13 @@ class RayCaster:
         sc = self.scene
         bg = np.asarray(background_rgb, np.uint8)
         us = np.arange(W, dtype=np.float64)
+        if texture_filter == "area":
+            from .filtering import face_footprints, face_uv_gradients, scene_pyramid
+            from .shading import face_tables
+            pyr = scene_pyramid(sc)
+            ftab, itab = face_tables(sc)
+            G = face_uv_gradients(sc)
+            FP = face_footprints(sc, camera)
         for r0 in range(0, H, rows):
             r1 = min(H, r0 + rows)
             uu, vv = np.meshgrid(us, np.arange(r0, r1, dtype=np.float64))
@@ -182,7 +229,13 @@ class RayCaster:
             face[r0:r1] = prim.reshape(r1 - r0, W)
             self.last_bary[r0:r1] = bary.reshape(r1 - r0, W, 3)
             out = np.empty((len(prim), 3), np.uint8)
-            shade_hits(prim, bary, vertex_gain(sc), sc.faces, sc.uvs, sc.face_material, sc.face_tint, sc.atlas,
-                       sc.materials, bg, out)
+            if texture_filter == "area":
+                shade_hits_footprint(prim, bary, t, r0, W, ftab, itab, sc.face_material, G, FP,
+                                     np.ascontiguousarray(camera.Rwc), camera.f_px, camera.fy_px, camera.x0_px,
+                                     camera.y0_px, pyr.tex, pyr.chart, pyr.rect, pyr.nlev, pyr.multi,
+                                     pyr.face_chart, bg, out)
+            else:
+                shade_hits(prim, bary, vertex_gain(sc), sc.faces, sc.uvs, sc.face_material, sc.face_tint,
+                           sc.atlas, sc.materials, bg, out)
             rgb[r0:r1] = out.reshape(r1 - r0, W, 3)
         return rgb, depth, face

@@ -41,8 +41,9 @@ from ..parallel import ExecutorConfig, run_tasks
 
 LENS_MODES = ("pinhole", "distorted")
 
-#: bytes a frame pixel takes while it is rendered and written (RGB, depth, z-buffer tiles, PNG buffers)
-BYTES_PER_PIXEL = 24
+#: bytes a frame pixel takes while it is rendered and written (RGB, depth, face ids, z-buffer tiles, PNG
+#: buffers)
+BYTES_PER_PIXEL = 28
 
 
 @dataclass
@@ -71,6 +72,10 @@ class RenderSettings:
     haze: dict | None = None
     #: a sun, sky light and exact cast shadows (whugen.render.lighting.LightingConfig fields); None: unlit
     lighting: dict | None = None
+    #: "area": textures integrated over each pixel's footprint and edge pixels mixed from their sub-pixel
+    #: coverage (what a camera records); "point": one lookup at each pixel centre (whugen's images before
+    #: filtering). The points renderer always point-samples; depth and layers are exact either way.
+    texture_filter: str = "area"
 
     def validate(self) -> None:
         from ..render import RENDERERS
@@ -81,6 +86,8 @@ class RenderSettings:
             raise WhugenError(f"unknown renderer {self.renderer!r} (choose from {', '.join(RENDERERS)})")
         if isinstance(self.antialias, bool) or not isinstance(self.antialias, int) or not 1 <= self.antialias <= 8:
             raise WhugenError(f"antialias must be an integer in [1, 8], got {self.antialias}")
+        from ..render.filtering import check_filter
+        check_filter(self.texture_filter)
         lo, hi = INTERVAL_RANGE_M
         iv = self.depth_interval_m
         if isinstance(iv, bool) or not isinstance(iv, (int, float)) or not math.isfinite(iv) or not lo <= iv <= hi:
@@ -100,9 +107,9 @@ class RenderSettings:
         if self.lighting is not None:
             from ..render.lighting import LightingConfig
             self.lighting = LightingConfig.of(self.lighting).to_dict()
-            if self.renderer == "points" or self.antialias > 1 or self.photos is not None:
-                raise WhugenError("lighting needs a mesh renderer without antialiasing and rendered images "
-                                  "(not --renderer points, --antialias or --photos)")
+            if self.renderer == "points" or self.photos is not None:
+                raise WhugenError("lighting needs a mesh renderer and rendered images (not --renderer points or "
+                                  "--photos)")
         if self.lens not in LENS_MODES:
             raise WhugenError(f"unknown lens output {self.lens!r} (choose from {', '.join(LENS_MODES)})")
         if self.float_depth is not None and not isinstance(self.float_depth, bool):
@@ -324,7 +331,7 @@ def _render_one(ctx, name):
         scene = scene.for_camera(cam, shadow_margin_m(scene, st.lighting))
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
                       layers=st.layers, lighting=st.lighting, face_layers=True,
-                      shadow_map=run_shadow_map(ctx, name))
+                      shadow_map=run_shadow_map(ctx, name), texture_filter=st.texture_filter)
     if scene is not ctx["scene"]:   # a tiled store's merged geometry for this camera: freed before the encoders
         del scene
         release_freed_memory()

@@ -1,0 +1,192 @@
+"""Pixels a camera would record: textures integrated over the pixel footprint, edges mixed by coverage.
+
+References are independent of the filter: the brute-force box integral (``antialias=16``: 256 point samples a
+pixel), a texture's known mean, the texture itself at one texel a pixel, and the other renderer."""
+import numpy as np
+import pytest
+
+from whugen import WhugenError
+from whugen.camera import Camera
+from whugen.render import render_frame
+from whugen.render.filtering import build_pyramid, face_charts, scene_pyramid
+from whugen.scene.core import Scene
+
+from conftest import plane_scene
+
+
+def _wrapped_plane(texture, tile_m, half_m=300.0):
+    """A plane at z = 0 whose texture (a wrapped material) repeats every ``tile_m`` metres."""
+    sc = plane_scene(0.0, half_m, texture, uv_repeat=2 * half_m / tile_m)
+    sc.materials[0, 5] = 1
+    return sc
+
+
+def _checker(n=256):
+    y, x = np.mgrid[0:n, 0:n]
+    return np.repeat((((x + y) % 2) * 255).astype(np.uint8)[..., None], 3, axis=2)
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 60.0])
+def test_a_checkerboard_finer_than_the_pixel_renders_to_its_mean_grey(tilt_deg):
+    # 5 mm squares under a 0.1 m pixel (20 texels across it); the mean of black and white is 127.5
+    sc = _wrapped_plane(_checker(), 1.28)
+    if tilt_deg == 0:           # a GSD that the squares do not divide (0.1038 m)
+        cam = Camera.nadir([0.3, 0.2, 550.0], 5300.0, 320, 240)
+    else:
+        t = np.radians(tilt_deg)
+        cam = Camera.look_at([0.0, -300.0 * np.sin(t), 300.0 * np.cos(t)], [0.0, 0.0, 0.0], 3000.0, 320, 240)
+    area = render_frame(sc, cam).rgb.astype(float)
+    assert np.abs(area - 127.5).max() <= 2.0
+    point = render_frame(sc, cam, texture_filter="point").rgb.astype(float)
+    assert np.abs(point - 127.5).max() > 100        # point samples alias: black or white
+
+
+def test_a_texture_at_one_texel_a_pixel_stays_sharp():
+    # a random texture, one 0.1 m texel a pixel, texel centres on pixel centres: nothing to blur
+    rng = np.random.default_rng(3)
+    tex = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    sc = plane_scene(0.0, 3.2, tex)                 # 6.4 m across, 64 texels
+    cam = Camera.nadir([0.0, 0.0, 550.0], 5500.0, 64, 64)
+    area = render_frame(sc, cam).rgb.astype(int)
+    inner = (slice(1, -1), slice(1, -1))            # the border pixels are on the plane's edge
+    assert np.abs(area - tex.astype(int))[inner].max() <= 1
+
+
+def _rotated_box(angle_rad, half=8.0, height_m=20.0):
+    """A green ground plane and a blue-roofed, red-walled box turned by ``angle_rad`` about z."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    rot = np.array([[c, -s], [s, c]])
+    g = 200.0
+    V = [[-g, -g, 0], [g, -g, 0], [g, g, 0], [-g, g, 0]]
+    F = [[0, 1, 2], [0, 2, 3]]
+    M = [0, 0]
+    corners = [tuple(rot @ p) for p in [(-half, -half), (half, -half), (half, half), (-half, half)]]
+    for k in range(4):
+        (ax, ay), (bx, by) = corners[k], corners[(k + 1) % 4]
+        n = len(V)
+        V += [[ax, ay, 0], [bx, by, 0], [bx, by, height_m], [ax, ay, height_m]]
+        F += [[n, n + 1, n + 2], [n, n + 2, n + 3]]
+        M += [1, 1]
+    n = len(V)
+    V += [[x, y, height_m] for x, y in corners]
+    F += [[n, n + 1, n + 2], [n, n + 2, n + 3]]
+    M += [2, 2]
+    atlas = np.zeros((4, 12, 3), np.uint8)
+    atlas[:, 0:4] = (40, 200, 40)
+    atlas[:, 4:8] = (200, 40, 40)
+    atlas[:, 8:12] = (40, 40, 220)
+    mats = np.array([[0, 0, 4, 4, 0, 1], [4, 0, 4, 4, 0, 1], [8, 0, 4, 4, 0, 1]], np.int32)
+    V = np.array(V, float)
+    return Scene(V, np.array(F), np.zeros((len(V), 2)), np.array(M), np.full((len(F), 3), 128), atlas, mats, {})
+
+
+def test_a_pixel_on_a_depth_edge_is_the_coverage_weighted_mix():
+    sc = _rotated_box(0.37)
+    cam = Camera.nadir([0.4, 0.1, 550.0], 5500.0, 240, 240)
+    fr = render_frame(sc, cam)
+    ref = render_frame(sc, cam, antialias=16).rgb.astype(float)
+    area = fr.rgb.astype(float)
+    # the pixels the roof's outline crosses: neither pure roof nor pure ground in the reference
+    mixed = (np.abs(ref - ref[120, 120]).max(2) > 6) & (np.abs(ref - ref[5, 5]).max(2) > 6)
+    assert mixed.sum() > 100
+    err = np.abs(area - ref).max(2)[mixed]
+    assert np.percentile(err, 95) <= 3.0 and err.mean() <= 1.5
+    point = render_frame(sc, cam, texture_filter="point").rgb.astype(float)
+    assert np.abs(point - ref).max(2)[mixed].mean() > 10      # the point-sampled outline stair-steps
+    # depth stays point-sampled: roof or ground, never between
+    d = fr.depth_m[fr.valid]
+    assert (np.isclose(d, 530.0, atol=1 / 64) | np.isclose(d, 550.0, atol=1 / 64)).all()
+
+
+def _two_charts():
+    """One clamped 64 x 64 texture holding two charts side by side (red | blue), each mapped onto its own
+    quad (no vertex shared), the two quads side by side on the ground."""
+    tex = np.zeros((64, 64, 3), np.uint8)
+    tex[:, :32] = (220, 30, 30)
+    tex[:, 32:] = (30, 30, 220)
+    V, F, UV = [], [], []
+    for k, (x0, u0, u1) in enumerate([(-40.0, 0.0, 0.5), (0.0, 0.5, 1.0)]):
+        n = len(V)
+        V += [[x0, -20, 0], [x0 + 40, -20, 0], [x0 + 40, 20, 0], [x0, 20, 0]]
+        UV += [[u0, 1], [u1, 1], [u1, 0], [u0, 0]]
+        F += [[n, n + 1, n + 2], [n, n + 2, n + 3]]
+    from whugen.scene.core import single_texture_scene
+    return single_texture_scene(np.array(V, float), np.array(F), np.array(UV, float), tex)
+
+
+def test_charts_never_bleed_into_each_other_at_any_level():
+    sc = _two_charts()
+    fchart, cmap, multi = face_charts(sc)
+    assert multi[0] == 1 and len(set(fchart[:2])) == 1 and fchart[0] != fchart[2]
+    p = build_pyramid(sc.atlas, sc.materials, cmap, fchart, multi)
+    red = fchart[0]
+    for lvl in range(p.nlev[0]):
+        x, y, w, h = p.rect[0, lvl]
+        tex, ch = p.tex[y:y + h, x:x + w], p.chart[y:y + h, x:x + w]
+        # every texel averaged over one chart holds that chart's colour alone
+        assert (tex[ch == red] == (220, 30, 30)).all()
+        assert (tex[(ch >= 0) & (ch != red)] == (30, 30, 220)).all()
+    # rendered from ever farther (footprints of 1 to 64 texels), the red quad's pixels stay red
+    for f_px in [5500.0, 1500.0, 400.0, 100.0]:
+        cam = Camera.nadir([0.0, 0.0, 550.0], f_px, 64, 64)
+        fr = render_frame(sc, cam, face_layers=False)
+        hit = fr.face_id >= 0
+        on_red = hit & (fr.face_id < 2)
+        rgb = fr.rgb.astype(int)
+        # pixels wholly on one quad (no edge pixel, where the two quads' colours mix by coverage)
+        inner = on_red & np.roll(on_red, 1, 1) & np.roll(on_red, -1, 1) & np.roll(on_red, 1, 0) & np.roll(on_red, -1, 0)
+        if inner.any():
+            assert (rgb[inner][:, 2] <= 31).all(), f_px
+
+
+def test_raster_and_raycast_agree(small_town):
+    cam = Camera.nadir([5.0, -3.0, small_town.ground_z_m + 550.0], 5500.0, 400, 300)
+    a = render_frame(small_town, cam, "raster")
+    b = render_frame(small_town, cam, "raycast")
+    same = (a.face_id == b.face_id) & (a.face_id >= 0)
+    assert same.mean() > 0.99
+    d = np.abs(a.rgb.astype(int) - b.rgb.astype(int)).max(2)
+    assert (d[same] <= 1).mean() > 0.999
+    assert d.mean() < 0.2
+
+
+def test_filtering_leaves_depth_and_layers_exact(small_town):
+    cam = Camera.look_at([0.0, -250.0, small_town.ground_z_m + 300.0], [0.0, 0.0, small_town.ground_z_m],
+                         3000.0, 320, 240)
+    layers = ("semantic", "instance", "normals")
+    a = render_frame(small_town, cam, layers=layers)
+    b = render_frame(small_town, cam, layers=layers, texture_filter="point")
+    assert np.array_equal(a.depth_m, b.depth_m)
+    for k in layers:
+        assert np.array_equal(np.asarray(a.layers[k]), np.asarray(b.layers[k])), k
+    assert not np.array_equal(a.rgb, b.rgb)
+
+
+def test_lit_frames_take_antialias_and_the_filter(small_town):
+    cam = Camera.nadir([0.0, 0.0, small_town.ground_z_m + 550.0], 5500.0, 256, 192)
+    sun = {"sun_azimuth_deg": 135.0, "sun_elevation_deg": 45.0}
+    lit = render_frame(small_town, cam, lighting=sun)
+    ref = render_frame(small_town, cam, lighting=sun, antialias=4)
+    flat = render_frame(small_town, cam)
+    assert np.array_equal(lit.depth_m, ref.depth_m)
+    e_lit = np.abs(lit.rgb.astype(float) - ref.rgb).mean()
+    assert e_lit < np.abs(flat.rgb.astype(float) - ref.rgb).mean() / 3    # lit like the reference
+    assert e_lit < np.abs(render_frame(small_town, cam, lighting=sun, texture_filter="point").rgb.astype(float)
+                          - ref.rgb).mean()
+
+
+def test_the_pyramid_is_made_once_per_scene(small_town):
+    assert scene_pyramid(small_town) is scene_pyramid(small_town)
+
+
+def test_bad_filter_settings_are_one_line():
+    sc = plane_scene()
+    cam = Camera.nadir([0.0, 0.0, 550.0], 5500.0, 16, 16)
+    with pytest.raises(WhugenError, match="unknown texture filter 'box'"):
+        render_frame(sc, cam, texture_filter="box")
+    for bad in (0, 17, 2.5, True):
+        with pytest.raises(WhugenError, match="antialias must be an integer"):
+            render_frame(sc, cam, antialias=bad)
+    from whugen.steps.render import RenderSettings
+    with pytest.raises(WhugenError, match="unknown texture filter"):
+        RenderSettings(texture_filter="bilinear").validate()

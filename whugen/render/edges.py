@@ -1,0 +1,268 @@
+"""Edge antialiasing: a pixel where the surface changes gets the mix of what it covers, as a camera records it.
+
+After a renderer has found each pixel centre's face (exact, point-sampled: depth and the layers keep it),
+:func:`antialias_edges` finds the pixels whose 3 x 3 neighbourhood shows a real change of surface: another
+material or tint, another plane, a step in depth, the background, or (lit) another light factor. Faces of one
+surface that merely meet (a terrain's triangles) are no edge. For each such pixel it takes the faces its
+neighbourhood shows as the candidates, counts which of them is nearest at each of EDGE_SAMPLES x EDGE_SAMPLES
+sub-pixel positions (exact edge functions and 1/z in the image plane), and sets the pixel's colour to the
+coverage-weighted mean of each covering face's colour, shaded once at the centroid of its samples (with the
+texture integrated over that face's footprint) and times its light factor; uncovered samples are the
+background. Both renderers call it with the same face map and the same arithmetic, so they agree.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from .filtering import pixel_rgb
+from .shading import face_params_tab
+
+#: sub-pixel samples a side of an edge pixel (coverage in steps of 1 / EDGE_SAMPLES^2)
+EDGE_SAMPLES = 8
+#: two faces of one material and tint that meet are one surface where the neighbour's depth is on this
+#: face's plane to this share of the depth (plus 1 cm): a crease (a terrain's) is no edge of colour, unlit
+SAME_PLANE_DEPTH = 2e-4
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _plane_depth(G, g, Rwc, C, f, fy, x0, y0, px, py):
+    """z-depth at pixel (px, py) of face g's plane (inf where the ray runs along it)."""
+    cx = (px - x0) / f
+    cy = -(py - y0) / fy
+    rx = Rwc[0, 0] * cx + Rwc[0, 1] * cy - Rwc[0, 2]
+    ry = Rwc[1, 0] * cx + Rwc[1, 1] * cy - Rwc[1, 2]
+    rz = Rwc[2, 0] * cx + Rwc[2, 1] * cy - Rwc[2, 2]
+    nr = G[g, 6] * rx + G[g, 7] * ry + G[g, 8] * rz
+    h = G[g, 9] - (G[g, 6] * C[0] + G[g, 7] * C[1] + G[g, 8] * C[2])
+    if nr == 0.0:
+        return np.inf
+    return h / nr
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _same_surface(g, q, G, face_material, face_tint, dq, Rwc, C, f, fy, x0, y0, px, py):
+    if face_material[g] != face_material[q]:
+        return False
+    for c in range(3):
+        if face_tint[g, c] != face_tint[q, c]:
+            return False
+    dg = _plane_depth(G, g, Rwc, C, f, fy, x0, y0, px, py)
+    return abs(dg - dq) <= SAME_PLANE_DEPTH * dq + 0.01
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _differs(face, depth, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0, y0, v, u, vv, uu):
+    """Whether pixels (v, u) and (vv, uu) show different surfaces (symmetric in the two)."""
+    g = face[v, u]
+    q = face[vv, uu]
+    if lit and kpix[vv, uu] != kpix[v, u]:
+        return True
+    if q == g:
+        return False
+    if q < 0 or g < 0:
+        return True
+    return not (_same_surface(g, q, G, face_material, face_tint, np.float64(depth[vv, uu]), Rwc, C, f, fy, x0,
+                              y0, np.float64(uu), np.float64(vv))
+                and _same_surface(q, g, G, face_material, face_tint, np.float64(depth[v, u]), Rwc, C, f, fy, x0,
+                                  y0, np.float64(u), np.float64(v)))
+
+
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def edge_pixels(face, depth, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0, y0, out):
+    """out[v, u] = 1 where a 4-neighbour of the pixel shows another surface (see the module docstring);
+    ``kpix`` (H, W) int32: each pixel's light factor where ``lit`` (else not read)."""
+    H, W = face.shape
+    for v in nb.prange(H):
+        for u in range(W):
+            e = 0
+            if u > 0 and _differs(face, depth, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0, y0,
+                                  v, u, v, u - 1):
+                e = 1
+            elif u + 1 < W and _differs(face, depth, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0,
+                                        y0, v, u, v, u + 1):
+                e = 1
+            elif v > 0 and _differs(face, depth, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0, y0,
+                                    v, u, v - 1, u):
+                e = 1
+            elif v + 1 < H and _differs(face, depth, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0,
+                                        y0, v, u, v + 1, u):
+                e = 1
+            out[v, u] = e
+
+
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def _resolve(eu, ev, face, kpix, lit, faces, su, sv, sz, ftab, itab, face_material, G, FP, Rwc, f, fy, x0, y0,
+             ptex, pchart, prect, pnlev, pmulti, pface_chart, bg, ns, rgb):
+    """Recolour the edge pixels (eu[i], ev[i]) of ``rgb`` from their sub-pixel coverage."""
+    H, W = face.shape
+    n = eu.shape[0]
+    for i in nb.prange(n):
+        u = eu[i]
+        v = ev[i]
+        cand = np.empty(9, np.int64)
+        kc = np.empty(9, np.int64)
+        # per candidate: the three edge functions at the first sample and their steps along x and y, 1/z
+        # the same way (all linear in the image plane), each oriented so that inside is >= 0
+        E = np.empty((9, 12))
+        nc = 0
+        g0 = face[v, u]
+        for dv in range(-1, 2):
+            vv = v + dv
+            if vv < 0 or vv >= H:
+                continue
+            for du in range(-1, 2):
+                uu = u + du
+                if uu < 0 or uu >= W:
+                    continue
+                q = face[vv, uu]
+                if q < 0:
+                    continue
+                dup = False
+                for k in range(nc):
+                    if cand[k] == q:
+                        dup = True
+                if dup:
+                    continue
+                i0 = faces[q, 0]
+                i1 = faces[q, 1]
+                i2 = faces[q, 2]
+                if sz[i0] <= 0.0 or sz[i1] <= 0.0 or sz[i2] <= 0.0:
+                    continue
+                ax = su[i0]
+                ay = sv[i0]
+                bx = su[i1]
+                by = sv[i1]
+                cx = su[i2]
+                cy = sv[i2]
+                area = (ax - cx) * (by - cy) - (ay - cy) * (bx - cx)
+                if area == 0.0 or not np.isfinite(area):
+                    continue
+                sg = 1.0 if area > 0.0 else -1.0
+                px = u - 0.5 + 0.5 / ns
+                py = v - 0.5 + 0.5 / ns
+                st = 1.0 / ns
+                # e(p) = (xi - px)(yj - py) - (yi - py)(xj - px): d/dpx = yi - yj, d/dpy = xj - xi
+                E[nc, 0] = sg * ((bx - px) * (cy - py) - (by - py) * (cx - px))
+                E[nc, 1] = sg * (by - cy) * st
+                E[nc, 2] = sg * (cx - bx) * st
+                E[nc, 3] = sg * ((cx - px) * (ay - py) - (cy - py) * (ax - px))
+                E[nc, 4] = sg * (cy - ay) * st
+                E[nc, 5] = sg * (ax - cx) * st
+                E[nc, 6] = sg * ((ax - px) * (by - py) - (ay - py) * (bx - px))
+                E[nc, 7] = sg * (ay - by) * st
+                E[nc, 8] = sg * (bx - ax) * st
+                ia = sg / (area * sz[i0])
+                ib = sg / (area * sz[i1])
+                ic = sg / (area * sz[i2])
+                E[nc, 9] = E[nc, 0] * ia + E[nc, 3] * ib + E[nc, 6] * ic
+                E[nc, 10] = E[nc, 1] * ia + E[nc, 4] * ib + E[nc, 7] * ic
+                E[nc, 11] = E[nc, 2] * ia + E[nc, 5] * ib + E[nc, 8] * ic
+                cand[nc] = q
+                kc[nc] = (kpix[v, u] if q == g0 else kpix[vv, uu]) if lit else 256
+                nc += 1
+        cnt = np.zeros(9, np.int64)
+        sa = np.zeros(9)
+        sb = np.zeros(9)
+        n_bg = 0
+        for a in range(ns):
+            for b in range(ns):
+                best = -1
+                best_iz = 0.0
+                for k in range(nc):
+                    if (E[k, 0] + a * E[k, 2] + b * E[k, 1] >= 0.0 and E[k, 3] + a * E[k, 5] + b * E[k, 4] >= 0.0
+                            and E[k, 6] + a * E[k, 8] + b * E[k, 7] >= 0.0):
+                        iz = E[k, 9] + a * E[k, 11] + b * E[k, 10]
+                        if iz > best_iz:
+                            best_iz = iz
+                            best = k
+                if best < 0:
+                    n_bg += 1
+                else:
+                    cnt[best] += 1
+                    sa[best] += a
+                    sb[best] += b
+        tot = np.float64(ns * ns)
+        r = n_bg * np.float64(bg[0])
+        g_ = n_bg * np.float64(bg[1])
+        b_ = n_bg * np.float64(bg[2])
+        for k in range(nc):
+            if cnt[k] == 0:
+                continue
+            fc = cand[k]
+            # the centroid of the face's samples, in pixels
+            cx_ = u - 0.5 + (sb[k] / cnt[k] + 0.5) / ns
+            cy_ = v - 0.5 + (sa[k] / cnt[k] + 0.5) / ns
+            i0 = faces[fc, 0]
+            i1 = faces[fc, 1]
+            i2 = faces[fc, 2]
+            ax = su[i0]
+            ay = sv[i0]
+            bx = su[i1]
+            by = sv[i1]
+            cx = su[i2]
+            cy = sv[i2]
+            # perspective-correct barycentrics and depth there
+            e0 = ((bx - cx_) * (cy - cy_) - (by - cy_) * (cx - cx_)) / sz[i0]
+            e1 = ((cx - cx_) * (ay - cy_) - (cy - cy_) * (ax - cx_)) / sz[i1]
+            e2 = ((ax - cx_) * (by - cy_) - (ay - cy_) * (bx - cx_)) / sz[i2]
+            s = e0 + e1 + e2
+            b0 = e0 / s
+            b1 = e1 / s
+            b2 = e2 / s
+            d = ((ax - cx) * (by - cy) - (ay - cy) * (bx - cx)) / s
+            P = face_params_tab(fc, ftab, itab)
+            m = face_material[fc]
+            want = pface_chart[fc] if pmulti[m] else -1
+            uu_ = b0 * P[0] + b1 * P[1] + b2 * P[2]
+            vv_ = b0 * P[3] + b1 * P[4] + b2 * P[5]
+            wrap = P[13]
+            if wrap:
+                uu_ = uu_ - np.floor(uu_)
+                vv_ = vv_ - np.floor(vv_)
+            col = pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, cx_, cy_, d, ptex, pchart, prect, pnlev, m, wrap, want,
+                            uu_, vv_)
+            gain = (b0 * P[6] + b1 * P[7] + b2 * P[8]) * (1.0 / 128.0)
+            kl = kc[k] * (1.0 / 256.0)
+            w = np.float64(cnt[k])
+            r += w * min(col[0] * (P[14] * gain), 255.0) * kl
+            g_ += w * min(col[1] * (P[15] * gain), 255.0) * kl
+            b_ += w * min(col[2] * (P[16] * gain), 255.0) * kl
+        rgb[v, u, 0] = np.uint8(min(r / tot, 255.0) + 0.5)
+        rgb[v, u, 1] = np.uint8(min(g_ / tot, 255.0) + 0.5)
+        rgb[v, u, 2] = np.uint8(min(b_ / tot, 255.0) + 0.5)
+
+
+def antialias_edges(scene, camera, rgb, depth_m, face_id, background_rgb=(0, 0, 0), kpix=None,
+                    samples: int = EDGE_SAMPLES, footprints=None) -> int:
+    """Recolour, in place, the pixels of ``rgb`` on edges (module docstring); returns how many there were.
+    ``kpix``: the light factor (1/256 steps) of each pixel's face where the frame is lit (None: unlit);
+    ``footprints``: the frame's :func:`whugen.render.filtering.face_footprints` (None: made here)."""
+    from .filtering import face_footprints, face_uv_gradients, scene_pyramid
+    from .raster import project_vertices
+    from .shading import face_tables
+    if scene.n_faces == 0:
+        return 0
+    H, W = face_id.shape
+    G = face_uv_gradients(scene)
+    lit = kpix is not None
+    if not lit:
+        kpix = np.zeros((1, 1), np.int32)
+    Rwc = np.ascontiguousarray(camera.Rwc)
+    mask = np.empty((H, W), np.uint8)
+    edge_pixels(face_id, depth_m, G, scene.face_material, scene.face_tint, kpix, lit, Rwc, camera.C_world,
+                camera.f_px, camera.fy_px, camera.x0_px, camera.y0_px, mask)
+    ev, eu = np.nonzero(mask)
+    if len(eu) == 0:
+        return 0
+    su, sv, sz = project_vertices(scene.vertices, np.ascontiguousarray(Rwc.T), camera.C_world, camera.f_px,
+                                  camera.x0_px, camera.y0_px, camera.fy_px)
+    ftab, itab = face_tables(scene)
+    p = scene_pyramid(scene)
+    FP = face_footprints(scene, camera) if footprints is None else footprints
+    _resolve(eu.astype(np.int64), ev.astype(np.int64), face_id, kpix, lit, scene.faces, su, sv, sz, ftab, itab,
+             scene.face_material, G, FP, Rwc, camera.f_px, camera.fy_px, camera.x0_px, camera.y0_px,
+             p.tex, p.chart, p.rect, p.nlev, p.multi, p.face_chart, np.asarray(background_rgb, np.uint8),
+             int(samples), rgb)
+    return len(eu)
+

@@ -1,0 +1,592 @@
+"""Texture filtering over the pixel footprint: what a camera integrates, not a point sample.
+
+A pixel sees a small parallelogram of its surface. Its texture-coordinate footprint is the Jacobian of
+(u, v) with respect to the pixel's (x, y), taken exactly for the pixel's face: the face is a plane, so the
+hit of the rays through neighbouring image positions moves as d (r_x - (n.r_x / n.r) r) (``d`` the z-depth,
+``r`` the ray scaled to z-depth 1, ``n`` the face normal), and (u, v) is affine on the face. Both renderers
+compute it with :func:`uv_jacobian` from the pixel's centre and depth, so they agree.
+
+The footprint is integrated over a mip pyramid of the scene's atlas (:class:`TexturePyramid`, made once per
+scene and cached on it): each material's rectangle gets its levels (2 x 2 box averages; a wrapped material's
+wrap around, a clamped one's do not), and the colour is the mean of ``n`` trilinear taps spread along the
+footprint's long axis (``n`` = its length over its width, at most MAX_ANISO), on the level whose texels are
+as wide as the footprint's short axis over the taps: anisotropic filtering as a GPU does it.
+
+Charts: an imported atlas holds many charts side by side. At a coarse level a texel would mix the texels of
+charts that meet inside it, so every texel of the pyramid records the chart its average was taken over
+(``chart``: the chart that holds most of its level-0 texels, and only that chart's texels averaged), and a tap
+reads only texels of its face's chart, falling back to finer levels where none of the four is: a chart's
+neighbours never bleed into it, at any level. A material with one chart (a wrapped tile of the built-in town)
+skips the test.
+
+Depth, labels, normals and visibility stay point-sampled at the pixel centre: filtering acts on colour only.
+"""
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+#: filter names: "area" (footprint-filtered texture, antialiased edges: the default), "point" (one bilinear
+#: lookup at the pixel centre: the bytes of whugen before filtering)
+FILTERS = ("area", "point")
+DEFAULT_FILTER = "area"
+#: the most taps along the footprint's long axis (a GPU's 16x anisotropic filtering)
+MAX_ANISO = 16
+#: a level of detail within this of a whole level reads that level alone (no second, near-zero blend)
+LOD_SNAP = 1.0 / 16.0
+#: levels a material's pyramid holds at most (level 0 is the texture itself)
+MAX_LEVELS = 16
+
+
+def check_filter(name) -> str:
+    from .. import WhugenError
+    if name not in FILTERS:
+        raise WhugenError(f"unknown texture filter {name!r} (choose from {', '.join(FILTERS)})")
+    return name
+
+
+# ----------------------------------------------------------------------------------------- the pyramid
+class TexturePyramid:
+    """Every material's mip levels in one atlas.
+
+    ``tex`` (Hp, Wp, 3) uint8: the levels; ``rect`` (K, MAX_LEVELS, 4) int32: level l of material k is
+    tex[y:y+h, x:x+w] for (x, y, w, h) = rect[k, l] (levels past a material's last repeat its 1 x 1 one);
+    ``nlev`` (K,) int32: its level count; ``chart`` (Hp, Wp) int32: the chart a texel's average is over (-1:
+    no chart's); ``multi`` (K,) uint8: 1 where the material holds several charts (taps test ``chart``);
+    ``face_chart`` (F,) int32: each face's chart.
+    """
+
+    def __init__(self, tex, rect, nlev, chart, multi, face_chart):
+        self.tex, self.rect, self.nlev, self.chart, self.multi, self.face_chart = tex, rect, nlev, chart, multi, face_chart
+
+    @property
+    def nbytes(self) -> int:
+        return self.tex.nbytes + self.chart.nbytes + self.face_chart.nbytes
+
+
+def _level_sizes(w: int, h: int) -> list[tuple[int, int]]:
+    sizes = [(w, h)]
+    while (w > 1 or h > 1) and len(sizes) < MAX_LEVELS:
+        w, h = max(1, (w + 1) // 2), max(1, (h + 1) // 2)
+        sizes.append((w, h))
+    return sizes
+
+
+def _box2(img, cid, cnt, wrap: bool):
+    """The 2 x 2 box of every texel and its right and lower neighbours (they wrap round, or the edge repeats
+    and stands for no texels), over the texels of the box's main chart only (the chart holding most level-0
+    texels; ties: the lowest id), weighted by the level-0 texels each stands for. ``img`` float64 (h, w, 3),
+    ``cid`` int32 (h, w), ``cnt`` float64 (h, w). Returns (box image, its charts, its counts), all (h, w):
+    texel (i, j) is centred on the corner its four texels share."""
+    mode = "wrap" if wrap else "edge"
+    img_p = np.pad(img, ((0, 1), (0, 1), (0, 0)), mode=mode)
+    cid_p = np.pad(cid, ((0, 1), (0, 1)), mode=mode)
+    cnt_p = np.pad(cnt, ((0, 1), (0, 1)), mode=mode)
+    if not wrap:
+        cnt_p[-1, :] = 0
+        cnt_p[:, -1] = 0
+    h, w = cid.shape
+    q = [(0, 0), (0, 1), (1, 0), (1, 1)]
+    ids = np.stack([cid_p[a:a + h, b:b + w] for a, b in q])            # (4, h, w)
+    cn = np.stack([cnt_p[a:a + h, b:b + w] for a, b in q])
+    px = np.stack([img_p[a:a + h, b:b + w] for a, b in q])             # (4, h, w, 3)
+    valid = (ids >= 0) & (cn > 0)
+    score = np.empty_like(cn)
+    for i in range(4):
+        same = (ids == ids[i][None]) & valid
+        score[i] = np.where(valid[i], (same * cn).sum(0), -1.0)
+    key = score * 4.0e9 - np.where(valid, ids, 0).astype(np.float64)
+    best = np.take_along_axis(ids, np.argmax(key, axis=0)[None], 0)[0]
+    best = np.where(valid.any(0), best, -1)
+    wsel = np.where(valid & (ids == best[None]), cn, 0.0)
+    tot = wsel.sum(0)
+    out = (px * wsel[..., None]).sum(0) / np.maximum(tot, 1e-30)[..., None]
+    out = np.where((tot > 0)[..., None], out, px.mean(0))     # no chart's texel: the plain mean
+    return out, best.astype(np.int32), tot
+
+
+def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarray | None = None,
+                  face_chart: np.ndarray | None = None, multi: np.ndarray | None = None) -> TexturePyramid:
+    """The pyramid of every material of ``atlas`` (materials rows: x, y, w, h, noise, wrap): index 0 the
+    texture itself, index l + 1 the 2 x 2 box of mip level l (:func:`_box2`, level l + 1 being every other
+    texel of it), down to 1 x 1. ``chart_map`` (atlas-sized int32, -1 = no chart): the chart of each level-0
+    texel, None: one chart per material (its index). Materials are stacked top to bottom, each with its
+    texture and its level 0 box side by side and the coarser boxes in a column to their right."""
+    K = len(materials)
+    rect = np.zeros((K, MAX_LEVELS, 4), np.int32)
+    nlev = np.zeros(K, np.int32)
+    blocks = []
+    y_cur = 0
+    width = 1
+    for k in range(K):
+        x, y, w, h = (int(v) for v in materials[k, :4])
+        w, h = max(w, 1), max(h, 1)
+        sizes = _level_sizes(w, h)[:MAX_LEVELS - 1]
+        rect[k, 0] = (0, y_cur, w, h)
+        rect[k, 1] = (w, y_cur, w, h)
+        col_y = y_cur
+        for lvl, (lw, lh) in enumerate(sizes[1:], start=2):
+            rect[k, lvl] = (2 * w, col_y, lw, lh)
+            col_y += lh
+        n = len(sizes) + 1
+        nlev[k] = n
+        rect[k, n:] = rect[k, n - 1]
+        blocks.append((k, x, y, w, h, n, y_cur))
+        y_cur += max(h, col_y - y_cur)
+        width = max(width, 2 * w + (sizes[1][0] if len(sizes) > 1 else 0))
+    tex = np.zeros((max(y_cur, 1), width, 3), np.uint8)
+    chart = np.full((max(y_cur, 1), width), -1, np.int32)
+    mflag = np.zeros(K, np.uint8) if multi is None else np.asarray(multi, np.uint8)
+    for k, x, y, w, h, n, y0 in blocks:
+        src = atlas[y:y + h, x:x + w]
+        tex[y0:y0 + h, 0:w] = src
+        cid = (np.full((h, w), k, np.int32) if chart_map is None else chart_map[y:y + h, x:x + w].astype(np.int32))
+        chart[y0:y0 + h, 0:w] = cid
+        img = src.astype(np.float64)
+        cnt = np.ones((h, w))
+        wrap = bool(materials[k, 5])
+        for idx in range(1, n):
+            box, bid, bcnt = _box2(img, cid, cnt, wrap)
+            rx, ry, rw, rh = rect[k, idx]
+            q = np.clip(np.rint(box), 0, 255).astype(np.uint8)
+            tex[ry:ry + rh, rx:rx + rw] = q
+            chart[ry:ry + rh, rx:rx + rw] = bid
+            # the next mip level: every other texel of the box (its stored, rounded colour)
+            img = q[0::2, 0::2].astype(np.float64)
+            cid = bid[0::2, 0::2]
+            cnt = bcnt[0::2, 0::2]
+    fc = np.zeros(0, np.int32) if face_chart is None else np.asarray(face_chart, np.int32)
+    return TexturePyramid(tex, rect, nlev, chart, mflag, fc)
+
+
+def scene_pyramid(scene) -> TexturePyramid:
+    """The scene's pyramid (cached on it). Materials that do not wrap (imported textures, which hold charts)
+    get their charts from the faces' texture coordinates (:func:`face_charts`)."""
+    p = scene._cache.get("texture_pyramid")
+    if p is None:
+        mats = np.asarray(scene.materials)
+        clamp = mats[:, 5] == 0 if len(mats) else np.zeros(0, bool)
+        if clamp.any() and scene.n_faces:
+            fchart, cmap, multi = face_charts(scene)
+            p = build_pyramid(scene.atlas, mats, cmap, fchart, multi)
+        else:
+            p = build_pyramid(scene.atlas, mats, None, np.asarray(scene.face_material, np.int32), None)
+        scene._cache["texture_pyramid"] = p
+    return p
+
+
+def face_charts(scene):
+    """(face chart ids (F,), the atlas's chart map (-1 where no chart), per-material multi-chart flags).
+
+    A chart is a set of faces of one material joined through shared vertices (a mesh's texture seams split
+    its vertices, so faces that share a vertex share its texture coordinate). Every texel whose centre lies in
+    one of a chart's faces, or within a texel of one (bilinear reads), takes the chart's id; a wrapped
+    material is one chart."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    F = scene.faces.astype(np.int64)
+    nF = len(F)
+    nV = len(scene.vertices)
+    fm = np.asarray(scene.face_material, np.int64)
+    mats = np.asarray(scene.materials)
+    # face -> vertex incidence; faces joined through a vertex (and of one material)
+    rows = np.repeat(np.arange(nF), 3)
+    cols = F.ravel()
+    key = cols * (len(mats) + 1) + np.repeat(fm, 3)        # a vertex shared by two materials joins nothing
+    _, vkey = np.unique(key, return_inverse=True)
+    g = coo_matrix((np.ones(len(rows)), (rows, nF + vkey)), shape=(nF + vkey.max() + 1,) * 2)
+    _, lab = connected_components(g, directed=False)
+    fl = lab[:nF]
+    wrap = mats[fm, 5] != 0
+    # a wrapped material is one chart: its faces take the material's first face's component
+    _, chart = np.unique(np.where(wrap, -1 - fm, fl), return_inverse=True)
+    chart = chart.astype(np.int32)
+    cmap = np.full(scene.atlas.shape[:2], -1, np.int32)
+    uv = np.asarray(scene.uvs, np.float64)
+    _paint_charts(F, uv, fm, mats, chart, wrap, cmap)
+    multi = np.zeros(len(mats), np.uint8)
+    if nF:
+        per = np.zeros(len(mats), np.int64)
+        lo = np.full(len(mats), np.iinfo(np.int64).max)
+        hi = np.full(len(mats), -1)
+        np.minimum.at(lo, fm, chart)
+        np.maximum.at(hi, fm, chart)
+        per = hi > lo
+        multi[:] = per.astype(np.uint8)
+    for k in range(len(mats)):          # a wrapped material: the whole rectangle is its chart
+        if mats[k, 5] != 0:
+            x, y, w, h = (int(v) for v in mats[k, :4])
+            faces_k = np.flatnonzero(fm == k)
+            if len(faces_k):
+                cmap[y:y + h, x:x + w] = chart[faces_k[0]]
+    return chart, cmap, multi
+
+
+@nb.njit(cache=True)
+def _paint_charts(F, uv, fm, mats, chart, wrap, cmap):
+    for f in range(F.shape[0]):
+        if wrap[f]:
+            continue
+        m = fm[f]
+        x0 = mats[m, 0]
+        y0 = mats[m, 1]
+        w = mats[m, 2]
+        h = mats[m, 3]
+        # the triangle in texel coordinates of the material (texel centres at i + 0.5)
+        ax = uv[F[f, 0], 0] * w
+        ay = uv[F[f, 0], 1] * h
+        bx = uv[F[f, 1], 0] * w
+        by = uv[F[f, 1], 1] * h
+        cx = uv[F[f, 2], 0] * w
+        cy = uv[F[f, 2], 1] * h
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        i0 = max(int(math.floor(min(ax, bx, cx) - 1.5)), 0)
+        i1 = min(int(math.ceil(max(ax, bx, cx) + 0.5)), w - 1)
+        j0 = max(int(math.floor(min(ay, by, cy) - 1.5)), 0)
+        j1 = min(int(math.ceil(max(ay, by, cy) + 0.5)), h - 1)
+        if not math.isfinite(area):
+            continue
+        s = 1.0 if area >= 0 else -1.0
+        # distance (texels) beyond which a texel is not read by a bilinear lookup inside the face
+        ea = math.hypot(bx - ax, by - ay)
+        eb = math.hypot(cx - bx, cy - by)
+        ec = math.hypot(ax - cx, ay - cy)
+        for j in range(j0, j1 + 1):
+            py = j + 0.5
+            for i in range(i0, i1 + 1):
+                px = i + 0.5
+                d0 = s * ((bx - ax) * (py - ay) - (by - ay) * (px - ax))
+                d1 = s * ((cx - bx) * (py - by) - (cy - by) * (px - bx))
+                d2 = s * ((ax - cx) * (py - cy) - (ay - cy) * (px - cx))
+                # inside, or within one texel of every edge's line (signed distance >= -1)
+                if d0 >= -ea and d1 >= -eb and d2 >= -ec:
+                    if cmap[y0 + j, x0 + i] < 0:
+                        cmap[y0 + j, x0 + i] = chart[f]
+
+
+# ------------------------------------------------------------------------------------------- footprints
+def face_uv_gradients(scene) -> np.ndarray:
+    """(F, 10) float64, cached on the scene: per face the world-space gradients of u and v on its plane
+    (uv units per metre, in the plane), its unit normal n and n . (its first vertex). A degenerate face gets
+    zeros."""
+    g = scene._cache.get("face_uv_gradients")
+    if g is None:
+        V = scene.vertices.astype(np.float64)
+        F = scene.faces
+        UV = scene.uvs.astype(np.float64)
+        g = np.zeros((len(F), 10))
+        if len(F):
+            v0, v1, v2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+            e1, e2 = v1 - v0, v2 - v0
+            a11 = (e1 * e1).sum(1)
+            a12 = (e1 * e2).sum(1)
+            a22 = (e2 * e2).sum(1)
+            det = a11 * a22 - a12 * a12
+            ok = det > 1e-18 * np.maximum(a11 * a22, 1e-300)
+            inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+            n = np.cross(e1, e2)
+            nn = np.linalg.norm(n, axis=1)
+            n = n / np.where(nn > 0, nn, 1.0)[:, None]
+            for c in range(2):
+                d1 = UV[F[:, 1], c] - UV[F[:, 0], c]
+                d2 = UV[F[:, 2], c] - UV[F[:, 0], c]
+                al = (a22 * d1 - a12 * d2) * inv
+                be = (a11 * d2 - a12 * d1) * inv
+                g[:, 3 * c:3 * c + 3] = al[:, None] * e1 + be[:, None] * e2
+            g[:, 6:9] = n
+            g[:, 9] = (n * v0).sum(1)
+            g[~ok] = 0.0
+        scene._cache["face_uv_gradients"] = g
+    return g
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def uv_jacobian(G, face, Rwc, f, fy, x0, y0, px, py, depth):
+    """(du/dx, dv/dx, du/dy, dv/dy) in uv units per pixel at pixel (px, py) of a pinhole camera whose ray
+    there hits ``face`` at z-depth ``depth``."""
+    cx = (px - x0) / f
+    cy = -(py - y0) / fy
+    rx = Rwc[0, 0] * cx + Rwc[0, 1] * cy - Rwc[0, 2]
+    ry = Rwc[1, 0] * cx + Rwc[1, 1] * cy - Rwc[1, 2]
+    rz = Rwc[2, 0] * cx + Rwc[2, 1] * cy - Rwc[2, 2]
+    # the rays' steps per pixel along x and y
+    xx = Rwc[0, 0] / f
+    xy = Rwc[1, 0] / f
+    xz = Rwc[2, 0] / f
+    yx = -Rwc[0, 1] / fy
+    yy = -Rwc[1, 1] / fy
+    yz = -Rwc[2, 1] / fy
+    nx = G[face, 6]
+    ny = G[face, 7]
+    nz = G[face, 8]
+    nr = nx * rx + ny * ry + nz * rz
+    if abs(nr) < 1e-9:          # a grazing face: its footprint is as long as the image is wide
+        nr = 1e-9 if nr >= 0 else -1e-9
+    kx = (nx * xx + ny * xy + nz * xz) / nr
+    ky = (nx * yx + ny * yy + nz * yz) / nr
+    # dX/dx = depth (r_x - kx r), dX/dy = depth (r_y - ky r)
+    dxx = depth * (xx - kx * rx)
+    dxy = depth * (xy - kx * ry)
+    dxz = depth * (xz - kx * rz)
+    dyx = depth * (yx - ky * rx)
+    dyy = depth * (yy - ky * ry)
+    dyz = depth * (yz - ky * rz)
+    return (G[face, 0] * dxx + G[face, 1] * dxy + G[face, 2] * dxz,
+            G[face, 3] * dxx + G[face, 4] * dxy + G[face, 5] * dxz,
+            G[face, 0] * dyx + G[face, 1] * dyy + G[face, 2] * dyz,
+            G[face, 3] * dyx + G[face, 4] * dyy + G[face, 5] * dyz)
+
+
+# ------------------------------------------------------------------------------------------- lookups
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _axis(t, n, wrap):
+    """Texel indices (i0, i1) in [0, n) around coordinate t (texel units, centres at i + 0.5) and the
+    weight of i1."""
+    p = t - 0.5
+    fp = np.floor(p)
+    w = p - fp
+    i0 = np.int64(fp)
+    if wrap:
+        if i0 < 0 or i0 >= n:
+            i0 = i0 % n
+        i1 = i0 + 1
+        if i1 >= n:
+            i1 = 0
+    else:
+        i1 = min(max(i0 + 1, 0), n - 1)
+        i0 = min(max(i0, 0), n - 1)
+    return i0, i1, w
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want):
+    """(r, g, b, ok): the bilinear value at (s, t) (level-0 texel units) of level ``lvl`` of material ``m``;
+    with ``want`` >= 0 only texels of chart ``want`` count (renormalised), ok = False where none of the four
+    is of it."""
+    x = rect[m, lvl, 0]
+    y = rect[m, lvl, 1]
+    w = rect[m, lvl, 2]
+    h = rect[m, lvl, 3]
+    if lvl > 0:             # a box level: its texel i is centred on its level's coordinate i + 1
+        s = s * (w / rect[m, 0, 2]) - 0.5
+        t = t * (h / rect[m, 0, 3]) - 0.5
+    i0, i1, wx = _axis(s, w, wrap)
+    j0, j1, wy = _axis(t, h, wrap)
+    w00 = (1.0 - wx) * (1.0 - wy)
+    w10 = wx * (1.0 - wy)
+    w01 = (1.0 - wx) * wy
+    w11 = wx * wy
+    if want >= 0:
+        if chart[y + j0, x + i0] != want:
+            w00 = 0.0
+        if chart[y + j0, x + i1] != want:
+            w10 = 0.0
+        if chart[y + j1, x + i0] != want:
+            w01 = 0.0
+        if chart[y + j1, x + i1] != want:
+            w11 = 0.0
+        tot = w00 + w10 + w01 + w11
+        if tot <= 0.0:
+            return 0.0, 0.0, 0.0, False
+        k = 1.0 / tot
+        w00 *= k
+        w10 *= k
+        w01 *= k
+        w11 *= k
+    y0 = y + j0
+    y1 = y + j1
+    x0 = x + i0
+    x1 = x + i1
+    r = (w00 * tex[y0, x0, 0] + w10 * tex[y0, x1, 0] + w01 * tex[y1, x0, 0] + w11 * tex[y1, x1, 0])
+    g = (w00 * tex[y0, x0, 1] + w10 * tex[y0, x1, 1] + w01 * tex[y1, x0, 1] + w11 * tex[y1, x1, 1])
+    b = (w00 * tex[y0, x0, 2] + w10 * tex[y0, x1, 2] + w01 * tex[y1, x0, 2] + w11 * tex[y1, x1, 2])
+    return r, g, b, True
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _tap(tex, chart, rect, nlev, m, lod, s, t, wrap, want):
+    """(r, g, b): the trilinear value at (s, t) at level of detail ``lod`` (>= 0); a level where the chart
+    has no texel among the four falls back to the next finer one."""
+    l0 = np.int64(lod)
+    fr = lod - l0
+    if fr < LOD_SNAP:           # within a 16th of a level: that level alone
+        fr = 0.0
+    elif fr > 1.0 - LOD_SNAP:
+        l0 += 1
+        fr = 0.0
+    top = nlev[m] - 1
+    if l0 >= top:
+        l0 = top
+        fr = 0.0
+    lvl = l0
+    r, g, b, ok = _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want)
+    while not ok and lvl > 0:
+        lvl -= 1
+        fr = 0.0
+        r, g, b, ok = _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want)
+    if not ok:
+        r, g, b, ok = _bilinear(tex, chart, rect, m, 0, s, t, wrap, -1)
+    if fr > 0.0:
+        r2, g2, b2, ok2 = _bilinear(tex, chart, rect, m, lvl + 1, s, t, wrap, want)
+        if ok2:
+            r = r + fr * (r2 - r)
+            g = g + fr * (g2 - g)
+            b = b + fr * (b2 - b)
+    return r, g, b
+
+
+@nb.njit(cache=True, error_model="numpy")
+def footprint_params(w0, h0, jux, jvx, juy, jvy):
+    """(lod, n, ax, ay): how a footprint with Jacobian (jux, jvx, juy, jvy) (uv units per pixel) on a
+    material of w0 x h0 texels is read: ``n`` taps along its long axis (ax, ay) (level-0 texels), each at
+    pyramid index ``lod`` (0: the texture; i >= 1: the 2 x 2 box of mip level i - 1, the same as 2 x 2
+    bilinear taps of that level)."""
+    ax = jux * w0
+    ay = jvx * h0
+    bx = juy * w0
+    by = jvy * h0
+    la = ax * ax + ay * ay
+    lb = bx * bx + by * by
+    if lb > la:
+        ax = bx
+        ay = by
+        la = lb
+    if la <= 1.0:               # the footprint inside a texel: one bilinear read of the texture
+        return 0.0, 1, ax, ay
+    lmaj = np.sqrt(la)
+    lmin = abs(jux * jvy - jvx * juy) * (w0 * h0) / lmaj    # the footprint's width across its long axis
+    if lmin * MAX_ANISO < lmaj:
+        n = MAX_ANISO
+    else:           # the nearest whole ratio: a footprint 1.4 times as long as wide takes one tap
+        n = max(np.int64(lmaj / lmin + 0.5), 1)
+    # each tap covers a cell ``width`` texels wide
+    width = max(lmin, lmaj / n)
+    return (np.log2(width) if width > 1.0 else 0.0), n, ax, ay
+
+
+@nb.njit(cache=True, error_model="numpy")
+def footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lod, n, ax, ay):
+    """(r, g, b) (float, 0..255): the mean of the ``n`` taps of :func:`footprint_params` centred on (u, v)."""
+    s = u * rect[m, 0, 2]
+    t = v * rect[m, 0, 3]
+    if n == 1:
+        r, g, b = _tap(tex, chart, rect, nlev, m, lod, s, t, wrap, want)
+        return r, g, b
+    inv = 1.0 / n
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    for k in range(n):
+        o = (k + 0.5) * inv - 0.5
+        r1, g1, b1 = _tap(tex, chart, rect, nlev, m, lod, s + o * ax, t + o * ay, wrap, want)
+        r += r1
+        g += g1
+        b += b1
+    return r * inv, g * inv, b * inv
+
+
+@nb.njit(cache=True, error_model="numpy")
+def footprint_rgb(tex, chart, rect, nlev, m, wrap, want, u, v, jux, jvx, juy, jvy):
+    """(r, g, b) (float, 0..255): the mean colour over the pixel footprint centred on (u, v) with Jacobian
+    (jux, jvx, juy, jvy) (uv units per pixel) on material ``m``."""
+    lod, n, ax, ay = footprint_params(rect[m, 0, 2], rect[m, 0, 3], jux, jvx, juy, jvy)
+    return footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lod, n, ax, ay)
+
+
+#: a face whose corners' levels of detail differ from its centre's by more than this is filtered pixel by
+#: pixel; every other face with the footprint of its centre (the same in both renderers)
+FACE_LOD_SPREAD = 0.25
+
+
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def _face_footprints(faces, V, G, face_material, rect, R_cw, Rwc, C, f, fy, x0, y0, drawn, out):
+    for fc in nb.prange(faces.shape[0]):
+        out[fc, 4] = 1.0
+        if not drawn[fc]:
+            continue
+        m = face_material[fc]
+        w0 = rect[m, 0, 2]
+        h0 = rect[m, 0, 3]
+        lod_c = 0.0
+        spread = 0.0
+        ok = True
+        for k in range(4):      # the centroid, then the corners
+            if k == 0:
+                X = (np.float64(V[faces[fc, 0], 0]) + V[faces[fc, 1], 0] + V[faces[fc, 2], 0]) / 3.0
+                Y = (np.float64(V[faces[fc, 0], 1]) + V[faces[fc, 1], 1] + V[faces[fc, 2], 1]) / 3.0
+                Z = (np.float64(V[faces[fc, 0], 2]) + V[faces[fc, 1], 2] + V[faces[fc, 2], 2]) / 3.0
+            else:
+                X = np.float64(V[faces[fc, k - 1], 0])
+                Y = np.float64(V[faces[fc, k - 1], 1])
+                Z = np.float64(V[faces[fc, k - 1], 2])
+            dx = X - C[0]
+            dy = Y - C[1]
+            dz = Z - C[2]
+            xc = R_cw[0, 0] * dx + R_cw[0, 1] * dy + R_cw[0, 2] * dz
+            yc = R_cw[1, 0] * dx + R_cw[1, 1] * dy + R_cw[1, 2] * dz
+            d = -(R_cw[2, 0] * dx + R_cw[2, 1] * dy + R_cw[2, 2] * dz)
+            if not d > 0.0:
+                ok = False
+                break
+            j = uv_jacobian(G, fc, Rwc, f, fy, x0, y0, x0 + f * xc / d, y0 - fy * yc / d, d)
+            lod, n, ax, ay = footprint_params(w0, h0, j[0], j[1], j[2], j[3])
+            if k == 0:
+                lod_c = lod
+                out[fc, 0] = lod
+                out[fc, 1] = n
+                out[fc, 2] = ax
+                out[fc, 3] = ay
+            else:
+                spread = max(spread, abs(lod - lod_c))
+        if ok and spread <= FACE_LOD_SPREAD:
+            out[fc, 4] = 0.0
+
+
+def face_footprints(scene, camera, drawn=None) -> np.ndarray:
+    """(F, 5) float64: per face (lod, n, ax, ay, per-pixel flag) for this camera (:func:`footprint_params`
+    at the face's centroid; flag 1 where the face is filtered pixel by pixel: its corners' levels of detail
+    spread by more than FACE_LOD_SPREAD, a corner is behind the camera, or it is not ``drawn``)."""
+    p = scene_pyramid(scene)
+    F = scene.n_faces
+    out = np.empty((F, 5))
+    if drawn is None:
+        drawn = np.ones(F, np.bool_)
+    Rwc = np.ascontiguousarray(camera.Rwc)
+    _face_footprints(scene.faces, scene.vertices, face_uv_gradients(scene), scene.face_material, p.rect,
+                     np.ascontiguousarray(Rwc.T), Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
+                     camera.y0_px, drawn, out)
+    return out
+
+
+@nb.njit(cache=True, error_model="numpy")
+def pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nlev, m, wrap, want, u, v):
+    """The filtered colour of face ``fc`` at (u, v) seen from pixel (px, py) at ``depth``: with the face's
+    footprint from ``FP`` (:func:`face_footprints`), or the pixel's own where the face is flagged."""
+    if FP[fc, 4] == 0.0:
+        return footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, FP[fc, 0], np.int64(FP[fc, 1]),
+                              FP[fc, 2], FP[fc, 3])
+    j = uv_jacobian(G, fc, Rwc, f, fy, x0, y0, px, py, depth)
+    return footprint_rgb(tex, chart, rect, nlev, m, wrap, want, u, v, j[0], j[1], j[2], j[3])
+
+
+@nb.njit(cache=True, error_model="numpy")
+def shade_footprint(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart, rect, nlev,
+                    out, o):
+    """:func:`whugen.render.shading.shade_params` with the texture integrated over the pixel footprint
+    (:func:`pixel_rgb`) instead of sampled at its centre: the same tint and gain."""
+    u = b0 * P[0] + b1 * P[1] + b2 * P[2]
+    v = b0 * P[3] + b1 * P[4] + b2 * P[5]
+    wrap = P[13]
+    if wrap:
+        u = u - np.floor(u)
+        v = v - np.floor(v)
+    acc = pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nlev, mat, wrap, want, u, v)
+    gain = (b0 * P[6] + b1 * P[7] + b2 * P[8]) * (1.0 / 128.0)
+    tint = (P[14], P[15], P[16])
+    for c in range(3):
+        val = acc[c] * (tint[c] * gain)
+        if val > 255.0:
+            val = 255.0
+        out[o, c] = np.uint8(val + 0.5)
