@@ -40,7 +40,7 @@ def test_the_shadow_of_a_box_falls_where_the_geometry_says(az, el):
     sc = box_on_plane(BOX, HEIGHT, 300.0 if el > 10 else 600.0)
     cfg = LightingConfig(sun_azimuth_deg=az, sun_elevation_deg=el, ambient=0.3)
     cam = Camera.nadir(np.array([0.0, 0.0, 400.0]), 2000.0, 800, 800)
-    _assert_box_shadow(sc, cam, cfg, render_frame(sc, cam, lighting=cfg))
+    _assert_box_shadow(sc, cam, cfg, render_frame(sc, cam, lighting=cfg, texture_filter="point"))
 
 
 def test_a_strip_of_views_shares_one_shadow_map():
@@ -52,7 +52,7 @@ def test_a_strip_of_views_shares_one_shadow_map():
     shared = flight_shadow_map(sc, cams, cfg.sun_dir, 2 * 400.0 / 2000.0)
     assert shared is not None and shared.face.shape[1] > shared.face.shape[0]     # wider along the strip
     for cam in cams:
-        fr = render_frame(sc, cam, lighting=cfg, shadow_map=shared)
+        fr = render_frame(sc, cam, lighting=cfg, shadow_map=shared, texture_filter="point")
         _assert_box_shadow(sc, cam, cfg, fr)
     away = Camera.nadir(np.array([150.0, 150.0, 400.0]), 2000.0, 800, 800)
     depth_a, face_a = raster.rasterize(sc, away, False, want_face_id=True)[1:3]
@@ -70,7 +70,7 @@ def test_texels_that_cannot_shade_their_face_decide_as_the_tests_would(small_tow
     cam = plan.camera(plan.images[7])
     for az, el in ((135.0, 45.0), (250.0, 15.0)):
         cfg = LightingConfig(sun_azimuth_deg=az, sun_elevation_deg=el)
-        fr = render_frame(small_town, cam)
+        fr = render_frame(small_town, cam, texture_filter="point")
         rgb, depth, face = raster.rasterize(small_town, cam, True, want_face_id=True)[:3]
         pts, d_med = view_points(cam, depth, face)
         sm = make_shadow_map(small_town, pts, cfg.sun_dir, 2 * d_med / cam.f_px)
@@ -140,7 +140,7 @@ def test_the_shadow_map_cache_makes_each_map_once_for_all_threads():
 def _assert_box_shadow(sc, cam, cfg, fr):
     """The lit frame of the box on its plane against the shadow computed by hand."""
     el = cfg.sun_elevation_deg
-    plain = render_frame(sc, cam)
+    plain = render_frame(sc, cam, texture_filter="point")      # the shadow decided at each pixel centre
     s = cfg.sun_dir
     X, valid = cam.backproject_depth(fr.depth_m)
     rows, cols = np.nonzero(valid)

@@ -205,7 +205,8 @@ def face_charts(scene):
     chart = chart.astype(np.int32)
     cmap = np.full(scene.atlas.shape[:2], -1, np.int32)
     uv = np.asarray(scene.uvs, np.float64)
-    _paint_charts(F, uv, fm, mats, chart, wrap, cmap)
+    _paint_charts(F, uv, fm, mats, chart, wrap, cmap, False)     # texels inside a face first,
+    _paint_charts(F, uv, fm, mats, chart, wrap, cmap, True)      # then the texel round them no chart holds
     multi = np.zeros(len(mats), np.uint8)
     if nF:
         per = np.zeros(len(mats), np.int64)
@@ -225,7 +226,7 @@ def face_charts(scene):
 
 
 @nb.njit(cache=True)
-def _paint_charts(F, uv, fm, mats, chart, wrap, cmap):
+def _paint_charts(F, uv, fm, mats, chart, wrap, cmap, dilate):
     for f in range(F.shape[0]):
         if wrap[f]:
             continue
@@ -260,10 +261,13 @@ def _paint_charts(F, uv, fm, mats, chart, wrap, cmap):
                 d0 = s * ((bx - ax) * (py - ay) - (by - ay) * (px - ax))
                 d1 = s * ((cx - bx) * (py - by) - (cy - by) * (px - bx))
                 d2 = s * ((ax - cx) * (py - cy) - (ay - cy) * (px - cx))
-                # inside, or within one texel of every edge's line (signed distance >= -1)
-                if d0 >= -ea and d1 >= -eb and d2 >= -ec:
-                    if cmap[y0 + j, x0 + i] < 0:
-                        cmap[y0 + j, x0 + i] = chart[f]
+                # inside (the centre), or within one texel of every edge's line (signed distance >= -1)
+                if dilate:
+                    ok = d0 >= -ea and d1 >= -eb and d2 >= -ec
+                else:
+                    ok = d0 >= 0.0 and d1 >= 0.0 and d2 >= 0.0
+                if ok and cmap[y0 + j, x0 + i] < 0:
+                    cmap[y0 + j, x0 + i] = chart[f]
 
 
 # ------------------------------------------------------------------------------------------- footprints
