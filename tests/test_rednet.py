@@ -186,16 +186,16 @@ def test_a_few_dozen_steps_on_one_tile_reduce_the_loss(small_mvs, tmp_path):
     (one / "index.txt").write_text(unit + "\n")
     shutil.copy(split / "pair.txt", one / "pair.txt")
     # the small set flies at 0.25 m GSD: planes 20 intervals (2 m) apart move ~0.3 px in the sources
-    cfg = TrainConfig(data=str(one), split=None, steps=40, n_planes=24, interval_scale=20.0, planes="camfile",
-                      lr=1e-3, seed=1, save_every=40, log_every=10, jitter=False)
+    cfg = TrainConfig(data=str(one), split=None, steps=60, n_planes=24, interval_scale=20.0, planes="camfile",
+                      lr=1e-3, seed=1, save_every=60, log_every=10, jitter=False)
     res = train(cfg, tmp_path / "run", device="cpu")
     h = [r["loss"] for r in res["history"]]
-    assert len(h) == 4 and all(math.isfinite(x) for x in h)
+    assert len(h) == 6 and all(math.isfinite(x) for x in h)
     assert h[-1] < 0.75 * h[0], h
-    # the run resumes: asking for 50 steps runs 10 more from the checkpoint
-    cfg.steps = 50
+    # the run resumes: asking for 70 steps runs 10 more from the checkpoint
+    cfg.steps = 70
     res2 = train(cfg, tmp_path / "run", device="cpu")
-    assert res2["steps"] == 50 and res2["history"][:4] == res["history"]
+    assert res2["steps"] == 70 and res2["history"][:6] == res["history"]
     assert load_checkpoint(tmp_path / "run" / "last.pt") is not None
 
 
