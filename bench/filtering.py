@@ -69,9 +69,11 @@ def reprojection_error(scene, a: Camera, b: Camera, mode: str) -> float:
     u, v, z, uu, vv = u[inside], v[inside], z[inside], uu[inside], vv[inside]
     db = fb.depth_m[np.rint(v).astype(int), np.rint(u).astype(int)]
     seen = np.abs(db - z) < 0.05           # the same surface, not an occluder
-    mx = u[seen].astype(np.float32).reshape(-1, 1)
-    my = v[seen].astype(np.float32).reshape(-1, 1)
-    col_b = cv2.remap(fb.rgb, mx, my, cv2.INTER_LINEAR).reshape(-1, 3).astype(np.float64)
+    n = int(seen.sum())
+    pad = (-n) % 1024                       # remap's maps: fewer than 32,767 rows and columns
+    mx = np.concatenate([u[seen], np.zeros(pad)]).astype(np.float32).reshape(-1, 1024)
+    my = np.concatenate([v[seen], np.zeros(pad)]).astype(np.float32).reshape(-1, 1024)
+    col_b = cv2.remap(fb.rgb, mx, my, cv2.INTER_LINEAR).reshape(-1, 3)[:n].astype(np.float64)
     col_a = fa.rgb[vv[seen], uu[seen]].astype(np.float64)
     return float(np.abs(col_a - col_b).mean())
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .filtering import pixel_rgb
+from .filtering import shade_footprint
 from .shading import face_params_tab, shade, vertex_gain
 
 RAYS_PER_CHUNK = 1 << 21
@@ -91,29 +91,10 @@ def shade_hits_footprint(prim, bary, t, r0, W, ftab, itab, face_material, G, FP,
             rgb_out[i, 1] = bg[1]
             rgb_out[i, 2] = bg[2]
             continue
-        py = np.float64(r0 + i // W)
-        px = np.float64(i % W)
-        P = face_params_tab(fc, ftab, itab)
-        b0 = bary[i, 0]
-        b1 = bary[i, 1]
-        b2 = bary[i, 2]
-        u = b0 * P[0] + b1 * P[1] + b2 * P[2]
-        v = b0 * P[3] + b1 * P[4] + b2 * P[5]
-        wrap = P[13]
-        if wrap:
-            u = u - np.floor(u)
-            v = v - np.floor(v)
         m = face_material[fc]
-        want = pface_chart[fc] if pmulti[m] else -1
-        col = pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, np.float64(np.float32(t[i])), ptex, pchart, prect,
-                        pnlev, m, wrap, want, u, v)
-        gain = (b0 * P[6] + b1 * P[7] + b2 * P[8]) * (1.0 / 128.0)
-        tint = (P[14], P[15], P[16])
-        for c in range(3):
-            val = col[c] * (tint[c] * gain)
-            if val > 255.0:
-                val = 255.0
-            rgb_out[i, c] = np.uint8(val + 0.5)
+        shade_footprint(face_params_tab(fc, ftab, itab), bary[i, 0], bary[i, 1], bary[i, 2], FP, fc, G, Rwc, f, fy,
+                        x0, y0, np.float64(i % W), np.float64(r0 + i // W), np.float64(np.float32(t[i])), m,
+                        pface_chart[fc] if pmulti[m] else -1, ptex, pchart, prect, pnlev, rgb_out, i)
 
 
 #: one BVH is built (and committed) at a time in a process
