@@ -181,12 +181,17 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
     r.stereo = None if "stereo" in data and data["stereo"] is None else \
         build_dataclass(StereoConfig, {**(data.get("stereo") or {}), **({"split": split} if split else {})},
                         "stereo", source)
-    r.flight.validate()
-    r.render.validate()
-    if r.crop:
-        r.crop.validate()
-    if r.stereo:
-        r.stereo.validate()
+    try:            # every setting's one-line error names the recipe it came from
+        r.flight.validate()
+        r.render.validate()
+        if r.crop:
+            r.crop.validate()
+        if r.stereo:
+            r.stereo.validate()
+    except WhugenError as e:
+        if str(e).startswith(str(source)):
+            raise
+        raise WhugenError(f"{source}: {e}") from None
     return r
 
 
