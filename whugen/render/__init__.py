@@ -45,8 +45,13 @@ def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), w
         from .raycast import RayCaster
 
         rc = RayCaster(scene)
-        rgb, depth, face = rc.render(camera, background_rgb, texture_filter=texture_filter)
-        return rgb, depth, face, {}, layers_from_hits(scene, camera, face, rc.last_bary, layers) if layers else {}
+        stats = {}
+        if texture_filter == "area":        # made once: the edge pass reads the same table
+            from .filtering import face_footprints
+            stats["footprints"] = face_footprints(scene, camera)
+        rgb, depth, face = rc.render(camera, background_rgb, texture_filter=texture_filter,
+                                     footprints=stats.get("footprints"))
+        return rgb, depth, face, stats, layers_from_hits(scene, camera, face, rc.last_bary, layers) if layers else {}
     if renderer == "points":
         from ..formats.points import PointCloud
         from .points import render_points
@@ -95,6 +100,7 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
                                                 want_face=lighting is not None or area, face_layers=face_layers,
                                                 texture_filter="area" if area else "point")
     scene_drawn = stats.pop("scene", scene)
+    footprints = stats.pop("footprints", None)
     kpix = None
     if lighting is not None:
         from .lighting import apply_lighting, face_factors
@@ -106,14 +112,15 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
             kpix = np.where(lit == 1, k_lit[g], np.where(lit == 0, k_dark[g], 256)).astype(np.int32)
     if area:
         from .edges import antialias_edges
-        stats["edge_share"] = antialias_edges(scene_drawn, camera, rgb, depth, face, background_rgb, kpix) / face.size
+        stats["edge_share"] = antialias_edges(scene_drawn, camera, rgb, depth, face, background_rgb, kpix,
+                                              footprints=footprints) / face.size
     if antialias > 1:           # the brute-force reference: N x N point samples a pixel, box-filtered
         big = camera.scale(antialias)
         rgb_big, d_big, f_big, st_big, _ = _render_once(scene, big, renderer, background_rgb,
                                                         want_face=lighting is not None)
         if lighting is not None:
             from .lighting import apply_lighting
-            apply_lighting(st_big.pop("scene", scene), big, rgb_big, d_big, f_big, lighting)
+            apply_lighting(st_big.get("scene", scene), big, rgb_big, d_big, f_big, lighting)
         rgb = cv2.resize(rgb_big, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
     if "coverage" not in stats:
         stats["coverage"] = float((depth > 0).mean())

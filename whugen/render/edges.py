@@ -15,7 +15,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .filtering import pixel_rgb
+from .filtering import footprint_colour
 from .shading import face_params_tab
 
 #: sub-pixel samples a side of an edge pixel (coverage in steps of 1 / EDGE_SAMPLES^2)
@@ -103,8 +103,9 @@ def _resolve(eu, ev, face, kpix, lit, faces, su, sv, sz, ftab, itab, face_materi
         cand = np.empty(9, np.int64)
         kc = np.empty(9, np.int64)
         # per candidate: the three edge functions at the first sample and their steps along x and y, 1/z
-        # the same way (all linear in the image plane), each oriented so that inside is >= 0
-        E = np.empty((9, 12))
+        # the same way (all linear in the image plane), each oriented so that inside is >= 0, and the
+        # factors that turn the edge values into 1/z terms (edge value / (area z_i))
+        E = np.empty((9, 15))
         nc = 0
         g0 = face[v, u]
         for dv in range(-1, 2):
@@ -158,6 +159,9 @@ def _resolve(eu, ev, face, kpix, lit, faces, su, sv, sz, ftab, itab, face_materi
                 E[nc, 9] = E[nc, 0] * ia + E[nc, 3] * ib + E[nc, 6] * ic
                 E[nc, 10] = E[nc, 1] * ia + E[nc, 4] * ib + E[nc, 7] * ic
                 E[nc, 11] = E[nc, 2] * ia + E[nc, 5] * ib + E[nc, 8] * ic
+                E[nc, 12] = ia
+                E[nc, 13] = ib
+                E[nc, 14] = ic
                 cand[nc] = q
                 kc[nc] = (kpix[v, u] if q == g0 else kpix[vv, uu]) if lit else 256
                 nc += 1
@@ -190,44 +194,22 @@ def _resolve(eu, ev, face, kpix, lit, faces, su, sv, sz, ftab, itab, face_materi
             if cnt[k] == 0:
                 continue
             fc = cand[k]
-            # the centroid of the face's samples, in pixels
-            cx_ = u - 0.5 + (sb[k] / cnt[k] + 0.5) / ns
-            cy_ = v - 0.5 + (sa[k] / cnt[k] + 0.5) / ns
-            i0 = faces[fc, 0]
-            i1 = faces[fc, 1]
-            i2 = faces[fc, 2]
-            ax = su[i0]
-            ay = sv[i0]
-            bx = su[i1]
-            by = sv[i1]
-            cx = su[i2]
-            cy = sv[i2]
-            # perspective-correct barycentrics and depth there
-            e0 = ((bx - cx_) * (cy - cy_) - (by - cy_) * (cx - cx_)) / sz[i0]
-            e1 = ((cx - cx_) * (ay - cy_) - (cy - cy_) * (ax - cx_)) / sz[i1]
-            e2 = ((ax - cx_) * (by - cy_) - (ay - cy_) * (bx - cx_)) / sz[i2]
-            s = e0 + e1 + e2
-            b0 = e0 / s
-            b1 = e1 / s
-            b2 = e2 / s
-            d = ((ax - cx) * (by - cy) - (ay - cy) * (bx - cx)) / s
-            P = face_params_tab(fc, ftab, itab)
+            # the centroid of the face's samples (in sample steps, then pixels): its perspective-correct
+            # barycentrics and depth from the same linear coefficients as the samples'
+            ca = sa[k] / cnt[k]
+            cb = sb[k] / cnt[k]
+            w0 = (E[k, 0] + ca * E[k, 2] + cb * E[k, 1]) * E[k, 12]
+            w1 = (E[k, 3] + ca * E[k, 5] + cb * E[k, 4]) * E[k, 13]
+            w2 = (E[k, 6] + ca * E[k, 8] + cb * E[k, 7]) * E[k, 14]
+            iz = w0 + w1 + w2
             m = face_material[fc]
-            want = pface_chart[fc] if pmulti[m] else -1
-            uu_ = b0 * P[0] + b1 * P[1] + b2 * P[2]
-            vv_ = b0 * P[3] + b1 * P[4] + b2 * P[5]
-            wrap = P[13]
-            if wrap:
-                uu_ = uu_ - np.floor(uu_)
-                vv_ = vv_ - np.floor(vv_)
-            col = pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, cx_, cy_, d, ptex, pchart, prect, pnlev, m, wrap, want,
-                            uu_, vv_)
-            gain = (b0 * P[6] + b1 * P[7] + b2 * P[8]) * (1.0 / 128.0)
-            kl = kc[k] * (1.0 / 256.0)
-            w = np.float64(cnt[k])
-            r += w * min(col[0] * (P[14] * gain), 255.0) * kl
-            g_ += w * min(col[1] * (P[15] * gain), 255.0) * kl
-            b_ += w * min(col[2] * (P[16] * gain), 255.0) * kl
+            col = footprint_colour(face_params_tab(fc, ftab, itab), w0 / iz, w1 / iz, w2 / iz, FP, fc, G, Rwc, f,
+                                   fy, x0, y0, u - 0.5 + (cb + 0.5) / ns, v - 0.5 + (ca + 0.5) / ns, 1.0 / iz, m,
+                                   pface_chart[fc] if pmulti[m] else -1, ptex, pchart, prect, pnlev)
+            wk = cnt[k] * (kc[k] * (1.0 / 256.0))
+            r += wk * col[0]
+            g_ += wk * col[1]
+            b_ += wk * col[2]
         rgb[v, u, 0] = np.uint8(min(r / tot, 255.0) + 0.5)
         rgb[v, u, 1] = np.uint8(min(g_ / tot, 255.0) + 0.5)
         rgb[v, u, 2] = np.uint8(min(b_ / tot, 255.0) + 0.5)

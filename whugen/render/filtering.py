@@ -1,16 +1,18 @@
 """Texture filtering over the pixel footprint: what a camera integrates, not a point sample.
 
 A pixel sees a small parallelogram of its surface. Its texture-coordinate footprint is the Jacobian of
-(u, v) with respect to the pixel's (x, y), taken exactly for the pixel's face: the face is a plane, so the
-hit of the rays through neighbouring image positions moves as d (r_x - (n.r_x / n.r) r) (``d`` the z-depth,
-``r`` the ray scaled to z-depth 1, ``n`` the face normal), and (u, v) is affine on the face. Both renderers
-compute it with :func:`uv_jacobian` from the pixel's centre and depth, so they agree.
+(u, v) with respect to the pixel's (x, y), exact for a planar face under a pinhole (:func:`uv_jacobian`: the
+hit of the rays through neighbouring image positions moves as d (r_x - (n.r_x / n.r) r), ``d`` the z-depth,
+``r`` the ray scaled to z-depth 1, ``n`` the face normal; (u, v) is affine on the face). It is taken once per
+face and frame at the face's centroid (:func:`face_footprints`), or pixel by pixel for a face whose corners'
+levels of detail spread more than FACE_LOD_SPREAD; both renderers read the same table, so they agree.
 
-The footprint is integrated over a mip pyramid of the scene's atlas (:class:`TexturePyramid`, made once per
-scene and cached on it): each material's rectangle gets its levels (2 x 2 box averages; a wrapped material's
-wrap around, a clamped one's do not), and the colour is the mean of ``n`` trilinear taps spread along the
-footprint's long axis (``n`` = its length over its width, at most MAX_ANISO), on the level whose texels are
-as wide as the footprint's short axis over the taps: anisotropic filtering as a GPU does it.
+The footprint is integrated over the scene's :class:`TexturePyramid` (made once per scene and cached on it):
+each material's texture, then for every mip level the 2 x 2 box of that level at its own resolution. One
+bilinear read of a box is 2 x 2 bilinear taps of its level, so a tap integrates a box, not a wider tent. The
+colour is the mean of ``n`` trilinear taps along the footprint's long axis (``n`` its length over its width,
+at most MAX_ANISO), at the box level as wide as the footprint's width: anisotropic filtering as a GPU does
+it, with a box where a GPU takes a tent.
 
 Charts: an imported atlas holds many charts side by side. At a coarse level a texel would mix the texels of
 charts that meet inside it, so every texel of the pyramid records the chart its average was taken over
@@ -60,10 +62,6 @@ class TexturePyramid:
 
     def __init__(self, tex, rect, nlev, chart, multi, face_chart):
         self.tex, self.rect, self.nlev, self.chart, self.multi, self.face_chart = tex, rect, nlev, chart, multi, face_chart
-
-    @property
-    def nbytes(self) -> int:
-        return self.tex.nbytes + self.chart.nbytes + self.face_chart.nbytes
 
 
 def _level_sizes(w: int, h: int) -> list[tuple[int, int]]:
@@ -188,7 +186,6 @@ def face_charts(scene):
     from scipy.sparse.csgraph import connected_components
     F = scene.faces.astype(np.int64)
     nF = len(F)
-    nV = len(scene.vertices)
     fm = np.asarray(scene.face_material, np.int64)
     mats = np.asarray(scene.materials)
     # face -> vertex incidence; faces joined through a vertex (and of one material)
@@ -208,14 +205,12 @@ def face_charts(scene):
     _paint_charts(F, uv, fm, mats, chart, wrap, cmap, False)     # texels inside a face first,
     _paint_charts(F, uv, fm, mats, chart, wrap, cmap, True)      # then the texel round them no chart holds
     multi = np.zeros(len(mats), np.uint8)
-    if nF:
-        per = np.zeros(len(mats), np.int64)
+    if nF:              # several charts: the material's faces' lowest and highest chart ids differ
         lo = np.full(len(mats), np.iinfo(np.int64).max)
         hi = np.full(len(mats), -1)
         np.minimum.at(lo, fm, chart)
         np.maximum.at(hi, fm, chart)
-        per = hi > lo
-        multi[:] = per.astype(np.uint8)
+        multi[:] = hi > lo
     for k in range(len(mats)):          # a wrapped material: the whole rectangle is its chart
         if mats[k, 5] != 0:
             x, y, w, h = (int(v) for v in mats[k, :4])
@@ -576,10 +571,10 @@ def pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nl
 
 
 @nb.njit(cache=True, error_model="numpy")
-def shade_footprint(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart, rect, nlev,
-                    out, o):
-    """:func:`whugen.render.shading.shade_params` with the texture integrated over the pixel footprint
-    (:func:`pixel_rgb`) instead of sampled at its centre: the same tint and gain."""
+def footprint_colour(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart, rect, nlev):
+    """(r, g, b) floats in [0, 255]: :func:`whugen.render.shading.shade_params`'s colour of face ``fc`` (its
+    params ``P``) at barycentrics (b0, b1, b2), with the texture integrated over the footprint seen from pixel
+    (px, py) at ``depth`` (:func:`pixel_rgb`) instead of sampled at its centre: the same tint and gain."""
     u = b0 * P[0] + b1 * P[1] + b2 * P[2]
     v = b0 * P[3] + b1 * P[4] + b2 * P[5]
     wrap = P[13]
@@ -588,9 +583,15 @@ def shade_footprint(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth,
         v = v - np.floor(v)
     acc = pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nlev, mat, wrap, want, u, v)
     gain = (b0 * P[6] + b1 * P[7] + b2 * P[8]) * (1.0 / 128.0)
-    tint = (P[14], P[15], P[16])
+    return (min(acc[0] * (P[14] * gain), 255.0), min(acc[1] * (P[15] * gain), 255.0),
+            min(acc[2] * (P[16] * gain), 255.0))
+
+
+@nb.njit(cache=True, error_model="numpy")
+def shade_footprint(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart, rect, nlev,
+                    out, o):
+    """Write :func:`footprint_colour` into out[o, 0:3] (uint8, rounded)."""
+    col = footprint_colour(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart,
+                           rect, nlev)
     for c in range(3):
-        val = acc[c] * (tint[c] * gain)
-        if val > 255.0:
-            val = 255.0
-        out[o, c] = np.uint8(val + 0.5)
+        out[o, c] = np.uint8(col[c] + 0.5)

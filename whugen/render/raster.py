@@ -427,6 +427,7 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
     rgb = bufs.get("rgb", (H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
     sem = bufs.get("semantic", (H, W) if want_layers else (1, 1), np.uint16)
     li = LayerInputs.of(scene, camera) if want_layers else LayerInputs.none(scene)
+    filt = shade_rgb and texture_filter == "area" and scene.n_faces > 0
     if scene.n_faces == 0:      # nothing to draw (face_params needs a face to exist)
         depth[:] = 0
         face_id[:] = -1
@@ -437,7 +438,6 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
         ntiles = ((W + tile - 1) // tile) * ((H + tile - 1) // tile)
         covered = np.zeros(ntiles, np.int64)
         ftab, itab = face_tables(scene)
-        filt = shade_rgb and texture_filter == "area"
         pa = _filter_args(scene, filt, camera, bbox)
         raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face,
                      covered, shade_rgb, ftab, itab, scene.face_material, scene.atlas,
@@ -447,6 +447,8 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
                      camera.y0_px, *pa[2:])
         stats = {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}
     stats["scene"] = scene          # the scene the face ids index (the near-clipped copy where one was needed)
+    if filt:
+        stats["footprints"] = pa[1]     # its faces' footprints, for the edge pass
     got = {"semantic": sem, "instance": FaceLayer(face_id, li.face_instance),
            "normals": FaceLayer(face_id, li.face_normal16.view(np.float16))}
     lay = {k: got[k] for k in layers}

@@ -179,9 +179,10 @@ class RayCaster:
         prim[~np.isfinite(t)] = -1
         return t, bary, prim
 
-    def render(self, camera, background_rgb=(0, 0, 0), texture_filter: str = "point"):
+    def render(self, camera, background_rgb=(0, 0, 0), texture_filter: str = "point", footprints=None):
         """(rgb uint8 (H, W, 3), depth float32 m (0 = nothing), face id int32 (-1 = nothing)); with
-        ``texture_filter="area"`` each texture integrated over its pixel's footprint."""
+        ``texture_filter="area"`` each texture integrated over its pixel's footprint (``footprints``: the
+        frame's :func:`whugen.render.filtering.face_footprints`, None: made here)."""
         W, H = camera.width, camera.height
         depth = np.zeros((H, W), np.float32)
         face = np.full((H, W), -1, np.int32)
@@ -197,7 +198,7 @@ class RayCaster:
             pyr = scene_pyramid(sc)
             ftab, itab = face_tables(sc)
             G = face_uv_gradients(sc)
-            FP = face_footprints(sc, camera)
+            FP = face_footprints(sc, camera) if footprints is None else footprints
         for r0 in range(0, H, rows):
             r1 = min(H, r0 + rows)
             uu, vv = np.meshgrid(us, np.arange(r0, r1, dtype=np.float64))
