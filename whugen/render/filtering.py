@@ -404,10 +404,10 @@ def _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want):
     return r, g, b, True
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _tap(tex, chart, rect, nlev, m, lod, s, t, wrap, want):
-    """(r, g, b): the trilinear value at (s, t) at level of detail ``lod`` (>= 0); a level where the chart
-    has no texel among the four falls back to the next finer one."""
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _snap_level(lod, top):
+    """(level, fraction): the pyramid index a trilinear tap at ``lod`` reads and its blend towards the next
+    (0 within LOD_SNAP of a whole level, and at the material's last level ``top``)."""
     l0 = np.int64(lod)
     fr = lod - l0
     if fr < LOD_SNAP:           # within a 16th of a level: that level alone
@@ -415,11 +415,17 @@ def _tap(tex, chart, rect, nlev, m, lod, s, t, wrap, want):
     elif fr > 1.0 - LOD_SNAP:
         l0 += 1
         fr = 0.0
-    top = nlev[m] - 1
     if l0 >= top:
         l0 = top
         fr = 0.0
-    lvl = l0
+    return l0, fr
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _tap(tex, chart, rect, nlev, m, lod, s, t, wrap, want):
+    """(r, g, b): the trilinear value at (s, t) at level of detail ``lod`` (>= 0); a level where the chart
+    has no texel among the four falls back to the next finer one."""
+    lvl, fr = _snap_level(lod, nlev[m] - 1)
     r, g, b, ok = _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want)
     while not ok and lvl > 0:
         lvl -= 1
@@ -499,8 +505,14 @@ def footprint_rgb(tex, chart, rect, nlev, m, wrap, want, u, v, jux, jvx, juy, jv
 FACE_LOD_SPREAD = 0.25
 
 
+#: columns of the face footprint table (:func:`face_footprints`): the footprint (lod, n, ax, ay), the
+#: per-pixel flag, and the taps' plan read by :func:`_face_taps` (blend fraction, the two pyramid indices and
+#: each one's scale from level-0 texel units)
+FP_COLS = 12
+
+
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def _face_footprints(faces, V, G, face_material, rect, R_cw, Rwc, C, f, fy, x0, y0, drawn, out):
+def _face_footprints(faces, V, G, face_material, rect, nlev, R_cw, Rwc, C, f, fy, x0, y0, drawn, out):
     for fc in nb.prange(faces.shape[0]):
         out[fc, 4] = 1.0
         if not drawn[fc]:
@@ -537,6 +549,15 @@ def _face_footprints(faces, V, G, face_material, rect, R_cw, Rwc, C, f, fy, x0, 
                 out[fc, 1] = n
                 out[fc, 2] = ax
                 out[fc, 3] = ay
+                la, fr = _snap_level(lod, nlev[m] - 1)
+                lb = la + 1 if fr > 0.0 else la
+                out[fc, 5] = fr
+                out[fc, 6] = la
+                out[fc, 7] = lb
+                out[fc, 8] = rect[m, la, 2] / w0
+                out[fc, 9] = rect[m, la, 3] / h0
+                out[fc, 10] = rect[m, lb, 2] / w0
+                out[fc, 11] = rect[m, lb, 3] / h0
             else:
                 spread = max(spread, abs(lod - lod_c))
         if ok and spread <= FACE_LOD_SPREAD:
@@ -544,19 +565,82 @@ def _face_footprints(faces, V, G, face_material, rect, R_cw, Rwc, C, f, fy, x0, 
 
 
 def face_footprints(scene, camera, drawn=None) -> np.ndarray:
-    """(F, 5) float64: per face (lod, n, ax, ay, per-pixel flag) for this camera (:func:`footprint_params`
-    at the face's centroid; flag 1 where the face is filtered pixel by pixel: its corners' levels of detail
-    spread by more than FACE_LOD_SPREAD, a corner is behind the camera, or it is not ``drawn``)."""
+    """(F, FP_COLS) float64: per face (lod, n, ax, ay, per-pixel flag, then the taps' plan) for this camera
+    (:func:`footprint_params` at the face's centroid; flag 1 where the face is filtered pixel by pixel: its
+    corners' levels of detail spread by more than FACE_LOD_SPREAD, a corner is behind the camera, or it is not
+    ``drawn``)."""
     p = scene_pyramid(scene)
     F = scene.n_faces
-    out = np.empty((F, 5))
+    out = np.empty((F, FP_COLS))
     if drawn is None:
         drawn = np.ones(F, np.bool_)
     Rwc = np.ascontiguousarray(camera.Rwc)
-    _face_footprints(scene.faces, scene.vertices, face_uv_gradients(scene), scene.face_material, p.rect,
+    _face_footprints(scene.faces, scene.vertices, face_uv_gradients(scene), scene.face_material, p.rect, p.nlev,
                      np.ascontiguousarray(Rwc.T), Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
                      camera.y0_px, drawn, out)
     return out
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _level_read(tex, rect, m, lvl, s, t, wrap):
+    """(r, g, b): the bilinear value of pyramid index ``lvl`` of material ``m`` at (s, t) in that index's own
+    texel units (centres at i + 0.5), all four texels counted: :func:`_bilinear` without a chart."""
+    x = rect[m, lvl, 0]
+    y = rect[m, lvl, 1]
+    i0, i1, wx = _axis(s, rect[m, lvl, 2], wrap)
+    j0, j1, wy = _axis(t, rect[m, lvl, 3], wrap)
+    w00 = (1.0 - wx) * (1.0 - wy)
+    w10 = wx * (1.0 - wy)
+    w01 = (1.0 - wx) * wy
+    w11 = wx * wy
+    y0 = y + j0
+    y1 = y + j1
+    x0 = x + i0
+    x1 = x + i1
+    r = (w00 * tex[y0, x0, 0] + w10 * tex[y0, x1, 0] + w01 * tex[y1, x0, 0] + w11 * tex[y1, x1, 0])
+    g = (w00 * tex[y0, x0, 1] + w10 * tex[y0, x1, 1] + w01 * tex[y1, x0, 1] + w11 * tex[y1, x1, 1])
+    b = (w00 * tex[y0, x0, 2] + w10 * tex[y0, x1, 2] + w01 * tex[y1, x0, 2] + w11 * tex[y1, x1, 2])
+    return r, g, b
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _plan_tap(tex, rect, FP, fc, m, wrap, s, t):
+    """One trilinear tap at (s, t) (level-0 texel units) by face ``fc``'s plan in ``FP``."""
+    la = np.int64(FP[fc, 6])
+    oa = 0.5 if la > 0 else 0.0
+    r, g, b = _level_read(tex, rect, m, la, s * FP[fc, 8] - oa, t * FP[fc, 9] - oa, wrap)
+    fr = FP[fc, 5]
+    if fr > 0.0:
+        r2, g2, b2 = _level_read(tex, rect, m, np.int64(FP[fc, 7]), s * FP[fc, 10] - 0.5, t * FP[fc, 11] - 0.5,
+                                 wrap)
+        r = r + fr * (r2 - r)
+        g = g + fr * (g2 - g)
+        b = b + fr * (b2 - b)
+    return r, g, b
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _face_taps(tex, rect, FP, fc, m, wrap, u, v):
+    """(r, g, b): :func:`footprint_taps` of face ``fc``'s own footprint at (u, v) on a material of one chart,
+    from the plan :func:`face_footprints` made for the face (the same taps, without redoing the levels)."""
+    s = u * rect[m, 0, 2]
+    t = v * rect[m, 0, 3]
+    n = np.int64(FP[fc, 1])
+    if n == 1:
+        return _plan_tap(tex, rect, FP, fc, m, wrap, s, t)
+    inv = 1.0 / n
+    ax = FP[fc, 2]
+    ay = FP[fc, 3]
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    for k in range(n):
+        o = (k + 0.5) * inv - 0.5
+        r1, g1, b1 = _plan_tap(tex, rect, FP, fc, m, wrap, s + o * ax, t + o * ay)
+        r += r1
+        g += g1
+        b += b1
+    return r * inv, g * inv, b * inv
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -570,7 +654,7 @@ def pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nl
     return footprint_rgb(tex, chart, rect, nlev, m, wrap, want, u, v, j[0], j[1], j[2], j[3])
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def footprint_colour(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart, rect, nlev):
     """(r, g, b) floats in [0, 255]: :func:`whugen.render.shading.shade_params`'s colour of face ``fc`` (its
     params ``P``) at barycentrics (b0, b1, b2), with the texture integrated over the footprint seen from pixel
@@ -581,13 +665,16 @@ def footprint_colour(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth
     if wrap:
         u = u - np.floor(u)
         v = v - np.floor(v)
-    acc = pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nlev, mat, wrap, want, u, v)
+    if want < 0 and FP[fc, 4] == 0.0:      # the common case: one chart, the face's own plan
+        acc = _face_taps(tex, rect, FP, fc, mat, wrap, u, v)
+    else:
+        acc = pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nlev, mat, wrap, want, u, v)
     gain = (b0 * P[6] + b1 * P[7] + b2 * P[8]) * (1.0 / 128.0)
     return (min(acc[0] * (P[14] * gain), 255.0), min(acc[1] * (P[15] * gain), 255.0),
             min(acc[2] * (P[16] * gain), 255.0))
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def shade_footprint(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart, rect, nlev,
                     out, o):
     """Write :func:`footprint_colour` into out[o, 0:3] (uint8, rounded)."""
