@@ -16,11 +16,19 @@ DEMO_VALIDATE_TILES = 3
 
 
 def run_demo(output="whugen-demo", seed: int | None = None, jobs: int = 1, progress=None, executor=None,
-             validate: bool = True) -> dict:
-    """The demo recipe, then `whugen validate` on a few tiles; messages go to the ``whugen.recipe`` logger."""
+             validate: bool = True, look: str = "aerial") -> dict:
+    """The demo recipe, then `whugen validate` on a few tiles; messages go to the ``whugen.recipe`` logger.
+    ``look`` "flat": the town unlit, with repeating materials (the recipe's town and sun otherwise)."""
     log = LOG.info
     t0 = time.perf_counter()
     recipe = load_recipe(PACKAGE_RECIPES / "demo.yaml")
+    if look == "flat":
+        recipe.synth.look, recipe.synth.materials, recipe.render.lighting = "flat", "repeating", None
+        recipe.data.setdefault("scene", {}).setdefault("synth", {}).update(look="flat")
+        recipe.data.pop("lighting", None)
+    elif look != "aerial":
+        from . import WhugenError
+        raise WhugenError(f"unknown look {look!r} (choose from aerial, flat)")
     if seed is not None:
         recipe.seed = seed
         recipe.synth.seed = seed

@@ -250,8 +250,8 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
         if (scene_dir / "scene.json").exists():
             stored = json.loads((scene_dir / "scene.json").read_text())
             cfg = stored.get("synth_config")
-            if isinstance(cfg, dict):       # towns built before the materials option had repeating ones
-                cfg = {"materials": "repeating", **cfg}
+            if isinstance(cfg, dict):       # towns built before the materials option and the looks: flat
+                cfg = {"look": "flat", "materials": "repeating", **cfg}
             have = (cfg, stored.get("tile_m"))
         if have == (want, recipe.scene_tile_m):
             log(f"scene: reusing {scene_dir}")

@@ -77,8 +77,10 @@ def parse_settings(text: str | None, option: str) -> dict | None:
                    "(docs/conventions.md, \"Sensor and haze\"); the ground truth stays exact.")
 @click.option("--haze", "haze_per_km", type=float, default=None, metavar="BETA",
               help="Haze by distance: extinction per km of slant range (colour 200 208 220).")
-@click.option("--sun", "sun", default=None, metavar="AZ,EL[,AMBIENT] | TIME",
-              help="Light the images: a sun at azimuth AZ (degrees clockwise from north) and elevation EL, or the "
+@click.option("--sun", "sun", default="auto", metavar="AZ,EL[,AMBIENT] | TIME | none | auto", show_default=True,
+              help="Light the images: auto lights the built-in town's aerial look with the default sun (135, 45) "
+                   "and leaves every other scene unlit; none: unlit; or a sun at azimuth AZ (degrees clockwise "
+                   "from north) and elevation EL, or the "
                    "sun of an ISO 8601 TIME (e.g. 2026-06-21T04:00:00Z) over the scene, with exact cast shadows "
                    "and a sky term (AMBIENT, default 0.35); view-independent, so the ground truth stays exact "
                    "(docs/conventions.md, \"Lighting\").")
@@ -107,7 +109,7 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
                               photos=str(Path(photos_dir).resolve()) if photos_dir else None,
                               float_depth=float_depth, lens=lens, sensor=parse_settings(sensor, "--sensor"),
                               haze=None if haze_per_km is None else {"beta_per_km": haze_per_km},
-                              lighting=parse_sun(sun), texture_filter=texture_filter)
+                              lighting=None if sun == "auto" else parse_sun(sun), texture_filter=texture_filter)
     settings.validate()
     if plan_file and cameras_src:
         raise WhugenError("--plan and --cameras both give the cameras: use one")
@@ -125,6 +127,10 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
     if scene_dir is None:
         scene_dir = builtin_scene(output)
     sc = load_scene(scene_dir)
+    if sun == "auto":           # the built-in town's aerial look is sunlit; every other scene unlit
+        from ..render.lighting import default_lighting
+        settings.lighting = default_lighting(sc.meta, renderer)
+        settings.validate()
     if cameras_src:
         import numpy as np
 

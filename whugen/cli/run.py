@@ -33,14 +33,17 @@ def run(recipe, output, jobs, scheduler, dask_local, overwrite, quiet):
 @click.option("-o", "--output", type=click.Path(file_okay=False), default="whugen-demo", show_default=True)
 @click.option("--seed", type=int, default=None, help="Town seed (default: the recipe's, 0).")
 @executor_options
+@click.option("--look", type=click.Choice(["aerial", "flat"]), default="aerial", show_default=True,
+              help="aerial: the town sunlit (135, 45) with varied materials and crowns; flat: unlit, repeating "
+                   "materials (the town before the aerial look).")
 @click.option("--no-validate", is_flag=True, help="Skip the closing `whugen validate` (RED-Net).")
 @quiet_opt
-def demo(output, seed, jobs, scheduler, dask_local, no_validate, quiet):
+def demo(output, seed, jobs, scheduler, dask_local, look, no_validate, quiet):
     """Run recipes/demo.yaml: the default town, 3 strips of 5 full-size images, crop, stereo and check."""
     from ..demo import run_demo
 
     res = run_demo(output, seed=seed, executor=executor(jobs, scheduler, dask_local), progress=bars(quiet),
-                   validate=not no_validate)
+                   validate=not no_validate, look=look)
     say(f"demo done in {res['seconds']:.0f} s: {output}/mvs, {output}/stereo, {res['contact_sheet']}")
     if not res["ok"]:
         sys.exit(1)

@@ -25,12 +25,16 @@ def scene():
               help="Share of buildings, trees and cars to place (1 = all).")
 @click.option("--tile", "tile_m", type=float, default=None,
               help="Store the scene in square tiles of this size (m); renders then load only what a camera sees.")
-@click.option("--materials", type=click.Choice(["repeating", "varied"]), default="repeating", show_default=True,
+@click.option("--look", type=click.Choice(["aerial", "flat"]), default="aerial", show_default=True,
+              help="aerial: varied materials, crowns of several shapes and sizes (and the default sun when "
+                   "rendered); flat: the town before the aerial look (repeating materials, one crown shape, "
+                   "unlit).")
+@click.option("--materials", type=click.Choice(["repeating", "varied"]), default=None,
               help="varied: every ground patch and building takes its material's tile turned and shifted at "
-                   "random, so no texture repeats within tens of metres (the default keeps the images the "
-                   "bundled RED-Net was trained on).")
+                   "random, so no texture repeats within tens of metres; default: the look's (aerial: varied, "
+                   "flat: repeating).")
 @quiet_opt
-def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, materials, quiet):
+def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, look, materials, quiet):
     """Build the procedural WHU-like town (deterministic by seed).
 
     With --tile (or --preset whu) the town is written region by region into a tiled store and never sits in
@@ -41,7 +45,7 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, ma
         p = PRESETS[preset]
         size_x, size_y, tile_m = p["size_x_m"], p["size_y_m"], tile_m or p["tile_m"]
     cfg = SynthConfig(size_x_m=size_x or size_m, size_y_m=size_y or size_m, seed=seed, detail=detail,
-                      materials=materials)
+                      look=look, materials=materials)
     info = build_town(output, cfg, tile_m)
     where = f"in {info['tiles']} tile pieces of {tile_m:g} m" if tile_m else f"bounds {info['bounds_xy']}"
     say(f"wrote {output}: {info['triangles']} triangles {where}, ground {info['ground_z_m']:.2f} m, seed {seed}")

@@ -2,7 +2,7 @@
 # stereo tiles, and a check of everything written. A few minutes on two cores.
 seed: 0
 scene:
-  synth: {size_x_m: 800.0, size_y_m: 800.0}
+  synth: {size_x_m: 800.0, size_y_m: 800.0, look: aerial}   # aerial: varied materials and crowns; flat: the old look
 flight:
   height_agl_m: 550.0
   gsd_m: 0.1
@@ -12,6 +12,9 @@ flight:
   side_overlap: 0.8
   strips: 3
   images_per_strip: 5
+# the aerial look's default sun (azimuth clockwise from north, elevation, sky share): cast shadows,
+# view-independent, so the ground truth stays exact; `lighting: none` renders unlit
+lighting: {sun_azimuth_deg: 135.0, sun_elevation_deg: 45.0, ambient: 0.35, shadows: true}
 render: {renderer: raster, antialias: 1, texture_filter: area, depth_interval_m: 0.1}
 crop: {views: 5, tile_w: 768, tile_h: 384, pairs: default, depth_range: tile, depth_interval_m: 0.1}
 stereo: {tile_w: 768, tile_h: 384}

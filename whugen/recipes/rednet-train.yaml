@@ -4,7 +4,8 @@
 # strips over the whole town), three-view units, every region in the training split.
 seed: 2027
 scene:
-  synth: {size_x_m: 800.0, size_y_m: 800.0}
+  synth: {size_x_m: 800.0, size_y_m: 800.0, look: aerial}
+lighting: {sun_azimuth_deg: 135.0, sun_elevation_deg: 45.0, ambient: 0.35, shadows: true}
 flight:
   height_agl_m: 550.0
   gsd_m: 0.1
@@ -13,7 +14,7 @@ flight:
   forward_overlap: 0.9
   side_overlap: 0.1
   strips: 5
-render: {renderer: raster, antialias: 1, texture_filter: point, depth_interval_m: 0.1}   # as the bundled checkpoint was trained
+render: {renderer: raster, antialias: 1, texture_filter: area, depth_interval_m: 0.1}   # the default pixels
 crop: {views: 3, tile_w: 768, tile_h: 384, pairs: default, depth_range: tile, depth_interval_m: 0.1}
 stereo: null
 split: {train: [1, 2, 3, 4, 5, 6], test: []}

@@ -190,6 +190,19 @@ def resolve_sun(lighting, scene_meta: dict) -> dict | None:
     return d
 
 
+#: the sun of the built-in town's aerial look (`whugen render`'s --sun auto, recipes/demo.yaml, whu.yaml)
+DEFAULT_SUN = {"sun_azimuth_deg": 135.0, "sun_elevation_deg": 45.0, "ambient": 0.35, "shadows": True}
+
+
+def default_lighting(meta: dict, renderer: str = "raster") -> dict | None:
+    """What `--sun auto` lights a scene with: the default sun for the built-in town's aerial look (on a mesh
+    renderer), None (unlit) for the flat look and every other scene."""
+    from ..scene.synth import look_of
+    if look_of(meta) != "aerial" or renderer == "points":
+        return None
+    return LightingConfig.of(DEFAULT_SUN).to_dict()
+
+
 def parse_sun(text: str) -> dict:
     """``--sun AZ,EL[,AMBIENT]`` (degrees, degrees, share), or ``--sun 2026-06-21T04:00:00Z`` (the sun of
     that moment over the scene), as a lighting mapping; ``none`` as None."""

@@ -12,7 +12,11 @@ The town is laid out as 3 x 2 named regions with the paper's six kinds of area (
 
 Main roads (16 m) run along the internal region borders; each town region has its own street grid.
 Ground cells are 2 m; buildings have storeyed façades and flat (parapets, roof furniture), gabled or
-hipped roofs; trees are lumpy ellipsoid crowns on trunks; cars stand on the roads.
+hipped roofs; trees are lumpy crowns on trunks; cars stand on the roads.
+
+The default look is "aerial" (:data:`LOOKS`): varied materials, crowns of several shapes and sizes, and
+hip roofs textured along their own slopes; recipes and `whugen render` light it with a default sun. "flat"
+is the town as it was before (repeating materials, one crown shape, unlit).
 """
 from __future__ import annotations
 
@@ -47,10 +51,19 @@ class SynthConfig:
     tree_density: float = 1.0
     #: 1.0 = full detail; smaller values thin out buildings, trees and cars (for quick tests)
     detail: float = 1.0
-    #: "repeating": every material tile laid out on one grid (the default images); "varied": each patch of
-    #: ground (6 m) and each building's walls and roof take the tile turned and shifted at random, so no
-    #: texture window repeats within a matcher's search distances (see docs/scene.md)
-    materials: str = "repeating"
+    #: "aerial" (the default): what an aerial photograph shows: varied materials, crowns of several shapes
+    #: and sizes (round, conical, spreading), hip roofs textured along their own slopes, and (in the
+    #: recipes and `whugen render`) a sun with cast shadows; "flat": the town before the aerial look
+    #: (repeating materials, one crown shape: the images the first bundled RED-Net was trained on)
+    look: str = "aerial"
+    #: "repeating": every material tile laid out on one grid; "varied": each patch of ground (6 m) and each
+    #: building's walls and roof take the tile turned and shifted at random, so no texture window repeats
+    #: within a matcher's search distances (see docs/scene.md); None: the look's ("varied" for aerial)
+    materials: str | None = None
+
+    def __post_init__(self):
+        if self.materials is None:
+            self.materials = "repeating" if self.look == "flat" else "varied"
 
 
 def _tint(rng, lum, hue):
@@ -69,6 +82,13 @@ VARY_PATCH = 3
 VARIED_GROUND = ("grass", "asphalt", "pavement", "concrete", "soil", "forest_floor")
 #: the values of SynthConfig.materials
 MATERIAL_MODES = ("repeating", "varied")
+#: the values of SynthConfig.look
+LOOKS = ("aerial", "flat")
+#: the crown shapes of the aerial look: (share, crown radius range m, height over radius range, trunk
+#: height range m, how the radius follows the height: 0 an ellipsoid, 1 a cone)
+CROWN_KINDS = {"round": (0.5, (2.0, 5.5), (0.75, 1.2), (1.5, 4.0), 0.0),
+               "conifer": (0.25, (1.3, 2.8), (2.0, 3.2), (0.8, 2.0), 1.0),
+               "spreading": (0.25, (3.5, 7.0), (0.45, 0.65), (2.5, 4.5), 0.0)}
 
 #: the class of the ground materials (everything the town builds outside an object)
 GROUND_CLASS = {"grass": "low vegetation", "forest_floor": "low vegetation", "asphalt": "road", "road": "road",
@@ -147,6 +167,7 @@ class TownBuilder:
         self.rng = np.random.default_rng([cfg.seed, 1])
         #: draws for "varied" materials only, so the repeating town stays as it was
         self.vrng = np.random.default_rng([cfg.seed, 9]) if cfg.materials == "varied" else None
+        self.trng = None
         self.atlas, self.mi, self.materials, self.label_atlas = build_atlas(cfg.seed)
         self.mb = None
         self.footprints = []
@@ -517,9 +538,18 @@ class TownBuilder:
 
             face(["s0", "s1", "r1", "r0"], [slope, slope, 0, 0])
             face(["n1", "n0", "r0", "r1"], [slope, slope, 0, 0])
-            if roof == "hip":
+            if roof == "hip" and self.cfg.look == "flat":     # the flat look's ends, as they were
                 face(["s1", "n1", "r1"], [slope, slope, 0])
                 face(["n0", "s0", "r0"], [slope, slope, 0])
+            elif roof == "hip":     # each end textured in its own plane: across it, and up its slope
+                end_slope = math.hypot(eL - ridge, rise + pitch * o)
+                for keys in (["s1", "n1", "r1"], ["n0", "s0", "r0"]):
+                    P, UV = [], []
+                    for k, vv in zip(keys, [end_slope, end_slope, 0.0]):
+                        w, (a, b) = world(k)
+                        P.append(w)
+                        UV.append([b / ru + roof_shift[0], vv / rv + roof_shift[1]])
+                    mb.tri(P, UV, roof_mat, rtint)
             else:   # gable triangles in the façade material, at the wall planes
                 for sgn in (-1, 1):
                     tri_loc = [(sgn * L2, -W2, z_eave), (sgn * L2, W2, z_eave), (sgn * L2, 0.0, z_eave + rise)]
@@ -586,7 +616,15 @@ class TownBuilder:
         trunk_h = rng.uniform(1.5, 4.0, n)
         gz = self.height(xy[:, 0], xy[:, 1])
         lump = rng.uniform(0.8, 1.15, (n, nvt))
+        cone = np.zeros(n)
+        if self.cfg.look == "aerial":       # crowns of several shapes and sizes, from their own draws
+            r_xy, r_z, trunk_h, lump, cone = self._crowns(n, nvt)
         V = tmpl[None] * lump[..., None]
+        if cone.any():      # a cone narrows to its top: each ring's radius 1.05 - its height share
+            up = (tmpl[:, 2] + 1.0) / 2.0
+            ring = np.hypot(tmpl[:, 0], tmpl[:, 1])
+            to_cone = np.where(ring > 1e-9, (1.05 - up) / np.maximum(ring, 1e-9), 1.0)
+            V[..., 0:2] *= np.where(cone[:, None] > 0, to_cone[None], 1.0)[..., None]
         V = V * np.stack([r_xy, r_xy, r_z], 1)[:, None, :]
         V[..., 0] += xy[:, 0:1]
         V[..., 1] += xy[:, 1:2]
@@ -619,6 +657,27 @@ class TownBuilder:
         UVt = np.stack([Vt[..., 0] + Vt[..., 1], Vt[..., 2] / 4.0], -1)
         self.mb.add(Vt.reshape(-1, 3), UVt.reshape(-1, 2), Ft, "bark", [128, 128, 128], cls="tree",
                     inst=np.repeat(ids, len(ft)))
+
+    def _crowns(self, n, nvt):
+        """The aerial look's crowns: (radius, height, trunk height, lumps, cone flag), each tree's kind drawn
+        by CROWN_KINDS' shares, from the region's own tree stream."""
+        rng = self.trng
+        kinds = list(CROWN_KINDS.values())
+        which = rng.choice(len(kinds), n, p=[k[0] for k in kinds])
+        r_xy = np.empty(n)
+        r_z = np.empty(n)
+        trunk_h = np.empty(n)
+        cone = np.empty(n)
+        for i, (_, rr, hr, tr, cn) in enumerate(kinds):
+            sel = which == i
+            k = int(sel.sum())
+            r_xy[sel] = rng.uniform(*rr, k)
+            r_z[sel] = r_xy[sel] * rng.uniform(*hr, k)
+            trunk_h[sel] = rng.uniform(*tr, k)
+            cone[sel] = cn
+        # lumpier crowns than the flat look's
+        lump = rng.uniform(0.72, 1.22, (n, nvt))
+        return r_xy, r_z, trunk_h, lump, cone
 
     def car(self, x, y, ang):
         rng = self.rng
@@ -855,6 +914,8 @@ class TownBuilder:
         (so regions can be made one at a time, in any order, with the same result)."""
         self.mb = MeshBuilder(self.mi)
         self.rng = np.random.default_rng([self.cfg.seed, 100 + rid])
+        #: the aerial look's own draws (crowns), so the flat town's stream stays as it was
+        self.trng = np.random.default_rng([self.cfg.seed, 200 + rid])
         self.footprints = []
         self.region, self.counts = rid, {}
         rx0, ry0, rx1, ry1 = self.regions[rid]
@@ -954,8 +1015,20 @@ def check_config(cfg):
         raise WhugenError(f"detail must be in [0.05, 1], got {cfg.detail}")
     if not (isinstance(cfg.tree_density, (int, float)) and math.isfinite(cfg.tree_density) and 0 <= cfg.tree_density <= 10):
         raise WhugenError(f"tree density must be in [0, 10], got {cfg.tree_density}")
+    if cfg.look not in LOOKS:
+        raise WhugenError(f"unknown look {cfg.look!r} (choose from {', '.join(LOOKS)})")
     if cfg.materials not in MATERIAL_MODES:
         raise WhugenError(f"unknown materials {cfg.materials!r} (choose from {', '.join(MATERIAL_MODES)})")
+
+
+def look_of(meta: dict) -> str | None:
+    """The look of a scene from its scene.json: "aerial" or "flat" for the built-in town (towns built before
+    the looks are "flat"), None for any other scene (imported: its own textures, unlit unless asked)."""
+    if not isinstance(meta, dict) or meta.get("generator") != "whugen.scene.synth":
+        return None
+    cfg = meta.get("synth_config")
+    look = cfg.get("look", "flat") if isinstance(cfg, dict) else "flat"
+    return look if look in LOOKS else "flat"
 
 
 def synth_town(config: SynthConfig | None = None, **kw) -> Scene:
