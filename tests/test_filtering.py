@@ -190,3 +190,43 @@ def test_bad_filter_settings_are_one_line():
     from whugen.steps.render import RenderSettings
     with pytest.raises(WhugenError, match="unknown texture filter"):
         RenderSettings(texture_filter="bilinear").validate()
+
+
+def test_a_store_view_stacks_its_pieces_pyramids_with_the_same_bytes(tmp_path):
+    """An imported store's view of a camera reads each piece's pyramid (made once when the piece loads and
+    kept with it): the same pyramid and the same image as the merged scene's own, and a second camera over
+    the same pieces makes none again."""
+    from productions import build_production
+
+    from whugen.render.filtering import scene_pyramid
+    from whugen.scene.core import merge_scenes, open_scene
+    from whugen.steps.imports import import_scene
+
+    build_production(tmp_path / "prod", tmp_path / "src", 2, 2, tile_m=60.0, quads=8, tex_px=128)
+    import_scene([tmp_path / "prod"], tmp_path / "store")
+    store = open_scene(tmp_path / "store")
+    b = store.bounds_xy
+    cam = Camera.nadir([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2, store.ground_z_m + 400.0], 2000.0, 320, 320)
+    view = store.for_camera(cam)
+    parts = view._cache["pyramid_parts"]
+    assert len(parts) >= 2
+    stacked = scene_pyramid(view)
+    alone = merge_scenes(parts, dict(view.meta))            # the same scene, its pyramid made whole
+    assert "pyramid_parts" not in alone._cache
+    whole = scene_pyramid(alone)
+    # the same texels at every level of every material, the same charts and flags
+    for k in range(len(view.materials)):
+        for lv in range(int(whole.nlev[k])):
+            x, y, w, h = whole.rect[k, lv]
+            xs, ys, ws, hs = stacked.rect[k, lv]
+            assert (w, h) == (ws, hs)
+            assert np.array_equal(whole.tex[y:y + h, x:x + w], stacked.tex[ys:ys + h, xs:xs + w])
+            assert np.array_equal(whole.chart[y:y + h, x:x + w] >= 0, stacked.chart[ys:ys + h, xs:xs + w] >= 0)
+    assert np.array_equal(whole.nlev, stacked.nlev) and np.array_equal(whole.multi, stacked.multi)
+    assert np.array_equal(render_frame(view, cam).rgb, render_frame(alone, cam).rgb)
+    # a second camera over the same pieces: their pyramids are reused, not made again
+    made = [id(q._cache["texture_pyramid"]) for q in parts]
+    view2 = store.for_camera(Camera.nadir(cam.C_world + [3.0, -2.0, 0.0], 2000.0, 320, 320))
+    scene_pyramid(view2)
+    kept = {id(q._cache.get("texture_pyramid")) for q in view2._cache["pyramid_parts"]}
+    assert set(made) & kept

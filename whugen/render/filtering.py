@@ -105,6 +105,79 @@ def _box2(img, cid, cnt, wrap: bool):
     return out, best.astype(np.int32), tot
 
 
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
+    """:func:`_box2` of a uint8 level (h, w, 3) into ``out`` (rounded to uint8), ``oid`` and ``ocnt``: the
+    same choice of the main chart, the same weights and sums in the same order, one pass without the
+    (4, h, w) stacks."""
+    h, w = cid.shape
+    for i in nb.prange(h):
+        ys = np.empty(4, np.int64)
+        xs = np.empty(4, np.int64)
+        ids = np.empty(4, np.int64)
+        cn = np.empty(4)
+        ok = np.empty(4, np.bool_)
+        i1 = i + 1
+        pad_row = i1 >= h
+        if pad_row:
+            i1 = 0 if wrap else h - 1
+        for j in range(w):
+            j1 = j + 1
+            pad_col = j1 >= w
+            if pad_col:
+                j1 = 0 if wrap else w - 1
+            ys[0] = i
+            xs[0] = j
+            ys[1] = i
+            xs[1] = j1
+            ys[2] = i1
+            xs[2] = j
+            ys[3] = i1
+            xs[3] = j1
+            any_ok = False
+            for k in range(4):
+                ids[k] = cid[ys[k], xs[k]]
+                c = cnt[ys[k], xs[k]]
+                if not wrap and ((pad_row and k >= 2) or (pad_col and (k == 1 or k == 3))):
+                    c = 0.0         # the repeated edge stands for no texels
+                cn[k] = c
+                ok[k] = ids[k] >= 0 and c > 0
+                any_ok = any_ok or ok[k]
+            best = -1
+            if any_ok:
+                best_key = -np.inf
+                for k in range(4):
+                    if ok[k]:
+                        sc = 0.0
+                        for q in range(4):
+                            if ok[q] and ids[q] == ids[k]:
+                                sc += cn[q]
+                        key = sc * 4.0e9 - np.float64(ids[k])
+                    else:
+                        key = -4.0e9
+                    if key > best_key:
+                        best_key = key
+                        best = ids[k]
+            tot = 0.0
+            for k in range(4):
+                if ok[k] and ids[k] == best:
+                    tot += cn[k]
+            for c in range(3):
+                acc = 0.0
+                if tot > 0.0:
+                    for k in range(4):
+                        if ok[k] and ids[k] == best:
+                            acc += np.float64(img[ys[k], xs[k], c]) * cn[k]
+                    v = acc / tot
+                else:           # no chart's texel: the plain mean
+                    for k in range(4):
+                        acc += np.float64(img[ys[k], xs[k], c])
+                    v = acc / 4.0
+                out[i, j, c] = np.uint8(min(max(np.rint(v), 0.0), 255.0))
+            oid[i, j] = best
+            ocnt[i, j] = tot
+
+
 def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarray | None = None,
                   face_chart: np.ndarray | None = None, multi: np.ndarray | None = None) -> TexturePyramid:
     """The pyramid of every material of ``atlas`` (materials rows: x, y, w, h, noise, wrap): index 0 the
@@ -142,19 +215,21 @@ def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarra
         tex[y0:y0 + h, 0:w] = src
         cid = (np.full((h, w), k, np.int32) if chart_map is None else chart_map[y:y + h, x:x + w].astype(np.int32))
         chart[y0:y0 + h, 0:w] = cid
-        img = src.astype(np.float64)
+        img = np.ascontiguousarray(src)
         cnt = np.ones((h, w))
         wrap = bool(materials[k, 5])
         for idx in range(1, n):
-            box, bid, bcnt = _box2(img, cid, cnt, wrap)
             rx, ry, rw, rh = rect[k, idx]
-            q = np.clip(np.rint(box), 0, 255).astype(np.uint8)
+            q = np.empty((rh, rw, 3), np.uint8)
+            bid = np.empty((rh, rw), np.int32)
+            bcnt = np.empty((rh, rw))
+            _box2_kernel(img, np.ascontiguousarray(cid), cnt, wrap, q, bid, bcnt)
             tex[ry:ry + rh, rx:rx + rw] = q
             chart[ry:ry + rh, rx:rx + rw] = bid
             # the next mip level: every other texel of the box (its stored, rounded colour)
-            img = q[0::2, 0::2].astype(np.float64)
+            img = np.ascontiguousarray(q[0::2, 0::2])
             cid = bid[0::2, 0::2]
-            cnt = bcnt[0::2, 0::2]
+            cnt = np.ascontiguousarray(bcnt[0::2, 0::2])
     fc = np.zeros(0, np.int32) if face_chart is None else np.asarray(face_chart, np.int32)
     return TexturePyramid(tex, rect, nlev, chart, mflag, fc)
 
@@ -163,6 +238,10 @@ def scene_pyramid(scene) -> TexturePyramid:
     """The scene's pyramid (cached on it). Materials that do not wrap (imported textures, which hold charts)
     get their charts from the faces' texture coordinates (:func:`face_charts`)."""
     p = scene._cache.get("texture_pyramid")
+    if p is None and scene._cache.get("pyramid_parts") is not None:
+        # a store's merged view: each piece's pyramid is made once, when it loads, and kept with it
+        p = stack_pyramids([scene_pyramid(q) for q in scene._cache["pyramid_parts"]])
+        scene._cache["texture_pyramid"] = p
     if p is None:
         mats = np.asarray(scene.materials)
         clamp = mats[:, 5] == 0 if len(mats) else np.zeros(0, bool)
@@ -173,6 +252,33 @@ def scene_pyramid(scene) -> TexturePyramid:
             p = build_pyramid(scene.atlas, mats, None, np.asarray(scene.face_material, np.int32), None)
         scene._cache["texture_pyramid"] = p
     return p
+
+
+def stack_pyramids(pyrs: list[TexturePyramid]) -> TexturePyramid:
+    """The pyramid of scenes merged with their atlases stacked (:func:`whugen.scene.core._merged`): their
+    materials and faces in order, each part's levels stacked below the last, its charts renumbered after
+    the last part's (a chart never spans two atlases). The same texels and choices as the merged scene's
+    own pyramid, made without redoing any part's."""
+    width = max(p.tex.shape[1] for p in pyrs)
+    height = sum(p.tex.shape[0] for p in pyrs)
+    tex = np.zeros((height, width, 3), np.uint8)
+    chart = np.full((height, width), -1, np.int32)
+    rects, fcs = [], []
+    y = 0
+    c0 = 0
+    for p in pyrs:
+        h, w = p.tex.shape[:2]
+        tex[y:y + h, :w] = p.tex
+        np.add(p.chart, c0, out=chart[y:y + h, :w], where=p.chart >= 0)
+        r = p.rect.copy()
+        r[..., 1] += y
+        rects.append(r)
+        fcs.append(p.face_chart + c0)
+        n_charts = max(int(p.chart.max(initial=-1)), int(p.face_chart.max(initial=-1))) + 1
+        c0 += n_charts
+        y += h
+    return TexturePyramid(tex, np.concatenate(rects), np.concatenate([p.nlev for p in pyrs]), chart,
+                          np.concatenate([p.multi for p in pyrs]), np.concatenate(fcs).astype(np.int32))
 
 
 def face_charts(scene):

@@ -419,6 +419,7 @@ class TiledScene:
         parts = [self._tile_locked(t) for t in picked]
         sc, place = _merged(parts, dict(self.meta), stack=self.atlas is None)
         if place is not None:
+            sc._cache["pyramid_parts"] = parts     # texture pyramids: each piece's, made once, kept with it
             for p, (_, x, y) in zip(parts, place):
                 h, w = p.atlas.shape[:2]
                 p.atlas = sc.atlas[y:y + h, x:x + w]
