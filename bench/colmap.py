@@ -1,7 +1,8 @@
 """Benchmark: what a structure-from-motion matcher makes of whugen's images (issue #15's measure).
 
     pip install pycolmap                   # not a whugen dependency: this benchmark's alone
-    python bench/colmap.py [--set FULLSIZE] [--max-size 2688] [--json bench/out/colmap.json]
+    python bench/colmap.py [--set FULLSIZE | --look default|before | --compare] [--max-size 2688]
+                           [--json bench/out/colmap.json]
 
 The demo flight (the built-in town, seed 0, 3 strips of 5 images of 5376 x 5376 px at 550 m and 0.1 m GSD;
 rendered here unless ``--set`` names a full-size set) goes to COLMAP with the poses unknown: SIFT features
@@ -12,7 +13,11 @@ then put into the set's world frame by the similarity that best maps its camera 
 ones (RANSAC, 1 m), and every observation of every triangulated point is compared with the ground truth:
 the point's z-depth in the written camera of the image that observes it against the depth map at the pixel
 where that camera projects it. Printed: images registered, the camera centres' error after the alignment,
-the points and observations measured, and |z - depth| (median, p90): issue #15 asks for a median <= 0.10 m.
+the points and observations measured, |z - depth| (median, p90), and the matching error each observation
+implies, |z - depth| x B x f / Z^2 in pixels (B the widest baseline among the views that see the point, Z
+its depth, f the focal length): a figure free of the flight's geometry. ``--compare`` runs the demo flight
+with the images before issue #28 (flat town, unlit, point-sampled) and with today's default ones (aerial,
+sunlit, filtered): issue #28 asks for a median matching error <= 0.6x.
 """
 from __future__ import annotations
 
@@ -30,14 +35,24 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def demo_set(out: Path) -> Path:
-    """The demo flight's full-size set, rendered into ``out``."""
+#: the images the demo flight is rendered with: "default" (the aerial town, sunlit with the default sun,
+#: textures filtered: what `whugen demo` renders) and "before" (the flat town, unlit, point-sampled: the
+#: images before issue #28)
+LOOKS = ("default", "before")
+
+
+def demo_set(out: Path, look: str = "default") -> Path:
+    """The demo flight's full-size set, rendered into ``out`` with the images of ``look`` (LOOKS)."""
     from whugen.flight import FlightConfig, plan_flight
+    from whugen.render.lighting import DEFAULT_SUN
     from whugen.scene.synth import SynthConfig, synth_town
-    from whugen.steps.render import render_flight
-    sc = synth_town(SynthConfig(seed=0))
+    from whugen.steps.render import RenderSettings, render_flight
+    before = look == "before"
+    sc = synth_town(SynthConfig(seed=0, look="flat" if before else "aerial"))
     plan = plan_flight(FlightConfig(strips=3, images_per_strip=5), sc.bounds_xy, sc.ground_z_m)
-    render_flight(sc, plan, out, scene_meta=sc.meta)
+    settings = RenderSettings(texture_filter="point", lighting=None) if before else \
+        RenderSettings(texture_filter="area", lighting=dict(DEFAULT_SUN))
+    render_flight(sc, plan, out, settings, scene_meta=sc.meta)
     return out
 
 
@@ -93,6 +108,7 @@ def measure(rec, fs) -> dict:
     depth = {}
     diffs = []
     b_over_z = []       # per observation: its point's widest baseline over its depth
+    match_px = []       # per observation: the matching error its depth error implies, |dz| B f / Z^2 (px)
     reproj_px = []
     n_points = 0
     for p in rec.points3D.values():
@@ -117,10 +133,12 @@ def measure(rec, fs) -> dict:
             if gt > 0:
                 diffs.append(z - gt)
                 b_over_z.append(widest / gt)
+                match_px.append(abs(z - gt) * widest * cam.f_px / gt ** 2)
                 used = True
         n_points += used
     d = np.abs(np.array(diffs))
     bz = np.array(b_over_z)
+    mp = np.array(match_px)
     by_baseline = {}
     for lo, hi in ((0.0, 0.15), (0.15, 0.25), (0.25, 0.35), (0.35, 10.0)):
         sel = (bz >= lo) & (bz < hi)
@@ -133,6 +151,7 @@ def measure(rec, fs) -> dict:
             "abs_depth_diff_m": {"median": float(np.median(d)), "p90": float(np.percentile(d, 90)),
                                  "share_within_0.10": float(np.mean(d <= 0.10))},
             "signed_depth_diff_median_m": float(np.median(diffs)),
+            "matching_error_px": {"median": float(np.median(mp)), "p90": float(np.percentile(mp, 90))},
             "reprojection_error_px_median": float(np.median(reproj_px)),
             "by_widest_baseline_over_depth": by_baseline}
 
@@ -143,22 +162,45 @@ def main():
     ap.add_argument("--max-size", type=int, default=2688, help="SIFT reads images at most this many px a side.")
     ap.add_argument("--json", default=str(ROOT / "bench" / "out" / "colmap.json"))
     ap.add_argument("--keep", default=None, help="Work in this folder and keep it (the set, COLMAP's database and model).")
+    ap.add_argument("--look", choices=LOOKS, default="default",
+                    help="The demo flight's images: default (aerial, sunlit, filtered) or before (flat, unlit, "
+                         "point-sampled: the images before issue #28).")
+    ap.add_argument("--compare", action="store_true",
+                    help="Both looks, one after the other: the ratio of the median matching error (target <= 0.6x).")
     a = ap.parse_args()
+    if a.compare:
+        if a.set:
+            raise SystemExit("--compare renders the demo flight twice; it takes no --set")
+        out = {look: run_one(a, look) for look in ("before", "default")}
+        ratio = out["default"]["matching_error_px"]["median"] / out["before"]["matching_error_px"]["median"]
+        print(f"matching error median: default {out['default']['matching_error_px']['median']:.3f} px, before "
+              f"{out['before']['matching_error_px']['median']:.3f} px: {ratio:.2f}x (target <= 0.6x)")
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps({**out, "matching_error_ratio": ratio}, indent=1) + "\n")
+        return
+    res = run_one(a, a.look)
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
+
+
+def run_one(a, look: str) -> dict:
+    """COLMAP on one set (``a.set``, or the demo flight rendered with ``look``), measured and printed."""
     try:
         import pycolmap  # noqa: F401
     except ImportError:
         raise SystemExit("this benchmark needs pycolmap: pip install pycolmap") from None
     from whugen.dataset.fullset import FullSet
-    work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="whugen-colmap-"))
+    work = Path(a.keep) / look if a.keep else Path(tempfile.mkdtemp(prefix="whugen-colmap-"))
     work.mkdir(parents=True, exist_ok=True)
     try:
-        src = Path(a.set) if a.set else demo_set(work / "fullsize")
+        src = Path(a.set) if a.set else demo_set(work / "fullsize", look)
         fs = FullSet.open(src, verify=False)
         first = fs.camera(sorted(fs._camfiles)[0])
         if any(fs.camera(n).f_px != first.f_px or fs.camera(n).x0_px != first.x0_px for n in fs._camfiles):
             raise SystemExit(f"{src}: the images have different intrinsics; this benchmark takes one camera")
         rec, times = reconstruct(src / "Images", work, a.max_size, first)
-        res = {"set": str(a.set or "the demo flight"), "max_image_size": a.max_size, **times, **measure(rec, fs)}
+        res = {"set": str(a.set or f"the demo flight ({look})"), "max_image_size": a.max_size, **times,
+               **measure(rec, fs)}
     finally:
         if not a.keep:
             shutil.rmtree(work, ignore_errors=True)
@@ -171,9 +213,10 @@ def main():
     print(f"signed median {res['signed_depth_diff_median_m']:+.3f} m; reprojection error median "
           f"{res['reprojection_error_px_median']:.2f} px; median |z - depth| by the point's widest baseline / depth: "
           + ", ".join(f"{k}: {v['median_m']:.3f} m ({v['observations']})" for k, v in res["by_widest_baseline_over_depth"].items()))
+    print(f"matching error |z - depth| B f / Z^2: median {res['matching_error_px']['median']:.3f} px, p90 "
+          f"{res['matching_error_px']['p90']:.3f} px")
     print(f"features {res['features_s']:.0f} s, matching {res['matching_s']:.0f} s, mapping {res['mapping_s']:.0f} s")
-    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
+    return res
 
 
 if __name__ == "__main__":

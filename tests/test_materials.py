@@ -1,5 +1,5 @@
-"""The built-in town's materials: laid out on one grid by default, turned and shifted at random with
-``materials: varied``; checked on the true orthophoto (vertical rays, so a 12.8 m shift is exactly 128 cells
+"""The built-in town's materials: laid out on one grid with ``materials: repeating`` (the flat look's),
+turned and shifted at random with ``materials: varied`` (the aerial look's, the default); checked on the true orthophoto (vertical rays, so a 12.8 m shift is exactly 128 cells
 of 0.1 m whatever the terrain's height)."""
 import cv2
 import numpy as np

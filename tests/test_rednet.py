@@ -236,14 +236,16 @@ def test_bad_inputs_give_one_line_errors(tmp_path, small_mvs):
 
 @pytest.fixture(scope="module")
 def whu_like_mvs(tmp_path_factory, small_town):
-    """Three-view tiles of the small town at the paper's 550 m and 0.1 m GSD (the bundled model's domain)."""
-    from whugen.steps.crop import CropConfig, crop
+    """Three-view tiles of the small town (its aerial look) at the paper's 550 m and 0.1 m GSD, lit by the
+    default sun as `whugen render` lights it: the bundled model's domain."""
     from whugen.flight import FlightConfig, plan_flight
-    from whugen.steps.render import render_flight
+    from whugen.render.lighting import DEFAULT_SUN
+    from whugen.steps.crop import CropConfig, crop
+    from whugen.steps.render import RenderSettings, render_flight
     root = tmp_path_factory.mktemp("whu_like")
     plan = plan_flight(FlightConfig(strips=1, images_per_strip=3, width_px=1536, height_px=512),
                        small_town.bounds_xy, small_town.ground_z_m)
-    render_flight(small_town, plan, root / "fs")
+    render_flight(small_town, plan, root / "fs", RenderSettings(lighting=dict(DEFAULT_SUN)))
     crop(root / "fs", root / "mvs", CropConfig(views=3, tile_w=256, tile_h=128))
     return root / "mvs"
 

@@ -136,6 +136,62 @@ def _covers_square(E, cand, nc, g0, ns):
     return True
 
 
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _coverage(E, nc, ns, mask, cnt, sa, sb):
+    """Which candidate owns each of the ns x ns samples (ns <= 8): the one whose triangle holds it, the
+    nearest (largest 1/z, the first of equals) where several do. Fills each candidate's sample count and the
+    sums of its samples' row and column indices; returns the samples no candidate holds. Each candidate's
+    samples are found first as a bit mask; 1/z is compared only where two masks meet."""
+    seen = np.uint64(0)
+    overlap = np.uint64(0)
+    for k in range(nc):
+        m = np.uint64(0)
+        c = 0
+        ra = 0.0
+        rb = 0.0
+        for a in range(ns):
+            e0 = E[k, 0] + a * E[k, 2]
+            e1 = E[k, 3] + a * E[k, 5]
+            e2 = E[k, 6] + a * E[k, 8]
+            for b in range(ns):
+                if e0 + b * E[k, 1] >= 0.0 and e1 + b * E[k, 4] >= 0.0 and e2 + b * E[k, 7] >= 0.0:
+                    m |= np.uint64(1) << np.uint64(a * ns + b)
+                    c += 1
+                    ra += a
+                    rb += b
+        mask[k] = m
+        cnt[k] = c
+        sa[k] = ra
+        sb[k] = rb
+        overlap |= seen & m
+        seen |= m
+    if overlap != np.uint64(0):        # samples two candidates hold: the nearest keeps them, the rest give
+        for s in range(ns * ns):       # them back
+            bit = np.uint64(1) << np.uint64(s)
+            if (overlap & bit) == np.uint64(0):
+                continue
+            a = s // ns
+            b = s - a * ns
+            best = -1
+            best_iz = -np.inf
+            for k in range(nc):
+                if (mask[k] & bit) != np.uint64(0):
+                    iz = E[k, 9] + a * E[k, 11] + b * E[k, 10]
+                    if iz > best_iz:
+                        best_iz = iz
+                        best = k
+            for k in range(nc):
+                if k != best and (mask[k] & bit) != np.uint64(0):
+                    cnt[k] -= 1
+                    sa[k] -= a
+                    sb[k] -= b
+    n = 0
+    for s in range(ns * ns):
+        if (seen & (np.uint64(1) << np.uint64(s))) == np.uint64(0):
+            n += 1
+    return n
+
+
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def _resolve(eu, ev, face, kpix, lit, faces, su, sv, sz, ftab, itab, face_material, G, FP, Rwc, f, fy, x0, y0,
              ptex, pchart, prect, pnlev, pmulti, pface_chart, bg, ns, rgb):
@@ -154,6 +210,7 @@ def _resolve(eu, ev, face, kpix, lit, faces, su, sv, sz, ftab, itab, face_materi
         cnt = np.empty(9, np.int64)
         sa = np.empty(9)
         sb = np.empty(9)
+        mask = np.empty(9, np.uint64)
         for i in range(c * n // nchunk, (c + 1) * n // nchunk):
             u = eu[i]
             v = ev[i]
@@ -218,27 +275,7 @@ def _resolve(eu, ev, face, kpix, lit, faces, su, sv, sz, ftab, itab, face_materi
                     nc += 1
             if _covers_square(E, cand, nc, g0, ns):
                 continue        # the centre's face covers the whole pixel: its colour stays as rendered
-            cnt[:] = 0
-            sa[:] = 0.0
-            sb[:] = 0.0
-            n_bg = 0
-            for a in range(ns):
-                for b in range(ns):
-                    best = -1
-                    best_iz = 0.0
-                    for k in range(nc):
-                        if (E[k, 0] + a * E[k, 2] + b * E[k, 1] >= 0.0 and E[k, 3] + a * E[k, 5] + b * E[k, 4] >= 0.0
-                                and E[k, 6] + a * E[k, 8] + b * E[k, 7] >= 0.0):
-                            iz = E[k, 9] + a * E[k, 11] + b * E[k, 10]
-                            if iz > best_iz:
-                                best_iz = iz
-                                best = k
-                    if best < 0:
-                        n_bg += 1
-                    else:
-                        cnt[best] += 1
-                        sa[best] += a
-                        sb[best] += b
+            n_bg = _coverage(E, nc, ns, mask, cnt, sa, sb)
             tot = np.float64(ns * ns)
             r = n_bg * np.float64(bg[0])
             g_ = n_bg * np.float64(bg[1])
@@ -295,6 +332,8 @@ def antialias_edges(scene, camera, rgb, depth_m, face_id, background_rgb=(0, 0, 
     ftab, itab = face_tables(scene)
     p = scene_pyramid(scene)
     FP = face_footprints(scene, camera) if footprints is None else footprints
+    if not 1 <= samples <= 8:
+        raise ValueError(f"edge samples a side must be in [1, 8] (a 64-bit mask a pixel), got {samples}")
     _resolve(eu.astype(np.int64), ev.astype(np.int64), face_id, kpix, lit, scene.faces, su, sv, sz, ftab, itab,
              scene.face_material, G, FP, Rwc, camera.f_px, camera.fy_px, camera.x0_px, camera.y0_px,
              p.tex, p.chart, p.rect, p.nlev, p.multi, p.face_chart, np.asarray(background_rgb, np.uint8),
