@@ -230,3 +230,62 @@ def test_a_store_view_stacks_its_pieces_pyramids_with_the_same_bytes(tmp_path):
     scene_pyramid(view2)
     kept = {id(q._cache.get("texture_pyramid")) for q in view2._cache["pyramid_parts"]}
     assert set(made) & kept
+
+
+def _ridge(shared: bool):
+    """A gable roof seen from above: two 45 degree slopes meeting at a ridge along y = 0, one flat-grey texture; the
+    slopes share the ridge's vertices (one mesh) or each has its own copy of them."""
+    V = [[-30, -20, 0], [30, -20, 0], [30, 0, 20], [-30, 0, 20], [-30, 20, 0], [30, 20, 0]]
+    F = [[0, 1, 2], [0, 2, 3], [3, 2, 5], [3, 5, 4]]
+    if not shared:
+        V += [[30, 0, 20], [-30, 0, 20]]
+        F[2:] = [[7, 6, 5], [7, 5, 4]]
+    UV = [[(x + 30) / 60, (y + 20) / 40] for x, y, _ in V]
+    from whugen.scene.core import single_texture_scene
+    return single_texture_scene(np.array(V, float), np.array(F), np.array(UV, float),
+                                np.full((8, 8, 3), 140, np.uint8))
+
+
+def test_a_crease_of_one_mesh_is_no_edge_and_a_gap_is():
+    """Unlit, two faces of one material that share an edge are one surface: no pixel along the ridge is an
+    edge pixel. The same roof with the ridge's vertices doubled is two surfaces off each other's planes: the
+    ridge's pixels are resolved by coverage (and the unchanged grey comes out all the same)."""
+    cam = Camera.nadir([0.3, 0.2, 300.0], 3000.0, 160, 160)
+    one = render_frame(_ridge(True), cam)
+    two = render_frame(_ridge(False), cam)
+    n_one, n_two = (fr.stats["edge_share"] * 160 * 160 for fr in (one, two))
+    assert n_one < 0.5
+    assert 100 <= n_two <= 2 * 160 + 8     # the rows either side of the ridge
+    assert np.array_equal(one.depth_m, two.depth_m)
+    assert np.abs(one.rgb.astype(int) - two.rgb).max() <= 1
+
+
+def test_an_edge_pixel_the_boundary_passes_by_keeps_its_colour():
+    """Both pixels either side of a boundary between two surfaces are flagged; the one whose square the
+    boundary does not cross keeps the colour its centre rendered (the coverage test would give all its
+    samples to its face), and only the crossed one is a mix."""
+    tex = np.zeros((8, 16, 3), np.uint8)
+    tex[:, :8] = (200, 60, 40)
+    tex[:, 8:] = (40, 90, 200)
+    V = np.array([[-50, -50, 0], [0, -50, 0], [0, 50, 0], [-50, 50, 0], [0, -50, 0.0], [50, -50, 0], [50, 50, 0],
+                  [0, 50, 0]], float)
+    F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    UV = np.array([[0.05, 0.5], [0.45, 0.5], [0.45, 0.5], [0.05, 0.5], [0.55, 0.5], [0.95, 0.5], [0.95, 0.5],
+                   [0.55, 0.5]])
+    from whugen.scene.core import single_texture_scene
+    # two painted surfaces (tints one step apart), not one surface whose texture runs on across a seam
+    tint = np.array([[128] * 3, [128] * 3, [127] * 3, [127] * 3], np.uint8)
+    sc = single_texture_scene(V, F, UV, tex, face_tint=tint)
+    # the boundary x = 0 a quarter pixel left of the border of columns 39 and 40: 39 is crossed, 40 is not
+    cam = Camera.nadir([0.5 * 0.1 - 0.25 * 0.1, 0.0, 300.0], 3000.0, 80, 40)
+    fr = render_frame(sc, cam)
+    pt = render_frame(sc, cam, texture_filter="point")
+    col = fr.rgb[20, :, 0].astype(int)
+    crossed = [u for u in range(80) if 1 < abs(col[u] - 200) and 1 < abs(col[u] - 40)]
+    assert fr.stats["edge_share"] * 80 * 40 >= 2 * 40          # two columns flagged
+    assert len(crossed) == 1                            # only the pixel the boundary crosses is a mix
+    u = crossed[0]
+    # the boundary at image x = x0 - C_x / gsd = 39.25: three quarters of pixel 39 ([38.5, 39.5]) are red
+    assert u == 39 and abs(col[u] - (0.75 * 200 + 0.25 * 40)) <= 2
+    for side in (u - 1, u + 1):                         # flagged, but not crossed: as the centre rendered
+        assert np.array_equal(fr.rgb[20, side], pt.rgb[20, side])
