@@ -127,8 +127,8 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
     if scene_dir is None:
         scene_dir = builtin_scene(output)
     sc = load_scene(scene_dir)
-    if sun == "auto":           # the built-in town's aerial look is sunlit; every other scene unlit
-        from ..render.lighting import default_lighting
+    if sun == "auto" and not photos_dir:    # the built-in town's aerial look is sunlit (real photos are not
+        from ..render.lighting import default_lighting      # rendered); every other scene unlit
         settings.lighting = default_lighting(sc.meta, renderer)
         settings.validate()
     if cameras_src:
