@@ -78,6 +78,9 @@ class LightingConfig:
             raise WhugenError(f"lighting.sun_elevation_deg must be in (0, 90]: a sun at {self.sun_elevation_deg:g} "
                               "degrees is below the horizon" if self.sun_elevation_deg <= 0 else
                               f"lighting.sun_elevation_deg must be in (0, 90], got {self.sun_elevation_deg:g}")
+        if not -360.0 <= self.sun_azimuth_deg <= 360.0:
+            raise WhugenError(f"lighting.sun_azimuth_deg must be in [-360, 360] (degrees clockwise from north), "
+                              f"got {self.sun_azimuth_deg:g}")
         if not 0.0 <= self.ambient <= 1.0:
             raise WhugenError(f"lighting.ambient must be in [0, 1], got {self.ambient:g}")
         if not isinstance(self.shadows, bool):
