@@ -1,9 +1,11 @@
 """Edge antialiasing: a pixel where the surface changes gets the mix of what it covers, as a camera records it.
 
 After a renderer has found each pixel centre's face (exact, point-sampled: depth and the layers keep it),
-:func:`antialias_edges` finds the pixels whose 3 x 3 neighbourhood shows a real change of surface: another
-material or tint, another plane, a step in depth, the background, or (lit) another light factor. Faces of one
-surface that merely meet (a terrain's triangles) are no edge. For each such pixel it takes the faces its
+:func:`antialias_edges` finds the pixels whose 4-neighbours show a real change of surface: another face with
+another material or tint, another plane, a step in depth, the background, or (lit) another light factor. Faces
+of one surface that merely meet (a terrain's triangles, a mesh's creases) are no edge, nor is one face under
+two light factors. A pixel whose centre face holds its whole square keeps its colour. For each other it takes
+the faces its
 neighbourhood shows as the candidates, counts which of them is nearest at each of EDGE_SAMPLES x EDGE_SAMPLES
 sub-pixel positions (exact edge functions and 1/z in the image plane), and sets the pixel's colour to the
 coverage-weighted mean of each covering face's colour, shaded once at the centroid of its samples (with the
@@ -63,15 +65,16 @@ def _shares_edge(faces, g, q):
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
 def _differs(face, depth, faces, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0, y0, v, u, vv, uu):
-    """Whether pixels (v, u) and (vv, uu) show different surfaces (symmetric in the two): another material
-    or tint, the background, another light factor, or two faces that neither share an edge (a crease of one
-    mesh, a crown's facets) nor lie on one plane (a terrain's triangles)."""
+    """Whether pixels (v, u) and (vv, uu) show different surfaces (symmetric in the two): another face with
+    another material or tint, the background, another light factor, or two faces that neither share an edge
+    (a crease of one mesh, a crown's facets) nor lie on one plane (a terrain's triangles). One face under two
+    light factors is not an edge: its samples all take the pixel's own (see the module docstring)."""
     g = face[v, u]
     q = face[vv, uu]
+    if q == g:          # one face: its samples would all take this pixel's light factor, so no mix to make
+        return False
     if lit and kpix[vv, uu] != kpix[v, u]:
         return True
-    if q == g:
-        return False
     if q < 0 or g < 0:
         return True
     if face_material[g] != face_material[q]:
