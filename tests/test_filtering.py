@@ -289,3 +289,54 @@ def test_an_edge_pixel_the_boundary_passes_by_keeps_its_colour():
     assert u == 39 and abs(col[u] - (0.75 * 200 + 0.25 * 40)) <= 2
     for side in (u - 1, u + 1):                         # flagged, but not crossed: as the centre rendered
         assert np.array_equal(fr.rgb[20, side], pt.rgb[20, side])
+
+
+def _box2_reference(img, cid, cnt, wrap: bool):
+    """The numpy statement of a pyramid level's box (what filtering._box2_kernel computes in one pass): the
+    2 x 2 box of every texel and its right and lower neighbours (they wrap round, or the edge repeats
+    and stands for no texels), over the texels of the box's main chart only (the chart holding most level-0
+    texels; ties: the lowest id), weighted by the level-0 texels each stands for. ``img`` float64 (h, w, 3),
+    ``cid`` int32 (h, w), ``cnt`` float64 (h, w). Returns (box image, its charts, its counts), all (h, w):
+    texel (i, j) is centred on the corner its four texels share."""
+    mode = "wrap" if wrap else "edge"
+    img_p = np.pad(img, ((0, 1), (0, 1), (0, 0)), mode=mode)
+    cid_p = np.pad(cid, ((0, 1), (0, 1)), mode=mode)
+    cnt_p = np.pad(cnt, ((0, 1), (0, 1)), mode=mode)
+    if not wrap:
+        cnt_p[-1, :] = 0
+        cnt_p[:, -1] = 0
+    h, w = cid.shape
+    q = [(0, 0), (0, 1), (1, 0), (1, 1)]
+    ids = np.stack([cid_p[a:a + h, b:b + w] for a, b in q])            # (4, h, w)
+    cn = np.stack([cnt_p[a:a + h, b:b + w] for a, b in q])
+    px = np.stack([img_p[a:a + h, b:b + w] for a, b in q])             # (4, h, w, 3)
+    valid = (ids >= 0) & (cn > 0)
+    score = np.empty_like(cn)
+    for i in range(4):
+        same = (ids == ids[i][None]) & valid
+        score[i] = np.where(valid[i], (same * cn).sum(0), -1.0)
+    key = score * 4.0e9 - np.where(valid, ids, 0).astype(np.float64)
+    best = np.take_along_axis(ids, np.argmax(key, axis=0)[None], 0)[0]
+    best = np.where(valid.any(0), best, -1)
+    wsel = np.where(valid & (ids == best[None]), cn, 0.0)
+    tot = wsel.sum(0)
+    out = (px * wsel[..., None]).sum(0) / np.maximum(tot, 1e-30)[..., None]
+    out = np.where((tot > 0)[..., None], out, px.mean(0))     # no chart's texel: the plain mean
+    return out, best.astype(np.int32), tot
+
+
+@pytest.mark.parametrize("wrap", [False, True])
+def test_the_box_kernel_is_the_numpy_box(wrap):
+    """The pyramid's levels come from one numba pass; on random texels, charts (some none) and counts (some
+    empty) it gives the numpy statement's boxes to the bit, its charts and its counts."""
+    from whugen.render.filtering import _box2_kernel
+    rng = np.random.default_rng(4)
+    for h, w in ((1, 1), (2, 9), (7, 5), (64, 33)):
+        img = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+        cid = rng.integers(-1, 3, (h, w)).astype(np.int32)
+        cnt = rng.choice([0.0, 1.0, 2.0, 3.0], (h, w))
+        box, bid, bcnt = _box2_reference(img.astype(np.float64), cid, cnt, wrap)
+        out, oid, ocnt = np.empty_like(img), np.empty((h, w), np.int32), np.empty((h, w))
+        _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt)
+        assert np.array_equal(out, np.clip(np.rint(box), 0, 255).astype(np.uint8))
+        assert np.array_equal(oid, bid) and np.array_equal(ocnt, bcnt)

@@ -7,6 +7,7 @@ installed). Re-running resumes: the scene is reused when its config matches and 
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from .recipe import LOG, PACKAGE_RECIPES, load_recipe, run_recipe
@@ -22,8 +23,9 @@ def run_demo(output="whugen-demo", seed: int | None = None, jobs: int = 1, progr
     log = LOG.info
     t0 = time.perf_counter()
     recipe = load_recipe(PACKAGE_RECIPES / "demo.yaml")
-    if look == "flat":
-        recipe.synth.look, recipe.synth.materials, recipe.render.lighting = "flat", "repeating", None
+    if look == "flat":          # the flat look's own materials (SynthConfig's rule), unlit
+        recipe.synth = dataclasses.replace(recipe.synth, look="flat", materials=None)
+        recipe.render.lighting = None
         recipe.data.setdefault("scene", {}).setdefault("synth", {}).update(look="flat")
         recipe.data.pop("lighting", None)
     elif look != "aerial":

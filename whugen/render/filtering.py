@@ -72,44 +72,14 @@ def _level_sizes(w: int, h: int) -> list[tuple[int, int]]:
     return sizes
 
 
-def _box2(img, cid, cnt, wrap: bool):
-    """The 2 x 2 box of every texel and its right and lower neighbours (they wrap round, or the edge repeats
-    and stands for no texels), over the texels of the box's main chart only (the chart holding most level-0
-    texels; ties: the lowest id), weighted by the level-0 texels each stands for. ``img`` float64 (h, w, 3),
-    ``cid`` int32 (h, w), ``cnt`` float64 (h, w). Returns (box image, its charts, its counts), all (h, w):
-    texel (i, j) is centred on the corner its four texels share."""
-    mode = "wrap" if wrap else "edge"
-    img_p = np.pad(img, ((0, 1), (0, 1), (0, 0)), mode=mode)
-    cid_p = np.pad(cid, ((0, 1), (0, 1)), mode=mode)
-    cnt_p = np.pad(cnt, ((0, 1), (0, 1)), mode=mode)
-    if not wrap:
-        cnt_p[-1, :] = 0
-        cnt_p[:, -1] = 0
-    h, w = cid.shape
-    q = [(0, 0), (0, 1), (1, 0), (1, 1)]
-    ids = np.stack([cid_p[a:a + h, b:b + w] for a, b in q])            # (4, h, w)
-    cn = np.stack([cnt_p[a:a + h, b:b + w] for a, b in q])
-    px = np.stack([img_p[a:a + h, b:b + w] for a, b in q])             # (4, h, w, 3)
-    valid = (ids >= 0) & (cn > 0)
-    score = np.empty_like(cn)
-    for i in range(4):
-        same = (ids == ids[i][None]) & valid
-        score[i] = np.where(valid[i], (same * cn).sum(0), -1.0)
-    key = score * 4.0e9 - np.where(valid, ids, 0).astype(np.float64)
-    best = np.take_along_axis(ids, np.argmax(key, axis=0)[None], 0)[0]
-    best = np.where(valid.any(0), best, -1)
-    wsel = np.where(valid & (ids == best[None]), cn, 0.0)
-    tot = wsel.sum(0)
-    out = (px * wsel[..., None]).sum(0) / np.maximum(tot, 1e-30)[..., None]
-    out = np.where((tot > 0)[..., None], out, px.mean(0))     # no chart's texel: the plain mean
-    return out, best.astype(np.int32), tot
-
-
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
-    """:func:`_box2` of a uint8 level (h, w, 3) into ``out`` (rounded to uint8), ``oid`` and ``ocnt``: the
-    same choice of the main chart, the same weights and sums in the same order, one pass without the
-    (4, h, w) stacks."""
+    """The 2 x 2 box of every texel of a uint8 level ``img`` (h, w, 3) and its right and lower neighbours
+    (they wrap round, or the edge repeats and stands for no texels), over the texels of the box's main chart
+    only (the chart holding most level-0 texels; ties: the lowest id), weighted by the level-0 texels each
+    stands for (``cnt``), ``cid`` being each texel's chart (-1: none). Writes the box rounded to uint8 into
+    ``out``, its chart into ``oid`` and its count into ``ocnt``: texel (i, j) is centred on the corner its
+    four texels share. Where none of the four is a chart's texel, the plain mean."""
     h, w = cid.shape
     for i in nb.prange(h):
         ys = np.empty(4, np.int64)
@@ -181,7 +151,7 @@ def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
 def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarray | None = None,
                   face_chart: np.ndarray | None = None, multi: np.ndarray | None = None) -> TexturePyramid:
     """The pyramid of every material of ``atlas`` (materials rows: x, y, w, h, noise, wrap): index 0 the
-    texture itself, index l + 1 the 2 x 2 box of mip level l (:func:`_box2`, level l + 1 being every other
+    texture itself, index l + 1 the 2 x 2 box of mip level l (:func:`_box2_kernel`, level l + 1 being every other
     texel of it), down to 1 x 1. ``chart_map`` (atlas-sized int32, -1 = no chart): the chart of each level-0
     texel, None: one chart per material (its index). Materials are stacked top to bottom, each with its
     texture and its level 0 box side by side and the coarser boxes in a column to their right."""
@@ -465,32 +435,43 @@ def _axis(t, n, wrap):
     return i0, i1, w
 
 
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _corners(rect, m, lvl, s, t, wrap):
+    """(x0, x1, y0, y1, w00, w10, w01, w11): the four texels (atlas indices) a bilinear read of pyramid index
+    ``lvl`` of material ``m`` at (s, t) takes, in that index's own texel units, and their weights."""
+    x = rect[m, lvl, 0]
+    y = rect[m, lvl, 1]
+    i0, i1, wx = _axis(s, rect[m, lvl, 2], wrap)
+    j0, j1, wy = _axis(t, rect[m, lvl, 3], wrap)
+    return (x + i0, x + i1, y + j0, y + j1, (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy)
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _mix(tex, x0, x1, y0, y1, w00, w10, w01, w11):
+    """(r, g, b): the weighted sum of four texels of ``tex``."""
+    r = (w00 * tex[y0, x0, 0] + w10 * tex[y0, x1, 0] + w01 * tex[y1, x0, 0] + w11 * tex[y1, x1, 0])
+    g = (w00 * tex[y0, x0, 1] + w10 * tex[y0, x1, 1] + w01 * tex[y1, x0, 1] + w11 * tex[y1, x1, 1])
+    b = (w00 * tex[y0, x0, 2] + w10 * tex[y0, x1, 2] + w01 * tex[y1, x0, 2] + w11 * tex[y1, x1, 2])
+    return r, g, b
+
+
 @nb.njit(cache=True, error_model="numpy")
 def _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want):
     """(r, g, b, ok): the bilinear value at (s, t) (level-0 texel units) of level ``lvl`` of material ``m``;
     with ``want`` >= 0 only texels of chart ``want`` count (renormalised), ok = False where none of the four
     is of it."""
-    x = rect[m, lvl, 0]
-    y = rect[m, lvl, 1]
-    w = rect[m, lvl, 2]
-    h = rect[m, lvl, 3]
     if lvl > 0:             # a box level: its texel i is centred on its level's coordinate i + 1
-        s = s * (w / rect[m, 0, 2]) - 0.5
-        t = t * (h / rect[m, 0, 3]) - 0.5
-    i0, i1, wx = _axis(s, w, wrap)
-    j0, j1, wy = _axis(t, h, wrap)
-    w00 = (1.0 - wx) * (1.0 - wy)
-    w10 = wx * (1.0 - wy)
-    w01 = (1.0 - wx) * wy
-    w11 = wx * wy
+        s = s * (rect[m, lvl, 2] / rect[m, 0, 2]) - 0.5
+        t = t * (rect[m, lvl, 3] / rect[m, 0, 3]) - 0.5
+    x0, x1, y0, y1, w00, w10, w01, w11 = _corners(rect, m, lvl, s, t, wrap)
     if want >= 0:
-        if chart[y + j0, x + i0] != want:
+        if chart[y0, x0] != want:
             w00 = 0.0
-        if chart[y + j0, x + i1] != want:
+        if chart[y0, x1] != want:
             w10 = 0.0
-        if chart[y + j1, x + i0] != want:
+        if chart[y1, x0] != want:
             w01 = 0.0
-        if chart[y + j1, x + i1] != want:
+        if chart[y1, x1] != want:
             w11 = 0.0
         tot = w00 + w10 + w01 + w11
         if tot <= 0.0:
@@ -500,13 +481,7 @@ def _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want):
         w10 *= k
         w01 *= k
         w11 *= k
-    y0 = y + j0
-    y1 = y + j1
-    x0 = x + i0
-    x1 = x + i1
-    r = (w00 * tex[y0, x0, 0] + w10 * tex[y0, x1, 0] + w01 * tex[y1, x0, 0] + w11 * tex[y1, x1, 0])
-    g = (w00 * tex[y0, x0, 1] + w10 * tex[y0, x1, 1] + w01 * tex[y1, x0, 1] + w11 * tex[y1, x1, 1])
-    b = (w00 * tex[y0, x0, 2] + w10 * tex[y0, x1, 2] + w01 * tex[y1, x0, 2] + w11 * tex[y1, x1, 2])
+    r, g, b = _mix(tex, x0, x1, y0, y1, w00, w10, w01, w11)
     return r, g, b, True
 
 
@@ -691,22 +666,8 @@ def face_footprints(scene, camera, drawn=None) -> np.ndarray:
 def _level_read(tex, rect, m, lvl, s, t, wrap):
     """(r, g, b): the bilinear value of pyramid index ``lvl`` of material ``m`` at (s, t) in that index's own
     texel units (centres at i + 0.5), all four texels counted: :func:`_bilinear` without a chart."""
-    x = rect[m, lvl, 0]
-    y = rect[m, lvl, 1]
-    i0, i1, wx = _axis(s, rect[m, lvl, 2], wrap)
-    j0, j1, wy = _axis(t, rect[m, lvl, 3], wrap)
-    w00 = (1.0 - wx) * (1.0 - wy)
-    w10 = wx * (1.0 - wy)
-    w01 = (1.0 - wx) * wy
-    w11 = wx * wy
-    y0 = y + j0
-    y1 = y + j1
-    x0 = x + i0
-    x1 = x + i1
-    r = (w00 * tex[y0, x0, 0] + w10 * tex[y0, x1, 0] + w01 * tex[y1, x0, 0] + w11 * tex[y1, x1, 0])
-    g = (w00 * tex[y0, x0, 1] + w10 * tex[y0, x1, 1] + w01 * tex[y1, x0, 1] + w11 * tex[y1, x1, 1])
-    b = (w00 * tex[y0, x0, 2] + w10 * tex[y0, x1, 2] + w01 * tex[y1, x0, 2] + w11 * tex[y1, x1, 2])
-    return r, g, b
+    x0, x1, y0, y1, w00, w10, w01, w11 = _corners(rect, m, lvl, s, t, wrap)
+    return _mix(tex, x0, x1, y0, y1, w00, w10, w01, w11)
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")

@@ -193,8 +193,9 @@ def resolve_sun(lighting, scene_meta: dict) -> dict | None:
     return d
 
 
-#: the sun of the built-in town's aerial look (`whugen render`'s --sun auto, recipes/demo.yaml, whu.yaml)
-DEFAULT_SUN = {"sun_azimuth_deg": 135.0, "sun_elevation_deg": 45.0, "ambient": 0.35, "shadows": True}
+#: the sun of the built-in town's aerial look (`whugen render`'s --sun auto, recipes/demo.yaml, whu.yaml):
+#: LightingConfig's defaults
+DEFAULT_SUN = {k: getattr(LightingConfig, k) for k in ("sun_azimuth_deg", "sun_elevation_deg", "ambient", "shadows")}
 
 
 def default_lighting(meta: dict, renderer: str = "raster") -> dict | None:

@@ -525,12 +525,13 @@ class TownBuilder:
             ru, rv = _uv_scale(roof_mat)
             slope = math.hypot(W2 + o, rise + pitch * o)
 
-            def face(keys, vs):
+            def face(keys, vs, across=False):
+                """A roof face; u along the ridge (``across``: across it, for a hip end), v up its slope."""
                 P, UV = [], []
                 for k, vv in zip(keys, vs):
                     w, (a, b) = world(k)
                     P.append(w)
-                    UV.append([a / ru + roof_shift[0], vv / rv + roof_shift[1]])
+                    UV.append([(b if across else a) / ru + roof_shift[0], vv / rv + roof_shift[1]])
                 if len(P) == 4:
                     mb.quad(P, UV, roof_mat, rtint)
                 else:
@@ -543,13 +544,8 @@ class TownBuilder:
                 face(["n0", "s0", "r0"], [slope, slope, 0])
             elif roof == "hip":     # each end textured in its own plane: across it, and up its slope
                 end_slope = math.hypot(eL - ridge, rise + pitch * o)
-                for keys in (["s1", "n1", "r1"], ["n0", "s0", "r0"]):
-                    P, UV = [], []
-                    for k, vv in zip(keys, [end_slope, end_slope, 0.0]):
-                        w, (a, b) = world(k)
-                        P.append(w)
-                        UV.append([b / ru + roof_shift[0], vv / rv + roof_shift[1]])
-                    mb.tri(P, UV, roof_mat, rtint)
+                face(["s1", "n1", "r1"], [end_slope, end_slope, 0], across=True)
+                face(["n0", "s0", "r0"], [end_slope, end_slope, 0], across=True)
             else:   # gable triangles in the façade material, at the wall planes
                 for sgn in (-1, 1):
                     tri_loc = [(sgn * L2, -W2, z_eave), (sgn * L2, W2, z_eave), (sgn * L2, 0.0, z_eave + rise)]
