@@ -62,8 +62,8 @@ def _assert_one_line_error(code, err, *needles):
 
 @pytest.mark.parametrize("extra,needle", [
     (["--renderer", "foo"], "'foo' is not one of"),
-    (["--forward-overlap", "1.5"], "forward overlap must be in (0, 1)"),
-    (["--side-overlap", "0"], "side overlap must be in (0, 1)"),
+    (["--forward-overlap", "1.5"], "forward overlap must be a number in (0, 1)"),
+    (["--side-overlap", "0"], "side overlap must be a number in (0, 1)"),
     (["--gsd", "0"], "GSD must be a number in"),
     (["--height", "-10"], "flying height must be a number in"),
     (["--area", "5000,5000,5100,5100"], "sees none of the scene"),

@@ -130,7 +130,7 @@ def test_crop_resumes(tmp_path, small_fullsize):
 
 
 def test_bad_crop_settings():
-    for kw, msg in [({"views": 4}, "views must be 3 or 5"), ({"tile_w": 100}, "multiples of 16"),
+    for kw, msg in [({"views": 4}, "views must be 3 or 5"), ({"tile_w": 100}, "tile width must be a multiple of 16"),
                     ({"depth_range": "fixed"}, "fixed depth range")]:
         with pytest.raises(WhugenError, match=msg):
             CropConfig(**kw).validate()

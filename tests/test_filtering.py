@@ -182,13 +182,13 @@ def test_the_pyramid_is_made_once_per_scene(small_town):
 def test_bad_filter_settings_are_one_line():
     sc = plane_scene()
     cam = Camera.nadir([0.0, 0.0, 550.0], 5500.0, 16, 16)
-    with pytest.raises(WhugenError, match="unknown texture filter 'box'"):
+    with pytest.raises(WhugenError, match="the texture filter must be 'area' or 'point', got 'box'"):
         render_frame(sc, cam, texture_filter="box")
     for bad in (0, 17, 2.5, True):
         with pytest.raises(WhugenError, match="antialias must be an integer"):
             render_frame(sc, cam, antialias=bad)
     from whugen.steps.render import RenderSettings
-    with pytest.raises(WhugenError, match="unknown texture filter"):
+    with pytest.raises(WhugenError, match="the texture filter must be"):
         RenderSettings(texture_filter="bilinear").validate()
 
 

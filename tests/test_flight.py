@@ -62,8 +62,8 @@ def test_plan_file_round_trip_and_plot(tmp_path):
 
 
 @pytest.mark.parametrize("kw,msg", [
-    ({"forward_overlap": 1.0}, "forward overlap must be in"),
-    ({"side_overlap": 0.0}, "side overlap must be in"),
+    ({"forward_overlap": 1.0}, "forward overlap must be a number in"),
+    ({"side_overlap": 0.0}, "side overlap must be a number in"),
     ({"gsd_m": 0.0}, r"GSD must be a number in \[0.001, 100\] m"),
     ({"gsd_m": float("nan")}, r"GSD must be a number in"),
     ({"gsd_m": 1e-9}, r"GSD must be a number in"),
@@ -73,8 +73,8 @@ def test_plan_file_round_trip_and_plot(tmp_path):
     ({"strips": 100_000, "images_per_strip": 5}, r"100000 strips of 5 images \(500,000\), more than the 100,000"),
     ({"width_px": 100_000, "height_px": 100_000}, r"width_px must be an integer in \[1, 32768\]"),
     ({"width_px": 20_000, "height_px": 20_000}, r"400 MP, more than the 200 MP"),
-    ({"forward_overlap": float("nan")}, "forward overlap must be in"),
-    ({"area_xy": (0.0, 0.0, float("inf"), 10.0)}, "area must be finite"),
+    ({"forward_overlap": float("nan")}, "forward overlap must be a number in"),
+    ({"area_xy": (0.0, 0.0, float("inf"), 10.0)}, "area must be finite XMIN"),
 ])
 def test_bad_flight_values_are_refused(kw, msg):
     with pytest.raises(WhugenError, match=msg):

@@ -319,7 +319,7 @@ def test_damaged_records_give_one_line_or_are_redone(tmp_path, rendered, small_t
     (["--strips", "100000"], r"would see none of the scene"),
     (["--forward-overlap", "0.999999", "--area", "-3000,-3000,3000,3000"], r"more than the 100,000 a plan may hold"),
     (["--scheduler", "garbage"], r"cannot reach the Dask scheduler at 'garbage'"),
-    (["--area", "nan,0,10,10"], r"area must be finite"),
+    (["--area", "nan,0,10,10"], r"area must be finite XMIN,YMIN,XMAX,YMAX"),
 ])
 def test_absurd_numbers_are_refused_up_front(tmp_path, small_town_dir, extra, needle):
     out = tmp_path / "fs"

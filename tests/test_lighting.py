@@ -217,9 +217,9 @@ def test_lit_renders_are_the_same_bytes_on_every_executor(tmp_path, small_town, 
     ({"sun_elevation_deg": -5.0}, "below the horizon"),
     ({"sun_elevation_deg": 0.0}, "below the horizon"),
     ({"sun_elevation_deg": 95.0}, r"in \(0, 90\]"),
-    ({"ambient": 1.5}, r"ambient must be in \[0, 1\]"),
-    ({"sun_azimuth_deg": float("nan")}, "finite number"),
-    ({"sun_azimuth_deg": 400.0}, r"sun_azimuth_deg must be in \[-360, 360\]"),
+    ({"ambient": 1.5}, r"ambient must be a number in \[0, 1\]"),
+    ({"sun_azimuth_deg": float("nan")}, "sun_azimuth_deg must be a number"),
+    ({"sun_azimuth_deg": 400.0}, r"sun_azimuth_deg must be a number in \[-360, 360\]"),
     ({"sun": 3}, "unknown key"),
 ])
 def test_impossible_suns_are_refused(bad, msg):

@@ -40,7 +40,7 @@ def test_the_default_look_is_aerial_with_varied_materials():
     assert cfg.look == "aerial" and cfg.materials == "varied"
     assert SynthConfig(look="flat").materials == "repeating"
     assert SynthConfig(look="flat", materials="varied").materials == "varied"      # an explicit choice stays
-    with pytest.raises(WhugenError, match="unknown look 'glossy'"):
+    with pytest.raises(WhugenError, match="the look must be 'aerial' or 'flat', got 'glossy'"):
         synth_town(SynthConfig(look="glossy", **TOWN))
 
 

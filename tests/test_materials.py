@@ -69,5 +69,5 @@ def test_varied_materials_change_texture_coordinates_only(orthos):
 
 
 def test_unknown_materials_are_one_line():
-    with pytest.raises(WhugenError, match="unknown materials 'marble'"):
+    with pytest.raises(WhugenError, match="the materials must be 'repeating' or 'varied', got 'marble'"):
         synth_town(SynthConfig(size_x_m=240.0, size_y_m=240.0, materials="marble"))

@@ -28,7 +28,7 @@ def test_shipped_recipes_parse():
     ({"sead": 1}, "sead: unknown key"),
     ({"seed": "one"}, "seed: expected int"),
     ({"split": {"train": ["a"]}}, "split.train: expected a list of region ids"),
-    ({"flight": {"forward_overlap": 1.5}}, "forward overlap must be in"),
+    ({"flight": {"forward_overlap": 1.5}}, "forward overlap must be a number in"),
 ])
 def test_bad_recipes_are_refused_with_the_key_path(data, msg):
     with pytest.raises(WhugenError, match=msg):

@@ -155,7 +155,7 @@ def test_rectified_pairs_need_float_depths(tmp_path, small_town):
     assert not (tmp_path / "fs" / "DepthsFloat").exists()
     with pytest.raises(WhugenError, match="needs the render's float depths"):
         stereo(tmp_path / "fs", tmp_path / "st", StereoConfig(tile_w=128, tile_h=64))
-    with pytest.raises(WhugenError, match="unknown pair selection"):
+    with pytest.raises(WhugenError, match="the pair selection must be"):
         stereo(tmp_path / "fs", tmp_path / "st", StereoConfig(pairs="every"))
     with pytest.raises(WhugenError, match="least overlap"):
         stereo(tmp_path / "fs", tmp_path / "st", StereoConfig(min_overlap=float("nan")))

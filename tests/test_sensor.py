@@ -100,12 +100,12 @@ def test_a_flight_with_a_sensor_keeps_its_ground_truth_and_is_reproducible(tmp_p
 
 
 @pytest.mark.parametrize("settings,msg", [
-    ({"sensor": {"vignetting": 2.0}}, r"sensor vignetting must be a number in \[0, 0.9\]"),
-    ({"sensor": {"read_noise_dn": float("nan")}}, "sensor read_noise_dn must be a number"),
+    ({"sensor": {"vignetting": 2.0}}, r"sensor.vignetting must be a number in \[0, 0.9\]"),
+    ({"sensor": {"read_noise_dn": float("nan")}}, "sensor.read_noise_dn must be a number"),
     ({"sensor": {"jpeg_quality": 0}}, r"jpeg_quality must be an integer in \[1, 100\]"),
-    ({"sensor": {"iso": 100}}, "sensor: unknown setting 'iso'"),
-    ({"haze": {"beta_per_km": -1}}, "haze beta_per_km must be a number"),
-    ({"haze": {"rgb": [300, 0, 0]}}, "haze rgb must be three integers"),
+    ({"sensor": {"iso": 100}}, "sensor.iso: unknown key"),
+    ({"haze": {"beta_per_km": -1}}, "haze.beta_per_km must be a number"),
+    ({"haze": {"rgb": [300, 0, 0]}}, "haze.rgb must be three integers"),
     ({"sensor": {"vignetting": 0.1}, "photos": "/tmp"}, "not with --photos"),
 ])
 def test_bad_sensor_settings_are_refused_in_one_line(settings, msg):
@@ -121,5 +121,5 @@ def test_a_recipes_sensor_block_is_seeded_by_the_recipe():
     assert SensorConfig.of(r.render.sensor) == SensorConfig(vignetting=0.2, seed=7)
     with pytest.raises(WhugenError, match="r.yaml: sensor: given both at the top level and in render"):
         parse_recipe({"sensor": {"vignetting": 0.2}, "render": {"sensor": {"vignetting": 0.1}}}, "r.yaml")
-    with pytest.raises(WhugenError, match="unknown setting 'gain'"):
+    with pytest.raises(WhugenError, match="gain: unknown key"):
         parse_recipe({"sensor": {"gain": 2}}, "r.yaml")

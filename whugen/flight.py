@@ -17,6 +17,7 @@ import yaml
 from . import WhugenError
 from .camera import Camera
 from .formats.atomic import atomic_write_bytes, atomic_write_text
+from .settings import Area, Flag, Int, Num, OneOf, check_fields, setting
 
 
 # libyaml when it is there: a plan of thousands of images loads in a fraction of the pure-Python time
@@ -32,87 +33,50 @@ GSD_RANGE_M = (1e-3, 100.0)
 HEIGHT_RANGE_M = (1.0, 20_000.0)
 
 
-def _finite(x) -> bool:
-    try:
-        return math.isfinite(float(x))
-    except (TypeError, ValueError):
-        return False
-
-
 @dataclass
 class FlightConfig:
     """What to fly. Lengths in metres, image size in pixels, overlaps as fractions in (0, 1)."""
 
-    height_agl_m: float = 550.0
-    gsd_m: float = 0.1
-    width_px: int = 5376
-    height_px: int = 5376
-    forward_overlap: float = 0.9
-    side_overlap: float = 0.8
-    strips: int | None = None
-    images_per_strip: int | None = None
+    height_agl_m: float = setting(550.0, Num(*HEIGHT_RANGE_M, unit="m"), "flying height")
+    gsd_m: float = setting(0.1, Num(*GSD_RANGE_M, unit="m"), "GSD")
+    width_px: int = setting(5376, Int(1, MAX_SIDE_PX))
+    height_px: int = setting(5376, Int(1, MAX_SIDE_PX))
+    forward_overlap: float = setting(0.9, Num(0, 1, lo_open=True, hi_open=True), "forward overlap")
+    side_overlap: float = setting(0.8, Num(0, 1, lo_open=True, hi_open=True), "side overlap")
+    strips: int | None = setting(None, Int(1, MAX_IMAGES, none=True))
+    images_per_strip: int | None = setting(None, Int(1, MAX_IMAGES, none=True), "images per strip")
     #: area to cover (xmin, ymin, xmax, ymax) in scene metres; None = the scene's bounds
-    area_xy: tuple[float, float, float, float] | None = None
+    area_xy: tuple[float, float, float, float] | None = setting(None, Area(none=True), "area")
     #: ground height the flying height is measured from; None = the scene's ground height
-    ground_z_m: float | None = None
+    ground_z_m: float | None = setting(None, Num(-1e5, 1e5, lo_open=True, hi_open=True, unit="m", none=True),
+                                       "ground height")
     #: a camera rig (whugen.rig: a name such as "oblique5" or a rig block); None = one nadir camera
     rig: dict | str | None = None
     #: fly the strips in alternate directions (strip 1 east, strip 2 west, ...), as real surveys do; names and
     #: view pairs stay those of the straight flight. Return strips turn the camera by 180 degrees (kappa)
     #: unless ``turn_kappa`` is off
-    serpentine: bool = False
-    turn_kappa: bool = True
+    serpentine: bool = setting(False, Flag())
+    turn_kappa: bool = setting(True, Flag())
     #: crab angle (degrees, about the vertical, added to every image's kappa)
-    crab_deg: float = 0.0
+    crab_deg: float = setting(0.0, Num(-45.0, 45.0), "crab deg")
     #: seeded noise: the projection centres (m, per axis) and phi, omega, kappa (degrees), one sigma each
-    position_noise_m: float = 0.0
-    attitude_noise_deg: float = 0.0
-    noise_seed: int = 0
+    position_noise_m: float = setting(0.0, Num(0.0, 100.0), "position noise m")
+    attitude_noise_deg: float = setting(0.0, Num(0.0, 10.0), "attitude noise deg")
+    noise_seed: int = setting(0, Int(), "noise seed")
     #: the camera source the images were read from (``whugen render --cameras``: "colmap", "blocks" or
     #: "whu"); None for a planned flight
-    cameras: str | None = None
+    cameras: str | None = setting(None, OneOf("colmap", "blocks", "whu", none=True), "the camera source kind")
 
     def validate(self) -> None:
         def need(cond, msg):
             if not cond:
                 raise WhugenError(msg)
 
-        lo, hi = HEIGHT_RANGE_M
-        need(_finite(self.height_agl_m) and lo <= self.height_agl_m <= hi,
-             f"flying height must be a number in [{lo:g}, {hi:g}] m, got {self.height_agl_m}")
-        lo, hi = GSD_RANGE_M
-        need(_finite(self.gsd_m) and lo <= self.gsd_m <= hi, f"GSD must be a number in [{lo:g}, {hi:g}] m, got {self.gsd_m}")
-        for nm in ("forward_overlap", "side_overlap"):
-            val = getattr(self, nm)
-            need(_finite(val) and 0 < val < 1, f"{nm.replace('_', ' ')} must be in (0, 1), got {val}")
-        for nm in ("width_px", "height_px"):
-            val = getattr(self, nm)
-            need(isinstance(val, (int, np.integer)) and not isinstance(val, bool) and 0 < val <= MAX_SIDE_PX,
-                 f"{nm} must be an integer in [1, {MAX_SIDE_PX}], got {val}")
+        check_fields(self)
         need(self.width_px * self.height_px <= MAX_FRAME_PX,
              f"image size {self.width_px} x {self.height_px} is {self.width_px * self.height_px / 1e6:.0f} MP, more "
              f"than the {MAX_FRAME_PX / 1e6:.0f} MP a frame may have")
-        for nm in ("strips", "images_per_strip"):
-            val = getattr(self, nm)
-            need(val is None or (isinstance(val, (int, np.integer)) and not isinstance(val, bool)
-                                 and 1 <= val <= MAX_IMAGES),
-                 f"{nm.replace('_', ' ')} must be an integer in [1, {MAX_IMAGES}], got {val}")
-        if self.area_xy is not None:
-            need(len(self.area_xy) == 4 and all(_finite(a) for a in self.area_xy)
-                 and self.area_xy[2] > self.area_xy[0] and self.area_xy[3] > self.area_xy[1],
-                 f"area must be finite xmin,ymin,xmax,ymax with xmax > xmin and ymax > ymin, got {self.area_xy}")
-        need(self.ground_z_m is None or (_finite(self.ground_z_m) and abs(self.ground_z_m) < 1e5),
-             f"ground height must be a finite number of metres, got {self.ground_z_m}")
         self.rig_model        # parses (and refuses) the rig
-        for nm, hi in (("crab_deg", 45.0), ("position_noise_m", 100.0), ("attitude_noise_deg", 10.0)):
-            val = getattr(self, nm)
-            need(_finite(val) and (abs(val) <= hi if nm == "crab_deg" else 0 <= val <= hi),
-                 f"{nm.replace('_', ' ')} must be a number in [{-hi if nm == 'crab_deg' else 0:g}, {hi:g}], got {val}")
-        need(isinstance(self.noise_seed, (int, np.integer)) and not isinstance(self.noise_seed, bool),
-             f"noise seed must be an integer, got {self.noise_seed!r}")
-        for nm in ("serpentine", "turn_kappa"):
-            need(isinstance(getattr(self, nm), bool), f"{nm} must be true or false, got {getattr(self, nm)!r}")
-        need(self.cameras in (None, "colmap", "blocks", "whu"), f"unknown camera source kind {self.cameras!r}")
         need(self.rig is None or self.cameras is None, "a camera source gives every camera: no rig with it")
         need(self.rig is None or not self.perturbed,
              "a rig flies straight strips without crab or noise (serpentine, crab and noise are for one camera)")

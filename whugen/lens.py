@@ -28,6 +28,7 @@ import numpy as np
 
 from . import WhugenError
 from .camera import Camera
+from .settings import Num, check_fields, fail, setting
 
 #: the coefficients, in OpenCV's order
 COEFFS = ("k1", "k2", "p1", "p2", "k3")
@@ -37,22 +38,20 @@ MAX_DISPLACEMENT = 0.5
 
 @dataclass(frozen=True)
 class BrownLens:
-    k1: float = 0.0
-    k2: float = 0.0
-    p1: float = 0.0
-    p2: float = 0.0
-    k3: float = 0.0
+    k1: float = setting(0.0, Num())
+    k2: float = setting(0.0, Num())
+    p1: float = setting(0.0, Num())
+    p2: float = setting(0.0, Num())
+    k3: float = setting(0.0, Num())
 
     def __post_init__(self):
-        for k in COEFFS:
+        for k in COEFFS:        # numbers, or the words of a camera file
             v = getattr(self, k)
             try:
-                v = float(v)
+                object.__setattr__(self, k, float(v))
             except (TypeError, ValueError):
-                raise WhugenError(f"lens coefficient {k} must be a number, got {v!r}") from None
-            if not math.isfinite(v):
-                raise WhugenError(f"lens coefficient {k} must be finite, got {v}")
-            object.__setattr__(self, k, v)
+                fail(f"lens coefficient {k}", "a number", v)
+        check_fields(self, "lens coefficient ")
 
     @property
     def is_identity(self) -> bool:

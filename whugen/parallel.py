@@ -33,6 +33,7 @@ from typing import Any, Callable, Iterable
 
 from . import WhugenError
 from .formats.atomic import copy_task_context, recording
+from .settings import Int, Text, check_fields, setting
 
 _STATE: dict[str, Any] = {}
 
@@ -41,20 +42,15 @@ _STATE: dict[str, Any] = {}
 class ExecutorConfig:
     """Where tasks run: ``jobs`` local processes, or a Dask cluster (``scheduler`` or ``dask_local``)."""
 
-    jobs: int = 1
-    scheduler: str | None = None
-    dask_local: int | None = None
-    attempts: int = 3
+    jobs: int = setting(1, Int(1), "jobs")
+    scheduler: str | None = setting(None, Text(none=True, what="a Dask scheduler address"), "the scheduler")
+    dask_local: int | None = setting(None, Int(1, none=True), "--dask-local")
+    attempts: int = setting(3, Int(1), "attempts")
 
     def validate(self):
-        if self.jobs < 1:
-            raise WhugenError(f"jobs must be >= 1, got {self.jobs}")
+        check_fields(self)
         if self.scheduler and self.dask_local:
             raise WhugenError("give either a Dask scheduler address or --dask-local, not both")
-        if self.dask_local is not None and self.dask_local < 1:
-            raise WhugenError(f"--dask-local needs at least one worker, got {self.dask_local}")
-        if self.attempts < 1:
-            raise WhugenError(f"attempts must be >= 1, got {self.attempts}")
 
     @property
     def uses_dask(self) -> bool:

@@ -34,6 +34,7 @@ from .steps.stereo import StereoConfig
 from .flight import FlightConfig
 from .steps.render import RenderSettings
 from .scene.synth import SynthConfig, check_config
+from .settings import known_keys
 
 PACKAGE_RECIPES = Path(__file__).parent / "recipes"
 LOG = logging.getLogger("whugen.recipe")
@@ -80,10 +81,9 @@ def build_dataclass(cls, data, where: str, source: str):
         raise WhugenError(f"{source}: {where}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls) if not f.name.startswith("_")}
+    known_keys(data, where, names, source)
     kw = {}
     for k, v in data.items():
-        if k not in names:
-            raise WhugenError(f"{source}: {where}.{k}: unknown key (known: {', '.join(sorted(names))})")
         if not _type_ok(v, hints[k]):
             raise WhugenError(f"{source}: {where}.{k}: expected {_hint_name(hints[k])}, got "
                               f"{type(v).__name__} {v!r}")
@@ -113,9 +113,8 @@ class Recipe:
 def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
     if not isinstance(data, dict):
         raise WhugenError(f"{source}: a recipe is a mapping of {', '.join(TOP_KEYS)}")
+    known_keys(data, "", TOP_KEYS, source)
     for k, v in data.items():
-        if k not in TOP_KEYS:
-            raise WhugenError(f"{source}: {k}: unknown key (known: {', '.join(sorted(TOP_KEYS))})")
         want = TOP_KEYS[k]
         if not isinstance(v, want) or (want is int and isinstance(v, bool)):
             names = " or ".join(t.__name__ for t in (want if isinstance(want, tuple) else (want,)))
@@ -124,9 +123,7 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
     r = Recipe(seed=seed, source=source, check=data.get("check", True), jobs=data.get("jobs", 1),
                data=json.loads(json.dumps(data)))
     scene = data.get("scene", {"synth": {}})
-    for k in scene:
-        if k not in ("synth", "path", "tile_m"):
-            raise WhugenError(f"{source}: scene.{k}: unknown key (known: path, synth, tile_m)")
+    known_keys(scene, "scene", ("synth", "path", "tile_m"), source)
     if "tile_m" in scene:
         tm = scene["tile_m"]
         if isinstance(tm, bool) or not isinstance(tm, (int, float)) or not tm > 0:

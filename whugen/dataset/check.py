@@ -16,15 +16,16 @@ The report is printed, written as JSON and drawn as a PNG of a few tiles; any fa
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
-import numba as nb
 import numpy as np
 
 from .. import WhugenError, depthgeom
-from . import layercheck as lc
+from . import layercheck as lc, omvscheck
+from .measures import (CONTROL_SHIFT_PX, PHOTO_RATIO_MAX, PHOTO_RATIO_MAX_TURNED, GeometryTally, Report, judge,
+                       photometric, reproject)
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import loader_window_m, outside_share, read_camfile
 from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_stored, read_u16_png, verify_png
@@ -33,41 +34,13 @@ from ..lens import nearest_resample
 from ..formats.png import default_threads
 from ..parallel import thread_map
 
-AGREEMENT_MIN = 0.95
-PHOTO_RATIO_MAX = 0.5
 #: every (unit, reference, source) pair on its own, so one broken view cannot hide in the totals
 PAIR_AGREEMENT_MIN = 0.90
 PAIR_PHOTO_RATIO_MAX = 0.6
-CONTROL_SHIFT_PX = 3.0
-
-
-@dataclass
-class Report:
-    kind: str
-    path: str
-    checks: list[dict] = field(default_factory=list)
-    metrics: dict = field(default_factory=dict)
-    figures: list = field(default_factory=list, repr=False)
-
-    def add(self, name, ok, detail="", **metrics):
-        self.checks.append({"check": name, "ok": bool(ok), "detail": detail, **metrics})
-        return ok
-
-    @property
-    def ok(self) -> bool:
-        return all(c["ok"] for c in self.checks)
-
-    def failures(self):
-        return [c for c in self.checks if not c["ok"]]
-
-    def to_dict(self):
-        return {"kind": self.kind, "path": self.path, "ok": self.ok, "metrics": self.metrics,
-                "failures": self.failures(), "checks": self.checks}
 
 
 def detect_layout(path: Path) -> str:
-    from .omvscheck import detect
-    kind = detect(path)
+    kind = omvscheck.detect(path)
     if kind is not None:
         return kind
     if (path / "Cams").is_dir() and (path / "Images").is_dir() and (path / "Depths").is_dir() \
@@ -124,94 +97,6 @@ def _read_cam(rep, p):
     except WhugenError as e:
         rep.add("camera file", False, str(e))
         return None
-
-
-# ------------------------------------------------------------------------------------------- geometry
-def reproject(ref_cam, ref_depth, src_cam, src_depth, interval_m, stride=1):
-    """The reference depth seen by the source, within two depth intervals (:func:`whugen.depthgeom.reproject`):
-    (agree, disagree, occluded, landed counts, source pixel coordinates, the reference's status map)."""
-    return depthgeom.reproject(ref_cam, ref_depth, src_cam, src_depth, 2 * interval_m, stride)
-
-
-@nb.njit(cache=True, nogil=True)
-def _abs_error(ref_img, stride, warped, umap, vmap, status, du, w_src, h_src):
-    """(sum of |ref - warped| over the channels of the agreeing pixels whose warped position lies in the
-    source, count of such pixels)."""
-    total = 0.0
-    n = 0
-    for i in range(status.shape[0]):
-        for j in range(status.shape[1]):
-            if status[i, j] != 1:
-                continue
-            u = umap[i, j] + du
-            v = vmap[i, j]
-            if not (u >= 0 and u <= w_src - 1 and v >= 0 and v <= h_src - 1):
-                continue
-            n += 1
-            for c in range(3):
-                total += abs(np.float32(warped[i, j, c]) - np.float32(ref_img[i * stride, j * stride, c]))
-    return total, n
-
-
-def photometric(ref_img, src_img, umap, vmap, status, stride=1):
-    """Mean |ref - warped source| over the agreeing pixels, with the ground truth and with the control
-    (the same warp 3 px off). The warp is OpenCV's bilinear remap."""
-    if int((status == 1).sum()) < 50:
-        return None, None
-    errs = []
-    h, w = src_img.shape[:2]
-    for du in (0.0, CONTROL_SHIFT_PX):
-        warped = cv2.remap(src_img, umap + np.float32(du), vmap, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                           borderValue=0)
-        total, n = _abs_error(ref_img, stride, warped, umap, vmap, status, np.float32(du), w, h)
-        errs.append(total / (3 * n) if n > 50 else None)
-    return errs[0], errs[1]
-
-
-class GeometryTally:
-    def __init__(self):
-        self.agree = self.dis = self.occl = self.landed = 0
-        self.photo = []
-        self.control = []
-
-    def add(self, res, photo):
-        a, d, o, landed = res[:4]
-        self.agree += a
-        self.dis += d
-        self.occl += o
-        self.landed += landed
-        if photo[0] is not None and photo[1] is not None:
-            self.photo.append(photo[0])
-            self.control.append(photo[1])
-
-    def summary(self):
-        vis = self.agree + self.dis
-        return {"agreement": self.agree / vis if vis else None, "visible_points": vis,
-                "occluded_share": self.occl / self.landed if self.landed else None,
-                "photometric_error": float(np.mean(self.photo)) if self.photo else None,
-                "control_error": float(np.mean(self.control)) if self.control else None,
-                "photometric_ratio": float(np.mean(self.photo) / max(np.mean(self.control), 1e-6))
-                if self.photo else None}
-
-
-#: the photometric bar for full-size sets whose cameras are turned or tilted (serpentine return strips,
-#: crab, attitude noise): their pixel grids do not line up, so the texture's aliasing differs between views
-#: (at 0.1 deg of attitude noise the ratio is 0.61 without antialiasing and 0.35 with --antialias 3, where
-#: an ideal nadir flight gives 0.46 and 0.23); the depth agreement bar is unchanged
-PHOTO_RATIO_MAX_TURNED = 0.7
-
-
-def _judge(rep, label, summ, agreement_min=AGREEMENT_MIN, photo_max=None):
-    photo_max = PHOTO_RATIO_MAX if photo_max is None else photo_max
-    ok_a = summ["agreement"] is not None and summ["agreement"] >= agreement_min
-    rep.add(f"{label}: reprojection agreement >= {agreement_min:.0%}", ok_a,
-            f"{summ['agreement']:.1%} of {summ['visible_points']} points visible in both" if summ["agreement"] is not None
-            else "no point lands in a source view", agreement=summ["agreement"])
-    ratio = summ["photometric_ratio"]
-    ok_p = ratio is not None and ratio <= photo_max
-    rep.add(f"{label}: photometric error far below a {CONTROL_SHIFT_PX:g} px control", ok_p,
-            f"error {summ['photometric_error']:.2f} vs control {summ['control_error']:.2f} (ratio {ratio:.2f}, "
-            f"max {photo_max})" if ratio is not None else "too few pixels to compare", ratio=ratio)
 
 
 def _judge_pairs(rep, label, per_pair):
@@ -347,7 +232,7 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=MVS_
     summ = tally.summary()
     rep.metrics[label] = {"units": len(units), "views": n_views, "tiles": n_tiles, **summ}
     rep.add(f"{label}: files of {len(units)} units, {n_tiles} tiles x {n_views} views", True)
-    _judge(rep, label, summ)
+    judge(rep, label, summ)
     _judge_pairs(rep, label, per_pair)
     ltally.judge(rep, label)
 
@@ -544,7 +429,7 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     summ = tally.summary()
     rep.metrics["fullsize"] = {"images": len(cams), "pairs_measured": done, **summ}
     turned = any(not np.allclose(cf.camera.Rwc, np.eye(3), atol=1e-12) for cf in cams.values())
-    _judge(rep, "fullsize", summ, photo_max=PHOTO_RATIO_MAX_TURNED if turned else None)
+    judge(rep, "fullsize", summ, photo_max=PHOTO_RATIO_MAX_TURNED if turned else None)
     ltally.judge(rep, "fullsize")
     _check_float_depths(rep, path, sorted(cams))
 
@@ -671,7 +556,6 @@ def check(path, report_json=None, report_png=None) -> Report:
     kind = detect_layout(path)
     rep = Report(kind, str(path))
     if kind in ("rig-fullsize", "omvs", "omvs-predict"):
-        from . import omvscheck
         {"rig-fullsize": omvscheck.check_rig_fullsize, "omvs": omvscheck.check_omvs,
          "omvs-predict": omvscheck.check_omvs_predict}[kind](path, rep)
     elif kind == "fullsize":

@@ -27,6 +27,7 @@ from ..formats.exr import read_exr
 from ..formats.images import read_grey8_png, read_png_window
 from ..formats.omvscam import read_omvs_camfile
 from . import layercheck as lc
+from .measures import GeometryTally, judge, photometric, reproject
 
 #: crops (per area) whose cross-view agreement, normals and frame windows are measured
 MAX_REFS_PER_AREA = 48
@@ -98,7 +99,6 @@ def _check_cam(rep, oc, path, shape, depth):
 
 
 def check_omvs(path: Path, rep) -> None:
-    from .check import GeometryTally, _judge, photometric, reproject
     fullsize = None
     if (path / "crop.json").is_file():
         fs_path = Path(json.loads((path / "crop.json").read_text()).get("fullsize", ""))
@@ -205,11 +205,11 @@ def check_omvs(path: Path, rep) -> None:
                     f"{n_window - n_window_bad} of {n_window} crops")
         summ = tally.summary()
         rep.metrics[split] = {"areas": len(areas), "crops": n_crops, **summ}
-        _judge_omvs(rep, split, summ, _judge)
+        _judge_omvs(rep, split, summ)
         ltally.judge(rep, split)
 
 
-def _judge_omvs(rep, label, summ, judge):
+def _judge_omvs(rep, label, summ):
     """The WHU judgement, with the oblique agreement bar."""
     judge(rep, label, summ, OMVS_AGREEMENT_MIN)
 
@@ -217,7 +217,6 @@ def _judge_omvs(rep, label, summ, judge):
 def check_rig_fullsize(path: Path, rep) -> None:
     """A rig's full-size set: every frame's files, camera files against sizes and depth, normals against the
     depth, and each frame's depth reprojected into the first view of its viewpair line."""
-    from .check import GeometryTally, photometric, reproject
     from ..flight import FlightPlan
     plan = FlightPlan.load(path / "plan.yaml")
     names = [im.name for im in plan.images]
@@ -258,8 +257,7 @@ def check_rig_fullsize(path: Path, rep) -> None:
             tally.add(res, photometric(img, si, res[4], res[5], res[6], 4))
     summ = tally.summary()
     rep.metrics["rig-fullsize"] = {"frames": len(names), **summ}
-    from .check import _judge
-    _judge_omvs(rep, "rig full-size", summ, _judge)
+    _judge_omvs(rep, "rig full-size", summ)
     ltally.judge(rep, "rig full-size")
 
 

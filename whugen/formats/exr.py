@@ -31,6 +31,7 @@ from .. import WhugenError
 from ..buffers import FrameBuffers
 from .atomic import atomic_write_bytes
 from .deflate import run_end, run_event
+from .facelayer import FaceLayer
 
 #: the predictor's kept scratch, one per thread
 _SCRATCH = FrameBuffers()
@@ -142,7 +143,7 @@ def _changes_words(words, y0, y1, xs, vals, offs):
 
 @nb.njit(cache=True, nogil=True)
 def _changes_faces(face_id, table, y0, y1, xs, vals, offs):
-    """:func:`_changes_words` of a :class:`whugen.render.layers.FaceLayer`: where the face id changes (the
+    """:func:`_changes_words` of a :class:`whugen.formats.facelayer.FaceLayer`: where the face id changes (the
     value may not, which costs nothing), the values from the face's row of ``table`` ((M, C) uint16; 0
     where no face is seen)."""
     C = table.shape[1]
@@ -231,7 +232,6 @@ def _deflate(pred, rle: bool) -> bytes:
 
 def _face_words(src, y0, y1) -> np.ndarray:
     """Lines [y0, y1) of a FaceLayer's (face ids, uint16 table) as (y1 - y0, W, C) words."""
-    from ..render.layers import FaceLayer
     return FaceLayer(src[0], src[1]).values(slice(y0, y1))
 
 
@@ -262,7 +262,6 @@ class ExrParts:
     large file cut in parts (:func:`whugen.steps.render._render_one`)."""
 
     def __init__(self, array, path_for_errors: str = "image", parts: int = 1, rle: bool | None = None):
-        from ..render.layers import FaceLayer
         if isinstance(array, FaceLayer) and array.dtype == np.float16 and array.table.ndim == 2 \
                 and array.table.shape[1] == 3:      # a normal map kept as face ids: run-coded from them
             self.src = (np.ascontiguousarray(array.face_id, np.int32),

@@ -29,6 +29,7 @@ from zlib_ng import zlib_ng
 
 from ..buffers import FrameBuffers
 from .deflate import CL_ORDER, huffman_block_into, huffman_words, run_block_bytes, run_block_into, run_end, run_event
+from .facelayer import FaceLayer, pack_instances
 
 BAND_ROWS = 256
 #: (zlib strategy, level) per strategy name; "huffman" is whugen's own Huffman-only block writer
@@ -240,7 +241,6 @@ def _instance_band(sem, layer, r0: int, r1: int, last: bool):
     band of 2^24 bytes or more its rows packed and deflated by zlib-ng."""
     total = (r1 - r0) * (6 * sem.shape[1] + 1)
     if total >= 1 << 24:
-        from ..render.layers import pack_instances
         rows = np.empty((r1 - r0, sem.shape[1], 3), np.uint16)
         pack_instances(np.ascontiguousarray(sem[r0:r1]), np.ascontiguousarray(layer.values(slice(r0, r1))),
                        rows, True)
@@ -256,13 +256,12 @@ def _instance_band(sem, layer, r0: int, r1: int, last: bool):
 
 def encode_instances_png(sem: np.ndarray, layer, threads: int | None = None, joined: bool = True):
     """The Instances/ PNG (16-bit RGB: class, instance id >> 16, instance id & 0xFFFF) of a class map
-    (uint16 (H, W)) and a :class:`whugen.render.layers.FaceLayer` of instance ids, without making the
+    (uint16 (H, W)) and a :class:`whugen.formats.facelayer.FaceLayer` of instance ids, without making the
     per-pixel image: the same pixels as :func:`encode_png_fast` of the packed image."""
     sem = np.ascontiguousarray(sem, np.uint16)
     if layer.face_id.shape != sem.shape or layer.table.dtype != np.uint32 or layer.table.ndim != 1:
         raise ValueError(f"instances: a uint32 FaceLayer of the class map's shape {sem.shape} is needed")
     table = layer.table if len(layer.table) else np.zeros(1, np.uint32)
-    from ..render.layers import FaceLayer
     layer = FaceLayer(np.ascontiguousarray(layer.face_id, np.int32), table)
     ihdr = struct.pack(">IIBBBBB", sem.shape[1], sem.shape[0], 16, 2, 0, 0, 0)
     return _encode(sem, "rgb16", None, ihdr, threads, "runs", joined, None,

@@ -17,5 +17,5 @@ flight:
 render: {renderer: raster, antialias: 1, texture_filter: area, depth_interval_m: 0.1}   # the default pixels
 crop: {views: 3, tile_w: 768, tile_h: 384, pairs: default, depth_range: tile, depth_interval_m: 0.1}
 stereo: null
-split: {train: [1, 2, 3, 4, 5, 6], test: []}
+split: {train: [1, 2, 3, 4, 5, 6]}
 check: true

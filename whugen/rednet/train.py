@@ -24,6 +24,7 @@ import numpy as np
 
 from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
+from ..settings import Flag, Int, Num, OneOf, check_fields, setting
 from . import require_torch
 from .data import open_dataset, standardise, valid_mask
 from .model import RedNet, count_parameters
@@ -40,34 +41,29 @@ CHECKPOINT_FORMAT = "whugen-rednet-1"
 class TrainConfig:
     data: str = ""
     split: str = "train"
-    n_views: int = 3
-    steps: int = 150_000
-    lr: float = 1e-3
-    lr_decay: float = 0.9
-    decay_steps: int = 5000
-    n_planes: int = 128
-    interval_scale: float = 2.0
+    n_views: int = setting(3, Int(2, 64))
+    steps: int = setting(150_000, Int(1))
+    lr: float = setting(1e-3, Num(0, 1, lo_open=True))
+    lr_decay: float = setting(0.9, Num(0, 1, lo_open=True))
+    decay_steps: int = setting(5000, Int(1))
+    n_planes: int = setting(128, Int(8, 4096))
+    interval_scale: float = setting(2.0, Num(0, 1000, lo_open=True))
     #: (height, width) of the training window, multiples of 16; None = whole tiles
     crop: tuple[int, int] | None = None
     #: "camfile": planes from DEPTH_MIN (the paper); "window": D planes placed around the ground truth
-    planes: str = "camfile"
-    jitter: bool = True
-    batch_size: int = 1
-    seed: int = 0
-    save_every: int = 200
-    log_every: int = 20
-    threads: int | None = None
+    planes: str = setting("camfile", OneOf("camfile", "window"))
+    jitter: bool = setting(True, Flag())
+    batch_size: int = setting(1, Int(1, 1024))
+    seed: int = setting(0, Int())
+    save_every: int = setting(200, Int(1))
+    log_every: int = setting(20, Int(1))
+    threads: int | None = setting(None, Int(1, 4096, none=True))
     extra: dict = field(default_factory=dict)
 
     def validate(self):
-        if self.n_views < 2:
-            raise WhugenError(f"n_views must be >= 2, got {self.n_views}")
-        if self.crop is not None and (self.crop[0] % 16 or self.crop[1] % 16):
-            raise WhugenError(f"crop must be multiples of 16, got {self.crop}")
-        if self.planes not in ("camfile", "window"):
-            raise WhugenError(f"planes must be 'camfile' or 'window', got {self.planes!r}")
-        if self.n_planes < 8:
-            raise WhugenError(f"n_planes must be >= 8, got {self.n_planes}")
+        check_fields(self)
+        if self.crop is not None and (len(self.crop) != 2 or not all(Int(16, 32768, multiple=16).ok(c) for c in self.crop)):
+            raise WhugenError(f"crop must be two multiples of 16 (height, width), got {self.crop}")
 
 
 def jitter_views(images, gen):

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from .. import WhugenError
+from ..settings import Int, OneOf
 from .filtering import DEFAULT_FILTER, FILTERS, check_filter  # noqa: F401 - the filter names, from here
 
 RENDERERS = ("raster", "raycast", "points")
@@ -79,11 +80,8 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
     pixel's footprint and edge pixels mixed from their sub-pixel coverage, :mod:`whugen.render.filtering` and
     :mod:`whugen.render.edges`) or "point" (one lookup at each pixel centre); the points renderer always
     point-samples. Depth, face ids and layers are the pixel centre's either way."""
-    if renderer not in RENDERERS:
-        raise WhugenError(f"unknown renderer {renderer!r} (choose from {', '.join(RENDERERS)})")
-    if isinstance(antialias, bool) or int(antialias) != antialias or not 1 <= int(antialias) <= 16:
-        raise WhugenError(f"antialias must be an integer in [1, 16], got {antialias}")
-    antialias = int(antialias)
+    OneOf(*RENDERERS)(renderer, "the renderer")
+    antialias = int(Int(1, 16)(antialias, "antialias"))
     check_filter(texture_filter)
     if renderer == "points":
         texture_filter = "point"

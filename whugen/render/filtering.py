@@ -30,6 +30,8 @@ import math
 import numba as nb
 import numpy as np
 
+from ..settings import OneOf
+
 #: filter names: "area" (footprint-filtered texture, antialiased edges: the default), "point" (one bilinear
 #: lookup at the pixel centre: the bytes of whugen before filtering)
 FILTERS = ("area", "point")
@@ -43,10 +45,7 @@ MAX_LEVELS = 16
 
 
 def check_filter(name) -> str:
-    from .. import WhugenError
-    if name not in FILTERS:
-        raise WhugenError(f"unknown texture filter {name!r} (choose from {', '.join(FILTERS)})")
-    return name
+    return OneOf(*FILTERS)(name, "the texture filter")
 
 
 # ----------------------------------------------------------------------------------------- the pyramid

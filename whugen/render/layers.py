@@ -25,6 +25,7 @@ import numba as nb
 import numpy as np
 
 from .. import WhugenError
+from ..formats.facelayer import FaceLayer
 
 FRAME_LAYERS = ("semantic", "instance", "normals")
 #: every name ``--layers`` takes ("all" is all of them)
@@ -89,55 +90,6 @@ def _normals_to_camera(n, vertices, faces, C, Rwc, out):
         g = -1.0 if s < 0 else 1.0
         for k in range(3):
             out[i, k] = g * (n[i, 0] * Rwc[0, k] + n[i, 1] * Rwc[1, k] + n[i, 2] * Rwc[2, k])
-
-
-@dataclass
-class FaceLayer:
-    """A layer constant over each face: the frame's face ids (int32 (H, W), -1 = nothing seen) and a table
-    of the faces' values ((M,) or (M, C)). ``values()`` or ``np.asarray`` gives the per-pixel array (0
-    where nothing is seen); ``shape`` and ``dtype`` are that array's."""
-
-    face_id: np.ndarray
-    table: np.ndarray
-
-    @property
-    def shape(self) -> tuple:
-        return self.face_id.shape + self.table.shape[1:]
-
-    @property
-    def dtype(self):
-        return self.table.dtype
-
-    def values(self, rows: slice = slice(None)) -> np.ndarray:
-        """The per-pixel values of ``rows`` (all by default), gathered in one compiled pass."""
-        f = np.ascontiguousarray(self.face_id[rows], np.int32)
-        t = self.table
-        out = np.zeros(f.shape + t.shape[1:], t.dtype)
-        if t.shape[0] and f.size:
-            raw = np.dtype(f"u{t.dtype.itemsize}")     # the values' bits (float16 included)
-            _gather(f, np.ascontiguousarray(t).view(raw).reshape(t.shape[0], -1),
-                    out.view(raw).reshape(f.shape + (-1,)))
-        return out
-
-    def __array__(self, dtype=None, copy=None):
-        v = self.values()
-        return v if dtype is None else v.astype(dtype)
-
-    def resampled(self, face_id: np.ndarray) -> "FaceLayer":
-        return FaceLayer(face_id, self.table)
-
-
-@nb.njit(cache=True, parallel=True)
-def _gather(face_id, table, out):
-    """out[y, x] = table[face_id[y, x]] (rows of C values), left as it is (zeros) where the id is -1."""
-    H, W = face_id.shape
-    C = table.shape[1]
-    for y in nb.prange(H):
-        for x in range(W):
-            f = face_id[y, x]
-            if f >= 0:
-                for c in range(C):
-                    out[y, x, c] = table[f, c]
 
 
 def materialized(layers: dict) -> dict:
@@ -228,24 +180,3 @@ def _nearest_label(uv, mat, label_atlas) -> int:
             i0 = min(max(i0, 0), n - 1)
         idx.append(i0 if wgt < 0.5 else i1)
     return int(label_atlas[y + idx[1], x + idx[0]])
-
-
-@nb.njit(cache=True, nogil=True)
-def pack_instances(semantic, instance, out, big_endian=False):
-    """out (H, W, 3) uint16 = (class, id >> 16, id & 0xFFFF): the Instances/ encoding (serial, without the
-    GIL: it runs in an encoder thread beside the others). ``big_endian``: each value's bytes
-    swapped, so that ``out.view('>u2')`` holds the values in PNG's byte order without a copy."""
-    H, W = semantic.shape
-    for i in range(H):
-        for j in range(W):
-            v = instance[i, j]
-            a = np.uint16(semantic[i, j])
-            b = np.uint16(v >> 16)
-            c = np.uint16(v & 0xFFFF)
-            if big_endian:
-                a = np.uint16(((a & 255) << 8) | (a >> 8))
-                b = np.uint16(((b & 255) << 8) | (b >> 8))
-                c = np.uint16(((c & 255) << 8) | (c >> 8))
-            out[i, j, 0] = a
-            out[i, j, 1] = b
-            out[i, j, 2] = c

@@ -39,6 +39,7 @@ import numba as nb
 import numpy as np
 
 from .. import WhugenError
+from ..settings import Flag, Num, Text, check_fields, is_number, known_keys, setting
 
 #: hits this close to the point (metres along the ray) are its own surface
 SHADOW_EPS_M = 0.01
@@ -56,54 +57,32 @@ class LightingConfig:
     """A sun by azimuth (degrees clockwise from north) and elevation (degrees above the horizon), the sky's
     share of the light, and cast shadows on or off."""
 
-    sun_azimuth_deg: float = 135.0
-    sun_elevation_deg: float = 45.0
-    ambient: float = 0.35
-    shadows: bool = True
+    sun_azimuth_deg: float = setting(135.0, Num(-360.0, 360.0, unit="(degrees clockwise from north)"))
+    sun_elevation_deg: float = setting(45.0, Num(0.0, 90.0, lo_open=True, unit="(degrees above the horizon)"))
+    ambient: float = setting(0.35, Num(0.0, 1.0))
+    shadows: bool = setting(True, Flag())
     #: the sun of this moment (ISO 8601 with a zone, e.g. 2026-06-21T04:00:00Z) over the scene's latitude and
     #: longitude instead of the azimuth and elevation (resolved once per render: :func:`resolve_sun`)
-    datetime_utc: str | None = None
+    datetime_utc: str | None = setting(None, Text(none=True, what="an ISO 8601 time"))
     #: where the sun is seen from (degrees); None: the scene's origin, from its CRS (pyproj)
-    lat_deg: float | None = None
-    lon_deg: float | None = None
+    lat_deg: float | None = setting(None, Num(-90.0, 90.0, none=True))
+    lon_deg: float | None = setting(None, Num(-180.0, 180.0, none=True))
 
     def validate(self) -> "LightingConfig":
-        if self.datetime_utc is not None and not isinstance(self.datetime_utc, str):
-            raise WhugenError(f"lighting.datetime_utc must be an ISO 8601 time, got {self.datetime_utc!r}")
-        for nm in ("sun_azimuth_deg", "sun_elevation_deg", "ambient"):
-            v = getattr(self, nm)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise WhugenError(f"lighting.{nm} must be a finite number, got {v!r}")
-        if not 0.0 < self.sun_elevation_deg <= 90.0:
-            raise WhugenError(f"lighting.sun_elevation_deg must be in (0, 90]: a sun at {self.sun_elevation_deg:g} "
-                              "degrees is below the horizon" if self.sun_elevation_deg <= 0 else
-                              f"lighting.sun_elevation_deg must be in (0, 90], got {self.sun_elevation_deg:g}")
-        if not -360.0 <= self.sun_azimuth_deg <= 360.0:
-            raise WhugenError(f"lighting.sun_azimuth_deg must be in [-360, 360] (degrees clockwise from north), "
-                              f"got {self.sun_azimuth_deg:g}")
-        if not 0.0 <= self.ambient <= 1.0:
-            raise WhugenError(f"lighting.ambient must be in [0, 1], got {self.ambient:g}")
-        if not isinstance(self.shadows, bool):
-            raise WhugenError(f"lighting.shadows must be true or false, got {self.shadows!r}")
+        el = self.sun_elevation_deg
+        if is_number(el) and el <= 0:
+            raise WhugenError(f"lighting.sun_elevation_deg must be in (0, 90]: a sun at {el:g} degrees is below the "
+                              "horizon")
+        check_fields(self, "lighting.")
         if self.datetime_utc is not None:
             _parse_time(self.datetime_utc)
-        for nm, lim in (("lat_deg", 90.0), ("lon_deg", 180.0)):
-            v = getattr(self, nm)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                                  or abs(v) > lim):
-                raise WhugenError(f"lighting.{nm} must be a number in [-{lim:g}, {lim:g}], got {v!r}")
         return self
 
     @classmethod
     def of(cls, d) -> "LightingConfig":
         if isinstance(d, LightingConfig):
             return d.validate()
-        if not isinstance(d, dict):
-            raise WhugenError(f"lighting must be a mapping or none, got {d!r}")
-        unknown = sorted(set(d) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise WhugenError(f"lighting.{unknown[0]}: unknown key (known: {', '.join(cls.__dataclass_fields__)})")
-        return cls(**d).validate()
+        return cls(**known_keys(d, "lighting", cls.__dataclass_fields__)).validate()
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -23,12 +23,12 @@ from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numba as nb
 import numpy as np
 
-from .. import WhugenError
+from ..settings import Int, Ints, Num, check_fields, known_keys, setting
 
 #: (low, high) of every numeric setting
 SENSOR_RANGES = {"exposure_sigma_stops": (0.0, 2.0), "vignetting": (0.0, 0.9), "psf_sigma_px": (0.0, 10.0),
@@ -36,43 +36,25 @@ SENSOR_RANGES = {"exposure_sigma_stops": (0.0, 2.0), "vignetting": (0.0, 0.9), "
                  "read_noise_dn": (0.0, 50.0)}
 
 
-def _number(where, name, v, lo, hi):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-        raise WhugenError(f"{where} {name} must be a number in [{lo:g}, {hi:g}], got {v!r}")
-    return float(v)
-
-
 @dataclass(frozen=True)
 class SensorConfig:
-    exposure_sigma_stops: float = 0.0
-    vignetting: float = 0.0
-    psf_sigma_px: float = 0.0
-    speed_mps: float = 0.0
-    exposure_s: float = 0.0
-    shot_noise: float = 0.0
-    read_noise_dn: float = 0.0
-    jpeg_quality: int | None = None
-    seed: int = 0
+    exposure_sigma_stops: float = setting(0.0, Num(*SENSOR_RANGES["exposure_sigma_stops"]))
+    vignetting: float = setting(0.0, Num(*SENSOR_RANGES["vignetting"]))
+    psf_sigma_px: float = setting(0.0, Num(*SENSOR_RANGES["psf_sigma_px"]))
+    speed_mps: float = setting(0.0, Num(*SENSOR_RANGES["speed_mps"]))
+    exposure_s: float = setting(0.0, Num(*SENSOR_RANGES["exposure_s"]))
+    shot_noise: float = setting(0.0, Num(*SENSOR_RANGES["shot_noise"]))
+    read_noise_dn: float = setting(0.0, Num(*SENSOR_RANGES["read_noise_dn"]))
+    jpeg_quality: int | None = setting(None, Int(1, 100, none=True))
+    seed: int = setting(0, Int())
 
     @classmethod
     def of(cls, d: dict | None) -> "SensorConfig | None":
         """A validated config from a recipe's or the CLI's mapping (None: no sensor model)."""
         if d is None:
             return None
-        if not isinstance(d, dict):
-            raise WhugenError(f"sensor: expected a mapping of settings, got {d!r}")
-        known = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise WhugenError(f"sensor: unknown setting {bad[0]!r} (known: {', '.join(sorted(known))})")
-        kw = {k: _number("sensor", k, d[k], *SENSOR_RANGES[k]) for k in SENSOR_RANGES if k in d}
-        q = d.get("jpeg_quality")
-        if q is not None and (isinstance(q, bool) or not isinstance(q, int) or not 1 <= q <= 100):
-            raise WhugenError(f"sensor jpeg_quality must be an integer in [1, 100], got {q!r}")
-        s = d.get("seed", 0)
-        if isinstance(s, bool) or not isinstance(s, int):
-            raise WhugenError(f"sensor seed must be an integer, got {s!r}")
-        return cls(**kw, jpeg_quality=q, seed=s)
+        cfg = check_fields(cls(**known_keys(d, "sensor", (f.name for f in fields(cls)))), "sensor.")
+        return replace(cfg, **{k: float(getattr(cfg, k)) for k in SENSOR_RANGES})
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -80,24 +62,15 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class HazeConfig:
-    beta_per_km: float = 0.0
-    rgb: tuple[int, int, int] = (200, 208, 220)
+    beta_per_km: float = setting(0.0, Num(0.0, 20.0))
+    rgb: tuple[int, int, int] = setting((200, 208, 220), Ints(3, 0, 255))
 
     @classmethod
     def of(cls, d: dict | None) -> "HazeConfig | None":
         if d is None:
             return None
-        if not isinstance(d, dict):
-            raise WhugenError(f"haze: expected a mapping (beta_per_km, rgb), got {d!r}")
-        bad = sorted(set(d) - {"beta_per_km", "rgb"})
-        if bad:
-            raise WhugenError(f"haze: unknown setting {bad[0]!r} (known: beta_per_km, rgb)")
-        beta = _number("haze", "beta_per_km", d.get("beta_per_km", 0.0), 0.0, 20.0)
-        rgb = d.get("rgb", cls.rgb)
-        if (not isinstance(rgb, (list, tuple)) or len(rgb) != 3
-                or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in rgb)):
-            raise WhugenError(f"haze rgb must be three integers in [0, 255], got {rgb!r}")
-        return cls(beta, tuple(rgb))
+        cfg = check_fields(cls(**known_keys(d, "haze", ("beta_per_km", "rgb"))), "haze.")
+        return cls(float(cfg.beta_per_km), tuple(cfg.rgb))
 
 
 def frame_key(name: str) -> tuple[int, int]:

@@ -28,6 +28,7 @@ from .. import WhugenError
 from ..buffers import release_freed_memory
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.images import read_rgb_png, write_grey8_png, write_rgb_png
+from .atlas import pack_images
 
 ARRAYS = ("vertices", "faces", "uvs", "face_material", "face_tint", "materials")
 #: per-face labels (scene/labels.py); a store without them reads as class unknown, instance 0
@@ -420,7 +421,7 @@ class TiledScene:
         sc, place = _merged(parts, dict(self.meta), stack=self.atlas is None)
         if place is not None:
             sc._cache["pyramid_parts"] = parts     # texture pyramids: each piece's, made once, kept with it
-            for p, (_, x, y) in zip(parts, place):
+            for p, (x, y, _, _) in zip(parts, place):
                 h, w = p.atlas.shape[:2]
                 p.atlas = sc.atlas[y:y + h, x:x + w]
                 if p.label_atlas is not None:
@@ -450,7 +451,7 @@ def merge_scenes(parts: list[Scene], meta: dict | None = None) -> Scene:
 
 
 def _merged(parts: list[Scene], meta: dict | None, stack: bool = False):
-    """:func:`merge_scenes`, and where each part's atlas went in the merged one ([(0, x, y)] per part), or
+    """:func:`merge_scenes`, and where each part's atlas went in the merged one ([(x, y, w, h)] per part), or
     None when the parts share one atlas (``stack``: pack them into a new one even so)."""
     offs = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
     shared = not stack and all(p.atlas is parts[0].atlas and p.materials is parts[0].materials for p in parts)
@@ -476,18 +477,12 @@ def _merged(parts: list[Scene], meta: dict | None, stack: bool = False):
 def _stack_atlases(parts: list[Scene]):
     """(atlas, materials, label atlas or None, face materials, placements) of parts whose atlases are
     shelf-packed into one (taller first, about square), each part's materials moved with its atlas."""
-    from .pieces import shelf_pack
-    sizes = [(p.atlas.shape[1], p.atlas.shape[0]) for p in parts]
-    place, dims = shelf_pack(sizes, 1 << 30)
-    width, height = dims[0]
-    atlas = np.zeros((height, width, 3), np.uint8)
+    atlas, rects = pack_images([p.atlas for p in parts])
     labelled = any(p.label_atlas is not None for p in parts)
-    label_atlas = np.zeros((height, width), np.uint8) if labelled else None
+    label_atlas = np.zeros(atlas.shape[:2], np.uint8) if labelled else None
     mats, fms = [], []
     nm = 0
-    for p, (_, x, y) in zip(parts, place):
-        h, w = p.atlas.shape[:2]
-        atlas[y:y + h, x:x + w] = p.atlas
+    for p, (x, y, w, h) in zip(parts, rects):
         if labelled and p.label_atlas is not None:
             label_atlas[y:y + h, x:x + w] = p.label_atlas
         m = p.materials.copy()
@@ -496,7 +491,7 @@ def _stack_atlases(parts: list[Scene]):
         mats.append(m)
         fms.append(p.face_material + nm)
         nm += len(m)
-    return atlas, np.concatenate(mats), label_atlas, np.concatenate(fms), place
+    return atlas, np.concatenate(mats), label_atlas, np.concatenate(fms), rects
 
 
 def empty_scene(atlas=None, materials=None, meta=None, label_atlas=None) -> Scene:

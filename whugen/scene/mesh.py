@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import WhugenError
+from .atlas import pack_images
 from .core import Scene
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
@@ -114,9 +115,8 @@ def bake_vertex_colours(V: np.ndarray, F: np.ndarray, vcol: np.ndarray):
 
 
 def _pack(images: list[np.ndarray]):
-    """Shelf-pack images (:func:`whugen.scene.pieces.shelf_pack`) into one atlas: (atlas, [(x, y, w, h)])."""
+    """Shelf-pack images (:func:`whugen.scene.atlas.pack_images`) into one atlas: (atlas, [(x, y, w, h)])."""
     import cv2
-    from .pieces import shelf_pack
 
     imgs = []
     for im in images:
@@ -125,15 +125,7 @@ def _pack(images: list[np.ndarray]):
         if s < 1.0:
             im = cv2.resize(im, (max(1, int(w * s)), max(1, int(h * s))), interpolation=cv2.INTER_AREA)
         imgs.append(im)
-    place, dims = shelf_pack([(im.shape[1], im.shape[0]) for im in imgs], 1 << 30)
-    (width, height), = dims
-    atlas = np.zeros((max(1, height), max(8, width), 3), np.uint8)
-    rects = []
-    for im, (_, x, y) in zip(imgs, place):
-        h, w = im.shape[:2]
-        atlas[y:y + h, x:x + w] = im
-        rects.append((x, y, w, h))
-    return atlas, rects
+    return pack_images(imgs, (8, 1))
 
 
 def _names_of(geom, node_name: str | None, path: Path) -> list[str]:

@@ -22,10 +22,9 @@ Vertices are copied, not recomputed: a piece's float32 vertices are the source t
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from .atlas import shelf_pack
 from .core import Scene, cell_groups, face_cells
 
 #: no texture image of a store is larger than this many pixels a side
@@ -96,30 +95,6 @@ def _charts(x0, x1, y0, y1, w: int, h: int, pad: int):
     np.minimum.at(cy0, comp, y0)
     np.maximum.at(cy1, comp, y1)
     return comp, cx0, cx1, cy0, cy1
-
-
-def shelf_pack(sizes, max_px: int):
-    """Shelf-pack (w, h) rectangles (taller first) into atlases of at most ``max_px`` a side:
-    [(atlas index, x, y)] per rectangle, and each atlas's (width, height)."""
-    order = sorted(range(len(sizes)), key=lambda k: (-sizes[k][1], -sizes[k][0], k))
-    area = sum(w * h for w, h in sizes)
-    width = min(max_px, max([w for w, _ in sizes] + [int(math.ceil(math.sqrt(area) * 1.05))]))
-    place = [None] * len(sizes)
-    dims = []
-    atlas, x, y, row_h, used_w = 0, 0, 0, 0, 0
-    for k in order:
-        w, h = sizes[k]
-        if x + w > width:
-            x, y, row_h = 0, y + row_h, 0
-        if y + h > max_px:          # (never mid-shelf: a shelf's first rectangle is its tallest)
-            dims.append((used_w, y + row_h))
-            atlas, x, y, row_h, used_w = atlas + 1, 0, 0, 0, 0
-        place[k] = (atlas, x, y)
-        x += w
-        row_h = max(row_h, h)
-        used_w = max(used_w, x)
-    dims.append((used_w, y + row_h))
-    return place, dims
 
 
 def cut_pieces(scene: Scene, fidx: np.ndarray, max_px: int = MAX_ATLAS_PX) -> list[Scene]:

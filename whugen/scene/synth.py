@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..settings import Int, Num, OneOf, check_fields, setting
 from .core import Scene, TiledStoreWriter, merge_scenes
 from .labels import class_id, instance_id
 from .textures import MATERIALS, build_atlas
@@ -40,26 +41,32 @@ REGION_KINDS = {
 PAPER_SPLIT = {"train": [1, 4, 5, 6], "test": [2, 3]}
 
 
+#: the town's sides may be chosen in this range (metres): the WHU-sized town is 6.7 x 2.2 km
+TOWN_SIZE_RANGE_M = (120.0, 50_000.0)
+MATERIAL_MODES = ("repeating", "varied")
+LOOKS = ("aerial", "flat")
+
+
 @dataclass
 class SynthConfig:
-    size_x_m: float = 800.0
-    size_y_m: float = 800.0
-    seed: int = 0
+    size_x_m: float = setting(800.0, Num(*TOWN_SIZE_RANGE_M, unit="m"), "the town's side along X")
+    size_y_m: float = setting(800.0, Num(*TOWN_SIZE_RANGE_M, unit="m"), "the town's side along Y")
+    seed: int = setting(0, Int(), "the seed")
     cell_m: float = 2.0
     crs: str = "EPSG:32648"
     origin: tuple[float, float, float] = (450000.0, 3075000.0, 600.0)
-    tree_density: float = 1.0
+    tree_density: float = setting(1.0, Num(0.0, 10.0), "tree density")
     #: 1.0 = full detail; smaller values thin out buildings, trees and cars (for quick tests)
-    detail: float = 1.0
+    detail: float = setting(1.0, Num(0.05, 1.0), "detail")
     #: "aerial" (the default): what an aerial photograph shows: varied materials, crowns of several shapes
     #: and sizes (round, conical, spreading), hip roofs textured along their own slopes, and (in the
     #: recipes and `whugen render`) a sun with cast shadows; "flat": the town before the aerial look
     #: (repeating materials, one crown shape: the images the first bundled RED-Net was trained on)
-    look: str = "aerial"
+    look: str = setting("aerial", OneOf(*LOOKS), "the look")
     #: "repeating": every material tile laid out on one grid; "varied": each patch of ground (6 m) and each
     #: building's walls and roof take the tile turned and shifted at random, so no texture window repeats
     #: within a matcher's search distances (see docs/scene.md); None: the look's ("varied" for aerial)
-    materials: str | None = None
+    materials: str | None = setting(None, OneOf(*MATERIAL_MODES), "the materials")
 
     def __post_init__(self):
         if self.materials is None:
@@ -81,9 +88,7 @@ VARY_PATCH = 3
 #: the ground materials whose tiles may be turned and shifted (no direction of their own)
 VARIED_GROUND = ("grass", "asphalt", "pavement", "concrete", "soil", "forest_floor")
 #: the values of SynthConfig.materials
-MATERIAL_MODES = ("repeating", "varied")
 #: the values of SynthConfig.look
-LOOKS = ("aerial", "flat")
 #: the crown shapes of the aerial look: (share, crown radius range m, height over radius range, trunk
 #: height range m, how the radius follows the height: 0 an ellipsoid, 1 a cone)
 CROWN_KINDS = {"round": (0.5, (2.0, 5.5), (0.75, 1.2), (1.5, 4.0), 0.0),
@@ -996,25 +1001,11 @@ def synth_town_to_store(folder, config: SynthConfig | None = None, tile_m: float
     return TownBuilder(cfg).build_to_store(folder, tile_m)
 
 
-#: the town's sides may be chosen in this range (metres): the WHU-sized town is 6.7 x 2.2 km
-TOWN_SIZE_RANGE_M = (120.0, 50_000.0)
 
 
 def check_config(cfg):
-    """Refuse (one line) a town that cannot be built: sides, detail, tree density, materials."""
-    from .. import WhugenError
-    lo, hi = TOWN_SIZE_RANGE_M
-    for v in (cfg.size_x_m, cfg.size_y_m):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
-            raise WhugenError(f"the town's sides must be in [{lo:g}, {hi:g}] m, got {cfg.size_x_m} x {cfg.size_y_m}")
-    if not (isinstance(cfg.detail, (int, float)) and 0.05 <= cfg.detail <= 1.0):
-        raise WhugenError(f"detail must be in [0.05, 1], got {cfg.detail}")
-    if not (isinstance(cfg.tree_density, (int, float)) and math.isfinite(cfg.tree_density) and 0 <= cfg.tree_density <= 10):
-        raise WhugenError(f"tree density must be in [0, 10], got {cfg.tree_density}")
-    if cfg.look not in LOOKS:
-        raise WhugenError(f"unknown look {cfg.look!r} (choose from {', '.join(LOOKS)})")
-    if cfg.materials not in MATERIAL_MODES:
-        raise WhugenError(f"unknown materials {cfg.materials!r} (choose from {', '.join(MATERIAL_MODES)})")
+    """Refuse (one line) a town that cannot be built: sides, detail, tree density, look, materials."""
+    check_fields(cfg)
 
 
 def look_of(meta: dict) -> str | None:

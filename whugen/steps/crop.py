@@ -36,6 +36,7 @@ from ..formats.lists import default_pairs, write_index, write_pairs
 from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
 from ..formats.png import default_threads
 from ..parallel import ExecutorConfig, run_tasks, thread_map
+from ..settings import Int, Num, OneOf, Split, check_fields, is_number, setting, split_against
 from ..dataset.fullset import FullSet
 
 DEPTH_POLICIES = ("tile", "unit", "fixed")
@@ -43,47 +44,27 @@ DEPTH_POLICIES = ("tile", "unit", "fixed")
 
 @dataclass
 class CropConfig:
-    views: int = 5
-    tile_w: int = 768
-    tile_h: int = 384
-    stride_x: int | None = None          # default: tile_w (no overlap)
-    stride_y: int | None = None          # default: tile_h
-    pairs: str = "default"               # "default" (one record, reference 1) or "all"
-    depth_range: str = "tile"            # "tile", "unit" or "fixed"
+    views: int = setting(5, OneOf(3, 5), "views")
+    tile_w: int = setting(768, Int(16, MAX_SIDE_PX, multiple=16), "the tile width")
+    tile_h: int = setting(384, Int(16, MAX_SIDE_PX, multiple=16), "the tile height")
+    stride_x: int | None = setting(None, Int(1, MAX_SIDE_PX, none=True))     # default: tile_w (no overlap)
+    stride_y: int | None = setting(None, Int(1, MAX_SIDE_PX, none=True))     # default: tile_h
+    #: "default" (one record, reference 1) or "all"
+    pairs: str = setting("default", OneOf("default", "all"), "pairs")
+    #: "tile", "unit" or "fixed"
+    depth_range: str = setting("tile", OneOf(*DEPTH_POLICIES), "the depth range policy")
     fixed_range_m: tuple[float, float] | None = None
-    depth_interval_m: float = 0.1
-    margin_intervals: int = 2
+    depth_interval_m: float = setting(0.1, Num(*INTERVAL_RANGE_M, unit="m"), "the depth interval")
+    margin_intervals: int = setting(2, Int(0, 1000))
     #: {"train": [region ids], "test": [region ids]}; None = each region's own "split" (the paper's)
-    split: dict | None = None
+    split: dict | None = setting(None, Split(), "--split")
 
     def validate(self):
-        if self.views not in (3, 5):
-            raise WhugenError(f"views must be 3 or 5, got {self.views}")
-        if not (_int_in(self.tile_w, 16, MAX_SIDE_PX) and _int_in(self.tile_h, 16, MAX_SIDE_PX)) \
-                or self.tile_w % 16 or self.tile_h % 16:
-            raise WhugenError(f"tile size must be multiples of 16 in [16, {MAX_SIDE_PX}], got {self.tile_w} x {self.tile_h}")
-        for nm in ("stride_x", "stride_y"):
-            v = getattr(self, nm)
-            if v is not None and not _int_in(v, 1, MAX_SIDE_PX):
-                raise WhugenError(f"{nm} must be an integer in [1, {MAX_SIDE_PX}], got {v}")
-        if self.pairs not in ("default", "all"):
-            raise WhugenError(f"pairs must be 'default' or 'all', got {self.pairs!r}")
-        if self.depth_range not in DEPTH_POLICIES:
-            raise WhugenError(f"depth range policy must be one of {', '.join(DEPTH_POLICIES)}, got {self.depth_range!r}")
+        check_fields(self)
         if self.depth_range == "fixed":
             fr = self.fixed_range_m
-            if fr is None or len(fr) != 2 or not all(math.isfinite(float(x)) for x in fr) or not 0 <= fr[0] < fr[1]:
+            if fr is None or len(fr) != 2 or not all(is_number(x) for x in fr) or not 0 <= fr[0] < fr[1]:
                 raise WhugenError(f"the fixed depth range policy needs finite 0 <= DEPTH_MIN < DEPTH_MAX, got {fr}")
-        lo, hi = INTERVAL_RANGE_M
-        if not (isinstance(self.depth_interval_m, (int, float)) and math.isfinite(self.depth_interval_m)
-                and lo <= self.depth_interval_m <= hi):
-            raise WhugenError(f"depth interval must be a number in [{lo:g}, {hi:g}] m, got {self.depth_interval_m}")
-        if not _int_in(self.margin_intervals, 0, 1000):
-            raise WhugenError(f"margin_intervals must be an integer in [0, 1000], got {self.margin_intervals}")
-
-
-def _int_in(v, lo, hi) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and lo <= v <= hi
 
 
 @dataclass
@@ -412,6 +393,7 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
     if not units:
         raise WhugenError(f"{fullsize}: no image has the neighbours a {cfg.views}-view unit needs "
                           "(both strip neighbours" + (" and both neighbouring strips)" if cfg.views == 5 else ")"))
+    split_against(cfg.split, [r["id"] for r in fs.regions])
     for u in units:
         assign_split(fs, u, cfg)
     check_pair_orders(fs, units, cfg)

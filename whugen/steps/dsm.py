@@ -20,7 +20,7 @@ import json
 import os
 import shutil
 import threading
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +28,7 @@ import numpy as np
 from .. import WhugenError, __version__
 from ..formats.atomic import ensure_writable_dir, sweep_dead_temporaries_of, temp_name as tmp_name
 from ..parallel import ordered_map
+from ..settings import Area, Flag, Num, check_fields, setting
 
 #: the DSM's nodata value (metres): far below any surface
 NODATA_M = -9999.0
@@ -47,20 +48,15 @@ GSD_RANGE_M = (0.001, 1000.0)
 
 @dataclass
 class DsmSettings:
-    gsd_m: float
+    gsd_m: float = setting(MISSING, Num(*GSD_RANGE_M, noun="a number of metres"), "--gsd")
     #: (xmin, ymin, xmax, ymax) in scene metres, or None for the scene's bounds
-    area_xy: tuple[float, float, float, float] | None = None
-    ortho: bool = False
+    area_xy: tuple[float, float, float, float] | None = setting(None, Area(none=True), "--area")
+    ortho: bool = setting(False, Flag(), "--ortho")
 
     def validate(self) -> None:
-        g = self.gsd_m
-        if not isinstance(g, (int, float)) or not np.isfinite(g) or not GSD_RANGE_M[0] <= g <= GSD_RANGE_M[1]:
-            raise WhugenError(f"--gsd must be a number of metres in [{GSD_RANGE_M[0]:g}, {GSD_RANGE_M[1]:g}], got {g!r}")
+        check_fields(self)
         if self.area_xy is not None:
-            a = tuple(float(v) for v in self.area_xy)
-            if len(a) != 4 or not all(np.isfinite(a)) or not (a[2] > a[0] and a[3] > a[1]):
-                raise WhugenError(f"--area must be XMIN,YMIN,XMAX,YMAX with XMAX > XMIN and YMAX > YMIN, got {self.area_xy}")
-            self.area_xy = a
+            self.area_xy = tuple(float(v) for v in self.area_xy)
 
 
 def plan_area(plan) -> tuple[float, float, float, float]:

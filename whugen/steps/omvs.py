@@ -46,6 +46,7 @@ from ..formats.omvscam import OmvsCam, read_omvs_camfile, write_omvs_camfile
 from ..formats.png import default_threads
 from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks, thread_map
+from ..settings import Flag, Int, Num, Split, check_fields, setting, split_against
 from ..rig import split_frame_name
 
 LAYOUTS = ("whu", "omvs", "omvs-predict")
@@ -55,27 +56,19 @@ PIXEL_SIZE_MM = 0.0046
 
 @dataclass
 class OmvsConfig:
-    tile_w: int = 768
-    tile_h: int = 384
-    n_sources: int = 8
-    min_share: float = 0.25
-    min_valid: float = 0.05
-    sample_px: int = 8
-    margin_intervals: int = 2
+    tile_w: int = setting(768, Int(16, 32768))
+    tile_h: int = setting(384, Int(16, 32768))
+    n_sources: int = setting(8, Int(1, 64))
+    min_share: float = setting(0.25, Num(0, 1, noun="a share"))
+    min_valid: float = setting(0.05, Num(0, 1, noun="a share"))
+    sample_px: int = setting(8, Int(1, 256))
+    margin_intervals: int = setting(2, Int(0, 1000))
     #: {"train": [region ids], "test": [...]}; None = the regions' own splits
-    split: dict | None = None
-    predict: bool = False
+    split: dict | None = setting(None, Split(("train", "test", "val")), "--split")
+    predict: bool = setting(False, Flag())
 
     def validate(self) -> None:
-        for nm, lo, hi in (("tile_w", 16, 32768), ("tile_h", 16, 32768), ("n_sources", 1, 64), ("sample_px", 1, 256),
-                           ("margin_intervals", 0, 1000)):
-            v = getattr(self, nm)
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise WhugenError(f"{nm} must be an integer in [{lo}, {hi}], got {v!r}")
-        for nm in ("min_share", "min_valid"):
-            v = getattr(self, nm)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
-                raise WhugenError(f"{nm} must be a share in [0, 1], got {v!r}")
+        check_fields(self)
 
 
 class RigSet:
@@ -349,6 +342,7 @@ def crop_omvs(fullsize, out, cfg: OmvsConfig | None = None, *, executor: Executo
     if same_or_nested(fullsize, out):
         raise WhugenError(f"{out}: the OMVS set must not be the full-size set {fullsize} or lie inside it")
     rs = RigSet(fullsize)
+    split_against(cfg.split, [r["id"] for r in rs.regions])
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     with step_folder(out, "crop") as out:
         if cfg.predict:

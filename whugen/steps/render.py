@@ -33,10 +33,14 @@ from ..formats.atomic import (atomic_write_bytes, atomic_write_text, copy_task_c
                               sweep_temporaries)
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
 from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
+from ..formats.facelayer import FaceLayer, pack_instances
 from ..formats.png import default_threads
-from ..render.layers import LAYER_FILES, FaceLayer, layer_folders, parse_layers
+from ..render import RENDERERS
+from ..render.filtering import FILTERS
+from ..render.layers import LAYER_FILES, layer_folders, parse_layers
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
+from ..settings import Flag, Int, Ints, Num, OneOf, check_fields, setting
 
 
 LENS_MODES = ("pinhole", "distorted")
@@ -48,24 +52,24 @@ BYTES_PER_PIXEL = 28
 
 @dataclass
 class RenderSettings:
-    renderer: str = "raster"
-    antialias: int = 1
-    depth_interval_m: float = 0.1
-    background_rgb: tuple[int, int, int] = (0, 0, 0)
-    n_views: int = 5
+    renderer: str = setting("raster", OneOf(*RENDERERS), "the renderer")
+    antialias: int = setting(1, Int(1, 8), "antialias")
+    depth_interval_m: float = setting(0.1, Num(*INTERVAL_RANGE_M, unit="m"), "the depth interval")
+    background_rgb: tuple[int, int, int] = setting((0, 0, 0), Ints(3, 0, 255), "the background")
+    n_views: int = setting(5, Int(2, 64), "the views per reference of viewpair.txt")
     #: extra ground truth: semantic, instance, normals (written per frame) and visibility (made by crop and
     #: stereo); see whugen.render.layers
     layers: tuple[str, ...] = ()
     #: depths beyond this (m) are sky: invalid, background colour (None: no limit)
-    far_m: float | None = None
+    far_m: float | None = setting(None, Num(0, None, lo_open=True, unit="m", none=True), "the far limit")
     #: a folder of the real photos of a camera source's cameras: the set's images, undistorted to its pinholes
     photos: str | None = None
     #: also write each frame's float32 depth (DepthsFloat/<name>.exr); None: on for flights that are not
     #: straight nadir strips (given cameras, turns, crab, noise), whose stereo pairs are rectified from it
-    float_depth: bool | None = None
+    float_depth: bool | None = setting(None, Flag(none=True), "float depth")
     #: "pinhole": the WHU set's pinholes (distorted sources undistorted); "distorted": images, depth and layers
     #: in each source camera's own distorted pixel grid, its lens in Cams/<name>.lens.json
-    lens: str = "pinhole"
+    lens: str = setting("pinhole", OneOf(*LENS_MODES), "the lens output")
     #: the camera's sensor (whugen.render.sensor.SensorConfig fields: exposure, vignetting, blur, noise, JPEG)
     #: and haze by distance (HazeConfig: beta_per_km, rgb); None: exact images
     sensor: dict | None = None
@@ -75,30 +79,13 @@ class RenderSettings:
     #: "area": textures integrated over each pixel's footprint and edge pixels mixed from their sub-pixel
     #: coverage (what a camera records); "point": one lookup at each pixel centre (whugen's images before
     #: filtering). The points renderer always point-samples; depth and layers are exact either way.
-    texture_filter: str = "area"
+    texture_filter: str = setting("area", OneOf(*FILTERS), "the texture filter")
 
     def validate(self) -> None:
-        from ..render import RENDERERS
         self.layers = parse_layers(self.layers)
         if self.layers and self.renderer == "points":
             raise WhugenError("layers need a mesh renderer (--renderer raster or raycast): points carry no faces")
-        if self.renderer not in RENDERERS:
-            raise WhugenError(f"unknown renderer {self.renderer!r} (choose from {', '.join(RENDERERS)})")
-        if isinstance(self.antialias, bool) or not isinstance(self.antialias, int) or not 1 <= self.antialias <= 8:
-            raise WhugenError(f"antialias must be an integer in [1, 8], got {self.antialias}")
-        from ..render.filtering import check_filter
-        check_filter(self.texture_filter)
-        lo, hi = INTERVAL_RANGE_M
-        iv = self.depth_interval_m
-        if isinstance(iv, bool) or not isinstance(iv, (int, float)) or not math.isfinite(iv) or not lo <= iv <= hi:
-            raise WhugenError(f"the depth interval must be a number in [{lo:g}, {hi:g}] m, got {iv}")
-        bg = self.background_rgb
-        if len(bg) != 3 or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in bg):
-            raise WhugenError(f"the background must be three integers in [0, 255], got {bg}")
-        fm = self.far_m
-        if fm is not None and (isinstance(fm, bool) or not isinstance(fm, (int, float)) or not math.isfinite(fm)
-                               or not fm > 0):
-            raise WhugenError(f"the far limit must be a positive number of metres, got {fm}")
+        check_fields(self)
         from ..render.sensor import HazeConfig, SensorConfig
         SensorConfig.of(self.sensor)
         HazeConfig.of(self.haze)
@@ -110,12 +97,6 @@ class RenderSettings:
             if self.renderer == "points" or self.photos is not None:
                 raise WhugenError("lighting needs a mesh renderer and rendered images (not --renderer points or "
                                   "--photos)")
-        if self.lens not in LENS_MODES:
-            raise WhugenError(f"unknown lens output {self.lens!r} (choose from {', '.join(LENS_MODES)})")
-        if self.float_depth is not None and not isinstance(self.float_depth, bool):
-            raise WhugenError(f"float depth must be true or false, got {self.float_depth!r}")
-        if isinstance(self.n_views, bool) or not isinstance(self.n_views, int) or not 2 <= self.n_views <= 64:
-            raise WhugenError(f"viewpair.txt needs 2 to 64 views per reference, got {self.n_views}")
 
 
 def available_memory_bytes() -> int | None:
@@ -171,7 +152,6 @@ def instance_rgb16(semantic: np.ndarray, instance: np.ndarray, out: np.ndarray |
     """The Instances/ PNG: 16-bit RGB of (class, instance id >> 16, instance id & 0xFFFF) (into ``out``, a
     buffer kept from frame to frame, when it has the shape), as a big-endian ('>u2') view: PNG's own byte
     order, which the encoder takes without a copy."""
-    from ..render.layers import pack_instances
     if out is None or out.shape != semantic.shape + (3,) or out.dtype != np.uint16:
         out = np.empty(semantic.shape + (3,), np.uint16)
     pack_instances(np.ascontiguousarray(semantic), np.ascontiguousarray(instance), out, True)
@@ -201,7 +181,6 @@ def _encode_layers(fr, paths, bufs=None) -> dict:
     taken in its own thread, for the packed instances)."""
     from ..formats.images import encode_png
     from ..formats.png import encode_instances_png
-    from ..render.layers import FaceLayer
     work = {}
     if "normals" in fr.layers:      # first: the largest file, written while the others still encode
         work[paths["normals"]] = _exr_work(fr.layers["normals"], paths["normals"])

@@ -50,7 +50,9 @@ from ..formats.images import (DEPTH_SCALE, depth_u16_to_m, encode_x64_png, write
 from ..render.layers import layer_folders
 from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
 from ..formats.png import default_threads
+from ..flight import MAX_SIDE_PX
 from ..parallel import ExecutorConfig, run_tasks, thread_map
+from ..settings import Flag, Int, Num, OneOf, Split, check_fields, setting, split_against
 from ..dataset.fullset import FullSet
 
 #: arrays kept from one pair (or frame) to the next, per thread
@@ -65,33 +67,21 @@ PAIR_MODES = ("strip", "overlap")
 
 @dataclass
 class StereoConfig:
-    tile_w: int = 768
-    tile_h: int = 384
-    stride_x: int | None = None
-    stride_y: int | None = None
+    tile_w: int = setting(768, Int(1, MAX_SIDE_PX), "the tile width")
+    tile_h: int = setting(384, Int(1, MAX_SIDE_PX), "the tile height")
+    stride_x: int | None = setting(None, Int(1, MAX_SIDE_PX, none=True))
+    stride_y: int | None = setting(None, Int(1, MAX_SIDE_PX, none=True))
     #: keep (d - s) at least this far from 0 and from 256 (pixels)
-    margin_px: float = 1.0
-    split: dict | None = None
-    full_maps: bool = True
+    margin_px: float = setting(1.0, Num(0, 64, hi_open=True, unit="px"), "the margin")
+    split: dict | None = setting(None, Split(), "--split")
+    full_maps: bool = setting(True, Flag(), "full maps")
     #: "strip": adjacent images of each strip; "overlap": every pair that overlaps by min_overlap or more
-    pairs: str = "strip"
+    pairs: str = setting("strip", OneOf(*PAIR_MODES), "the pair selection")
     #: the least share of the left image the right one must see (on the ground plane) for a pair
-    min_overlap: float = 0.3
+    min_overlap: float = setting(0.3, Num(0, 1, lo_open=True), "the least overlap")
 
     def validate(self):
-        if self.pairs not in PAIR_MODES:
-            raise WhugenError(f"unknown pair selection {self.pairs!r} (choose from {', '.join(PAIR_MODES)})")
-        mo = self.min_overlap
-        if isinstance(mo, bool) or not isinstance(mo, (int, float)) or not (math.isfinite(mo) and 0 < mo <= 1):
-            raise WhugenError(f"the least overlap must be a share in (0, 1], got {mo}")
-        if self.tile_w <= 0 or self.tile_h <= 0:
-            raise WhugenError(f"tile size must be positive, got {self.tile_w} x {self.tile_h}")
-        for nm in ("stride_x", "stride_y"):
-            v = getattr(self, nm)
-            if v is not None and v <= 0:
-                raise WhugenError(f"{nm} must be > 0, got {v}")
-        if not (isinstance(self.margin_px, (int, float)) and math.isfinite(self.margin_px) and 0 <= self.margin_px < 64):
-            raise WhugenError(f"margin must be in [0, 64) px, got {self.margin_px}")
+        check_fields(self)
 
 
 def epipolar_baseline(left, right) -> float:
@@ -475,6 +465,7 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
         raise WhugenError(f"{out}: the stereo set must not be the full-size set {fullsize} or lie inside it "
                           "(or hold it): choose another output folder")
     fs = FullSet.open(fullsize)
+    split_against(cfg.split, [r["id"] for r in fs.regions])
     units, small = plan_units(fs, cfg)
     if not units:
         raise WhugenError(f"{fullsize}: no pair of images to make" + (
