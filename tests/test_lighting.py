@@ -214,8 +214,8 @@ def test_lit_renders_are_the_same_bytes_on_every_executor(tmp_path, small_town, 
 
 
 @pytest.mark.parametrize("bad,msg", [
-    ({"sun_elevation_deg": -5.0}, "below the horizon"),
-    ({"sun_elevation_deg": 0.0}, "below the horizon"),
+    ({"sun_elevation_deg": -5.0}, r"in \(0, 90\] \(degrees above the horizon\), got"),
+    ({"sun_elevation_deg": 0.0}, r"in \(0, 90\] \(degrees above the horizon\), got"),
     ({"sun_elevation_deg": 95.0}, r"in \(0, 90\]"),
     ({"ambient": 1.5}, r"ambient must be a number in \[0, 1\]"),
     ({"sun_azimuth_deg": float("nan")}, "sun_azimuth_deg must be a number"),
@@ -233,7 +233,7 @@ def test_the_sun_on_the_command_line_and_in_a_recipe(tmp_path):
     r = subprocess.run([sys.executable, "-m", "whugen", "render", "--strips", "1", "-o", str(tmp_path / "x"),
                         "--sun", "120,-3"], capture_output=True, text=True)
     errs = [ln for ln in r.stderr.splitlines() if ln.startswith("whugen: error:")]
-    assert r.returncode == 2 and len(errs) == 1 and "below the horizon" in errs[0]
+    assert r.returncode == 2 and len(errs) == 1 and "degrees above the horizon" in errs[0]
     from whugen.recipe import load_recipe
     rp = tmp_path / "r.yaml"
     rp.write_text("seed: 1\nscene: {synth: {size_x_m: 150, size_y_m: 150}}\nlighting: {sun_elevation_deg: 30}\n")
@@ -241,7 +241,7 @@ def test_the_sun_on_the_command_line_and_in_a_recipe(tmp_path):
     rp.write_text("seed: 1\nscene: {synth: {size_x_m: 150, size_y_m: 150}}\nlighting: none\n")
     assert load_recipe(rp).render.lighting is None
     rp.write_text("seed: 1\nscene: {synth: {size_x_m: 150, size_y_m: 150}}\nlighting: {sun_elevation_deg: -1}\n")
-    with pytest.raises(WhugenError, match="below the horizon"):
+    with pytest.raises(WhugenError, match="degrees above the horizon"):
         load_recipe(rp)
 
 

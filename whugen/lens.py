@@ -48,6 +48,8 @@ class BrownLens:
         for k in COEFFS:        # numbers, or the words of a camera file
             v = getattr(self, k)
             try:
+                if isinstance(v, bool):
+                    raise TypeError
                 object.__setattr__(self, k, float(v))
             except (TypeError, ValueError):
                 fail(f"lens coefficient {k}", "a number", v)

@@ -39,7 +39,7 @@ import numba as nb
 import numpy as np
 
 from .. import WhugenError
-from ..settings import Flag, Num, Text, check_fields, is_number, known_keys, setting
+from ..settings import Flag, Num, Text, check_fields, known_keys, setting
 
 #: hits this close to the point (metres along the ray) are its own surface
 SHADOW_EPS_M = 0.01
@@ -69,10 +69,6 @@ class LightingConfig:
     lon_deg: float | None = setting(None, Num(-180.0, 180.0, none=True))
 
     def validate(self) -> "LightingConfig":
-        el = self.sun_elevation_deg
-        if is_number(el) and el <= 0:
-            raise WhugenError(f"lighting.sun_elevation_deg must be in (0, 90]: a sun at {el:g} degrees is below the "
-                              "horizon")
         check_fields(self, "lighting.")
         if self.datetime_utc is not None:
             _parse_time(self.datetime_utc)
