@@ -91,6 +91,8 @@ def decoders():
     import imagecodecs
     return {
         "whugen": lambda b: decode_png_rows(b, threads=1),
+        "whugen, not verifying (the decoder before its CRC and Adler-32 checks)":
+            lambda b: decode_png_rows(b, threads=1, idat_crc=False, adler=False),
         "whugen, into a kept array": lambda b: decode_png_rows(b, threads=1, out=kept_output(b)),
         "opencv": lambda b: cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_UNCHANGED),
         "imagecodecs libpng": lambda b: imagecodecs.png_decode(b),

@@ -13,7 +13,7 @@ AREA = (-300.0, -300.0, 300.0, 300.0)
 
 
 def test_serpentine_turns_return_strips_and_keeps_names_and_pairs():
-    from whugen.steps.render import format_viewpair
+    from whugen.flight import format_viewpair
     straight = plan_flight(FlightConfig(strips=3, images_per_strip=4), AREA, 0.0)
     serp = plan_flight(FlightConfig(strips=3, images_per_strip=4, serpentine=True), AREA, 0.0)
     assert [im.name for im in serp.images] == [im.name for im in straight.images]

@@ -95,6 +95,8 @@ def plan_from_cameras(source, scene_bounds_xy, ground_z_m: float, origin=(0.0, 0
     if kind == "plan":
         return FlightPlan.load(source)
     kind, lcs, photos = read_cameras(source, origin)
+    if not lcs:
+        raise WhugenError(f"{source}: no cameras in it (an empty {kind} camera source)")
     if len({p for p in photos}) != len(photos):
         raise WhugenError(f"{source}: two cameras have the same photo name")
     for lc, photo in zip(lcs, photos):

@@ -16,7 +16,7 @@ import yaml
 
 from . import WhugenError
 from .camera import Camera
-from .formats.atomic import atomic_write_bytes, atomic_write_text
+from .formats.atomic import atomic_write_bytes, atomic_write_text, read_text
 from .settings import Area, Flag, Int, Num, OneOf, check_fields, setting
 
 
@@ -270,9 +270,10 @@ class FlightPlan:
     @classmethod
     def load(cls, path) -> "FlightPlan":
         path = Path(path)
+        text = read_text(path, "flight plan")
         try:
-            d = yaml.load(path.read_text(), Loader=_LOADER)
-        except (OSError, yaml.YAMLError) as e:
+            d = yaml.load(text, Loader=_LOADER)
+        except yaml.YAMLError as e:
             raise WhugenError(f"{path}: cannot read flight plan: {str(e).splitlines()[0]}") from None
         try:
             return cls.load_dict(d)
@@ -516,3 +517,29 @@ def plot_plan(plan: FlightPlan, path, height_map=None, height_extent=None, label
     fig.savefig(buf, format="png", bbox_inches="tight")
     plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+def format_orientations(plan: FlightPlan) -> str:
+    """orientations.txt: a line per image: name, Xs Ys Zs (m), phi omega kappa (degrees), the nine entries of Rwc."""
+    lines = ["# name Xs_m Ys_m Zs_m phi_deg omega_deg kappa_deg r11 r12 r13 r21 r22 r23 r31 r32 r33 "
+             "(Rwc camera-to-world, XrightYup; R = R_Y(phi) R_X(omega) R_Z(kappa))"]
+    for im in plan.images:
+        cam = plan.camera(im)
+        ang = [math.degrees(a) for a in cam.angles()]
+        vals = list(cam.C_world) + ang + list(cam.Rwc.ravel())
+        lines.append(im.name + " " + " ".join(repr(float(v)) for v in vals))
+    return "\n".join(lines) + "\n"
+
+
+def format_viewpair(plan: FlightPlan, n_views: int = 5) -> str:
+    """N, K, then per reference K 'name score' pairs: the reference first with score 0, then sources."""
+    k = min(n_views, len(plan.images))
+    out = [str(len(plan.images)), str(k)]
+    for im in plan.images:
+        srcs = plan.view_selection(im.name, k - 1)
+        while len(srcs) < k - 1:      # too few overlapping images: pad with the nearest ones
+            rest = sorted((math.dist(im.C_world, o.C_world), o.name) for o in plan.images
+                          if o.name != im.name and o.name not in {s for s, _ in srcs})
+            srcs.append((rest[0][1], 0.0))
+        out.append(" ".join([f"{im.name} 0"] + [f"{s} {sc:.4f}" for s, sc in srcs]))
+    return "\n".join(out) + "\n"

@@ -90,7 +90,7 @@ class StepRecord:
         cut short by a crash is ignored)."""
         found = {}
         try:
-            lines = self.journal_path.read_text().splitlines()
+            lines = self.journal_path.read_text(encoding="utf-8", errors="replace").splitlines()      # a damaged line: redone
         except FileNotFoundError:
             return found
         for ln in lines:
@@ -181,6 +181,49 @@ class StepRecord:
         return path
 
 
+def content_digests(folder, rels) -> dict[str, str]:
+    """``rel -> sha256`` of files of ``folder`` (the step that wrote it knows them): from its journal, and
+    its manifest, where they still describe the file on disk (the same size, and not written after the
+    record was: a file changed by hand since is caught by its time), hashed from the file otherwise. A
+    re-render journals every frame it makes again, so a frame remade since the manifest is known by its
+    new content; a missing file is a one-line error naming it."""
+    folder = Path(folder)
+    known: dict[str, tuple[int, str, int]] = {}      # rel -> (size, sha256, the record's mtime_ns)
+    mp = folder / MANIFEST
+    try:
+        doc = json.loads(mp.read_text())
+        t = mp.stat().st_mtime_ns
+        for rel, e in doc.get("files", {}).items():
+            if isinstance(e, dict) and isinstance(e.get("size"), int) and isinstance(e.get("sha256"), str):
+                known[rel] = (e["size"], e["sha256"], t)
+    except (OSError, ValueError, AttributeError):
+        pass
+    jp = folder / JOURNAL
+    if jp.is_file():
+        t = jp.stat().st_mtime_ns
+        for files in StepRecord(folder, "").entries().values():
+            for rel, (size, sha) in files.items():
+                known[rel] = (size, sha, t)
+    out = {}
+    for rel in rels:
+        p = folder / rel
+        try:
+            st = p.stat()
+        except OSError:
+            raise WhugenError(f"{p}: missing (the set is incomplete)") from None
+        k = known.get(rel)
+        out[rel] = k[1] if k and k[0] == st.st_size and st.st_mtime_ns <= k[2] else file_digest(p)[1]
+    return out
+
+
+def digest_of(files: dict[str, str]) -> str:
+    """One SHA-256 of a ``rel -> sha256`` map (the order of its keys does not matter)."""
+    h = hashlib.sha256()
+    for rel in sorted(files):
+        h.update(f"{rel}\0{files[rel]}\n".encode())
+    return h.hexdigest()
+
+
 def read_manifest(folder) -> dict:
     p = Path(folder) / MANIFEST
     try:
@@ -265,5 +308,11 @@ def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str
         return
     changed = [what for key, what in fields.items() if old.get(key) != new.get(key)]
     if changed:
-        raise WhugenError(f"{out}: already holds a {step} of another {' and '.join(changed)}; use --overwrite to "
-                          "make it again from these inputs, or another output folder")
+        detail = ""
+        a, b = old.get("source_files"), new.get("source_files")
+        if isinstance(a, dict) and isinstance(b, dict) and a != b:
+            diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+            detail = (f" (changed since: {', '.join(diff[:3])}" + (f" and {len(diff) - 3} more" if len(diff) > 3 else "")
+                      + ")")
+        raise WhugenError(f"{out}: already holds a {step} of another {' and '.join(changed)}{detail}; use --overwrite "
+                          "to make it again from these inputs, or another output folder")

@@ -32,6 +32,7 @@ from . import WhugenError
 from .steps.crop import CropConfig
 from .steps.stereo import StereoConfig
 from .flight import FlightConfig
+from .formats.atomic import read_text
 from .steps.render import RenderSettings
 from .scene.synth import SynthConfig, check_config
 from .settings import known_keys
@@ -196,13 +197,15 @@ def load_recipe(path) -> Recipe:
     path = Path(path)
     if not path.exists() and (PACKAGE_RECIPES / path.name).exists() and path.parent == Path("."):
         path = PACKAGE_RECIPES / path.name
+    text = read_text(path, "recipe")
     try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as e:
-        raise WhugenError(f"{path}: cannot read recipe: {e.strerror or e}") from None
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise WhugenError(f"{path}: not valid YAML: {str(e).splitlines()[0]}") from None
-    return parse_recipe(data or {}, str(path))
+    if data is None:
+        raise WhugenError(f"{path}: the recipe is empty (to run the defaults, say so: `seed: 0`, or use "
+                          "recipes/demo.yaml)")
+    return parse_recipe(data, str(path))
 
 
 def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, executor=None,
@@ -217,7 +220,7 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, e
 
     executor = executor or ExecutorConfig(jobs=jobs or recipe.jobs)
     executor.validate()
-    with step_folder(out, "run") as out:
+    with step_folder(out, "run", "run", overwrite) as out:
         return _run_locked(recipe, out, executor, progress, overwrite)
 
 

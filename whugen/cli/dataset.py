@@ -56,7 +56,9 @@ def crop(ctx, fullsize, output, views, tile_size, stride, pairs, depth_range, fi
             say(f"{output}: " + "; ".join(f"{s}: {len(v['areas'])} areas, {v['crops']} crops"
                                           for s, v in res["splits"].items())
                 + (f"; {len(res['skipped_crops'])} crops without enough depth not written" if res["skipped_crops"]
-                   else ""))
+                   else "")
+                + (f"; {len(res['areas_without_pairs'])} areas without view pairs left out of index.txt "
+                   f"({', '.join(res['areas_without_pairs'][:4])})" if res.get("areas_without_pairs") else ""))
         else:
             say(f"{output}: {res['frames']} frames in the predict layout" + (f", DSM {res['dsm']}" if res["dsm"] else ""))
         return
@@ -102,7 +104,9 @@ def stereo(fullsize, output, tile_size, stride, split, pairs, min_overlap, jobs,
     say(f"{output}: {res['pairs']} pairs, {res['tiles']} tiles, {res['dropped_pixels']} pixels outside "
         f"(0, 256) dropped; {res['skipped']} pairs already complete"
         + (f"; {len(res['too_little_overlap'])} pairs overlap too little (stereo_report.json)"
-           if res.get("too_little_overlap") else ""))
+           if res.get("too_little_overlap") else "")
+        + (f"; {len(res['pairs_without_tiles'])} pairs gave no tile ({', '.join(res['pairs_without_tiles'][:4])})"
+           if res.get("pairs_without_tiles") else ""))
 
 
 @click.command("check")

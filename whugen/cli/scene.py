@@ -33,8 +33,9 @@ def scene():
               help="varied: every ground patch and building takes its material's tile turned and shifted at "
                    "random, so no texture repeats within tens of metres; default: the look's (aerial: varied, "
                    "flat: repeating).")
+@overwrite_opt
 @quiet_opt
-def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, look, materials, quiet):
+def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, look, materials, overwrite, quiet):
     """Build the procedural WHU-like town (deterministic by seed).
 
     With --tile (or --preset whu) the town is written region by region into a tiled store and never sits in
@@ -46,7 +47,7 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, lo
         size_x, size_y, tile_m = p["size_x_m"], p["size_y_m"], tile_m or p["tile_m"]
     cfg = SynthConfig(size_x_m=size_x or size_m, size_y_m=size_y or size_m, seed=seed, detail=detail,
                       look=look, materials=materials)
-    info = build_town(output, cfg, tile_m)
+    info = build_town(output, cfg, tile_m, overwrite)
     where = f"in {info['tiles']} tile pieces of {tile_m:g} m" if tile_m else f"bounds {info['bounds_xy']}"
     say(f"wrote {output}: {info['triangles']} triangles {where}, ground {info['ground_z_m']:.2f} m, seed {seed}")
 

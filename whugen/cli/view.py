@@ -6,6 +6,10 @@ import click
 from .options import load_scene, say
 
 
+#: the largest window or screenshot side (VTK's off-screen buffers beyond it fail inside the library)
+MAX_WINDOW_PX = 8192
+
+
 @click.command("view")
 @click.argument("scene_dir", type=click.Path(exists=True, file_okay=False), required=False)
 @click.option("--plan", "plan_file", type=click.Path(exists=True, dir_okay=False), default=None,
@@ -22,7 +26,8 @@ from .options import load_scene, say
 @click.option("--from", "from_name", default=None, metavar="NAME", help="Look through planned camera NAME.")
 @click.option("--screenshot", type=click.Path(dir_okay=False), default=None,
               help="Render off-screen into this PNG instead of opening a window (no display needed).")
-@click.option("--size", "window_size", type=(int, int), default=(1280, 900), show_default=True, metavar="W H")
+@click.option("--size", "window_size", type=(int, int), default=(1280, 900), show_default=True, metavar="W H",
+              help=f"Window or screenshot size, pixels (16 to {MAX_WINDOW_PX} a side).")
 def view(scene_dir, plan_file, fullsize, mvs, unit, frames, stride, from_name, screenshot, window_size):
     """Look at a scene, a flight and a set's depths in 3D (pyvista: pip install 'whugen[view]')."""
     from pathlib import Path
@@ -31,6 +36,9 @@ def view(scene_dir, plan_file, fullsize, mvs, unit, frames, stride, from_name, s
     from ..flight import FlightPlan
     from ..view import build, require_pyvista, screenshot as shoot
 
+    from ..settings import Int
+    for side in window_size:                # VTK aborts the process on a window it cannot allocate
+        Int(16, MAX_WINDOW_PX)(side, "--size")
     require_pyvista()
     if scene_dir is None and fullsize is None and mvs is None:
         raise WhugenError("whugen view needs a scene folder, --set FULLSIZE or --mvs MVS --unit NAME")

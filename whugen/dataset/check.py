@@ -300,6 +300,77 @@ def _check_float_depths(rep, path: Path, names, max_frames: int = 4) -> None:
             "; ".join(([f"{len(missing)} missing ({', '.join(missing[:3])})"] if missing else []) + bad[:3]))
 
 
+#: orientations.txt against the camera files: the projection centre (m) and the rotation's entries
+ORIENTATION_TOL_M = 1e-3
+ORIENTATION_TOL_R = 1e-6
+
+
+def _check_sources(rep, path: Path, pairs: dict, k: int) -> None:
+    """viewpair.txt's source lists against the flight plan's view selection (what the render wrote): a line
+    deleted, a source swapped or another order all fail. A set without its plan (not rendered by whugen)
+    is judged on its names alone."""
+    if not (path / "plan.yaml").is_file():
+        return
+    from ..flight import FlightPlan, format_viewpair
+    try:
+        plan = FlightPlan.load(path / "plan.yaml")
+    except WhugenError as e:
+        rep.add("viewpair.txt: the sources are the plan's view selection", False, str(e))
+        return
+    want = {}
+    for ln in format_viewpair(plan, k).split("\n")[2:]:
+        tok = ln.split()
+        if tok:
+            want[tok[0]] = [tok[2 * j] for j in range(1, len(tok) // 2)]
+    bad = [f"{r}: {pairs.get(r)} (the plan's: {srcs})" for r, srcs in want.items() if pairs.get(r) != srcs]
+    bad += [f"{r}: not a planned image" for r in pairs if r not in want]
+    rep.add("viewpair.txt: the sources are the plan's view selection", not bad,
+            f"{len(want)} references" if not bad else "; ".join(bad[:3]) + (f" and {len(bad) - 3} more" if len(bad) > 3 else ""))
+
+
+def _check_orientations(rep, path: Path, cams: dict) -> None:
+    """orientations.txt (name, Xs Ys Zs, phi omega kappa in degrees, the nine entries of Rwc) against the
+    camera files, line by line: every frame once, its centre and rotation the camera file's, its angles its
+    rotation's."""
+    from ..camera import rotation_from_angles
+    p = path / "orientations.txt"
+    label = "orientations.txt agrees with the camera files"
+    try:
+        lines = [ln for ln in p.read_text(encoding="utf-8").splitlines() if ln.strip() and not ln.startswith("#")]
+    except FileNotFoundError:
+        rep.add(label, False, f"{p} is missing")
+        return
+    except (OSError, UnicodeDecodeError) as e:
+        rep.add(label, False, f"{p}: unreadable ({e})")
+        return
+    bad, seen = [], set()
+    for i, ln in enumerate(lines, 1):
+        tok = ln.split()
+        try:
+            name, vals = tok[0], np.array([float(t) for t in tok[1:]])
+            if vals.shape != (15,) or not np.isfinite(vals).all():
+                raise ValueError
+        except (ValueError, IndexError):
+            bad.append(f"line {i}: not 'name' and 15 numbers")
+            continue
+        if name in seen or name not in cams:
+            bad.append(f"{name}: " + ("listed twice" if name in seen else "no camera file"))
+            continue
+        seen.add(name)
+        cam = cams[name].camera
+        C, ang, R = vals[:3], np.radians(vals[3:6]), vals[6:].reshape(3, 3)
+        if np.abs(C - cam.C_world).max() > ORIENTATION_TOL_M:
+            bad.append(f"{name}: centre {np.round(C, 3).tolist()} m, the camera file's "
+                       f"{np.round(cam.C_world, 3).tolist()}")
+        elif np.abs(R - cam.Rwc).max() > ORIENTATION_TOL_R:
+            bad.append(f"{name}: its rotation is not the camera file's")
+        elif np.abs(rotation_from_angles(*ang) - R).max() > ORIENTATION_TOL_R:
+            bad.append(f"{name}: phi omega kappa do not give its rotation")
+    bad += [f"{n}: no line" for n in sorted(set(cams) - seen)]
+    rep.add(label, not bad, f"{len(seen)} frames" if not bad else
+            f"{p}: " + "; ".join(bad[:3]) + (f" and {len(bad) - 3} more" if len(bad) > 3 else ""))
+
+
 def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     stems = {sub: {p.stem for p in (path / sub).glob(f"*{ext}") if not p.name.startswith(".")}
              for sub, ext in (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png"))}
@@ -354,6 +425,8 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     except (ValueError, IndexError) as e:
         rep.add("viewpair.txt", False, f"{path / 'viewpair.txt'}: {e}")
         return
+    _check_sources(rep, path, pairs, k)
+    _check_orientations(rep, path, cams)
     tally = GeometryTally()
     imgs, deps = {}, {}
     lenses = _lens_cameras(rep, path, cams)

@@ -12,6 +12,7 @@ import numpy as np
 from .. import WhugenError
 from ..formats.camfile import CamFile, read_camfile
 from ..formats.images import depth_u16_to_m, read_png_window
+from ..manifest import content_digests, digest_of
 
 NAME_RE = re.compile(r"^(\d{3})_(\d+)$")
 
@@ -108,12 +109,21 @@ class FullSet:
                     raise WhugenError(f"{p}: not a {want} PNG (bit depth {bits}, colour type {colour})")
 
     def identity(self) -> str:
-        """A digest of what the set holds (every camera file), so folders cut from it remember their source."""
-        import hashlib
-        h = hashlib.sha256()
-        for n in self.names:
-            h.update(n.encode() + b"\0" + (self.root / "Cams" / f"{n}.txt").read_bytes() + b"\0")
-        return h.hexdigest()
+        """A digest of what the set holds (every file a cut reads, by content: :meth:`source_files`), so
+        folders cut from it remember their source and refuse a set made again with other images."""
+        return digest_of(self.source_files)
+
+    @cached_property
+    def source_files(self) -> dict[str, str]:
+        """``rel -> sha256`` of every frame's camera file, image and depth, and of its float depth and
+        layers where the set has them: from the render's journal and manifest where they still describe
+        the files (:func:`whugen.manifest.content_digests`), hashed otherwise."""
+        subs = [("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png")]
+        subs += [(d, ext) for d, ext in (("DepthsFloat", ".exr"), ("Semantic", ".png"), ("Instances", ".png"),
+                                         ("Normals", ".exr")) if (self.root / d).is_dir()]
+        rels = [f"{d}/{n}{ext}" for n in self.names for d, ext in subs if (self.root / d / f"{n}{ext}").is_file()
+                or d in ("Cams", "Images", "Depths")]
+        return content_digests(self.root, rels)
 
     def camfile(self, name) -> CamFile:
         return self._camfiles[name]

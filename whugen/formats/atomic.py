@@ -341,9 +341,85 @@ class FolderLock:
         return False
 
 
+def read_text(path, what: str) -> str:
+    """A text file's contents (UTF-8), or a one-line error naming the file: one that cannot be read, or
+    whose bytes are not UTF-8 text (a binary file given where a text file belongs)."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot read the {what}: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise WhugenError(f"{path}: not a {what}: byte 0x{e.object[e.start]:02x} at offset {e.start} is not "
+                          "UTF-8 text") from None
+
+
+#: what each kind of output folder is called, and the record that says a folder holds one (the first found
+#: wins: an import writes scene.json too, a WHU-OMVS crop a crop.json with its layout)
+FOLDER_KINDS = {
+    "import": ("import.json", "scene imported by `whugen scene import`"),
+    "render": ("render.json", "full-size set (`whugen render`)"),
+    "crop": ("crop.json", "multi-view set (`whugen crop`)"),
+    "omvs": ("crop.json", "WHU-OMVS set (`whugen crop --layout omvs`)"),
+    "stereo": ("stereo.json", "stereo set (`whugen stereo`)"),
+    "sample": ("sample.json", "point set (`whugen sample`)"),
+    "fuse": ("fuse.json", "fused DSM (`whugen fuse`)"),
+    "run": ("run_summary.json", "recipe run (`whugen run`)"),
+    "scene": ("scene.json", "scene (`whugen scene synth`)"),
+}
+
+
+def folder_kind(path) -> str | None:
+    """The kind of output a folder holds (a key of :data:`FOLDER_KINDS`), from its record; None for a folder
+    whugen has not written into."""
+    import json
+    path = Path(path)
+    for kind, (record, _) in FOLDER_KINDS.items():
+        p = path / record
+        if kind == "omvs" or not p.is_file():
+            continue
+        if kind == "crop":
+            try:
+                layout = json.loads(p.read_text()).get("layout", "whu")
+            except (OSError, ValueError, AttributeError):
+                layout = "whu"
+            return "omvs" if str(layout).startswith("omvs") else "crop"
+        return kind
+    return None
+
+
+def claim_folder(out: Path, kind: str, overwrite: bool = False) -> None:
+    """Refuse, in one line, a folder that holds another kind of output than ``kind``; with ``overwrite`` empty
+    it instead (what it holds is replaced, as ``--overwrite`` says): two kinds of output in one folder would
+    mix their files and records, and `whugen check` would check whichever wrote last."""
+    have = folder_kind(out)
+    if have is None or have == kind:
+        return
+    if not overwrite:
+        raise WhugenError(f"{out}: holds a {FOLDER_KINDS[have][1]} ({FOLDER_KINDS[have][0]}), not a "
+                          f"{FOLDER_KINDS[kind][1].split(' (')[0]}; choose another folder, or --overwrite to replace "
+                          "what it holds")
+    empty_folder(out)
+
+
+def empty_folder(out: Path) -> None:
+    """Remove everything in ``out`` but its lock (held by the caller)."""
+    import shutil
+    for entry in sorted(Path(out).iterdir()):
+        if entry.name == LOCK_NAME:
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+
+
 @contextlib.contextmanager
-def step_folder(path, step: str):
-    """Create ``path``, prove it writable and hold its lock for the block: ``with step_folder(out, "crop") as out:``."""
+def step_folder(path, step: str, kind: str | None = None, overwrite: bool = False):
+    """Create ``path``, prove it writable and hold its lock for the block: ``with step_folder(out, "crop") as out:``.
+    With ``kind``, the folder must hold nothing or that kind of output (:func:`claim_folder`)."""
     out = ensure_writable_dir(path)
     with FolderLock(out, step):
+        if kind is not None:
+            claim_folder(out, kind, overwrite)
         yield out

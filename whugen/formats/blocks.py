@@ -34,7 +34,18 @@ from ..lens import BrownLens, LensCamera
 from .atomic import atomic_write_text
 
 
-def _num(el, tag, path, where, default=None):
+def _num(el, tag, path, where, default=None, positive: bool = False, integer: bool = False):
+    """The number in ``el``'s ``<tag>`` (``default`` when it is absent), finite; with ``positive`` > 0, with
+    ``integer`` a whole number (an image size)."""
+    v = _number(el, tag, path, where, default)
+    if integer and not float(v).is_integer():
+        raise WhugenError(f"{path}: {where}: <{tag}> must be a whole number of pixels, got {v:g}")
+    if positive and not v > 0:
+        raise WhugenError(f"{path}: {where}: <{tag}> must be > 0, got {v:g}")
+    return v
+
+
+def _number(el, tag, path, where, default=None):
     node = el.find(tag)
     if node is None or node.text is None or not node.text.strip():
         if default is not None:
@@ -74,15 +85,15 @@ def read_blocks(path, origin=(0.0, 0.0, 0.0)) -> tuple[list[LensCamera], list[st
     for gi, g in enumerate(block.iter("Photogroup")):
         gname = (g.findtext("Name") or f"#{gi}").strip()
         where = f"photogroup {gname}"
-        w = int(_num(g, "ImageDimensions/Width", path, where))
-        h = int(_num(g, "ImageDimensions/Height", path, where))
+        w = int(_num(g, "ImageDimensions/Width", path, where, positive=True, integer=True))
+        h = int(_num(g, "ImageDimensions/Height", path, where, positive=True, integer=True))
         if not (w > 0 and h > 0):
             raise WhugenError(f"{path}: {where}: image size {w} x {h}")
         if g.find("FocalLengthPixels") is not None:
             f = _num(g, "FocalLengthPixels", path, where)
         else:
-            f_mm = _num(g, "FocalLength", path, where)
-            sensor = _num(g, "SensorSize", path, where)
+            f_mm = _num(g, "FocalLength", path, where, positive=True)
+            sensor = _num(g, "SensorSize", path, where, positive=True)
             f = f_mm / (sensor / max(w, h))
         if not f > 0:
             raise WhugenError(f"{path}: {where}: the focal length must be > 0, got {f}")
@@ -94,7 +105,7 @@ def read_blocks(path, origin=(0.0, 0.0, 0.0)) -> tuple[list[LensCamera], list[st
             raise WhugenError(f"{path}: {where}: CameraOrientation {orient} (whugen reads XRightYDown, the default)")
         if abs(_num(g, "Skew", path, where, 0.0)) > 1e-12:
             raise WhugenError(f"{path}: {where}: a skewed pixel grid (Skew != 0) is not supported")
-        aspect = _num(g, "AspectRatio", path, where, 1.0)
+        aspect = _num(g, "AspectRatio", path, where, 1.0, positive=True)
         if g.find("PrincipalPoint") is not None:
             x0 = _num(g, "PrincipalPoint/x", path, where) - 0.5
             y0 = _num(g, "PrincipalPoint/y", path, where) - 0.5

@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import WhugenError
 from ..camera import Camera
-from .atomic import atomic_write_text
+from .atomic import atomic_write_text, read_text
 
 
 #: DEPTH_INTERVAL may be chosen in this range (metres)
@@ -142,11 +142,7 @@ def parse_camfile(text: str, source: str = "<camera file>", name: str = "") -> C
 
 def read_camfile(path) -> CamFile:
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise WhugenError(f"{path}: cannot read camera file: {e.strerror or e}") from None
-    return parse_camfile(text, str(path), name=path.stem)
+    return parse_camfile(read_text(path, "camera file"), str(path), name=path.stem)
 
 
 @nb.njit(cache=True)

@@ -25,7 +25,7 @@ import numpy as np
 from .. import WhugenError
 from ..camera import Camera
 from ..lens import BrownLens, LensCamera
-from .atomic import atomic_write_bytes, atomic_write_text
+from .atomic import atomic_write_bytes, atomic_write_text, read_text
 
 #: model name -> (COLMAP model id, parameter names)
 MODELS = {
@@ -175,7 +175,7 @@ def _model_of(name_or_id, path, cid):
 
 def _read_cameras_txt(path) -> dict[int, ColmapCamera]:
     cams = {}
-    for ln_no, line in enumerate(Path(path).read_text().splitlines(), 1):
+    for ln_no, line in enumerate(read_text(path, "COLMAP cameras.txt").splitlines(), 1):
         tok = line.split()
         if not tok or tok[0].startswith("#"):
             continue
@@ -204,7 +204,7 @@ def _camera(cid, model, w, h, params, path) -> ColmapCamera:
 
 
 def _read_images_txt(path) -> list[ColmapImage]:
-    lines = [ln for ln in Path(path).read_text().splitlines() if not ln.startswith("#")]
+    lines = [ln for ln in read_text(path, "COLMAP images.txt").splitlines() if not ln.startswith("#")]
     imgs = []
     k = 0
     while k < len(lines):

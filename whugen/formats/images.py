@@ -278,6 +278,20 @@ def _decode_whole(path, data: np.ndarray) -> np.ndarray:
 OWN_DECODER_MAX_RGB_ROWS = 1024
 
 
+#: the files (path, device, inode, size, mtime) whose chunk CRCs this process has checked: a frame read window
+#: by window (a crop's tiles) has its whole IDAT's CRC computed once, at its first window; whugen replaces a
+#: file by renaming a new one over it (a new inode), so a file changed since is checked again
+_CRC_PASSED: set = set()
+
+
+def _file_key(path):
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (os.fspath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+
 def _read_any(path, data, rows=None, cols=None, out=None):
     """Rows x cols (None: all) of a PNG as stored (RGB order for colour): whugen's band decoder for
     whugen's own PNGs where the benchmark says it wins, libpng (imagecodecs) otherwise. ``out``: an array of
@@ -287,8 +301,14 @@ def _read_any(path, data, rows=None, cols=None, out=None):
     if not whole_rgb or out is not None:
         r0, r1 = rows if rows is not None else (0, None)
         c0, c1 = cols if cols is not None else (0, None)
+        key = _file_key(path)
         try:
-            return decode_png_rows(data, r0, r1, x0=c0, x1=c1, out=out)
+            img = decode_png_rows(data, r0, r1, x0=c0, x1=c1, out=out, idat_crc=key is None or key not in _CRC_PASSED)
+            if key is not None:
+                if len(_CRC_PASSED) >= 1 << 16:
+                    _CRC_PASSED.clear()
+                _CRC_PASSED.add(key)
+            return img
         except NotIndexed:
             pass
         except (ValueError, struct.error, zlib_error) as e:

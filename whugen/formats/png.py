@@ -502,8 +502,10 @@ class NotIndexed(Exception):
     """The PNG lacks whugen's band index (or it does not fit the file): read it with a general decoder."""
 
 
-def _parse(data) -> tuple[tuple, tuple, memoryview]:
-    """(IHDR fields, band index (band rows, offsets), IDAT data) of a PNG written by :func:`encode_png_fast`."""
+def _parse(data, idat_crc: bool = True) -> tuple[tuple, tuple, memoryview]:
+    """(IHDR fields, band index (band rows, offsets), IDAT data) of a PNG written by :func:`encode_png_fast`.
+    Every chunk's CRC is checked (the IDAT's too unless ``idat_crc`` is off: a caller that checked this
+    file's bytes already): ValueError for a damaged file."""
     mv = memoryview(data)
     if bytes(mv[:8]) != _SIG:
         raise NotIndexed
@@ -513,8 +515,11 @@ def _parse(data) -> tuple[tuple, tuple, memoryview]:
         length = int.from_bytes(mv[pos:pos + 4], "big")
         tag = bytes(mv[pos + 4:pos + 8])
         body = mv[pos + 8:pos + 8 + length]
-        if len(body) != length:
+        if len(body) != length or pos + 12 + length > n:
             raise NotIndexed
+        if (tag != b"IDAT" or idat_crc) and zlib_ng.crc32(body, zlib_ng.crc32(tag)) != \
+                int.from_bytes(mv[pos + 8 + length:pos + 12 + length], "big"):
+            raise ValueError(f"the CRC of chunk {tag.decode('latin-1')!r} does not match: the file is damaged")
         if tag == b"IHDR":
             ihdr = struct.unpack(">IIBBBBB", body)
         elif tag == INDEX_CHUNK:
@@ -534,14 +539,42 @@ def _parse(data) -> tuple[tuple, tuple, memoryview]:
     return ihdr, index, idat
 
 
+def crc_checked(data) -> None:
+    """Check the CRC of every chunk of a PNG's bytes (ValueError naming the chunk whose CRC fails; a file
+    cut short is ValueError too): what :func:`decode_png_rows` checks, for a caller that remembers it."""
+    mv = memoryview(data)
+    if bytes(mv[:8]) != _SIG:
+        raise ValueError("not a PNG file")
+    pos, n = 8, len(mv)
+    while pos + 12 <= n:
+        length = int.from_bytes(mv[pos:pos + 4], "big")
+        if pos + 12 + length > n:
+            break
+        tag = bytes(mv[pos + 4:pos + 8])
+        if zlib_ng.crc32(mv[pos + 8:pos + 8 + length], zlib_ng.crc32(tag)) != \
+                int.from_bytes(mv[pos + 8 + length:pos + 12 + length], "big"):
+            raise ValueError(f"the CRC of chunk {tag.decode('latin-1')!r} does not match: the file is damaged")
+        if tag == b"IEND":
+            return
+        pos += 12 + length
+    raise ValueError("the file is cut short (no IEND chunk)")
+
+
 def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | None = None,
-                    x0: int = 0, x1: int | None = None, out: np.ndarray | None = None) -> np.ndarray:
+                    x0: int = 0, x1: int | None = None, out: np.ndarray | None = None,
+                    idat_crc: bool = True, adler: bool = True) -> np.ndarray:
     """Rows [y0, y1) and columns [x0, x1) of a PNG written by :func:`encode_png_fast`: uint8 (rows, cols, 3)
     RGB (in RGB order) or uint16 (rows, cols). Only the bands that cover the rows are inflated, in
     parallel, and only the columns asked for are unfiltered. Raises :class:`NotIndexed` for a PNG without
     whugen's band index, and ValueError for a damaged one. ``out``: an array of the result's shape and
-    dtype (C-contiguous) to decode into, instead of a new one."""
-    (w, h, bits, colour, comp, filt_m, interlace), (band_rows, offsets), idat = _parse(data)
+    dtype (C-contiguous) to decode into, instead of a new one.
+
+    Nothing damaged decodes: every chunk's CRC is checked (the IDAT's unless ``idat_crc`` is off, for a
+    caller that checked these bytes before: :func:`crc_checked`), each band must inflate to exactly its
+    rows, and a decode of every band checks the zlib stream's Adler-32 too (the bands' own, combined;
+    ``adler`` off skips it: with ``idat_crc`` off too, the decoder as it was before it verified, for
+    bench/png.py)."""
+    (w, h, bits, colour, comp, filt_m, interlace), (band_rows, offsets), idat = _parse(data, idat_crc)
     kind = next((k for k, (b, c, _) in KINDS.items() if (b, c) == (bits, colour)), None)
     if kind is None or comp or filt_m or interlace:
         raise NotIndexed
@@ -574,6 +607,8 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
         f = _inflate_band(idat[offsets[k]:ends[k]], need).reshape(r1 - r0, row_bytes + 1)
         if f[0, 0] != 0 or (r1 - r0 > 1 and not (f[1:, 0] == 2).all()):
             raise NotIndexed        # other filters: not a file of this codec
+        if whole:
+            adlers[k] = zlib_ng.adler32(f)
         lo, hi = max(r0, y0), min(r1, y1)
         if kind == "grey16":
             _unfilter_band_u16(f, lo - r0, hi - r0, x0, x1, out[lo - y0:hi - y0])
@@ -581,6 +616,8 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
             _unfilter_band(f, lo - r0, hi - r0, x0 * bpp, x1 * bpp, out[lo - y0:hi - y0])
 
     ks = list(range(b0, b1))
+    whole = adler and b0 == 0 and b1 == nb      # every band inflated: the stream's Adler-32 can be checked
+    adlers = [0] * nb
     threads = default_threads() if threads is None else threads
     if threads > 1 and len(ks) >= MIN_BANDS_FOR_THREADS:
         with ThreadPoolExecutor(min(threads, len(ks))) as ex:
@@ -588,6 +625,12 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
     else:
         for k in ks:
             band(k)
+    if whole and nb:
+        total = adlers[0]
+        for k in range(1, nb):
+            total = _adler32_combine(total, adlers[k], (min(h, (k + 1) * band_rows) - k * band_rows) * (row_bytes + 1))
+        if total != int.from_bytes(idat[len(idat) - 4:], "big"):
+            raise ValueError("the zlib stream's Adler-32 does not match its data: the file is damaged")
     if kind == "rgb8":
         return out.reshape(y1 - y0, x1 - x0, 3)
     if kind == "rgb16":

@@ -158,6 +158,11 @@ def mesh_files(paths) -> list[Path]:
     return files
 
 
+#: no coordinate of a mesh vertex (after its transforms, up axis and scale) may be larger: geocentric and
+#: projected coordinates on Earth are below 2e7 m
+MAX_COORD_M = 1e8
+
+
 def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
                 class_table=None) -> Scene:
     """One Scene from mesh files (a folder stands for the mesh files in it). ``class_table``
@@ -181,6 +186,9 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
             V = V * scale
             if not np.isfinite(V).all():
                 raise WhugenError(f"{f}: the mesh has NaN or infinite vertices")
+            if len(V) and np.abs(V).max() > MAX_COORD_M:
+                raise WhugenError(f"{f}: vertex coordinates reach {np.abs(V).max():.3g} m, more than any coordinate "
+                                  f"system holds ({MAX_COORD_M:.0e} m): a damaged mesh, or --scale in the wrong units")
             F = np.asarray(geom.faces, np.int64)
             img, uv, fcol, vcol = _texture_of(geom, f)
             cls = class_of_names(class_table, _names_of(geom, node, f))

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -970,16 +971,25 @@ PRESETS = {
 }
 
 
-def build_town(out, config: SynthConfig, tile_m: float | None = None) -> dict:
+def build_town(out, config: SynthConfig, tile_m: float | None = None, overwrite: bool = False) -> dict:
     """Build the town into a scene store at ``out`` (region by region into tiles with ``tile_m``, so it
-    never sits in memory whole); returns {triangles, tiles, ground_z_m, bounds_xy}."""
-    from ..formats.atomic import step_folder
+    never sits in memory whole); returns {triangles, tiles, ground_z_m, bounds_xy}. A folder that holds
+    another kind of output, or a town of another config or tiling, is refused unless ``overwrite`` (which
+    empties it first)."""
+    from ..formats.atomic import empty_folder, step_folder
 
     check_config(config)
     if tile_m is not None and not (math.isfinite(tile_m) and tile_m > 0):
         from .. import WhugenError
         raise WhugenError(f"scene tile size must be a number > 0 m, got {tile_m}")
-    with step_folder(out, "scene") as out:
+    with step_folder(out, "scene", "scene", overwrite) as out:
+        other = _other_town(out, config, tile_m)
+        if other and not overwrite:
+            from .. import WhugenError
+            raise WhugenError(f"{out}: already holds a town of another {other}; use --overwrite to build this one "
+                              "in its place, or another folder")
+        if other:
+            empty_folder(out)
         if tile_m is not None:
             info = synth_town_to_store(out, config, tile_m=tile_m)
             return {"triangles": info["n_faces"], "tiles": len(info["tiles"]), "ground_z_m": info["ground_z_m"],
@@ -988,6 +998,29 @@ def build_town(out, config: SynthConfig, tile_m: float | None = None) -> dict:
         sc.save(out)
         return {"triangles": sc.n_faces, "tiles": None, "ground_z_m": sc.ground_z_m,
                 "bounds_xy": [round(v, 1) for v in sc.bounds_xy]}
+
+
+def _other_town(out, config: SynthConfig, tile_m) -> str | None:
+    """What differs (``seed 7, not 9``) between the town stored at ``out`` and the one asked for; None when
+    there is none, or the same town."""
+    import json
+    p = Path(out) / "scene.json"
+    if not p.is_file():
+        return None
+    try:
+        meta = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return "kind (its scene.json is unreadable)"
+    old = meta.get("synth_config") if isinstance(meta, dict) else None
+    new = _jsonable(asdict(config))
+    if not isinstance(old, dict):
+        return "kind (a scene that is not the built-in town)"
+    for k in new:
+        if old.get(k) != new[k]:
+            return f"{k.replace('_', ' ')} ({old.get(k)!r}, not {new[k]!r})"
+    if meta.get("tile_m") != tile_m:
+        return f"tiling ({meta.get('tile_m')!r} m tiles, not {tile_m!r})"
+    return None
 
 
 def _jsonable(d):

@@ -398,7 +398,7 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
         assign_split(fs, u, cfg)
     check_pair_orders(fs, units, cfg)
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
-    with step_folder(out, "crop") as out:
+    with step_folder(out, "crop", "crop", overwrite) as out:
         return _crop_locked(fs, out, cfg, units, settings, executor or ExecutorConfig(jobs=jobs), overwrite,
                             provenance, progress)
 
@@ -423,7 +423,8 @@ def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:
 
 def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress):
     settings_file = out / "crop.json"
-    doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity()}
+    doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity(),
+           "source_files": fs.source_files}
     old = None if overwrite else read_json_record(settings_file, "crop")
     refuse_changed(out, old, doc, {"settings": "settings", "source_sha256": "full-size set"}, "crop")
     sweep_temporaries(out)

@@ -210,7 +210,7 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
     out = Path(out)
     existed = out.exists()
     try:
-        with step_folder(out, "import") as out:
+        with step_folder(out, "import", "import", overwrite) as out:
             ctx["out"] = str(out)
             return _import_locked(out, ctx, tiles, settings, executor, overwrite, progress)
     except WhugenError:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from functools import cached_property
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -44,7 +45,7 @@ from ..formats.exr import read_exr, write_exr
 from ..formats.images import read_png_window, write_grey8_png, write_rgb_png
 from ..formats.omvscam import OmvsCam, read_omvs_camfile, write_omvs_camfile
 from ..formats.png import default_threads
-from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
+from ..manifest import StepRecord, content_digests, digest_of, kept_report, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..settings import Flag, Int, Num, Split, check_fields, setting, split_against
 from ..rig import split_frame_name
@@ -110,11 +111,14 @@ class RigSet:
         return read_exr(self.root / "Normals" / f"{name}.exr")
 
     def identity(self) -> str:
-        import hashlib
-        h = hashlib.sha256()
-        for n in self.names:
-            h.update(n.encode() + b"\0" + (self.root / "Cams" / f"{n}.txt").read_bytes() + b"\0")
-        return h.hexdigest()
+        """A digest of every file a cut reads, by content (as :meth:`whugen.dataset.fullset.FullSet.identity`)."""
+        return digest_of(self.source_files)
+
+    @cached_property
+    def source_files(self) -> dict[str, str]:
+        rels = [f"{d}/{n}{ext}" for n in self.names for d, ext in
+                (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".exr"), ("Normals", ".exr"))]
+        return content_digests(self.root, rels)
 
     @property
     def regions(self) -> list[dict]:
@@ -344,7 +348,7 @@ def crop_omvs(fullsize, out, cfg: OmvsConfig | None = None, *, executor: Executo
     rs = RigSet(fullsize)
     split_against(cfg.split, [r["id"] for r in rs.regions])
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
-    with step_folder(out, "crop") as out:
+    with step_folder(out, "crop", "omvs", overwrite) as out:
         if cfg.predict:
             return _predict_locked(rs, out, cfg, settings, overwrite, provenance, progress)
         return _omvs_locked(rs, out, cfg, settings, executor or ExecutorConfig(), overwrite, provenance, progress)
@@ -353,7 +357,8 @@ def crop_omvs(fullsize, out, cfg: OmvsConfig | None = None, *, executor: Executo
 def _open_record(rs, out, layout, settings, overwrite, provenance) -> StepRecord:
     """crop.json (refusing another layout, settings or source unless ``overwrite``), swept temporaries and
     the step's journal, shared by both OMVS layouts."""
-    doc = {"fullsize": str(rs.root), "layout": layout, "settings": settings, "source_sha256": rs.identity()}
+    doc = {"fullsize": str(rs.root), "layout": layout, "settings": settings, "source_sha256": rs.identity(),
+           "source_files": rs.source_files}
     old = None if overwrite else read_json_record(out / "crop.json", "crop")
     refuse_changed(out, old, doc, {"layout": "layout", "settings": "settings", "source_sha256": "full-size set"},
                    "crop")
@@ -395,18 +400,27 @@ def _omvs_locked(rs, out, cfg, settings, executor, overwrite, provenance, progre
         for _ in run_tasks(_area_task, area_jobs, desc="crop: view selection", unit="area",
                            key=lambda j: f"area {j['area']}", **common):
             pass
-        totals = {"layout": "omvs", "splits": {}, "skipped_crops": []}
+        totals = {"layout": "omvs", "splits": {}, "skipped_crops": [], "areas_without_pairs": []}
         for (a, s), fr in sorted(by_area.items()):
             rep = json.loads((out / "reports" / "areas" / f"{a}.json").read_text())
+            if rep["crops"] - rep["no_source"] <= 0:      # its viewpair.txt holds no reference: no sample
+                totals["areas_without_pairs"].append(a)
+                continue
             sp = totals["splits"].setdefault(s, {"areas": [], "crops": 0})
             sp["areas"].append(a)
             sp["crops"] += rep["crops"]
             for f in fr:
                 frep = json.loads((out / "reports" / "frames" / f"{f}.json").read_text())
                 totals["skipped_crops"] += [f"{f}:{k['stem']}" for k in frep["skipped"]]
+        if not totals["splits"]:
+            raise WhugenError(f"{out}: no crop is seen by another one over --min-share {cfg.min_share:g} of its "
+                              f"points: every area's viewpair.txt would be empty ({', '.join(sorted({a for a, _ in by_area}))}); "
+                              "fly with more overlap, or lower --min-share")
         for s, sp in totals["splits"].items():
             atomic_write_text(out / s / "index.txt", "\n".join(sp["areas"]) + "\n")
         atomic_write_text(out / "crop_report.json", json.dumps(totals, indent=1) + "\n")
+        if totals["areas_without_pairs"]:
+            record.log(f"areas without view pairs, left out of index.txt: {', '.join(totals['areas_without_pairs'])}")
         record.finalise()
     finally:
         record.close()

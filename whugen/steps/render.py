@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import WhugenError, __version__
 from ..buffers import release_freed_memory
-from ..flight import FlightPlan
+from ..flight import FlightPlan, format_orientations, format_viewpair
 from ..formats.atomic import (atomic_write_bytes, atomic_write_text, copy_task_context, step_folder,
                               sweep_temporaries)
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
@@ -233,31 +233,6 @@ def check_depth_range(plan: FlightPlan, scene_zmin_m: float) -> None:
     if deepest > DEPTH_MAX_M:
         raise WhugenError(f"flying height gives depths up to {deepest:.1f} m, beyond the 16-bit depth PNG "
                           f"range ({DEPTH_MAX_M:.2f} m): fly lower than {plan.config.height_agl_m - (deepest - DEPTH_MAX_M):.0f} m")
-
-
-def format_orientations(plan: FlightPlan) -> str:
-    lines = ["# name Xs_m Ys_m Zs_m phi_deg omega_deg kappa_deg r11 r12 r13 r21 r22 r23 r31 r32 r33 "
-             "(Rwc camera-to-world, XrightYup; R = R_Y(phi) R_X(omega) R_Z(kappa))"]
-    for im in plan.images:
-        cam = plan.camera(im)
-        ang = [math.degrees(a) for a in cam.angles()]
-        vals = list(cam.C_world) + ang + list(cam.Rwc.ravel())
-        lines.append(im.name + " " + " ".join(repr(float(v)) for v in vals))
-    return "\n".join(lines) + "\n"
-
-
-def format_viewpair(plan: FlightPlan, n_views: int = 5) -> str:
-    """N, K, then per reference K 'name score' pairs: the reference first with score 0, then sources."""
-    k = min(n_views, len(plan.images))
-    out = [str(len(plan.images)), str(k)]
-    for im in plan.images:
-        srcs = plan.view_selection(im.name, k - 1)
-        while len(srcs) < k - 1:      # too few overlapping images: pad with the nearest ones
-            rest = sorted((math.dist(im.C_world, o.C_world), o.name) for o in plan.images
-                          if o.name != im.name and o.name not in {s for s, _ in srcs})
-            srcs.append((rest[0][1], 0.0))
-        out.append(" ".join([f"{im.name} 0"] + [f"{s} {sc:.4f}" for s, sc in srcs]))
-    return "\n".join(out) + "\n"
 
 
 # ------------------------------------------------------------------------------ workers
@@ -532,7 +507,7 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
         from ..render.lighting import resolve_sun
         meta = scene_meta if scene_meta is not None else getattr(scene, "meta", None) or _scene_meta(scene)
         settings.lighting = resolve_sun(settings.lighting, meta)
-    with step_folder(out, "render") as out:
+    with step_folder(out, "render", "render", overwrite) as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
                               scene_id or scene_identity(scene), progress, scene_path)
 

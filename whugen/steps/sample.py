@@ -208,7 +208,7 @@ def sample_scene(scene, out, spacing_m: float = 0.06, tile_m: float = 100.0, fmt
     if not (isinstance(tile_m, (int, float)) and math.isfinite(tile_m) and tile_m > 0):
         raise WhugenError(f"tile size must be a number > 0 m, got {tile_m}")
     per_tile, total = check_spacing(scene, spacing_m, tile_m)
-    with step_folder(out, "sample") as out:
+    with step_folder(out, "sample", "sample", overwrite) as out:
         return _sample_locked(scene, out, spacing_m, tile_m, fmt, total, executor, scene_dir, progress, overwrite)
 
 

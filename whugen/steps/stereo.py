@@ -479,14 +479,15 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
         if settings[k] == default:
             settings.pop(k)
     splits = {u["unit"]: pair_split(fs, u["left"], cfg) for u in units}
-    with step_folder(out, "stereo") as out:
+    with step_folder(out, "stereo", "stereo", overwrite) as out:
         return _stereo_locked(fs, out, cfg, units, small, splits, settings, executor or ExecutorConfig(jobs=jobs),
                               overwrite, provenance, progress)
 
 
 def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance, progress):
     sfile = out / "stereo.json"
-    doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity()}
+    doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity(),
+           "source_files": fs.source_files}
     old = None if overwrite else read_json_record(sfile, "stereo")
     refuse_changed(out, old, doc, {"settings": "settings", "source_sha256": "full-size set"}, "stereo")
     sweep_temporaries(out)
@@ -536,6 +537,9 @@ def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overw
                                 key=lambda u: f"report {u['unit']}", **common):
             reports[rep["unit"]] = rep
         totals = _stereo_lists(out, [u["unit"] for u in units], splits, reports, small)
+        if totals["tiles"] == 0:
+            raise WhugenError(f"{out}: none of the {len(units)} pairs gave a {cfg.tile_w} x {cfg.tile_h} tile whose "
+                              "pixels both images see: try a smaller --tile-size, or a flight with more overlap")
         record.finalise()
     finally:
         record.close()
@@ -566,5 +570,8 @@ def _stereo_lists(out, units, splits, reports, small=()):
                            for a in sorted(reports)}}
     if small:
         totals["too_little_overlap"] = list(small)
+    empty = [a for a in sorted(reports) if reports[a]["tiles"] == 0]
+    if empty:
+        totals["pairs_without_tiles"] = empty
     atomic_write_text(out / "stereo_report.json", json.dumps(totals, indent=1) + "\n")
     return totals
