@@ -323,3 +323,81 @@ def test_a_stereo_set_without_a_tile_is_refused(tmp_path, town):
     assert _run("render", "--scene", town, "-o", full, *FLIGHT).returncode == 0
     _error(_run("stereo", full, "-o", tmp_path / "st", "--tile-size", "768", "512"), "none of the 4 pairs gave a")
     assert not (tmp_path / "st" / "manifest.json").exists()
+
+
+# ------------------------------------------------------------- 13. the small things
+def test_check_of_a_read_only_set_reports_without_writing(tmp_path, small_fullsize):
+    import os
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("a read-only mount needs root (root writes through file modes)")
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(ro)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+    try:
+        shutil.copytree(small_fullsize, ro / "fs")
+        (ro / "fs" / "check_report.json").unlink(missing_ok=True)
+        subprocess.run(["mount", "-o", "remount,ro", str(ro)], check=True)
+        res = _run("check", ro / "fs")
+        assert res.returncode == 0 and "PASS" in res.stdout and "the report was not written" in res.stdout, \
+            res.stdout + res.stderr
+        res = _run("check", ro / "fs", "--report", tmp_path / "r.json", "--png", tmp_path / "r.png")
+        assert res.returncode == 0 and json.loads((tmp_path / "r.json").read_text())["ok"]
+    finally:
+        subprocess.run(["umount", str(ro)])
+
+
+def test_a_refusal_names_the_options_that_changed(tmp_path, town):
+    full = tmp_path / "full"
+    assert _run("render", "--scene", town, "-o", full, *FLIGHT, "--sun", "none").returncode == 0
+    _error(_run("render", "--scene", town, "-o", full, *FLIGHT, "--filter", "point"), r"another settings \(--sun, --filter\)")
+    assert _run("crop", full, "-o", tmp_path / "m", "--views", "3", "--tile-size", "256", "128").returncode == 0
+    _error(_run("crop", full, "-o", tmp_path / "m", "--views", "3", "--tile-size", "128", "128", "--pairs", "all"),
+           r"another settings \(--pairs, --tile-size\)")
+
+
+def test_the_log_says_what_was_done_when_stopped(tmp_path, town):
+    """SIGTERM part-way: the log's last count is of the frames done, not of the frames asked for."""
+    import signal
+    import time
+    full = tmp_path / "full"
+    p = subprocess.Popen(WHUGEN + ["render", "--scene", str(town), "-o", str(full), "--strips", "3",
+                                   "--images-per-strip", "6", "--image-size", "1536", "1024", "--gsd", "0.25"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    t0 = time.time()
+    while time.time() - t0 < 120 and len(list((full / "Images").glob("*.png"))) < 2:
+        time.sleep(0.05)
+    p.send_signal(signal.SIGTERM)
+    p.wait(60)
+    done = len([q for q in (full / "Images").glob("*.png") if not q.name.startswith(".")])
+    log = (full / "whugen.log").read_text().splitlines()
+    counts = [ln for ln in log if " of 18 frames done" in ln]
+    assert counts and done < 18, log[-5:]
+    n = int(counts[-1].split(": ")[1].split(" of ")[0])
+    assert n <= done and "not run (stopped)" in counts[-1], counts[-1]
+
+
+def test_a_render_without_a_scene_is_refused_before_it_builds_the_town(tmp_path, town):
+    full = tmp_path / "full"
+    assert _run("render", "--scene", town, "-o", full, *FLIGHT).returncode == 0
+    _error(_run("render", "-o", full, *FLIGHT), "already holds a render of another scene", "--scene")
+    assert not (full / "scene").exists()
+    mvs = tmp_path / "mvs"
+    assert _run("crop", full, "-o", mvs, "--views", "3", "--tile-size", "256", "128").returncode == 0
+    _error(_run("render", "-o", mvs, *FLIGHT), "holds a multi-view set")
+    assert not (mvs / "scene").exists()
+
+
+def test_a_colmap_export_renders_again_to_the_same_set(tmp_path, town):
+    """export --format colmap, then render --cameras of it: the same cameras, so the same camera files."""
+    full = tmp_path / "full"
+    assert _run("render", "--scene", town, "-o", full, *FLIGHT).returncode == 0
+    assert _run("export", full, "-o", tmp_path / "c", "--format", "colmap").returncode == 0
+    res = _run("render", "--scene", town, "--cameras", tmp_path / "c" / "sparse", "-o", tmp_path / "again")
+    assert res.returncode == 0, res.stderr[-1500:]
+    from whugen.formats.camfile import read_camfile
+    for p in sorted((full / "Cams").glob("*.txt")):
+        a, b = read_camfile(p).camera, read_camfile(tmp_path / "again" / "Cams" / p.name).camera
+        assert np.abs(a.C_world - b.C_world).max() < 1e-6 and np.abs(a.Rwc - b.Rwc).max() < 1e-9
+        assert (a.f_px, a.x0_px, a.y0_px) == pytest.approx((b.f_px, b.x0_px, b.y0_px), abs=1e-9)

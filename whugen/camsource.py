@@ -49,9 +49,12 @@ def read_cameras(source, origin=(0.0, 0.0, 0.0)) -> tuple[str, list[LensCamera],
     """(kind, cameras, photo names) of a camera source, centres in the scene's local frame."""
     kind = source_kind(source)
     if kind == "colmap":
-        from .formats.colmap import lens_camera, read_model
+        from .formats.colmap import lens_camera, local_frame_origin, read_model
         cams, imgs, folder = read_model(source)
         imgs = sorted(imgs, key=lambda im: im.name)
+        written = local_frame_origin(folder)
+        if written is not None:     # whugen's own export: local to the origin it names, not in the CRS
+            origin = np.asarray(origin, np.float64) - written
         return kind, [lens_camera(cams[im.camera_id], im, origin, str(folder)) for im in imgs], [im.name for im in imgs]
     if kind == "blocks":
         from .formats.blocks import read_blocks

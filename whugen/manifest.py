@@ -301,6 +301,17 @@ def kept_report(out: Path, kind: str, key: str, name: str, damaged: set, overwri
         return None
 
 
+#: the option that sets a recorded setting, where its name differs (a refusal names what the user typed)
+OPTION_OF = {"lighting": "--sun", "haze": "--haze", "sensor": "--sensor", "texture_filter": "--filter",
+             "antialias": "--antialias", "layers": "--layers", "depth_interval_m": "--interval",
+             "renderer": "--renderer", "far_m": "--far", "float_depth": "--float-depth", "lens": "--lens",
+             "background_rgb": "--background", "n_views": "--views", "views": "--views", "tile_w": "--tile-size",
+             "tile_h": "--tile-size", "stride_x": "--stride", "stride_y": "--stride", "pairs": "--pairs",
+             "depth_range": "--depth-range", "fixed_range_m": "--fixed-range", "split": "--split",
+             "margin_intervals": "--margin", "min_overlap": "--min-overlap", "min_share": "--min-share",
+             "n_sources": "--n-sources", "photos": "--photos"}
+
+
 def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str], step: str) -> None:
     """Refuse a re-run into ``out`` whose inputs differ from what the folder holds (``fields``: record key ->
     what it is, e.g. "plan_sha256" -> "flight")."""
@@ -308,6 +319,15 @@ def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str
         return
     changed = [what for key, what in fields.items() if old.get(key) != new.get(key)]
     if changed:
+        named = []
+        for key in fields:
+            a, b = old.get(key), new.get(key)
+            if isinstance(a, dict) and isinstance(b, dict) and a != b:
+                named += [OPTION_OF.get(k, k) for k in sorted(set(a) | set(b), key=str) if a.get(k) != b.get(k)]
+        named = list(dict.fromkeys(named))
+        if named:
+            changed = [f"{what} ({', '.join(named)})" if what in ("settings", "source or settings") else what
+                       for what in changed]
         detail = ""
         a, b = old.get("source_files"), new.get("source_files")
         if isinstance(a, dict) and isinstance(b, dict) and a != b:

@@ -248,9 +248,11 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
         else:
             yield from _run_local(fn, tasks, ex, init, init_args, finished, failed)
     finally:
-        if record is not None and tasks:
-            record.log(f"{len(tasks) - len(failures)} of {len(tasks)} {unit}s in {time.perf_counter() - t0:.1f} s"
-                       + (f", {len(failures)} failed" if failures else ""))
+        if record is not None and tasks:      # what was done, not what was asked: a stopped run says so
+            left = len(tasks) - n_done - len(failures)
+            record.log(f"{n_done} of {len(tasks)} {unit}s done in {time.perf_counter() - t0:.1f} s"
+                       + (f", {len(failures)} failed" if failures else "")
+                       + (f", {left} not run (stopped)" if left > 0 else ""))
     if failures:
         raise TaskFailures(desc, unit, failures, len(tasks))
 

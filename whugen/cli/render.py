@@ -13,11 +13,31 @@ DEFAULT_SCENE_HELP = ("Scene folder. Without it, the built-in town (0.8 x 0.8 km
                       "renders) is built once into OUTPUT/scene and rendered.")
 
 
-def builtin_scene(out: Path) -> Path:
-    """OUT/scene: the built-in town, built there the first time (a complete store is reused)."""
+def builtin_scene(out: Path, overwrite: bool = False) -> Path:
+    """OUT/scene: the built-in town, built there the first time (a complete store is reused). A folder that
+    holds another kind of output, or a render of another scene, is refused before anything is built."""
+    import json
+
+    from .. import WhugenError
+    from ..formats.atomic import FOLDER_KINDS, folder_kind, step_folder
     from ..scene.synth import SynthConfig, build_town
 
     folder = Path(out) / "scene"
+    kind = folder_kind(out)
+    if kind not in (None, "render"):
+        if not overwrite:
+            raise WhugenError(f"{out}: holds a {FOLDER_KINDS[kind][1]}, not a full-size set; choose another folder, "
+                              "or --overwrite to replace what it holds")
+        with step_folder(out, "render", "render", overwrite=True):      # emptied now: the town goes in after
+            pass
+    if kind == "render" and not overwrite:
+        try:
+            made_from = json.loads((Path(out) / "render.json").read_text()).get("scene_path")
+        except (OSError, ValueError, AttributeError):
+            made_from = None
+        if made_from and Path(made_from) != folder.resolve():
+            raise WhugenError(f"{out}: already holds a render of another scene ({made_from}); give --scene "
+                              f"{made_from} to resume it, or --overwrite to render the built-in town in its place")
     if not (folder / "scene.json").is_file():
         say(f"building the built-in town into {folder}")
         build_town(folder, SynthConfig())
@@ -125,7 +145,7 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
     if not fixed:
         cfg.validate()
     if scene_dir is None:
-        scene_dir = builtin_scene(output)
+        scene_dir = builtin_scene(output, overwrite)
     sc = load_scene(scene_dir)
     if sun == "auto" and not photos_dir:    # the built-in town's aerial look is sunlit (real photos are not
         from ..render.lighting import default_lighting      # rendered); every other scene unlit

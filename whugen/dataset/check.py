@@ -643,8 +643,15 @@ def check(path, report_json=None, report_png=None) -> Report:
         check_stereo(path, rep)
     jp = Path(report_json) if report_json else path / "check_report.json"
     pp = Path(report_png) if report_png else path / "check.png"
-    atomic_write_text(jp, json.dumps(rep.to_dict(), indent=1) + "\n")
-    draw(rep, pp)
+    try:
+        atomic_write_text(jp, json.dumps(rep.to_dict(), indent=1) + "\n")
+        draw(rep, pp)
+    except (OSError, WhugenError) as e:
+        if report_json or report_png:       # asked for by name: not writing it is the error
+            raise
+        why = getattr(e, "strerror", None) or str(e)
+        rep.note = (f"the report was not written into {path} ({why}): give --report FILE and --png FILE "
+                    "elsewhere to keep it")
     return rep
 
 
@@ -652,4 +659,6 @@ def format_report(rep: Report) -> str:
     lines = [f"{rep.kind} set {rep.path}: {'PASS' if rep.ok else 'FAIL'}"]
     for c in rep.checks:
         lines.append(f"  [{'ok' if c['ok'] else 'FAIL'}] {c['check']}" + (f": {c['detail']}" if c["detail"] else ""))
+    if rep.note:
+        lines.append(f"  note: {rep.note}")
     return "\n".join(lines)

@@ -25,6 +25,8 @@ class Report:
     checks: list[dict] = field(default_factory=list)
     metrics: dict = field(default_factory=dict)
     figures: list = field(default_factory=list, repr=False)
+    #: something the reader should know that is no check (a report that could not be written)
+    note: str = ""
 
     def add(self, name, ok, detail="", **metrics):
         self.checks.append({"check": name, "ok": bool(ok), "detail": detail, **metrics})

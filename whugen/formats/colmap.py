@@ -147,6 +147,30 @@ def find_model(folder) -> tuple[Path, str]:
     raise WhugenError(f"{folder}: no COLMAP model (cameras.txt and images.txt, or cameras.bin and images.bin)")
 
 
+#: the comment whugen's COLMAP export writes atop images.txt: its centres are in the scene's local frame,
+#: whose origin (in the scene's CRS) follows, so a re-import with ``--cameras`` puts them back exactly
+LOCAL_FRAME_MARK = "# whugen local frame, scene origin in its CRS:"
+
+
+def local_frame_origin(folder) -> np.ndarray | None:
+    """The scene origin a whugen export of ``folder`` was written relative to (:data:`LOCAL_FRAME_MARK`), or
+    None for a model in a CRS (every other writer's, and a binary model)."""
+    f, ext = find_model(folder)
+    if ext != "txt":
+        return None
+    with open(f / "images.txt", encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            if not line.startswith("#"):
+                return None
+            if line.startswith(LOCAL_FRAME_MARK):
+                try:
+                    o = np.array([float(t) for t in line[len(LOCAL_FRAME_MARK):].split()[:3]], np.float64)
+                except ValueError:
+                    return None
+                return o if o.shape == (3,) and np.isfinite(o).all() else None
+    return None
+
+
 def read_model(folder) -> tuple[dict[int, ColmapCamera], list[ColmapImage], Path]:
     """(cameras by id, images in file order, the model's folder)."""
     f, ext = find_model(folder)

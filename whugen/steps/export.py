@@ -22,6 +22,7 @@ COLMAP puts the centre of the top-left pixel at (0.5, 0.5), whugen at (0, 0): cx
 """
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -33,7 +34,7 @@ from .. import WhugenError
 from ..camera import Camera
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import read_camfile
-from ..formats.colmap import rotation_to_quaternion
+from ..formats.colmap import LOCAL_FRAME_MARK, rotation_to_quaternion
 from ..formats.images import read_depth_png, read_rgb_png, write_pfm
 from ..formats.lists import read_index, read_pairs
 
@@ -127,12 +128,17 @@ def export_mvsnet(src: Path, out: Path, kind: str) -> dict:
 
 
 # ------------------------------------------------------------------------------------------ COLMAP
-def format_colmap(cams: list[Camera]) -> tuple[str, str]:
+def format_colmap(cams: list[Camera], origin=None) -> tuple[str, str]:
+    """cameras.txt and images.txt of pinhole cameras (centres in the scene's local frame; ``origin``, the
+    scene's origin in its CRS, is written in a comment atop images.txt so `whugen render --cameras` reads
+    the model back exactly)."""
     c_lines = ["# Camera list with one line of data per camera:", "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
                f"# Number of cameras: {len(cams)}"]
     i_lines = ["# Image list with two lines of data per image:",
                "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME", "#   POINTS2D[] as (X, Y, POINT3D_ID)",
                f"# Number of images: {len(cams)}, mean observations per image: 0"]
+    if origin is not None:
+        i_lines.insert(0, LOCAL_FRAME_MARK + " " + " ".join(repr(float(v)) for v in origin))
     for k, cam in enumerate(cams, start=1):
         K, R, t = cam.to_opencv()
         params = [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) + 0.5, float(K[1, 2]) + 0.5]
@@ -150,7 +156,11 @@ def export_colmap(src: Path, out: Path) -> dict:
     cams = [Camera(c.Rwc, c.C_world, c.f_px, c.x0_px, c.y0_px, c.width, c.height, n) for c, n in zip(cams, names)]
     (out / "sparse").mkdir(parents=True, exist_ok=True)
     (out / "images").mkdir(parents=True, exist_ok=True)
-    cam_txt, img_txt = format_colmap(cams)
+    try:
+        origin = json.loads((src / "render.json").read_text()).get("scene_meta", {}).get("origin")
+    except (OSError, ValueError, AttributeError):
+        origin = None
+    cam_txt, img_txt = format_colmap(cams, origin if isinstance(origin, list) and len(origin) == 3 else None)
     atomic_write_text(out / "sparse" / "cameras.txt", cam_txt)
     atomic_write_text(out / "sparse" / "images.txt", img_txt)
     atomic_write_text(out / "sparse" / "points3D.txt", "# 3D point list with one line of data per point:\n"

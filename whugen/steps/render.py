@@ -520,7 +520,8 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     for key in ("layers", "far_m", "float_depth", "sensor", "haze", "lighting"):     # unset: recorded as renders before these settings existed
         if not settings_d[key]:
             settings_d.pop(key)
-    info = {"whugen_version": __version__, "scene": str(scene) if isinstance(scene, (str, Path)) else "<memory>",
+    named = scene_path if scene_path is not None else scene if isinstance(scene, (str, Path)) else None
+    info = {"whugen_version": __version__, "scene": str(named) if named is not None else "<memory>",
             "scene_meta": _scene_meta(scene) if scene_meta is None else
             {k: scene_meta[k] for k in SCENE_META_KEYS if k in scene_meta},
             "settings": settings_d, "plan_sha256": plan.sha256(), "scene_sha256": scene_id}
