@@ -401,3 +401,92 @@ def test_a_colmap_export_renders_again_to_the_same_set(tmp_path, town):
         a, b = read_camfile(p).camera, read_camfile(tmp_path / "again" / "Cams" / p.name).camera
         assert np.abs(a.C_world - b.C_world).max() < 1e-6 and np.abs(a.Rwc - b.Rwc).max() < 1e-9
         assert (a.f_px, a.x0_px, a.y0_px) == pytest.approx((b.f_px, b.x0_px, b.y0_px), abs=1e-9)
+
+
+# ------------------------------------------------------------- 12. a distorted set, exact on both sides
+def _wide_colmap(tmp_path, small_town, lens, f_px=460.0):
+    """A COLMAP model of a 2 x 3 flight of wide-angle cameras (f 460 px on 576 px, about 64 degrees) with
+    ``lens``, 250 m above the small town: a lens that moves the frame's corners by tens of pixels."""
+    from whugen.camera import Camera
+    from whugen.flight import FlightConfig, plan_flight
+    from whugen.formats.colmap import from_lens_camera, write_model
+    from whugen.lens import LensCamera
+    origin = np.asarray(small_town.meta["origin"], np.float64)
+    plan = plan_flight(FlightConfig(strips=2, images_per_strip=3, width_px=576, height_px=384, gsd_m=0.25),
+                       small_town.bounds_xy, small_town.ground_z_m)
+    cams, imgs = [], []
+    for k, im in enumerate(plan.images, 1):
+        c = plan.camera(im)
+        lc = LensCamera(Camera(c.Rwc, c.C_world - np.array([0, 0, 300.0]), f_px, c.x0_px, c.y0_px, c.width,
+                               c.height, c.name), lens)
+        cc, ci = from_lens_camera(lc, k, k, origin, name=f"IMG_{k:04d}.jpg")
+        cams.append(cc)
+        imgs.append(ci)
+    write_model(tmp_path / "model", cams, imgs)
+    return tmp_path / "model", origin
+
+
+def test_a_distorted_frame_has_each_pixels_own_depth_and_its_check_agrees(tmp_path, small_town):
+    """k1 -0.3, k2 0.1, p1 0.001, p2 -0.001 (the issue's lens) on a wide-angle flight: every photo pixel's depth
+    is its own ray's, against Embree (the render took the nearest pinhole pixel's: 71 % within the PNG's
+    1/128 m rounding); whugen check measures the frames in their own grids (it resampled them onto
+    pinholes) and every disagreement it finds lies on a depth edge."""
+    from scipy import ndimage
+    from whugen.camsource import plan_from_cameras
+    from whugen.dataset.check import check
+    from whugen.depthgeom import AGREE, DISAGREE, reproject_lens
+    from whugen.formats.camfile import read_camfile
+    from whugen.formats.images import read_depth_png
+    from whugen.lens import BrownLens, read_lens_file
+    from whugen.render.raycast import RayCaster
+    from whugen.steps.render import RenderSettings, render_flight
+    model, origin = _wide_colmap(tmp_path, small_town, BrownLens(k1=-0.3, k2=0.1, p1=0.001, p2=-0.001))
+    p = plan_from_cameras(model, small_town.bounds_xy, small_town.ground_z_m, origin)
+    out = tmp_path / "dist"
+    render_flight(small_town, p, out, RenderSettings(lens="distorted"))
+    rc = RayCaster(small_town)
+    lcs, deps = {}, {}
+    for n in ("001_1", "001_2", "002_2"):
+        lcs[n] = read_lens_file(out / "Cams" / f"{n}.lens.json", read_camfile(out / "Cams" / f"{n}.txt").camera)
+        deps[n] = read_depth_png(out / "Depths" / f"{n}.png")
+        vv, uu = np.mgrid[0:384:3, 0:576:3]
+        x, y = lcs[n].pixel_to_normalised(uu.ravel().astype(float), vv.ravel().astype(float))
+        cam = lcs[n].camera
+        dirs = (cam.Rwc @ np.stack([x, -y, -np.ones_like(x)])).T
+        t, _ = rc.cast(np.broadcast_to(cam.C_world, dirs.shape), dirs)
+        got = deps[n][vv.ravel(), uu.ravel()]
+        ok = np.isfinite(t) & (got > 0)
+        assert (np.abs(got[ok] - t[ok]) <= 1 / 128 + 1e-4).mean() > 0.98
+    for a, b in (("001_1", "001_2"), ("001_2", "002_2")):
+        st = reproject_lens(lcs[a], deps[a], lcs[b], deps[b], 0.2)[6]
+        edge = ndimage.maximum_filter(deps[a], 3) - ndimage.minimum_filter(deps[a], 3) > 0.5
+        seen = (st == AGREE) | (st == DISAGREE)
+        assert ((st == AGREE) & ~edge).sum() / (seen & ~edge).sum() > 0.999
+    rep = check(out)
+    assert rep.metrics["fullsize"]["agreement"] > 0.94, rep.metrics["fullsize"]
+
+
+def test_a_lens_that_cannot_be_inverted_is_refused_before_rendering(tmp_path, small_town, small_town_dir):
+    from whugen.lens import BrownLens
+    model, _ = _wide_colmap(tmp_path, small_town, BrownLens(p1=0.3))
+    _error(_run("render", "--scene", small_town_dir, "--cameras", model, "-o", tmp_path / "r", "--lens", "distorted"),
+           r"model: camera .*lens")
+    assert not (tmp_path / "r" / "Images").exists() or not any((tmp_path / "r" / "Images").iterdir())
+
+
+# ------------------------------------------------------------- 11. stereo tiles inside the pair's overlap
+@pytest.mark.parametrize("crab", [None, "3"])
+def test_stereo_tiles_lie_inside_each_pairs_overlap(tmp_path, town, crab):
+    """1536 px frames at 0.2 m: the in-strip overlap is 1382 px wide and starts at the pair's disparity. A tile
+    grid fixed at x = 0 put no 768 px tile there (0 tiles for all 6 pairs, exit 0, with the crab); laid in
+    the overlap, every pair has tiles, and they pass the independent photometric check."""
+    full, st = tmp_path / "full", tmp_path / "st"
+    args = ["render", "--scene", town, "-o", full, "--image-size", "1536", "1536", "--gsd", "0.2", "--strips", "2",
+            "--images-per-strip", "4"] + (["--crab", crab] if crab else [])
+    assert _run(*args).returncode == 0
+    res = _run("stereo", full, "-o", st)
+    assert res.returncode == 0, res.stderr[-1500:]
+    rep = json.loads((st / "stereo_report.json").read_text())
+    assert rep["pairs"] == 6 and all(p["tiles"] >= 2 for p in rep["per_pair"].values()), rep["per_pair"]
+    chk = _run("check", st)
+    assert chk.returncode == 0, chk.stdout

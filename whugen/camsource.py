@@ -106,6 +106,12 @@ def plan_from_cameras(source, scene_bounds_xy, ground_z_m: float, origin=(0.0, 0
         c = lc.camera
         if c.width * c.height > 64_000_000 or max(c.width, c.height) > 16384:
             raise WhugenError(f"{source}: camera {photo}: {c.width} x {c.height} px is larger than a frame may be")
+        if not lc.lens.is_identity:         # a lens no frame can be rendered through: said once, before any work
+            try:
+                lc.validate_lens()
+                lc.render_frame_for_distorted()
+            except WhugenError as e:
+                raise WhugenError(f"{source}: {e}") from None
         centre = ", ".join(f"{v:.3f}" for v in c.C_world)
         if not np.all(np.isfinite(c.C_world)) or np.abs(c.C_world).max() > 1e6:
             raise WhugenError(f"{source}: camera {photo}: centre ({centre}) m is not in the scene's frame "

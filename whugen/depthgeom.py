@@ -45,24 +45,108 @@ def reproject_kernel(ref_d, scale, stride, Rr, Cr, fxr, fyr, x0r, y0r, Rs, Cs, f
             umap[ii, jj] = u
             vmap[ii, jj] = v
             z = -zc
-            ui = np.rint(u)
-            vi = np.rint(v)
-            if not (z > 0 and 0 <= ui < Ws and 0 <= vi < Hs):
+            if not z > 0:
                 continue
-            ds = np.float64(src_d[np.int64(vi), np.int64(ui)]) * src_scale
-            if not ds > 0:
+            st = _judge(src_d, src_scale, Ws, Hs, u, v, z, tol)
+            if st == NO_DATA:
                 continue
             landed += 1
-            if abs(ds - z) <= tol:
+            status[ii, jj] = st
+            if st == AGREE:
                 agree += 1
-                status[ii, jj] = AGREE
-            elif ds < z - tol:
+            elif st == OCCLUDED:
                 occl += 1
-                status[ii, jj] = OCCLUDED
             else:
                 dis += 1
-                status[ii, jj] = DISAGREE
     return agree, dis, occl, landed
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def reproject_lens_kernel(ref_d, scale, stride, ra, rb, Rr, Cr, Rs, Cs, fxs, fys, x0s, y0s, lens_s, src_d, src_scale,
+                          tol, umap, vmap, status):
+    """:func:`reproject_kernel` for cameras with a lens: each reference pixel's ray from its undistorted
+    normalised coordinates (``ra`` right, ``rb`` up, on the strided grid; NaN where the lens cannot be
+    inverted), and the point projected into the source through its lens (``lens_s`` = k1, k2, p1, p2, k3,
+    OpenCV's model) onto the source's own pixels."""
+    Hs, Ws = src_d.shape
+    k1, k2, p1, p2, k3 = lens_s[0], lens_s[1], lens_s[2], lens_s[3], lens_s[4]
+    agree = dis = occl = landed = 0
+    for ii in range(status.shape[0]):
+        i = ii * stride
+        for jj in range(status.shape[1]):
+            j = jj * stride
+            d = np.float64(ref_d[i, j]) * scale
+            a = ra[ii, jj]
+            b = rb[ii, jj]
+            if not d > 0 or not (a == a and b == b):
+                continue
+            X0 = Cr[0] + d * (Rr[0, 0] * a + Rr[0, 1] * b - Rr[0, 2])
+            X1 = Cr[1] + d * (Rr[1, 0] * a + Rr[1, 1] * b - Rr[1, 2])
+            X2 = Cr[2] + d * (Rr[2, 0] * a + Rr[2, 1] * b - Rr[2, 2])
+            e0, e1, e2 = X0 - Cs[0], X1 - Cs[1], X2 - Cs[2]
+            xc = Rs[0, 0] * e0 + Rs[1, 0] * e1 + Rs[2, 0] * e2
+            yc = Rs[0, 1] * e0 + Rs[1, 1] * e1 + Rs[2, 1] * e2
+            zc = Rs[0, 2] * e0 + Rs[1, 2] * e1 + Rs[2, 2] * e2
+            z = -zc
+            if not z > 0:
+                continue
+            x = -xc / zc            # normalised, x right and y down (the image's)
+            y = yc / zc
+            r2 = x * x + y * y
+            g = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * g + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            yd = y * g + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            u = x0s + fxs * xd
+            v = y0s + fys * yd
+            umap[ii, jj] = u
+            vmap[ii, jj] = v
+            st = _judge(src_d, src_scale, Ws, Hs, u, v, z, tol)
+            if st == NO_DATA:
+                continue
+            landed += 1
+            status[ii, jj] = st
+            if st == AGREE:
+                agree += 1
+            elif st == OCCLUDED:
+                occl += 1
+            else:
+                dis += 1
+    return agree, dis, occl, landed
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _judge(src_d, src_scale, Ws, Hs, u, v, z, tol):
+    """The status of a point at depth ``z`` landing at source pixel (u, v) (the module docstring)."""
+    ui = np.rint(u)
+    vi = np.rint(v)
+    if not (0 <= ui < Ws and 0 <= vi < Hs):
+        return NO_DATA
+    ds = np.float64(src_d[np.int64(vi), np.int64(ui)]) * src_scale
+    if not ds > 0:
+        return NO_DATA
+    if abs(ds - z) <= tol:
+        return AGREE
+    if ds < z - tol:
+        return OCCLUDED
+    return DISAGREE
+
+
+def reproject_lens(ref, ref_depth, src, src_depth, tol_m, stride=1):
+    """:func:`reproject` of two :class:`whugen.lens.LensCamera` s, each in its own distorted pixel grid (no
+    resampling: the reference pixels' rays through its lens, the points through the source's lens)."""
+    H, W = ref_depth.shape
+    shape = ((H + stride - 1) // stride, (W + stride - 1) // stride)
+    status = np.zeros(shape, np.uint8)
+    umap = np.full(shape, -1e4, np.float32)
+    vmap = np.full(shape, -1e4, np.float32)
+    vv, uu = np.mgrid[0:H:stride, 0:W:stride]
+    x, y = ref.pixel_to_normalised(uu.astype(np.float64), vv.astype(np.float64))
+    r, s = ref.camera, src.camera
+    counts = reproject_lens_kernel(ref_depth, _scale(ref_depth), stride, np.ascontiguousarray(x),
+                                   np.ascontiguousarray(-y), r.Rwc, r.C_world, s.Rwc, s.C_world, s.fx_px, s.fy_px,
+                                   s.x0_px, s.y0_px, src.lens.coeffs(), src_depth, _scale(src_depth), float(tol_m),
+                                   umap, vmap, status)
+    return (*[int(c) for c in counts], umap, vmap, status)
 
 
 def _scale(depth) -> float:

@@ -349,6 +349,104 @@ def read_lens_file(path, camera: Camera) -> LensCamera:
     return LensCamera(cam, lens)
 
 
+def exact_depth_resample(depth, face, map_u, map_v, pin: Camera, vertices, faces):
+    """(depth float32, face ids int32) of a distorted grid from a render of the pinhole ``pin`` (its z-depth
+    and face ids, -1 for none): each pixel's own ray (through ``map_u``, ``map_v``, its place in ``pin``)
+    intersected with the faces of the pinhole pixels around it, the nearest hit inside its triangle (so the
+    depth is the pixel centre's, exact, not a neighbour's); where no such face holds the ray (a triangle
+    smaller than a pixel), the nearest pixel's depth and face. ``vertices`` and ``faces``: the scene whose
+    faces the ids number, in the camera's frame."""
+    H, W = map_u.shape
+    d_out = np.zeros((H, W), np.float32)
+    f_out = np.full((H, W), -1, np.int32)
+    _exact_depths(np.ascontiguousarray(depth, np.float32), np.ascontiguousarray(face, np.int32),
+                  np.ascontiguousarray(map_u, np.float32), np.ascontiguousarray(map_v, np.float32),
+                  np.ascontiguousarray(pin.Rwc, np.float64), np.asarray(pin.C_world, np.float64), float(pin.f_px),
+                  float(pin.fy_px), float(pin.x0_px), float(pin.y0_px), np.ascontiguousarray(vertices),
+                  np.ascontiguousarray(faces), d_out, f_out)
+    return d_out, f_out
+
+
+@nb.njit(cache=True, parallel=True)
+def _exact_depths(depth, face, mu, mv, R, C, fx, fy, x0, y0, V, F, d_out, f_out):
+    Hp, Wp = depth.shape
+    for i in nb.prange(mu.shape[0]):
+        cand = np.empty(5, np.int64)
+        for j in range(mu.shape[1]):
+            u = np.float64(mu[i, j])
+            v = np.float64(mv[i, j])
+            if not (u == u and v == v):
+                continue
+            ui = min(max(np.int64(np.rint(u)), 0), Wp - 1)
+            vi = min(max(np.int64(np.rint(v)), 0), Hp - 1)
+            d_out[i, j] = depth[vi, ui]
+            f_out[i, j] = face[vi, ui]
+            a = (u - x0) / fx
+            b = -(v - y0) / fy
+            dx = R[0, 0] * a + R[0, 1] * b - R[0, 2]
+            dy = R[1, 0] * a + R[1, 1] * b - R[1, 2]
+            dz = R[2, 0] * a + R[2, 1] * b - R[2, 2]
+            u0 = np.int64(np.floor(u))
+            v0 = np.int64(np.floor(v))
+            n = 0
+            cand[n] = face[vi, ui]
+            n += 1
+            for dv in range(2):
+                for du in range(2):
+                    uu = min(max(u0 + du, 0), Wp - 1)
+                    vv = min(max(v0 + dv, 0), Hp - 1)
+                    cand[n] = face[vv, uu]
+                    n += 1
+            best = np.inf
+            best_f = -1
+            for k in range(n):
+                fc = cand[k]
+                if fc < 0:
+                    continue
+                seen = False
+                for m in range(k):
+                    if cand[m] == fc:
+                        seen = True
+                if seen:
+                    continue
+                # Moller-Trumbore in float64 (the vertices relative to the camera centre)
+                p0 = F[fc, 0]
+                p1 = F[fc, 1]
+                p2 = F[fc, 2]
+                ax = np.float64(V[p0, 0]) - C[0]
+                ay = np.float64(V[p0, 1]) - C[1]
+                az = np.float64(V[p0, 2]) - C[2]
+                e1x = np.float64(V[p1, 0]) - np.float64(V[p0, 0])
+                e1y = np.float64(V[p1, 1]) - np.float64(V[p0, 1])
+                e1z = np.float64(V[p1, 2]) - np.float64(V[p0, 2])
+                e2x = np.float64(V[p2, 0]) - np.float64(V[p0, 0])
+                e2y = np.float64(V[p2, 1]) - np.float64(V[p0, 1])
+                e2z = np.float64(V[p2, 2]) - np.float64(V[p0, 2])
+                px = dy * e2z - dz * e2y
+                py = dz * e2x - dx * e2z
+                pz = dx * e2y - dy * e2x
+                det = e1x * px + e1y * py + e1z * pz
+                if det == 0.0:
+                    continue
+                inv = 1.0 / det
+                tx, ty, tz = -ax, -ay, -az
+                bu = (tx * px + ty * py + tz * pz) * inv
+                qx = ty * e1z - tz * e1y
+                qy = tz * e1x - tx * e1z
+                qz = tx * e1y - ty * e1x
+                bv = (dx * qx + dy * qy + dz * qz) * inv
+                t = (e2x * qx + e2y * qy + e2z * qz) * inv
+                tol = 1e-9
+                if bu < -tol or bv < -tol or bu + bv > 1.0 + tol or not t > 0:
+                    continue
+                if t < best:
+                    best = t
+                    best_f = fc
+            if best_f >= 0:
+                d_out[i, j] = best
+                f_out[i, j] = best_f
+
+
 def nearest_resample(a: np.ndarray, map_u: np.ndarray, map_v: np.ndarray) -> np.ndarray:
     """``a`` sampled at the nearest pixel of every (map_u, map_v) (any dtype, (H, W) or (H, W, C)), clamped to its
     edge (the maps should lie inside ``a``)."""

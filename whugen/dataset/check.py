@@ -16,7 +16,6 @@ The report is printed, written as JSON and drawn as a PNG of a few tiles; any fa
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -25,7 +24,7 @@ import numpy as np
 from .. import WhugenError, depthgeom
 from . import layercheck as lc, omvscheck
 from .measures import (CONTROL_SHIFT_PX, PHOTO_RATIO_MAX, PHOTO_RATIO_MAX_TURNED, GeometryTally, Report, judge,
-                       photometric, reproject)
+                       photometric, reproject, reproject_lens)
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import loader_window_m, outside_share, read_camfile
 from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_stored, read_u16_png, verify_png
@@ -432,8 +431,6 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     lenses = _lens_cameras(rep, path, cams)
     if lenses is None:
         return
-    pinmaps = {}            # a distorted frame's maps onto its pinhole, while its files are loaded
-
     def load(nm):
         if nm not in cams:
             return False
@@ -441,14 +438,6 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
             size = (cams[nm].camera.width, cams[nm].camera.height)
             _, imgs[nm] = _check_rgb(rep, path / "Images" / f"{nm}.png", size)
             _, deps[nm] = _check_depth(rep, path / "Depths" / f"{nm}.png", cams[nm], size)
-            if nm in lenses and imgs[nm] is not None and deps[nm] is not None:
-                # a distorted frame is compared on its pinhole: image and depth resampled as the render would
-                lcam = lenses[nm]
-                pin = lcam.pinhole()
-                pinmaps[nm] = mu, mv = lcam.to_pinhole_maps(pin)
-                imgs[nm] = cv2.remap(imgs[nm], mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-                deps[nm] = nearest_resample(deps[nm], mu, mv)
-                cams[nm] = replace(cams[nm], camera=pin)
         return imgs[nm] is not None and deps[nm] is not None
 
     layers = lc.present_layers(path)
@@ -465,8 +454,6 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
             try:
                 lay[nm] = {k: lc.read_layer(path / lc.LAYER_DIRS[k][0] / (nm + lc.LAYER_DIRS[k][1]), k)
                            for k in layers}
-                if nm in pinmaps:
-                    lay[nm] = {k: nearest_resample(a, *pinmaps[nm]) for k, a in lay[nm].items()}
             except WhugenError as e:
                 ltally.problems.append(str(e))
                 lay[nm] = None
@@ -477,7 +464,11 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
         src = pairs[ref][0] if pairs[ref] else None
         if src is None or not (load(ref) and load(src)):
             continue
-        res = reproject(cams[ref].camera, deps[ref], cams[src].camera, deps[src], cams[ref].depth_interval_m, stride)
+        if lenses:          # a distorted set: each frame in its own grid, the rays through the lenses
+            res = reproject_lens(lenses[ref], deps[ref], lenses[src], deps[src], cams[ref].depth_interval_m, stride)
+        else:
+            res = reproject(cams[ref].camera, deps[ref], cams[src].camera, deps[src], cams[ref].depth_interval_m,
+                            stride)
         ph = photometric(imgs[ref], imgs[src], res[4], res[5], res[6], stride)
         tally.add(res, ph)
         if layers and done < 2 and not missing_layers and load_layers(ref) and load_layers(src):
@@ -485,11 +476,15 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
                 if k in layers:
                     ltally.add(k, lc.label_agreement(lay[ref][k], lay[src][k], res[4], res[5], res[6], stride))
             if "normals" in layers:     # a window at the centre (a whole frame's float64 geometry is GBs)
-                cam = cams[ref].camera
+                cam, dep, nrm = cams[ref].camera, deps[ref], lay[ref]["normals"]
+                if ref in lenses:       # the depth's own normals need a pinhole: both resampled onto it
+                    cam = lenses[ref].pinhole()
+                    mu, mv = lenses[ref].to_pinhole_maps(cam)
+                    dep, nrm = nearest_resample(dep, mu, mv), nearest_resample(nrm, mu, mv)
                 w, h = min(1024, cam.width), min(1024, cam.height)
                 x, y = (cam.width - w) // 2, (cam.height - h) // 2
-                ltally.add("normals", lc.normal_agreement(cam.crop(x, y, w, h), deps[ref][y:y + h, x:x + w],
-                                                          lay[ref]["normals"][y:y + h, x:x + w]))
+                ltally.add("normals", lc.normal_agreement(cam.crop(x, y, w, h), dep[y:y + h, x:x + w],
+                                                          nrm[y:y + h, x:x + w]))
         if len(rep.figures) < 2:
             rep.figures.append((f"{ref} -> {src}", imgs[ref][::stride, ::stride], deps[ref][::stride, ::stride], res[6]))
         done += 1
@@ -498,7 +493,6 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
                 imgs.pop(nm)
                 deps.pop(nm)
                 lay.pop(nm, None)
-                pinmaps.pop(nm, None)
     summ = tally.summary()
     rep.metrics["fullsize"] = {"images": len(cams), "pairs_measured": done, **summ}
     turned = any(not np.allclose(cf.camera.Rwc, np.eye(3), atol=1e-12) for cf in cams.values())

@@ -50,6 +50,12 @@ def reproject(ref_cam, ref_depth, src_cam, src_depth, interval_m, stride=1):
     return depthgeom.reproject(ref_cam, ref_depth, src_cam, src_depth, 2 * interval_m, stride)
 
 
+def reproject_lens(ref_lens_cam, ref_depth, src_lens_cam, src_depth, interval_m, stride=1):
+    """:func:`reproject` of two frames in their lenses' distorted grids (:func:`whugen.depthgeom.reproject_lens`):
+    the source pixel coordinates are the source photo's own."""
+    return depthgeom.reproject_lens(ref_lens_cam, ref_depth, src_lens_cam, src_depth, 2 * interval_m, stride)
+
+
 @nb.njit(cache=True, nogil=True)
 def _abs_error(ref_img, stride, warped, umap, vmap, status, du, w_src, h_src):
     """(sum of |ref - warped| over the channels of the agreeing pixels whose warped position lies in the

@@ -28,6 +28,8 @@ class Frame:
     #: the requested layers (whugen.render.layers): semantic, instance, normals (arrays, or FaceLayers where
     #: render_frame was asked for them)
     layers: dict = field(default_factory=dict)
+    #: the scene whose faces ``face_id`` numbers (the one given, or the near-clipped copy the camera needed)
+    drawn: object = field(default=None, repr=False, compare=False)
 
     @property
     def valid(self) -> np.ndarray:
@@ -68,7 +70,7 @@ def _render_once(scene, camera, renderer, background_rgb, out=None, layers=(), w
 
 def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
                  background_rgb=(0, 0, 0), out=None, layers=(), lighting=None, face_layers: bool = False,
-                 shadow_map=None, texture_filter: str = DEFAULT_FILTER) -> Frame:
+                 shadow_map=None, texture_filter: str = DEFAULT_FILTER, want_face: bool = False) -> Frame:
     """Render one frame, and the ``layers`` asked for (names of :data:`whugen.render.layers.FRAME_LAYERS`):
     arrays, or with ``face_layers`` (the raster renderer) the per-face ones (instance, normals) as
     :class:`whugen.render.layers.FaceLayer` s, which the render step's encoders read as they are.
@@ -79,7 +81,8 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
     frames (None: the frame's own). ``texture_filter``: "area" (the default: textures integrated over each
     pixel's footprint and edge pixels mixed from their sub-pixel coverage, :mod:`whugen.render.filtering` and
     :mod:`whugen.render.edges`) or "point" (one lookup at each pixel centre); the points renderer always
-    point-samples. Depth, face ids and layers are the pixel centre's either way."""
+    point-samples. Depth, face ids and layers are the pixel centre's either way. ``want_face``: the face ids
+    even where nothing else needs them (``Frame.drawn`` is the scene they number)."""
     OneOf(*RENDERERS)(renderer, "the renderer")
     antialias = int(Int(1, 16)(antialias, "antialias"))
     check_filter(texture_filter)
@@ -95,7 +98,8 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
     area = texture_filter == "area" and antialias == 1
     rgb, depth, face, stats, lay = _render_once(scene, camera, renderer, background_rgb,
                                                 out if antialias == 1 else None, layers,
-                                                want_face=lighting is not None or area, face_layers=face_layers,
+                                                want_face=want_face or lighting is not None or area,
+                                                face_layers=face_layers,
                                                 texture_filter="area" if area else "point")
     scene_drawn = stats.pop("scene", scene)
     footprints = stats.pop("footprints", None)
@@ -123,4 +127,4 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
     if "coverage" not in stats:
         stats["coverage"] = float((depth > 0).mean())
     stats["empty_share"] = 1.0 - stats["coverage"]
-    return Frame(rgb, depth, face, stats, lay)
+    return Frame(rgb, depth, face, stats, lay, scene_drawn)

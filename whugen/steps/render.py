@@ -285,13 +285,16 @@ def _render_one(ctx, name):
         scene = scene.for_camera(cam, shadow_margin_m(scene, st.lighting))
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
                       layers=st.layers, lighting=st.lighting, face_layers=True,
-                      shadow_map=run_shadow_map(ctx, name), texture_filter=st.texture_filter)
+                      shadow_map=run_shadow_map(ctx, name), texture_filter=st.texture_filter,
+                      want_face=lens_cam is not None)
+    drawn, fr.drawn = fr.drawn, None
+    if lens_cam is not None:
+        to_distorted_grid(fr, lens_cam, cam, drawn)
+        cam = lens_cam.camera
+    del drawn
     if scene is not ctx["scene"]:   # a tiled store's merged geometry for this camera: freed before the encoders
         del scene
         release_freed_memory()
-    if lens_cam is not None:
-        to_distorted_grid(fr, lens_cam, cam)
-        cam = lens_cam.camera
     if st.far_m is not None:
         _cut_far(fr, st.far_m, st.background_rgb)
     if st.haze is not None or st.sensor is not None:     # the ground truth stays exact
@@ -419,21 +422,30 @@ def shadow_margin_m(scene, lighting) -> float:
     return float(min(2000.0, max(1.0, relief / math.tan(el) + 1.0)))
 
 
-def to_distorted_grid(fr, lens_cam, pinhole) -> None:
+def to_distorted_grid(fr, lens_cam, pinhole, drawn=None) -> None:
     """Resample a frame rendered for ``pinhole`` (:meth:`whugen.lens.LensCamera.render_frame_for_distorted`)
-    into the photo's distorted pixel grid: bicubic for RGB, the nearest pixel for depth and layers."""
+    into the photo's distorted pixel grid: bicubic for RGB; depth exact at each photo pixel's centre (its own
+    ray against the faces the pinhole pixels around it saw, :func:`whugen.lens.exact_depth_resample`, with
+    ``drawn`` the scene the frame's face ids number), the face ids of the faces it met; the other layers from
+    the nearest pixel (without ``drawn`` or face ids, depth too)."""
     import cv2
-    from ..lens import nearest_resample
+    from ..lens import exact_depth_resample, nearest_resample
     mu, mv = lens_cam.from_pinhole_maps(pinhole)
     fr.rgb = cv2.remap(np.ascontiguousarray(fr.rgb), mu, mv, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-    fr.depth_m = nearest_resample(fr.depth_m, mu, mv)
+    face_d = None
+    if drawn is not None and fr.face_id is not None:
+        fr.depth_m, face_d = exact_depth_resample(fr.depth_m, fr.face_id, mu, mv, pinhole, drawn.vertices,
+                                                  drawn.faces)
+        fr.face_id = face_d
+    else:
+        fr.depth_m = nearest_resample(fr.depth_m, mu, mv)
     faces = {}                      # the FaceLayers' shared face ids, resampled once
 
     def resampled(a):
         if not isinstance(a, FaceLayer):
             return nearest_resample(a, mu, mv)
         if id(a.face_id) not in faces:
-            faces[id(a.face_id)] = nearest_resample(a.face_id, mu, mv)
+            faces[id(a.face_id)] = face_d if face_d is not None else nearest_resample(a.face_id, mu, mv)
         return a.resampled(faces[id(a.face_id)])
     fr.layers = {k: resampled(a) for k, a in fr.layers.items()}
     fr.stats["coverage"] = float((fr.depth_m > 0).mean())

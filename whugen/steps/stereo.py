@@ -255,16 +255,36 @@ def _tile_mins(disp, xs, ys, w, h):
     return out
 
 
-def _tile_jobs(disp, W, H, cfg, inside=None) -> list[tuple[str, int, int, int]]:
+def _span(lo: int, hi: int, size: int, step: int) -> list[int]:
+    """Starts of the windows of ``size`` every ``step`` that fit in [lo, hi), the run centred in it."""
+    if hi - lo < size:
+        return []
+    n = (hi - lo - size) // step + 1
+    first = lo + (hi - lo - size - (n - 1) * step) // 2
+    return [first + k * step for k in range(n)]
+
+
+def _tile_jobs(disp, W, H, cfg, inside=None, dmax: float | None = None,
+               box: tuple[int, int, int, int] | None = None) -> list[tuple[str, int, int, int]]:
     """(tile name, shift s, x, y) of every tile with a valid disparity whose right window (moved left by s)
-    stays in the image, and with ``inside(x, y, s)`` (the rectified pairs' coverage) true."""
+    stays in the image, and with ``inside(x, y, s)`` (the rectified pairs' coverage) true. The tiles are laid
+    on a grid inside the pair's valid overlap: ``box`` (x0, y0, x1, y1; default the image) and, with the
+    pair's largest disparity ``dmax``, right of where a right window moved left by it would leave the right
+    image; the grid is centred in that area, so a narrow overlap still holds the tiles that fit it."""
     sx, sy = cfg.stride_x or cfg.tile_w, cfg.stride_y or cfg.tile_h
-    grid = [(r, c) for r in range((H - cfg.tile_h) // sy + 1) for c in range((W - cfg.tile_w) // sx + 1)]
-    mins = _tile_mins(disp, np.array([c * sx for _, c in grid], np.int64), np.array([r * sy for r, _ in grid], np.int64),
+    x0, y0, x1, y1 = box if box is not None else (0, 0, W, H)
+    if dmax is not None and dmax > 0:
+        x0 = max(x0, int(math.ceil(dmax - cfg.margin_px)))
+    cols = _span(x0, x1, cfg.tile_w, sx)
+    rows = _span(y0, y1, cfg.tile_h, sy)
+    grid = [(r, c) for r in range(len(rows)) for c in range(len(cols))]
+    if not grid:
+        return []
+    mins = _tile_mins(disp, np.array([cols[c] for _, c in grid], np.int64), np.array([rows[r] for r, _ in grid], np.int64),
                       cfg.tile_w, cfg.tile_h)
     jobs = []
     for (r, c), mn in zip(grid, mins.tolist()):
-        x, y = c * sx, r * sy
+        x, y = cols[c], rows[r]
         if mn == 0.0:
             continue
         s = int(math.floor(mn - cfg.margin_px))
@@ -319,7 +339,7 @@ def _pair_task(ctx, pair):
     _full_map(out, left_n, right_n, disp, dmax, cfg)
     W, H = L.width, L.height
     hi32 = np.float32(DISP_TILE_MAX - cfg.margin_px)
-    jobs = _tile_jobs(disp, W, H, cfg)
+    jobs = _tile_jobs(disp, W, H, cfg, dmax=dmax)
 
     layers = fs.layers
     if "visibility" in layers:      # the right view's disparity and the left pixels the right view sees
@@ -372,9 +392,12 @@ def _rect_task(ctx, job):
     del grid
     W, H = rc.rect_left.width, rc.rect_left.height
     tw, th = cfg.tile_w, cfg.tile_h
-    jobs = _tile_jobs(disp, W, H, cfg, lambda x, y, s: bool(cov_l[y:y + th, x:x + tw].all()
-                                                              and cov_r[y:y + th, x - s:x - s + tw].all()))
     valid = _valid_range(disp)
+    ys, xs = np.nonzero(cov_l.any(axis=1))[0], np.nonzero(cov_l.any(axis=0))[0]
+    box = (int(xs[0]), int(ys[0]), int(xs[-1]) + 1, int(ys[-1]) + 1) if len(xs) and len(ys) else (0, 0, 0, 0)
+    jobs = _tile_jobs(disp, W, H, cfg, lambda x, y, s: bool(cov_l[y:y + th, x:x + tw].all()
+                                                              and cov_r[y:y + th, x - s:x - s + tw].all()),
+                      dmax=float(valid[1]), box=box)
     _full_map(out, L.name, R.name, disp, float(valid[1]), cfg)
     hi32 = np.float32(DISP_TILE_MAX - cfg.margin_px)
 
