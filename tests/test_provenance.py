@@ -490,3 +490,14 @@ def test_stereo_tiles_lie_inside_each_pairs_overlap(tmp_path, town, crab):
     assert rep["pairs"] == 6 and all(p["tiles"] >= 2 for p in rep["per_pair"].values()), rep["per_pair"]
     chk = _run("check", st)
     assert chk.returncode == 0, chk.stdout
+
+
+def test_the_records_do_not_depend_on_jobs(tmp_path, town):
+    """render.json (and so the manifest) named the scene "<memory>" with --jobs 1 and by its path with
+    --jobs 2: a repair with other --jobs rewrote them."""
+    for j in ("1", "2"):
+        assert _run("render", "--scene", town, "-o", tmp_path / f"j{j}", *FLIGHT, "--jobs", j).returncode == 0
+    a, b = (json.loads((tmp_path / f"j{j}" / "render.json").read_text()) for j in ("1", "2"))
+    assert a == b and a["scene"] == str(town)
+    ma, mb = (json.loads((tmp_path / f"j{j}" / "manifest.json").read_text()) for j in ("1", "2"))
+    assert ma["files"] == mb["files"]
