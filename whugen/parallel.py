@@ -11,7 +11,11 @@ Every process runs the step's initializer once (to load the scene) and then task
 files (on a cluster the output folder must be on a file system every worker shares). The same task gives
 the same bytes on every executor. A task that raises, or whose worker dies, is tried again up to
 ``attempts`` times in all; a task that still fails is reported and the run goes on with the rest, then
-raises :class:`TaskFailures` with a summary. A :class:`whugen.WhugenError` (bad input) is not retried.
+raises :class:`TaskFailures` with a summary. A :class:`whugen.WhugenError` (bad input) is not retried. A full
+disk (:mod:`whugen.disk`) is no task's failure but the end of the run: nothing more is started, the tasks in
+flight end (a local process's are let finish; a cluster's are cancelled) and :class:`whugen.disk.DiskFull`
+says what was written and what more is needed. As the first tasks land, the bytes they wrote refine the
+step's estimate: a run that will not fit the free space is stopped then (``space.force`` goes on).
 Results come back in completion order. The library never prints: a ``progress`` callback, called as
 ``progress(desc, done, total, unit)`` when the step starts and after every task, lets the caller show a bar
 (the CLI draws tqdm bars with rate and time left).
@@ -32,6 +36,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
 from . import WhugenError
+from .disk import DiskFull, Space, disk_full
 from .formats.atomic import copy_task_context, recording
 from .settings import Int, Text, check_fields, setting
 
@@ -191,12 +196,13 @@ Progress = Callable[[str, int, int, str], None]
 
 def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: ExecutorConfig | None = None,
               init: Callable | None = None, init_args: tuple = (), desc: str = "tasks", unit: str = "task",
-              progress: Progress | None = None, key: Callable = str, record=None):
+              progress: Progress | None = None, key: Callable = str, record=None, space: Space | None = None):
     """Run ``fn(ctx, task)`` for every task, where ctx = init(*init_args) once per process.
 
     Yields (task, result) pairs as they finish; with ``record`` (a :class:`whugen.manifest.StepRecord`)
     each finished task's files go to the folder's journal and log. Raises :class:`TaskFailures` at the end
-    when some tasks failed every attempt.
+    when some tasks failed every attempt, :class:`whugen.disk.DiskFull` when the disk filled. ``space`` (a
+    :class:`whugen.disk.Space`; default: the record's folder) is the disk the tasks write to.
     """
     ex = executor or ExecutorConfig(jobs=jobs)
     ex.validate()
@@ -205,6 +211,10 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
     if progress is not None:
         progress(desc, 0, len(tasks), unit)
     failures: list[tuple[str, str]] = []
+    full: list[OSError] = []            # the full disk that stopped the run
+    done_bytes = 0
+    if space is None and record is not None:
+        space = Space(record.out)
     t0 = time.perf_counter()
     if record is not None and tasks:
         where = (f"Dask {ex.scheduler}" if ex.scheduler else f"Dask LocalCluster of {ex.dask_local}"
@@ -212,53 +222,78 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
         record.log(f"{len(tasks)} {unit}s on {where}")
 
     def finished(t, files):
-        nonlocal n_done
+        nonlocal n_done, done_bytes
         n_done += 1
+        done_bytes += sum(f[1] for f in files)
         if progress is not None:
             progress(desc, n_done, len(tasks), unit)
         if record is not None:
-            record.done(key(t), files)
+            try:
+                record.done(key(t), files)
+            except OSError as e:        # the journal itself found the disk full
+                if not disk_full(e):
+                    raise
+                full.append(disk_full(e))
+                raise stop_error() from None
+        if space is not None and not full:
+            space.refined(desc, unit, n_done, len(tasks) - n_done - len(failures), done_bytes)
 
     def failed(t, e, attempt, final):
+        """Note a failed attempt; True when the task is not to be tried again."""
+        final = final or disk_full(e) is not None
         if record is not None:
             record.log(f"{key(t)} failed (attempt {attempt} of {ex.attempts}): {_error_text(e)}")
-        if final:
+        if disk_full(e) is not None:
+            if not full:
+                full.append(disk_full(e))
+        elif final:
             failures.append((str(key(t)), _error_text(e)))
+        return final
+
+    def stop_error():
+        per = done_bytes / n_done if n_done else (space.per_task_bytes if space is not None else None)
+        return DiskFull(desc, unit, n_done, len(tasks), full[0], space.out if space is not None else None, per)
+
+    def stopped() -> bool:
+        return bool(full)
 
     try:
         if ex.uses_dask:
-            yield from _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed)
+            yield from _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed, stopped)
         elif ex.jobs <= 1 or len(tasks) <= 1:
             ctx = init(*init_args) if init is not None else None
             for t in tasks:
+                if stopped():
+                    break
                 for attempt in range(1, ex.attempts + 1):
                     try:
                         r, files = _recorded(fn, ctx, t)
                     except (KeyboardInterrupt, SystemExit):
                         raise
                     except Exception as e:  # noqa: BLE001 - reported, retried
-                        final = isinstance(e, WhugenError) or attempt == ex.attempts
-                        failed(t, e, attempt, final)
-                        if final:
+                        if failed(t, e, attempt, isinstance(e, WhugenError) or attempt == ex.attempts):
                             break
                         continue
                     finished(t, files)
                     yield t, r
                     break
         else:
-            yield from _run_local(fn, tasks, ex, init, init_args, finished, failed)
+            yield from _run_local(fn, tasks, ex, init, init_args, finished, failed, stopped)
     finally:
         if record is not None and tasks:      # what was done, not what was asked: a stopped run says so
             left = len(tasks) - n_done - len(failures)
             record.log(f"{n_done} of {len(tasks)} {unit}s done in {time.perf_counter() - t0:.1f} s"
                        + (f", {len(failures)} failed" if failures else "")
                        + (f", {left} not run (stopped)" if left > 0 else ""))
+    if full:
+        raise stop_error()
     if failures:
         raise TaskFailures(desc, unit, failures, len(tasks))
 
 
-def _run_local(fn, tasks, ex, init, init_args, finished, failed):
-    """Local processes with at most ``jobs`` tasks in flight, so a dead worker costs only those an attempt."""
+def _run_local(fn, tasks, ex, init, init_args, finished, failed, stopped):
+    """Local processes with at most ``jobs`` tasks in flight, so a dead worker costs only those an attempt;
+    once ``stopped()`` (a full disk) nothing more is started and the tasks in flight are let end."""
     threads = max(1, cpu_count() // ex.jobs)
     pending = deque(tasks)
     attempts: dict[int, int] = {}
@@ -272,7 +307,7 @@ def _run_local(fn, tasks, ex, init, init_args, finished, failed):
     try:
         while pending or inflight:
             broken = False
-            while pending and len(inflight) < ex.jobs:
+            while pending and len(inflight) < ex.jobs and not stopped():
                 t = pending.popleft()
                 try:
                     inflight[p.submit(_call, fn, t)] = t
@@ -289,18 +324,18 @@ def _run_local(fn, tasks, ex, init, init_args, finished, failed):
                     broken |= isinstance(e, BrokenProcessPool)
                     n = attempts[id(t)] = attempts.get(id(t), 0) + 1
                     final = (isinstance(e, WhugenError) and not isinstance(e, BrokenProcessPool)) or n >= ex.attempts
-                    failed(t, e, n, final)
-                    if not final:
+                    if not failed(t, e, n, final):
                         pending.append(t)
                     continue
                 finished(t, files)
                 yield t, r
+            if stopped():
+                pending.clear()
             if broken:          # a worker died: every task in flight failed with it; start a fresh pool
                 for fut, t in list(inflight.items()):
                     inflight.pop(fut)
                     n = attempts[id(t)] = attempts.get(id(t), 0) + 1
-                    failed(t, BrokenProcessPool("a worker process died"), n, n >= ex.attempts)
-                    if n < ex.attempts:
+                    if not failed(t, BrokenProcessPool("a worker process died"), n, n >= ex.attempts):
                         pending.append(t)
                 _stop_pool(p)
                 p = pool()
@@ -350,7 +385,7 @@ def dask_client(ex: ExecutorConfig):
     return Client(cluster), cluster
 
 
-def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed):
+def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed, stopped):
     client, cluster = dask_client(ex)
     try:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (ex.dask_local or 1))
@@ -360,14 +395,16 @@ def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed):
 
         def submit(i, t, attempt):
             f = client.submit(_dask_call, token, fn, init, init_args, threads, t, key=f"{desc}-{token}-{i}-{attempt}",
-                              retries=ex.attempts - 1, pure=False)
+                              pure=False)
             futs[f] = (i, t, attempt)
             return f
 
         for i, t in enumerate(tasks):
             submit(i, t, 1)
         try:
-            yield from _collect_dask(futs, submit, finished, failed, ex)
+            yield from _collect_dask(futs, submit, finished, failed, ex, stopped)
+            if stopped():
+                client.cancel(list(futs), force=True)
         except BaseException:
             client.cancel(list(futs), force=True)     # nothing of this run goes on writing on the cluster
             raise
@@ -377,23 +414,27 @@ def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed):
             cluster.close()
 
 
-def _collect_dask(futs, submit, finished, failed, ex):
-    """Results as they come. A task that raised every attempt (Dask's retries) is a failure; one whose result
-    was lost with its worker after it finished is submitted again, until it has had ``attempts`` tries."""
+def _collect_dask(futs, submit, finished, failed, ex, stopped):
+    """Results as they come. A task that raised is submitted again until it has had ``attempts`` tries (a
+    WhugenError and a full disk are not), and so is one whose result was lost with its worker after it
+    finished; once ``stopped()`` (a full disk) the rest are left to the caller to cancel."""
     from distributed import as_completed
 
     queue = as_completed(list(futs))
     for fut in queue:
+        if stopped():
+            return
         i, t, attempt = futs.pop(fut)
         if fut.status == "error":
-            failed(t, fut.exception(), ex.attempts, True)
+            e = fut.exception()         # KilledWorker: it took down workers as often as it may (allowed-failures)
+            final = isinstance(e, WhugenError) or type(e).__name__ == "KilledWorker" or attempt >= ex.attempts
+            if not failed(t, e, attempt, final):
+                queue.add(submit(i, t, attempt + 1))
             continue
         try:
             r, files = fut.result()
         except Exception as e:  # noqa: BLE001 - lost with a worker, or cancelled
-            final = attempt >= ex.attempts
-            failed(t, e, attempt, final)
-            if not final:
+            if not failed(t, e, attempt, attempt >= ex.attempts):
                 queue.add(submit(i, t, attempt + 1))
             continue
         finished(t, files)
