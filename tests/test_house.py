@@ -16,6 +16,7 @@ FLOORS = [
     {"camera", "depthgeom", "buffers", "settings"},
     {"lens", "rig", "rectify"},
     {"formats"},
+    {"disk"},
     {"flight", "manifest", "parallel", "report", "scene"},
     {"render"},
     {"dataset"},

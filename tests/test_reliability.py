@@ -193,7 +193,7 @@ def test_full_disk_tmpfs(tmp_path, small_town_dir):
     try:
         out = disk / "fs"
         res = _run(["render", "--scene", small_town_dir, "-o", out, "--strips", 2, "--images-per-strip", 3,
-                    "--image-size", 1152, 768, "--gsd", 0.25])
+                    "--image-size", 1152, 768, "--gsd", 0.25, "--force"])     # past the estimate's refusal
         _one_line_error(res, "No space left on device")
         assert _temporaries(out) == []
         _all_pngs_decode(out)

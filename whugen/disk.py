@@ -43,14 +43,30 @@ def human_bytes(n: float) -> str:
     return f"{n:.1f} PB"  # pragma: no cover
 
 
-def free_bytes(path) -> int:
-    """Bytes an unprivileged writer may still write on the file system of ``path`` (the nearest existing
-    folder above it when it does not exist yet)."""
+def _existing(path) -> Path:
     p = Path(os.path.abspath(path))
     while not p.exists() and p != p.parent:
         p = p.parent
-    st = os.statvfs(p)
+    return p
+
+
+def free_bytes(path) -> int:
+    """Bytes an unprivileged writer may still write on the file system of ``path`` (the nearest existing
+    folder above it when it does not exist yet)."""
+    st = os.statvfs(_existing(path))
     return int(st.f_bavail) * int(st.f_frsize)
+
+
+def check_writable(path) -> None:
+    """A one-line error where ``path`` (or the folder it would be made in) cannot be written at all: a
+    read-only file system, or no permission (no estimate of space means anything there)."""
+    p = _existing(path)
+    if not p.is_dir():
+        raise WhugenError(f"{path}: cannot write output: {os.strerror(errno.ENOTDIR)} ({p} is a file)")
+    if os.statvfs(p).f_flag & os.ST_RDONLY:
+        raise WhugenError(f"{path}: cannot write output: {os.strerror(errno.EROFS)}")
+    if not os.access(p, os.W_OK):
+        raise WhugenError(f"{path}: cannot write output: {os.strerror(errno.EACCES)}")
 
 
 def folder_bytes(path) -> int:
@@ -103,6 +119,8 @@ class Estimate:
     steps: dict[str, float] = field(default_factory=dict)
     #: step -> how the figure was made ("measured on 3 frames of the set", "a probe of the middle frame")
     basis: dict[str, str] = field(default_factory=dict)
+    #: the bytes a pixel it was made from (whugen.steps.render.probe_bytes), for a step to reuse
+    probe: dict | None = None
 
     def add(self, step: str, nbytes: float, basis: str = "") -> "Estimate":
         self.steps[step] = self.steps.get(step, 0.0) + float(nbytes)
@@ -126,9 +144,11 @@ class Estimate:
         """'about 2.4 GB to write into OUT, 40.2 GB free there'."""
         return f"about {human_bytes(self.total)} to write into {out}, {human_bytes(free_bytes(out))} free there"
 
-    def check_fits(self, out, force: bool = False, what: str = "this run") -> None:
-        """Refuse (one line) a run whose estimate exceeds the free space of ``out``'s file system."""
-        free = free_bytes(out)
+    def check_fits(self, out, force: bool = False, what: str = "this run", reclaim: float = 0) -> None:
+        """Refuse (one line) a run whose estimate exceeds the free space of ``out``'s file system (and the
+        ``reclaim`` bytes of the files it replaces)."""
+        check_writable(out)
+        free = free_bytes(out) + reclaim
         if force or self.total <= free * (1.0 - HEADROOM):
             return
         biggest = max(self.steps, key=self.steps.get)
@@ -162,3 +182,78 @@ class Space:
                               f"the other {left} need about {human_bytes(need)}, {self.out} has "
                               f"{human_bytes(free)} free; stopped with the {done} kept (a re-run resumes): make "
                               "room, choose another folder or --force to go on anyway")
+
+
+#: the tiles' bytes per pixel of the built-in town at the paper's 0.1 m GSD, sunlit (what whugen's writers
+#: gave on the demo flight, 2026-12-24): the estimate of a run whose scene is not built yet
+TYPICAL_BYTES_PER_PX = {"image": 1.68, "depth": 0.14, "tile_image": 1.68, "tile_depth": 0.16,
+                        "tile_disparity": 0.19}
+
+
+def tile_bytes_per_px(rgb, depth_u16, f_px: float, base_m: float, tile_w: int, tile_h: int,
+                      margin_px: float = 1.0) -> dict[str, float]:
+    """Bytes per pixel of the tiles later steps cut from a frame, measured on a window of it (``rgb`` uint8
+    (h, w, 3), ``depth_u16`` its depth PNG's values): "tile_image" and "tile_depth" as crop writes them,
+    "tile_disparity" as stereo stores a strip pair's disparity (``base_m`` apart)."""
+    import numpy as np
+
+    from .formats.images import DEPTH_SCALE, encode_png, encode_rgb_png
+    h, w = depth_u16.shape
+    th, tw = min(tile_h, h), min(tile_w, w)
+    wins = [(y, x) for y in range(0, h - th + 1, th) for x in range(0, w - tw + 1, tw)]
+    out = {"tile_image": 0.0, "tile_depth": 0.0, "tile_disparity": 0.0}
+    for y, x in wins:
+        d = np.ascontiguousarray(depth_u16[y:y + th, x:x + tw])
+        out["tile_image"] += _nbytes(encode_rgb_png(np.ascontiguousarray(rgb[y:y + th, x:x + tw]), threads=1))
+        out["tile_depth"] += _nbytes(encode_png(d, threads=1, strategy="fast"))
+        valid = d > 0
+        disp = np.zeros(d.shape, np.float64)
+        disp[valid] = f_px * base_m / (d[valid] / DEPTH_SCALE)
+        s = np.floor(disp[valid].min() - margin_px) if valid.any() else 0.0
+        stored = np.where(valid, np.clip(np.rint((disp - s) * 256.0), 1, 65535), 0).astype(np.uint16)
+        out["tile_disparity"] += _nbytes(encode_png(stored, threads=1, strategy="fast"))
+    n = max(1, len(wins)) * th * tw
+    return {k: v / n for k, v in out.items()}
+
+
+def _nbytes(data) -> int:
+    if isinstance(data, (list, tuple)):
+        return sum(memoryview(p).nbytes for p in data)
+    return memoryview(data).nbytes
+
+
+def set_bytes_per_px(fs, tile_w: int, tile_h: int) -> dict[str, float]:
+    """:func:`tile_bytes_per_px` of a full-size set ``fs`` (a :class:`whugen.dataset.fullset.FullSet`),
+    measured on a window of its middle frame, with "depth" the bytes per pixel of that frame's depth file
+    (what a stereo pair's full disparity map takes)."""
+    names = list(fs.names)
+    mid = names[len(names) // 2]
+    cam = fs.camera(mid)
+    w, h = min(cam.width, 2 * tile_w), min(cam.height, 2 * tile_h)
+    x, y = (cam.width - w) // 2, (cam.height - h) // 2
+    rgb = fs.image(mid, (y, y + h), (x, x + w))
+    dep = fs.depth_u16(mid, (y, y + h), (x, x + w))
+    s, i = next((s, i) for s, row in fs.by_strip().items() for i, n in row.items() if n == mid)
+    row = fs.by_strip()[s]
+    other = row.get(i + 1, row.get(i - 1))
+    base = float(sum((a - b) ** 2 for a, b in zip(fs.camera(other).C_world, cam.C_world)) ** 0.5) if other else 0.0
+    out = tile_bytes_per_px(rgb, dep, cam.f_px, base, tile_w, tile_h)
+    try:
+        out["depth"] = (Path(fs.root) / "Depths" / f"{mid}.png").stat().st_size / (cam.width * cam.height)
+    except OSError:
+        out["depth"] = out["tile_depth"]
+    return out
+
+
+def step_space(step: str, out, nbytes: float, basis: str, overwrite: bool, force: bool) -> Space:
+    """A step's estimate of ``nbytes`` for its whole output: what it still has to write (less what the
+    folder already holds, on a resume; the files it replaces are room, with ``overwrite``) said, checked
+    against the free space (refused in one line unless ``force``) and its :class:`Space` for the run."""
+    import logging
+    check_writable(out)
+    have = folder_bytes(out) if Path(out).is_dir() else 0
+    left = nbytes if overwrite else max(0.0, nbytes - have)
+    est = Estimate().add(step, left, basis)
+    logging.getLogger(f"whugen.{step}").info(f"{step}: {est.summary(out)}")
+    est.check_fits(out, force, f"the {step} step", have if overwrite else 0)
+    return Space(Path(out), None, force)

@@ -354,6 +354,29 @@ def _angles_of(im: dict):
     return None if a == (0.0, 0.0, 0.0) else a
 
 
+class PlannedSet:
+    """A flight plan seen as the full-size set it will become (names, strips, cameras, ground height): what
+    the later steps' estimates (:func:`whugen.steps.crop.estimate_crop`, ...) lay their units out on
+    before any frame exists."""
+
+    def __init__(self, plan: "FlightPlan"):
+        self.plan = plan
+        self.names = [im.name for im in plan.images]
+        self.ground_z_m = plan.ground_z_m
+        self._cams: dict = {}
+
+    def camera(self, name: str) -> Camera:
+        if name not in self._cams:
+            self._cams[name] = self.plan.camera(name)
+        return self._cams[name]
+
+    def by_strip(self) -> dict[int, dict[int, str]]:
+        out: dict[int, dict[int, str]] = {}
+        for im in self.plan.images:
+            out.setdefault(im.strip, {})[im.index] = im.name
+        return out
+
+
 def strip_name(strip: int, index: int) -> str:
     return f"{strip:03d}_{index}"
 

@@ -208,23 +208,130 @@ def load_recipe(path) -> Recipe:
     return parse_recipe(data, str(path))
 
 
+#: bytes a km² of the built-in town's store takes (its mesh, atlas and labels; measured on the demo's town)
+SCENE_BYTES_PER_KM2 = 47e6
+
+
+def _town_reusable(recipe: Recipe, scene_dir: Path) -> bool:
+    """True when ``scene_dir`` holds the town the recipe asks for (built by an earlier run)."""
+    if not (scene_dir / "scene.json").exists():
+        return False
+    try:
+        stored = json.loads((scene_dir / "scene.json").read_text())
+    except (OSError, ValueError):
+        return False
+    cfg = stored.get("synth_config")
+    if isinstance(cfg, dict):       # towns built before the materials option and the looks: flat
+        cfg = {"look": "flat", "materials": "repeating", **cfg}
+    return (cfg, stored.get("tile_m")) == (json.loads(json.dumps(dataclasses.asdict(recipe.synth))),
+                                          recipe.scene_tile_m)
+
+
+def estimate_recipe(recipe: Recipe, out, *, overwrite: bool = False, scene=None, plan=None):
+    """What a run of ``recipe`` into ``out`` will still write, step by step (a :class:`whugen.disk.Estimate`):
+    measured on a probe of ``scene`` (the open scene, or the recipe's scene folder where it exists) and
+    ``plan``, or, before the built-in town is built, from the bytes its look typically takes. A resume
+    counts only what is not there yet."""
+    from .disk import Estimate
+    from .flight import plan_flight
+    from .scene.core import open_scene
+
+    out = Path(out)
+    est = Estimate()
+    scene_dir = Path(recipe.scene_path) if recipe.scene_path else out / "scene"
+    if scene is None and (recipe.scene_path or (not overwrite and _town_reusable(recipe, scene_dir))):
+        scene = open_scene(scene_dir)
+    if scene is None:               # the town is still to build
+        sx, sy = recipe.synth.size_x_m, recipe.synth.size_y_m
+        est.add("scene", SCENE_BYTES_PER_KM2 * sx * sy / 1e6, f"the built-in town, {sx * sy / 1e6:.2f} km2")
+        bounds, ground = (-sx / 2, -sy / 2, sx / 2, sy / 2), 0.0
+    else:
+        bounds, ground = scene.bounds_xy, scene.ground_z_m
+    plan = plan or plan_flight(recipe.flight, bounds, ground)
+    return estimate_flight(plan, recipe.render, scene, recipe.crop, recipe.stereo, out, overwrite, est)
+
+
+def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg=None, out=None,
+                    overwrite: bool = False, est=None):
+    """What rendering ``plan`` with ``render_settings`` and cutting it with ``crop_cfg`` and ``stereo_cfg``
+    (None: no such step) will write (a :class:`whugen.disk.Estimate`, added to ``est``): measured on a probe
+    of ``scene``, or without one from the bytes the built-in town's look typically takes; with ``out`` (a
+    recipe's folder) only what is not there yet."""
+    from .disk import TYPICAL_BYTES_PER_PX, Estimate, folder_bytes
+    from .flight import PlannedSet
+    from .steps.crop import estimate_crop
+    from .steps.render import check_depth_range, estimate_render, frame_complete, probe_bytes, resolve_settings
+    from .steps.stereo import estimate_stereo
+
+    est = est if est is not None else Estimate()
+    settings = dataclasses.replace(render_settings)
+    resolve_settings(settings, plan, getattr(scene, "meta", {}) if scene is not None else {})
+    tile = (crop_cfg.tile_w, crop_cfg.tile_h) if crop_cfg else (768, 384)
+    if scene is not None:
+        if plan.rig is None:        # what the render refuses, refused before the probe meets it
+            check_depth_range(plan, float(scene.bounds[0, 2]))
+        bpp = est.probe = probe_bytes(scene, plan, settings, tile)
+        typical = ""
+    else:
+        bpp = dict(TYPICAL_BYTES_PER_PX)
+        typical = ", typical of the built-in town"
+    names = [im.name for im in plan.images]
+    rig, lens = plan.rig is not None, settings.lens == "distorted"
+    fsd = Path(out) / "fullsize" if out is not None else None
+    left = names if overwrite or fsd is None or not fsd.is_dir() else \
+        [n for n in names if not frame_complete(fsd, n, settings.layers, rig, bool(settings.float_depth), lens)]
+    nbytes, _, basis = estimate_render(scene, plan, settings, fsd or Path("."), left, bpp,
+                                       measure=not overwrite and fsd is not None)
+    if scene is None:
+        basis = f"{sum(v for k, v in bpp.items() if not k.startswith('tile_')):.2f} bytes a pixel"
+    est.add("render", nbytes, f"{len(left)} of {len(names)} frames, {basis}{typical}")
+    view = PlannedSet(plan)
+
+    def later(step, folder, made):
+        nbytes, basis = made
+        have = 0 if overwrite or out is None else folder_bytes(Path(out) / folder)
+        est.add(step, max(0.0, nbytes - have), basis + typical)
+
+    if rig:
+        if crop_cfg:
+            est.add("crop", 0.0, "the WHU-OMVS crop of a rig: not estimated")
+    elif crop_cfg:
+        later("crop", "mvs", estimate_crop(view, crop_cfg, bpp))
+    if stereo_cfg and not rig:
+        later("stereo", "stereo", estimate_stereo(view, stereo_cfg, bpp))
+    return est
+
+
 def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, executor=None,
-               overwrite: bool = False) -> dict:
+               overwrite: bool = False, force: bool = False) -> dict:
     """Scene -> plan -> render -> crop -> stereo -> check into ``out``; each step resumes.
 
     ``executor`` (a :class:`whugen.parallel.ExecutorConfig`) says where the tasks of every step run;
     by default ``jobs`` (or the recipe's) local processes. ``overwrite`` makes every step again (a changed
-    recipe into a finished folder is otherwise refused by the first step whose inputs changed)."""
+    recipe into a finished folder is otherwise refused by the first step whose inputs changed). What the
+    run will write is estimated before anything is (:func:`estimate_recipe`) and, once the scene is open,
+    again on a probe of it: a run that cannot fit the free space is refused unless ``force``."""
+    from .disk import folder_bytes
     from .formats.atomic import step_folder
     from .parallel import ExecutorConfig
 
     executor = executor or ExecutorConfig(jobs=jobs or recipe.jobs)
     executor.validate()
+    if not recipe.scene_path and not (not overwrite and _town_reusable(recipe, Path(out) / "scene")):
+        est = estimate_recipe(recipe, out, overwrite=overwrite)       # nothing written yet
+        _say_estimate(est, out)
+        est.check_fits(out, force, "this recipe", folder_bytes(out) if overwrite and Path(out).is_dir() else 0)
     with step_folder(out, "run", "run", overwrite) as out:
-        return _run_locked(recipe, out, executor, progress, overwrite)
+        return _run_locked(recipe, out, executor, progress, overwrite, force)
 
 
-def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) -> dict:
+def _say_estimate(est, out) -> None:
+    LOG.info(f"{out}: {est.summary(out)}")
+    for ln in est.lines():
+        LOG.info(ln)
+
+
+def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, force=False) -> dict:
     from .dataset.check import check, format_report
     from .steps.crop import crop
     from .steps.stereo import stereo
@@ -245,15 +352,7 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
         sc = open_scene(scene_dir)
     else:
         scene_dir = out / "scene"
-        want = json.loads(json.dumps(dataclasses.asdict(recipe.synth)))
-        have = None
-        if (scene_dir / "scene.json").exists():
-            stored = json.loads((scene_dir / "scene.json").read_text())
-            cfg = stored.get("synth_config")
-            if isinstance(cfg, dict):       # towns built before the materials option and the looks: flat
-                cfg = {"look": "flat", "materials": "repeating", **cfg}
-            have = (cfg, stored.get("tile_m"))
-        if have == (want, recipe.scene_tile_m):
+        if _town_reusable(recipe, scene_dir):
             log(f"scene: reusing {scene_dir}")
             sc = open_scene(scene_dir)
         else:
@@ -264,8 +363,13 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
                 synth_town(recipe.synth).save(scene_dir)
             sc = open_scene(scene_dir)
     summary["steps"]["scene"] = {"path": str(scene_dir), "triangles": sc.n_faces}
-    # plan
+    # plan, and what the steps will write, measured on the scene
     plan = plan_flight(recipe.flight, sc.bounds_xy, sc.ground_z_m)
+    from .disk import folder_bytes
+    est = estimate_recipe(recipe, out, overwrite=overwrite, scene=sc, plan=plan)
+    _say_estimate(est, out)
+    reclaim = sum(folder_bytes(out / d) for d in ("fullsize", "mvs", "omvs", "stereo")) if overwrite else 0
+    est.check_fits(out, force, "this recipe", reclaim)
     plan.save(out / "plan.yaml")
     hm, ext = height_map(sc, max(1.0, (sc.bounds_xy[2] - sc.bounds_xy[0]) / 600))
     plot_plan(plan, out / "plan.png", hm, ext)
@@ -274,7 +378,8 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
     tiled = hasattr(sc, "tiles")
     res = render_flight(scene_dir if executor.parallel or tiled else sc, plan, out / "fullsize", recipe.render,
                         executor=executor, progress=progress, scene_zmin_m=float(sc.bounds[0, 2]), provenance=prov,
-                        overwrite=overwrite, scene_path=scene_dir)
+                        overwrite=overwrite, scene_path=scene_dir, force=force, loaded_scene=sc,
+                        probe=est.probe)
     summary["steps"]["render"] = {k: res[k] for k in ("frames", "rendered", "skipped", "seconds")}
     del sc
     names = [im.name for im in plan.images]
@@ -295,7 +400,7 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
             log("stereo: skipped (a rig's frames are not epipolar strip pairs)")
     elif recipe.crop:
         cr = crop(out / "fullsize", out / "mvs", recipe.crop, executor=executor, progress=progress, provenance=prov,
-                  overwrite=overwrite)
+                  overwrite=overwrite, force=force)
         summary["steps"]["crop"] = {k: cr[k] for k in ("units", "cropped", "skipped", "tiles")}
         log(f"crop: {cr['units']} units, {cr['tiles']} tiles: " +
             ", ".join(f"{s} {v['tiles']} tiles in {len(v['units'])} units" for s, v in cr["splits"].items()))
@@ -303,7 +408,7 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False) 
             checks["mvs"] = check(out / "mvs")
     if recipe.stereo and plan.rig is None:
         st = stereo(out / "fullsize", out / "stereo", recipe.stereo, executor=executor, progress=progress,
-                    provenance=prov, overwrite=overwrite)
+                    provenance=prov, overwrite=overwrite, force=force)
         summary["steps"]["stereo"] = {k: st[k] for k in ("pairs", "made", "skipped", "tiles", "dropped_pixels")}
         log(f"stereo: {st['pairs']} pairs, {st['tiles']} tiles")
         if recipe.check:

@@ -7,7 +7,7 @@ import click
 
 from .. import WhugenError
 
-from .options import (bars, ensure_parent, executor, executor_options, output_dir, overwrite_opt, quiet_opt, say,
+from .options import (bars, ensure_parent, executor, executor_options, force_opt, output_dir, overwrite_opt, quiet_opt, say,
                       split_option)
 
 
@@ -33,10 +33,11 @@ from .options import (bars, ensure_parent, executor, executor_options, output_di
               help="omvs: the share of a reference crop a source must see.")
 @executor_options
 @overwrite_opt
+@force_opt
 @quiet_opt
 @click.pass_context
 def crop(ctx, fullsize, output, views, tile_size, stride, pairs, depth_range, fixed_range, depth_interval_m, split,
-         layout, n_sources, min_share, jobs, scheduler, dask_local, overwrite, quiet):
+         layout, n_sources, min_share, jobs, scheduler, dask_local, overwrite, force, quiet):
     """Cut a full-size set into five-view or three-view MVS units of tiles (or, from a rig's set, the
     WHU-OMVS layout)."""
     from ..steps.crop import CropConfig, crop as run_crop
@@ -68,7 +69,7 @@ def crop(ctx, fullsize, output, views, tile_size, stride, pairs, depth_range, fi
                      pairs=pairs, depth_range=depth_range, fixed_range_m=fixed_range,
                      depth_interval_m=depth_interval_m, split=split_option(split))
     res = run_crop(fullsize, output, cfg, executor=executor(jobs, scheduler, dask_local), progress=bars(quiet),
-                   overwrite=overwrite)
+                   overwrite=overwrite, force=force)
     for name, u in res["per_unit"].items():
         say(f"  {name}: {u['split']:5s} region {u['region']}, {u['tiles']} tiles, valid depth "
             f"{u['valid_depth_share']:.1%}, depth {u['depth_range_m']} m")
@@ -89,9 +90,10 @@ def crop(ctx, fullsize, output, views, tile_size, stride, pairs, depth_range, fi
               help="The least share of the left image the right one sees; smaller pairs are reported, not made.")
 @executor_options
 @overwrite_opt
+@force_opt
 @quiet_opt
 def stereo(fullsize, output, tile_size, stride, split, pairs, min_overlap, jobs, scheduler, dask_local, overwrite,
-           quiet):
+           force, quiet):
     """Make full-size disparity maps and the stereo set from adjacent images of each strip (pairs that are not
     epipolar are rectified)."""
     from ..steps.stereo import StereoConfig, stereo as run_stereo
@@ -100,7 +102,7 @@ def stereo(fullsize, output, tile_size, stride, split, pairs, min_overlap, jobs,
                        stride_y=stride[1] if stride else None, split=split_option(split), pairs=pairs,
                        min_overlap=min_overlap)
     res = run_stereo(fullsize, output, cfg, executor=executor(jobs, scheduler, dask_local), progress=bars(quiet),
-                     overwrite=overwrite)
+                     overwrite=overwrite, force=force)
     say(f"{output}: {res['pairs']} pairs, {res['tiles']} tiles, {res['dropped_pixels']} pixels outside "
         f"(0, 256) dropped; {res['skipped']} pairs already complete"
         + (f"; {len(res['too_little_overlap'])} pairs overlap too little (stereo_report.json)"

@@ -38,6 +38,9 @@ quiet_opt = click.option("-q", "--quiet", is_flag=True, callback=_quiet,
 overwrite_opt = click.option("--overwrite", is_flag=True,
                              help="Make the output again from these inputs, replacing what the folder holds.")
 
+force_opt = click.option("--force", is_flag=True,
+                         help="Start even where the estimate of what will be written exceeds the free space.")
+
 FLIGHT_PARAMS = ("height_agl_m", "gsd_m", "image_size", "forward_overlap", "side_overlap", "strips",
                  "images_per_strip", "area", "ground_z_m", "rig", "serpentine", "crab_deg", "position_noise_m",
                  "attitude_noise_deg", "noise_seed")

@@ -30,3 +30,15 @@ def plan(scene_dir, output, plot, quiet, **kw):
     c = p.config
     say(f"wrote {out} and {plot}: {len(p.images)} images in {p.n_strips} strips, f = {c.f_px:g} px, "
         f"base {c.base_px:g} px ({c.base_m:g} m), strip spacing {c.spacing_px:g} px ({c.spacing_m:g} m)")
+    from ..recipe import estimate_flight        # what the default steps would write of this flight
+    from ..steps.crop import CropConfig
+    from ..steps.render import RenderSettings
+    from ..steps.stereo import StereoConfig
+    settings = RenderSettings()
+    if sc is not None:
+        from ..render.lighting import default_lighting
+        settings.lighting = default_lighting(sc.meta, settings.renderer)
+    est = estimate_flight(p, settings, sc, CropConfig(), StereoConfig() if p.rig is None else None)
+    say(f"rendered, cropped and paired with the default settings: {est.summary(out.parent)}")
+    for ln in est.lines():
+        say(ln)

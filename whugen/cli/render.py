@@ -7,7 +7,7 @@ import click
 
 from .. import WhugenError
 from .options import (FLIGHT_PARAMS, bars, executor, executor_options, explicit, flight_config, flight_options,
-                      load_scene, output_dir, overwrite_opt, quiet_opt, say)
+                      force_opt, load_scene, output_dir, overwrite_opt, quiet_opt, say)
 
 DEFAULT_SCENE_HELP = ("Scene folder. Without it, the built-in town (0.8 x 0.8 km, seed 0, what `whugen demo` "
                       "renders) is built once into OUTPUT/scene and rendered.")
@@ -111,12 +111,13 @@ def parse_settings(text: str | None, option: str) -> dict | None:
               help="Surfaces farther than this (m) are sky: no depth (for views towards the horizon).")
 @executor_options
 @overwrite_opt
+@force_opt
 @quiet_opt
 @click.pass_context
 def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, texture_filter,
            depth_interval_m,
-           layers, lens, sensor, haze_per_km, sun, float_depth, far_m, jobs, scheduler, dask_local, overwrite, quiet,
-           **kw):
+           layers, lens, sensor, haze_per_km, sun, float_depth, far_m, jobs, scheduler, dask_local, overwrite, force,
+           quiet, **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
 
     `whugen render --strips 11 -o OUT` renders the paper's 11 strips over the built-in town."""
@@ -167,7 +168,7 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
     res = render_flight(source, p, output, settings, executor=ex, progress=progress, overwrite=overwrite,
                         scene_zmin_m=float(sc.bounds[0, 2]), scene_meta=sc.meta,
                         scene_id=scene_identity(points_dir if renderer == "points" else scene_dir),
-                        scene_path=scene_dir)
+                        scene_path=scene_dir, force=force, loaded_scene=sc)
     empty = f", {res['mean_empty_share']:.3%} of pixels empty" if res["mean_empty_share"] is not None else ""
     say(f"{res['out']}: {res['rendered']} frames rendered, {res['skipped']} already complete, "
         f"{res['seconds']:.1f} s{empty}")

@@ -5,7 +5,7 @@ import sys
 
 import click
 
-from .options import bars, executor, executor_options, overwrite_opt, quiet_opt, say
+from .options import bars, executor, executor_options, force_opt, overwrite_opt, quiet_opt, say
 
 
 @click.command("run")
@@ -13,16 +13,26 @@ from .options import bars, executor, executor_options, overwrite_opt, quiet_opt,
 @click.option("-o", "--output", type=click.Path(file_okay=False), required=True)
 @executor_options
 @overwrite_opt
+@force_opt
+@click.option("--dry-run", is_flag=True, help="Print what each step would write (and the free space); write nothing.")
 @quiet_opt
-def run(recipe, output, jobs, scheduler, dask_local, overwrite, quiet):
+def run(recipe, output, jobs, scheduler, dask_local, overwrite, force, dry_run, quiet):
     """Run every step of a YAML recipe (scene, plan, render, crop, stereo, check), resuming.
 
-    Recipes shipped with whugen (demo.yaml, whu.yaml) can be named without a path."""
-    from ..recipe import load_recipe, run_recipe
+    Recipes shipped with whugen (demo.yaml, whu.yaml) can be named without a path. Before any work the bytes
+    each step will write are estimated and a run that cannot fit the free space is refused (--force starts
+    it anyway); --dry-run prints the estimate and stops."""
+    from ..recipe import estimate_recipe, load_recipe, run_recipe
 
     rc = load_recipe(recipe)
+    if dry_run:
+        est = estimate_recipe(rc, output, overwrite=overwrite)
+        click.echo(f"{output}: {est.summary(output)}")
+        for ln in est.lines():
+            click.echo(ln)
+        return
     res = run_recipe(rc, output, executor=executor(jobs, scheduler, dask_local, rc.jobs), progress=bars(quiet),
-                     overwrite=overwrite)
+                     overwrite=overwrite, force=force)
     say(f"{output}: done in {res['seconds']:.0f} s; checks " +
         ", ".join(f"{k} {'pass' if v else 'FAIL'}" for k, v in res["checks"].items()))
     if not res["ok"]:

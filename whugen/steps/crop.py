@@ -36,6 +36,7 @@ from ..formats.lists import default_pairs, write_index, write_pairs
 from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
 from ..formats.png import default_threads
 from ..parallel import ExecutorConfig, run_tasks, thread_map
+from ..disk import set_bytes_per_px, step_space
 from ..settings import Int, Num, OneOf, Split, check_fields, is_number, setting, split_against
 from ..dataset.fullset import FullSet
 
@@ -115,15 +116,19 @@ def _offset(ref, cam, u, v, z):
     return pu[0] - u, pv[0] - v
 
 
-def layout_unit(fs: FullSet, unit: Unit, cfg: CropConfig, ref_depth_u16: np.ndarray | None = None) -> Unit:
+def layout_unit(fs: FullSet, unit: Unit, cfg: CropConfig, ref_depth_u16: np.ndarray | None = None,
+                ground_z_m: float | None = None) -> Unit:
     """The unit's mean ground height (from every fourth pixel of the reference depth, which may be given, in
-    metres or as the depth PNG's uint16 values), tile grid and per-view windows (whole-pixel shifts)."""
+    metres or as the depth PNG's uint16 values; or ``ground_z_m``, for an estimate before the frames exist),
+    tile grid and per-view windows (whole-pixel shifts)."""
     ref = fs.camera(unit.views[1])
-    depth = fs.depth_u16(unit.views[1]) if ref_depth_u16 is None else ref_depth_u16
-    z_mean = mean_height_m(ref, depth, stride=4)
-    if z_mean is None:
-        raise WhugenError(f"unit {unit.name}: the reference depth map is empty")
-    unit.ground_z_m = float(z_mean)
+    if ground_z_m is None:
+        depth = fs.depth_u16(unit.views[1]) if ref_depth_u16 is None else ref_depth_u16
+        z_mean = mean_height_m(ref, depth, stride=4)
+        if z_mean is None:
+            raise WhugenError(f"unit {unit.name}: the reference depth map is empty")
+        ground_z_m = z_mean
+    unit.ground_z_m = float(ground_z_m)
     z = unit.ground_z_m
     # the region every view sees, in reference pixels
     lo_x, lo_y, hi_x, hi_y = -0.5, -0.5, ref.width - 0.5, ref.height - 0.5
@@ -158,6 +163,24 @@ def layout_unit(fs: FullSet, unit: Unit, cfg: CropConfig, ref_depth_u16: np.ndar
             if wins:
                 unit.tiles.append({"name": f"{r:03d}{c:03d}", "row": r, "col": c, "windows": wins})
     return unit
+
+
+#: bytes of a tile's camera file, and of a unit's reports and lists (measured on the demo's units)
+CAMFILE_BYTES = 420
+UNIT_BYTES = 60_000
+
+
+def estimate_crop(fs, cfg: CropConfig, bpp: dict[str, float]) -> tuple[float, str]:
+    """(bytes, basis) the multi-view set of ``fs`` (a FullSet, or a :class:`whugen.flight.PlannedSet`) will
+    take: its units laid out at the set's ground height, every view's tile at ``bpp``'s "tile_image" and
+    "tile_depth" bytes per pixel (:func:`whugen.disk.tile_bytes_per_px`), the layers' at their frames' rate."""
+    units = find_units(fs, cfg.views)
+    tiles = sum(len(layout_unit(fs, u, cfg, ground_z_m=fs.ground_z_m).tiles) for u in units)
+    views = tiles * cfg.views
+    per_px = bpp["tile_image"] + bpp["tile_depth"] + sum(v for k, v in bpp.items() if k.startswith("layer_"))
+    cams = CAMFILE_BYTES * (views if cfg.depth_range != "unit" else len(units) * cfg.views)
+    total = views * cfg.tile_w * cfg.tile_h * per_px + cams + UNIT_BYTES * len(units)
+    return total, f"{len(units)} units, {tiles} tiles of {cfg.views} views"
 
 
 def assign_split(fs: FullSet, unit: Unit, cfg: CropConfig) -> None:
@@ -374,11 +397,13 @@ def _unit_task(ctx, job):
 
 
 def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progress=None,
-         overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None) -> dict:
+         overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None,
+         force: bool = False) -> dict:
     """Cut the full-size set at ``fullsize`` into the multi-view layout at ``out``; returns the totals.
 
     The folder remembers the settings and the full-size set it was cut from: a re-run with other ones is
-    refused unless ``overwrite``. One run at a time may write into a folder."""
+    refused unless ``overwrite``. One run at a time may write into a folder. A set that cannot fit the free
+    space (:func:`estimate_crop`) is refused before any work unless ``force``."""
     cfg = cfg or CropConfig()
     cfg.validate()
     if same_or_nested(fullsize, out):
@@ -398,9 +423,11 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
         assign_split(fs, u, cfg)
     check_pair_orders(fs, units, cfg)
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    nbytes, basis = estimate_crop(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
+    space = step_space("crop", out, nbytes, basis, overwrite, force)
     with step_folder(out, "crop", "crop", overwrite) as out:
         return _crop_locked(fs, out, cfg, units, settings, executor or ExecutorConfig(jobs=jobs), overwrite,
-                            provenance, progress)
+                            provenance, progress, space)
 
 
 def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:
@@ -421,7 +448,7 @@ def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:
                           f"split's first unit; use --pairs default")
 
 
-def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress):
+def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space=None):
     settings_file = out / "crop.json"
     doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity(),
            "source_files": fs.source_files}
@@ -441,7 +468,7 @@ def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance,
         return kept_report(out, kind, kind[:-1], name, damaged, overwrite)
 
     common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out)), progress=progress,
-                  record=record)
+                  record=record, space=space)
     by_name = {u.name: u for u in units}
     users: dict[str, list] = {}                     # frame -> [(unit, view)] of every unit
     for u in units:

@@ -17,6 +17,7 @@ re-run renders only the frames that are missing.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import threading
 import time
@@ -40,9 +41,11 @@ from ..render.filtering import FILTERS
 from ..render.layers import LAYER_FILES, layer_folders, parse_layers
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
+from ..disk import Estimate, Space, check_writable, folder_bytes
 from ..settings import Flag, Int, Ints, Num, OneOf, check_fields, setting
 
 
+LOG = logging.getLogger("whugen.render")
 LENS_MODES = ("pinhole", "distorted")
 
 #: bytes a frame pixel takes while it is rendered and written (RGB, depth, face ids, z-buffer tiles, PNG
@@ -272,21 +275,46 @@ def _init(scene_ref, plan_dict, out, settings_dict):
 
 
 def _render_one(ctx, name):
+    t0 = time.perf_counter()
+    plan, out, st = ctx["plan"], ctx["out"], ctx["settings"]
+    fr, cam, lens_cam = _draw(ctx, name)
+    t1 = time.perf_counter()
+    rig = plan.rig is not None
+    paths = frame_paths(out, name, st.layers, rig, bool(st.float_depth), lens_cam is not None)
+    _write_all(*_frame_work(fr, paths, st, rig, ctx.get("buffers")))
+    dmin, dmax = depth_range_m(fr.depth_m, st.depth_interval_m)
+    if lens_cam is not None:        # the lens beside the camera file, which is written last
+        from ..lens import lens_file_dict
+        atomic_write_text(paths["lens"], json.dumps(lens_file_dict(lens_cam), indent=1) + "\n")
+    if rig:
+        from ..formats.omvscam import OmvsCam, write_omvs_camfile
+        write_omvs_camfile(paths["cam"], OmvsCam(cam, dmin, dmax, st.depth_interval_m))
+    else:
+        write_camfile(paths["cam"], CamFile(cam, dmin, dmax, st.depth_interval_m, plan.image_index(name)))
+    return {"name": name, "coverage": fr.stats["coverage"], "empty_share": fr.stats["empty_share"], "render_s": t1 - t0,
+            "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
+
+
+def _draw(ctx, name, window: tuple[int, int, int, int] | None = None):
+    """(frame, camera, lens camera or None) of image ``name`` drawn with the context's settings, its sensor,
+    haze and photo applied: what its files hold. ``window`` (x, y, w, h): only that window of a pinhole
+    frame, with the frame's own shadow map (the disk estimate's probe)."""
     from ..render import render_frame
     from ..scene.core import TiledScene
 
-    t0 = time.perf_counter()
-    plan, out, st = ctx["plan"], ctx["out"], ctx["settings"]
-    lens_cam = plan.lens_camera(name) if st.lens == "distorted" else None
+    plan, st = ctx["plan"], ctx["settings"]
+    lens_cam = plan.lens_camera(name) if st.lens == "distorted" and window is None else None
     # the distorted grid: a larger pinhole rendered, then resampled through the lens
     cam = plan.camera(name) if lens_cam is None else lens_cam.render_frame_for_distorted()
+    if window is not None:
+        cam = cam.crop(*window)
     scene = ctx["scene"]
     if isinstance(scene, TiledScene):          # only the tiles this camera can see (and what can shade them)
         scene = scene.for_camera(cam, shadow_margin_m(scene, st.lighting))
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
                       layers=st.layers, lighting=st.lighting, face_layers=True,
-                      shadow_map=run_shadow_map(ctx, name), texture_filter=st.texture_filter,
-                      want_face=lens_cam is not None)
+                      shadow_map=None if window is not None else run_shadow_map(ctx, name),
+                      texture_filter=st.texture_filter, want_face=lens_cam is not None)
     drawn, fr.drawn = fr.drawn, None
     if lens_cam is not None:
         to_distorted_grid(fr, lens_cam, cam, drawn)
@@ -303,14 +331,15 @@ def _render_one(ctx, name):
             fr.rgb = apply_haze(fr.rgb, fr.depth_m, cam, HazeConfig.of(st.haze))
         if st.sensor is not None:
             fr.rgb = apply_sensor(fr.rgb, fr.depth_m, cam, name, SensorConfig.of(st.sensor))
-    if st.photos is not None:       # the real photo, undistorted to the pinhole the depth was rendered for
-        from ..camsource import match_photos, read_photo, undistorted_photo
+    if st.photos is not None and window is None:    # the real photo, undistorted to the pinhole the depth was
+        from ..camsource import match_photos, read_photo, undistorted_photo        # rendered for
         photos = ctx.get("photos") or ctx.setdefault("photos", match_photos(plan, st.photos))
         fr.rgb = undistorted_photo(plan, name, photos[name]) if lens_cam is None else read_photo(photos[name])
-    t1 = time.perf_counter()
-    rig = plan.rig is not None
-    paths = frame_paths(out, name, st.layers, rig, bool(st.float_depth), lens_cam is not None)
-    bufs = ctx.get("buffers")
+    return fr, cam, lens_cam
+
+
+def _frame_work(fr, paths, st, rig, bufs):
+    """(work, threads) for :func:`_write_all`: every file of frame ``fr`` but its camera file and lens."""
     # the image and depth PNGs as their pieces (written one after the other: no joined copy of a 55 MB file)
     if rig:
         encode_depth = _encode_depth_exr
@@ -327,21 +356,83 @@ def _render_one(ctx, name):
         work.update(_encode_layers(fr, paths, bufs))
         if "depth_float" in paths:
             work[paths["depth_float"]] = _exr_work(np.asarray(fr.depth_m, np.float32), paths["depth_float"])
-        _write_all(work)
-    else:               # two files: each encoder on every core (they release the GIL)
-        _write_all({paths["image"]: _one_call(lambda: encode_image(fr.rgb, str(paths["image"]))),
-                    paths["depth"]: _one_call(lambda: encode_depth(fr.depth_m, str(paths["depth"])))}, 2)
-    dmin, dmax = depth_range_m(fr.depth_m, st.depth_interval_m)
-    if lens_cam is not None:        # the lens beside the camera file, which is written last
-        from ..lens import lens_file_dict
-        atomic_write_text(paths["lens"], json.dumps(lens_file_dict(lens_cam), indent=1) + "\n")
-    if rig:
-        from ..formats.omvscam import OmvsCam, write_omvs_camfile
-        write_omvs_camfile(paths["cam"], OmvsCam(cam, dmin, dmax, st.depth_interval_m))
-    else:
-        write_camfile(paths["cam"], CamFile(cam, dmin, dmax, st.depth_interval_m, plan.image_index(name)))
-    return {"name": name, "coverage": fr.stats["coverage"], "empty_share": fr.stats["empty_share"], "render_s": t1 - t0,
-            "write_s": time.perf_counter() - t1, "depth_range_m": [dmin, dmax]}
+        return work, None
+    # two files: each encoder on every core (they release the GIL)
+    return {paths["image"]: _one_call(lambda: encode_image(fr.rgb, str(paths["image"]))),
+            paths["depth"]: _one_call(lambda: encode_depth(fr.depth_m, str(paths["depth"])))}, 2
+
+
+#: the disk estimate's probe: windows of this many pixels a side (at most the frame), rendered and encoded as
+#: the frames are, at the centre and the quarters' centres of the frames a quarter, a half and three quarters
+#: into the flight (what a frame's files take varies over it: a window of its depth from 0.06 to 0.44 bytes a
+#: pixel on the demo's frames, the frames from 0.09 to 0.18)
+PROBE_PX = 384
+#: bytes of a frame's camera file and its lines in the journal and log
+FRAME_SMALL_BYTES = 1_500
+#: frames measured on disk, where a folder already holds some, instead of a probe
+MEASURED_FRAMES = 8
+
+
+def probe_bytes(scene, plan: FlightPlan, settings: RenderSettings, tile=(768, 384)) -> dict[str, float]:
+    """Bytes per pixel of each file a frame of ``plan`` writes ("image", "depth", "depth_float" and
+    "layer_<name>") and of the ``tile`` (w, h) tiles later steps cut from it ("tile_image", "tile_depth",
+    "tile_disparity": :func:`whugen.disk.tile_bytes_per_px`), measured on windows rendered and encoded as
+    the step renders and encodes its frames (the real photos of ``settings.photos`` excepted: rendered)."""
+    ctx = _init(scene, plan.to_dict(), ".", asdict(settings))
+    names = [im.name for im in plan.images]
+    sums: dict[str, float] = {}
+    px = 0
+    for i in sorted({len(names) // 4, len(names) // 2, (3 * len(names)) // 4}):
+        cam = plan.camera(names[i])
+        w, h = min(PROBE_PX, cam.width), min(PROBE_PX, cam.height)
+        spots = {(min(max(0, int(round(fx * cam.width - w / 2))), cam.width - w),
+                  min(max(0, int(round(fy * cam.height - h / 2))), cam.height - h))
+                 for fx, fy in ((0.5, 0.5), (0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75))}
+        for x, y in sorted(spots):
+            _probe_window(ctx, names[i], (x, y, w, h), tile, sums)
+            px += w * h
+    return {k: v / px for k, v in sums.items()}
+
+
+def _probe_window(ctx, name, window, tile, sums) -> None:
+    """Add the bytes of one probe window's files (and of its tiles) to ``sums``."""
+    from ..disk import _nbytes, tile_bytes_per_px
+    from ..formats.images import depth_m_to_u16
+    st, plan = ctx["settings"], ctx["plan"]
+    rig = plan.rig is not None
+    fr, wcam, _ = _draw(ctx, name, window)
+    paths = frame_paths(Path("probe"), name, st.layers, rig, bool(st.float_depth))
+    kind_of = {v: k for k, v in paths.items()}
+    work, _ = _frame_work(fr, paths, st, rig, ctx["buffers"])
+    for path, (calls, join) in work.items():
+        k = kind_of[path] if kind_of[path] in ("image", "depth", "depth_float") else f"layer_{kind_of[path]}"
+        sums[k] = sums.get(k, 0.0) + _nbytes(join([c() for c in calls]))
+    if not rig:
+        n = window[2] * window[3]
+        for k, v in tile_bytes_per_px(fr.rgb, depth_m_to_u16(fr.depth_m), wcam.f_px, plan.config.base_m,
+                                      *tile).items():
+            sums[k] = sums.get(k, 0.0) + v * n
+
+
+def estimate_render(scene, plan: FlightPlan, settings: RenderSettings, out, left: list[str],
+                    probe: dict | None = None, measure: bool = True):
+    """(bytes the ``left`` frames will write, the probe, basis): measured on the frames of ``out`` already
+    complete where there are some (and ``measure``), else on ``probe`` (:func:`probe_bytes`, made when not
+    given)."""
+    rig = plan.rig is not None
+    lens = settings.lens == "distorted"
+    done = [n for n in (im.name for im in plan.images) if n not in set(left)]
+    px = {n: plan.camera(n).width * plan.camera(n).height for n in (im.name for im in plan.images)}
+    measured = [n for n in done if measure and frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth), lens)]
+    measured = measured[:: max(1, len(measured) // MEASURED_FRAMES)][:MEASURED_FRAMES]
+    if measured:
+        per_px = sum(p.stat().st_size for n in measured for p in frame_paths(Path(out), n, settings.layers, rig,
+                     bool(settings.float_depth), lens).values()) / sum(px[n] for n in measured)
+        return per_px * sum(px[n] for n in left), probe, f"measured on {len(measured)} frames already there"
+    probe = probe if probe is not None else probe_bytes(scene, plan, settings)
+    per_px = sum(v for k, v in probe.items() if not k.startswith("tile_"))
+    return (per_px * sum(px[n] for n in left) + FRAME_SMALL_BYTES * len(left), probe,
+            f"{per_px:.2f} bytes a pixel, measured on 5 windows of {PROBE_PX} px in 3 frames")
 
 
 #: a block's shadow map no more than this many texels a side (fewer frames per run otherwise)
@@ -481,10 +572,27 @@ def scene_identity(scene) -> str:
     return scene.fingerprint()
 
 
+def resolve_settings(settings: RenderSettings, plan: FlightPlan, scene_meta: dict) -> None:
+    """Fill in what the flight decides: a rig's normals (the OMVS layout has them), float depth where pairs
+    will be rectified, the sun of a given moment over the scene; refuse a distorted lens without one."""
+    c = plan.config
+    if plan.rig is not None and "normals" not in settings.layers:     # the OMVS layout has normals
+        settings.layers = parse_layers(tuple(settings.layers) + ("normals",))
+    if settings.lens == "distorted" and any(im.given is None for im in plan.images):
+        raise WhugenError("--lens distorted needs the cameras of a camera source (--cameras): a planned flight "
+                          "has no lens")
+    if settings.float_depth is None:        # rectified stereo pairs need it; a rig's depth is float already
+        settings.float_depth = plan.rig is None and (c.perturbed or c.cameras is not None)
+    if settings.lighting is not None and settings.lighting.get("datetime_utc"):    # the sun of that moment
+        from ..render.lighting import resolve_sun
+        settings.lighting = resolve_sun(settings.lighting, scene_meta)
+
+
 def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None = None, *, jobs: int = 1,
                   progress=None, overwrite: bool = False, scene_zmin_m: float | None = None,
                   scene_meta: dict | None = None, executor: ExecutorConfig | None = None,
-                  provenance: dict | None = None, scene_id: str | None = None, scene_path=None) -> dict:
+                  provenance: dict | None = None, scene_id: str | None = None, scene_path=None,
+                  force: bool = False, loaded_scene=None, probe: dict | None = None) -> dict:
     """Render every planned camera into the full-size set at ``out``; returns a summary.
 
     ``scene`` is a Scene or the path of a scene folder (needed for jobs > 1: workers load it themselves),
@@ -494,6 +602,11 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     The folder remembers the settings, the flight and the scene it holds: a re-run with other ones is
     refused (``overwrite`` renders everything again and removes the frames of the old flight). One run at a
     time may write into a folder.
+
+    Before any work the bytes the frames will write are estimated (:func:`estimate_render`; on
+    ``loaded_scene`` where the caller has the scene open, or a ``probe`` it made) and a run that cannot fit
+    the free space is refused unless ``force``; as the first frames land their bytes refine it
+    (:class:`whugen.disk.Space`).
     """
     settings = settings or RenderSettings()
     settings.validate()
@@ -508,24 +621,34 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     check_frame_memory(c.width_px, c.height_px, settings.antialias, executor.jobs if not executor.uses_dask else 1)
     if scene_zmin_m is not None and plan.rig is None:     # rig depths are float EXR
         check_depth_range(plan, scene_zmin_m)
-    if plan.rig is not None and "normals" not in settings.layers:     # the OMVS layout has normals
-        settings.layers = parse_layers(tuple(settings.layers) + ("normals",))
-    if settings.lens == "distorted" and any(im.given is None for im in plan.images):
-        raise WhugenError("--lens distorted needs the cameras of a camera source (--cameras): a planned flight "
-                          "has no lens")
-    if settings.float_depth is None:        # rectified stereo pairs need it; a rig's depth is float already
-        settings.float_depth = plan.rig is None and (c.perturbed or c.cameras is not None)
-    if settings.lighting is not None and settings.lighting.get("datetime_utc"):    # the sun of that moment
-        from ..render.lighting import resolve_sun
-        meta = scene_meta if scene_meta is not None else getattr(scene, "meta", None) or _scene_meta(scene)
-        settings.lighting = resolve_sun(settings.lighting, meta)
+    resolve_settings(settings, plan, scene_meta if scene_meta is not None else
+                     getattr(scene, "meta", None) or _scene_meta(scene))
+    space = _fits(loaded_scene if loaded_scene is not None else scene, plan, settings, Path(out), overwrite,
+                  force, probe)
     with step_folder(out, "render", "render", overwrite) as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
-                              scene_id or scene_identity(scene), progress, scene_path)
+                              scene_id or scene_identity(scene), progress, scene_path, space)
+
+
+def _fits(scene, plan, settings, out: Path, overwrite: bool, force: bool, probe) -> Space:
+    """The render's estimate, said and checked against the free space before anything is written."""
+    check_writable(out)
+    rig, lens = plan.rig is not None, settings.lens == "distorted"
+    names = [im.name for im in plan.images]
+    left = names if overwrite or not out.is_dir() else \
+        [n for n in names if not frame_complete(out, n, settings.layers, rig, bool(settings.float_depth), lens)]
+    if not left:
+        return Space(out, None, force)
+    nbytes, _, basis = estimate_render(scene, plan, settings, out, left, probe, measure=not overwrite)
+    est = Estimate().add("render", nbytes, basis)
+    LOG.info(f"render: {len(left)} frames to render, {est.summary(out)}")
+    reclaim = folder_bytes(out) if overwrite and out.is_dir() else 0
+    est.check_fits(out, force, f"rendering {len(left)} frames", reclaim)
+    return Space(out, nbytes / len(left), force)
 
 
 def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress,
-                   scene_path=None):
+                   scene_path=None, space=None):
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
     if settings_d.get("lens") == "pinhole":
         settings_d.pop("lens")
@@ -574,7 +697,7 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     try:
         for _, r in run_tasks(_render_one, todo, executor=executor, init=_init,
                               init_args=(scene_ref, plan.to_dict(), str(out), asdict(settings)),
-                              desc="render", unit="frame", progress=progress, record=record):
+                              desc="render", unit="frame", progress=progress, record=record, space=space):
             results.append(r)
         record.finalise()
     finally:

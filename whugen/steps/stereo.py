@@ -52,6 +52,7 @@ from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed
 from ..formats.png import default_threads
 from ..flight import MAX_SIDE_PX
 from ..parallel import ExecutorConfig, run_tasks, thread_map
+from ..disk import set_bytes_per_px, step_space
 from ..settings import Flag, Int, Num, OneOf, Split, check_fields, setting, split_against
 from ..dataset.fullset import FullSet
 
@@ -152,6 +153,33 @@ def plan_units(fs: FullSet, cfg: StereoConfig) -> tuple[list[dict], list[dict]]:
         units.append({"unit": f"{r.left.name}-{r.right.name}", "left": r.left.name, "right": r.right.name,
                       "kind": "rectified"})
     return units, small
+
+
+#: bytes of a pair's reports and lists, beside its tiles (measured on the demo's pairs)
+PAIR_BYTES = 40_000
+
+
+def estimate_stereo(fs, cfg: StereoConfig, bpp: dict[str, float]) -> tuple[float, str]:
+    """(bytes, basis) the stereo set of ``fs`` (a FullSet, or a :class:`whugen.flight.PlannedSet`) will take:
+    each pair's tile grid right of its disparity at the set's ground height, two RGB tiles and a disparity
+    tile each at ``bpp``'s rates (:func:`whugen.disk.tile_bytes_per_px`), and the full disparity maps."""
+    if not fs.names:
+        return 0.0, "no frames"
+    units, _small = plan_units(fs, cfg)
+    tiles = 0
+    full = 0
+    sx, sy = cfg.stride_x or cfg.tile_w, cfg.stride_y or cfg.tile_h
+    for u in units:
+        L, R = fs.camera(u["left"]), fs.camera(u["right"])
+        depth = float(L.C_world[2] - fs.ground_z_m)
+        dmax = L.f_px * float(np.linalg.norm(np.asarray(R.C_world) - np.asarray(L.C_world))) / max(depth, 1e-6)
+        x0 = max(0, int(math.ceil(dmax - cfg.margin_px)))
+        tiles += len(_span(x0, L.width, cfg.tile_w, sx)) * len(_span(0, L.height, cfg.tile_h, sy))
+        full += L.width * L.height if cfg.full_maps else 0
+    px = cfg.tile_w * cfg.tile_h
+    total = tiles * px * (2 * bpp["tile_image"] + bpp["tile_disparity"]) + full * bpp["depth"] \
+        + PAIR_BYTES * len(units)
+    return total, f"{len(units)} pairs, {tiles} tiles"
 
 
 # A stereo set is made in three rounds of journalled tasks (as crop's):
@@ -477,11 +505,13 @@ def pair_split(fs: FullSet, left_n: str, cfg: StereoConfig) -> str:
 
 
 def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, progress=None,
-           overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None) -> dict:
+           overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None,
+           force: bool = False) -> dict:
     """Make the stereo set at ``out`` from the full-size set at ``fullsize``; returns the totals.
 
     The folder remembers the settings and the full-size set it was made from (another is refused unless
-    ``overwrite``); one run at a time may write into it."""
+    ``overwrite``); one run at a time may write into it. A set that cannot fit the free space
+    (:func:`estimate_stereo`) is refused before any work unless ``force``."""
     cfg = cfg or StereoConfig()
     cfg.validate()
     if same_or_nested(fullsize, out):
@@ -502,12 +532,15 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
         if settings[k] == default:
             settings.pop(k)
     splits = {u["unit"]: pair_split(fs, u["left"], cfg) for u in units}
+    nbytes, basis = estimate_stereo(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
+    space = step_space("stereo", out, nbytes, basis, overwrite, force)
     with step_folder(out, "stereo", "stereo", overwrite) as out:
         return _stereo_locked(fs, out, cfg, units, small, splits, settings, executor or ExecutorConfig(jobs=jobs),
-                              overwrite, provenance, progress)
+                              overwrite, provenance, progress, space)
 
 
-def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance, progress):
+def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance, progress,
+                   space=None):
     sfile = out / "stereo.json"
     doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity(),
            "source_files": fs.source_files}
@@ -531,7 +564,7 @@ def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overw
         return kept_report(out, kind, key, name, damaged, overwrite)
 
     common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings_of(cfg), str(out), splits),
-                  progress=progress, record=record)
+                  progress=progress, record=record, space=space)
     left_of = {a: b for a, b in pairs}
     right_of = {b: a for a, b in pairs}
     disp = {a: kept("disparity", "pair", a) for a, _ in pairs}
