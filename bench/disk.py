@@ -62,7 +62,7 @@ def case(name: str, jobs: int, work: Path) -> dict:
     print(f"  {'total':8s} {human_bytes(tw):>10s} {human_bytes(typical.total):>10s} {typical.total / tw:6.3f} "
           f"{human_bytes(tp):>10s} {tp / tw:6.3f}")
     print(f"  the estimate on the open scene took {est_s:.1f} s: {est_s / run_s:.1%} of the run "
-          f"(the run makes it twice: before the render and in it)")
+          f"(the run makes it once, before the render, which takes its probe)")
     return {"frames": len(plan.images), "run_s": run_s, "estimate_s": est_s, "steps": rows}
 
 

@@ -158,3 +158,39 @@ def test_human_bytes():
     assert human_bytes(999) == "999 B"
     assert human_bytes(1234567) == "1.2 MB"
     assert human_bytes(78e9) == "78.0 GB"
+
+
+def test_png_level_writes_smaller_files_of_the_same_pixels(tmp_path, small_town_dir):
+    """--png-level 9 in two worker processes and in this one: every PNG decodes (with OpenCV and with whugen's
+    reader) to the pixels of the default fast writer's, in fewer bytes."""
+    import cv2
+    from whugen.formats.images import read_png_stored
+    flight = ["--strips", "1", "--images-per-strip", "3", "--image-size", "768", "512", "--gsd", "0.25"]
+    for name, extra in (("fast", []), ("nine", ["--png-level", 9, "--jobs", 2])):
+        res = _run(["render", "--scene", small_town_dir, "-o", tmp_path / name, *flight, *extra])
+        assert res.returncode == 0, res.stderr
+        res = _run(["crop", tmp_path / name, "-o", tmp_path / f"{name}-mvs", "--views", 3, "--tile-size", 256, 128,
+                    *(["--png-level", 9] if extra else [])])
+        assert res.returncode == 0, res.stderr
+    for a_root, b_root in (("fast", "nine"), ("fast-mvs", "nine-mvs")):
+        pngs = sorted(p.relative_to(tmp_path / a_root) for p in (tmp_path / a_root).rglob("*.png")
+                      if "check" not in p.name)
+        assert len(pngs) >= 6
+        smaller = 0
+        for rel in pngs:
+            a, b = tmp_path / a_root / rel, tmp_path / b_root / rel
+            assert (cv2.imread(str(a), cv2.IMREAD_UNCHANGED) == cv2.imread(str(b), cv2.IMREAD_UNCHANGED)).all(), rel
+            assert (read_png_stored(a) == read_png_stored(b)).all(), rel
+            smaller += b.stat().st_size < a.stat().st_size
+        assert smaller >= 0.9 * len(pngs), (a_root, smaller, len(pngs))
+    assert _run(["check", tmp_path / "nine-mvs"]).returncode == 0
+    res = _run(["render", "--scene", small_town_dir, "-o", tmp_path / "bad", *flight, "--png-level", 10])
+    assert res.returncode == 2 and "--png-level" in res.stderr
+
+
+def test_recipe_png_level_is_checked(tmp_path):
+    from whugen.recipe import parse_recipe
+    assert parse_recipe({"png_level": 6}).png_level == 6
+    for bad in (0, 10, "9"):
+        with pytest.raises(WhugenError, match="png_level"):
+            parse_recipe({"png_level": bad}, "r.yaml")

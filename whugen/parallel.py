@@ -38,6 +38,7 @@ from typing import Any, Callable, Iterable
 from . import WhugenError
 from .disk import DiskFull, Space, disk_full
 from .formats.atomic import copy_task_context, recording
+from .formats.png import png_level
 from .settings import Int, Text, check_fields, setting
 
 _STATE: dict[str, Any] = {}
@@ -48,6 +49,9 @@ class ExecutorConfig:
     """Where tasks run: ``jobs`` local processes, or a Dask cluster (``scheduler`` or ``dask_local``)."""
 
     jobs: int = setting(1, Int(1), "jobs")
+    #: the zlib level of every PNG the tasks write (1-9; None: the writers' fast defaults); see
+    #: whugen.formats.png.png_level
+    png_level: int | None = setting(None, Int(1, 9, none=True), "--png-level")
     scheduler: str | None = setting(None, Text(none=True, what="a Dask scheduler address"), "the scheduler")
     dask_local: int | None = setting(None, Int(1, none=True), "--dask-local")
     attempts: int = setting(3, Int(1), "attempts")
@@ -110,11 +114,12 @@ def _init_worker(threads: int, init: Callable | None, init_args: tuple):
         _STATE["ctx"] = init(*init_args)
 
 
-def _recorded(fn, ctx, task):
-    """fn(ctx, task) with every atomic write it makes noted: (result, [(path, size, sha256)]).
+def _recorded(fn, ctx, task, level=None):
+    """fn(ctx, task) with every atomic write it makes noted: (result, [(path, size, sha256)]), its PNGs
+    written at zlib ``level`` (None: the writers' defaults).
 
     The record belongs to this call alone (a context variable), whatever else runs in other threads."""
-    with recording() as rec:
+    with recording() as rec, png_level(level):
         r = fn(ctx, task)
     return r, rec.files
 
@@ -155,15 +160,15 @@ def ordered_map(fn: Callable, items: Iterable, threads: int = 2, ahead: int = 2)
 _END = object()
 
 
-def _call(fn, task):
-    return _recorded(fn, _STATE.get("ctx"), task)
+def _call(fn, task, level=None):
+    return _recorded(fn, _STATE.get("ctx"), task, level)
 
 
 _DASK_CTX: dict[str, Any] = {}
 _DASK_LOCK = threading.Lock()
 
 
-def _dask_call(token: str, fn, init, init_args, threads, task):
+def _dask_call(token: str, fn, init, init_args, threads, task, level=None):
     """A task on a Dask worker; the step's context is built once per worker process (whatever its number
     of threads: the first thread builds it, the others wait) and kept for the step's later tasks."""
     _set_threads(threads)           # numba's thread count is per calling thread
@@ -173,7 +178,7 @@ def _dask_call(token: str, fn, init, init_args, threads, task):
                 _DASK_CTX.pop(old)      # an earlier step's context (its tasks are all done)
             _DASK_CTX[token] = init(*init_args) if init is not None else None
         ctx = _DASK_CTX[token]
-    return _recorded(fn, ctx, task)
+    return _recorded(fn, ctx, task, level)
 
 
 def cpu_count() -> int:
@@ -267,7 +272,7 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
                     break
                 for attempt in range(1, ex.attempts + 1):
                     try:
-                        r, files = _recorded(fn, ctx, t)
+                        r, files = _recorded(fn, ctx, t, ex.png_level)
                     except (KeyboardInterrupt, SystemExit):
                         raise
                     except Exception as e:  # noqa: BLE001 - reported, retried
@@ -310,7 +315,7 @@ def _run_local(fn, tasks, ex, init, init_args, finished, failed, stopped):
             while pending and len(inflight) < ex.jobs and not stopped():
                 t = pending.popleft()
                 try:
-                    inflight[p.submit(_call, fn, t)] = t
+                    inflight[p.submit(_call, fn, t, ex.png_level)] = t
                 except BrokenProcessPool:     # a worker died since the last wait: not this task's fault
                     pending.appendleft(t)
                     broken = True
@@ -394,8 +399,8 @@ def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed, stopped):
         futs = {}
 
         def submit(i, t, attempt):
-            f = client.submit(_dask_call, token, fn, init, init_args, threads, t, key=f"{desc}-{token}-{i}-{attempt}",
-                              pure=False)
+            f = client.submit(_dask_call, token, fn, init, init_args, threads, t, ex.png_level,
+                              key=f"{desc}-{token}-{i}-{attempt}", pure=False)
             futs[f] = (i, t, attempt)
             return f
 

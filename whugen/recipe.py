@@ -13,6 +13,7 @@ rig: {name: oblique5, tilt_deg: 40}                 # a camera rig (whugen.rig);
 sensor: {vignetting: 0.3, read_noise_dn: 2}         # a sensor model (whugen.render.sensor); absent = exact
 lighting: {sun_azimuth_deg: 135, sun_elevation_deg: 45}   # sun, sky, cast shadows; none (or absent) = unlit
 check: true
+png_level: 6                                        # zlib level of every PNG (1-9); absent = fast writers
 ```
 Unknown keys and wrong types are refused with the key's path in the message.
 """
@@ -36,12 +37,14 @@ from .formats.atomic import read_text
 from .steps.render import RenderSettings
 from .scene.synth import SynthConfig, check_config
 from .settings import known_keys
+from .formats.png import png_level
 
 PACKAGE_RECIPES = Path(__file__).parent / "recipes"
 LOG = logging.getLogger("whugen.recipe")
 TOP_KEYS = {"seed": int, "scene": dict, "flight": dict, "render": dict, "crop": (dict, type(None)),
             "stereo": (dict, type(None)), "split": (dict, type(None)), "check": bool, "jobs": int,
-            "rig": (dict, str, type(None)), "sensor": (dict, type(None)), "lighting": (dict, str, type(None))}
+            "rig": (dict, str, type(None)), "sensor": (dict, type(None)), "lighting": (dict, str, type(None)),
+            "png_level": (int, type(None))}
 
 
 def _type_ok(value, hint) -> bool:
@@ -106,6 +109,8 @@ class Recipe:
     split: dict | None = None
     check: bool = True
     jobs: int = 1
+    #: the zlib level of every PNG the run writes (1-9; None: whugen's fast writers)
+    png_level: int | None = None
     source: str = "<recipe>"
     #: the recipe as it was read (for manifests)
     data: dict = dataclasses.field(default_factory=dict)
@@ -122,7 +127,9 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
             raise WhugenError(f"{source}: {k}: expected {names}, got {type(v).__name__} {v!r}")
     seed = data.get("seed", 0)
     r = Recipe(seed=seed, source=source, check=data.get("check", True), jobs=data.get("jobs", 1),
-               data=json.loads(json.dumps(data)))
+               png_level=data.get("png_level"), data=json.loads(json.dumps(data)))
+    if r.png_level is not None and not 1 <= r.png_level <= 9:
+        raise WhugenError(f"{source}: png_level must be 1 to 9 (zlib's levels), got {r.png_level!r}")
     scene = data.get("scene", {"synth": {}})
     known_keys(scene, "scene", ("synth", "path", "tile_m"), source)
     if "tile_m" in scene:
@@ -316,9 +323,12 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, e
     from .parallel import ExecutorConfig
 
     executor = executor or ExecutorConfig(jobs=jobs or recipe.jobs)
+    if executor.png_level is None and recipe.png_level is not None:     # the command line's wins
+        executor = dataclasses.replace(executor, png_level=recipe.png_level)
     executor.validate()
     if not recipe.scene_path and not (not overwrite and _town_reusable(recipe, Path(out) / "scene")):
-        est = estimate_recipe(recipe, out, overwrite=overwrite)       # nothing written yet
+        with png_level(executor.png_level):
+            est = estimate_recipe(recipe, out, overwrite=overwrite)       # nothing written yet
         _say_estimate(est, out)
         est.check_fits(out, force, "this recipe", folder_bytes(out) if overwrite and Path(out).is_dir() else 0)
     with step_folder(out, "run", "run", overwrite) as out:
@@ -366,7 +376,8 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, 
     # plan, and what the steps will write, measured on the scene
     plan = plan_flight(recipe.flight, sc.bounds_xy, sc.ground_z_m)
     from .disk import folder_bytes
-    est = estimate_recipe(recipe, out, overwrite=overwrite, scene=sc, plan=plan)
+    with png_level(executor.png_level):
+        est = estimate_recipe(recipe, out, overwrite=overwrite, scene=sc, plan=plan)
     _say_estimate(est, out)
     reclaim = sum(folder_bytes(out / d) for d in ("fullsize", "mvs", "omvs", "stereo")) if overwrite else 0
     est.check_fits(out, force, "this recipe", reclaim)

@@ -119,8 +119,13 @@ def flight_config(kw):
                         attitude_noise_deg=kw.pop("attitude_noise_deg", 0.0), noise_seed=kw.pop("noise_seed", 0))
 
 
+def _remember_png_level(ctx, param, value):
+    ctx.meta["whugen_png_level"] = value
+    return value
+
+
 def executor_options(fn):
-    """--jobs, --scheduler and --dask-local: where a step's tasks run."""
+    """--jobs, --scheduler and --dask-local: where a step's tasks run; --png-level: how they write PNGs."""
     opts = [
         click.option("--jobs", type=click.IntRange(1, 256), default=None,
                      help="Local worker processes (default 1, or the recipe's)."),
@@ -129,6 +134,10 @@ def executor_options(fn):
                           "on a file system every worker shares."),
         click.option("--dask-local", type=click.IntRange(1, 256), default=None, metavar="N",
                      help="Start a Dask LocalCluster of N worker processes and run the tasks there."),
+        click.option("--png-level", type=click.IntRange(1, 9), default=None, expose_value=False,
+                     callback=_remember_png_level, metavar="1-9",
+                     help="zlib level of the PNGs written (9: the smallest files, slowest); default: whugen's "
+                          "fast writers (docs/performance.md, \"PNG levels\")."),
     ]
     for o in reversed(opts):
         fn = o(fn)
@@ -138,7 +147,9 @@ def executor_options(fn):
 def executor(jobs, scheduler, dask_local, default_jobs: int = 1):
     from ..parallel import ExecutorConfig
 
-    ex = ExecutorConfig(jobs=jobs or default_jobs, scheduler=scheduler, dask_local=dask_local)
+    ctx = click.get_current_context(silent=True)
+    level = ctx.meta.get("whugen_png_level") if ctx is not None else None
+    ex = ExecutorConfig(jobs=jobs or default_jobs, scheduler=scheduler, dask_local=dask_local, png_level=level)
     ex.validate()
     return ex
 

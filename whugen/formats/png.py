@@ -22,6 +22,8 @@ from __future__ import annotations
 import os
 import struct
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 import numba as nb
 import numpy as np
@@ -42,7 +44,26 @@ BAND_ROWS = 256
 #: but where a pixel differs from the one above, and whugen's run-block writer (formats/deflate.py) codes
 #: their runs from those pixels alone (literals and distance-1 matches); it falls back to "fast" for RGB
 _STRATEGIES = {"huffman": (zlib_ng.Z_HUFFMAN_ONLY, 1), "default": (zlib_ng.Z_DEFAULT_STRATEGY, 2),
-               "fast": (zlib_ng.Z_DEFAULT_STRATEGY, 1), "runs": (zlib_ng.Z_DEFAULT_STRATEGY, 1)}
+               "fast": (zlib_ng.Z_DEFAULT_STRATEGY, 1), "runs": (zlib_ng.Z_DEFAULT_STRATEGY, 1),
+               **{f"level{n}": (zlib_ng.Z_DEFAULT_STRATEGY, n) for n in range(1, 10)}}
+
+#: the compression level every PNG written in this context takes (1-9: zlib-ng's levels, band by band; None:
+#: each writer's own fast choice); set with :func:`png_level` (the executors set it around every task)
+PNG_LEVELS = range(1, 10)
+_LEVEL: ContextVar[int | None] = ContextVar("whugen_png_level", default=None)
+
+
+@contextmanager
+def png_level(level: int | None):
+    """Write the PNGs made inside at zlib ``level`` (1-9; None: the writers' fast defaults). The run-length
+    coded label maps keep their own coder; the files decode to the same values whatever the level."""
+    if level is not None and level not in PNG_LEVELS:
+        raise ValueError(f"the PNG level must be 1 to 9, got {level!r}")
+    token = _LEVEL.set(level)
+    try:
+        yield
+    finally:
+        _LEVEL.reset(token)
 _SIG = b"\x89PNG\r\n\x1a\n"
 INDEX_CHUNK = b"whIX"
 #: bands are coded or decoded in a thread pool only from this many on: for a tile (two bands of a 768 x 384
@@ -396,6 +417,8 @@ def encode_png_fast(img: np.ndarray, threads: int | None = None, strategy: str |
 def _encode(img, kind, rows, ihdr, threads, strategy, joined, quantize, band=None):
     """The PNG of ``img``'s bands (``band(r0, r1, last)`` makes one where given, else :func:`_band`)."""
     h = img.shape[0]
+    if _LEVEL.get() is not None and strategy != "runs":
+        strategy = f"level{_LEVEL.get()}"
     if strategy is None:
         strategy = "huffman" if kind == "rgb8" else "default"
     if strategy not in _STRATEGIES:

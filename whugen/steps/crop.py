@@ -34,7 +34,7 @@ from ..formats.exr import write_exr
 from ..formats.images import write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
 from ..formats.lists import default_pairs, write_index, write_pairs
 from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
-from ..formats.png import default_threads
+from ..formats.png import default_threads, png_level
 from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..disk import set_bytes_per_px, step_space
 from ..settings import Int, Num, OneOf, Split, check_fields, is_number, setting, split_against
@@ -423,11 +423,12 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
         assign_split(fs, u, cfg)
     check_pair_orders(fs, units, cfg)
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
-    nbytes, basis = estimate_crop(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
+    executor = executor or ExecutorConfig(jobs=jobs)
+    with png_level(executor.png_level):         # the tiles measured as the tasks will write them
+        nbytes, basis = estimate_crop(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
     space = step_space("crop", out, nbytes, basis, overwrite, force)
     with step_folder(out, "crop", "crop", overwrite) as out:
-        return _crop_locked(fs, out, cfg, units, settings, executor or ExecutorConfig(jobs=jobs), overwrite,
-                            provenance, progress, space)
+        return _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space)
 
 
 def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:

@@ -35,7 +35,7 @@ from ..formats.atomic import (atomic_write_bytes, atomic_write_text, copy_task_c
 from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
 from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
 from ..formats.facelayer import FaceLayer, pack_instances
-from ..formats.png import default_threads
+from ..formats.png import default_threads, png_level
 from ..render import RENDERERS
 from ..render.filtering import FILTERS
 from ..render.layers import LAYER_FILES, layer_folders, parse_layers
@@ -623,8 +623,9 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
         check_depth_range(plan, scene_zmin_m)
     resolve_settings(settings, plan, scene_meta if scene_meta is not None else
                      getattr(scene, "meta", None) or _scene_meta(scene))
-    space = _fits(loaded_scene if loaded_scene is not None else scene, plan, settings, Path(out), overwrite,
-                  force, probe)
+    with png_level(executor.png_level):         # the probe encodes as the tasks will
+        space = _fits(loaded_scene if loaded_scene is not None else scene, plan, settings, Path(out), overwrite,
+                      force, probe)
     with step_folder(out, "render", "render", overwrite) as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
                               scene_id or scene_identity(scene), progress, scene_path, space)

@@ -49,7 +49,7 @@ from ..formats.images import (DEPTH_SCALE, depth_u16_to_m, encode_x64_png, write
                               write_rgb_png, write_u16_png)
 from ..render.layers import layer_folders
 from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
-from ..formats.png import default_threads
+from ..formats.png import default_threads, png_level
 from ..flight import MAX_SIDE_PX
 from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..disk import set_bytes_per_px, step_space
@@ -532,11 +532,13 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
         if settings[k] == default:
             settings.pop(k)
     splits = {u["unit"]: pair_split(fs, u["left"], cfg) for u in units}
-    nbytes, basis = estimate_stereo(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
+    executor = executor or ExecutorConfig(jobs=jobs)
+    with png_level(executor.png_level):         # the tiles measured as the tasks will write them
+        nbytes, basis = estimate_stereo(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
     space = step_space("stereo", out, nbytes, basis, overwrite, force)
     with step_folder(out, "stereo", "stereo", overwrite) as out:
-        return _stereo_locked(fs, out, cfg, units, small, splits, settings, executor or ExecutorConfig(jobs=jobs),
-                              overwrite, provenance, progress, space)
+        return _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance,
+                              progress, space)
 
 
 def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance, progress,
