@@ -1,6 +1,7 @@
 """ContextCapture / Smart3D OSGB productions through OpenSceneGraph's ``osgconv`` (Debian: openscenegraph).
 
-A production is ``metadata.xml`` (``<SRS>`` EPSG:n or ENU:lat,lon, ``<SRSOrigin>`` x,y,z) and
+A production is ``metadata.xml`` (``<SRS>`` in any form :mod:`whugen.scene.srs` reads: EPSG codes, compound
+codes, WKT, PROJ strings, a .prj file, ENU:lat,lon; ``<SRSOrigin>`` x,y,z) and
 ``Data/Tile_*/Tile_*.osgb`` roots whose PagedLOD nodes name finer files (relative to the file's folder, or
 to the node's DatabasePath when it sets one). whugen follows every PagedLOD node on its own, down to the
 finest level (or ``lod`` levels below the root): a file's geometry outside the nodes that name a finer file
@@ -29,8 +30,8 @@ import numpy as np
 
 from .. import WhugenError
 from .mesh import load_meshes
+from .srs import Srs, parse_srs, srs_text
 
-SRS_RE = re.compile(r"^(EPSG:\d+|ENU:\s*-?\d+(\.\d+)?\s*,\s*-?\d+(\.\d+)?)$")
 
 
 def osgconv_path() -> str:
@@ -40,7 +41,7 @@ def osgconv_path() -> str:
     return exe
 
 
-def read_metadata(root: Path) -> tuple[str, np.ndarray]:
+def read_metadata(root: Path) -> tuple[Srs, np.ndarray]:
     """(SRS, SRSOrigin) from ``root/metadata.xml``."""
     p = root / "metadata.xml"
     if not p.is_file():
@@ -49,12 +50,10 @@ def read_metadata(root: Path) -> tuple[str, np.ndarray]:
         doc = ET.parse(p).getroot()
     except ET.ParseError as e:
         raise WhugenError(f"{p}: malformed XML ({e})") from None
-    srs = doc.findtext("SRS")
-    if srs is None or not srs.strip():
+    text = srs_text(doc.find("SRS"), p)
+    if text is None:
         raise WhugenError(f"{p}: no <SRS>")
-    srs = srs.strip()
-    if not SRS_RE.match(srs):
-        raise WhugenError(f"{p}: unknown SRS {srs!r} (expected EPSG:<code> or ENU:<lat>,<lon>)")
+    srs = parse_srs(text, p, root)
     org = doc.findtext("SRSOrigin") or "0,0,0"
     try:
         origin = np.array([float(v) for v in org.replace(" ", "").split(",")], np.float64)
@@ -236,13 +235,13 @@ def convert_tile(tile_root: Path, work: Path, lod: int | None = None) -> list[Pa
             for i, (f, cut) in enumerate(finest_parts(tile_root, work, lod))]
 
 
-def production_meta(root: Path, srs: str, srs_origin, origin, tiles, failed, lod) -> dict:
+def production_meta(root: Path, srs: Srs, srs_origin, origin, tiles, failed, lod) -> dict:
     """What scene.json says of an imported production."""
-    meta = {"generator": "whugen.scene.osgb", "production": str(root), "crs": srs,
+    meta = {"generator": "whugen.scene.osgb", "production": str(root), **srs.meta(),
             "srs_origin": list(map(float, srs_origin)), "origin": list(map(float, origin)),
             "sources": [str(t) for t in tiles], "failed_tiles": failed, "lod": lod}
-    if srs.startswith("ENU"):
-        meta["frame"] = (f"local east-north-up metres about the tangent point {srs[4:].strip()} (lat, lon), "
+    if srs.enu is not None:
+        meta["frame"] = (f"local east-north-up metres about the tangent point {srs.crs[4:].strip()} (lat, lon), "
                          "shifted by SRSOrigin; not georeferenced")
     return meta
 

@@ -193,10 +193,20 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
     ctx = {"kind": kind, "sources": [str(s.resolve()) for s in sources], "up": up, "scale": float(scale),
            "lod": lod, "tile_m": tile, "class_table": table, "ortho": str(Path(ortho).resolve()) if ortho else None,
            "ortho_scale": None, "srs_origin": [0.0, 0.0, 0.0]}
+    given = None
+    if crs is not None:
+        from ..scene.srs import parse_srs
+        given = parse_srs(crs, "--crs", Path.cwd())
+        if kind == "dsm":
+            raise WhugenError("--crs: a DSM GeoTIFF carries its own CRS")
+    ctx["srs"] = given
     if kind == "osgb":
         from ..scene.osgb import read_metadata
         srs, srs_origin = read_metadata(sources[0])
-        ctx.update(srs=srs, srs_origin=srs_origin.tolist())
+        if given is not None and not given.same_as(srs):
+            LOG.warning(f"--crs {crs} differs from the SRS of {sources[0] / 'metadata.xml'} "
+                        f"({srs.crs if len(srs.crs) <= 60 else srs.crs[:57] + '...'}): the scene takes --crs")
+        ctx.update(srs=given or srs, srs_origin=srs_origin.tolist())
     elif kind == "dsm":
         from ..scene.dsm import _open, check_ortho, dsm_crs, ortho_scale
         ctx["dsm_crs"] = dsm_crs(sources[0])
@@ -338,7 +348,8 @@ def _close(out: Path, ctx, tiles, settings, recs: dict, failed: list) -> dict:
         meta = {"generator": "whugen.scene.dsm", "sources": ctx["sources"] + ([ctx["ortho"]] if ctx["ortho"] else []),
                 "crs": ctx["dsm_crs"], "dsm_pixel_m": recs[order[0]]["meta"].get("dsm_pixel_m")}
     else:
-        meta = {"generator": "whugen.scene.mesh", "sources": [t["files"][0] for t in tiles], "crs": settings["crs"],
+        meta = {"generator": "whugen.scene.mesh", "sources": [t["files"][0] for t in tiles],
+                **(ctx["srs"].meta() if ctx["srs"] is not None else {"crs": None}),
                 "up": settings["up"], "scale": settings["scale"]}
         if settings["class_table"]:
             meta["class_table"] = settings["class_table"]

@@ -1,0 +1,141 @@
+"""Every SRS form ContextCapture writes (#30): EPSG codes, compound codes, WKT (inline and in a <WKT> child),
+PROJ strings, a .prj file; each imports to the scene its EPSG twin imports to (the same origin and the same
+vertices), scene.json records the CRS, the DSM GeoTIFF carries it; geographic and non-metric systems are
+refused in one line; --crs overrides metadata.xml with a warning."""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pyproj import CRS
+
+from whugen import WhugenError
+from whugen.scene.srs import parse_srs
+from whugen.steps.imports import import_scene
+
+from productions import SRS_ORIGIN, build_production
+
+WKT1 = CRS("EPSG:32650").to_wkt("WKT1_GDAL")
+WKT2 = CRS("EPSG:32650").to_wkt()
+# a CGCS2000 3-degree Gauss-Kruger zone as ESRI's WKT writes it (no authority codes), as Chinese productions carry
+CGCS_ESRI = CRS("EPSG:4547").to_wkt("WKT1_ESRI")
+
+FORMS = {
+    "compound": ("<SRS>EPSG:32650+5773</SRS>", "EPSG:32650+5773"),
+    "wkt1": (f"<SRS>{WKT1}</SRS>", "EPSG:32650"),
+    "wkt2 child": (f"<SRS><WKT>{WKT2}</WKT></SRS>", "EPSG:32650"),
+    "proj": ("<SRS>+proj=utm +zone=50 +datum=WGS84 +units=m +no_defs</SRS>", "EPSG:32650"),
+    "prj file": ("<SRS>srs/zone.prj</SRS>", "EPSG:32650"),
+    "cgcs2000 esri wkt": (f"<SRS>{CGCS_ESRI}</SRS>", "EPSG:4547"),
+}
+
+
+def _metadata(srs_xml: str) -> str:
+    return ("<?xml version='1.0' encoding='utf-8'?>\n<ModelMetadata version='1'>" + srs_xml +
+            f"<SRSOrigin>{','.join(f'{v:g}' for v in SRS_ORIGIN)}</SRSOrigin></ModelMetadata>\n")
+
+
+@pytest.fixture(scope="module")
+def twin(tmp_path_factory):
+    """One real production (osgconv), imported under EPSG:32650: (production, its store)."""
+    root = tmp_path_factory.mktemp("srs")
+    prod = root / "prod"
+    build_production(prod, root / "src", 1, 1, tile_m=60.0, quads=6, tex_px=64)
+    out = root / "epsg"
+    import_scene([prod], out)
+    return prod, out
+
+
+def _variant(twin_prod: Path, where: Path, srs_xml: str) -> Path:
+    prod = where / "prod"
+    prod.mkdir(parents=True)
+    (prod / "Data").symlink_to(twin_prod / "Data")
+    (prod / "metadata.xml").write_text(_metadata(srs_xml))
+    (prod / "srs").mkdir()
+    (prod / "srs" / "zone.prj").write_text(CRS("EPSG:32650").to_wkt("WKT1_ESRI"))
+    return prod
+
+
+def _geometry(store: Path) -> dict:
+    """Every file of the store's tiles by content (their vertices, faces, textures)."""
+    return {str(p.relative_to(store)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted((store / "tiles").rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("form", list(FORMS))
+def test_every_srs_form_imports_to_its_epsg_twin(twin, tmp_path, form):
+    prod0, store0 = twin
+    srs_xml, crs = FORMS[form]
+    prod = _variant(prod0, tmp_path, srs_xml)
+    out = tmp_path / "store"
+    import_scene([prod], out)
+    meta, meta0 = (json.loads((d / "scene.json").read_text()) for d in (out, store0))
+    assert meta["crs"] == crs
+    assert CRS.from_wkt(meta["crs_wkt"]).equals(CRS.from_user_input(crs), ignore_axis_order=True)
+    assert meta["crs_epsg"] == (None if "+" in crs else int(crs.split(":")[1]))
+    assert np.allclose(meta["origin"], meta0["origin"], atol=1e-3)
+    assert meta["bounds_local_m"] == meta0["bounds_local_m"]
+    assert _geometry(out) == _geometry(store0)
+
+
+def test_the_dsm_carries_the_scene_crs(twin, tmp_path):
+    import rasterio
+
+    from whugen.scene.core import open_scene
+    from whugen.steps.dsm import DsmSettings, make_dsm
+    prod0, _ = twin
+    for form in ("compound", "cgcs2000 esri wkt"):
+        prod = _variant(prod0, tmp_path / form.replace(" ", "-"), FORMS[form][0])
+        store = tmp_path / form.replace(" ", "-") / "store"
+        import_scene([prod], store)
+        sc = open_scene(store)
+        make_dsm(sc, store.parent / "dsm.tif", DsmSettings(gsd_m=1.0))
+        with rasterio.open(store.parent / "dsm.tif") as ds:
+            assert CRS.from_wkt(ds.crs.to_wkt()).equals(CRS.from_user_input(FORMS[form][1]), ignore_axis_order=True), ds.crs
+
+
+@pytest.mark.parametrize("srs_xml,msg", [
+    ("<SRS>EPSG:4326</SRS>", r"geographic \(latitude and longitude in degrees\)"),
+    ("<SRS>EPSG:2263</SRS>", r"its axes are in us survey foot"),
+    ("<SRS>WGS84-ish</SRS>", r"unknown SRS 'WGS84-ish'"),
+    ("<SRS>missing/zone.prj</SRS>", r"the SRS names .*missing/zone.prj, which cannot be read"),
+    ("<SRS><WKT>  </WKT></SRS>", r"no <SRS>"),
+    ("<SRS>ENU:95,10</SRS>", r"is not a latitude and longitude"),
+])
+def test_bad_srs_is_one_line_and_nothing_written(twin, tmp_path, srs_xml, msg):
+    prod = _variant(twin[0], tmp_path, srs_xml)
+    with pytest.raises(WhugenError, match=msg) as e:
+        import_scene([prod], tmp_path / "store")
+    assert "metadata.xml" in str(e.value) and "\n" not in str(e.value)
+    assert not (tmp_path / "store").exists()
+
+
+def test_crs_option_overrides_metadata_with_a_warning(twin, tmp_path, caplog):
+    prod0, store0 = twin
+    with caplog.at_level(logging.WARNING, logger="whugen"):
+        import_scene([prod0], tmp_path / "same", crs="+proj=utm +zone=50 +datum=WGS84")
+    assert not [r for r in caplog.records if "--crs" in r.getMessage()]
+    with caplog.at_level(logging.WARNING, logger="whugen"):
+        import_scene([prod0], tmp_path / "other", crs="EPSG:4547")
+    warned = [r.getMessage() for r in caplog.records if "--crs" in r.getMessage()]
+    assert len(warned) == 1 and "differs from the SRS of" in warned[0] and "EPSG:32650" in warned[0]
+    assert json.loads((tmp_path / "other" / "scene.json").read_text())["crs"] == "EPSG:4547"
+    with pytest.raises(WhugenError, match="--crs: .*geographic"):
+        import_scene([prod0], tmp_path / "geo", crs="EPSG:4326")
+
+
+def test_parse_srs_forms_agree():
+    want = CRS("EPSG:32650")
+    for text in ("EPSG:32650", WKT1, WKT2, "+proj=utm +zone=50 +datum=WGS84", "epsg:32650"):
+        s = parse_srs(text, "test")
+        assert s.epsg == 32650 and s.crs == "EPSG:32650" and CRS.from_wkt(s.wkt).equals(want), text
+    enu = parse_srs("ENU: 30.5 , 114.3", "test")
+    assert enu.enu == (30.5, 114.3) and enu.wkt is None and enu.meta()["crs"] == "ENU:30.5,114.3"
+    assert parse_srs("EPSG:32650+5773", "t").same_as(parse_srs(CRS("EPSG:32650+5773").to_wkt(), "t"))
+    assert not parse_srs("EPSG:32650", "t").same_as(parse_srs("EPSG:32651", "t"))
+    shutil.rmtree("nothing-made", ignore_errors=True)
