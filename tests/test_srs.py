@@ -139,3 +139,38 @@ def test_parse_srs_forms_agree():
     assert parse_srs("EPSG:32650+5773", "t").same_as(parse_srs(CRS("EPSG:32650+5773").to_wkt(), "t"))
     assert not parse_srs("EPSG:32650", "t").same_as(parse_srs("EPSG:32651", "t"))
     shutil.rmtree("nothing-made", ignore_errors=True)
+
+
+def test_a_tiled_obj_production_imports_like_its_meshes(tmp_path):
+    """Data/Tile_X/Tile_X.obj beside metadata.xml (Metashape's, DJI Terra's, ContextCapture's OBJ export):
+    one production, shifted by SRSOrigin, in its SRS; it renders with the depth of its meshes imported by
+    hand at that origin."""
+    from productions import write_height_field_obj
+
+    from whugen.camera import Camera
+    from whugen.render import render_frame
+    from whugen.scene.core import open_scene
+    prod = tmp_path / "prod"
+    objs = []
+    for i in range(2):
+        d = prod / "Data" / f"Tile_{i:+04d}_+000"
+        d.mkdir(parents=True)
+        objs.append(d / f"{d.name}.obj")
+        write_height_field_obj(objs[-1], -30.0 + 30.0 * i, -15.0, 30.0, 8, i + 1, 64)
+    (prod / "metadata.xml").write_text(_metadata(f"<SRS><WKT>{WKT2}</WKT></SRS>"))
+    res = import_scene([prod], tmp_path / "store")
+    meta = json.loads((tmp_path / "store" / "scene.json").read_text())
+    assert meta["generator"] == "whugen.scene.objtiles" and meta["crs"] == "EPSG:32650"
+    assert meta["srs_origin"] == list(SRS_ORIGIN) and res["failed_tiles"] == []
+    ref_meta = import_scene(objs, tmp_path / "ref")                       # the meshes, by hand
+    sc, ref = open_scene(tmp_path / "store"), open_scene(tmp_path / "ref")
+    C = np.array(SRS_ORIGIN) + [0.0, 0.0, 200.0]
+    a = render_frame(sc.for_camera(Camera.nadir(C - np.asarray(meta["origin"]), 1500.0, 320, 240)),
+                     Camera.nadir(C - np.asarray(meta["origin"]), 1500.0, 320, 240))
+    Cr = C - np.array(SRS_ORIGIN)                                        # the hand import has no SRSOrigin
+    b = render_frame(ref.for_camera(Camera.nadir(Cr - np.asarray(ref_meta["origin"]), 1500.0, 320, 240)),
+                     Camera.nadir(Cr - np.asarray(ref_meta["origin"]), 1500.0, 320, 240))
+    assert a.valid.mean() > 0.9 and (a.valid == b.valid).all()
+    assert np.abs(a.depth_m - b.depth_m).max() <= 1 / 64
+    with pytest.raises(WhugenError, match="--lod"):
+        import_scene([prod], tmp_path / "lod", lod=1)

@@ -220,6 +220,12 @@ def convert_to_obj(osgb: Path, out_dir: Path, text: str | None = None) -> Path:
     return obj
 
 
+def obj_tiles(root: Path) -> list[Path]:
+    """The tiles of an OBJ production (Metashape, DJI Terra and ContextCapture export them beside the same
+    metadata.xml): ``Data/Tile_X/Tile_X.obj``, in name order (empty for an OSGB production)."""
+    return [t for t in sorted((root / "Data").glob("Tile_*/Tile_*.obj")) if t.stem == t.parent.name]
+
+
 def tile_roots(root: Path) -> list[Path]:
     """The production's tile roots, ``Data/Tile_X/Tile_X.osgb``, in name order."""
     tiles = sorted((root / "Data").glob("Tile_*/Tile_*.osgb"))
@@ -235,9 +241,9 @@ def convert_tile(tile_root: Path, work: Path, lod: int | None = None) -> list[Pa
             for i, (f, cut) in enumerate(finest_parts(tile_root, work, lod))]
 
 
-def production_meta(root: Path, srs: Srs, srs_origin, origin, tiles, failed, lod) -> dict:
-    """What scene.json says of an imported production."""
-    meta = {"generator": "whugen.scene.osgb", "production": str(root), **srs.meta(),
+def production_meta(root: Path, srs: Srs, srs_origin, origin, tiles, failed, lod, generator="whugen.scene.osgb") -> dict:
+    """What scene.json says of an imported production (OSGB, or with ``generator`` another kind of tiles)."""
+    meta = {"generator": generator, "production": str(root), **srs.meta(),
             "srs_origin": list(map(float, srs_origin)), "origin": list(map(float, origin)),
             "sources": [str(t) for t in tiles], "failed_tiles": failed, "lod": lod}
     if srs.enu is not None:

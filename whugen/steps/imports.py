@@ -37,7 +37,11 @@ from ..manifest import MANIFEST, JOURNAL, StepRecord, read_json_record, refuse_c
 from ..parallel import ExecutorConfig, TaskFailures, run_tasks
 
 LOG = logging.getLogger("whugen.scene")
-SOURCE_KINDS = ("osgb", "dsm", "mesh")
+#: osgb: a ContextCapture production of OSGB tiles; objtiles: the same layout with OBJ tiles (Metashape, DJI
+#: Terra, ContextCapture's OBJ export); dsm: a GeoTIFF; mesh: mesh files or folders of them
+SOURCE_KINDS = ("osgb", "objtiles", "dsm", "mesh")
+#: the kinds that are productions: metadata.xml's SRS and SRSOrigin, Data/Tile_X/ tiles
+PRODUCTIONS = ("osgb", "objtiles")
 #: store cell size (metres) when ``--tile`` is not given
 DEFAULT_TILE_M = 100.0
 #: smaller cells would make a piece (files, an atlas) of every few faces
@@ -48,13 +52,17 @@ STORE_ENTRIES = ("tiles", "units", "mesh", "atlas.png", "labels.png", "scene.jso
 
 
 def source_kind(sources) -> str:
-    """'osgb' (a folder with metadata.xml or Data/), 'dsm' (one GeoTIFF) or 'mesh' (files or folders)."""
+    """'osgb' (a folder with metadata.xml or Data/ of OSGB tiles), 'objtiles' (the same with OBJ tiles),
+    'dsm' (one GeoTIFF) or 'mesh' (files or folders)."""
     sources = [Path(s) for s in sources]
     if not sources:
         raise WhugenError("no source to import")
     if len(sources) == 1:
         s = sources[0]
         if s.is_dir() and ((s / "metadata.xml").exists() or (s / "Data").is_dir()):
+            from ..scene.osgb import obj_tiles
+            if obj_tiles(s) and not list((s / "Data").glob("Tile_*/Tile_*.osgb")):
+                return "objtiles"
             return "osgb"
         if s.suffix.lower() in (".tif", ".tiff"):
             return "dsm"
@@ -88,6 +96,11 @@ def source_tiles(kind: str, sources, ortho=None) -> list[dict]:
             out.append({"key": _safe(t.parent.name), "files": [str(t)], "window": None,
                         "ident": _identity(files)})
         return out
+    if kind == "objtiles":
+        from ..scene.osgb import obj_tiles
+        return [{"key": _safe(t.parent.name), "files": [str(t)], "window": None,
+                 "ident": _identity(sorted(str(p) for p in t.parent.rglob("*") if p.is_file()))}
+                for t in obj_tiles(Path(sources[0]))]
     if kind == "dsm":
         from ..scene.dsm import dsm_windows
         files = [str(sources[0])] + ([str(ortho)] if ortho else [])
@@ -117,6 +130,9 @@ def _read_tile(ctx, tile) -> tuple:
         with tempfile.TemporaryDirectory(prefix="whugen-osgb-") as tmp:
             objs = convert_tile(Path(tile["files"][0]), Path(tmp), ctx["lod"])
             sc = load_meshes(objs)
+        return sc, np.asarray(ctx["srs_origin"], np.float64) + sc.meta["origin"]
+    if kind == "objtiles":          # vertices relative to SRSOrigin, z up, metres
+        sc = load_meshes([tile["files"][0]], class_table=ctx["class_table"])
         return sc, np.asarray(ctx["srs_origin"], np.float64) + sc.meta["origin"]
     if kind == "dsm":
         from ..scene.dsm import load_dsm
@@ -184,8 +200,10 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
         if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
             raise WhugenError(f"--origin must be three finite numbers, got {origin}")
     table = None
+    if lod is not None and kind != "osgb":
+        raise WhugenError(f"--lod picks a level of an OSGB production's PagedLOD tree; {kind} sources have one level")
     if class_table is not None:
-        if kind != "mesh":
+        if kind not in ("mesh", "objtiles"):
             raise WhugenError(f"{class_table}: a class table maps mesh materials; {kind} sources have none "
                               "(their faces are 'unknown')")
         from ..scene.labels import load_class_table
@@ -200,7 +218,7 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
         if kind == "dsm":
             raise WhugenError("--crs: a DSM GeoTIFF carries its own CRS")
     ctx["srs"] = given
-    if kind == "osgb":
+    if kind in PRODUCTIONS:
         from ..scene.osgb import read_metadata
         srs, srs_origin = read_metadata(sources[0])
         if given is not None and not given.same_as(srs):
@@ -340,10 +358,11 @@ def _close(out: Path, ctx, tiles, settings, recs: dict, failed: list) -> dict:
         if f.stem not in recs:
             f.unlink()
     kind = ctx["kind"]
-    if kind == "osgb":
+    if kind in PRODUCTIONS:
         from ..scene.osgb import production_meta
         meta = production_meta(Path(ctx["sources"][0]), ctx["srs"], ctx["srs_origin"], origin,
-                               [t["files"][0] for t in tiles], failed, ctx["lod"])
+                               [t["files"][0] for t in tiles], failed, ctx["lod"],
+                               "whugen.scene.osgb" if kind == "osgb" else "whugen.scene.objtiles")
     elif kind == "dsm":
         meta = {"generator": "whugen.scene.dsm", "sources": ctx["sources"] + ([ctx["ortho"]] if ctx["ortho"] else []),
                 "crs": ctx["dsm_crs"], "dsm_pixel_m": recs[order[0]]["meta"].get("dsm_pixel_m")}
@@ -353,7 +372,7 @@ def _close(out: Path, ctx, tiles, settings, recs: dict, failed: list) -> dict:
                 "up": settings["up"], "scale": settings["scale"]}
         if settings["class_table"]:
             meta["class_table"] = settings["class_table"]
-    if failed and kind != "osgb":
+    if failed and kind not in PRODUCTIONS:
         meta["failed_tiles"] = failed
     meta.update(origin=origin.tolist(), ground_z_m=_ground_z([recs[k] for k in order]), whugen_scene=1,
                 n_faces=int(sum(p["n_faces"] for p in pieces)),
