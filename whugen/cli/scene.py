@@ -63,7 +63,10 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, lo
 @click.option("--ortho", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Orthophoto GeoTIFF texturing a DSM source.")
 @click.option("--lod", type=click.IntRange(0, 64), default=None,
-              help="OSGB: take the files this many PagedLOD levels below each tile root (default: the finest).")
+              help="OSGB: take the files this many PagedLOD levels below each tile root; 3D Tiles: the tiles this "
+                   "many levels below the root (default: the finest).")
+@click.option("--max-error", "max_error", type=float, default=None, metavar="M",
+              help="3D Tiles: take the coarsest tiles whose geometric error is at most M metres (match the GSD).")
 @click.option("--tile", "tile_m", type=float, default=None,
               help="Store cell size, metres (default 100): pieces of a world grid, each with its own textures; "
                    "renders load only what a camera sees.")
@@ -72,10 +75,11 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, lo
 @executor_options
 @overwrite_opt
 @quiet_opt
-def scene_import(sources, output, up, scale, origin, crs, ortho, lod, tile_m, class_table, jobs, scheduler,
-                 dask_local, overwrite, quiet):
-    """Import an OSGB production (a folder with metadata.xml and Data/), OBJ (with MTL and textures), PLY,
-    GLB/glTF, OFF meshes (files or folders of tiles), or a DSM GeoTIFF (with --ortho).
+def scene_import(sources, output, up, scale, origin, crs, ortho, lod, max_error, tile_m, class_table, jobs,
+                 scheduler, dask_local, overwrite, quiet):
+    """Import an OSGB production (a folder with metadata.xml and Data/; or its tiled OBJ export), a Cesium 3D
+    Tiles tileset (tileset.json), OBJ (with MTL and textures), PLY, GLB/glTF, OFF meshes (files or folders of
+    tiles), or a DSM GeoTIFF (with --ortho).
 
     The source is read one source tile at a time (OSGB tile, mesh file, DSM window; in parallel with --jobs
     or on Dask) into a tiled store; a re-run after a crash reads only what is missing."""
@@ -83,7 +87,7 @@ def scene_import(sources, output, up, scale, origin, crs, ortho, lod, tile_m, cl
 
     res = import_scene(sources, output, up=up, scale=scale, origin=origin, crs=crs, ortho=ortho, lod=lod,
                        tile_m=tile_m, class_table=class_table, executor=executor(jobs, scheduler, dask_local),
-                       overwrite=overwrite, progress=bars(quiet))
+                       overwrite=overwrite, progress=bars(quiet), max_error=max_error)
     if res["failed_tiles"]:
         say(f"{len(res['failed_tiles'])} tiles skipped: " + "; ".join(res["failed_tiles"]))
     head = f"{output}: up to date" if res["up_to_date"] else f"wrote {output}"

@@ -39,7 +39,7 @@ from ..parallel import ExecutorConfig, TaskFailures, run_tasks
 LOG = logging.getLogger("whugen.scene")
 #: osgb: a ContextCapture production of OSGB tiles; objtiles: the same layout with OBJ tiles (Metashape, DJI
 #: Terra, ContextCapture's OBJ export); dsm: a GeoTIFF; mesh: mesh files or folders of them
-SOURCE_KINDS = ("osgb", "objtiles", "dsm", "mesh")
+SOURCE_KINDS = ("osgb", "objtiles", "3dtiles", "dsm", "mesh")
 #: the kinds that are productions: metadata.xml's SRS and SRSOrigin, Data/Tile_X/ tiles
 PRODUCTIONS = ("osgb", "objtiles")
 #: store cell size (metres) when ``--tile`` is not given
@@ -66,6 +66,8 @@ def source_kind(sources) -> str:
             return "osgb"
         if s.suffix.lower() in (".tif", ".tiff"):
             return "dsm"
+        if s.is_file() and s.suffix.lower() == ".json":
+            return "3dtiles"
     return "mesh"
 
 
@@ -86,8 +88,9 @@ def _identity(files, extra="") -> str:
     return h.hexdigest()[:16]
 
 
-def source_tiles(kind: str, sources, ortho=None) -> list[dict]:
-    """The tasks of an import: {key, files, window, ident}, in a fixed order."""
+def source_tiles(kind: str, sources, ortho=None, lod=None, max_error=None) -> list[dict]:
+    """The tasks of an import: {key, files, window, ident} (and a 3D Tiles content's composed transform),
+    in a fixed order."""
     if kind == "osgb":
         from ..scene.osgb import tile_roots
         out = []
@@ -96,6 +99,11 @@ def source_tiles(kind: str, sources, ortho=None) -> list[dict]:
             out.append({"key": _safe(t.parent.name), "files": [str(t)], "window": None,
                         "ident": _identity(files)})
         return out
+    if kind == "3dtiles":
+        from ..scene.tiles3d import select_contents
+        return [{"key": c["key"], "files": [c["path"]], "window": None, "transform": c["transform"],
+                 "ident": _identity([c["path"]], json.dumps(c["transform"]))}
+                for c in select_contents(sources[0], lod, max_error)]
     if kind == "objtiles":
         from ..scene.osgb import obj_tiles
         return [{"key": _safe(t.parent.name), "files": [str(t)], "window": None,
@@ -131,6 +139,8 @@ def _read_tile(ctx, tile) -> tuple:
             objs = convert_tile(Path(tile["files"][0]), Path(tmp), ctx["lod"])
             sc = load_meshes(objs)
         return sc, np.asarray(ctx["srs_origin"], np.float64) + sc.meta["origin"]
+    if kind == "3dtiles":
+        return _read_3dtiles_content(ctx, tile)
     if kind == "objtiles":          # vertices relative to SRSOrigin, z up, metres
         sc = load_meshes([tile["files"][0]], class_table=ctx["class_table"])
         return sc, np.asarray(ctx["srs_origin"], np.float64) + sc.meta["origin"]
@@ -140,6 +150,26 @@ def _read_tile(ctx, tile) -> tuple:
         return sc, np.asarray(sc.meta["origin"], np.float64)
     sc = load_meshes([tile["files"][0]], up=ctx["up"], scale=ctx["scale"], class_table=ctx["class_table"])
     return sc, np.asarray(sc.meta["origin"], np.float64)
+
+
+def _read_3dtiles_content(ctx, tile) -> tuple:
+    """A 3D Tiles content in the scene's CRS: its glTF's triangles through the tile's composed transform, from
+    ECEF to the CRS in float64, written as a textured OBJ about their rounded centre and read as a mesh."""
+    from ..scene.mesh import load_meshes
+    from ..scene.tiles3d import ecef_transformer, read_content, to_crs, write_obj
+    T = np.asarray(tile["transform"], np.float64).reshape(4, 4)
+    if ctx.get("ecef") and "_to_crs" not in ctx:
+        ctx["_to_crs"] = ecef_transformer(ctx["srs"].wkt)
+    parts = []
+    for V, F, uv, img, rgb in read_content(tile["files"][0]):
+        W = to_crs(V @ T[:3, :3].T + T[:3, 3], ctx.get("_to_crs"))
+        parts.append((W, F[:, ::-1] if np.linalg.det(T[:3, :3]) < 0 else F, uv, img, rgb))
+    allV = np.concatenate([p[0] for p in parts])
+    offset = np.round(allV.mean(axis=0))
+    with tempfile.TemporaryDirectory(prefix="whugen-3dtiles-") as tmp:
+        sc = load_meshes([write_obj(Path(tmp) / "content.obj", parts, offset)], class_table=ctx["class_table"])
+    sc.meta.pop("crs", None)
+    return sc, offset + np.asarray(sc.meta["origin"], np.float64)
 
 
 def _init(ctx):
@@ -182,7 +212,8 @@ def _import_tile(ctx, tile) -> dict:
 # ---------------------------------------------------------------------------------------------- the step
 def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
                  ortho=None, lod: int | None = None, tile_m: float | None = None, class_table=None,
-                 executor: ExecutorConfig | None = None, overwrite: bool = False, progress=None) -> dict:
+                 executor: ExecutorConfig | None = None, overwrite: bool = False, progress=None,
+                 max_error: float | None = None) -> dict:
     """Import ``sources`` into a tiled scene store at ``out``; returns {kind, triangles, files, tiles, pieces,
     origin, bounds_xy, failed_tiles, out, up_to_date}. ``class_table``: a YAML file mapping material (or
     geometry, or file) names or glob patterns to classes (:mod:`whugen.scene.labels`), for mesh imports."""
@@ -200,10 +231,14 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
         if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
             raise WhugenError(f"--origin must be three finite numbers, got {origin}")
     table = None
-    if lod is not None and kind != "osgb":
-        raise WhugenError(f"--lod picks a level of an OSGB production's PagedLOD tree; {kind} sources have one level")
+    if lod is not None and kind not in ("osgb", "3dtiles"):
+        raise WhugenError(f"--lod picks a level of an OSGB production's or a tileset's tree; {kind} sources have "
+                          "one level")
+    if max_error is not None and (kind != "3dtiles" or not (math.isfinite(max_error) and max_error >= 0)):
+        raise WhugenError("--max-error takes a geometric error of 0 m or more, for a 3D Tiles tileset"
+                          if kind == "3dtiles" else f"--max-error picks a level of a 3D Tiles tileset, not of {kind} sources")
     if class_table is not None:
-        if kind not in ("mesh", "objtiles"):
+        if kind not in ("mesh", "objtiles", "3dtiles"):
             raise WhugenError(f"{class_table}: a class table maps mesh materials; {kind} sources have none "
                               "(their faces are 'unknown')")
         from ..scene.labels import load_class_table
@@ -225,6 +260,18 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
             LOG.warning(f"--crs {crs} differs from the SRS of {sources[0] / 'metadata.xml'} "
                         f"({srs.crs if len(srs.crs) <= 60 else srs.crs[:57] + '...'}): the scene takes --crs")
         ctx.update(srs=given or srs, srs_origin=srs_origin.tolist())
+    elif kind == "3dtiles":
+        from ..scene.srs import parse_srs
+        from ..scene.tiles3d import is_ecef, tileset_centre, utm_of
+        centre = tileset_centre(sources[0])
+        ctx["ecef"] = is_ecef(centre)
+        if ctx["ecef"] and given is not None and given.enu is not None:
+            raise WhugenError("--crs: an ENU frame cannot take a tileset's ECEF coordinates; name a projected CRS")
+        if not ctx["ecef"] and given is None:
+            raise WhugenError(f"{sources[0]}: its coordinates are not ECEF (the root tile's centre lies "
+                              f"{np.linalg.norm(centre) / 1e3:.0f} km from the Earth's centre): give --crs for the "
+                              "system they are in")
+        ctx["srs"] = given or parse_srs(utm_of(centre), f"{sources[0]}: the UTM zone of its centre")
     elif kind == "dsm":
         from ..scene.dsm import _open, check_ortho, dsm_crs, ortho_scale
         ctx["dsm_crs"] = dsm_crs(sources[0])
@@ -232,8 +279,12 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
             check_ortho(ortho, ctx["dsm_crs"])
             with _open(Path(ortho)) as o:
                 ctx["ortho_scale"] = ortho_scale(o)
-    tiles = source_tiles(kind, sources, ortho)
+    tiles = source_tiles(kind, sources, ortho, lod, max_error)
+    if not tiles:
+        raise WhugenError(f"{sources[0]}: no content to import at this level")
     settings = {k: ctx[k] for k in ("kind", "sources", "up", "scale", "lod", "tile_m", "ortho")}
+    if max_error is not None:
+        settings["max_error"] = float(max_error)
     settings.update(origin=origin, crs=crs, class_table=[list(r) for r in table] if table else None)
     out = Path(out)
     existed = out.exists()
@@ -363,6 +414,10 @@ def _close(out: Path, ctx, tiles, settings, recs: dict, failed: list) -> dict:
         meta = production_meta(Path(ctx["sources"][0]), ctx["srs"], ctx["srs_origin"], origin,
                                [t["files"][0] for t in tiles], failed, ctx["lod"],
                                "whugen.scene.osgb" if kind == "osgb" else "whugen.scene.objtiles")
+    elif kind == "3dtiles":
+        meta = {"generator": "whugen.scene.tiles3d", "tileset": ctx["sources"][0], **ctx["srs"].meta(),
+                "sources": [t["files"][0] for t in tiles], "lod": ctx["lod"], "max_error": settings.get("max_error"),
+                "ecef": bool(ctx["ecef"])}
     elif kind == "dsm":
         meta = {"generator": "whugen.scene.dsm", "sources": ctx["sources"] + ([ctx["ortho"]] if ctx["ortho"] else []),
                 "crs": ctx["dsm_crs"], "dsm_pixel_m": recs[order[0]]["meta"].get("dsm_pixel_m")}

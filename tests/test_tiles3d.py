@@ -1,0 +1,139 @@
+"""`whugen scene import tileset.json` (#30): a tileset made here from a known textured mesh (ECEF, a b3dm with
+RTC_CENTER, a glb under a tile transform, an external tileset with a Draco-compressed glb, a coarse root that
+REPLACE refinement drops) renders with the depth and colours of the mesh itself; levels; broken content named
+and the rest imported; bad tilesets refused in one line with nothing written."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from whugen import WhugenError
+from whugen.camera import Camera
+from whugen.render import render_frame
+from whugen.scene.core import open_scene
+from whugen.steps.imports import import_scene
+
+from tilesets import ORIGIN_UTM, build_tileset, write_obj
+
+
+def _render(store, C_world, size=(480, 360)):
+    sc = open_scene(store)
+    cam = Camera.nadir(np.asarray(C_world) - np.asarray(sc.meta["origin"]), 1200.0, *size)
+    sc = sc.for_camera(cam) if hasattr(sc, "for_camera") else sc
+    return render_frame(sc, cam)
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiles")
+    parts = build_tileset(root / "ts")
+    objs = []
+    for k, (V, F, UV, img) in parts.items():
+        objs.append(root / f"{k}.obj")
+        write_obj(objs[-1], V, F, UV, img)
+    import_scene(objs, root / "ref", origin=[0.0, 0.0, 0.0])      # the mesh itself, in local metres
+    return root, parts
+
+
+def test_a_tileset_renders_like_its_mesh(made, tmp_path):
+    root, _ = made
+    res = import_scene([root / "ts" / "tileset.json"], tmp_path / "store")
+    meta = json.loads((tmp_path / "store" / "scene.json").read_text())
+    assert meta["generator"] == "whugen.scene.tiles3d" and meta["crs"] == "EPSG:32650" and meta["ecef"]
+    assert res["failed_tiles"] == [] and res["tiles"] == 3             # the leaves; the coarse root dropped
+    C = np.array(ORIGIN_UTM) + [0.0, 0.0, 300.0]
+    a = _render(tmp_path / "store", C)
+    b = _render(root / "ref", C - np.array(ORIGIN_UTM))
+    both = a.valid & b.valid
+    assert a.valid.mean() > 0.3 and (a.valid == b.valid).mean() > 0.999      # the mesh: 90 x 40 m of 120 x 90
+    assert (np.abs(a.depth_m - b.depth_m)[both] <= 1 / 64).mean() >= 0.999
+    assert (np.abs(a.rgb.astype(int) - b.rgb)[both].max(axis=-1) <= 3).mean() > 0.99
+
+
+def test_levels_and_the_coarse_root(made, tmp_path):
+    root, _ = made
+    C = np.array(ORIGIN_UTM) + [0.0, 0.0, 300.0]
+    fine = _render(root / "ref", C - np.array(ORIGIN_UTM))
+    for kw in ({"lod": 0}, {"max_error": 20.0}):          # the root's own coarse content, 5 m higher
+        out = tmp_path / "k".join(map(str, kw))
+        res = import_scene([root / "ts" / "tileset.json"], out, **kw)
+        assert res["tiles"] == 1
+        a = _render(out, C)
+        d = (fine.depth_m - a.depth_m)[a.valid & fine.valid]
+        assert 4.0 < np.median(d) < 6.0
+    res = import_scene([root / "ts" / "tileset.json"], tmp_path / "one", max_error=1.0)
+    assert res["tiles"] == 3                      # the external tileset's root (error 0.5 <= 1) is a leaf anyway
+
+
+def test_broken_content_is_named_and_the_rest_imported(tmp_path):
+    build_tileset(tmp_path / "ts", n=6, broken=True)
+    res = import_scene([tmp_path / "ts" / "tileset.json"], tmp_path / "store")
+    failed = " | ".join(res["failed_tiles"])
+    assert res["tiles"] == 3 and len(res["failed_tiles"]) == 2, failed
+    assert "bad.b3dm" in failed and "says it is" in failed
+    assert "cloud.pnts" in failed and "point cloud" in failed
+
+
+@pytest.mark.parametrize("doc,msg", [
+    ("not json", "not a 3D Tiles tileset .not JSON"),
+    ('{"asset": {"version": "1.0"}}', "needs an asset and a root"),
+    ('{"asset": {"version": "2.0"}, "root": {}}', "version '2.0'"),
+    ('{"asset": {"version": "1.0"}, "root": {"transform": [1, 2, 3], "boundingVolume": {"sphere": [0,0,0,1]}}}',
+     "4 x 4 of 16 finite numbers"),
+    ('{"asset": {"version": "1.0"}, "root": {"boundingVolume": {"sphere": [6378137,0,0,1]}, '
+     '"content": {"uri": "missing.b3dm"}}}', "missing.b3dm: the tile's content cannot be read"),
+])
+def test_bad_tilesets_are_one_line_and_nothing_written(tmp_path, doc, msg):
+    ts = tmp_path / "tileset.json"
+    ts.write_text(doc)
+    with pytest.raises(WhugenError, match=msg) as e:
+        import_scene([ts], tmp_path / "store")
+    assert "\n" not in str(e.value)
+    assert not (tmp_path / "store").exists()
+
+
+def test_kill_during_an_import_then_a_rerun(tmp_path):
+    """kill -9 of a two-process import part-way: the re-run finishes, and its store is the one a single
+    uninterrupted import makes."""
+    build_tileset(tmp_path / "ts", n=48)
+    ts = tmp_path / "ts" / "tileset.json"
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(__file__) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "whugen", "scene", "import", str(ts), "-o", str(tmp_path / "s"), "--jobs", "2", "-q"]
+    p = subprocess.Popen(cmd, env=env)
+    t0 = time.time()
+    while time.time() - t0 < 60 and not list((tmp_path / "s" / "units").glob("*.json")):
+        time.sleep(0.05)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    import_scene([ts], tmp_path / "once")
+    a, b = (json.loads((tmp_path / d / "scene.json").read_text()) for d in ("s", "once"))
+    assert a["n_faces"] == b["n_faces"] and a["origin"] == b["origin"] and a["tiles"] == b["tiles"]
+
+
+def test_a_3d_tiles_1_1_tileset_with_contents_and_add_refinement(made, tmp_path):
+    """1.1's ``contents`` list, and ADD refinement: the parent's content kept beside its children's."""
+    root, _ = made
+    ts = root / "ts"
+    doc = json.loads((ts / "tileset.json").read_text())
+    doc["asset"]["version"] = "1.1"
+    r = doc["root"]
+    kids = r.pop("children")
+    r.pop("content")
+    r["contents"] = [{"uri": "a.b3dm"}]
+    r["refine"] = "ADD"
+    r["children"] = [k for k in kids if k["content"]["uri"] != "a.b3dm"]
+    (ts / "tileset11.json").write_text(json.dumps(doc))
+    res = import_scene([ts / "tileset11.json"], tmp_path / "store")
+    assert res["tiles"] == 3 and res["failed_tiles"] == []
+    C = np.array(ORIGIN_UTM) + [0.0, 0.0, 300.0]
+    a, b = _render(tmp_path / "store", C), _render(root / "ref", C - np.array(ORIGIN_UTM))
+    assert (np.abs(a.depth_m - b.depth_m)[a.valid & b.valid] <= 1 / 64).mean() >= 0.999

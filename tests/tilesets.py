@@ -1,0 +1,194 @@
+"""3D Tiles tilesets made here from a known textured mesh, as exporters write them: ECEF coordinates, b3dm
+with RTC_CENTER, glb under a tile transform, an external tileset, a Draco-compressed tile. Shared by
+tests/test_tiles3d.py and bench/import.py."""
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from productions import height, texture
+
+#: where the mesh lies: UTM 50N metres (easting, northing, ellipsoidal height) of its local origin
+ORIGIN_UTM = (512345.0, 3312345.0, 20.0)
+
+
+def height_field(x0, y0, sx, sy, n, seed, tex_px=128, lift=0.0):
+    """(V local metres (n, 3), F, UV (glTF's: v down), texture RGB) of a textured height field."""
+    gx, gy = np.meshgrid(x0 + np.linspace(0, sx, n + 1), y0 + np.linspace(0, sy, n + 1))
+    gz = height(gx, gy) + lift
+    gu, gv = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
+    V = np.column_stack([gx.ravel(), gy.ravel(), gz.ravel()])
+    UV = np.column_stack([gu.ravel(), 1.0 - gv.ravel()])
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    F = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])]).astype(np.uint32)
+    return V, F, UV, texture(seed, tex_px)
+
+
+def write_obj(path: Path, V, F, UV, img):
+    """The part as a textured OBJ (PNG texture, lossless) in local metres."""
+    cv2.imwrite(str(path.with_suffix(".png")), img[..., ::-1])
+    path.with_suffix(".mtl").write_text(f"newmtl m\nKd 1 1 1\nmap_Kd {path.stem}.png\n")
+    lines = [f"mtllib {path.stem}.mtl", "usemtl m"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in V]
+    lines += [f"vt {u:.6f} {1.0 - v:.6f}" for u, v in UV]
+    lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in (F.astype(np.int64) + 1).tolist()]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def to_ecef(V_local):
+    from pyproj import CRS, Transformer
+    utm = V_local + np.asarray(ORIGIN_UTM)
+    tr = Transformer.from_crs(CRS("EPSG:32650").to_3d(), CRS("EPSG:4978"), always_xy=True)
+    return np.column_stack(tr.transform(utm[:, 0], utm[:, 1], utm[:, 2]))
+
+
+def enu_frame(ecef_point):
+    """The 4 x 4 from a local east-north-up frame at ``ecef_point`` to ECEF."""
+    from pyproj import Transformer
+    lon, lat, _ = Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True).transform(*ecef_point)
+    lo, la = np.radians(lon), np.radians(lat)
+    e = np.array([-np.sin(lo), np.cos(lo), 0.0])
+    n = np.array([-np.sin(la) * np.cos(lo), -np.sin(la) * np.sin(lo), np.cos(la)])
+    u = np.array([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([e, n, u])
+    T[:3, 3] = ecef_point
+    return T
+
+
+def _yup(V_zup):
+    return np.column_stack([V_zup[:, 0], V_zup[:, 2], -V_zup[:, 1]])
+
+
+def _pad(b: bytes, fill=b"\x00") -> bytes:
+    return b + fill * ((4 - len(b) % 4) % 4)
+
+
+def glb(V_yup, F, UV, img, *, draco=False, node_matrix=None, rtc_ext=None) -> bytes:
+    """A binary glTF of one textured primitive (positions in glTF's y-up frame)."""
+    png = cv2.imencode(".png", img[..., ::-1])[1].tobytes()
+    views, accessors, blob = [], [], b""
+
+    def add(data: bytes):
+        nonlocal blob
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)})
+        blob += _pad(data)
+        return len(views) - 1
+
+    prim = {"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2, "material": 0, "mode": 4}
+    lo, hi = V_yup.min(0).tolist(), V_yup.max(0).tolist()
+    if draco:
+        import DracoPy
+        comp = DracoPy.encode(np.asarray(V_yup, np.float32), np.asarray(F, np.uint32), quantization_bits=20,
+                              tex_coord=np.asarray(UV, np.float64), preserve_order=True)
+        dv = add(comp)
+        accessors += [{"componentType": 5126, "count": len(V_yup), "type": "VEC3", "min": lo, "max": hi},
+                      {"componentType": 5126, "count": len(UV), "type": "VEC2"},
+                      {"componentType": 5125, "count": int(F.size), "type": "SCALAR"}]
+        prim["extensions"] = {"KHR_draco_mesh_compression": {"bufferView": dv,
+                                                              "attributes": {"POSITION": 0, "TEXCOORD_0": 1}}}
+    else:
+        accessors += [{"bufferView": add(np.asarray(V_yup, np.float32).tobytes()), "componentType": 5126,
+                       "count": len(V_yup), "type": "VEC3", "min": lo, "max": hi},
+                      {"bufferView": add(np.asarray(UV, np.float32).tobytes()), "componentType": 5126,
+                       "count": len(UV), "type": "VEC2"},
+                      {"bufferView": add(np.asarray(F, np.uint32).tobytes()), "componentType": 5125,
+                       "count": int(F.size), "type": "SCALAR"}]
+    iv = add(png)
+    node = {"mesh": 0}
+    if node_matrix is not None:
+        node["matrix"] = np.asarray(node_matrix, np.float64).T.reshape(-1).tolist()
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [node],
+           "meshes": [{"primitives": [prim]}], "accessors": accessors, "bufferViews": views,
+           "buffers": [{"byteLength": len(blob)}], "images": [{"bufferView": iv, "mimeType": "image/png"}],
+           "textures": [{"source": 0}], "materials": [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]}
+    if draco:
+        doc["extensionsUsed"] = doc["extensionsRequired"] = ["KHR_draco_mesh_compression"]
+    if rtc_ext is not None:
+        doc["extensions"] = {"CESIUM_RTC": {"center": list(map(float, rtc_ext))}}
+        doc["extensionsUsed"] = doc.get("extensionsUsed", []) + ["CESIUM_RTC"]
+    js = _pad(json.dumps(doc).encode(), b" ")
+    body = struct.pack("<I4s", len(js), b"JSON") + js + struct.pack("<I4s", len(blob), b"BIN\x00") + blob
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+def b3dm(glb_bytes: bytes, rtc_center=None) -> bytes:
+    ft = _pad(json.dumps({"BATCH_LENGTH": 0, **({"RTC_CENTER": list(map(float, rtc_center))}
+                                                 if rtc_center is not None else {})}).encode(), b" ")
+    head = 28 + len(ft)
+    pad = (8 - head % 8) % 8
+    ft += b" " * pad
+    return struct.pack("<4s6I", b"b3dm", 1, 28 + len(ft) + len(glb_bytes), len(ft), 0, 0, 0) + ft + glb_bytes
+
+
+def _tile(uri, geometric_error, transform=None, children=None, refine=None):
+    t = {"boundingVolume": {"sphere": [0, 0, 0, 1e9]}, "geometricError": geometric_error,
+         "content": {"uri": uri}} if uri else {"boundingVolume": {"sphere": [0, 0, 0, 1e9]},
+                                               "geometricError": geometric_error}
+    if transform is not None:
+        t["transform"] = np.asarray(transform, np.float64).T.reshape(-1).tolist()
+    if children:
+        t["children"] = children
+    if refine:
+        t["refine"] = refine
+    return t
+
+
+PARTS = {"a": (-45.0, -20.0, 30.0, 40.0, 1), "b": (-15.0, -20.0, 30.0, 40.0, 2), "c": (15.0, -20.0, 30.0, 40.0, 3)}
+
+
+def build_tileset(root: Path, n: int = 16, broken: bool = False, version: str = "1.0"):
+    """A tileset of the three parts (a: b3dm with RTC_CENTER; b: glb under an ENU tile transform; c: a
+    Draco glb in an external tileset, under a translation and a node matrix) below a root whose coarse
+    content, 5 m higher, REPLACE refinement drops; with ``broken`` a b3dm with a wrong length and a point
+    cloud beside them. Returns the parts' local meshes {name: (V, F, UV, img)}."""
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "sub").mkdir(exist_ok=True)
+    parts = {k: height_field(x0, y0, sx, sy, n, seed) for k, (x0, y0, sx, sy, seed) in PARTS.items()}
+    centre = to_ecef(np.array([[0.0, 0.0, 0.0]]))[0]
+    # a: RTC_CENTER, positions ECEF less it, y-up
+    V, F, UV, img = parts["a"]
+    E = to_ecef(V)
+    rtc = np.round(E.mean(0))
+    (root / "a.b3dm").write_bytes(b3dm(glb(_yup(E - rtc), F, UV, img), rtc))
+    # b: a tile transform from its ENU frame, positions ENU, y-up
+    V, F, UV, img = parts["b"]
+    E = to_ecef(V)
+    T = enu_frame(np.round(E.mean(0)))
+    local = (np.linalg.inv(T) @ np.column_stack([E, np.ones(len(E))]).T).T[:, :3]
+    (root / "b.glb").write_bytes(glb(_yup(local), F, UV, img))
+    # c: external tileset, its root translated; a node matrix (a 2 m shift along glTF y, undone in positions)
+    V, F, UV, img = parts["c"]
+    E = to_ecef(V)
+    shift = np.round(E.mean(0))
+    node = np.eye(4)
+    node[1, 3] = 2.0
+    pos = _yup(E - shift) - [0.0, 2.0, 0.0]
+    (root / "sub" / "c.glb").write_bytes(glb(pos, F, UV, img, draco=True, node_matrix=node))
+    tr = np.eye(4)
+    tr[:3, 3] = shift
+    (root / "sub" / "tileset.json").write_text(json.dumps({"asset": {"version": version}, "geometricError": 1.0,
+                                                           "root": _tile("c.glb", 0.0, tr)}))
+    # the root's coarse content: all three, 5 m higher, one b3dm with CESIUM_RTC
+    coarse = [height_field(x0, y0, sx, sy, 4, seed, 32, lift=5.0) for x0, y0, sx, sy, seed in PARTS.values()]
+    Vc = np.concatenate([c[0] for c in coarse])
+    Fc = np.concatenate([c[1] + sum(len(p[0]) for p in coarse[:i]) for i, c in enumerate(coarse)])
+    UVc = np.concatenate([c[2] for c in coarse])
+    Ec = to_ecef(Vc)
+    (root / "coarse.b3dm").write_bytes(b3dm(glb(_yup(Ec - centre), Fc, UVc, coarse[0][3], rtc_ext=centre)))
+    kids = [_tile("a.b3dm", 0.0), _tile("b.glb", 0.0, T), _tile("sub/tileset.json", 0.5)]
+    if broken:
+        good = (root / "a.b3dm").read_bytes()
+        (root / "bad.b3dm").write_bytes(good[:8] + struct.pack("<I", len(good) + 7) + good[12:])
+        (root / "cloud.pnts").write_bytes(b"pnts" + struct.pack("<6I", 1, 28, 0, 0, 0, 0))
+        kids += [_tile("bad.b3dm", 0.0), _tile("cloud.pnts", 0.0)]
+    box = [float(v) for v in centre] + [100.0, 0, 0, 0, 100.0, 0, 0, 0, 100.0]
+    ts = {"asset": {"version": version}, "geometricError": 50.0,
+          "root": {**_tile("coarse.b3dm", 10.0, None, kids, "REPLACE"), "boundingVolume": {"box": box}}}
+    (root / "tileset.json").write_text(json.dumps(ts))
+    return parts

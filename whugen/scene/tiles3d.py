@@ -1,0 +1,503 @@
+"""OGC 3D Tiles 1.0 and 1.1 (Cesium; what ContextCapture / iTwin Capture, DJI Terra, Pix4D, RealityCapture
+and Metashape export) read for ``whugen scene import tileset.json``.
+
+* The tree: ``tileset.json`` (``asset.version`` 1.x), tile ``transform`` s (4 x 4, column-major) composed from
+  the root down, ``refine`` REPLACE or ADD (inherited), content as ``content.uri`` (1.0's ``url`` too) or 1.1's
+  ``contents``, external tilesets (content that is itself a ``.json`` tileset) followed with the transform
+  of the tile that names them (their root stands for that tile's content, at its level). The level: the leaves by default; ``lod`` N levels below the root; or
+  ``max_error``: the coarsest tiles whose ``geometricError`` is at most that (so a user can match the GSD).
+  Below a REPLACE tile only its children's content is kept; an ADD tile keeps its own beside its children's.
+* The content: ``b3dm`` (its feature table's ``RTC_CENTER`` and the binary glTF inside), ``glb`` and ``gltf``
+  (with buffers and images in files or data URIs); node matrices and TRS; ``CESIUM_RTC``;
+  ``KHR_draco_mesh_compression`` (DracoPy); ``KHR_mesh_quantization``'s integer attributes. glTF is y-up: its
+  positions go to the tile's z-up frame by (x, y, z) -> (x, -z, y), as the 3D Tiles spec states, then the RTC
+  centre is added and the tile's transform applied.
+* The frame: tilesets are in ECEF (EPSG:4978) metres; vertices go, in float64, to the CRS the user names or
+  else to the UTM zone of the tileset's centre (easting, northing, ellipsoidal height). A tileset whose
+  coordinates are not ECEF needs ``--crs``: they are then taken as that system's metres, z up.
+* What cannot be rendered (point clouds, instanced models, composite tiles, KTX2 textures, primitives that
+  are not triangles) fails that content with one line naming it; the import names it and goes on.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import math
+import re
+import struct
+from pathlib import Path
+from urllib.parse import unquote
+
+import numpy as np
+
+from .. import WhugenError
+
+#: glTF's y-up frame to the tile's z-up frame (3D Tiles 1.0, "glTF transforms")
+Y_UP_TO_Z_UP = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], np.float64)
+#: content kinds that hold no triangle mesh whugen can render
+UNRENDERABLE = {b"pnts": "a point cloud (pnts)", b"i3dm": "instanced models (i3dm)",
+                b"cmpt": "a composite tile (cmpt)", b"vctr": "vector data (vctr)", b"geom": "geometry data (geom)"}
+#: a point this far from the Earth's centre is on (or near) its surface: the tileset is in ECEF
+ECEF_RADIUS_M = (6.2e6, 6.5e6)
+_COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
+_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+
+
+class Unrenderable(WhugenError):
+    """Content that holds nothing whugen can render (named in the import's list of skipped tiles)."""
+
+
+# ------------------------------------------------------------------------------------------- the tree
+def _read_json(path: Path, what: str):
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise WhugenError(f"{path}: not a {what} (not UTF-8 text)") from None
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot read the {what} ({e.strerror or e})") from None
+    try:
+        return json.loads(text)
+    except ValueError as e:
+        raise WhugenError(f"{path}: not a {what} (not JSON: {str(e)[:80]})") from None
+
+
+def _finite_numbers(v, n: int) -> bool:
+    return (isinstance(v, list) and len(v) == n and
+            all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v))
+
+
+def _matrix(tile: dict, where) -> np.ndarray:
+    t = tile.get("transform")
+    if t is None:
+        return np.eye(4)
+    if not _finite_numbers(t, 16):
+        raise WhugenError(f"{where}: a tile's transform must be a 4 x 4 of 16 finite numbers, got {str(t)[:60]}")
+    return np.array(t, np.float64).reshape(4, 4).T          # stored column by column
+
+
+def _content_uris(tile: dict, where) -> list[str]:
+    items = []
+    if tile.get("content") is not None:
+        items.append(tile["content"])
+    if tile.get("contents") is not None:
+        if not isinstance(tile["contents"], list):
+            raise WhugenError(f"{where}: a tile's contents must be a list")
+        items += tile["contents"]
+    uris = []
+    for c in items:
+        u = c.get("uri", c.get("url")) if isinstance(c, dict) else None
+        if not isinstance(u, str) or not u:
+            raise WhugenError(f"{where}: a tile's content has no uri")
+        uris.append(u)
+    return uris
+
+
+def _open_tileset(path: Path) -> dict:
+    doc = _read_json(path, "3D Tiles tileset")
+    if not isinstance(doc, dict) or not isinstance(doc.get("asset"), dict) or not isinstance(doc.get("root"), dict):
+        raise WhugenError(f"{path}: not a 3D Tiles tileset (it needs an asset and a root tile)")
+    version = str(doc["asset"].get("version", ""))
+    if not re.match(r"^1(\.\d+)?$", version):
+        raise WhugenError(f"{path}: 3D Tiles version {version!r}; whugen reads 1.0 and 1.1")
+    return doc
+
+
+def select_contents(tileset, lod: int | None = None, max_error: float | None = None) -> list[dict]:
+    """The contents to import, in tree order: {key, path, transform (16 numbers, row by row: the composed
+    tile transforms)}. ``lod``: the level below the root (default: the leaves); ``max_error``: stop at the
+    first tiles whose geometric error is at most this."""
+    root = Path(tileset)
+    out: list[dict] = []
+
+    def load(path: Path, T, depth, refine, seen):
+        doc = _open_tileset(path)
+        walk(doc["root"], path.parent, T, depth, refine, path, seen)
+
+    def walk(tile, base: Path, T, depth, refine, where, seen):
+        if not isinstance(tile, dict):
+            raise WhugenError(f"{where}: a tile must be a JSON object")
+        T = T @ _matrix(tile, where)
+        refine = str(tile.get("refine", refine)).upper()
+        if refine not in ("ADD", "REPLACE"):
+            raise WhugenError(f"{where}: refine must be ADD or REPLACE, got {tile.get('refine')!r}")
+        kids = tile.get("children") or []
+        if not isinstance(kids, list):
+            raise WhugenError(f"{where}: a tile's children must be a list")
+        uris = _content_uris(tile, where)
+        external = [u for u in uris if u.split("?")[0].lower().endswith(".json")]
+        own = [u for u in uris if u not in external]
+        ge = tile.get("geometricError")
+        finer = bool(kids) and (lod is None or depth < lod) and \
+            (max_error is None or not (isinstance(ge, (int, float)) and ge <= max_error))
+        if not finer or refine == "ADD":
+            for u in own:
+                out.append({"path": str(base / unquote(u.split("?")[0])), "transform": T.reshape(-1).tolist()})
+        for u in external:          # an external tileset's root stands for this tile's content, at its level
+            p = (base / unquote(u.split("?")[0])).resolve()
+            if p in seen:
+                raise WhugenError(f"{where}: external tilesets name each other in a circle ({p})")
+            load(p, T, depth, refine, seen | {p})
+        if finer:
+            for k in kids:
+                walk(k, base, T, depth + 1, refine, where, seen)
+
+    load(root, np.eye(4), 0, "REPLACE", {root.resolve()})
+    seen_keys: dict[str, int] = {}
+    for c in out:
+        rel = Path(c["path"]).resolve()
+        try:
+            rel = rel.relative_to(root.resolve().parent)
+        except ValueError:
+            pass
+        key = re.sub(r"[^A-Za-z0-9_.+=-]", "_", str(rel))
+        seen_keys[key] = seen_keys.get(key, 0) + 1
+        c["key"] = key if seen_keys[key] == 1 else f"{key}.{seen_keys[key]}"
+    return out
+
+
+def tileset_centre(tileset) -> np.ndarray:
+    """The root's bounding-volume centre in the tileset's frame (ECEF for a georeferenced tileset)."""
+    path = Path(tileset)
+    root = _open_tileset(path)["root"]
+    T = _matrix(root, path)
+    bv = root.get("boundingVolume") or {}
+    if _finite_numbers(bv.get("region"), 6):
+        w, s, e, n, lo, hi = bv["region"]
+        from pyproj import Transformer
+        x, y, z = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True).transform(
+            math.degrees((w + e) / 2), math.degrees((s + n) / 2), (lo + hi) / 2)
+        return np.array([x, y, z])
+    if _finite_numbers(bv.get("box"), 12):
+        c = np.array(bv["box"][:3], np.float64)
+    elif _finite_numbers(bv.get("sphere"), 4):
+        c = np.array(bv["sphere"][:3], np.float64)
+    else:
+        raise WhugenError(f"{path}: the root tile has no boundingVolume (box, region or sphere)")
+    return (T @ np.append(c, 1.0))[:3]
+
+
+def is_ecef(point) -> bool:
+    return ECEF_RADIUS_M[0] < float(np.linalg.norm(point)) < ECEF_RADIUS_M[1]
+
+
+def utm_of(point_ecef) -> str:
+    """The UTM zone (WGS 84) of an ECEF point: EPSG:326zz north, 327zz south."""
+    from pyproj import Transformer
+    lon, lat, _ = Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True).transform(*map(float, point_ecef))
+    zone = min(60, int((lon + 180.0) // 6.0) + 1)
+    return f"EPSG:{32600 + zone if lat >= 0 else 32700 + zone}"
+
+
+# ---------------------------------------------------------------------------------------- the content
+def _b3dm(data: bytes, where) -> tuple[bytes, np.ndarray | None]:
+    if len(data) < 28:
+        raise WhugenError(f"{where}: a b3dm shorter than its 28-byte header")
+    _magic, version, length, ftj, ftb, btj, btb = struct.unpack_from("<4s6I", data)
+    if version != 1:
+        raise WhugenError(f"{where}: b3dm version {version} (whugen reads version 1)")
+    if length != len(data):
+        raise WhugenError(f"{where}: the b3dm says it is {length} bytes long, the file has {len(data)}")
+    if 28 + ftj + ftb + btj + btb > len(data):
+        raise WhugenError(f"{where}: the b3dm's tables run past its end")
+    rtc = None
+    if ftj:
+        try:
+            ft = json.loads(data[28:28 + ftj].decode("utf-8").rstrip(" \x00"))
+        except (ValueError, UnicodeDecodeError):
+            raise WhugenError(f"{where}: the b3dm's feature table is not JSON") from None
+        c = ft.get("RTC_CENTER") if isinstance(ft, dict) else None
+        if isinstance(c, dict) and "byteOffset" in c:
+            off = 28 + ftj + int(c["byteOffset"])
+            c = list(struct.unpack_from("<3f", data, off))
+        if c is not None:
+            if not _finite_numbers(c, 3):
+                raise WhugenError(f"{where}: RTC_CENTER must be three finite numbers, got {c!r}")
+            rtc = np.array(c, np.float64)
+    return data[28 + ftj + ftb + btj + btb:], rtc
+
+
+def _glb(data: bytes, where) -> tuple[dict, bytes | None]:
+    if len(data) < 20 or data[:4] != b"glTF":
+        raise WhugenError(f"{where}: not a binary glTF (magic {data[:4]!r})")
+    _magic, version, length = struct.unpack_from("<4sII", data)
+    if version != 2:
+        raise WhugenError(f"{where}: glTF version {version} (whugen reads glTF 2.0)")
+    if length > len(data):
+        raise WhugenError(f"{where}: the glTF says it is {length} bytes long, it has {len(data)}")
+    doc, binary, pos = None, None, 12
+    while pos + 8 <= length:
+        n, kind = struct.unpack_from("<I4s", data, pos)
+        if pos + 8 + n > length:
+            raise WhugenError(f"{where}: a glTF chunk runs past the end of the file")
+        chunk = data[pos + 8:pos + 8 + n]
+        if kind == b"JSON":
+            try:
+                doc = json.loads(chunk.decode("utf-8"))
+            except (ValueError, UnicodeDecodeError):
+                raise WhugenError(f"{where}: the glTF's JSON chunk is not JSON") from None
+        elif kind == b"BIN\x00":
+            binary = chunk
+        pos += 8 + n
+    if not isinstance(doc, dict):
+        raise WhugenError(f"{where}: the glTF has no JSON chunk")
+    return doc, binary
+
+
+def _node_matrix(node: dict, where) -> np.ndarray:
+    if "matrix" in node:
+        if not _finite_numbers(node["matrix"], 16):
+            raise WhugenError(f"{where}: a node's matrix must be 16 finite numbers")
+        return np.array(node["matrix"], np.float64).reshape(4, 4).T
+    M = np.eye(4)
+    t, r, s = node.get("translation"), node.get("rotation"), node.get("scale")
+    if r is not None:
+        x, y, z, w = (float(v) for v in r)
+        M[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    if s is not None:
+        M[:3, :3] = M[:3, :3] * np.asarray(s, np.float64)[None, :]
+    if t is not None:
+        M[:3, 3] = np.asarray(t, np.float64)
+    return M
+
+
+class _Gltf:
+    """A glTF 2.0 document with its buffers, read for its triangles, texture coordinates and base colours."""
+
+    def __init__(self, doc: dict, binary: bytes | None, base: Path, where):
+        self.doc, self.binary, self.base, self.where = doc, binary, base, where
+        self._buffers: dict[int, bytes] = {}
+
+    def _uri_bytes(self, uri: str) -> bytes:
+        if uri.startswith("data:"):
+            return base64.b64decode(uri.split(",", 1)[1])
+        p = self.base / unquote(uri)
+        try:
+            return p.read_bytes()
+        except OSError as e:
+            raise WhugenError(f"{self.where}: its buffer or image {p} cannot be read ({e.strerror or e})") from None
+
+    def buffer(self, i: int) -> bytes:
+        if i not in self._buffers:
+            b = self.doc.get("buffers", [])[i]
+            if "uri" in b:
+                self._buffers[i] = self._uri_bytes(b["uri"])
+            elif self.binary is None:
+                raise WhugenError(f"{self.where}: buffer {i} has no uri and the file no binary chunk")
+            else:
+                self._buffers[i] = self.binary
+        return self._buffers[i]
+
+    def view(self, i: int) -> tuple[bytes, int, int | None]:
+        v = self.doc["bufferViews"][i]
+        buf = self.buffer(int(v["buffer"]))
+        off, n = int(v.get("byteOffset", 0)), int(v["byteLength"])
+        if off + n > len(buf):
+            raise WhugenError(f"{self.where}: bufferView {i} runs past the end of its buffer")
+        return buf, off, v.get("byteStride")
+
+    def accessor(self, i: int) -> np.ndarray:
+        a = self.doc["accessors"][i]
+        dtype = np.dtype(_COMPONENTS[int(a["componentType"])])
+        k = _SIZES[a["type"]]
+        count = int(a["count"])
+        if "bufferView" not in a:
+            return np.zeros((count, k), np.float64)
+        buf, off, stride = self.view(int(a["bufferView"]))
+        off += int(a.get("byteOffset", 0))
+        item = dtype.itemsize * k
+        stride = stride or item
+        if off + stride * (count - 1) + item > len(buf):
+            raise WhugenError(f"{self.where}: accessor {i} runs past the end of its buffer")
+        raw = np.lib.stride_tricks.as_strided(np.frombuffer(buf, np.uint8, offset=off),
+                                              (count, item), (stride, 1)) if count else np.zeros((0, item), np.uint8)
+        out = np.ascontiguousarray(raw).view(dtype).reshape(count, k).astype(np.float64)
+        if a.get("normalized") and dtype.kind in "iu":
+            out /= float(np.iinfo(dtype).max)
+            if dtype.kind == "i":
+                out = np.maximum(out, -1.0)
+        return out
+
+    def image(self, texture_index: int):
+        tex = self.doc.get("textures", [])[texture_index]
+        src = tex.get("source")
+        ext = tex.get("extensions") or {}
+        if src is None:
+            if "KHR_texture_basisu" in ext:
+                raise Unrenderable(f"{self.where}: its texture is KTX2 (KHR_texture_basisu), which whugen has no "
+                                   "decoder for")
+            src = next((e.get("source") for e in ext.values() if isinstance(e, dict) and "source" in e), None)
+        if src is None:
+            return None
+        im = self.doc["images"][src]
+        if "bufferView" in im:
+            buf, off, _ = self.view(int(im["bufferView"]))
+            data = buf[off:off + int(self.doc["bufferViews"][im["bufferView"]]["byteLength"])]
+        elif "uri" in im:
+            data = self._uri_bytes(im["uri"])
+        else:
+            return None
+        if im.get("mimeType") == "image/ktx2" or data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n":
+            raise Unrenderable(f"{self.where}: its texture is KTX2, which whugen has no decoder for")
+        import cv2
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise WhugenError(f"{self.where}: a texture image does not decode")
+        return img[..., ::-1].copy()
+
+    def primitives(self):
+        """(vertices (n, 3) in the glTF frame with the node transforms, faces (m, 3), uv (n, 2) or None,
+        image or None, rgb colour) of every triangle primitive of the default scene."""
+        doc = self.doc
+        nodes = doc.get("nodes", [])
+        scenes = doc.get("scenes")
+        if scenes:
+            roots = scenes[int(doc.get("scene", 0))].get("nodes", [])
+        else:
+            children = {c for n in nodes for c in n.get("children", [])}
+            roots = [i for i in range(len(nodes)) if i not in children]
+        out = []
+        stack = [(i, np.eye(4)) for i in roots]
+        while stack:
+            i, M = stack.pop()
+            node = nodes[i]
+            M = M @ _node_matrix(node, self.where)
+            if "mesh" in node:
+                for prim in doc["meshes"][node["mesh"]].get("primitives", []):
+                    got = self._primitive(prim)
+                    if got is not None:
+                        V, F, uv, img, rgb = got
+                        V = V @ M[:3, :3].T + M[:3, 3]
+                        if np.linalg.det(M[:3, :3]) < 0:
+                            F = F[:, ::-1]
+                        out.append((V, F, uv, img, rgb))
+            stack += [(c, M) for c in node.get("children", [])]
+        return out
+
+    def _primitive(self, prim):
+        mode = prim.get("mode", 4)
+        if mode != 4:
+            raise Unrenderable(f"{self.where}: a primitive of mode {mode} (points, lines or strips), not triangles")
+        mat = self.doc.get("materials", [])[prim["material"]] if "material" in prim else {}
+        pbr = mat.get("pbrMetallicRoughness", {})
+        rgb = np.asarray(pbr.get("baseColorFactor", [1, 1, 1, 1])[:3], np.float64)
+        tex = pbr.get("baseColorTexture")
+        uv_set = f"TEXCOORD_{int(tex.get('texCoord', 0))}" if tex else "TEXCOORD_0"
+        draco = (prim.get("extensions") or {}).get("KHR_draco_mesh_compression")
+        attrs = prim.get("attributes", {})
+        if draco is not None:
+            import DracoPy
+            buf, off, _ = self.view(int(draco["bufferView"]))
+            n = int(self.doc["bufferViews"][draco["bufferView"]]["byteLength"])
+            try:
+                m = DracoPy.decode(bytes(buf[off:off + n]))
+            except Exception as e:  # noqa: BLE001 - DracoPy raises its own error types
+                raise WhugenError(f"{self.where}: a Draco-compressed primitive does not decode ({e})") from None
+            V = np.asarray(m.points, np.float64).reshape(-1, 3)
+            F = np.asarray(m.faces, np.int64).reshape(-1, 3)
+            uv = getattr(m, "tex_coord", None)
+            uv = np.asarray(uv, np.float64).reshape(-1, 2) if uv is not None and len(uv) else None
+        else:
+            if "POSITION" not in attrs:
+                return None
+            V = self.accessor(attrs["POSITION"])
+            F = (self.accessor(prim["indices"]).astype(np.int64).reshape(-1, 3) if "indices" in prim
+                 else np.arange(len(V), dtype=np.int64).reshape(-1, 3))
+            uv = self.accessor(attrs[uv_set]) if uv_set in attrs else None
+        if len(F) and (F.min() < 0 or F.max() >= len(V)):
+            raise WhugenError(f"{self.where}: a primitive's indices point past its vertices")
+        img = self.image(int(tex["index"])) if tex else None
+        return V, F, uv if img is not None else None, img, rgb
+
+
+def read_content(path) -> list[tuple]:
+    """The triangles of one content file in its tile's frame before the tile transform (z up, the RTC
+    centre added): [(vertices (n, 3) float64, faces, uv or None (glTF's, v down), image or None, rgb)]."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise WhugenError(f"{path}: the tile's content cannot be read ({e.strerror or e})") from None
+    magic = data[:4]
+    if magic in UNRENDERABLE:
+        raise Unrenderable(f"{path}: {UNRENDERABLE[magic]}, which whugen cannot render")
+    rtc = None
+    if magic == b"b3dm":
+        data, rtc = _b3dm(data, path)
+    if data[:4] == b"glTF":
+        doc, binary = _glb(data, path)
+    elif path.suffix.lower() == ".gltf":
+        try:
+            doc, binary = json.loads(data.decode("utf-8")), None
+        except (ValueError, UnicodeDecodeError):
+            raise WhugenError(f"{path}: not a glTF (not JSON)") from None
+    else:
+        raise WhugenError(f"{path}: not tile content whugen reads (magic {magic!r}; b3dm, glb or gltf)")
+    g = _Gltf(doc, binary, path.parent, path)
+    ext_rtc = (doc.get("extensions") or {}).get("CESIUM_RTC", {}).get("center")
+    if rtc is None and ext_rtc is not None:
+        if not _finite_numbers(ext_rtc, 3):
+            raise WhugenError(f"{path}: CESIUM_RTC's center must be three finite numbers")
+        rtc = np.array(ext_rtc, np.float64)
+    out = []
+    for V, F, uv, img, rgb in g.primitives():
+        V = V @ Y_UP_TO_Z_UP[:3, :3].T
+        if rtc is not None:
+            V = V + rtc
+        if not np.isfinite(V).all():
+            raise WhugenError(f"{path}: NaN or infinite vertices")
+        out.append((V, F, uv, img, rgb))
+    if not out:
+        raise WhugenError(f"{path}: no triangles")
+    return out
+
+
+def to_crs(V, transformer) -> np.ndarray:
+    """Vertices (n, 3) of the tileset's frame in the target CRS (``transformer``: None keeps them)."""
+    if transformer is None:
+        return V
+    x, y, z = transformer.transform(V[:, 0], V[:, 1], V[:, 2])
+    out = np.column_stack([x, y, z])
+    if not np.isfinite(out).all():
+        raise WhugenError("vertices could not be taken to the target CRS (a vertical datum without its grid?)")
+    return out
+
+
+def ecef_transformer(crs_wkt: str):
+    """ECEF (EPSG:4978) to ``crs_wkt`` (its 3D form: easting, northing, height)."""
+    from pyproj import CRS, Transformer
+    target = CRS.from_wkt(crs_wkt)
+    if not target.is_compound:
+        target = target.to_3d()
+    return Transformer.from_crs(CRS("EPSG:4978"), target, always_xy=True)
+
+
+def write_obj(path: Path, parts, offset) -> Path:
+    """The parts (vertices in CRS metres, faces, uv, image, rgb) as one textured OBJ (vertices less
+    ``offset``), for :func:`whugen.scene.mesh.load_meshes`."""
+    import cv2
+    path = Path(path)
+    lines, mtl = [f"mtllib {path.stem}.mtl"], []
+    nv = nt = 0
+    for k, (V, F, uv, img, rgb) in enumerate(parts):
+        name = f"m{k}"
+        if img is not None:
+            cv2.imwrite(str(path.parent / f"{path.stem}_{k}.png"), img[..., ::-1])
+            mtl.append(f"newmtl {name}\nKd 1 1 1\nmap_Kd {path.stem}_{k}.png\n")
+        else:
+            mtl.append(f"newmtl {name}\nKd {rgb[0]:.4f} {rgb[1]:.4f} {rgb[2]:.4f}\n")
+        lines.append(f"usemtl {name}")
+        W = V - offset
+        lines += [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in W]
+        if uv is not None:
+            lines += [f"vt {u:.6f} {1.0 - v:.6f}" for u, v in uv]
+            lines += [f"f {a}/{a + nt - nv} {b}/{b + nt - nv} {c}/{c + nt - nv}"
+                      for a, b, c in (F + 1 + nv).tolist()]
+            nt += len(uv)
+        else:
+            lines += [f"f {a} {b} {c}" for a, b, c in (F + 1 + nv).tolist()]
+        nv += len(V)
+    path.with_suffix(".mtl").write_text("\n".join(mtl))
+    path.write_text("\n".join(lines) + "\n")
+    return path
