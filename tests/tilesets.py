@@ -192,3 +192,24 @@ def build_tileset(root: Path, n: int = 16, broken: bool = False, version: str = 
           "root": {**_tile("coarse.b3dm", 10.0, None, kids, "REPLACE"), "boundingVolume": {"box": box}}}
     (root / "tileset.json").write_text(json.dumps(ts))
     return parts
+
+
+def build_grid_tileset(root: Path, nx: int, ny: int, tile_m: float = 100.0, quads: int = 48, tex_px: int = 512):
+    """An nx x ny tileset of b3dm leaves (each a textured height field with RTC_CENTER, a texture of its own)
+    under one root: what bench/import.py imports at growing sizes."""
+    root.mkdir(parents=True, exist_ok=True)
+    kids = []
+    for j in range(ny):
+        for i in range(nx):
+            V, F, UV, img = height_field((i - nx / 2) * tile_m, (j - ny / 2) * tile_m, tile_m, tile_m, quads,
+                                         j * nx + i + 7, tex_px)
+            E = to_ecef(V)
+            rtc = np.round(E.mean(0))
+            name = f"t{i:03d}_{j:03d}.b3dm"
+            (root / name).write_bytes(b3dm(glb(_yup(E - rtc), F, UV, img), rtc))
+            kids.append(_tile(name, 0.0))
+    centre = to_ecef(np.array([[0.0, 0.0, 0.0]]))[0]
+    box = [float(v) for v in centre] + [tile_m * nx, 0, 0, 0, tile_m * ny, 0, 0, 0, 100.0]
+    ts = {"asset": {"version": "1.0"}, "geometricError": 50.0,
+          "root": {"boundingVolume": {"box": box}, "geometricError": 10.0, "refine": "REPLACE", "children": kids}}
+    (root / "tileset.json").write_text(json.dumps(ts))
