@@ -137,3 +137,33 @@ def test_a_3d_tiles_1_1_tileset_with_contents_and_add_refinement(made, tmp_path)
     C = np.array(ORIGIN_UTM) + [0.0, 0.0, 300.0]
     a, b = _render(tmp_path / "store", C), _render(root / "ref", C - np.array(ORIGIN_UTM))
     assert (np.abs(a.depth_m - b.depth_m)[a.valid & b.valid] <= 1 / 64).mean() >= 0.999
+
+
+def test_gltf_with_files_beside_it_and_ktx2_named(made, tmp_path):
+    """A .gltf whose buffer and texture are files beside it reads as its glb does; a KTX2 texture (no
+    decoder) is named, not skipped silently."""
+    import struct as st
+
+    from whugen.scene.tiles3d import Unrenderable, read_content
+    root, _ = made
+    data = (root / "ts" / "b.glb").read_bytes()
+    n = st.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n])
+    blob = data[20 + n + 8:]
+    (tmp_path / "b.bin").write_bytes(blob)
+    view = doc["bufferViews"][doc["images"][0]["bufferView"]]
+    (tmp_path / "b.png").write_bytes(blob[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]])
+    doc["buffers"][0]["uri"] = "b.bin"
+    doc["images"][0] = {"uri": "b.png"}
+    (tmp_path / "b.gltf").write_text(json.dumps(doc))
+    ref = read_content(root / "ts" / "b.glb")
+    got = read_content(tmp_path / "b.gltf")
+    assert len(ref) == len(got) == 1
+    for a, b in zip(ref[0][:3], got[0][:3]):
+        assert np.array_equal(a, b)
+    assert np.array_equal(ref[0][3], got[0][3])
+    doc["textures"][0] = {"extensions": {"KHR_texture_basisu": {"source": 0}}}
+    doc["images"][0] = {"uri": "b.ktx2", "mimeType": "image/ktx2"}
+    (tmp_path / "k.gltf").write_text(json.dumps(doc))
+    with pytest.raises(Unrenderable, match=r"k.gltf: its texture is KTX2"):
+        read_content(tmp_path / "k.gltf")
