@@ -115,14 +115,26 @@ def test_bad_srs_is_one_line_and_nothing_written(twin, tmp_path, srs_xml, msg):
     assert not (tmp_path / "store").exists()
 
 
-def test_crs_option_overrides_metadata_with_a_warning(twin, tmp_path, caplog):
+class _Kept(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+def test_crs_option_overrides_metadata_with_a_warning(twin, tmp_path):
     prod0, store0 = twin
-    with caplog.at_level(logging.WARNING, logger="whugen"):
+    kept = _Kept()          # on whugen's own logger: the CLI's set-up stops its records reaching the root
+    logging.getLogger("whugen").addHandler(kept)
+    try:
         import_scene([prod0], tmp_path / "same", crs="+proj=utm +zone=50 +datum=WGS84")
-    assert not [r for r in caplog.records if "--crs" in r.getMessage()]
-    with caplog.at_level(logging.WARNING, logger="whugen"):
+        assert not [m for m in kept.messages if "--crs" in m]
         import_scene([prod0], tmp_path / "other", crs="EPSG:4547")
-    warned = [r.getMessage() for r in caplog.records if "--crs" in r.getMessage()]
+    finally:
+        logging.getLogger("whugen").removeHandler(kept)
+    warned = [m for m in kept.messages if "--crs" in m]
     assert len(warned) == 1 and "differs from the SRS of" in warned[0] and "EPSG:32650" in warned[0]
     assert json.loads((tmp_path / "other" / "scene.json").read_text())["crs"] == "EPSG:4547"
     with pytest.raises(WhugenError, match="--crs: .*geographic"):
