@@ -75,8 +75,42 @@ def main(argv=None):
         print(f"  -> verifying costs {cost:+.1%} of the decoder's time (target <= 5 %); "
               f"the verifying decoder is {med['libpng (imagecodecs), verifying'] / med['verifying (CRCs, Adler-32)']:.2f}x libpng")
         res[name] = {"ms": {k: t * 1e3 for k, t in med.items()}, "verify_cost": cost}
+    res["frame float depth EXR"] = _exr(dep, args.runs)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
+
+
+def _exr(dep_u16, runs) -> dict:
+    """The frame's depth as a float32 EXR (what DepthsFloat/ holds): OpenEXR's read of the file against
+    whugen's read_exr, which checks its CRC-32 first (the file mapped) and holds OpenEXR's own complaints."""
+    import tempfile
+
+    from whugen.formats.exr import _exr as openexr, read_exr, write_exr
+    OpenEXR = openexr()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = str(Path(tmp) / "d.exr")
+        write_exr(path, dep_u16.astype(np.float32) / 64.0)
+
+        def plain():
+            with OpenEXR.File(path, separate_channels=True) as f:
+                return {k: np.array(v.pixels) for k, v in f.channels().items()}
+
+        variants = {"OpenEXR, not verifying": plain, "read_exr (CRC-32, quiet)": lambda: read_exr(path)}
+        for fn in variants.values():
+            fn()
+        times = {k: [] for k in variants}
+        for _ in range(runs):
+            for k, fn in variants.items():
+                times[k] += _time(fn, 1)
+        med = {k: statistics.median(v) for k, v in times.items()}
+        size = Path(path).stat().st_size
+    base = med["OpenEXR, not verifying"]
+    print(f"\nframe float depth EXR ({size / 1e6:.1f} MB file), medians of {runs}")
+    for k, t in med.items():
+        print(f"  {k:62s} {t * 1e3:8.1f} ms  {t / base:5.2f}x")
+    cost = med["read_exr (CRC-32, quiet)"] / base - 1.0
+    print(f"  -> verifying costs {cost:+.1%} of OpenEXR's read (target <= 5 %)")
+    return {"ms": {k: t * 1e3 for k, t in med.items()}, "verify_cost": cost}
 
 
 if __name__ == "__main__":

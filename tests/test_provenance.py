@@ -150,6 +150,36 @@ def test_no_single_flipped_byte_decodes(tmp_path, kind):
             read(q)
 
 
+@pytest.mark.parametrize("kind", ["float depth", "half normals"])
+def test_no_single_flipped_byte_of_an_exr_decodes(tmp_path, capfd, kind):
+    """60 single-bit flips anywhere in whugen's own EXRs (random floats: chunks stored raw, which zlib does not
+    check): each is one error naming the file, with nothing else on stdout or stderr (before whugen's CRC,
+    flips in raw chunks decoded to wrong values and OpenEXR printed its own complaints about the others)."""
+    from whugen.formats.exr import read_exr, write_exr
+    rng = np.random.default_rng(5)
+    a = rng.random((240, 320)).astype(np.float32) if kind == "float depth" else \
+        (rng.random((240, 320, 3)) * 2 - 1).astype(np.float16)
+    p = tmp_path / "x.exr"
+    write_exr(p, a)
+    assert np.array_equal(read_exr(p), a)
+    good = p.read_bytes()
+    capfd.readouterr()
+    decoded = 0
+    for i, (pos, bad) in enumerate(_flips(good, 60, 20 + len(kind))):
+        q = tmp_path / f"flip{i}.exr"
+        q.write_bytes(bad)
+        try:
+            got = read_exr(q)
+        except WhugenError as e:
+            assert str(q) in str(e) and "\n" not in str(e)
+            continue
+        decoded += 1                 # a flip OpenEXR passes over (padding, an unused header byte)
+        assert np.array_equal(got, a, equal_nan=True), pos
+    out, err = capfd.readouterr()
+    assert out == "" and err == "", (out, err)
+    assert decoded <= 3
+
+
 def test_a_window_read_checks_the_whole_file_once(tmp_path):
     """A frame read window by window is checked at its first window; a file replaced since is checked again."""
     from whugen.formats import images

@@ -17,10 +17,22 @@ strategy finds) is made from the pixels' changes without making or scanning the 
 5376 x 5376 half-float normal map it is several times faster than the ``openexr`` package's writer
 (``bench/exr.py``), which it is tested against (``tests/test_exr.py``: the package and OpenCV 4.x read its
 files back to the same values). Reading goes through the ``openexr`` package.
+
+EXR has no checksum of its own, and a chunk whugen stores raw (one that deflate cannot shrink) has none of
+zlib's either: a flipped byte there decodes to wrong values. whugen's files carry a CRC-32 of everything
+(the header, with the attribute's own value counted as 0, the chunk table and the chunks) in an ``int``
+header attribute, ``whugenCRC32``, that every
+EXR reader passes over; :func:`read_exr` checks it before decoding (a file without it, written by another
+tool, is read as it is).
 """
 from __future__ import annotations
 
+import os
+import re
 import struct
+import tempfile
+import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 import numba as nb
@@ -56,7 +68,11 @@ def _attr(name: str, kind: str, value: bytes) -> bytes:
     return name.encode() + b"\0" + kind.encode() + b"\0" + struct.pack("<i", len(value)) + value
 
 
-def _header(names, ptype, w, h) -> bytes:
+#: the header attribute holding the CRC-32 of the file after its header
+CRC_ATTRIBUTE = "whugenCRC32"
+
+
+def _header(names, ptype, w, h, crc: int = 0) -> bytes:
     chlist = b"".join(n.encode() + b"\0" + struct.pack("<iBBBBii", ptype, 0, 0, 0, 0, 1, 1) for n in names) + b"\0"
     box = struct.pack("<iiii", 0, 0, w - 1, h - 1)
     return (b"\x76\x2f\x31\x01" + struct.pack("<i", 2)
@@ -68,6 +84,7 @@ def _header(names, ptype, w, h) -> bytes:
             + _attr("pixelAspectRatio", "float", struct.pack("<f", 1.0))
             + _attr("screenWindowCenter", "v2f", struct.pack("<ff", 0.0, 0.0))
             + _attr("screenWindowWidth", "float", struct.pack("<f", 1.0))
+            + _attr(CRC_ATTRIBUTE, "int", struct.pack("<I", crc))
             + b"\0")
 
 
@@ -294,6 +311,7 @@ class ExrParts:
         if h == 0 or w == 0:
             raise WhugenError(f"{path_for_errors}: an EXR needs at least one pixel")
         self.h = h
+        self.head_args = (names, ptype, w, h)
         self.head = _header(names, ptype, w, h)
         self.rle = bool(rle)
         starts = list(range(0, h, ZIP_LINES))
@@ -311,7 +329,12 @@ class ExrParts:
         for c in chunks:
             offsets.append(pos)
             pos += len(c)
-        return b"".join([self.head, struct.pack(f"<{len(offsets)}Q", *offsets), *chunks])
+        table = struct.pack(f"<{len(offsets)}Q", *offsets)
+        crc = zlib_ng.crc32(table, zlib_ng.crc32(self.head))      # the header with the attribute's 0
+        for c in chunks:
+            crc = zlib_ng.crc32(c, crc)
+        head = _header(*self.head_args, crc=crc)        # the same length as the one the offsets counted
+        return b"".join([head, table, *chunks])
 
 
 def encode_exr(array, path_for_errors: str = "image", threads: int | None = None,
@@ -339,14 +362,99 @@ def write_exr(path, array: np.ndarray, threads: int | None = None) -> Path:
     return atomic_write_bytes(path, encode_exr(array, str(path), threads))
 
 
+def _header_end(data: bytes, path) -> tuple[int, int | None, int]:
+    """(where the header ends, the whugenCRC32 attribute or None, where its value lies) of an EXR file."""
+    if len(data) < 8 or bytes(data[:4]) != b"\x76\x2f\x31\x01":
+        raise WhugenError(f"{path}: not an EXR file (no EXR magic number)")
+    pos, crc, at = 8, None, -1
+    while True:
+        end = data.find(b"\0", pos)
+        if end < 0:
+            raise WhugenError(f"{path}: the EXR header is cut short")
+        if end == pos:
+            return pos + 1, crc, at
+        name = bytes(data[pos:end])
+        tend = data.find(b"\0", end + 1)
+        if tend < 0 or tend + 5 > len(data):
+            raise WhugenError(f"{path}: the EXR header is cut short")
+        (size,) = struct.unpack_from("<i", data, tend + 1)
+        vpos = tend + 5
+        if size < 0 or vpos + size > len(data):
+            raise WhugenError(f"{path}: an EXR header attribute runs past the end of the file")
+        if name == CRC_ATTRIBUTE.encode() and size == 4:
+            (crc,), at = struct.unpack_from("<I", data, vpos), vpos
+        pos = vpos + size
+
+
+def verify_exr(path) -> None:
+    """A one-line error where an EXR file whugen wrote is not the bytes it wrote (its whugenCRC32). The file
+    is mapped, not read: its pages are the ones OpenEXR then reads (about 0.2 % of a 47 MB float map's read
+    time, against 16 % for reading it into memory first)."""
+    import mmap
+    try:
+        with open(path, "rb") as fh:
+            if os.fstat(fh.fileno()).st_size == 0:
+                raise WhugenError(f"{path}: not an EXR file (it is empty)")
+            with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+                start, crc, at = _header_end(data, path)
+                if crc is None:
+                    return
+                mv = memoryview(data)
+                try:
+                    got = zlib_ng.crc32(mv[at + 4:], zlib_ng.crc32(b"\0\0\0\0", zlib_ng.crc32(mv[:at])))
+                finally:
+                    mv.release()
+    except OSError as e:
+        raise WhugenError(f"{path}: cannot read the EXR file ({e.strerror or e})") from None
+    if got != crc:
+        raise WhugenError(f"{path}: the EXR file is damaged (its CRC-32 does not match its data)")
+
+
+#: what OpenEXR prints about a file it cannot read (the error raised says it in one line)
+_OPENEXR_NOISE = re.compile(r"^(Warning: Exception raised reading|.*\(EXR_ERR_[A-Z_]+\))")
+_FD2_LOCK = threading.Lock()
+
+
+@contextmanager
+def _openexr_quiet():
+    """Hold what is written on file descriptors 1 and 2 while OpenEXR reads (its core complains on stderr,
+    its Python binding on stdout), and pass on all but its own complaints: a damaged file is one line, the
+    WhugenError's, and anything else still reaches its stream."""
+    import sys
+    with _FD2_LOCK:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError, AttributeError):
+                pass
+        saved = {fd: os.dup(fd) for fd in (1, 2)}
+        held = {fd: tempfile.TemporaryFile() for fd in (1, 2)}
+        try:
+            for fd in (1, 2):
+                os.dup2(held[fd].fileno(), fd)
+            yield
+        finally:
+            for fd in (1, 2):
+                os.dup2(saved[fd], fd)
+                os.close(saved[fd])
+                held[fd].seek(0)
+                keep = [ln for ln in held[fd].read().decode("utf-8", "replace").splitlines(True)
+                        if not _OPENEXR_NOISE.match(ln)]
+                held[fd].close()
+                if keep:
+                    os.write(fd, "".join(keep).encode())
+
+
 def read_exr(path) -> np.ndarray:
-    """The array :func:`write_exr` wrote: (H, W) for one channel, (H, W, 3) in written order for three."""
+    """The array :func:`write_exr` wrote: (H, W) for one channel, (H, W, 3) in written order for three.
+    A file whugen wrote is checked against its CRC-32 first (:func:`verify_exr`)."""
     OpenEXR = _exr()
     path = Path(path)
     if not path.is_file():
         raise WhugenError(f"{path}: no such EXR file")
+    verify_exr(path)
     try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
+        with _openexr_quiet(), OpenEXR.File(str(path), separate_channels=True) as f:
             ch = {k: np.array(v.pixels) for k, v in f.channels().items()}
     except Exception as e:  # noqa: BLE001 - OpenEXR raises plain exceptions for bad files
         raise WhugenError(f"{path}: not a readable EXR file ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
