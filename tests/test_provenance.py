@@ -392,8 +392,8 @@ def test_the_log_says_what_was_done_when_stopped(tmp_path, town):
     import signal
     import time
     full = tmp_path / "full"
-    p = subprocess.Popen(WHUGEN + ["render", "--scene", str(town), "-o", str(full), "--strips", "3",
-                                   "--images-per-strip", "6", "--image-size", "1536", "1024", "--gsd", "0.25"],
+    p = subprocess.Popen(WHUGEN + ["render", "--scene", str(town), "-o", str(full), "--strips", "4",
+                                   "--images-per-strip", "10", "--image-size", "1536", "1024", "--gsd", "0.25"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     t0 = time.time()
     while time.time() - t0 < 120 and len(list((full / "Images").glob("*.png"))) < 2:
@@ -402,8 +402,8 @@ def test_the_log_says_what_was_done_when_stopped(tmp_path, town):
     p.wait(60)
     done = len([q for q in (full / "Images").glob("*.png") if not q.name.startswith(".")])
     log = (full / "whugen.log").read_text().splitlines()
-    counts = [ln for ln in log if " of 18 frames done" in ln]
-    assert counts and done < 18, log[-5:]
+    counts = [ln for ln in log if " of 40 frames done" in ln]       # 40 frames: a loaded machine stops it in time
+    assert counts and done < 40, log[-5:]
     n = int(counts[-1].split(": ")[1].split(" of ")[0])
     assert n <= done and "not run (stopped)" in counts[-1], counts[-1]
 

@@ -167,3 +167,17 @@ def test_gltf_with_files_beside_it_and_ktx2_named(made, tmp_path):
     (tmp_path / "k.gltf").write_text(json.dumps(doc))
     with pytest.raises(Unrenderable, match=r"k.gltf: its texture is KTX2"):
         read_content(tmp_path / "k.gltf")
+
+
+def test_absurd_transforms_are_named(made, tmp_path):
+    """A tile transform that throws a content 1e30 m away (not ECEF any more): that content is named, not
+    imported as a tile of absurd coordinates."""
+    root, _ = made
+    ts = root / "ts"
+    doc = json.loads((ts / "tileset.json").read_text())
+    big = np.eye(4)
+    big[:3, 3] = 1e30
+    doc["root"]["children"][0]["transform"] = big.T.reshape(-1).tolist()
+    (ts / "absurd.json").write_text(json.dumps(doc))
+    res = import_scene([ts / "absurd.json"], tmp_path / "store")
+    assert res["tiles"] == 2 and len(res["failed_tiles"]) == 1 and "a.b3dm" in res["failed_tiles"][0]

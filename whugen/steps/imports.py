@@ -165,6 +165,10 @@ def _read_3dtiles_content(ctx, tile) -> tuple:
         W = to_crs(V @ T[:3, :3].T + T[:3, 3], ctx.get("_to_crs"))
         parts.append((W, F[:, ::-1] if np.linalg.det(T[:3, :3]) < 0 else F, uv, img, rgb))
     allV = np.concatenate([p[0] for p in parts])
+    from ..scene.mesh import MAX_COORD_M
+    if not np.isfinite(allV).all() or np.abs(allV).max() > MAX_COORD_M:
+        raise WhugenError(f"{tile['files'][0]}: its vertices reach {np.abs(allV).max():.3g} m in the scene's CRS, more "
+                          f"than any coordinate system holds ({MAX_COORD_M:.0e} m): a damaged tile or transform")
     offset = np.round(allV.mean(axis=0))
     with tempfile.TemporaryDirectory(prefix="whugen-3dtiles-") as tmp:
         sc = load_meshes([write_obj(Path(tmp) / "content.obj", parts, offset)], class_table=ctx["class_table"])
