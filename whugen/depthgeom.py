@@ -23,7 +23,7 @@ def reproject_kernel(ref_d, scale, stride, Rr, Cr, fxr, fyr, x0r, y0r, Rs, Cs, f
     into the source (depth src_d * src_scale): fills umap, vmap (source pixel coordinates, float) and status;
     returns the counts (agree, disagree, occluded, landed)."""
     Hs, Ws = src_d.shape
-    agree = dis = occl = landed = 0
+    counts = np.zeros(4, np.int64)      # agree, disagree, occluded, landed
     for ii in range(status.shape[0]):
         i = ii * stride
         for jj in range(status.shape[1]):
@@ -47,18 +47,8 @@ def reproject_kernel(ref_d, scale, stride, Rr, Cr, fxr, fyr, x0r, y0r, Rs, Cs, f
             z = -zc
             if not z > 0:
                 continue
-            st = _judge(src_d, src_scale, Ws, Hs, u, v, z, tol)
-            if st == NO_DATA:
-                continue
-            landed += 1
-            status[ii, jj] = st
-            if st == AGREE:
-                agree += 1
-            elif st == OCCLUDED:
-                occl += 1
-            else:
-                dis += 1
-    return agree, dis, occl, landed
+            _tally(_judge(src_d, src_scale, Ws, Hs, u, v, z, tol), status, ii, jj, counts)
+    return counts[0], counts[1], counts[2], counts[3]
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
@@ -70,7 +60,7 @@ def reproject_lens_kernel(ref_d, scale, stride, ra, rb, Rr, Cr, Rs, Cs, fxs, fys
     OpenCV's model) onto the source's own pixels."""
     Hs, Ws = src_d.shape
     k1, k2, p1, p2, k3 = lens_s[0], lens_s[1], lens_s[2], lens_s[3], lens_s[4]
-    agree = dis = occl = landed = 0
+    counts = np.zeros(4, np.int64)      # agree, disagree, occluded, landed
     for ii in range(status.shape[0]):
         i = ii * stride
         for jj in range(status.shape[1]):
@@ -100,18 +90,23 @@ def reproject_lens_kernel(ref_d, scale, stride, ra, rb, Rr, Cr, Rs, Cs, fxs, fys
             v = y0s + fys * yd
             umap[ii, jj] = u
             vmap[ii, jj] = v
-            st = _judge(src_d, src_scale, Ws, Hs, u, v, z, tol)
-            if st == NO_DATA:
-                continue
-            landed += 1
-            status[ii, jj] = st
-            if st == AGREE:
-                agree += 1
-            elif st == OCCLUDED:
-                occl += 1
-            else:
-                dis += 1
-    return agree, dis, occl, landed
+            _tally(_judge(src_d, src_scale, Ws, Hs, u, v, z, tol), status, ii, jj, counts)
+    return counts[0], counts[1], counts[2], counts[3]
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _tally(st, status, ii, jj, counts):
+    """Count a judged point (agree, disagree, occluded; all that landed) and note its status."""
+    if st == NO_DATA:
+        return
+    counts[3] += 1
+    status[ii, jj] = st
+    if st == AGREE:
+        counts[0] += 1
+    elif st == OCCLUDED:
+        counts[2] += 1
+    else:
+        counts[1] += 1
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
