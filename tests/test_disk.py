@@ -111,16 +111,19 @@ def test_refused_for_want_of_space_with_nothing_written(tmp_path, tmpfs, small_t
     assert list(mnt.iterdir()) == []            # the town was not built either
 
 
-@pytest.mark.parametrize("jobs", [1, 2])
-def test_full_disk_ends_the_run_and_a_rerun_resumes(tmp_path, tmpfs, small_town_dir, jobs):
+@pytest.mark.parametrize("where", ["--jobs 1", "--jobs 2", "--dask-local 2"])
+def test_full_disk_ends_the_run_and_a_rerun_resumes(tmp_path, tmpfs, small_town_dir, where):
     """--force past the estimate into a disk that holds about two frames: the run stops at the first full
     write (no frame tried again, none started after), says so in one line; with room, a re-run finishes
     without touching the frames already there, and the set checks."""
     mnt, mount = tmpfs
     mount("5m")
     out = mnt / "fs"
-    res = _run(["render", "--scene", small_town_dir, "-o", out, *FLIGHT, "--force", "--jobs", jobs])
+    ex = where.split()
+    jobs = int(ex[1])
+    res = _run(["render", "--scene", small_town_dir, "-o", out, *FLIGHT, "--force", *ex])
     line = _error_line(res)
+    assert "Traceback" not in res.stderr and "distributed" not in res.stderr, res.stderr   # one line, no worker logs
     assert re.search(r"render: the disk is full \(No space left on device .*\); stopped after \d of 6 frames", line), line
     assert "re-run to resume" in line and "more needed" in line or "stopped after 0" in line, line
     log = (out / "whugen.log").read_text()
@@ -131,7 +134,7 @@ def test_full_disk_ends_the_run_and_a_rerun_resumes(tmp_path, tmpfs, small_town_
     assert done, log
     before = _hashes(out / "Images")
     mount("64m", remount=True)
-    res = _run(["render", "--scene", small_town_dir, "-o", out, *FLIGHT, "--jobs", jobs])
+    res = _run(["render", "--scene", small_town_dir, "-o", out, *FLIGHT, *ex])
     assert res.returncode == 0, res.stderr
     after = _hashes(out / "Images")
     assert len(after) == 6

@@ -386,7 +386,7 @@ def dask_client(ex: ExecutorConfig):
             raise WhugenError(f"cannot reach the Dask scheduler at {ex.scheduler!r}: {msg} "
                               "(expected an address like tcp://host:8786)") from None
     cluster = LocalCluster(n_workers=ex.dask_local, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+                           silence_logs=logging.CRITICAL)     # whugen reports failed tasks itself
     return Client(cluster), cluster
 
 
