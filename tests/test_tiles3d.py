@@ -100,20 +100,27 @@ def test_bad_tilesets_are_one_line_and_nothing_written(tmp_path, doc, msg):
 
 
 def test_kill_during_an_import_then_a_rerun(tmp_path):
-    """kill -9 of a two-process import part-way: the re-run finishes, and its store is the one a single
-    uninterrupted import makes."""
-    build_tileset(tmp_path / "ts", n=48)
+    """kill -9 of a two-process import part-way (some contents in the store, not all): the re-run imports only
+    the rest, and its store is the one a single uninterrupted import makes."""
+    from tilesets import build_grid_tileset
+    build_grid_tileset(tmp_path / "ts", 6, 6, tile_m=40.0, quads=48, tex_px=256)
     ts = tmp_path / "ts" / "tileset.json"
     env = dict(os.environ, PYTHONPATH=os.path.dirname(__file__) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     cmd = [sys.executable, "-m", "whugen", "scene", "import", str(ts), "-o", str(tmp_path / "s"), "--jobs", "2", "-q"]
     p = subprocess.Popen(cmd, env=env)
     t0 = time.time()
-    while time.time() - t0 < 60 and not list((tmp_path / "s" / "units").glob("*.json")):
-        time.sleep(0.05)
+    while time.time() - t0 < 120 and len(list((tmp_path / "s" / "units").glob("*.json"))) < 3:
+        time.sleep(0.02)
     p.send_signal(signal.SIGKILL)
     p.wait()
+    kept = len(list((tmp_path / "s" / "units").glob("*.json")))
+    assert 3 <= kept < 36 and not (tmp_path / "s" / "manifest.json").exists()
     r = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+    log = (tmp_path / "s" / "whugen.log").read_text()
+    import re
+    runs = [int(n) for n in re.findall(r": (\d+) tiles on ", log)]
+    assert runs[0] == 36 and 36 - kept <= runs[-1] <= 36 - kept + 2, runs       # the rest, not all again
     import_scene([ts], tmp_path / "once")
     a, b = (json.loads((tmp_path / d / "scene.json").read_text()) for d in ("s", "once"))
     assert a["n_faces"] == b["n_faces"] and a["origin"] == b["origin"] and a["tiles"] == b["tiles"]
