@@ -197,3 +197,21 @@ def test_recipe_png_level_is_checked(tmp_path):
     for bad in (0, 10, "9"):
         with pytest.raises(WhugenError, match="png_level"):
             parse_recipe({"png_level": bad}, "r.yaml")
+
+
+def test_a_rig_flight_and_its_omvs_crop_are_estimated(tmp_path, small_town):
+    """The render of an oblique5 flight (float depth, normals) within 15 % of what it writes; the OMVS crop
+    at most a quarter above (it counts the sky crops it will not write) and never below."""
+    from whugen.flight import FlightConfig, plan_flight
+    from whugen.recipe import estimate_flight
+    from whugen.steps.crop import CropConfig
+    from whugen.steps.omvs import OmvsConfig, crop_omvs
+    from whugen.steps.render import RenderSettings, render_flight
+    plan = plan_flight(FlightConfig(strips=2, images_per_strip=2, width_px=1536, height_px=1024, gsd_m=0.1,
+                                    height_agl_m=150.0, rig="oblique5"), small_town.bounds_xy, small_town.ground_z_m)
+    est = estimate_flight(plan, RenderSettings(), small_town, CropConfig(), None)
+    render_flight(small_town, plan, tmp_path / "rig")
+    crop_omvs(tmp_path / "rig", tmp_path / "omvs", OmvsConfig())
+    written = {k: folder_bytes(tmp_path / d) for k, d in (("render", "rig"), ("crop", "omvs"))}
+    assert abs(est.steps["render"] / written["render"] - 1) < 0.15, (est.steps, written)
+    assert 1.0 <= est.steps["crop"] / written["crop"] < 1.25, (est.steps, written)

@@ -190,6 +190,10 @@ TYPICAL_BYTES_PER_PX = {"image": 1.68, "depth": 0.14, "tile_image": 1.68, "tile_
                         "tile_disparity": 0.19}
 
 
+#: the same for a rig's frames (float EXR depth, half-float normals), on an oblique5 flight of a small town
+TYPICAL_RIG_BYTES_PER_PX = {"image": 1.37, "depth": 1.52, "layer_normals": 0.39}
+
+
 def tile_bytes_per_px(rgb, depth_u16, f_px: float, base_m: float, tile_w: int, tile_h: int,
                       margin_px: float = 1.0) -> dict[str, float]:
     """Bytes per pixel of the tiles later steps cut from a frame, measured on a window of it (``rgb`` uint8

@@ -264,7 +264,7 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
     (None: no such step) will write (a :class:`whugen.disk.Estimate`, added to ``est``): measured on a probe
     of ``scene``, or without one from the bytes the built-in town's look typically takes; with ``out`` (a
     recipe's folder) only what is not there yet."""
-    from .disk import TYPICAL_BYTES_PER_PX, Estimate, folder_bytes
+    from .disk import TYPICAL_BYTES_PER_PX, TYPICAL_RIG_BYTES_PER_PX, Estimate, folder_bytes
     from .flight import PlannedSet
     from .steps.crop import estimate_crop
     from .steps.render import check_depth_range, estimate_render, frame_complete, probe_bytes, resolve_settings
@@ -280,7 +280,7 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
         bpp = est.probe = probe_bytes(scene, plan, settings, tile)
         typical = ""
     else:
-        bpp = dict(TYPICAL_BYTES_PER_PX)
+        bpp = dict(TYPICAL_RIG_BYTES_PER_PX if plan.rig is not None else TYPICAL_BYTES_PER_PX)
         typical = ", typical of the built-in town"
     names = [im.name for im in plan.images]
     rig, lens = plan.rig is not None, settings.lens == "distorted"
@@ -301,7 +301,9 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
 
     if rig:
         if crop_cfg:
-            est.add("crop", 0.0, "the WHU-OMVS crop of a rig: not estimated")
+            from .steps.omvs import OmvsConfig, estimate_omvs
+            oc = OmvsConfig(tile_w=crop_cfg.tile_w, tile_h=crop_cfg.tile_h)
+            later("crop", "omvs", estimate_omvs(plan, oc, bpp))
     elif crop_cfg:
         later("crop", "mvs", estimate_crop(view, crop_cfg, bpp))
     if stereo_cfg and not rig:
@@ -402,7 +404,7 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, 
             from .steps.omvs import OmvsConfig, crop_omvs
             oc = OmvsConfig(tile_w=recipe.crop.tile_w, tile_h=recipe.crop.tile_h, split=recipe.crop.split)
             cr = crop_omvs(out / "fullsize", out / "omvs", oc, executor=executor, progress=progress,
-                           provenance=prov, overwrite=overwrite)
+                           provenance=prov, overwrite=overwrite, force=force)
             summary["steps"]["crop"] = {"layout": "omvs", "splits": cr["splits"], "cropped": cr["cropped"]}
             log("crop: " + ", ".join(f"{s} {v['crops']} crops in {len(v['areas'])} areas" for s, v in cr["splits"].items()))
             if recipe.check:

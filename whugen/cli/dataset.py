@@ -52,7 +52,7 @@ def crop(ctx, fullsize, output, views, tile_size, stride, pairs, depth_range, fi
         cfg = OmvsConfig(tile_w=tile_size[0], tile_h=tile_size[1], n_sources=n_sources, min_share=min_share,
                          split=split_option(split), predict=layout == "omvs-predict")
         res = crop_omvs(fullsize, output, cfg, executor=executor(jobs, scheduler, dask_local), progress=bars(quiet),
-                        overwrite=overwrite)
+                        overwrite=overwrite, force=force)
         if layout == "omvs":
             say(f"{output}: " + "; ".join(f"{s}: {len(v['areas'])} areas, {v['crops']} crops"
                                           for s, v in res["splits"].items())

@@ -146,6 +146,40 @@ def crop_grid(W: int, H: int, tw: int, th: int) -> list[tuple[int, int, int, int
     return [(r, c, c * tw, r * th) for r in range(H // th) for c in range(W // tw)]
 
 
+#: bytes a frame pixel's share of the view-selection samples and reports takes; a crop's float32 normals
+#: against the half-float normals of its frame (both measured on an oblique5 flight of the small town)
+SAMPLE_BYTES_PER_PX = 0.11
+NORMALS_FLOAT_OVER_HALF = 2.0
+MASK_BYTES_PER_PX = 0.01
+
+
+def estimate_omvs(plan, cfg: "OmvsConfig", bpp: dict[str, float]) -> tuple[float, str]:
+    """(bytes, basis) the WHU-OMVS crops of a rig flight will take: every crop of every frame's grid at
+    ``bpp``'s "image" and "depth" rates (a rig's depth is a float EXR, as the crops') and twice its frames'
+    half-float "layer_normals", with masks and the view-selection samples. Crops that see too little (sky)
+    are not written, so this errs high by their share."""
+    crops = px = 0
+    for im in plan.images:
+        cam = plan.camera(im)
+        crops += len(crop_grid(cam.width, cam.height, cfg.tile_w, cfg.tile_h))
+        px += cam.width * cam.height
+    per_px = bpp.get("image", 0.0) + bpp.get("depth", 0.0) + MASK_BYTES_PER_PX + \
+        NORMALS_FLOAT_OVER_HALF * bpp.get("layer_normals", 0.0)
+    return crops * cfg.tile_w * cfg.tile_h * per_px + SAMPLE_BYTES_PER_PX * px, \
+        f"{len(plan.images)} frames, {crops} crops at most"
+
+
+def rig_bytes_per_px(rs: "RigSet") -> dict[str, float]:
+    """The bytes a pixel of a rig set's images, depths and normals take, measured on up to 8 of its frames."""
+    names = rs.names[:: max(1, len(rs.names) // 8)][:8]
+    px = sum(rs.plan.camera(n).width * rs.plan.camera(n).height for n in names)
+    out = {}
+    for key, sub, ext in (("image", "Images", ".png"), ("depth", "Depths", ".exr"), ("layer_normals", "Normals", ".exr")):
+        files = [rs.root / sub / f"{n}{ext}" for n in names]
+        out[key] = sum(f.stat().st_size for f in files if f.is_file()) / px
+    return out
+
+
 def crop_stem(exposure: str, r: int, c: int) -> str:
     return f"{exposure}_{r:03d}{c:03d}"
 
@@ -338,9 +372,10 @@ def _write_info(folder: Path, rs: RigSet, items, crop_cams: bool, out_base: Path
 
 # ------------------------------------------------------------------------------------------ the step
 def crop_omvs(fullsize, out, cfg: OmvsConfig | None = None, *, executor: ExecutorConfig | None = None,
-              progress=None, overwrite: bool = False, provenance: dict | None = None) -> dict:
+              progress=None, overwrite: bool = False, provenance: dict | None = None, force: bool = False) -> dict:
     """Cut a rig's full-size set into the WHU-OMVS training layout (or, with ``cfg.predict``, the predict
-    layout of whole frames); returns totals per split and area."""
+    layout of whole frames); returns totals per split and area. A training layout that cannot fit the free
+    space (:func:`estimate_omvs`) is refused before any work unless ``force``."""
     cfg = cfg or OmvsConfig()
     cfg.validate()
     if same_or_nested(fullsize, out):
@@ -348,6 +383,9 @@ def crop_omvs(fullsize, out, cfg: OmvsConfig | None = None, *, executor: Executo
     rs = RigSet(fullsize)
     split_against(cfg.split, [r["id"] for r in rs.regions])
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    if not cfg.predict:
+        from ..disk import step_space
+        step_space("crop", out, *estimate_omvs(rs.plan, cfg, rig_bytes_per_px(rs)), overwrite, force)
     with step_folder(out, "crop", "omvs", overwrite) as out:
         if cfg.predict:
             return _predict_locked(rs, out, cfg, settings, overwrite, provenance, progress)

@@ -364,8 +364,8 @@ def _frame_work(fr, paths, st, rig, bufs):
 
 #: the disk estimate's probe: windows of this many pixels a side (at most the frame), rendered and encoded as
 #: the frames are, at the centre and the quarters' centres of the frames a quarter, a half and three quarters
-#: into the flight (what a frame's files take varies over it: a window of its depth from 0.06 to 0.44 bytes a
-#: pixel on the demo's frames, the frames from 0.09 to 0.18)
+#: into the flight (a rig's: every camera of its middle exposure). What a frame's files take varies over it:
+#: a window of its depth from 0.06 to 0.44 bytes a pixel on the demo's frames, the frames from 0.09 to 0.18.
 PROBE_PX = 384
 #: bytes of a frame's camera file and its lines in the journal and log
 FRAME_SMALL_BYTES = 1_500
@@ -382,7 +382,11 @@ def probe_bytes(scene, plan: FlightPlan, settings: RenderSettings, tile=(768, 38
     names = [im.name for im in plan.images]
     sums: dict[str, float] = {}
     px = 0
-    for i in sorted({len(names) // 4, len(names) // 2, (3 * len(names)) // 4}):
+    picks = sorted({len(names) // 4, len(names) // 2, (3 * len(names)) // 4})
+    if plan.rig is not None:            # every camera of the middle exposure: the obliques differ most
+        mid = plan.images[len(names) // 2].exposure
+        picks = [i for i, im in enumerate(plan.images) if im.exposure == mid]
+    for i in picks:
         cam = plan.camera(names[i])
         w, h = min(PROBE_PX, cam.width), min(PROBE_PX, cam.height)
         spots = {(min(max(0, int(round(fx * cam.width - w / 2))), cam.width - w),
@@ -432,7 +436,7 @@ def estimate_render(scene, plan: FlightPlan, settings: RenderSettings, out, left
     probe = probe if probe is not None else probe_bytes(scene, plan, settings)
     per_px = sum(v for k, v in probe.items() if not k.startswith("tile_"))
     return (per_px * sum(px[n] for n in left) + FRAME_SMALL_BYTES * len(left), probe,
-            f"{per_px:.2f} bytes a pixel, measured on 5 windows of {PROBE_PX} px in 3 frames")
+            f"{per_px:.2f} bytes a pixel, measured on {PROBE_PX} px windows of the flight's frames")
 
 
 #: a block's shadow map no more than this many texels a side (fewer frames per run otherwise)
