@@ -215,3 +215,15 @@ def test_a_rig_flight_and_its_omvs_crop_are_estimated(tmp_path, small_town):
     written = {k: folder_bytes(tmp_path / d) for k, d in (("render", "rig"), ("crop", "omvs"))}
     assert abs(est.steps["render"] / written["render"] - 1) < 0.15, (est.steps, written)
     assert 1.0 <= est.steps["crop"] / written["crop"] < 1.25, (est.steps, written)
+
+
+def test_a_folder_of_another_kind_is_refused_before_the_estimate(tmp_path, small_fullsize, small_town_dir):
+    """Render into a multi-view set, crop into a full-size set: the one line is the refusal, with no
+    estimate said before it."""
+    mvs = tmp_path / "mvs"
+    assert _run(["crop", small_fullsize, "-o", mvs, "--views", 3, "--tile-size", 256, 128]).returncode == 0
+    for args in (["render", "--scene", small_town_dir, "-o", mvs, *FLIGHT],
+                 ["stereo", small_fullsize, "-o", mvs]):
+        res = _run(args)
+        assert res.returncode == 2 and "holds a multi-view set" in res.stderr, res.stderr
+        assert "to write into" not in res.stderr, res.stderr

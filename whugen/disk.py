@@ -249,11 +249,15 @@ def set_bytes_per_px(fs, tile_w: int, tile_h: int) -> dict[str, float]:
     return out
 
 
-def step_space(step: str, out, nbytes: float, basis: str, overwrite: bool, force: bool) -> Space:
+def step_space(step: str, out, nbytes: float, basis: str, overwrite: bool, force: bool,
+               kind: str | None = None) -> Space:
     """A step's estimate of ``nbytes`` for its whole output: what it still has to write (less what the
     folder already holds, on a resume; the files it replaces are room, with ``overwrite``) said, checked
     against the free space (refused in one line unless ``force``) and its :class:`Space` for the run."""
     import logging
+    if kind is not None:            # a folder of another kind is refused before the estimate is said
+        from .formats.atomic import check_folder_kind
+        check_folder_kind(out, kind, overwrite)
     check_writable(out)
     have = folder_bytes(out) if Path(out).is_dir() else 0
     left = nbytes if overwrite else max(0.0, nbytes - have)

@@ -328,6 +328,8 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, e
     if executor.png_level is None and recipe.png_level is not None:     # the command line's wins
         executor = dataclasses.replace(executor, png_level=recipe.png_level)
     executor.validate()
+    from .formats.atomic import check_folder_kind
+    check_folder_kind(out, "run", overwrite)
     if not recipe.scene_path and not (not overwrite and _town_reusable(recipe, Path(out) / "scene")):
         with png_level(executor.png_level):
             est = estimate_recipe(recipe, out, overwrite=overwrite)       # nothing written yet

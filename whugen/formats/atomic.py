@@ -388,17 +388,24 @@ def folder_kind(path) -> str | None:
     return None
 
 
+def check_folder_kind(out: Path, kind: str, overwrite: bool = False) -> str | None:
+    """The kind ``out`` holds (None: nothing of whugen's, or no folder), refused in one line where it is
+    another than ``kind`` and not ``overwrite``; reads only (a step says it before it estimates or writes)."""
+    have = folder_kind(out) if Path(out).is_dir() else None
+    if have is not None and have != kind and not overwrite:
+        raise WhugenError(f"{out}: holds a {FOLDER_KINDS[have][1]} ({FOLDER_KINDS[have][0]}), not a "
+                          f"{FOLDER_KINDS[kind][1].split(' (')[0]}; choose another folder, or --overwrite to replace "
+                          "what it holds")
+    return have
+
+
 def claim_folder(out: Path, kind: str, overwrite: bool = False) -> None:
     """Refuse, in one line, a folder that holds another kind of output than ``kind``; with ``overwrite`` empty
     it instead (what it holds is replaced, as ``--overwrite`` says): two kinds of output in one folder would
     mix their files and records, and `whugen check` would check whichever wrote last."""
-    have = folder_kind(out)
+    have = check_folder_kind(out, kind, overwrite)
     if have is None or have == kind:
         return
-    if not overwrite:
-        raise WhugenError(f"{out}: holds a {FOLDER_KINDS[have][1]} ({FOLDER_KINDS[have][0]}), not a "
-                          f"{FOLDER_KINDS[kind][1].split(' (')[0]}; choose another folder, or --overwrite to replace "
-                          "what it holds")
     empty_folder(out)
 
 

@@ -426,7 +426,7 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
     executor = executor or ExecutorConfig(jobs=jobs)
     with png_level(executor.png_level):         # the tiles measured as the tasks will write them
         nbytes, basis = estimate_crop(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
-    space = step_space("crop", out, nbytes, basis, overwrite, force)
+    space = step_space("crop", out, nbytes, basis, overwrite, force, "crop")
     with step_folder(out, "crop", "crop", overwrite) as out:
         return _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space)
 

@@ -385,7 +385,7 @@ def crop_omvs(fullsize, out, cfg: OmvsConfig | None = None, *, executor: Executo
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     if not cfg.predict:
         from ..disk import step_space
-        step_space("crop", out, *estimate_omvs(rs.plan, cfg, rig_bytes_per_px(rs)), overwrite, force)
+        step_space("crop", out, *estimate_omvs(rs.plan, cfg, rig_bytes_per_px(rs)), overwrite, force, "omvs")
     with step_folder(out, "crop", "omvs", overwrite) as out:
         if cfg.predict:
             return _predict_locked(rs, out, cfg, settings, overwrite, provenance, progress)

@@ -637,6 +637,8 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
 
 def _fits(scene, plan, settings, out: Path, overwrite: bool, force: bool, probe) -> Space:
     """The render's estimate, said and checked against the free space before anything is written."""
+    from ..formats.atomic import check_folder_kind
+    check_folder_kind(out, "render", overwrite)
     check_writable(out)
     rig, lens = plan.rig is not None, settings.lens == "distorted"
     names = [im.name for im in plan.images]

@@ -535,7 +535,7 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
     executor = executor or ExecutorConfig(jobs=jobs)
     with png_level(executor.png_level):         # the tiles measured as the tasks will write them
         nbytes, basis = estimate_stereo(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
-    space = step_space("stereo", out, nbytes, basis, overwrite, force)
+    space = step_space("stereo", out, nbytes, basis, overwrite, force, "stereo")
     with step_folder(out, "stereo", "stereo", overwrite) as out:
         return _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance,
                               progress, space)
