@@ -33,13 +33,7 @@ def reproject_kernel(ref_d, scale, stride, Rr, Cr, fxr, fyr, x0r, y0r, Rs, Cs, f
                 continue
             a = (j - x0r) / fxr
             b = -(i - y0r) / fyr
-            X0 = Cr[0] + d * (Rr[0, 0] * a + Rr[0, 1] * b - Rr[0, 2])
-            X1 = Cr[1] + d * (Rr[1, 0] * a + Rr[1, 1] * b - Rr[1, 2])
-            X2 = Cr[2] + d * (Rr[2, 0] * a + Rr[2, 1] * b - Rr[2, 2])
-            e0, e1, e2 = X0 - Cs[0], X1 - Cs[1], X2 - Cs[2]
-            xc = Rs[0, 0] * e0 + Rs[1, 0] * e1 + Rs[2, 0] * e2
-            yc = Rs[0, 1] * e0 + Rs[1, 1] * e1 + Rs[2, 1] * e2
-            zc = Rs[0, 2] * e0 + Rs[1, 2] * e1 + Rs[2, 2] * e2
+            xc, yc, zc = _into_source(d, a, b, Rr, Cr, Rs, Cs)
             u = x0s - fxs * xc / zc
             v = y0s + fys * yc / zc
             umap[ii, jj] = u
@@ -70,13 +64,7 @@ def reproject_lens_kernel(ref_d, scale, stride, ra, rb, Rr, Cr, Rs, Cs, fxs, fys
             b = rb[ii, jj]
             if not d > 0 or not (a == a and b == b):
                 continue
-            X0 = Cr[0] + d * (Rr[0, 0] * a + Rr[0, 1] * b - Rr[0, 2])
-            X1 = Cr[1] + d * (Rr[1, 0] * a + Rr[1, 1] * b - Rr[1, 2])
-            X2 = Cr[2] + d * (Rr[2, 0] * a + Rr[2, 1] * b - Rr[2, 2])
-            e0, e1, e2 = X0 - Cs[0], X1 - Cs[1], X2 - Cs[2]
-            xc = Rs[0, 0] * e0 + Rs[1, 0] * e1 + Rs[2, 0] * e2
-            yc = Rs[0, 1] * e0 + Rs[1, 1] * e1 + Rs[2, 1] * e2
-            zc = Rs[0, 2] * e0 + Rs[1, 2] * e1 + Rs[2, 2] * e2
+            xc, yc, zc = _into_source(d, a, b, Rr, Cr, Rs, Cs)
             z = -zc
             if not z > 0:
                 continue
@@ -92,6 +80,18 @@ def reproject_lens_kernel(ref_d, scale, stride, ra, rb, Rr, Cr, Rs, Cs, fxs, fys
             vmap[ii, jj] = v
             _tally(_judge(src_d, src_scale, Ws, Hs, u, v, z, tol), status, ii, jj, counts)
     return counts[0], counts[1], counts[2], counts[3]
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _into_source(d, a, b, Rr, Cr, Rs, Cs):
+    """The source camera's coordinates (x right, y up, z back) of the point at depth ``d`` along the reference
+    ray with normalised coordinates (a right, b up)."""
+    X0 = Cr[0] + d * (Rr[0, 0] * a + Rr[0, 1] * b - Rr[0, 2])
+    X1 = Cr[1] + d * (Rr[1, 0] * a + Rr[1, 1] * b - Rr[1, 2])
+    X2 = Cr[2] + d * (Rr[2, 0] * a + Rr[2, 1] * b - Rr[2, 2])
+    e0, e1, e2 = X0 - Cs[0], X1 - Cs[1], X2 - Cs[2]
+    return (Rs[0, 0] * e0 + Rs[1, 0] * e1 + Rs[2, 0] * e2, Rs[0, 1] * e0 + Rs[1, 1] * e1 + Rs[2, 1] * e2,
+            Rs[0, 2] * e0 + Rs[1, 2] * e1 + Rs[2, 2] * e2)
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
