@@ -197,13 +197,19 @@ def test_a_window_read_checks_the_whole_file_once(tmp_path):
         read_png_window(p, (0, 64), (0, 64))
 
 
+def _copy_with_a_flip(src, dst, rel: str, part: int, bit: int):
+    """A copy of the set ``src`` at ``dst`` with one bit of file ``rel`` flipped, a ``part``-th into it."""
+    shutil.copytree(src, dst)
+    victim = dst / rel
+    raw = bytearray(victim.read_bytes())
+    raw[len(raw) // part] ^= bit
+    victim.write_bytes(bytes(raw))
+    return victim
+
+
 def test_a_crop_of_a_set_with_a_flipped_depth_byte_fails_naming_it(tmp_path, small_fullsize):
     fs = tmp_path / "fs"
-    shutil.copytree(small_fullsize, fs)
-    victim = fs / "Depths" / "002_3.png"
-    raw = bytearray(victim.read_bytes())
-    raw[len(raw) // 2] ^= 0x10
-    victim.write_bytes(bytes(raw))
+    victim = _copy_with_a_flip(small_fullsize, fs, "Depths/002_3.png", 2, 0x10)
     res = _run("crop", fs, "-o", tmp_path / "mvs", "--tile-size", "256", "128")
     assert res.returncode != 0
     assert str(victim) in res.stderr and "damaged" in res.stderr, res.stderr[-1500:]
@@ -211,11 +217,7 @@ def test_a_crop_of_a_set_with_a_flipped_depth_byte_fails_naming_it(tmp_path, sma
 
 def test_check_fails_a_set_with_a_flipped_byte(tmp_path, small_fullsize):
     fs = tmp_path / "fs"
-    shutil.copytree(small_fullsize, fs)
-    victim = fs / "Depths" / "001_2.png"
-    raw = bytearray(victim.read_bytes())
-    raw[len(raw) // 3] ^= 0x01
-    victim.write_bytes(bytes(raw))
+    _copy_with_a_flip(small_fullsize, fs, "Depths/001_2.png", 3, 0x01)
     res = _run("check", fs)
     assert res.returncode != 0 and "001_2.png" in res.stdout + res.stderr
 

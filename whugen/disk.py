@@ -237,8 +237,7 @@ def set_bytes_per_px(fs, tile_w: int, tile_h: int) -> dict[str, float]:
     x, y = (cam.width - w) // 2, (cam.height - h) // 2
     rgb = fs.image(mid, (y, y + h), (x, x + w))
     dep = fs.depth_u16(mid, (y, y + h), (x, x + w))
-    s, i = next((s, i) for s, row in fs.by_strip().items() for i, n in row.items() if n == mid)
-    row = fs.by_strip()[s]
+    row, i = next((row, i) for row in fs.by_strip().values() for i, n in row.items() if n == mid)
     other = row.get(i + 1, row.get(i - 1))
     base = float(sum((a - b) ** 2 for a, b in zip(fs.camera(other).C_world, cam.C_world)) ** 0.5) if other else 0.0
     out = tile_bytes_per_px(rgb, dep, cam.f_px, base, tile_w, tile_h)

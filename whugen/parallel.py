@@ -236,22 +236,24 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
             try:
                 record.done(key(t), files)
             except OSError as e:        # the journal itself found the disk full
-                if not disk_full(e):
+                no_room = disk_full(e)
+                if no_room is None:
                     raise
-                full.append(disk_full(e))
+                full.append(no_room)
                 raise stop_error() from None
         if space is not None and not full:
             space.refined(desc, unit, n_done, len(tasks) - n_done - len(failures), done_bytes)
 
     def failed(t, e, attempt, final):
         """Note a failed attempt; True when the task is not to be tried again."""
-        final = final or disk_full(e) is not None
+        no_room = disk_full(e)
         if record is not None:
             record.log(f"{key(t)} failed (attempt {attempt} of {ex.attempts}): {_error_text(e)}")
-        if disk_full(e) is not None:
+        if no_room is not None:
             if not full:
-                full.append(disk_full(e))
-        elif final:
+                full.append(no_room)
+            return True
+        if final:
             failures.append((str(key(t)), _error_text(e)))
         return final
 

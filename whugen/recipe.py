@@ -267,7 +267,7 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
     from .disk import TYPICAL_BYTES_PER_PX, TYPICAL_RIG_BYTES_PER_PX, Estimate, folder_bytes
     from .flight import PlannedSet
     from .steps.crop import estimate_crop
-    from .steps.render import check_depth_range, estimate_render, frame_complete, probe_bytes, resolve_settings
+    from .steps.render import check_depth_range, estimate_render, frames_left, probe_bytes, resolve_settings
     from .steps.stereo import estimate_stereo
 
     est = est if est is not None else Estimate()
@@ -282,16 +282,14 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
     else:
         bpp = dict(TYPICAL_RIG_BYTES_PER_PX if plan.rig is not None else TYPICAL_BYTES_PER_PX)
         typical = ", typical of the built-in town"
-    names = [im.name for im in plan.images]
-    rig, lens = plan.rig is not None, settings.lens == "distorted"
+    rig = plan.rig is not None
     fsd = Path(out) / "fullsize" if out is not None else None
-    left = names if overwrite or fsd is None or not fsd.is_dir() else \
-        [n for n in names if not frame_complete(fsd, n, settings.layers, rig, bool(settings.float_depth), lens)]
+    left = frames_left(fsd, plan, settings, overwrite) if fsd is not None else [im.name for im in plan.images]
     nbytes, _, basis = estimate_render(scene, plan, settings, fsd or Path("."), left, bpp,
                                        measure=not overwrite and fsd is not None)
     if scene is None:
         basis = f"{sum(v for k, v in bpp.items() if not k.startswith('tile_')):.2f} bytes a pixel"
-    est.add("render", nbytes, f"{len(left)} of {len(names)} frames, {basis}{typical}")
+    est.add("render", nbytes, f"{len(left)} of {len(plan.images)} frames, {basis}{typical}")
     view = PlannedSet(plan)
 
     def later(step, folder, made):

@@ -49,12 +49,8 @@ class Unrenderable(WhugenError):
 
 # ------------------------------------------------------------------------------------------- the tree
 def _read_json(path: Path, what: str):
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise WhugenError(f"{path}: not a {what} (not UTF-8 text)") from None
-    except OSError as e:
-        raise WhugenError(f"{path}: cannot read the {what} ({e.strerror or e})") from None
+    from ..formats.atomic import read_text
+    text = read_text(path, what)
     try:
         return json.loads(text)
     except ValueError as e:

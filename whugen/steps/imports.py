@@ -91,24 +91,16 @@ def _identity(files, extra="") -> str:
 def source_tiles(kind: str, sources, ortho=None, lod=None, max_error=None) -> list[dict]:
     """The tasks of an import: {key, files, window, ident} (and a 3D Tiles content's composed transform),
     in a fixed order."""
-    if kind == "osgb":
-        from ..scene.osgb import tile_roots
-        out = []
-        for t in tile_roots(Path(sources[0])):
-            files = sorted(str(p) for p in t.parent.rglob("*") if p.is_file())
-            out.append({"key": _safe(t.parent.name), "files": [str(t)], "window": None,
-                        "ident": _identity(files)})
-        return out
+    if kind in PRODUCTIONS:         # a tile's root file; what tells it changed: everything in its folder
+        from ..scene.osgb import obj_tiles, tile_roots
+        return [{"key": _safe(t.parent.name), "files": [str(t)], "window": None,
+                 "ident": _identity(sorted(str(p) for p in t.parent.rglob("*") if p.is_file()))}
+                for t in (tile_roots if kind == "osgb" else obj_tiles)(Path(sources[0]))]
     if kind == "3dtiles":
         from ..scene.tiles3d import select_contents
         return [{"key": c["key"], "files": [c["path"]], "window": None, "transform": c["transform"],
                  "ident": _identity([c["path"]], json.dumps(c["transform"]))}
                 for c in select_contents(sources[0], lod, max_error)]
-    if kind == "objtiles":
-        from ..scene.osgb import obj_tiles
-        return [{"key": _safe(t.parent.name), "files": [str(t)], "window": None,
-                 "ident": _identity(sorted(str(p) for p in t.parent.rglob("*") if p.is_file()))}
-                for t in obj_tiles(Path(sources[0]))]
     if kind == "dsm":
         from ..scene.dsm import dsm_windows
         files = [str(sources[0])] + ([str(ortho)] if ortho else [])

@@ -373,6 +373,17 @@ FRAME_SMALL_BYTES = 1_500
 MEASURED_FRAMES = 8
 
 
+def frames_left(out, plan: FlightPlan, settings: RenderSettings, overwrite: bool = False) -> list[str]:
+    """The plan's frames, in its order, that ``out`` does not hold complete (every one with ``overwrite``, or
+    where ``out`` is no folder yet)."""
+    names = [im.name for im in plan.images]
+    if overwrite or not Path(out).is_dir():
+        return names
+    rig, lens = plan.rig is not None, settings.lens == "distorted"
+    return [n for n in names if not frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth),
+                                                   lens)]
+
+
 def probe_bytes(scene, plan: FlightPlan, settings: RenderSettings, tile=(768, 384)) -> dict[str, float]:
     """Bytes per pixel of each file a frame of ``plan`` writes ("image", "depth", "depth_float" and
     "layer_<name>") and of the ``tile`` (w, h) tiles later steps cut from it ("tile_image", "tile_depth",
@@ -425,10 +436,11 @@ def estimate_render(scene, plan: FlightPlan, settings: RenderSettings, out, left
     given)."""
     rig = plan.rig is not None
     lens = settings.lens == "distorted"
-    done = [n for n in (im.name for im in plan.images) if n not in set(left)]
-    px = {n: plan.camera(n).width * plan.camera(n).height for n in (im.name for im in plan.images)}
-    measured = [n for n in done if measure and frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth), lens)]
-    measured = measured[:: max(1, len(measured) // MEASURED_FRAMES)][:MEASURED_FRAMES]
+    px = {im.name: (c := plan.camera(im)).width * c.height for im in plan.images}
+    skip = set(left)
+    done = [n for n in px if n not in skip] if measure else []      # complete: what :func:`frames_left` left out
+    sample = done[:: max(1, len(done) // MEASURED_FRAMES)][:MEASURED_FRAMES]
+    measured = [n for n in sample if frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth), lens)]
     if measured:
         per_px = sum(p.stat().st_size for n in measured for p in frame_paths(Path(out), n, settings.layers, rig,
                      bool(settings.float_depth), lens).values()) / sum(px[n] for n in measured)
@@ -640,10 +652,7 @@ def _fits(scene, plan, settings, out: Path, overwrite: bool, force: bool, probe)
     from ..formats.atomic import check_folder_kind
     check_folder_kind(out, "render", overwrite)
     check_writable(out)
-    rig, lens = plan.rig is not None, settings.lens == "distorted"
-    names = [im.name for im in plan.images]
-    left = names if overwrite or not out.is_dir() else \
-        [n for n in names if not frame_complete(out, n, settings.layers, rig, bool(settings.float_depth), lens)]
+    left = frames_left(out, plan, settings, overwrite)
     if not left:
         return Space(out, None, force)
     nbytes, _, basis = estimate_render(scene, plan, settings, out, left, probe, measure=not overwrite)
@@ -692,11 +701,8 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     atomic_write_text(out / "viewpair.txt", format_viewpair(plan, settings.n_views))
     atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     damaged = set() if overwrite else record.damaged()
-    rig = plan.rig is not None
-    todo = names if overwrite else [n for n in names if not frame_complete(out, n, settings.layers, rig,
-                                                                           bool(settings.float_depth),
-                                                                           settings.lens == "distorted")
-                                    or n in damaged]
+    left = set(frames_left(out, plan, settings, overwrite))
+    todo = [n for n in names if n in left or n in damaged]
     todo = shadow_run_order(plan, todo, settings.lighting)
     t0 = time.perf_counter()
     results = []
