@@ -1,13 +1,16 @@
 """Benchmark: what verifying a PNG costs whugen's decoder (the chunk CRCs and the zlib Adler-32), against the
 decoder before it verified and against libpng.
 
-    python bench/png_verify.py [--runs 7] [--json bench/out/png_verify.json]
+    python bench/png_verify.py [--runs 7] [--pairs 40] [--json bench/out/png_verify.json]
 
 The images are bench/png.py's: one 5376 x 5376 frame of the built-in town (RGB and 16-bit depth), and a
 768 x 384 window of it as crop reads a tile's view (the first window of a file checks its whole IDAT's CRC
 once; later windows of the same file check only the small chunks). One thread, each decode into an array
 kept from run to run (as the steps do), the variants interleaved run by run so the machine's drift falls on
-all of them alike; medians. Target (issue #29): verifying costs at most 5 % of the decoder's time.
+all of them alike, in an order that turns each run (so no variant always reads the file right after another
+has brought it into the cache); medians. The cost figure comes from back-to-back pairs of the two decoders,
+each in turn first: the median of the pairs' ratios, with its quartiles. Target (issue #29): verifying
+costs at most 5 % of the decoder's time.
 """
 from __future__ import annotations
 
@@ -40,6 +43,7 @@ def main(argv=None):
     import imagecodecs
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--pairs", type=int, default=40, help="back-to-back pairs for the cost figure")
     ap.add_argument("--json", default=str(ROOT / "bench" / "out" / "png_verify.json"))
     args = ap.parse_args(argv)
     rgb, dep = frame()
@@ -63,18 +67,34 @@ def main(argv=None):
         times = {k: [] for k in variants}
         for fn in variants.values():
             fn()                                        # compiled, pages faulted in
-        for _ in range(args.runs):
-            for k, fn in variants.items():
-                times[k] += _time(fn, 1)
+        order = list(variants)
+        for r in range(args.runs):
+            # the order turns each run, so that no variant always follows the same one (the one before
+            # leaves its bytes in the cache: a fixed order had the unverified decoder always read the file
+            # right after the verifying one had brought it in)
+            for k in order[r % len(order):] + order[:r % len(order)]:
+                times[k] += _time(variants[k], 1)
         med = {k: statistics.median(v) for k, v in times.items()}
         base = med["not verifying (before)"]
         print(f"\n{name} ({len(b) / 1e6:.1f} MB file, {img.nbytes / 1e6:.1f} MB pixels), medians of {args.runs}")
         for k, t in med.items():
             print(f"  {k:62s} {t * 1e3:8.1f} ms  {t / base:5.2f}x the decoder before")
-        cost = med["verifying (CRCs, Adler-32)"] / base - 1.0
-        print(f"  -> verifying costs {cost:+.1%} of the decoder's time (target <= 5 %); "
-              f"the verifying decoder is {med['libpng (imagecodecs), verifying'] / med['verifying (CRCs, Adler-32)']:.2f}x libpng")
-        res[name] = {"ms": {k: t * 1e3 for k, t in med.items()}, "verify_cost": cost}
+        # the cost itself from pairs: the two decoders back to back, in turn first, each pair's ratio (the
+        # machine's drift and the cache the pair starts from fall on both of its halves); median and quartiles
+        ver, plain = variants["verifying (CRCs, Adler-32)"], variants["not verifying (before)"]
+        ratios = []
+        for r in range(args.pairs):
+            if r % 2:
+                tp, tv = _time(plain, 1)[0], _time(ver, 1)[0]
+            else:
+                tv, tp = _time(ver, 1)[0], _time(plain, 1)[0]
+            ratios.append(tv / tp)
+        q1, cost, q3 = (q - 1.0 for q in statistics.quantiles(ratios, n=4))
+        print(f"  -> verifying costs {cost:+.1%} of the decoder's time (median of {args.pairs} pairs, quartiles "
+              f"{q1:+.1%} to {q3:+.1%}; target <= 5 %); the verifying decoder is "
+              f"{med['libpng (imagecodecs), verifying'] / med['verifying (CRCs, Adler-32)']:.2f}x libpng")
+        res[name] = {"ms": {k: t * 1e3 for k, t in med.items()}, "verify_cost": cost,
+                     "verify_cost_quartiles": [q1, q3], "pairs": args.pairs}
     res["frame float depth EXR"] = _exr(dep, args.runs)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1) + "\n")

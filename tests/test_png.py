@@ -120,3 +120,24 @@ def test_instances_png_from_face_ids_is_the_packed_images():
         assert data == encode_png_fast(packed, threads=1, strategy="runs")
         cvimg = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)[:, :, ::-1]
         assert np.array_equal(cvimg, np.asarray(packed).astype(np.uint16))
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_a_flipped_idat_byte_is_named_as_a_crc_error_on_every_read(threads):
+    """The IDAT's CRC is checked band by band as a whole decode inflates each band (and at once for a window):
+    a flip in any band's deflate data is the chunk's CRC error however it decodes (wrong pixels, a band that
+    does not inflate, foreign filter bytes), with every thread count; the intact file decodes exactly."""
+    rng = np.random.default_rng(5)
+    yy, xx = np.mgrid[0:900, 0:500]
+    img = (30000 + 3 * xx + 7 * yy + (rng.random((900, 500)) < 0.02) * 900).astype(np.uint16)
+    good = encode_png_fast(img)
+    assert np.array_equal(decode_png_rows(good, threads=threads), img)
+    start = good.index(b"IDAT") + 4
+    end = len(good) - 12 - 4                     # the IDAT body, less its CRC (IEND follows)
+    for pos in rng.integers(start, end, 25):
+        bad = bytearray(good)
+        bad[pos] ^= 1 << int(rng.integers(0, 8))
+        with pytest.raises(ValueError, match="CRC of chunk 'IDAT'"):
+            decode_png_rows(bytes(bad), threads=threads)
+        with pytest.raises(ValueError, match="CRC of chunk 'IDAT'"):
+            decode_png_rows(bytes(bad), 100, 300, threads=threads, x0=20, x1=60)

@@ -525,10 +525,11 @@ class NotIndexed(Exception):
     """The PNG lacks whugen's band index (or it does not fit the file): read it with a general decoder."""
 
 
-def _parse(data, idat_crc: bool = True) -> tuple[tuple, tuple, memoryview]:
-    """(IHDR fields, band index (band rows, offsets), IDAT data) of a PNG written by :func:`encode_png_fast`.
-    Every chunk's CRC is checked (the IDAT's too unless ``idat_crc`` is off: a caller that checked this
-    file's bytes already): ValueError for a damaged file."""
+def _parse(data, idat_crc: bool = True) -> tuple[tuple, tuple, memoryview, int]:
+    """(IHDR fields, band index (band rows, offsets), IDAT data, the IDAT's stored CRC) of a PNG written by
+    :func:`encode_png_fast`. Every chunk's CRC is checked (the IDAT's too unless ``idat_crc`` is off: a
+    caller that checked this file's bytes already, or one that checks the IDAT band by band as it inflates
+    it): ValueError for a damaged file."""
     mv = memoryview(data)
     if bytes(mv[:8]) != _SIG:
         raise NotIndexed
@@ -540,9 +541,9 @@ def _parse(data, idat_crc: bool = True) -> tuple[tuple, tuple, memoryview]:
         body = mv[pos + 8:pos + 8 + length]
         if len(body) != length or pos + 12 + length > n:
             raise NotIndexed
-        if (tag != b"IDAT" or idat_crc) and zlib_ng.crc32(body, zlib_ng.crc32(tag)) != \
-                int.from_bytes(mv[pos + 8 + length:pos + 12 + length], "big"):
-            raise ValueError(f"the CRC of chunk {tag.decode('latin-1')!r} does not match: the file is damaged")
+        stored = int.from_bytes(mv[pos + 8 + length:pos + 12 + length], "big")
+        if (tag != b"IDAT" or idat_crc) and zlib_ng.crc32(body, zlib_ng.crc32(tag)) != stored:
+            raise _crc_error(tag)
         if tag == b"IHDR":
             ihdr = struct.unpack(">IIBBBBB", body)
         elif tag == INDEX_CHUNK:
@@ -553,13 +554,21 @@ def _parse(data, idat_crc: bool = True) -> tuple[tuple, tuple, memoryview]:
         elif tag == b"IDAT":
             if idat is not None:
                 raise NotIndexed            # several IDAT chunks: not ours
-            idat = body
+            idat, idat_stored = body, stored
         elif tag == b"IEND":
             break
         pos += 12 + length
     if ihdr is None or index is None or idat is None:
         raise NotIndexed
-    return ihdr, index, idat
+    return ihdr, index, idat, idat_stored
+
+
+def _idat_intact(idat, stored: int) -> bool:
+    return zlib_ng.crc32(idat, zlib_ng.crc32(b"IDAT")) == stored
+
+
+def _crc_error(tag: bytes) -> ValueError:
+    return ValueError(f"the CRC of chunk {tag.decode('latin-1')!r} does not match: the file is damaged")
 
 
 def crc_checked(data) -> None:
@@ -576,7 +585,7 @@ def crc_checked(data) -> None:
         tag = bytes(mv[pos + 4:pos + 8])
         if zlib_ng.crc32(mv[pos + 8:pos + 8 + length], zlib_ng.crc32(tag)) != \
                 int.from_bytes(mv[pos + 8 + length:pos + 12 + length], "big"):
-            raise ValueError(f"the CRC of chunk {tag.decode('latin-1')!r} does not match: the file is damaged")
+            raise _crc_error(tag)
         if tag == b"IEND":
             return
         pos += 12 + length
@@ -597,7 +606,8 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
     rows, and a decode of every band checks the zlib stream's Adler-32 too (the bands' own, combined;
     ``adler`` off skips it: with ``idat_crc`` off too, the decoder as it was before it verified, for
     bench/png.py)."""
-    (w, h, bits, colour, comp, filt_m, interlace), (band_rows, offsets), idat = _parse(data, idat_crc)
+    head = _parse(data, False)
+    (w, h, bits, colour, comp, filt_m, interlace), (band_rows, offsets), idat, idat_stored = head
     kind = next((k for k, (b, c, _) in KINDS.items() if (b, c) == (bits, colour)), None)
     if kind is None or comp or filt_m or interlace:
         raise NotIndexed
@@ -627,9 +637,17 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
         r0 = k * band_rows
         r1 = min(h, r0 + band_rows)
         need = (r1 - r0) * (row_bytes + 1)
-        f = _inflate_band(idat[offsets[k]:ends[k]], need).reshape(r1 - r0, row_bytes + 1)
-        if f[0, 0] != 0 or (r1 - r0 > 1 and not (f[1:, 0] == 2).all()):
-            raise NotIndexed        # other filters: not a file of this codec
+        part = idat[offsets[k]:ends[k]]
+        if band_crc:
+            crcs[k] = zlib_ng.crc32(part)       # read just before the inflate reads the same bytes
+        try:
+            f = _inflate_band(part, need).reshape(r1 - r0, row_bytes + 1)
+            if f[0, 0] != 0 or (r1 - r0 > 1 and not (f[1:, 0] == 2).all()):
+                raise NotIndexed        # other filters: not a file of this codec
+        except (ValueError, NotIndexed):
+            if band_crc and not _idat_intact(idat, idat_stored):
+                raise _crc_error(b"IDAT") from None     # a damaged file is named as such, not as foreign
+            raise
         if whole:
             adlers[k] = zlib_ng.adler32(f)
         lo, hi = max(r0, y0), min(r1, y1)
@@ -639,8 +657,15 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
             _unfilter_band(f, lo - r0, hi - r0, x0 * bpp, x1 * bpp, out[lo - y0:hi - y0])
 
     ks = list(range(b0, b1))
-    whole = adler and b0 == 0 and b1 == nb      # every band inflated: the stream's Adler-32 can be checked
+    every = b0 == 0 and b1 == nb and nb > 0 and offsets[0] <= len(idat) - 4
+    whole = adler and every                     # every band inflated: the stream's Adler-32 can be checked
+    # the IDAT's CRC: at once for a window, else band by band as each is inflated (the bytes are then read
+    # from the cache the CRC just brought them into) and combined at the end
+    band_crc = idat_crc and every
+    if idat_crc and not band_crc and not _idat_intact(idat, idat_stored):
+        raise _crc_error(b"IDAT")
     adlers = [0] * nb
+    crcs = [0] * nb
     threads = default_threads() if threads is None else threads
     if threads > 1 and len(ks) >= MIN_BANDS_FOR_THREADS:
         with ThreadPoolExecutor(min(threads, len(ks))) as ex:
@@ -648,7 +673,13 @@ def decode_png_rows(data, y0: int = 0, y1: int | None = None, threads: int | Non
     else:
         for k in ks:
             band(k)
-    if whole and nb:
+    if band_crc:
+        crc = zlib_ng.crc32(idat[:offsets[0]], zlib_ng.crc32(b"IDAT"))
+        for k in range(nb):
+            crc = zlib_ng.crc32_combine(crc, crcs[k], ends[k] - offsets[k])
+        if zlib_ng.crc32(idat[ends[-1]:], crc) != idat_stored:
+            raise _crc_error(b"IDAT")
+    if whole:
         total = adlers[0]
         for k in range(1, nb):
             total = _adler32_combine(total, adlers[k], (min(h, (k + 1) * band_rows) - k * band_rows) * (row_bytes + 1))
