@@ -104,6 +104,54 @@ class StepRecord:
             found[str(e["task"])] = files
         return found
 
+    def released(self) -> dict[str, dict]:
+        """task key -> {relative path: [size, sha256]} of the files :meth:`release` removed from a task that
+        stays done (the last line of a key wins: a task done again after its release holds its files)."""
+        found: dict[str, dict] = {}
+        try:
+            lines = self.journal_path.read_text(encoding="utf-8", errors="replace").splitlines()
+        except FileNotFoundError:
+            return found
+        for ln in lines:
+            try:
+                e = json.loads(ln)
+            except ValueError:
+                continue
+            if not isinstance(e, dict) or "task" not in e:
+                continue
+            gone = e.get("released")
+            if isinstance(gone, dict) and all(_is_entry(v) for v in gone.values()):
+                found[str(e["task"])] = gone
+            else:
+                found.pop(str(e["task"]), None)
+        return found
+
+    def release(self, key, rels) -> int:
+        """Remove the files ``rels`` of the done task ``key`` to free their disk, the task staying done: the
+        journal keeps their sizes and SHA-256 (so what was made from them still names them by content) and
+        the task's other files. The journal line comes first, then the files go (a kill between the two
+        leaves files that a later release removes). Returns the bytes freed."""
+        files = self.entries().get(str(key))
+        if files is None:
+            raise WhugenError(f"{self.out}: task {key} is not done; only a done task's files can be released")
+        rels = [r for r in rels if r in files]
+        gone = {**self.released().get(str(key), {}), **{r: files[r] for r in rels}}
+        left = {r: v for r, v in files.items() if r not in gone}
+        if self._journal is None:
+            self._journal = open(self.journal_path, "a", encoding="utf-8")
+        self._journal.write(json.dumps({"task": str(key), "files": left, "released": gone}, sort_keys=True) + "\n")
+        self._journal.flush()
+        os.fsync(self._journal.fileno())
+        freed = 0
+        for r in rels:
+            try:
+                freed += os.stat(self.out / r).st_size
+                os.unlink(self.out / r)
+            except FileNotFoundError:
+                pass
+        self.log(f"{key} released ({len(rels)} files)")
+        return freed
+
     def damaged(self) -> set[str]:
         """Keys of journaled tasks whose files are missing or differ (size, then SHA-256) from the journal."""
         bad = set()
@@ -186,7 +234,8 @@ def content_digests(folder, rels) -> dict[str, str]:
     its manifest, where they still describe the file on disk (the same size, and not written after the
     record was: a file changed by hand since is caught by its time), hashed from the file otherwise. A
     re-render journals every frame it makes again, so a frame remade since the manifest is known by its
-    new content; a missing file is a one-line error naming it."""
+    new content; a file the journal released (:meth:`StepRecord.release`) by the content it had; any
+    other missing file is a one-line error naming it."""
     folder = Path(folder)
     known: dict[str, tuple[int, str, int]] = {}      # rel -> (size, sha256, the record's mtime_ns)
     mp = folder / MANIFEST
@@ -199,17 +248,24 @@ def content_digests(folder, rels) -> dict[str, str]:
     except (OSError, ValueError, AttributeError):
         pass
     jp = folder / JOURNAL
+    gone: dict[str, str] = {}
     if jp.is_file():
         t = jp.stat().st_mtime_ns
-        for files in StepRecord(folder, "").entries().values():
+        record = StepRecord(folder, "")
+        for files in record.entries().values():
             for rel, (size, sha) in files.items():
                 known[rel] = (size, sha, t)
+        for files in record.released().values():
+            gone.update({rel: sha for rel, (_, sha) in files.items()})
     out = {}
     for rel in rels:
         p = folder / rel
         try:
             st = p.stat()
         except OSError:
+            if rel in gone:         # released after use (a streaming run): known by the content it had
+                out[rel] = gone[rel]
+                continue
             raise WhugenError(f"{p}: missing (the set is incomplete)") from None
         k = known.get(rel)
         out[rel] = k[1] if k and k[0] == st.st_size and st.st_mtime_ns <= k[2] else file_digest(p)[1]

@@ -22,9 +22,12 @@ Results come back in completion order. The library never prints: a ``progress`` 
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import hashlib
 import multiprocessing as mp
 import os
+import pickle
 import signal
 import threading
 import time
@@ -267,7 +270,7 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
     try:
         if ex.uses_dask:
             yield from _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed, stopped)
-        elif ex.jobs <= 1 or len(tasks) <= 1:
+        elif ex.jobs <= 1 or (len(tasks) <= 1 and _KEPT_POOL is None):     # kept workers hold their contexts
             ctx = init(*init_args) if init is not None else None
             for t in tasks:
                 if stopped():
@@ -298,16 +301,75 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
         raise TaskFailures(desc, unit, failures, len(tasks))
 
 
+#: the local worker processes kept from step to step inside :func:`kept_workers` (None outside it)
+_KEPT_POOL: dict | None = None
+#: a kept worker's step contexts: token -> ctx, the most recent last (a few steps take turns in a streaming
+#: run: render, crop, stereo)
+_KEPT_CTX: dict[str, Any] = {}
+KEPT_CONTEXTS = 4
+
+
+@contextlib.contextmanager
+def kept_workers():
+    """Inside it, local processes outlive the steps that start them: each later ``run_tasks`` with the same
+    number of jobs reuses them, and a step's context (``init(*init_args)``: a loaded scene, an open set) is
+    built once per process and kept for its later calls. A streaming run (whugen.steps.stream) calls each
+    step once a block; without this every call would start its processes and load its scene again."""
+    global _KEPT_POOL
+    outer = _KEPT_POOL
+    _KEPT_POOL = {"pool": None, "jobs": None}
+    try:
+        yield
+    finally:
+        if _KEPT_POOL["pool"] is not None:
+            _KEPT_POOL["pool"].shutdown(wait=True)
+        _KEPT_POOL = outer
+
+
+def _kept_call(token: str, fn, init, init_args, task, level=None):
+    """A task on a kept worker: its step's context built on the first of its tasks this process runs."""
+    if token in _KEPT_CTX:
+        _KEPT_CTX[token] = _KEPT_CTX.pop(token)     # the most recent last
+    else:
+        while len(_KEPT_CTX) >= KEPT_CONTEXTS:
+            _KEPT_CTX.pop(next(iter(_KEPT_CTX)))
+        _KEPT_CTX[token] = init(*init_args) if init is not None else None
+    return _recorded(fn, _KEPT_CTX[token], task, level)
+
+
 def _run_local(fn, tasks, ex, init, init_args, finished, failed, stopped):
     """Local processes with at most ``jobs`` tasks in flight, so a dead worker costs only those an attempt;
     once ``stopped()`` (a full disk) nothing more is started and the tasks in flight are let end."""
     threads = max(1, cpu_count() // ex.jobs)
     pending = deque(tasks)
     attempts: dict[int, int] = {}
+    kept = _KEPT_POOL
+    if kept is not None and kept["jobs"] not in (None, ex.jobs):
+        _stop_pool(kept["pool"])
+        kept["pool"] = None
+    token = hashlib.sha256(pickle.dumps((getattr(init, "__module__", ""), getattr(init, "__qualname__", ""),
+                                         init_args))).hexdigest() if kept is not None else None
 
     def pool():
-        return ProcessPoolExecutor(max_workers=ex.jobs, mp_context=mp.get_context("spawn"),
-                                   initializer=_init_worker, initargs=(threads, init, init_args))
+        if kept is None:
+            return ProcessPoolExecutor(max_workers=ex.jobs, mp_context=mp.get_context("spawn"),
+                                       initializer=_init_worker, initargs=(threads, init, init_args))
+        if kept["pool"] is None:
+            kept["pool"] = ProcessPoolExecutor(max_workers=ex.jobs, mp_context=mp.get_context("spawn"),
+                                               initializer=_init_worker, initargs=(threads, None, ()))
+            kept["jobs"] = ex.jobs
+        return kept["pool"]
+
+    def submit(t):
+        if kept is None:
+            return p.submit(_call, fn, t, ex.png_level)
+        return p.submit(_kept_call, token, fn, init, init_args, t, ex.png_level)
+
+    def renew(old):
+        _stop_pool(old)
+        if kept is not None:
+            kept["pool"] = None
+        return pool()
 
     p = pool()
     inflight = {}
@@ -317,7 +379,7 @@ def _run_local(fn, tasks, ex, init, init_args, finished, failed, stopped):
             while pending and len(inflight) < ex.jobs and not stopped():
                 t = pending.popleft()
                 try:
-                    inflight[p.submit(_call, fn, t, ex.png_level)] = t
+                    inflight[submit(t)] = t
                 except BrokenProcessPool:     # a worker died since the last wait: not this task's fault
                     pending.appendleft(t)
                     broken = True
@@ -344,14 +406,16 @@ def _run_local(fn, tasks, ex, init, init_args, finished, failed, stopped):
                     n = attempts[id(t)] = attempts.get(id(t), 0) + 1
                     if not failed(t, BrokenProcessPool("a worker process died"), n, n >= ex.attempts):
                         pending.append(t)
-                _stop_pool(p)
-                p = pool()
+                p = renew(p)
     except BaseException:
         for f in inflight:
             f.cancel()
         _stop_pool(p)
+        if kept is not None:
+            kept["pool"] = None
         raise
-    p.shutdown(wait=True)
+    if kept is None:
+        p.shutdown(wait=True)
 
 
 def _stop_pool(p: ProcessPoolExecutor) -> None:

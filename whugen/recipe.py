@@ -14,7 +14,10 @@ sensor: {vignetting: 0.3, read_noise_dn: 2}         # a sensor model (whugen.ren
 lighting: {sun_azimuth_deg: 135, sun_elevation_deg: 45}   # sun, sky, cast shadows; none (or absent) = unlit
 check: true
 png_level: 6                                        # zlib level of every PNG (1-9); absent = fast writers
+keep: [mvs, stereo]                                 # what stays (fullsize, mvs, stereo, layers); absent = all
 ```
+Without ``fullsize`` in ``keep`` the run streams (:mod:`whugen.steps.stream`): it renders the full-size set a
+block at a time, cuts each block and removes the frames no later unit or pair needs.
 Unknown keys and wrong types are refused with the key's path in the message.
 """
 from __future__ import annotations
@@ -44,7 +47,7 @@ LOG = logging.getLogger("whugen.recipe")
 TOP_KEYS = {"seed": int, "scene": dict, "flight": dict, "render": dict, "crop": (dict, type(None)),
             "stereo": (dict, type(None)), "split": (dict, type(None)), "check": bool, "jobs": int,
             "rig": (dict, str, type(None)), "sensor": (dict, type(None)), "lighting": (dict, str, type(None)),
-            "png_level": (int, type(None))}
+            "png_level": (int, type(None)), "keep": (list, str, type(None))}
 
 
 def _type_ok(value, hint) -> bool:
@@ -111,6 +114,8 @@ class Recipe:
     jobs: int = 1
     #: the zlib level of every PNG the run writes (1-9; None: whugen's fast writers)
     png_level: int | None = None
+    #: what the run keeps (whugen.steps.stream.KEEPABLE); None: everything it makes
+    keep: tuple[str, ...] | None = None
     source: str = "<recipe>"
     #: the recipe as it was read (for manifests)
     data: dict = dataclasses.field(default_factory=dict)
@@ -126,8 +131,11 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
             names = " or ".join(t.__name__ for t in (want if isinstance(want, tuple) else (want,)))
             raise WhugenError(f"{source}: {k}: expected {names}, got {type(v).__name__} {v!r}")
     seed = data.get("seed", 0)
+    # the provenance every manifest records: what the data are made from (what a run keeps changes no byte
+    # of what it keeps, so a streamed set's manifests are a whole run's)
     r = Recipe(seed=seed, source=source, check=data.get("check", True), jobs=data.get("jobs", 1),
-               png_level=data.get("png_level"), data=json.loads(json.dumps(data)))
+               png_level=data.get("png_level"),
+               data=json.loads(json.dumps({k: v for k, v in data.items() if k != "keep"})))
     if r.png_level is not None and not 1 <= r.png_level <= 9:
         raise WhugenError(f"{source}: png_level must be 1 to 9 (zlib's levels), got {r.png_level!r}")
     scene = data.get("scene", {"synth": {}})
@@ -186,6 +194,8 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
     r.stereo = None if "stereo" in data and data["stereo"] is None else \
         build_dataclass(StereoConfig, {**(data.get("stereo") or {}), **({"split": split} if split else {})},
                         "stereo", source)
+    if data.get("keep") is not None:
+        apply_keep(r, data["keep"], f"{source}: keep")
     try:            # every setting's one-line error names the recipe it came from
         r.flight.validate()
         r.render.validate()
@@ -198,6 +208,30 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
             raise
         raise WhugenError(f"{source}: {e}") from None
     return r
+
+
+def apply_keep(r: Recipe, value, source: str) -> None:
+    """Set what ``r`` keeps (``keep:``, or ``whugen run --keep``), refused in one line where it names what
+    the recipe does not make or leaves out what it must keep; a step whose output is not kept is not run."""
+    from .steps.stream import parse_keep
+    keep = parse_keep(value, source)
+    made = {"fullsize": True, "mvs": r.crop is not None, "stereo": r.stereo is not None}
+    for k in ("mvs", "stereo"):
+        if k in keep and not made[k]:
+            raise WhugenError(f"{source}: keeps {k}, but the recipe makes none ({'crop' if k == 'mvs' else k}: null)")
+    if not any(k in keep for k in ("fullsize", "mvs", "stereo")):
+        raise WhugenError(f"{source}: keeps none of the sets (fullsize, mvs, stereo): the run would keep nothing")
+    if r.render.layers and "layers" not in keep:
+        raise WhugenError(f"{source}: render.layers asks for {', '.join(r.render.layers)}, which keep leaves out: "
+                          "add layers to keep, or drop render.layers")
+    if "fullsize" not in keep and r.flight.rig is not None:
+        raise WhugenError(f"{source}: a camera rig's run keeps its full-size set (streaming cuts WHU units and "
+                          "stereo pairs of nadir strips); add fullsize to keep")
+    if "mvs" not in keep:
+        r.crop = None
+    if "stereo" not in keep:
+        r.stereo = None
+    r.keep = keep
 
 
 def load_recipe(path) -> Recipe:
@@ -255,11 +289,17 @@ def estimate_recipe(recipe: Recipe, out, *, overwrite: bool = False, scene=None,
     else:
         bounds, ground = scene.bounds_xy, scene.ground_z_m
     plan = plan or plan_flight(recipe.flight, bounds, ground)
-    return estimate_flight(plan, recipe.render, scene, recipe.crop, recipe.stereo, out, overwrite, est)
+    return estimate_flight(plan, recipe.render, scene, recipe.crop, recipe.stereo, out, overwrite, est,
+                           streamed=streams(recipe))
+
+
+def streams(recipe: Recipe) -> bool:
+    """True when the run keeps no full-size set: it renders and cuts it block by block."""
+    return recipe.keep is not None and "fullsize" not in recipe.keep
 
 
 def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg=None, out=None,
-                    overwrite: bool = False, est=None):
+                    overwrite: bool = False, est=None, streamed: bool = False):
     """What rendering ``plan`` with ``render_settings`` and cutting it with ``crop_cfg`` and ``stereo_cfg``
     (None: no such step) will write (a :class:`whugen.disk.Estimate`, added to ``est``): measured on a probe
     of ``scene``, or without one from the bytes the built-in town's look typically takes; with ``out`` (a
@@ -289,7 +329,13 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
                                        measure=not overwrite and fsd is not None)
     if scene is None:
         basis = f"{sum(v for k, v in bpp.items() if not k.startswith('tile_')):.2f} bytes a pixel"
-    est.add("render", nbytes, f"{len(left)} of {len(plan.images)} frames, {basis}{typical}")
+    if streamed and left:           # the frames on disk at once, not the whole set
+        from .steps.stream import peak_frames
+        at_once = min(len(left), peak_frames(plan, crop_cfg, stereo_cfg))
+        est.add("render", nbytes * at_once / len(left),
+                f"at most {at_once} of {len(plan.images)} frames at once (keep: no fullsize), {basis}{typical}")
+    else:
+        est.add("render", nbytes, f"{len(left)} of {len(plan.images)} frames, {basis}{typical}")
     view = PlannedSet(plan)
 
     def later(step, folder, made):
@@ -344,7 +390,7 @@ def _say_estimate(est, out) -> None:
 
 
 def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, force=False) -> dict:
-    from .dataset.check import check, format_report
+    from .dataset.check import check
     from .steps.crop import crop
     from .steps.stereo import stereo
     from .flight import plan_flight, plot_plan
@@ -389,16 +435,19 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, 
     log(f"plan: {len(plan.images)} images in {plan.n_strips} strips")
     # render
     tiled = hasattr(sc, "tiles")
+    names = [im.name for im in plan.images]
+    picks = [names[0], names[len(names) // 2], names[-1]]
+    checks = {}
+    if streams(recipe):             # block by block: render, cut, release
+        return _run_streamed(recipe, out, sc, scene_dir, plan, executor, progress, prov, overwrite, picks,
+                             summary, t0)
     res = render_flight(scene_dir if executor.parallel or tiled else sc, plan, out / "fullsize", recipe.render,
                         executor=executor, progress=progress, scene_zmin_m=float(sc.bounds[0, 2]), provenance=prov,
                         overwrite=overwrite, scene_path=scene_dir, force=force, loaded_scene=sc,
                         probe=est.probe)
     summary["steps"]["render"] = {k: res[k] for k in ("frames", "rendered", "skipped", "seconds")}
     del sc
-    names = [im.name for im in plan.images]
-    picks = [names[0], names[len(names) // 2], names[-1]]
     contact_sheet(out / "fullsize", picks, out / "contact_sheet.png")
-    checks = {}
     if plan.rig is not None:        # a rig's frames go to the WHU-OMVS layout; stereo pairs need nadir strips
         if recipe.crop:
             from .steps.omvs import OmvsConfig, crop_omvs
@@ -428,11 +477,46 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, 
             checks["stereo"] = check(out / "stereo")
     if recipe.check:
         checks["fullsize"] = check(out / "fullsize")
-        for k, rep in checks.items():
-            log(format_report(rep))
+    return _summarise(out, summary, checks, t0)
+
+
+def _summarise(out, summary, checks, t0) -> dict:
+    from .dataset.check import format_report
+    for rep in checks.values():
+        LOG.info(format_report(rep))
     summary["checks"] = {k: rep.ok for k, rep in checks.items()}
     summary["ok"] = all(summary["checks"].values())
     summary["seconds"] = time.perf_counter() - t0
     from .formats.atomic import atomic_write_text
     atomic_write_text(out / "run_summary.json", json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _run_streamed(recipe, out, sc, scene_dir, plan, executor, progress, prov, overwrite, picks, summary, t0):
+    """The render, crop and stereo steps of a run that keeps no full-size set (whugen.steps.stream)."""
+    from .dataset.check import check
+    from .steps.stream import run_streaming
+    tiled = hasattr(sc, "tiles")
+    parallel = executor.parallel or tiled
+    res = run_streaming(scene_dir if parallel else sc, plan, out, recipe.render, recipe.crop, recipe.stereo,
+                        executor=executor, progress=progress, provenance=prov, overwrite=overwrite,
+                        scene_path=scene_dir, scene_zmin_m=float(sc.bounds[0, 2]),
+                        loaded_scene=None if parallel else sc, contact=picks, check_fullsize=recipe.check)
+    summary["steps"]["render"] = {**{k: res["render"][k] for k in ("frames", "rendered", "seconds")},
+                                  "streamed": True, "peak_frames": res["peak_frames"]}
+    cr, st = res["crop"], res["stereo"]
+    checks = {}
+    if cr is not None:
+        summary["steps"]["crop"] = {k: cr[k] for k in ("units", "cropped", "skipped", "tiles")}
+        LOG.info(f"crop: {cr['units']} units, {cr['tiles']} tiles")
+        if recipe.check:
+            checks["mvs"] = check(out / "mvs")
+    if st is not None:
+        summary["steps"]["stereo"] = {k: st[k] for k in ("pairs", "made", "skipped", "tiles", "dropped_pixels")}
+        LOG.info(f"stereo: {st['pairs']} pairs, {st['tiles']} tiles")
+        if recipe.check:
+            checks["stereo"] = check(out / "stereo")
+    if res["check"] is not None:
+        checks["fullsize"] = res["check"]
+    summary["keep"] = list(recipe.keep)
+    return _summarise(out, summary, checks, t0)

@@ -32,28 +32,32 @@ def label(img, text, scale: float = 0.7):
     return img
 
 
-def contact_sheet(fullsize_dir, names, out_png, thumb_px: int = 448) -> Path:
-    """One row per frame: the RGB image and its colour-mapped depth, side by side."""
-    root = Path(fullsize_dir)
-    rows = []
-    for nm in names:
-        rgb = read_rgb_png(root / "Images" / f"{nm}.png")
-        if (root / "Depths" / f"{nm}.exr").is_file():      # a rig's frame: float depth
-            from .formats.exr import read_exr
-            dep = read_exr(root / "Depths" / f"{nm}.exr")
-        else:
-            dep = read_depth_png(root / "Depths" / f"{nm}.png")
-        s = thumb_px / max(rgb.shape[:2])
-        size = (max(1, round(rgb.shape[1] * s)), max(1, round(rgb.shape[0] * s)))
-        a = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-        valid = dep > 0
-        lo, hi = (float(dep[valid].min()), float(dep[valid].max())) if valid.any() else (0.0, 1.0)
-        b = cv2.resize(colour_depth(dep), size, interpolation=cv2.INTER_NEAREST)
-        label(a, f"{nm} RGB")
-        label(b, f"{nm} depth {lo:.1f}-{hi:.1f} m")
-        gap = np.full((size[1], 6, 3), 255, np.uint8)
-        rows.append(np.concatenate([a, gap, b], axis=1))
+def contact_sheet(fullsize_dir, names, out_png, thumb_px: int = 448, rows=None) -> Path:
+    """One row per frame: the RGB image and its colour-mapped depth, side by side (``rows``: name -> row
+    made before, by :func:`contact_row`, for frames no longer there)."""
+    rows = [rows[nm] if rows and nm in rows else contact_row(fullsize_dir, nm, thumb_px) for nm in names]
     width = max(r.shape[1] for r in rows)
     rows = [np.pad(r, ((0, 6), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
     sheet = np.concatenate(rows, axis=0)
     return atomic_write_bytes(out_png, encode_rgb_png(sheet, str(out_png)))
+
+
+def contact_row(fullsize_dir, nm, thumb_px: int = 448) -> np.ndarray:
+    """A contact sheet's row of frame ``nm``: its RGB image and colour-mapped depth, side by side."""
+    root = Path(fullsize_dir)
+    rgb = read_rgb_png(root / "Images" / f"{nm}.png")
+    if (root / "Depths" / f"{nm}.exr").is_file():      # a rig's frame: float depth
+        from .formats.exr import read_exr
+        dep = read_exr(root / "Depths" / f"{nm}.exr")
+    else:
+        dep = read_depth_png(root / "Depths" / f"{nm}.png")
+    s = thumb_px / max(rgb.shape[:2])
+    size = (max(1, round(rgb.shape[1] * s)), max(1, round(rgb.shape[0] * s)))
+    a = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    valid = dep > 0
+    lo, hi = (float(dep[valid].min()), float(dep[valid].max())) if valid.any() else (0.0, 1.0)
+    b = cv2.resize(colour_depth(dep), size, interpolation=cv2.INTER_NEAREST)
+    label(a, f"{nm} RGB")
+    label(b, f"{nm} depth {lo:.1f}-{hi:.1f} m")
+    gap = np.full((size[1], 6, 3), 255, np.uint8)
+    return np.concatenate([a, gap, b], axis=1)

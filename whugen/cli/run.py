@@ -15,16 +15,23 @@ from .options import bars, executor, executor_options, force_opt, overwrite_opt,
 @overwrite_opt
 @force_opt
 @click.option("--dry-run", is_flag=True, help="Print what each step would write (and the free space); write nothing.")
+@click.option("--keep", default=None, metavar="LIST",
+              help="What stays, comma-separated: fullsize, mvs, stereo, layers (default: the recipe's keep:, else "
+                   "all). Without fullsize the run renders and cuts the set block by block and removes each "
+                   "frame once its units and pairs are cut: the disk holds the kept sets and two blocks.")
 @quiet_opt
-def run(recipe, output, jobs, scheduler, dask_local, overwrite, force, dry_run, quiet):
+def run(recipe, output, jobs, scheduler, dask_local, overwrite, force, dry_run, keep, quiet):
     """Run every step of a YAML recipe (scene, plan, render, crop, stereo, check), resuming.
 
     Recipes shipped with whugen (demo.yaml, whu.yaml) can be named without a path. Before any work the bytes
     each step will write are estimated and a run that cannot fit the free space is refused (--force starts
-    it anyway); --dry-run prints the estimate and stops."""
-    from ..recipe import estimate_recipe, load_recipe, run_recipe
+    it anyway); --dry-run prints the estimate and stops. --keep mvs,stereo keeps no full-size set: the disk
+    then needs the kept sets and a few blocks of frames."""
+    from ..recipe import estimate_recipe, load_recipe, parse_recipe, run_recipe
 
     rc = load_recipe(recipe)
+    if keep is not None:        # the command line's keep, over the recipe's
+        rc = parse_recipe({**rc.data, "keep": keep}, rc.source)
     if dry_run:
         est = estimate_recipe(rc, output, overwrite=overwrite)
         click.echo(f"{output}: {est.summary(output)}")

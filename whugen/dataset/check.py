@@ -373,6 +373,15 @@ def _check_orientations(rep, path: Path, cams: dict) -> None:
 def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     stems = {sub: {p.stem for p in (path / sub).glob(f"*{ext}") if not p.name.startswith(".")}
              for sub, ext in (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png"))}
+    # frames a streaming run released after use (their camera files stay, their pixels are known by the
+    # render's record): counted as there, measured only where their pixels are
+    from ..manifest import JOURNAL, StepRecord
+    gone = {k for k in StepRecord(path, "render").released() if k in stems["Cams"]} \
+        if (path / JOURNAL).is_file() else set()
+    if gone:
+        stems["Images"] |= gone
+        stems["Depths"] |= gone
+        rep.metrics["released_frames"] = len(gone)
     names = sorted(set().union(*stems.values()))
     missing = [f"{n} has no {what}" for n in names
                for sub, what in (("Images", "image"), ("Depths", "depth"), ("Cams", "camera file"))
@@ -393,7 +402,7 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     for n, cf in cams.items():
         for sub, kind in (("Images", (8, 2)), ("Depths", (16, 0))):
             p = path / sub / f"{n}.png"
-            if n not in stems[sub]:
+            if n not in stems[sub] or n in gone:
                 continue
             try:
                 w, h, bits, colour = png_header(p)
@@ -432,7 +441,7 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     if lenses is None:
         return
     def load(nm):
-        if nm not in cams:
+        if nm not in cams or nm in gone:
             return False
         if nm not in imgs:
             size = (cams[nm].camera.width, cams[nm].camera.height)
@@ -444,7 +453,7 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     ltally = lc.LayerTally()
     lay: dict = {}
     missing_layers = [f"{path / lc.LAYER_DIRS[k][0] / (n + lc.LAYER_DIRS[k][1])}" for k in layers for n in cams
-                      if not (path / lc.LAYER_DIRS[k][0] / (n + lc.LAYER_DIRS[k][1])).is_file()]
+                      if n not in gone and not (path / lc.LAYER_DIRS[k][0] / (n + lc.LAYER_DIRS[k][1])).is_file()]
     if layers:
         rep.add(f"every frame has its layers ({', '.join(layers)})", not missing_layers,
                 "; ".join(missing_layers[:3]) + (" missing" if missing_layers else ""))
@@ -460,7 +469,9 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
         return lay[nm]
 
     done = 0
-    for ref in list(pairs)[:max_pairs]:
+    refs = list(pairs)[:max_pairs] if not gone else \
+        [r for r in pairs if r not in gone and pairs[r] and pairs[r][0] not in gone][:max_pairs]
+    for ref in refs:
         src = pairs[ref][0] if pairs[ref] else None
         if src is None or not (load(ref) and load(src)):
             continue

@@ -47,11 +47,20 @@ class FullSet:
     names: list[str]
     info: dict = field(default_factory=dict)
 
+    #: a set a streaming run renders block by block (:meth:`open` with ``planned``): every planned frame is
+    #: named, rendered or not, and released ones are known by their record
+    planned: bool = False
+
     @classmethod
-    def open(cls, root, verify: bool = True) -> "FullSet":
+    def open(cls, root, verify: bool = True, planned: bool = False) -> "FullSet":
         """Open a full-size set; with ``verify`` (the default) refuse, in one line, a set that is incomplete
         (a frame without its image, depth or camera file, or a planned frame not rendered) or whose images
-        and depths do not have their camera files' sizes."""
+        and depths do not have their camera files' sizes.
+
+        ``planned``: the set of a streaming run (whugen.stream), which renders it block by block and
+        releases the frames every later step has used. Its names are the plan's; a frame not rendered yet
+        has its planned camera (as its camera file will give it); :meth:`present` says whose pixels are
+        there, and only those are verified."""
         root = Path(root)
         if not (root / "Cams").is_dir() or not (root / "Images").is_dir() or not (root / "Depths").is_dir():
             raise WhugenError(f"{root}: not a full-size set (needs Images/, Depths/ and Cams/)")
@@ -72,12 +81,60 @@ class FullSet:
             if not isinstance(info, dict):
                 raise WhugenError(f"{root / 'render.json'}: not a whugen render record")
         names = sorted(set().union(*stems.values()), key=_sort_key)
+        if planned:
+            from ..flight import FlightPlan
+            if not (root / "plan.yaml").is_file() or not info:
+                raise WhugenError(f"{root}: not a set being rendered (no plan.yaml or render.json)")
+            names = sorted(set(names) | {im.name for im in FlightPlan.load(root / "plan.yaml").images},
+                           key=_sort_key)
         if not names:
             raise WhugenError(f"{root}: no camera files in Cams/")
-        fs = cls(root, names, info)
-        if verify:
+        fs = cls(root, names, info, planned)
+        if verify and planned:
+            fs.verify_present()
+        elif verify:
             fs.verify(stems)
         return fs
+
+    # ---------------------------------------------------------------- a set being streamed
+    @cached_property
+    def _plan(self):
+        from ..flight import FlightPlan
+        return FlightPlan.load(self.root / "plan.yaml")
+
+    @cached_property
+    def released(self) -> dict[str, dict]:
+        """Frames whose pixels a streaming run removed after use: name -> {rel: [size, sha256]} (their
+        camera files stay)."""
+        from ..manifest import JOURNAL, StepRecord
+        if not (self.root / JOURNAL).is_file():
+            return {}
+        return {k: v for k, v in StepRecord(self.root, "render").released().items()
+                if (self.root / "Cams" / f"{k}.txt").is_file()}
+
+    def frame_files(self, name) -> list[Path]:
+        """The files of frame ``name`` that later steps read: camera file, image, depth, and the float depth
+        and layers where the render made them."""
+        p = [self.root / "Cams" / f"{name}.txt", self.root / "Images" / f"{name}.png",
+             self.root / "Depths" / f"{name}.png"]
+        st = self.info.get("settings", {})
+        if st.get("float_depth"):
+            p.append(self.root / "DepthsFloat" / f"{name}.exr")
+        for k in self.layers:
+            sub = {"semantic": ("Semantic", ".png"), "instance": ("Instances", ".png"),
+                   "normals": ("Normals", ".exr")}.get(k)
+            if sub:
+                p.append(self.root / sub[0] / f"{name}{sub[1]}")
+        return p
+
+    def present(self, name) -> bool:
+        """True when frame ``name``'s pixels are on disk, complete (rendered and not released)."""
+        return name not in self.released and all(q.is_file() for q in self.frame_files(name))
+
+    def verify_present(self) -> None:
+        """:meth:`verify` for a set being streamed: the frames that are there have their camera files'
+        sizes and formats."""
+        self._verify_sizes([n for n in self.names if self.present(n)])
 
     def verify(self, stems=None) -> None:
         root = self.root
@@ -96,8 +153,12 @@ class FullSet:
             raise WhugenError(f"{root}: incomplete full-size set ({len(missing)} files missing: "
                               + ", ".join(missing[:4]) + (", ..." if len(missing) > 4 else "")
                               + "); finish it with `whugen render` (it resumes) before cutting it")
+        self._verify_sizes(self.names)
+
+    def _verify_sizes(self, names) -> None:
+        root = self.root
         from ..formats.images import png_header
-        for n in self.names:
+        for n in names:
             cam = self.camera(n)
             for sub, kind in (("Images", (8, 2)), ("Depths", (16, 0))):
                 p = root / sub / f"{n}.png"
@@ -121,19 +182,42 @@ class FullSet:
         subs = [("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png")]
         subs += [(d, ext) for d, ext in (("DepthsFloat", ".exr"), ("Semantic", ".png"), ("Instances", ".png"),
                                          ("Normals", ".exr")) if (self.root / d).is_dir()]
+        gone = {rel for files in self.released.values() for rel in files} if self.planned else set()
         rels = [f"{d}/{n}{ext}" for n in self.names for d, ext in subs if (self.root / d / f"{n}{ext}").is_file()
-                or d in ("Cams", "Images", "Depths")]
+                or d in ("Cams", "Images", "Depths") or f"{d}/{n}{ext}" in gone]
         return content_digests(self.root, rels)
 
     def camfile(self, name) -> CamFile:
+        if self.planned:            # a frame rendered since the set was opened
+            if name not in self._camfile_cache:
+                self._camfile_cache[name] = read_camfile(self.root / "Cams" / f"{name}.txt")
+            return self._camfile_cache[name]
         return self._camfiles[name]
+
+    @cached_property
+    def _camfile_cache(self) -> dict[str, CamFile]:
+        return {}
 
     @cached_property
     def _camfiles(self) -> dict[str, CamFile]:
         return {n: read_camfile(self.root / "Cams" / f"{n}.txt") for n in self.names}
 
     def camera(self, name):
+        if self.planned and name not in self._camfile_cache and not (self.root / "Cams" / f"{name}.txt").is_file():
+            return self._planned_camera(name)
         return self.camfile(name).camera
+
+    def _planned_camera(self, name):
+        """A frame not rendered yet: its planned camera as its camera file will hold it (written and read
+        back, so that it is the same floats the file will give)."""
+        cache = self.__dict__.setdefault("_planned_cams", {})
+        if name not in cache:
+            from ..formats.camfile import format_camfile, parse_camfile
+            st = self.info.get("settings", {})
+            cf = CamFile(self._plan.camera(name), 1.0, 2.0, float(st.get("depth_interval_m", 0.1)),
+                         self._plan.image_index(name))
+            cache[name] = parse_camfile(format_camfile(cf), f"the plan's camera {name}", name).camera
+        return cache[name]
 
     def image(self, name, rows=None, cols=None, out=None) -> np.ndarray:
         """The RGB image (H, W, 3), or its window rows [r0, r1) x columns [c0, c1) (read band by band);
@@ -150,7 +234,10 @@ class FullSet:
 
     @cached_property
     def has_float_depth(self) -> bool:
-        """True when every frame has its float32 depth (DepthsFloat/<name>.exr, written by the render)."""
+        """True when every frame has its float32 depth (DepthsFloat/<name>.exr, written by the render; of a
+        set being streamed, when its render makes them)."""
+        if self.planned:
+            return bool(self.info.get("settings", {}).get("float_depth"))
         return all((self.root / "DepthsFloat" / f"{n}.exr").is_file() for n in self.names)
 
     def depth_float(self, name) -> np.ndarray:

@@ -33,10 +33,11 @@ from ..render.layers import layer_folders
 from ..formats.exr import write_exr
 from ..formats.images import write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
 from ..formats.lists import default_pairs, write_index, write_pairs
-from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
+from ..manifest import StepRecord, kept_report, read_json_record, step_meta
 from ..formats.png import default_threads, png_level
 from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..disk import set_bytes_per_px, step_space
+from ..dataset.streamed import block_space, source_record
 from ..settings import Int, Num, OneOf, Split, check_fields, is_number, setting, split_against
 from ..dataset.fullset import FullSet
 
@@ -216,8 +217,8 @@ LAYOUT_GROUP = 4
 _KEPT = FrameBuffers()
 
 
-def _init(root, cfg_dict, out):
-    return {"fs": FullSet.open(root, verify=False), "cfg": CropConfig(**cfg_dict), "out": Path(out)}
+def _init(root, cfg_dict, out, planned=False):
+    return {"fs": FullSet.open(root, verify=False, planned=planned), "cfg": CropConfig(**cfg_dict), "out": Path(out)}
 
 
 def _layout_task(ctx, group):
@@ -398,18 +399,23 @@ def _unit_task(ctx, job):
 
 def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progress=None,
          overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None,
-         force: bool = False) -> dict:
+         force: bool = False, partial: bool = False) -> dict:
     """Cut the full-size set at ``fullsize`` into the multi-view layout at ``out``; returns the totals.
 
     The folder remembers the settings and the full-size set it was cut from: a re-run with other ones is
     refused unless ``overwrite``. One run at a time may write into a folder. A set that cannot fit the free
-    space (:func:`estimate_crop`) is refused before any work unless ``force``."""
+    space (:func:`estimate_crop`) is refused before any work unless ``force``.
+
+    ``partial``: the full-size set is being rendered block by block (whugen.stream): do every task whose
+    frames are there, and finish the set (its lists, crop.json naming every frame by content, the
+    manifest) once every unit is cut. The totals then say ``complete`` and which frames later tasks still
+    ``pending`` need."""
     cfg = cfg or CropConfig()
     cfg.validate()
     if same_or_nested(fullsize, out):
         raise WhugenError(f"{out}: the multi-view set must not be the full-size set {fullsize} or lie inside it "
                           "(or hold it): choose another output folder")
-    fs = FullSet.open(fullsize)
+    fs = FullSet.open(fullsize, planned=partial)
     turned = [n for n in fs.names if not np.allclose(fs.camera(n).Rwc, np.eye(3), atol=1e-12)]
     if turned:      # a unit's windows are whole-pixel shifts of one another: unrotated nadir frames only
         raise WhugenError(f"{fullsize}: {len(turned)} frames are turned or tilted (e.g. {turned[0]}: a serpentine, "
@@ -424,11 +430,15 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
     check_pair_orders(fs, units, cfg)
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     executor = executor or ExecutorConfig(jobs=jobs)
-    with png_level(executor.png_level):         # the tiles measured as the tasks will write them
-        nbytes, basis = estimate_crop(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
-    space = step_space("crop", out, nbytes, basis, overwrite, force, "crop")
+    if partial:                                 # a streaming block: the run estimated its peak
+        space = block_space(out, "crop", overwrite)
+    else:
+        with png_level(executor.png_level):     # the tiles measured as the tasks will write them
+            nbytes, basis = estimate_crop(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
+        space = step_space("crop", out, nbytes, basis, overwrite, force, "crop")
     with step_folder(out, "crop", "crop", overwrite) as out:
-        return _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space)
+        return _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space,
+                            partial)
 
 
 def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:
@@ -449,12 +459,11 @@ def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:
                           f"split's first unit; use --pairs default")
 
 
-def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space=None):
+def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space=None,
+                 partial=False):
     settings_file = out / "crop.json"
-    doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity(),
-           "source_files": fs.source_files}
     old = None if overwrite else read_json_record(settings_file, "crop")
-    refuse_changed(out, old, doc, {"settings": "settings", "source_sha256": "full-size set"}, "crop")
+    doc = source_record(fs, settings, old, "crop", out, partial)
     sweep_temporaries(out)
     record = StepRecord(out, "crop", step_meta(settings, fs.info.get("scene_meta", {}).get("seed"), provenance))
     if overwrite:
@@ -468,7 +477,7 @@ def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance,
     def kept(kind, name):           # the journal key of reports/<kind>/ is the kind without its plural s
         return kept_report(out, kind, kind[:-1], name, damaged, overwrite)
 
-    common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out)), progress=progress,
+    common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out), fs.planned), progress=progress,
                   record=record, space=space)
     by_name = {u.name: u for u in units}
     users: dict[str, list] = {}                     # frame -> [(unit, view)] of every unit
@@ -480,17 +489,23 @@ def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance,
     run_frames = [nm for nm in fs.names if nm in users and frames[nm] is None]
     todo_units = [u for u in units if reports[u.name] is None
                   or any(frames[nm] is None for nm in u.views)]
+    # a set being streamed: only what the frames on disk allow (a frame needs every unit that uses it laid
+    # out; a unit its frames cut, and their pixels for the visibility layer)
+    there = {n for n in fs.names if fs.present(n)} if partial else set(fs.names)
+    visible = "visibility" in fs.layers
     try:
         # 1. layouts of the units whose frames or reports are to be made
         involved = {un for nm in run_frames for un, _ in users[nm]} | {u.name for u in todo_units}
         layouts = {un: kept("layouts", un) for un in sorted(involved)}
-        need = [asdict(by_name[un]) for un in sorted(involved) if layouts[un] is None]
+        need = [asdict(by_name[un]) for un in sorted(involved) if layouts[un] is None
+                and by_name[un].views[1] in there]
         groups = [need[i:i + LAYOUT_GROUP] for i in range(0, len(need), LAYOUT_GROUP)]
         for _, lays in run_tasks(_layout_task, groups, desc="crop: layout", unit="group",
                                  key=lambda g: "layout " + " ".join(u["name"] for u in g), **common):
             for lay in lays:
                 layouts[lay["unit"]] = lay
         # 2. frames, each read once for every (unit, view) that uses it
+        run_frames = [nm for nm in run_frames if nm in there and all(layouts[un] for un, _ in users[nm])]
         need = [{"frame": nm, "uses": [{"unit": un, "view": v, "split": by_name[un].split,
                                         "tiles": layouts[un]["tiles"]} for un, v in users[nm]]}
                 for nm in run_frames]
@@ -498,16 +513,33 @@ def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance,
                                 key=lambda j: f"frame {j['frame']}", **common):
             frames[rep["frame"]] = rep
         # 3. unit reports
+        ready = [u for u in todo_units if all(frames[nm] is not None for nm in u.views)
+                 and (not visible or all(nm in there for nm in u.views))]
         need = [{"unit": asdict(u), "layout": layouts[u.name], "frames": [frames[nm] for nm in u.views]}
-                for u in todo_units]
+                for u in ready]
         for _, rep in run_tasks(_unit_task, need, desc="crop: units", unit="unit",
                                 key=lambda j: f"unit {j['unit']['name']}", **common):
             reports[rep["unit"]] = rep
+        pending = set()
+        for u in units:
+            if layouts.get(u.name) is None and reports[u.name] is None:
+                pending.add(u.views[1])
+            if reports[u.name] is None and visible:
+                pending.update(u.views)
+        pending |= {nm for nm in users if frames[nm] is None}
+        if pending:                 # streaming, and frames still to come: the set is not finished yet
+            record.log(f"{sum(r is not None for r in reports.values())} of {len(units)} units cut; "
+                       f"{len(pending)} frames still needed")
+            return {"complete": False, "pending": pending, "units": len(units),
+                    "cropped": len(ready), "skipped": 0}
+        if partial:                 # the last block: the record names every frame by content, as a full run's
+            doc = source_record(fs, settings, read_json_record(settings_file, "crop"), "crop", out, True)
+            atomic_write_text(settings_file, json.dumps(doc, indent=1) + "\n")
         totals = _crop_lists(out, cfg, units, reports)
         record.finalise()
     finally:
         record.close()
-    totals.update(cropped=len(todo_units), skipped=len(units) - len(todo_units))
+    totals.update(cropped=len(todo_units), skipped=len(units) - len(todo_units), complete=True, pending=set())
     return totals
 
 

@@ -39,7 +39,7 @@ from ..formats.png import default_threads, png_level
 from ..render import RENDERERS
 from ..render.filtering import FILTERS
 from ..render.layers import LAYER_FILES, layer_folders, parse_layers
-from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
+from ..manifest import JOURNAL, StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 from ..disk import Estimate, Space, check_writable, folder_bytes
 from ..settings import Flag, Int, Ints, Num, OneOf, check_fields, setting
@@ -380,8 +380,38 @@ def frames_left(out, plan: FlightPlan, settings: RenderSettings, overwrite: bool
     if overwrite or not Path(out).is_dir():
         return names
     rig, lens = plan.rig is not None, settings.lens == "distorted"
-    return [n for n in names if not frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth),
-                                                   lens)]
+    gone = released_frames(out)
+    return [n for n in names if n not in gone and
+            not frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth), lens)]
+
+
+def released_frames(out) -> dict[str, dict]:
+    """Frames of the full-size set at ``out`` whose pixels a streaming run removed once every later step had
+    used them (:func:`release_frames`): name -> {relative path: [size, sha256]} of the removed files. Their
+    camera files stay; they count as rendered."""
+    out = Path(out)
+    if not (out / JOURNAL).is_file():
+        return {}
+    return {k: v for k, v in StepRecord(out, "render").released().items() if (out / "Cams" / f"{k}.txt").is_file()}
+
+
+def release_frames(out, names) -> int:
+    """Remove the pixels of the rendered frames ``names`` of ``out`` (images, depths, float depths, layers;
+    the camera files stay), their sizes and SHA-256 kept in the render's journal: what a streaming run does
+    with frames no later step needs. Returns the bytes freed."""
+    out = Path(out)
+    record = StepRecord(out, "render")
+    done = record.entries()
+    freed = 0
+    try:
+        for n in names:
+            files = done.get(n)
+            if files is None:
+                raise WhugenError(f"{out}: frame {n} is not rendered; only rendered frames are released")
+            freed += record.release(n, [r for r in files if not r.startswith("Cams/")])
+    finally:
+        record.close()
+    return freed
 
 
 def probe_bytes(scene, plan: FlightPlan, settings: RenderSettings, tile=(768, 384)) -> dict[str, float]:
@@ -608,7 +638,8 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
                   progress=None, overwrite: bool = False, scene_zmin_m: float | None = None,
                   scene_meta: dict | None = None, executor: ExecutorConfig | None = None,
                   provenance: dict | None = None, scene_id: str | None = None, scene_path=None,
-                  force: bool = False, loaded_scene=None, probe: dict | None = None) -> dict:
+                  force: bool = False, loaded_scene=None, probe: dict | None = None,
+                  only: list[str] | None = None) -> dict:
     """Render every planned camera into the full-size set at ``out``; returns a summary.
 
     ``scene`` is a Scene or the path of a scene folder (needed for jobs > 1: workers load it themselves),
@@ -623,6 +654,10 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     ``loaded_scene`` where the caller has the scene open, or a ``probe`` it made) and a run that cannot fit
     the free space is refused unless ``force``; as the first frames land their bytes refine it
     (:class:`whugen.disk.Space`).
+
+    ``only`` (a streaming run's block: :mod:`whugen.stream`) renders just those of the plan's frames that are
+    not complete, released ones again included (each must come out as the bytes it was released with);
+    the estimate is then the caller's, and the manifest is written by the call that completes the set.
     """
     settings = settings or RenderSettings()
     settings.validate()
@@ -639,12 +674,18 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
         check_depth_range(plan, scene_zmin_m)
     resolve_settings(settings, plan, scene_meta if scene_meta is not None else
                      getattr(scene, "meta", None) or _scene_meta(scene))
-    with png_level(executor.png_level):         # the probe encodes as the tasks will
-        space = _fits(loaded_scene if loaded_scene is not None else scene, plan, settings, Path(out), overwrite,
-                      force, probe)
+    if only is not None:                        # a streaming block: the run estimated its peak
+        from ..formats.atomic import check_folder_kind
+        check_folder_kind(Path(out), "render", overwrite)
+        check_writable(Path(out))
+        space = Space(Path(out), None, True)
+    else:
+        with png_level(executor.png_level):     # the probe encodes as the tasks will
+            space = _fits(loaded_scene if loaded_scene is not None else scene, plan, settings, Path(out),
+                          overwrite, force, probe)
     with step_folder(out, "render", "render", overwrite) as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
-                              scene_id or scene_identity(scene), progress, scene_path, space)
+                              scene_id or scene_identity(scene), progress, scene_path, space, only)
 
 
 def _fits(scene, plan, settings, out: Path, overwrite: bool, force: bool, probe) -> Space:
@@ -664,7 +705,7 @@ def _fits(scene, plan, settings, out: Path, overwrite: bool, force: bool, probe)
 
 
 def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress,
-                   scene_path=None, space=None):
+                   scene_path=None, space=None, only=None):
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
     if settings_d.get("lens") == "pinhole":
         settings_d.pop("lens")
@@ -702,7 +743,11 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     damaged = set() if overwrite else record.damaged()
     left = set(frames_left(out, plan, settings, overwrite))
+    gone = {} if overwrite else released_frames(out)
     todo = [n for n in names if n in left or n in damaged]
+    if only is not None:
+        want = set(only)
+        todo = [n for n in names if n in want and (n in left or n in damaged or n in gone)]
     todo = shadow_run_order(plan, todo, settings.lighting)
     t0 = time.perf_counter()
     results = []
@@ -712,7 +757,16 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
                               init_args=(scene_ref, plan.to_dict(), str(out), asdict(settings)),
                               desc="render", unit="frame", progress=progress, record=record, space=space):
             results.append(r)
-        record.finalise()
+        again = {n: gone[n] for n in todo if n in gone}
+        if again:                   # released frames made again: the bytes the later steps were cut from
+            made = record.entries()
+            differ = [n for n, files in again.items() if any(made.get(n, {}).get(r) != v for r, v in files.items())]
+            if differ:
+                raise WhugenError(f"{out}: frames {', '.join(differ[:3])} rendered again differ from the ones their "
+                                  "units and pairs were cut from (another whugen or machine?): run again with "
+                                  "--overwrite")
+        if only is None or (not frames_left(out, plan, settings) and not record.damaged()):
+            record.finalise()
     finally:
         record.close()
     elapsed = time.perf_counter() - t0

@@ -48,13 +48,14 @@ from ..formats.exr import write_exr
 from ..formats.images import (DEPTH_SCALE, depth_u16_to_m, encode_x64_png, write_grey8_png, write_rgb16_png,
                               write_rgb_png, write_u16_png)
 from ..render.layers import layer_folders
-from ..manifest import StepRecord, kept_report, read_json_record, refuse_changed, step_meta
+from ..manifest import StepRecord, kept_report, read_json_record, step_meta
 from ..formats.png import default_threads, png_level
 from ..flight import MAX_SIDE_PX
 from ..parallel import ExecutorConfig, run_tasks, thread_map
 from ..disk import set_bytes_per_px, step_space
 from ..settings import Flag, Int, Num, OneOf, Split, check_fields, setting, split_against
 from ..dataset.fullset import FullSet
+from ..dataset.streamed import block_space, source_record
 
 #: arrays kept from one pair (or frame) to the next, per thread
 _KEPT = FrameBuffers()
@@ -188,9 +189,9 @@ def estimate_stereo(fs, cfg: StereoConfig, bpp: dict[str, float]) -> tuple[float
 #   frame F   frame F's RGB read once: its Left tiles (of the pair it starts) and its Right tiles (of the
 #             pair it ends) -> reports/frames/F.json
 #   report L  reports/pairs/L.json, written last: a pair with a report is complete
-def _init(root, cfg_dict, out, splits):
-    return {"fs": FullSet.open(root, verify=False), "cfg": StereoConfig(**cfg_dict), "out": Path(out),
-            "splits": splits}
+def _init(root, cfg_dict, out, splits, planned=False):
+    return {"fs": FullSet.open(root, verify=False, planned=planned), "cfg": StereoConfig(**cfg_dict),
+            "out": Path(out), "splits": splits}
 
 
 def _disparity_from_u16(dep, f_px, baseline_m, out):
@@ -506,18 +507,22 @@ def pair_split(fs: FullSet, left_n: str, cfg: StereoConfig) -> str:
 
 def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, progress=None,
            overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None,
-           force: bool = False) -> dict:
+           force: bool = False, partial: bool = False) -> dict:
     """Make the stereo set at ``out`` from the full-size set at ``fullsize``; returns the totals.
 
     The folder remembers the settings and the full-size set it was made from (another is refused unless
     ``overwrite``); one run at a time may write into it. A set that cannot fit the free space
-    (:func:`estimate_stereo`) is refused before any work unless ``force``."""
+    (:func:`estimate_stereo`) is refused before any work unless ``force``.
+
+    ``partial``: the full-size set is being rendered block by block, as :func:`whugen.steps.crop.crop`
+    takes it: every task whose frames are there, the set finished once every pair is made; the totals say
+    ``complete`` and which frames are still ``pending``."""
     cfg = cfg or StereoConfig()
     cfg.validate()
     if same_or_nested(fullsize, out):
         raise WhugenError(f"{out}: the stereo set must not be the full-size set {fullsize} or lie inside it "
                           "(or hold it): choose another output folder")
-    fs = FullSet.open(fullsize)
+    fs = FullSet.open(fullsize, planned=partial)
     split_against(cfg.split, [r["id"] for r in fs.regions])
     units, small = plan_units(fs, cfg)
     if not units:
@@ -533,21 +538,22 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
             settings.pop(k)
     splits = {u["unit"]: pair_split(fs, u["left"], cfg) for u in units}
     executor = executor or ExecutorConfig(jobs=jobs)
-    with png_level(executor.png_level):         # the tiles measured as the tasks will write them
-        nbytes, basis = estimate_stereo(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
-    space = step_space("stereo", out, nbytes, basis, overwrite, force, "stereo")
+    if partial:                                 # a streaming block: the run estimated its peak
+        space = block_space(out, "stereo", overwrite)
+    else:
+        with png_level(executor.png_level):     # the tiles measured as the tasks will write them
+            nbytes, basis = estimate_stereo(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
+        space = step_space("stereo", out, nbytes, basis, overwrite, force, "stereo")
     with step_folder(out, "stereo", "stereo", overwrite) as out:
         return _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance,
-                              progress, space)
+                              progress, space, partial)
 
 
 def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance, progress,
-                   space=None):
+                   space=None, partial=False):
     sfile = out / "stereo.json"
-    doc = {"fullsize": str(fs.root), "settings": settings, "source_sha256": fs.identity(),
-           "source_files": fs.source_files}
     old = None if overwrite else read_json_record(sfile, "stereo")
-    refuse_changed(out, old, doc, {"settings": "settings", "source_sha256": "full-size set"}, "stereo")
+    doc = source_record(fs, settings, old, "stereo", out, partial)
     sweep_temporaries(out)
     record = StepRecord(out, "stereo", step_meta(settings, fs.info.get("scene_meta", {}).get("seed"), provenance))
     if overwrite:
@@ -565,35 +571,63 @@ def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overw
     def kept(kind, key, name):
         return kept_report(out, kind, key, name, damaged, overwrite)
 
-    common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings_of(cfg), str(out), splits),
+    common = dict(executor=executor, init=_init,
+                  init_args=(str(fs.root), settings_of(cfg), str(out), splits, fs.planned),
                   progress=progress, record=record, space=space)
     left_of = {a: b for a, b in pairs}
     right_of = {b: a for a, b in pairs}
     disp = {a: kept("disparity", "pair", a) for a, _ in pairs}
     frames = {nm: kept("frames", "frame", nm) for nm in fs.names if nm in left_of or nm in right_of}
     reports = {u["unit"]: kept("pairs", "report", u["unit"]) for u in units}
+    # a set being streamed: only what the frames on disk allow (a pair needs its left depth, and its right
+    # one for the visibility layer; a frame both its pairs' disparities; a rectified pair both frames)
+    there = {n for n in fs.names if fs.present(n)} if partial else set(fs.names)
+    visible = "visibility" in fs.layers
+
+    def can_pair(a, b):
+        return a in there and (b in there or not visible)
+
     try:
-        run_pairs = [(a, b) for a, b in pairs if disp[a] is None]
+        run_pairs = [(a, b) for a, b in pairs if disp[a] is None and can_pair(a, b)]
         for _, rep in run_tasks(_pair_task, run_pairs, desc="stereo: disparity", unit="pair",
                                 key=lambda ab: f"pair {ab[0]}", **common):
             disp[rep["unit"]] = rep
         redone = {a for a, _ in run_pairs}
-        run_frames = [nm for nm in frames if frames[nm] is None or left_of.get(nm) and nm in redone
-                      or nm in right_of and right_of[nm] in redone]
+        run_frames = [nm for nm in frames if (frames[nm] is None or left_of.get(nm) and nm in redone
+                                              or nm in right_of and right_of[nm] in redone)
+                      and nm in there and (nm not in left_of or disp[nm] is not None)
+                      and (nm not in right_of or disp[right_of[nm]] is not None)]
         need = [{"frame": nm, "as_left": disp[nm] if nm in left_of else None,
                  "as_right": disp[right_of[nm]] if nm in right_of else None} for nm in run_frames]
         for _, rep in run_tasks(_frame_task, need, desc="stereo: frames", unit="frame",
                                 key=lambda j: f"frame {j['frame']}", **common):
             frames[rep["frame"]] = rep
         again = set(run_frames)
-        need = [disp[a] for a, b in pairs if reports[a] is None or a in redone or a in again or b in again]
+        need = [disp[a] for a, b in pairs if (reports[a] is None or a in redone or a in again or b in again)
+                and disp[a] is not None and frames[a] is not None and frames[b] is not None]
         for _, rep in run_tasks(_report_task, need, desc="stereo: reports", unit="pair",
                                 key=lambda r: f"report {r['unit']}", **common):
             reports[rep["unit"]] = rep
-        run_rect = [u for u in rectified if reports[u["unit"]] is None]
+        run_rect = [u for u in rectified if reports[u["unit"]] is None and u["left"] in there
+                    and u["right"] in there]
         for _, rep in run_tasks(_rect_task, run_rect, desc="stereo: rectified pairs", unit="pair",
                                 key=lambda u: f"report {u['unit']}", **common):
             reports[rep["unit"]] = rep
+        pending = {nm for nm in frames if frames[nm] is None}
+        for a, b in pairs:
+            if disp[a] is None:
+                pending |= {a, b} if visible else {a}
+        for u in rectified:
+            if reports[u["unit"]] is None:
+                pending |= {u["left"], u["right"]}
+        if pending:                 # streaming, and frames still to come: the set is not finished yet
+            record.log(f"{sum(r is not None for r in reports.values())} of {len(units)} pairs made; "
+                       f"{len(pending)} frames still needed")
+            return {"complete": False, "pending": pending, "pairs": len(units),
+                    "made": len(run_pairs) + len(run_rect), "skipped": 0}
+        if partial:                 # the last block: the record names every frame by content, as a full run's
+            doc = source_record(fs, settings, read_json_record(sfile, "stereo"), "stereo", out, True)
+            atomic_write_text(sfile, json.dumps(doc, indent=1) + "\n")
         totals = _stereo_lists(out, [u["unit"] for u in units], splits, reports, small)
         if totals["tiles"] == 0:
             raise WhugenError(f"{out}: none of the {len(units)} pairs gave a {cfg.tile_w} x {cfg.tile_h} tile whose "
@@ -601,7 +635,8 @@ def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overw
         record.finalise()
     finally:
         record.close()
-    totals.update(made=len(run_pairs) + len(run_rect), skipped=len(units) - len(run_pairs) - len(run_rect))
+    totals.update(made=len(run_pairs) + len(run_rect), skipped=len(units) - len(run_pairs) - len(run_rect),
+                  complete=True, pending=set())
     return totals
 
 

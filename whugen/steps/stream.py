@@ -1,0 +1,200 @@
+"""A run that keeps only what it is asked to (a recipe's ``keep:``): the full-size set rendered block by
+block, each block cut into units and pairs as soon as its frames allow, and the frames no later unit or
+pair needs released, so the disk holds the kept sets and a few blocks of frames, never the whole set.
+
+The sweep goes across the strips, one along-track position at a time (a block is one frame of every
+strip): a five-view unit needs its strip neighbours and the nearest frame of the strips either side, a
+stereo pair two neighbours of a strip, so a frame can go once the block after it is cut. What each step
+still needs comes from the step itself (``partial`` cuts: :func:`whugen.steps.crop.crop`,
+:func:`whugen.steps.stereo.stereo`), so a resume after a kill, or a damaged tile that must be cut again
+from a frame already released, renders exactly the frames still wanted (a released frame rendered again
+must give the bytes it was released with). The units and pairs are byte for byte those of a run that
+keeps the full-size set; the set's own record (its render journal) keeps the size and SHA-256 of every
+released file, so the cuts still name their source by content.
+"""
+from __future__ import annotations
+
+import logging
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .. import WhugenError
+from ..dataset.fullset import FullSet
+from ..formats.atomic import atomic_write_bytes
+from ..formats.images import encode_rgb_png, read_rgb_png
+from ..parallel import kept_workers
+from .crop import crop
+from .render import release_frames, released_frames, render_flight
+from .stereo import stereo
+
+LOG = logging.getLogger("whugen.stream")
+
+#: what a recipe's ``keep:`` may name
+KEEPABLE = ("fullsize", "mvs", "stereo", "layers")
+#: the contact sheet's rows of frames released before the sheet is drawn
+ROWS_DIR = ".contact_rows"
+
+
+def sweep_blocks(plan) -> list[list[str]]:
+    """The plan's frames in blocks, in the order a streaming run renders them: one frame of every strip at
+    a time, sorted by the position along the strips (so frames that one unit or pair uses are near each
+    other in the sweep whatever the strips' direction)."""
+    cams = {im.name: plan.camera(im) for im in plan.images}
+    strips: dict[int, list] = {}
+    for im in plan.images:
+        strips.setdefault(im.strip, []).append(im)
+    first = max(strips.values(), key=len)
+    d = cams[first[-1].name].C_world[:2] - cams[first[0].name].C_world[:2]
+    if not np.linalg.norm(d) > 0:
+        d = np.array([1.0, 0.0])
+    d = d / np.linalg.norm(d)
+    order = sorted(plan.images, key=lambda im: (float(cams[im.name].C_world[:2] @ d), im.strip, im.index))
+    n = max(1, len(strips))
+    return [[im.name for im in order[i:i + n]] for i in range(0, len(order), n)]
+
+
+def peak_frames(plan, crop_cfg, stereo_cfg) -> int:
+    """The most full-size frames a streaming run of ``plan`` holds at once (what its estimate counts): the
+    block being cut and the one before it, whose frames the block's units and pairs still read."""
+    blocks = sweep_blocks(plan)
+    return min(len(plan.images), 2 * max(len(b) for b in blocks) + (len(blocks[0]) if crop_cfg else 0))
+
+
+def run_streaming(scene_ref, plan, out: Path, settings, crop_cfg, stereo_cfg, *, executor, progress=None,
+                  provenance=None, overwrite=False, scene_path=None, scene_zmin_m=None, loaded_scene=None,
+                  contact=(), check_fullsize=True) -> dict:
+    """Render ``plan`` into ``out/fullsize`` block by block, cut each block into ``out/mvs`` (``crop_cfg``)
+    and ``out/stereo`` (``stereo_cfg``) as far as its frames allow, and release the frames no later task
+    needs. Returns the render, crop and stereo totals and the full-size set's check report (before its last
+    frames go); the frames named in ``contact`` get their contact sheet rows before they are released."""
+    fsd = out / "fullsize"
+    blocks = sweep_blocks(plan)
+    rows_dir = out / ROWS_DIR
+    rows_dir.mkdir(parents=True, exist_ok=True)
+    rendered = {"rendered": 0, "seconds": 0.0}
+
+    def render(names):
+        r = render_flight(scene_ref, plan, fsd, settings, executor=executor, progress=progress,
+                          scene_zmin_m=scene_zmin_m, provenance=provenance, overwrite=overwrite and not rendered["calls"],
+                          scene_path=scene_path, loaded_scene=loaded_scene, only=list(names))
+        rendered["calls"] += 1
+        rendered["rendered"] += r["rendered"]
+        rendered["seconds"] += r["seconds"]
+        return r
+
+    def cut():
+        first = not rendered["cuts"]
+        rendered["cuts"] += 1
+        pending = set()
+        if crop_cfg is not None:
+            cut.crop = crop(fsd, out / "mvs", crop_cfg, executor=executor, progress=progress,
+                            provenance=provenance, overwrite=overwrite and first, partial=True)
+            pending |= cut.crop["pending"]
+        if stereo_cfg is not None:
+            cut.stereo = stereo(fsd, out / "stereo", stereo_cfg, executor=executor, progress=progress,
+                                provenance=provenance, overwrite=overwrite and first, partial=True)
+            pending |= cut.stereo["pending"]
+        return pending
+
+    cut.crop = cut.stereo = None
+
+    rendered.update(calls=0, cuts=0)
+    with kept_workers():            # one set of processes (and one scene load each) for every block
+        return _sweep(blocks, render, cut, plan, out, fsd, rows_dir, settings, contact, check_fullsize, rendered)
+
+
+def _sweep(blocks, render, cut, plan, out, fsd, rows_dir, settings, contact, check_fullsize, rendered):
+    from ..dataset.check import check
+    from ..report import contact_row, contact_sheet
+    rep = None
+    peak = 0
+    # the full-size set is checked at the end on its last block's frames, each against its first source
+    # (viewpair.txt): those sources are held until then
+    hold = _first_sources(plan, blocks[-1], settings.n_views) if check_fullsize else set()
+    for i, block in enumerate(blocks):
+        render(block)
+        pending = cut()
+        gone = released_frames(fsd)
+        again = sorted(n for n in pending if n in gone)
+        tries = 0
+        while again:                # a cut wants a frame released before (a damaged tile, a resume): again
+            tries += 1
+            if tries > 2:
+                raise WhugenError(f"{fsd}: frames {', '.join(again[:3])} were rendered again but the cuts still want "
+                                  "them: run again with --overwrite")
+            LOG.info(f"stream: {len(again)} released frames are needed again ({', '.join(again[:3])}"
+                     f"{', ...' if len(again) > 3 else ''}): rendering them again")
+            render(again)
+            pending = cut()
+            gone = released_frames(fsd)
+            again = sorted(n for n in pending if n in gone)
+        fs = FullSet.open(fsd, verify=False, planned=True)
+        there = [n for n in fs.names if fs.present(n)]
+        peak = max(peak, len(there))
+        last = i == len(blocks) - 1
+        if last and pending:
+            raise WhugenError(f"{out}: every frame is rendered, but {len(pending)} frames are still wanted by the "
+                              f"cuts ({', '.join(sorted(pending)[:3])}): a bug; run again with --overwrite")
+        if last and check_fullsize:         # the set's check, on the frames still there
+            rep = check(fsd)
+        go = [n for n in there if n not in pending and (last or n not in hold)]
+        for n in go:
+            if n in contact and not (rows_dir / f"{n}.png").is_file():
+                atomic_write_bytes(rows_dir / f"{n}.png", encode_rgb_png(contact_row(fsd, n)))
+        if go:
+            freed = release_frames(fsd, go)
+            LOG.info(f"stream: block {i + 1} of {len(blocks)}: {len(go)} frames released "
+                     f"({freed / 1e6:.0f} MB), {len(there) - len(go)} kept for the next block")
+    _rewrite_manifest(fsd)
+    rows = {n: read_rgb_png(rows_dir / f"{n}.png") for n in contact if (rows_dir / f"{n}.png").is_file()}
+    if contact and len(rows) == len(contact):
+        contact_sheet(fsd, list(contact), out / "contact_sheet.png", rows=rows)
+    shutil.rmtree(rows_dir, ignore_errors=True)
+    return {"render": {"frames": len(plan.images), **rendered}, "crop": cut.crop, "stereo": cut.stereo,
+            "check": rep, "peak_frames": peak}
+
+
+def _first_sources(plan, names, n_views: int = 5) -> set[str]:
+    """The first source view (as viewpair.txt lists it) of each of the frames ``names``."""
+    k = min(n_views, len(plan.images))
+    out = set()
+    for n in names:
+        srcs = plan.view_selection(n, k - 1)
+        if srcs:
+            out.add(srcs[0][0])
+    return out
+
+
+def _rewrite_manifest(fsd: Path) -> None:
+    """The full-size set's manifest once its frames are released: the files still there, and the released
+    ones (size, SHA-256) under ``released``, so that `whugen check --manifest` knows what went and why."""
+    import json
+
+    from ..formats.atomic import atomic_write_text
+    from ..manifest import MANIFEST, StepRecord
+    p = fsd / MANIFEST
+    if not p.is_file():
+        return
+    doc = json.loads(p.read_text())
+    gone = {rel: {"size": v[0], "sha256": v[1]} for files in StepRecord(fsd, "render").released().values()
+            for rel, v in files.items()}
+    doc["files"] = {rel: e for rel, e in doc.get("files", {}).items() if (fsd / rel).is_file()}
+    doc["released"] = dict(sorted(gone.items()))
+    atomic_write_text(p, json.dumps(doc, indent=1, sort_keys=True) + "\n")
+
+
+def parse_keep(value, source: str = "--keep") -> tuple[str, ...]:
+    """``keep:`` (a list, or a comma-separated string) as a tuple of KEEPABLE names; one-line errors."""
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    if not isinstance(value, (list, tuple)) or not value or not all(isinstance(v, str) for v in value):
+        raise WhugenError(f"{source}: expected a list of {', '.join(KEEPABLE)}, got {value!r}")
+    bad = [v for v in value if v not in KEEPABLE]
+    if bad:
+        raise WhugenError(f"{source}: {bad[0]!r} is not something a run keeps (one of {', '.join(KEEPABLE)})")
+    return tuple(dict.fromkeys(value))
+
+
+__all__ = ["KEEPABLE", "parse_keep", "peak_frames", "run_streaming", "sweep_blocks"]
