@@ -171,14 +171,16 @@ _DASK_CTX: dict[str, Any] = {}
 _DASK_LOCK = threading.Lock()
 
 
-def _dask_call(token: str, fn, init, init_args, threads, task, level=None):
+def _dask_call(token: str, fn, init, init_args, threads, task, level=None, keep: int = 1):
     """A task on a Dask worker; the step's context is built once per worker process (whatever its number
     of threads: the first thread builds it, the others wait) and kept for the step's later tasks."""
     _set_threads(threads)           # numba's thread count is per calling thread
     with _DASK_LOCK:
-        if token not in _DASK_CTX:
-            for old in [k for k in _DASK_CTX if k != token]:
-                _DASK_CTX.pop(old)      # an earlier step's context (its tasks are all done)
+        if token in _DASK_CTX:
+            _DASK_CTX[token] = _DASK_CTX.pop(token)     # the most recent last
+        else:
+            while len(_DASK_CTX) >= keep:               # the steps least recently run here go (``keep``: 1,
+                _DASK_CTX.pop(next(iter(_DASK_CTX)))    # or a few for a streaming run, whose steps take turns)
             _DASK_CTX[token] = init(*init_args) if init is not None else None
         ctx = _DASK_CTX[token]
     return _recorded(fn, ctx, task, level)
@@ -326,6 +328,12 @@ def kept_workers():
         _KEPT_POOL = outer
 
 
+def _context_token(init, init_args) -> str:
+    """A step's context by content: the same init and arguments give the same token."""
+    return hashlib.sha256(pickle.dumps((getattr(init, "__module__", ""), getattr(init, "__qualname__", ""),
+                                        init_args))).hexdigest()
+
+
 def _kept_call(token: str, fn, init, init_args, task, level=None):
     """A task on a kept worker: its step's context built on the first of its tasks this process runs."""
     if token in _KEPT_CTX:
@@ -347,8 +355,7 @@ def _run_local(fn, tasks, ex, init, init_args, finished, failed, stopped):
     if kept is not None and kept["jobs"] not in (None, ex.jobs):
         _stop_pool(kept["pool"])
         kept["pool"] = None
-    token = hashlib.sha256(pickle.dumps((getattr(init, "__module__", ""), getattr(init, "__qualname__", ""),
-                                         init_args))).hexdigest() if kept is not None else None
+    token = _context_token(init, init_args) if kept is not None else None
 
     def pool():
         if kept is None:
@@ -451,8 +458,10 @@ def dask_client(ex: ExecutorConfig):
             msg = str(e).splitlines()[0] if str(e) else type(e).__name__
             raise WhugenError(f"cannot reach the Dask scheduler at {ex.scheduler!r}: {msg} "
                               "(expected an address like tcp://host:8786)") from None
-    cluster = LocalCluster(n_workers=ex.dask_local, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.CRITICAL)     # whugen reports failed tasks itself
+    # the scheduler's HTTP server on a free port (its default, 8787, may be another cluster's: distributed
+    # then warns on stderr); whugen reports failed tasks itself
+    cluster = LocalCluster(n_workers=ex.dask_local, threads_per_worker=1, processes=True, dashboard_address=":0",
+                           silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
 
@@ -461,12 +470,15 @@ def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed, stopped):
     try:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (ex.dask_local or 1))
         threads = max(1, cpu_count() // n_workers) if ex.dask_local else None
-        token = uuid.uuid4().hex
+        run = uuid.uuid4().hex
+        # a streaming run's steps come back block after block: their contexts are kept on the workers
+        token = _context_token(init, init_args) if _KEPT_POOL is not None else run
         futs = {}
 
         def submit(i, t, attempt):
             f = client.submit(_dask_call, token, fn, init, init_args, threads, t, ex.png_level,
-                              key=f"{desc}-{token}-{i}-{attempt}", pure=False)
+                              KEPT_CONTEXTS if _KEPT_POOL is not None else 1,
+                              key=f"{desc}-{run}-{i}-{attempt}", pure=False)
             futs[f] = (i, t, attempt)
             return f
 

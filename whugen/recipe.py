@@ -324,14 +324,14 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
         typical = ", typical of the built-in town"
     rig = plan.rig is not None
     fsd = Path(out) / "fullsize" if out is not None else None
-    left = frames_left(fsd, plan, settings, overwrite) if fsd is not None else [im.name for im in plan.images]
+    left = frames_left(fsd, plan, settings, overwrite, streamed) if fsd is not None else [im.name for im in plan.images]
     nbytes, _, basis = estimate_render(scene, plan, settings, fsd or Path("."), left, bpp,
                                        measure=not overwrite and fsd is not None)
     if scene is None:
         basis = f"{sum(v for k, v in bpp.items() if not k.startswith('tile_')):.2f} bytes a pixel"
     if streamed and left:           # the frames on disk at once, not the whole set
         from .steps.stream import peak_frames
-        at_once = min(len(left), peak_frames(plan, crop_cfg, stereo_cfg))
+        at_once = min(len(left), peak_frames(plan, crop_cfg, stereo_cfg, settings.layers))
         est.add("render", nbytes * at_once / len(left),
                 f"at most {at_once} of {len(plan.images)} frames at once (keep: no fullsize), {basis}{typical}")
     else:

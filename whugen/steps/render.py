@@ -373,14 +373,16 @@ FRAME_SMALL_BYTES = 1_500
 MEASURED_FRAMES = 8
 
 
-def frames_left(out, plan: FlightPlan, settings: RenderSettings, overwrite: bool = False) -> list[str]:
+def frames_left(out, plan: FlightPlan, settings: RenderSettings, overwrite: bool = False,
+                streamed: bool = False) -> list[str]:
     """The plan's frames, in its order, that ``out`` does not hold complete (every one with ``overwrite``, or
-    where ``out`` is no folder yet)."""
+    where ``out`` is no folder yet). Frames a streaming run released count as complete for another
+    ``streamed`` run, and as still to render for a run that keeps the set."""
     names = [im.name for im in plan.images]
     if overwrite or not Path(out).is_dir():
         return names
     rig, lens = plan.rig is not None, settings.lens == "distorted"
-    gone = released_frames(out)
+    gone = released_frames(out) if streamed else {}
     return [n for n in names if n not in gone and
             not frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth), lens)]
 
@@ -639,7 +641,7 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
                   scene_meta: dict | None = None, executor: ExecutorConfig | None = None,
                   provenance: dict | None = None, scene_id: str | None = None, scene_path=None,
                   force: bool = False, loaded_scene=None, probe: dict | None = None,
-                  only: list[str] | None = None) -> dict:
+                  only: list[str] | None = None, again=()) -> dict:
     """Render every planned camera into the full-size set at ``out``; returns a summary.
 
     ``scene`` is a Scene or the path of a scene folder (needed for jobs > 1: workers load it themselves),
@@ -655,9 +657,10 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     the free space is refused unless ``force``; as the first frames land their bytes refine it
     (:class:`whugen.disk.Space`).
 
-    ``only`` (a streaming run's block: :mod:`whugen.stream`) renders just those of the plan's frames that are
-    not complete, released ones again included (each must come out as the bytes it was released with);
-    the estimate is then the caller's, and the manifest is written by the call that completes the set.
+    ``only`` (a streaming run's block: :mod:`whugen.steps.stream`) renders just those of the plan's frames
+    that are not complete, and the released frames in ``again`` (each must come out as the bytes it was
+    released with); the estimate is then the caller's, and the manifest is written by the call that
+    completes the set.
     """
     settings = settings or RenderSettings()
     settings.validate()
@@ -685,7 +688,7 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
                           overwrite, force, probe)
     with step_folder(out, "render", "render", overwrite) as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
-                              scene_id or scene_identity(scene), progress, scene_path, space, only)
+                              scene_id or scene_identity(scene), progress, scene_path, space, only, again)
 
 
 def _fits(scene, plan, settings, out: Path, overwrite: bool, force: bool, probe) -> Space:
@@ -705,7 +708,7 @@ def _fits(scene, plan, settings, out: Path, overwrite: bool, force: bool, probe)
 
 
 def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance, scene_id, progress,
-                   scene_path=None, space=None, only=None):
+                   scene_path=None, space=None, only=None, again=()):
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
     if settings_d.get("lens") == "pinhole":
         settings_d.pop("lens")
@@ -742,12 +745,12 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     atomic_write_text(out / "viewpair.txt", format_viewpair(plan, settings.n_views))
     atomic_write_text(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     damaged = set() if overwrite else record.damaged()
-    left = set(frames_left(out, plan, settings, overwrite))
+    left = set(frames_left(out, plan, settings, overwrite, streamed=only is not None))
     gone = {} if overwrite else released_frames(out)
     todo = [n for n in names if n in left or n in damaged]
     if only is not None:
-        want = set(only)
-        todo = [n for n in names if n in want and (n in left or n in damaged or n in gone)]
+        want, back = set(only), set(again)
+        todo = [n for n in names if n in want and (n in left or n in damaged) or n in back and n in gone]
     todo = shadow_run_order(plan, todo, settings.lighting)
     t0 = time.perf_counter()
     results = []
@@ -765,7 +768,7 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
                 raise WhugenError(f"{out}: frames {', '.join(differ[:3])} rendered again differ from the ones their "
                                   "units and pairs were cut from (another whugen or machine?): run again with "
                                   "--overwrite")
-        if only is None or (not frames_left(out, plan, settings) and not record.damaged()):
+        if only is None or (not frames_left(out, plan, settings, streamed=True) and not record.damaged()):
             record.finalise()
     finally:
         record.close()

@@ -55,11 +55,13 @@ def sweep_blocks(plan) -> list[list[str]]:
     return [[im.name for im in order[i:i + n]] for i in range(0, len(order), n)]
 
 
-def peak_frames(plan, crop_cfg, stereo_cfg) -> int:
+def peak_frames(plan, crop_cfg, stereo_cfg, layers=()) -> int:
     """The most full-size frames a streaming run of ``plan`` holds at once (what its estimate counts): the
-    block being cut and the one before it, whose frames the block's units and pairs still read."""
+    block being cut and the one before it, whose frames the block's pairs still read; one block more for
+    five-view units (their side views) and one for the visibility layer (a unit's every view at once)."""
     blocks = sweep_blocks(plan)
-    return min(len(plan.images), 2 * max(len(b) for b in blocks) + (len(blocks[0]) if crop_cfg else 0))
+    n = 2 + (crop_cfg is not None) + ("visibility" in (layers or ()))
+    return min(len(plan.images), n * max(len(b) for b in blocks))
 
 
 def run_streaming(scene_ref, plan, out: Path, settings, crop_cfg, stereo_cfg, *, executor, progress=None,
@@ -75,10 +77,10 @@ def run_streaming(scene_ref, plan, out: Path, settings, crop_cfg, stereo_cfg, *,
     rows_dir.mkdir(parents=True, exist_ok=True)
     rendered = {"rendered": 0, "seconds": 0.0}
 
-    def render(names):
+    def render(names, again=()):
         r = render_flight(scene_ref, plan, fsd, settings, executor=executor, progress=progress,
                           scene_zmin_m=scene_zmin_m, provenance=provenance, overwrite=overwrite and not rendered["calls"],
-                          scene_path=scene_path, loaded_scene=loaded_scene, only=list(names))
+                          scene_path=scene_path, loaded_scene=loaded_scene, only=list(names), again=list(again))
         rendered["calls"] += 1
         rendered["rendered"] += r["rendered"]
         rendered["seconds"] += r["seconds"]
@@ -126,14 +128,18 @@ def _sweep(blocks, render, cut, plan, out, fsd, rows_dir, settings, contact, che
                                   "them: run again with --overwrite")
             LOG.info(f"stream: {len(again)} released frames are needed again ({', '.join(again[:3])}"
                      f"{', ...' if len(again) > 3 else ''}): rendering them again")
-            render(again)
+            render(again, again)
             pending = cut()
             gone = released_frames(fsd)
             again = sorted(n for n in pending if n in gone)
+        last = i == len(blocks) - 1
+        if last and check_fullsize:         # the frames the check measures, rendered again where released
+            back = sorted((set(block) | hold) & set(released_frames(fsd)))
+            if back:
+                render(back, back)
         fs = FullSet.open(fsd, verify=False, planned=True)
         there = [n for n in fs.names if fs.present(n)]
         peak = max(peak, len(there))
-        last = i == len(blocks) - 1
         if last and pending:
             raise WhugenError(f"{out}: every frame is rendered, but {len(pending)} frames are still wanted by the "
                               f"cuts ({', '.join(sorted(pending)[:3])}): a bug; run again with --overwrite")
