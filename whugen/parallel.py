@@ -319,13 +319,23 @@ def kept_workers():
     step once a block; without this every call would start its processes and load its scene again."""
     global _KEPT_POOL
     outer = _KEPT_POOL
-    _KEPT_POOL = {"pool": None, "jobs": None}
+    _KEPT_POOL = {"pool": None, "jobs": None, "dask": None}
     try:
         yield
     finally:
         if _KEPT_POOL["pool"] is not None:
             _KEPT_POOL["pool"].shutdown(wait=True)
+        _close_kept_dask(_KEPT_POOL)
         _KEPT_POOL = outer
+
+
+def _close_kept_dask(kept: dict) -> None:
+    if kept.get("dask") is not None:
+        client, cluster, _ = kept["dask"]
+        kept["dask"] = None
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def _context_token(init, init_args) -> str:
@@ -466,7 +476,15 @@ def dask_client(ex: ExecutorConfig):
 
 
 def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed, stopped):
-    client, cluster = dask_client(ex)
+    kept = _KEPT_POOL
+    owned = kept is None or not ex.dask_local
+    if owned:
+        client, cluster = dask_client(ex)
+    else:                                       # inside kept_workers: one LocalCluster for every step
+        if kept.get("dask") is None or kept["dask"][2] != ex.dask_local:
+            _close_kept_dask(kept)
+            kept["dask"] = (*dask_client(ex), ex.dask_local)
+        client, cluster = kept["dask"][0], None
     try:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})) or (ex.dask_local or 1))
         threads = max(1, cpu_count() // n_workers) if ex.dask_local else None
@@ -492,9 +510,10 @@ def _run_dask(fn, tasks, ex, init, init_args, desc, finished, failed, stopped):
             client.cancel(list(futs), force=True)     # nothing of this run goes on writing on the cluster
             raise
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        if owned:
+            client.close()
+            if cluster is not None:
+                cluster.close()
 
 
 def _collect_dask(futs, submit, finished, failed, ex, stopped):

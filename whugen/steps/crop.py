@@ -399,7 +399,7 @@ def _unit_task(ctx, job):
 
 def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progress=None,
          overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None,
-         force: bool = False, partial: bool = False) -> dict:
+         force: bool = False, partial: bool = False, trusted: bool = False) -> dict:
     """Cut the full-size set at ``fullsize`` into the multi-view layout at ``out``; returns the totals.
 
     The folder remembers the settings and the full-size set it was cut from: a re-run with other ones is
@@ -409,7 +409,7 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
     ``partial``: the full-size set is being rendered block by block (whugen.stream): do every task whose
     frames are there, and finish the set (its lists, crop.json naming every frame by content, the
     manifest) once every unit is cut. The totals then say ``complete`` and which frames later tasks still
-    ``pending`` need."""
+    ``pending`` need. ``trusted``: the folder's journal was verified by an earlier block of the same run."""
     cfg = cfg or CropConfig()
     cfg.validate()
     if same_or_nested(fullsize, out):
@@ -438,7 +438,7 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
         space = step_space("crop", out, nbytes, basis, overwrite, force, "crop")
     with step_folder(out, "crop", "crop", overwrite) as out:
         return _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space,
-                            partial)
+                            partial, trusted)
 
 
 def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:
@@ -460,7 +460,7 @@ def check_pair_orders(fs: FullSet, units: list[Unit], cfg: CropConfig) -> None:
 
 
 def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space=None,
-                 partial=False):
+                 partial=False, trusted=False):
     settings_file = out / "crop.json"
     old = None if overwrite else read_json_record(settings_file, "crop")
     doc = source_record(fs, settings, old, "crop", out, partial)
@@ -471,7 +471,9 @@ def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance,
     atomic_write_text(settings_file, json.dumps(doc, indent=1) + "\n")
     for sub in ("units", "layouts", "frames"):
         (out / "reports" / sub).mkdir(parents=True, exist_ok=True)
-    damaged = set() if overwrite else record.damaged()
+    # a streaming run's later blocks: the journal was verified (every file's size and SHA-256) at its
+    # first, and has since grown only by this run's own tasks
+    damaged = set() if overwrite or trusted else record.damaged()
     damaged |= {f"layout {un}" for key in damaged if key.startswith("layout ") for un in key.split()[1:]}
 
     def kept(kind, name):           # the journal key of reports/<kind>/ is the kind without its plural s

@@ -507,7 +507,7 @@ def pair_split(fs: FullSet, left_n: str, cfg: StereoConfig) -> str:
 
 def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, progress=None,
            overwrite: bool = False, executor: ExecutorConfig | None = None, provenance: dict | None = None,
-           force: bool = False, partial: bool = False) -> dict:
+           force: bool = False, partial: bool = False, trusted: bool = False) -> dict:
     """Make the stereo set at ``out`` from the full-size set at ``fullsize``; returns the totals.
 
     The folder remembers the settings and the full-size set it was made from (another is refused unless
@@ -516,7 +516,8 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
 
     ``partial``: the full-size set is being rendered block by block, as :func:`whugen.steps.crop.crop`
     takes it: every task whose frames are there, the set finished once every pair is made; the totals say
-    ``complete`` and which frames are still ``pending``."""
+    ``complete`` and which frames are still ``pending``. ``trusted``: the folder's journal was verified by
+    an earlier block of the same run."""
     cfg = cfg or StereoConfig()
     cfg.validate()
     if same_or_nested(fullsize, out):
@@ -546,11 +547,11 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
         space = step_space("stereo", out, nbytes, basis, overwrite, force, "stereo")
     with step_folder(out, "stereo", "stereo", overwrite) as out:
         return _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance,
-                              progress, space, partial)
+                              progress, space, partial, trusted)
 
 
 def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance, progress,
-                   space=None, partial=False):
+                   space=None, partial=False, trusted=False):
     sfile = out / "stereo.json"
     old = None if overwrite else read_json_record(sfile, "stereo")
     doc = source_record(fs, settings, old, "stereo", out, partial)
@@ -566,7 +567,9 @@ def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overw
     if rectified:
         (out / "rectified").mkdir(exist_ok=True)
     pairs = [(u["left"], u["right"]) for u in units if u["kind"] == "epipolar"]
-    damaged = set() if overwrite else record.damaged()
+    # a streaming run's later blocks: the journal was verified (every file's size and SHA-256) at its
+    # first, and has since grown only by this run's own tasks
+    damaged = set() if overwrite or trusted else record.damaged()
 
     def kept(kind, key, name):
         return kept_report(out, kind, key, name, damaged, overwrite)

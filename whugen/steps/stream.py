@@ -86,17 +86,21 @@ def run_streaming(scene_ref, plan, out: Path, settings, crop_cfg, stereo_cfg, *,
         rendered["seconds"] += r["seconds"]
         return r
 
-    def cut():
+    def cut(verify=False):
         first = not rendered["cuts"]
         rendered["cuts"] += 1
+        verify = verify or first
         pending = set()
+        # the cuts' journals are verified (every file hashed) at the run's first block only: later blocks
+        # add this run's own tasks to them
         if crop_cfg is not None:
             cut.crop = crop(fsd, out / "mvs", crop_cfg, executor=executor, progress=progress,
-                            provenance=provenance, overwrite=overwrite and first, partial=True)
+                            provenance=provenance, overwrite=overwrite and first, partial=True, trusted=not verify)
             pending |= cut.crop["pending"]
         if stereo_cfg is not None:
             cut.stereo = stereo(fsd, out / "stereo", stereo_cfg, executor=executor, progress=progress,
-                                provenance=provenance, overwrite=overwrite and first, partial=True)
+                                provenance=provenance, overwrite=overwrite and first, partial=True,
+                                trusted=not verify)
             pending |= cut.stereo["pending"]
         return pending
 
@@ -129,7 +133,7 @@ def _sweep(blocks, render, cut, plan, out, fsd, rows_dir, settings, contact, che
             LOG.info(f"stream: {len(again)} released frames are needed again ({', '.join(again[:3])}"
                      f"{', ...' if len(again) > 3 else ''}): rendering them again")
             render(again, again)
-            pending = cut()
+            pending = cut(verify=True)      # the tasks found damaged are found again, and done again
             gone = released_frames(fsd)
             again = sorted(n for n in pending if n in gone)
         last = i == len(blocks) - 1
