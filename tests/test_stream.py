@@ -123,7 +123,7 @@ def test_kill_9_in_a_block_then_a_rerun_gives_the_same_bytes(whole):
     _same_sets(whole)
 
 
-def test_a_damaged_tile_is_cut_again_from_its_frame_rendered_again(whole, caplog):
+def test_a_damaged_tile_is_cut_again_from_its_frame_rendered_again(whole):
     """A tile damaged after the run: the re-run renders its released frame again (to the bytes it had) and
     cuts it again; nothing else is redone."""
     run = whole["run"]
@@ -131,13 +131,20 @@ def test_a_damaged_tile_is_cut_again_from_its_frame_rendered_again(whole, caplog
         shutil.rmtree(run, ignore_errors=True)
         run_recipe(load_recipe(whole["stream"]), run)
     tile = sorted((run / "mvs").glob("*/Images/*/0/*.png"))[0]
+    unit = tile.parent.parent.name
+    frame = json.loads((run / "mvs" / "reports" / "units" / f"{unit}.json").read_text())["views"][0]
     b = bytearray(tile.read_bytes())
     b[len(b) // 2] ^= 0x40
     tile.write_bytes(bytes(b))
-    with caplog.at_level("INFO", logger="whugen.stream"):
-        summ = run_recipe(load_recipe(whole["stream"]), run)
+    log = run / "fullsize" / "whugen.log"
+
+    def renders():
+        return log.read_text().count(f"render: {frame} done")
+
+    before = renders()
+    summ = run_recipe(load_recipe(whole["stream"]), run)
     assert summ["ok"]
-    assert any("needed again" in r.message for r in caplog.records)
+    assert renders() == before + 1          # its frame rendered again (once), to the bytes it was released with
     _same_sets(whole)
 
 
