@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from whugen import WhugenError
-from whugen.manifest import StepRecord, content_digests, file_digest
+from whugen.manifest import StepRecord, content_digests, file_digest, format_verification, verify_manifest
 from whugen.flight import plan_flight
 from whugen.recipe import load_recipe, parse_recipe, run_recipe
 from whugen.steps.stream import peak_frames
@@ -93,6 +93,8 @@ def test_a_streamed_run_keeps_the_same_bytes_and_never_the_whole_set(whole):
     man = json.loads((fs / "manifest.json").read_text())
     assert len([k for k in man["released"] if k.startswith("Images/")]) == 15
     assert all((fs / k).is_file() for k in man["files"])
+    v = verify_manifest(fs)
+    assert v["ok"] and v["released"] == len(man["released"]) and "released after use" in format_verification(v)
     assert (run / "contact_sheet.png").is_file() and not (run / ".contact_rows").exists()
     # a re-run of the finished folder does no work but the check's frames, and changes nothing kept
     again = run_recipe(load_recipe(whole["stream"]), run)

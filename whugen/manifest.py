@@ -313,8 +313,9 @@ def verify_manifest(folder) -> dict:
             changed.append(rel)
     extra = [r for r in listed_files(folder) if r not in doc["files"]]
     temporaries = [str(p.relative_to(folder)) for p in folder.rglob(f".*{TMP_MARK}*")]
+    gone = doc.get("released") if isinstance(doc.get("released"), dict) else {}
     return {"folder": str(folder), "step": doc.get("step"), "files": len(doc["files"]), "missing": missing,
-            "changed": changed, "extra": extra, "temporaries": temporaries,
+            "changed": changed, "extra": extra, "temporaries": temporaries, "released": len(gone),
             "ok": not missing and not changed and not temporaries}
 
 
@@ -322,6 +323,9 @@ def format_verification(v: dict) -> str:
     head = (f"{v['folder']}: manifest of {v['step']}: {v['files']} files, {len(v['missing'])} missing, "
             f"{len(v['changed'])} changed, {len(v['extra'])} not listed, {len(v['temporaries'])} temporary: "
             + ("ok" if v["ok"] else "FAIL"))
+    if v.get("released"):       # a streaming run's full-size set: the pixels it removed once used
+        head += (f" ({v['released']} files released after use by a run that kept no full-size set; the record "
+                 "keeps their sizes and SHA-256)")
     lines = [head]
     for k in ("missing", "changed", "temporaries"):
         for rel in v[k][:10]:
