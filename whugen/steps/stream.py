@@ -96,15 +96,20 @@ def run_streaming(scene_ref, plan, out: Path, settings, crop_cfg, stereo_cfg, *,
         if crop_cfg is not None:
             cut.crop = crop(fsd, out / "mvs", crop_cfg, executor=executor, progress=progress,
                             provenance=provenance, overwrite=overwrite and first, partial=True, trusted=not verify)
+            cut.made["crop"] += cut.crop["cropped"]
+            cut.crop.update(cropped=cut.made["crop"], skipped=max(0, cut.crop["units"] - cut.made["crop"]))
             pending |= cut.crop["pending"]
         if stereo_cfg is not None:
             cut.stereo = stereo(fsd, out / "stereo", stereo_cfg, executor=executor, progress=progress,
                                 provenance=provenance, overwrite=overwrite and first, partial=True,
                                 trusted=not verify)
+            cut.made["stereo"] += cut.stereo["made"]
+            cut.stereo.update(made=cut.made["stereo"], skipped=max(0, cut.stereo["pairs"] - cut.made["stereo"]))
             pending |= cut.stereo["pending"]
         return pending
 
     cut.crop = cut.stereo = None
+    cut.made = {"crop": 0, "stereo": 0}        # units and pairs this run made, over its blocks
 
     rendered.update(calls=0, cuts=0)
     with kept_workers():            # one set of processes (and one scene load each) for every block
