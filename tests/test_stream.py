@@ -18,6 +18,7 @@ import pytest
 import yaml
 
 from whugen import WhugenError
+from whugen.dataset.check import check
 from whugen.manifest import StepRecord, content_digests, file_digest, format_verification, verify_manifest
 from whugen.flight import plan_flight
 from whugen.recipe import load_recipe, parse_recipe, run_recipe
@@ -96,6 +97,8 @@ def test_a_streamed_run_keeps_the_same_bytes_and_never_the_whole_set(whole):
     v = verify_manifest(fs)
     assert v["ok"] and v["released"] == len(man["released"]) and "released after use" in format_verification(v)
     assert (run / "contact_sheet.png").is_file() and not (run / ".contact_rows").exists()
+    rep = check(fs)             # by hand afterwards: nothing left to measure, said as such
+    assert not rep.ok and any("released by a run that kept no full-size set" in c["detail"] for c in rep.checks)
     # a re-run of the finished folder does no work but the check's frames, and changes nothing kept
     again = run_recipe(load_recipe(whole["stream"]), run)
     assert again["ok"] and again["steps"]["crop"]["cropped"] == 0

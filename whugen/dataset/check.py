@@ -387,7 +387,8 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
                for sub, what in (("Images", "image"), ("Depths", "depth"), ("Cams", "camera file"))
                if n not in stems[sub]]
     rep.add("every frame has its image, depth and camera file", not missing,
-            ", ".join(missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else ""))
+            ", ".join(missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else "")
+            or (f"{len(gone)} frames' pixels released after use, known by the render's record" if gone else ""))
     cams = {}
     for n in sorted(stems["Cams"]):
         p = path / "Cams" / f"{n}.txt"
@@ -504,6 +505,11 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
                 imgs.pop(nm)
                 deps.pop(nm)
                 lay.pop(nm, None)
+    if gone and not done:       # nothing left to measure: say why, not "too few pixels"
+        rep.add("frames on disk to measure", False, f"the pixels of {len(gone)} of {len(cams)} frames were released by "
+                "a run that kept no full-size set (keep:), and no pair of the rest is measurable; `whugen render` "
+                "brings them back (the same bytes)")
+        return
     summ = tally.summary()
     rep.metrics["fullsize"] = {"images": len(cams), "pairs_measured": done, **summ}
     turned = any(not np.allclose(cf.camera.Rwc, np.eye(3), atol=1e-12) for cf in cams.values())
