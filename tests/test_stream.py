@@ -239,3 +239,15 @@ def test_a_released_task_keeps_its_files_by_content(tmp_path):
     assert StepRecord(out, "render").released() == {}
     with pytest.raises(WhugenError, match="task b is not done"):
         StepRecord(out, "render").release("b", ["Images/b.png"])
+
+
+def test_a_streamed_run_on_a_dask_cluster_gives_the_same_bytes(whole):
+    """The sweep on a Dask LocalCluster of two workers (one cluster kept for every block, each step's
+    context kept on the workers): the same sets."""
+    pytest.importorskip("distributed")
+    from whugen.parallel import ExecutorConfig
+    run = whole["run"]
+    shutil.rmtree(run, ignore_errors=True)
+    summ = run_recipe(load_recipe(whole["stream"]), run, executor=ExecutorConfig(dask_local=2))
+    assert summ["ok"] and summ["steps"]["render"]["streamed"]
+    _same_sets(whole)
