@@ -71,104 +71,111 @@ def run_streaming(scene_ref, plan, out: Path, settings, crop_cfg, stereo_cfg, *,
     and ``out/stereo`` (``stereo_cfg``) as far as its frames allow, and release the frames no later task
     needs. Returns the render, crop and stereo totals and the full-size set's check report (before its last
     frames go); the frames named in ``contact`` get their contact sheet rows before they are released."""
-    fsd = out / "fullsize"
-    blocks = sweep_blocks(plan)
-    rows_dir = out / ROWS_DIR
-    rows_dir.mkdir(parents=True, exist_ok=True)
-    rendered = {"rendered": 0, "seconds": 0.0}
+    sweep = _Sweep(scene_ref, plan, Path(out), settings, crop_cfg, stereo_cfg, executor, progress, provenance,
+                   overwrite, scene_path, scene_zmin_m, loaded_scene)
+    with kept_workers():            # one set of processes (and one scene load each) for every block
+        return sweep.run(tuple(contact), check_fullsize)
 
-    def render(names, again=()):
-        r = render_flight(scene_ref, plan, fsd, settings, executor=executor, progress=progress,
-                          scene_zmin_m=scene_zmin_m, provenance=provenance, overwrite=overwrite and not rendered["calls"],
-                          scene_path=scene_path, loaded_scene=loaded_scene, only=list(names), again=list(again))
-        rendered["calls"] += 1
-        rendered["rendered"] += r["rendered"]
-        rendered["seconds"] += r["seconds"]
-        return r
 
-    def cut(verify=False):
-        first = not rendered["cuts"]
-        rendered["cuts"] += 1
-        verify = verify or first
+class _Sweep:
+    """One streaming run: its steps called block after block with the same settings."""
+
+    def __init__(self, scene_ref, plan, out, settings, crop_cfg, stereo_cfg, executor, progress, provenance,
+                 overwrite, scene_path, scene_zmin_m, loaded_scene):
+        self.plan, self.out, self.fsd = plan, out, out / "fullsize"
+        self.settings, self.crop_cfg, self.stereo_cfg = settings, crop_cfg, stereo_cfg
+        self.steps = dict(executor=executor, progress=progress, provenance=provenance)
+        self.render_kw = dict(scene_zmin_m=scene_zmin_m, scene_path=scene_path, loaded_scene=loaded_scene)
+        self.scene_ref, self.overwrite = scene_ref, overwrite
+        self.totals = {"frames": len(plan.images), "rendered": 0, "seconds": 0.0}
+        self.renders = self.cuts = 0
+        self.crop = self.stereo = None
+        self.made = {"crop": 0, "stereo": 0}        # units and pairs this run made, over its blocks
+
+    def render(self, names, again=()):
+        """The frames ``names`` not complete yet, and the released ones in ``again`` once more."""
+        r = render_flight(self.scene_ref, self.plan, self.fsd, self.settings, **self.steps, **self.render_kw,
+                          overwrite=self.overwrite and not self.renders, only=list(names), again=list(again))
+        self.renders += 1
+        self.totals["rendered"] += r["rendered"]
+        self.totals["seconds"] += r["seconds"]
+
+    def cut(self, verify=False) -> set:
+        """Every crop and stereo task the frames on disk allow; the frames later tasks still need. The
+        cuts' journals are verified (every file hashed) at the run's first block, and when asked: later
+        blocks add only this run's own tasks to them."""
+        first = not self.cuts
+        self.cuts += 1
+        kw = dict(**self.steps, overwrite=self.overwrite and first, partial=True, trusted=not (verify or first))
         pending = set()
-        # the cuts' journals are verified (every file hashed) at the run's first block only: later blocks
-        # add this run's own tasks to them
-        if crop_cfg is not None:
-            cut.crop = crop(fsd, out / "mvs", crop_cfg, executor=executor, progress=progress,
-                            provenance=provenance, overwrite=overwrite and first, partial=True, trusted=not verify)
-            cut.made["crop"] += cut.crop["cropped"]
-            cut.crop.update(cropped=cut.made["crop"], skipped=max(0, cut.crop["units"] - cut.made["crop"]))
-            pending |= cut.crop["pending"]
-        if stereo_cfg is not None:
-            cut.stereo = stereo(fsd, out / "stereo", stereo_cfg, executor=executor, progress=progress,
-                                provenance=provenance, overwrite=overwrite and first, partial=True,
-                                trusted=not verify)
-            cut.made["stereo"] += cut.stereo["made"]
-            cut.stereo.update(made=cut.made["stereo"], skipped=max(0, cut.stereo["pairs"] - cut.made["stereo"]))
-            pending |= cut.stereo["pending"]
+        if self.crop_cfg is not None:
+            self.crop = crop(self.fsd, self.out / "mvs", self.crop_cfg, **kw)
+            self.made["crop"] += self.crop["cropped"]
+            self.crop.update(cropped=self.made["crop"], skipped=max(0, self.crop["units"] - self.made["crop"]))
+            pending |= self.crop["pending"]
+        if self.stereo_cfg is not None:
+            self.stereo = stereo(self.fsd, self.out / "stereo", self.stereo_cfg, **kw)
+            self.made["stereo"] += self.stereo["made"]
+            self.stereo.update(made=self.made["stereo"], skipped=max(0, self.stereo["pairs"] - self.made["stereo"]))
+            pending |= self.stereo["pending"]
         return pending
 
-    cut.crop = cut.stereo = None
-    cut.made = {"crop": 0, "stereo": 0}        # units and pairs this run made, over its blocks
-
-    rendered.update(calls=0, cuts=0)
-    with kept_workers():            # one set of processes (and one scene load each) for every block
-        return _sweep(blocks, render, cut, plan, out, fsd, rows_dir, settings, contact, check_fullsize, rendered)
-
-
-def _sweep(blocks, render, cut, plan, out, fsd, rows_dir, settings, contact, check_fullsize, rendered):
-    from ..dataset.check import check
-    from ..report import contact_row, contact_sheet
-    rep = None
-    peak = 0
-    # the full-size set is checked at the end on its last block's frames, each against its first source
-    # (viewpair.txt): those sources are held until then
-    hold = _first_sources(plan, blocks[-1], settings.n_views) if check_fullsize else set()
-    for i, block in enumerate(blocks):
-        render(block)
-        pending = cut()
-        gone = released_frames(fsd)
-        again = sorted(n for n in pending if n in gone)
-        tries = 0
-        while again:                # a cut wants a frame released before (a damaged tile, a resume): again
-            tries += 1
-            if tries > 2:
-                raise WhugenError(f"{fsd}: frames {', '.join(again[:3])} were rendered again but the cuts still want "
-                                  "them: run again with --overwrite")
+    def cut_block(self) -> set:
+        """:meth:`cut`, and where the cuts want frames released before (a damaged tile, a resume), those
+        frames rendered again (to the bytes they had) and cut again."""
+        pending = self.cut()
+        for _ in range(3):
+            again = sorted(set(pending) & set(released_frames(self.fsd)))
+            if not again:
+                return pending
             LOG.info(f"stream: {len(again)} released frames are needed again ({', '.join(again[:3])}"
                      f"{', ...' if len(again) > 3 else ''}): rendering them again")
-            render(again, again)
-            pending = cut(verify=True)      # the tasks found damaged are found again, and done again
-            gone = released_frames(fsd)
-            again = sorted(n for n in pending if n in gone)
-        last = i == len(blocks) - 1
-        if last and check_fullsize:         # the frames the check measures, rendered again where released
-            back = sorted((set(block) | hold) & set(released_frames(fsd)))
-            if back:
-                render(back, back)
-        fs = FullSet.open(fsd, verify=False, planned=True)
-        there = [n for n in fs.names if fs.present(n)]
-        peak = max(peak, len(there))
-        if last and pending:
-            raise WhugenError(f"{out}: every frame is rendered, but {len(pending)} frames are still wanted by the "
-                              f"cuts ({', '.join(sorted(pending)[:3])}): a bug; run again with --overwrite")
-        if last and check_fullsize:         # the set's check, on the frames still there
-            rep = check(fsd)
-        go = [n for n in there if n not in pending and (last or n not in hold)]
-        for n in go:
-            if n in contact and not (rows_dir / f"{n}.png").is_file():
-                atomic_write_bytes(rows_dir / f"{n}.png", encode_rgb_png(contact_row(fsd, n)))
-        if go:
-            freed = release_frames(fsd, go)
-            LOG.info(f"stream: block {i + 1} of {len(blocks)}: {len(go)} frames released "
-                     f"({freed / 1e6:.0f} MB), {len(there) - len(go)} kept for the next block")
-    _rewrite_manifest(fsd)
-    rows = {n: read_rgb_png(rows_dir / f"{n}.png") for n in contact if (rows_dir / f"{n}.png").is_file()}
-    if contact and len(rows) == len(contact):
-        contact_sheet(fsd, list(contact), out / "contact_sheet.png", rows=rows)
-    shutil.rmtree(rows_dir, ignore_errors=True)
-    return {"render": {"frames": len(plan.images), **rendered}, "crop": cut.crop, "stereo": cut.stereo,
-            "check": rep, "peak_frames": peak}
+            self.render(again, again)
+            pending = self.cut(verify=True)     # the tasks found damaged are found again, and done again
+        raise WhugenError(f"{self.fsd}: frames {', '.join(again[:3])} were rendered again but the cuts still want "
+                          "them: run again with --overwrite")
+
+    def run(self, contact, check_fullsize) -> dict:
+        from ..dataset.check import check
+        from ..report import contact_row, contact_sheet
+        fsd, blocks = self.fsd, sweep_blocks(self.plan)
+        rows_dir = self.out / ROWS_DIR
+        rows_dir.mkdir(parents=True, exist_ok=True)
+        rep, peak = None, 0
+        # the full-size set is checked at the end on its last block's frames, each against its first
+        # source (viewpair.txt): those sources are held until then
+        hold = _first_sources(self.plan, blocks[-1], self.settings.n_views) if check_fullsize else set()
+        for i, block in enumerate(blocks):
+            last = i == len(blocks) - 1
+            self.render(block)
+            pending = self.cut_block()
+            if last and pending:
+                raise WhugenError(f"{self.out}: every frame is rendered, but {len(pending)} frames are still wanted "
+                                  f"by the cuts ({', '.join(sorted(pending)[:3])}): a bug; run again with --overwrite")
+            if last and check_fullsize:     # the frames the check measures, rendered again where released
+                back = sorted((set(block) | hold) & set(released_frames(fsd)))
+                if back:
+                    self.render(back, back)
+            fs = FullSet.open(fsd, verify=False, planned=True)
+            there = [n for n in fs.names if fs.present(n)]
+            peak = max(peak, len(there))
+            if last and check_fullsize:     # the set's check, on the frames still there
+                rep = check(fsd)
+            go = [n for n in there if n not in pending and (last or n not in hold)]
+            for n in go:
+                if n in contact and not (rows_dir / f"{n}.png").is_file():
+                    atomic_write_bytes(rows_dir / f"{n}.png", encode_rgb_png(contact_row(fsd, n)))
+            if go:
+                freed = release_frames(fsd, go)
+                LOG.info(f"stream: block {i + 1} of {len(blocks)}: {len(go)} frames released "
+                         f"({freed / 1e6:.0f} MB), {len(there) - len(go)} kept for the next block")
+        _rewrite_manifest(fsd)
+        rows = {n: read_rgb_png(rows_dir / f"{n}.png") for n in contact if (rows_dir / f"{n}.png").is_file()}
+        if contact and len(rows) == len(contact):
+            contact_sheet(fsd, list(contact), self.out / "contact_sheet.png", rows=rows)
+        shutil.rmtree(rows_dir, ignore_errors=True)
+        return {"render": self.totals, "crop": self.crop, "stereo": self.stereo, "check": rep,
+                "peak_frames": peak}
 
 
 def _first_sources(plan, names, n_views: int = 5) -> set[str]:
