@@ -406,9 +406,9 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
     refused unless ``overwrite``. One run at a time may write into a folder. A set that cannot fit the free
     space (:func:`estimate_crop`) is refused before any work unless ``force``.
 
-    ``partial``: the full-size set is being rendered block by block (whugen.stream): do every task whose
-    frames are there, and finish the set (its lists, crop.json naming every frame by content, the
-    manifest) once every unit is cut. The totals then say ``complete`` and which frames later tasks still
+    ``partial``: the full-size set is being rendered block by block (whugen.steps.stream): every task whose
+    frames are there is done, and the set is finished (its lists, crop.json naming every frame by
+    content, the manifest) once every unit is cut. The totals then say ``complete`` and which frames later tasks still
     ``pending`` need. ``trusted``: the folder's journal was verified by an earlier block of the same run."""
     cfg = cfg or CropConfig()
     cfg.validate()
@@ -479,7 +479,8 @@ def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance,
     def kept(kind, name):           # the journal key of reports/<kind>/ is the kind without its plural s
         return kept_report(out, kind, kind[:-1], name, damaged, overwrite)
 
-    common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out), fs.planned), progress=progress,
+    common = dict(executor=executor, init=_init, init_args=(str(fs.root), settings, str(out), fs.planned),
+                  progress=progress,
                   record=record, space=space)
     by_name = {u.name: u for u in units}
     users: dict[str, list] = {}                     # frame -> [(unit, view)] of every unit
@@ -529,6 +530,8 @@ def _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance,
             if reports[u.name] is None and visible:
                 pending.update(u.views)
         pending |= {nm for nm in users if frames[nm] is None}
+        if pending and not partial:
+            raise WhugenError(f"{out}: {len(pending)} frames were left uncut ({', '.join(sorted(pending)[:3])}): a bug")
         if pending:                 # streaming, and frames still to come: the set is not finished yet
             record.log(f"{sum(r is not None for r in reports.values())} of {len(units)} units cut; "
                        f"{len(pending)} frames still needed")

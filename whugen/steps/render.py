@@ -760,15 +760,16 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
                               init_args=(scene_ref, plan.to_dict(), str(out), asdict(settings)),
                               desc="render", unit="frame", progress=progress, record=record, space=space):
             results.append(r)
-        again = {n: gone[n] for n in todo if n in gone}
-        if again:                   # released frames made again: the bytes the later steps were cut from
+        restored = {n: gone[n] for n in todo if n in gone}
+        if restored:                # released frames made again: the bytes the later steps were cut from
             made = record.entries()
-            differ = [n for n, files in again.items() if any(made.get(n, {}).get(r) != v for r, v in files.items())]
+            differ = [n for n, files in restored.items() if any(made.get(n, {}).get(r) != v for r, v in files.items())]
             if differ:
                 raise WhugenError(f"{out}: frames {', '.join(differ[:3])} rendered again differ from the ones their "
                                   "units and pairs were cut from (another whugen or machine?): run again with "
                                   "--overwrite")
-        if only is None or (not frames_left(out, plan, settings, streamed=True) and not record.damaged()):
+        redone = {r["name"] for r in results}
+        if only is None or (not frames_left(out, plan, settings, streamed=True) and not damaged - redone):
             record.finalise()
     finally:
         record.close()

@@ -623,6 +623,9 @@ def _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overw
         for u in rectified:
             if reports[u["unit"]] is None:
                 pending |= {u["left"], u["right"]}
+        if pending and not partial:
+            raise WhugenError(f"{out}: {len(pending)} frames were left unpaired ({', '.join(sorted(pending)[:3])}): "
+                              "a bug")
         if pending:                 # streaming, and frames still to come: the set is not finished yet
             record.log(f"{sum(r is not None for r in reports.values())} of {len(units)} pairs made; "
                        f"{len(pending)} frames still needed")
