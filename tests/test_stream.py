@@ -251,3 +251,34 @@ def test_a_streamed_run_on_a_dask_cluster_gives_the_same_bytes(whole):
     summ = run_recipe(load_recipe(whole["stream"]), run, executor=ExecutorConfig(dask_local=2))
     assert summ["ok"] and summ["steps"]["render"]["streamed"]
     _same_sets(whole)
+
+
+def test_a_full_disk_ends_a_streamed_run_in_one_line_and_a_rerun_finishes(whole):
+    """A file system that holds about half the kept sets: the sweep stops in one line at the first full
+    write; with room, a re-run finishes with the same bytes (the folder mounted where the whole run's was,
+    so the records name the same paths)."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    run = whole["run"]
+    shutil.rmtree(run, ignore_errors=True)
+    run.mkdir()
+
+    def mount(opts):
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(run)], capture_output=True, text=True)
+        if r.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+
+    mount("size=12m")
+    try:
+        res = subprocess.run([sys.executable, "-m", "whugen", "run", str(whole["stream"]), "-o", str(run), "--force",
+                              "--quiet"], capture_output=True, text=True)
+        errs = [ln for ln in res.stderr.splitlines() if ln.startswith("whugen: error:")]
+        assert res.returncode != 0 and len(errs) == 1 and "the disk is full" in errs[0], res.stderr
+        assert "re-run to resume" in errs[0] and "Traceback" not in res.stderr
+        mount("remount,size=200m")
+        summ = run_recipe(load_recipe(whole["stream"]), run)
+        assert summ["ok"]
+        _same_sets(whole)
+    finally:
+        subprocess.run(["umount", str(run)], capture_output=True)
+    shutil.rmtree(run, ignore_errors=True)
