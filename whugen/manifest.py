@@ -85,21 +85,28 @@ class StepRecord:
         self._logf = None
 
     # ------------------------------------------------------------------ journal
-    def entries(self) -> dict[str, dict]:
-        """task key -> {relative path: [size, sha256]} of the journal (the last line of a key wins; a line
-        cut short by a crash is ignored)."""
-        found = {}
+    def _lines(self):
+        """The journal's lines as dicts with a task key (a line cut short by a crash, or damaged, is left
+        out: its task is simply redone)."""
         try:
-            lines = self.journal_path.read_text(encoding="utf-8", errors="replace").splitlines()      # a damaged line: redone
+            lines = self.journal_path.read_text(encoding="utf-8", errors="replace").splitlines()
         except FileNotFoundError:
-            return found
+            return
         for ln in lines:
             try:
                 e = json.loads(ln)
             except ValueError:
-                continue            # a line cut short by a crash
-            files = e.get("files") if isinstance(e, dict) else None
-            if not isinstance(files, dict) or "task" not in e or not all(_is_entry(v) for v in files.values()):
+                continue
+            if isinstance(e, dict) and "task" in e:
+                yield e
+
+    def entries(self) -> dict[str, dict]:
+        """task key -> {relative path: [size, sha256]} of the journal (the last line of a key wins; a line
+        cut short by a crash is ignored)."""
+        found = {}
+        for e in self._lines():
+            files = e.get("files")
+            if not isinstance(files, dict) or not all(_is_entry(v) for v in files.values()):
                 continue            # not a line this version wrote: its task is simply redone
             found[str(e["task"])] = files
         return found
@@ -108,17 +115,7 @@ class StepRecord:
         """task key -> {relative path: [size, sha256]} of the files :meth:`release` removed from a task that
         stays done (the last line of a key wins: a task done again after its release holds its files)."""
         found: dict[str, dict] = {}
-        try:
-            lines = self.journal_path.read_text(encoding="utf-8", errors="replace").splitlines()
-        except FileNotFoundError:
-            return found
-        for ln in lines:
-            try:
-                e = json.loads(ln)
-            except ValueError:
-                continue
-            if not isinstance(e, dict) or "task" not in e:
-                continue
+        for e in self._lines():
             gone = e.get("released")
             if isinstance(gone, dict) and all(_is_entry(v) for v in gone.values()):
                 found[str(e["task"])] = gone

@@ -175,15 +175,21 @@ def _dask_call(token: str, fn, init, init_args, threads, task, level=None, keep:
     """A task on a Dask worker; the step's context is built once per worker process (whatever its number
     of threads: the first thread builds it, the others wait) and kept for the step's later tasks."""
     _set_threads(threads)           # numba's thread count is per calling thread
-    with _DASK_LOCK:
-        if token in _DASK_CTX:
-            _DASK_CTX[token] = _DASK_CTX.pop(token)     # the most recent last
-        else:
-            while len(_DASK_CTX) >= keep:               # the steps least recently run here go (``keep``: 1,
-                _DASK_CTX.pop(next(iter(_DASK_CTX)))    # or a few for a streaming run, whose steps take turns)
-            _DASK_CTX[token] = init(*init_args) if init is not None else None
-        ctx = _DASK_CTX[token]
+    with _DASK_LOCK:                # ``keep``: 1, or a few for a streaming run, whose steps take turns
+        ctx = _context(_DASK_CTX, token, init, init_args, keep)
     return _recorded(fn, ctx, task, level)
+
+
+def _context(cache: dict, token: str, init, init_args, keep: int):
+    """The step context ``token`` of this process: kept in ``cache`` (the most recent last), built on its
+    first task here, the least recently used going once ``keep`` are held."""
+    if token in cache:
+        cache[token] = cache.pop(token)
+    else:
+        while len(cache) >= keep:
+            cache.pop(next(iter(cache)))
+        cache[token] = init(*init_args) if init is not None else None
+    return cache[token]
 
 
 def cpu_count() -> int:
@@ -346,13 +352,7 @@ def _context_token(init, init_args) -> str:
 
 def _kept_call(token: str, fn, init, init_args, task, level=None):
     """A task on a kept worker: its step's context built on the first of its tasks this process runs."""
-    if token in _KEPT_CTX:
-        _KEPT_CTX[token] = _KEPT_CTX.pop(token)     # the most recent last
-    else:
-        while len(_KEPT_CTX) >= KEPT_CONTEXTS:
-            _KEPT_CTX.pop(next(iter(_KEPT_CTX)))
-        _KEPT_CTX[token] = init(*init_args) if init is not None else None
-    return _recorded(fn, _KEPT_CTX[token], task, level)
+    return _recorded(fn, _context(_KEPT_CTX, token, init, init_args, KEPT_CONTEXTS), task, level)
 
 
 def _run_local(fn, tasks, ex, init, init_args, finished, failed, stopped):

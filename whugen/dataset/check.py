@@ -23,6 +23,7 @@ import numpy as np
 
 from .. import WhugenError, depthgeom
 from . import layercheck as lc, omvscheck
+from .fullset import released_frames
 from .measures import (CONTROL_SHIFT_PX, PHOTO_RATIO_MAX, PHOTO_RATIO_MAX_TURNED, GeometryTally, Report, judge,
                        photometric, reproject, reproject_lens)
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
@@ -375,9 +376,7 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
              for sub, ext in (("Cams", ".txt"), ("Images", ".png"), ("Depths", ".png"))}
     # frames a streaming run released after use (their camera files stay, their pixels are known by the
     # render's record): counted as there, measured only where their pixels are
-    from ..manifest import JOURNAL, StepRecord
-    gone = {k for k in StepRecord(path, "render").released() if k in stems["Cams"]} \
-        if (path / JOURNAL).is_file() else set()
+    gone = set(released_frames(path))
     if gone:
         stems["Images"] |= gone
         stems["Depths"] |= gone

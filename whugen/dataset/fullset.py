@@ -41,6 +41,17 @@ def is_rig_set(root) -> bool:
         return False
 
 
+def released_frames(root) -> dict[str, dict]:
+    """Frames of the full-size set at ``root`` whose pixels a streaming run removed once every later step
+    had used them (whugen.steps.render.release_frames): name -> {relative path: [size, sha256]} of the
+    removed files, from the render's journal. Their camera files stay; they count as rendered."""
+    from ..manifest import JOURNAL, StepRecord
+    root = Path(root)
+    if not (root / JOURNAL).is_file():
+        return {}
+    return {k: v for k, v in StepRecord(root, "render").released().items() if (root / "Cams" / f"{k}.txt").is_file()}
+
+
 @dataclass
 class FullSet:
     root: Path
@@ -104,13 +115,8 @@ class FullSet:
 
     @cached_property
     def released(self) -> dict[str, dict]:
-        """Frames whose pixels a streaming run removed after use: name -> {rel: [size, sha256]} (their
-        camera files stay)."""
-        from ..manifest import JOURNAL, StepRecord
-        if not (self.root / JOURNAL).is_file():
-            return {}
-        return {k: v for k, v in StepRecord(self.root, "render").released().items()
-                if (self.root / "Cams" / f"{k}.txt").is_file()}
+        """Frames whose pixels a streaming run removed after use (:func:`released_frames`)."""
+        return released_frames(self.root)
 
     def frame_files(self, name) -> list[Path]:
         """The files of frame ``name`` that later steps read: camera file, image, depth, and the float depth
@@ -120,11 +126,11 @@ class FullSet:
         st = self.info.get("settings", {})
         if st.get("float_depth"):
             p.append(self.root / "DepthsFloat" / f"{name}.exr")
+        from ..render.layers import LAYER_FILES
         for k in self.layers:
-            sub = {"semantic": ("Semantic", ".png"), "instance": ("Instances", ".png"),
-                   "normals": ("Normals", ".exr")}.get(k)
-            if sub:
-                p.append(self.root / sub[0] / f"{name}{sub[1]}")
+            if k in LAYER_FILES:
+                sub, ext = LAYER_FILES[k]
+                p.append(self.root / sub / f"{name}{ext}")
         return p
 
     def present(self, name) -> bool:

@@ -45,6 +45,19 @@ def source_record(fs, settings: dict, old: dict | None, step: str, out, partial:
     return doc
 
 
+def cut_space(step: str, out, fs, cfg, estimate, executor, overwrite: bool, force: bool, partial: bool) -> Space:
+    """The disk of a cut of ``fs`` into ``out`` (crop, stereo): ``estimate(fs, cfg, bytes a pixel)`` said and
+    checked against the free space (:func:`whugen.disk.step_space`), the tiles measured as the tasks will
+    write them; a streaming block's (``partial``) has no estimate of its own (:func:`block_space`)."""
+    if partial:
+        return block_space(out, step, overwrite)
+    from ..disk import set_bytes_per_px, step_space
+    from ..formats.png import png_level
+    with png_level(executor.png_level):
+        nbytes, basis = estimate(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
+    return step_space(step, out, nbytes, basis, overwrite, force, step)
+
+
 def block_space(out, kind: str, overwrite: bool) -> Space:
     """A streaming block's disk for a step writing into ``out``: the folder's kind checked, and no estimate
     of its own (the run estimated its peak before it started)."""

@@ -34,10 +34,9 @@ from ..formats.exr import write_exr
 from ..formats.images import write_grey8_png, write_rgb16_png, write_rgb_png, write_u16_png
 from ..formats.lists import default_pairs, write_index, write_pairs
 from ..manifest import StepRecord, kept_report, read_json_record, step_meta
-from ..formats.png import default_threads, png_level
+from ..formats.png import default_threads
 from ..parallel import ExecutorConfig, run_tasks, thread_map
-from ..disk import set_bytes_per_px, step_space
-from ..dataset.streamed import block_space, source_record
+from ..dataset.streamed import cut_space, source_record
 from ..settings import Int, Num, OneOf, Split, check_fields, is_number, setting, split_against
 from ..dataset.fullset import FullSet
 
@@ -430,12 +429,7 @@ def crop(fullsize, out, cfg: CropConfig | None = None, *, jobs: int = 1, progres
     check_pair_orders(fs, units, cfg)
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     executor = executor or ExecutorConfig(jobs=jobs)
-    if partial:                                 # a streaming block: the run estimated its peak
-        space = block_space(out, "crop", overwrite)
-    else:
-        with png_level(executor.png_level):     # the tiles measured as the tasks will write them
-            nbytes, basis = estimate_crop(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
-        space = step_space("crop", out, nbytes, basis, overwrite, force, "crop")
+    space = cut_space("crop", out, fs, cfg, estimate_crop, executor, overwrite, force, partial)
     with step_folder(out, "crop", "crop", overwrite) as out:
         return _crop_locked(fs, out, cfg, units, settings, executor, overwrite, provenance, progress, space,
                             partial, trusted)

@@ -39,7 +39,8 @@ from ..formats.png import default_threads, png_level
 from ..render import RENDERERS
 from ..render.filtering import FILTERS
 from ..render.layers import LAYER_FILES, layer_folders, parse_layers
-from ..manifest import JOURNAL, StepRecord, read_json_record, refuse_changed, step_meta
+from ..dataset.fullset import released_frames
+from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 from ..disk import Estimate, Space, check_writable, folder_bytes
 from ..settings import Flag, Int, Ints, Num, OneOf, check_fields, setting
@@ -387,16 +388,6 @@ def frames_left(out, plan: FlightPlan, settings: RenderSettings, overwrite: bool
             not frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth), lens)]
 
 
-def released_frames(out) -> dict[str, dict]:
-    """Frames of the full-size set at ``out`` whose pixels a streaming run removed once every later step had
-    used them (:func:`release_frames`): name -> {relative path: [size, sha256]} of the removed files. Their
-    camera files stay; they count as rendered."""
-    out = Path(out)
-    if not (out / JOURNAL).is_file():
-        return {}
-    return {k: v for k, v in StepRecord(out, "render").released().items() if (out / "Cams" / f"{k}.txt").is_file()}
-
-
 def release_frames(out, names) -> int:
     """Remove the pixels of the rendered frames ``names`` of ``out`` (images, depths, float depths, layers;
     the camera files stay), their sizes and SHA-256 kept in the render's journal: what a streaming run does
@@ -678,10 +669,8 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
     resolve_settings(settings, plan, scene_meta if scene_meta is not None else
                      getattr(scene, "meta", None) or _scene_meta(scene))
     if only is not None:                        # a streaming block: the run estimated its peak
-        from ..formats.atomic import check_folder_kind
-        check_folder_kind(Path(out), "render", overwrite)
-        check_writable(Path(out))
-        space = Space(Path(out), None, True)
+        from ..dataset.streamed import block_space
+        space = block_space(Path(out), "render", overwrite)
     else:
         with png_level(executor.png_level):     # the probe encodes as the tasks will
             space = _fits(loaded_scene if loaded_scene is not None else scene, plan, settings, Path(out),

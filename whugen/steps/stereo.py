@@ -49,13 +49,12 @@ from ..formats.images import (DEPTH_SCALE, depth_u16_to_m, encode_x64_png, write
                               write_rgb_png, write_u16_png)
 from ..render.layers import layer_folders
 from ..manifest import StepRecord, kept_report, read_json_record, step_meta
-from ..formats.png import default_threads, png_level
+from ..formats.png import default_threads
 from ..flight import MAX_SIDE_PX
 from ..parallel import ExecutorConfig, run_tasks, thread_map
-from ..disk import set_bytes_per_px, step_space
 from ..settings import Flag, Int, Num, OneOf, Split, check_fields, setting, split_against
 from ..dataset.fullset import FullSet
-from ..dataset.streamed import block_space, source_record
+from ..dataset.streamed import cut_space, source_record
 
 #: arrays kept from one pair (or frame) to the next, per thread
 _KEPT = FrameBuffers()
@@ -539,12 +538,7 @@ def stereo(fullsize, out, cfg: StereoConfig | None = None, *, jobs: int = 1, pro
             settings.pop(k)
     splits = {u["unit"]: pair_split(fs, u["left"], cfg) for u in units}
     executor = executor or ExecutorConfig(jobs=jobs)
-    if partial:                                 # a streaming block: the run estimated its peak
-        space = block_space(out, "stereo", overwrite)
-    else:
-        with png_level(executor.png_level):     # the tiles measured as the tasks will write them
-            nbytes, basis = estimate_stereo(fs, cfg, set_bytes_per_px(fs, cfg.tile_w, cfg.tile_h))
-        space = step_space("stereo", out, nbytes, basis, overwrite, force, "stereo")
+    space = cut_space("stereo", out, fs, cfg, estimate_stereo, executor, overwrite, force, partial)
     with step_folder(out, "stereo", "stereo", overwrite) as out:
         return _stereo_locked(fs, out, cfg, units, small, splits, settings, executor, overwrite, provenance,
                               progress, space, partial, trusted)
