@@ -282,3 +282,22 @@ def test_a_full_disk_ends_a_streamed_run_in_one_line_and_a_rerun_finishes(whole)
     finally:
         subprocess.run(["umount", str(run)], capture_output=True)
     shutil.rmtree(run, ignore_errors=True)
+
+
+def test_frames_on_disk_the_journal_does_not_know_are_journalled_then_released(whole):
+    """A frame whose files are complete but whose journal line is missing (what a Dask worker leaves when it
+    finishes after its run was killed: the kill does not reach the cluster) is hashed into the journal by the
+    next streamed run and released like any other; the sets come out the same."""
+    run = whole["run"]
+    shutil.rmtree(run, ignore_errors=True)
+    run_recipe(load_recipe(whole["whole"]), run)        # every frame on disk
+    jp = run / "fullsize" / ".journal.jsonl"
+    lines = jp.read_text().splitlines()
+    orphan = json.loads(lines[0])["task"]
+    jp.write_text("".join(ln + "\n" for ln in lines if json.loads(ln)["task"] != orphan))
+    assert orphan not in StepRecord(run / "fullsize", "render").entries()
+    summ = run_recipe(load_recipe(whole["stream"]), run)
+    assert summ["ok"] and summ["steps"]["render"]["rendered"] <= 6       # only the check's frames again
+    assert orphan in StepRecord(run / "fullsize", "render").released()
+    assert not (run / "fullsize" / "Images" / f"{orphan}.png").exists()
+    _same_sets(whole)
