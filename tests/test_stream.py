@@ -86,7 +86,7 @@ def test_a_streamed_run_keeps_the_same_bytes_and_never_the_whole_set(whole):
     rc = load_recipe(whole["stream"])
     assert r["streamed"] and r["rendered"] == 15
     assert r["peak_frames"] <= peak_frames(plan_flight(rc.flight, (-150, -150, 150, 150), 0.0), rc.crop, rc.stereo,
-                                           rc.render.layers) < 15
+                                           rc.render.layers, rc.jobs) < 15
     _same_sets(whole)
     fs = run / "fullsize"
     assert not list((fs / "Images").iterdir()) and not list((fs / "Depths").iterdir())

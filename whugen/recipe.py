@@ -268,7 +268,8 @@ def _town_reusable(recipe: Recipe, scene_dir: Path) -> bool:
                                           recipe.scene_tile_m)
 
 
-def estimate_recipe(recipe: Recipe, out, *, overwrite: bool = False, scene=None, plan=None):
+def estimate_recipe(recipe: Recipe, out, *, overwrite: bool = False, scene=None, plan=None,
+                    workers: int | None = None):
     """What a run of ``recipe`` into ``out`` will still write, step by step (a :class:`whugen.disk.Estimate`):
     measured on a probe of ``scene`` (the open scene, or the recipe's scene folder where it exists) and
     ``plan``, or, before the built-in town is built, from the bytes its look typically takes. A resume
@@ -290,7 +291,7 @@ def estimate_recipe(recipe: Recipe, out, *, overwrite: bool = False, scene=None,
         bounds, ground = scene.bounds_xy, scene.ground_z_m
     plan = plan or plan_flight(recipe.flight, bounds, ground)
     return estimate_flight(plan, recipe.render, scene, recipe.crop, recipe.stereo, out, overwrite, est,
-                           streamed=streams(recipe))
+                           streamed=streams(recipe), workers=workers or recipe.jobs)
 
 
 def streams(recipe: Recipe) -> bool:
@@ -299,7 +300,7 @@ def streams(recipe: Recipe) -> bool:
 
 
 def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg=None, out=None,
-                    overwrite: bool = False, est=None, streamed: bool = False):
+                    overwrite: bool = False, est=None, streamed: bool = False, workers: int = 1):
     """What rendering ``plan`` with ``render_settings`` and cutting it with ``crop_cfg`` and ``stereo_cfg``
     (None: no such step) will write (a :class:`whugen.disk.Estimate`, added to ``est``): measured on a probe
     of ``scene``, or without one from the bytes the built-in town's look typically takes; with ``out`` (a
@@ -331,7 +332,7 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
         basis = f"{sum(v for k, v in bpp.items() if not k.startswith('tile_')):.2f} bytes a pixel"
     if streamed and left:           # the frames on disk at once, not the whole set
         from .steps.stream import peak_frames
-        at_once = min(len(left), peak_frames(plan, crop_cfg, stereo_cfg, settings.layers))
+        at_once = min(len(left), peak_frames(plan, crop_cfg, stereo_cfg, settings.layers, workers))
         est.add("render", nbytes * at_once / len(left),
                 f"at most {at_once} of {len(plan.images)} frames at once (keep: no fullsize), {basis}{typical}")
     else:
@@ -367,6 +368,7 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, e
     from .disk import folder_bytes
     from .formats.atomic import step_folder
     from .parallel import ExecutorConfig
+    from .steps.stream import block_workers
 
     executor = executor or ExecutorConfig(jobs=jobs or recipe.jobs)
     if executor.png_level is None and recipe.png_level is not None:     # the command line's wins
@@ -376,7 +378,8 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, e
     check_folder_kind(out, "run", overwrite)
     if not recipe.scene_path and not (not overwrite and _town_reusable(recipe, Path(out) / "scene")):
         with png_level(executor.png_level):
-            est = estimate_recipe(recipe, out, overwrite=overwrite)       # nothing written yet
+            # nothing written yet
+            est = estimate_recipe(recipe, out, overwrite=overwrite, workers=block_workers(executor))
         _say_estimate(est, out)
         est.check_fits(out, force, "this recipe", folder_bytes(out) if overwrite and Path(out).is_dir() else 0)
     with step_folder(out, "run", "run", overwrite) as out:
@@ -399,6 +402,7 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, 
     from .report import contact_sheet
     from .scene.core import open_scene
     from .scene.synth import synth_town, synth_town_to_store
+    from .steps.stream import block_workers
 
     log = LOG.info
     t0 = time.perf_counter()
@@ -425,7 +429,8 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, 
     plan = plan_flight(recipe.flight, sc.bounds_xy, sc.ground_z_m)
     from .disk import folder_bytes
     with png_level(executor.png_level):
-        est = estimate_recipe(recipe, out, overwrite=overwrite, scene=sc, plan=plan)
+        est = estimate_recipe(recipe, out, overwrite=overwrite, scene=sc, plan=plan,
+                              workers=block_workers(executor))
     _say_estimate(est, out)
     reclaim = sum(folder_bytes(out / d) for d in ("fullsize", "mvs", "omvs", "stereo")) if overwrite else 0
     est.check_fits(out, force, "this recipe", reclaim)

@@ -37,10 +37,18 @@ KEEPABLE = ("fullsize", "mvs", "stereo", "layers")
 ROWS_DIR = ".contact_rows"
 
 
-def sweep_blocks(plan) -> list[list[str]]:
+def block_workers(executor) -> int:
+    """The tasks a step of ``executor`` runs at once (an external Dask cluster's are not known here: 1)."""
+    if executor.uses_dask:
+        return executor.dask_local or 1
+    return executor.jobs
+
+
+def sweep_blocks(plan, workers: int = 1) -> list[list[str]]:
     """The plan's frames in blocks, in the order a streaming run renders them: one frame of every strip at
     a time, sorted by the position along the strips (so frames that one unit or pair uses are near each
-    other in the sweep whatever the strips' direction)."""
+    other in the sweep whatever the strips' direction). A block holds as many frames as there are strips,
+    rounded up to a multiple of ``workers``, so that no worker waits out a block's last round."""
     cams = {im.name: plan.camera(im) for im in plan.images}
     strips: dict[int, list] = {}
     for im in plan.images:
@@ -51,17 +59,20 @@ def sweep_blocks(plan) -> list[list[str]]:
         d = np.array([1.0, 0.0])
     d = d / np.linalg.norm(d)
     order = sorted(plan.images, key=lambda im: (float(cams[im.name].C_world[:2] @ d), im.strip, im.index))
-    n = max(1, len(strips))
+    workers = max(1, workers)
+    n = -(-max(1, len(strips)) // workers) * workers
     return [[im.name for im in order[i:i + n]] for i in range(0, len(order), n)]
 
 
-def peak_frames(plan, crop_cfg, stereo_cfg, layers=()) -> int:
-    """The most full-size frames a streaming run of ``plan`` holds at once (what its estimate counts): the
-    block being cut and the one before it, whose frames the block's pairs still read; one block more for
-    five-view units (their side views) and one for the visibility layer (a unit's every view at once)."""
-    blocks = sweep_blocks(plan)
+def peak_frames(plan, crop_cfg, stereo_cfg, layers=(), workers: int = 1) -> int:
+    """The most full-size frames a streaming run of ``plan`` holds at once (what its estimate counts): two
+    of the sweep's positions across the strips (the one being cut and the one before it, whose frames its
+    pairs still read), one more for five-view units (their side views) and one for the visibility layer (a
+    unit's every view at once), and what a block holds beyond one position (:func:`sweep_blocks`)."""
+    strips = len({im.strip for im in plan.images})
+    block = max(len(b) for b in sweep_blocks(plan, workers))
     n = 2 + (crop_cfg is not None) + ("visibility" in (layers or ()))
-    return min(len(plan.images), n * max(len(b) for b in blocks))
+    return min(len(plan.images), n * strips + max(0, block - strips))
 
 
 def run_streaming(scene_ref, plan, out: Path, settings, crop_cfg, stereo_cfg, *, executor, progress=None,
@@ -138,7 +149,7 @@ class _Sweep:
     def run(self, contact, check_fullsize) -> dict:
         from ..dataset.check import check
         from ..report import contact_row, contact_sheet
-        fsd, blocks = self.fsd, sweep_blocks(self.plan)
+        fsd, blocks = self.fsd, sweep_blocks(self.plan, block_workers(self.steps["executor"]))
         rows_dir = self.out / ROWS_DIR
         rows_dir.mkdir(parents=True, exist_ok=True)
         rep, peak = None, 0
@@ -219,4 +230,4 @@ def parse_keep(value, source: str = "--keep") -> tuple[str, ...]:
     return tuple(dict.fromkeys(value))
 
 
-__all__ = ["KEEPABLE", "parse_keep", "peak_frames", "run_streaming", "sweep_blocks"]
+__all__ = ["KEEPABLE", "block_workers", "parse_keep", "peak_frames", "run_streaming", "sweep_blocks"]
