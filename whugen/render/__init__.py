@@ -105,13 +105,12 @@ def render_frame(scene, camera, renderer: str = "raster", antialias: int = 1,
     footprints = stats.pop("footprints", None)
     kpix = None
     if lighting is not None:
-        from .lighting import apply_lighting, face_factors
-        lit = apply_lighting(scene_drawn, camera, rgb, depth, face, lighting, shadow=shadow_map)
+        from .lighting import apply_lighting
+        if area:        # shadow outlines mixed over the pixel; kpix: each pixel's factor, for the edges
+            lit, kpix = apply_lighting(scene_drawn, camera, rgb, depth, face, lighting, shadow=shadow_map, soft=True)
+        else:
+            lit = apply_lighting(scene_drawn, camera, rgb, depth, face, lighting, shadow=shadow_map)
         stats["lit_share"] = float((lit == 1).mean())
-        if area:
-            k_lit, k_dark = face_factors(scene_drawn, lighting)
-            g = np.maximum(face, 0)
-            kpix = np.where(lit == 1, k_lit[g], np.where(lit == 0, k_dark[g], 256)).astype(np.int32)
     if area:
         from .edges import antialias_edges
         stats["edge_share"] = antialias_edges(scene_drawn, camera, rgb, depth, face, background_rgb, kpix,

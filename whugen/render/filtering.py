@@ -10,9 +10,13 @@ levels of detail spread more than FACE_LOD_SPREAD; both renderers read the same 
 The footprint is integrated over the scene's :class:`TexturePyramid` (made once per scene and cached on it):
 each material's texture, then for every mip level the 2 x 2 box of that level at its own resolution. One
 bilinear read of a box is 2 x 2 bilinear taps of its level, so a tap integrates a box, not a wider tent. The
-colour is the mean of ``n`` trilinear taps along the footprint's long axis (``n`` its length over its width,
-at most MAX_ANISO), at the box level as wide as the footprint's width: anisotropic filtering as a GPU does
-it, with a box where a GPU takes a tent.
+colour is the mean of ``n`` taps along the footprint's long axis (``n`` its length over its width, at most
+MAX_ANISO): anisotropic filtering as a GPU does it. Each tap stands for a cell as wide as the footprint, a box
+over the bilinear texture the reference (``--antialias``) integrates. It reads the coarsest pyramid index
+whose own kernel is not wider than that box (in variance, :func:`_level_var`), at 2 x 2 points (+-d, +-d)
+whose spread makes up the rest of the box's variance (:func:`_spread_level`): one index, no blend between
+two. A trilinear tap is blurrier than the box by up to half a level, which cost 1-6 dB against the box
+integral (docs/performance.md).
 
 Charts: an imported atlas holds many charts side by side. At a coarse level a texel would mix the texels of
 charts that meet inside it, so every texel of the pyramid records the chart its average was taken over
@@ -38,8 +42,6 @@ FILTERS = ("area", "point")
 DEFAULT_FILTER = "area"
 #: the most taps along the footprint's long axis (a GPU's 16x anisotropic filtering)
 MAX_ANISO = 16
-#: a level of detail within this of a whole level reads that level alone (no second, near-zero blend)
-LOD_SNAP = 1.0 / 16.0
 #: levels a material's pyramid holds at most (level 0 is the texture itself)
 MAX_LEVELS = 16
 
@@ -485,41 +487,68 @@ def _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want):
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
-def _snap_level(lod, top):
-    """(level, fraction): the pyramid index a trilinear tap at ``lod`` reads and its blend towards the next
-    (0 within LOD_SNAP of a whole level, and at the material's last level ``top``)."""
-    l0 = np.int64(lod)
-    fr = lod - l0
-    if fr < LOD_SNAP:           # within a 16th of a level: that level alone
-        fr = 0.0
-    elif fr > 1.0 - LOD_SNAP:
-        l0 += 1
-        fr = 0.0
-    if l0 >= top:
-        l0 = top
-        fr = 0.0
-    return l0, fr
+def _level_var(i):
+    """The variance (level-0 texels squared, along each axis) of a bilinear read of pyramid index ``i``: the
+    tent of the texels (1/6) at index 0; the box of 2^i texels and the tent of its level's spacing above."""
+    if i == 0:
+        return 1.0 / 6.0
+    q = 4.0 ** i
+    return q / 8.0 - 1.0 / 12.0
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _spread_level(lod, top):
+    """(index, d): the pyramid index a tap of a cell 2^lod texels wide reads, and the offset (level-0 texels)
+    of its 2 x 2 reads at (+-d, +-d), chosen so that their kernel has the variance of the cell's box over the
+    bilinear texture (4^lod / 12 + 1/6): the coarsest index not blurrier than that, the spread making up the
+    rest. ``lod`` 0 (a cell inside a texel): one read of the texture."""
+    if lod <= 0.0:
+        return np.int64(0), 0.0
+    target = 4.0 ** lod / 12.0 + 1.0 / 6.0
+    i = min(np.int64(lod) + 1, top)
+    while i > 0 and _level_var(i) > target:
+        i -= 1
+    d2 = target - _level_var(i)
+    if d2 <= SPREAD_MIN * _level_var(i):
+        return i, 0.0
+    return i, np.sqrt(d2)
+
+
+#: a tap whose 2 x 2 spread would add less than this fraction of its read's own variance takes one read
+SPREAD_MIN = 0.25
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _chart_read(tex, chart, rect, nlev, m, lvl, s, t, wrap, want):
+    """(r, g, b): the bilinear value of index ``lvl`` at (s, t) (level-0 texels); a level where the chart has no
+    texel among the four falls back to the next finer one."""
+    r, g, b, ok = _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want)
+    while not ok and lvl > 0:
+        lvl -= 1
+        r, g, b, ok = _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want)
+    if not ok:
+        r, g, b, ok = _bilinear(tex, chart, rect, m, 0, s, t, wrap, -1)
+    return r, g, b
 
 
 @nb.njit(cache=True, error_model="numpy")
 def _tap(tex, chart, rect, nlev, m, lod, s, t, wrap, want):
-    """(r, g, b): the trilinear value at (s, t) at level of detail ``lod`` (>= 0); a level where the chart
-    has no texel among the four falls back to the next finer one."""
-    lvl, fr = _snap_level(lod, nlev[m] - 1)
-    r, g, b, ok = _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want)
-    while not ok and lvl > 0:
-        lvl -= 1
-        fr = 0.0
-        r, g, b, ok = _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want)
-    if not ok:
-        r, g, b, ok = _bilinear(tex, chart, rect, m, 0, s, t, wrap, -1)
-    if fr > 0.0:
-        r2, g2, b2, ok2 = _bilinear(tex, chart, rect, m, lvl + 1, s, t, wrap, want)
-        if ok2:
-            r = r + fr * (r2 - r)
-            g = g + fr * (g2 - g)
-            b = b + fr * (b2 - b)
-    return r, g, b
+    """(r, g, b): the value of a cell 2^lod texels wide centred on (s, t) (:func:`_spread_level`), each read
+    of it chart-aware (:func:`_chart_read`)."""
+    lvl, d = _spread_level(lod, nlev[m] - 1)
+    if d == 0.0:
+        return _chart_read(tex, chart, rect, nlev, m, lvl, s, t, wrap, want)
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    for k in range(4):
+        ox = d if (k & 1) else -d
+        oy = d if (k & 2) else -d
+        r1, g1, b1 = _chart_read(tex, chart, rect, nlev, m, lvl, s + ox, t + oy, wrap, want)
+        r += r1
+        g += g1
+        b += b1
+    return r * 0.25, g * 0.25, b * 0.25
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -586,8 +615,8 @@ FACE_LOD_SPREAD = 0.25
 
 
 #: columns of the face footprint table (:func:`face_footprints`): the footprint (lod, n, ax, ay), the
-#: per-pixel flag, and the taps' plan read by :func:`_face_taps` (blend fraction, the two pyramid indices and
-#: each one's scale from level-0 texel units)
+#: per-pixel flag, and the taps' plan read by :func:`_face_taps` (the spread d, the pyramid index, 0, and the
+#: index's scales from level-0 texel units, then two unused columns)
 FP_COLS = 12
 
 
@@ -629,15 +658,14 @@ def _face_footprints(faces, V, G, face_material, rect, nlev, R_cw, Rwc, C, f, fy
                 out[fc, 1] = n
                 out[fc, 2] = ax
                 out[fc, 3] = ay
-                la, fr = _snap_level(lod, nlev[m] - 1)
-                lb = la + 1 if fr > 0.0 else la
-                out[fc, 5] = fr
+                la, d = _spread_level(lod, nlev[m] - 1)
+                out[fc, 5] = d
                 out[fc, 6] = la
-                out[fc, 7] = lb
+                out[fc, 7] = 0.0
                 out[fc, 8] = rect[m, la, 2] / w0
                 out[fc, 9] = rect[m, la, 3] / h0
-                out[fc, 10] = rect[m, lb, 2] / w0
-                out[fc, 11] = rect[m, lb, 3] / h0
+                out[fc, 10] = 0.0
+                out[fc, 11] = 0.0
             else:
                 spread = max(spread, abs(lod - lod_c))
         if ok and spread <= FACE_LOD_SPREAD:
@@ -671,18 +699,25 @@ def _level_read(tex, rect, m, lvl, s, t, wrap):
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
 def _plan_tap(tex, rect, FP, fc, m, wrap, s, t):
-    """One trilinear tap at (s, t) (level-0 texel units) by face ``fc``'s plan in ``FP``."""
+    """One tap at (s, t) (level-0 texel units) by face ``fc``'s plan in ``FP``: :func:`_tap` without charts."""
     la = np.int64(FP[fc, 6])
     oa = 0.5 if la > 0 else 0.0
-    r, g, b = _level_read(tex, rect, m, la, s * FP[fc, 8] - oa, t * FP[fc, 9] - oa, wrap)
-    fr = FP[fc, 5]
-    if fr > 0.0:
-        r2, g2, b2 = _level_read(tex, rect, m, np.int64(FP[fc, 7]), s * FP[fc, 10] - 0.5, t * FP[fc, 11] - 0.5,
-                                 wrap)
-        r = r + fr * (r2 - r)
-        g = g + fr * (g2 - g)
-        b = b + fr * (b2 - b)
-    return r, g, b
+    sx = FP[fc, 8]
+    sy = FP[fc, 9]
+    d = FP[fc, 5]
+    if d == 0.0:
+        return _level_read(tex, rect, m, la, s * sx - oa, t * sy - oa, wrap)
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    for k in range(4):
+        ox = d if (k & 1) else -d
+        oy = d if (k & 2) else -d
+        r1, g1, b1 = _level_read(tex, rect, m, la, (s + ox) * sx - oa, (t + oy) * sy - oa, wrap)
+        r += r1
+        g += g1
+        b += b1
+    return r * 0.25, g * 0.25, b * 0.25
 
 
 @nb.njit(cache=True, error_model="numpy")

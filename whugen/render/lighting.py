@@ -413,6 +413,43 @@ def _add_once(buf, n, q):
     return n + 1
 
 
+@nb.njit(cache=True, inline="always")
+def _reaches(P, g, iu, iv, lim, sm, smd, flags, nearest, E, PL, nb_ptr, nbrs, s, eps, cand):
+    """Whether the sun reaches point P of face g, whose shadow-map texel is (iv, iu) (one in from the border)
+    and whose sun depth less the tolerance is ``lim`` (see :func:`_light`)."""
+    q0 = sm[iv, iu]
+    fl = flags[iv, iu]
+    if q0 == g and fl & 2:      # no face the 3 x 3 shows can shade the texel's own face
+        return True
+    if fl & 1:                  # the 3 x 3 shows one face (or none): one read decides
+        n_c = 0
+        if q0 >= 0 and q0 != g and nearest[iv, iu] < lim:
+            cand[0] = q0
+            n_c = 1
+    else:
+        # the texel's own face first (the first candidate): where it shades the point, the others need not
+        # be gathered
+        if q0 >= 0 and q0 != g and smd[iv, iu] < lim and _hits(P, s, E, PL, q0, eps) == 1:
+            return False
+        n_c = _candidates(sm, smd, iu, iv, g, lim, cand)
+    n_near = 0
+    for m in range(n_c):
+        h = _hits(P, s, E, PL, cand[m], eps)
+        if h == 1:
+            return False
+        if h == 2:          # kept at the front of cand for the search below
+            cand[n_near] = cand[m]
+            n_near += 1
+    # a near miss: the occluder may be a sliver of a face the texels did not show (a thin wedge at a vertex):
+    # the faces round the near-missed faces' corners
+    for m in range(n_near):
+        q = cand[m]
+        for r_ in range(nb_ptr[q], nb_ptr[q + 1]):
+            if nbrs[r_] != g and _hits(P, s, E, PL, nbrs[r_], eps) == 1:
+                return False
+    return True
+
+
 @nb.njit(parallel=True, cache=True)
 def _neighbourhoods(sm, smd, E, N, s, eps, flags, nearest):
     """Per texel (j, i): flags bit 0 where its 3 x 3 show one face (or none); bit 1 where no face its 3 x 3
@@ -482,7 +519,7 @@ def _neighbourhoods(sm, smd, E, N, s, eps, flags, nearest):
 
 @nb.njit(parallel=True, cache=True)
 def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC, sf, sfy, sx0, sy0, E, PL, nb_ptr,
-           nbrs, k_lit, k_dark, s, shadows, eps, tol, lit_out):
+           nbrs, k_lit, k_dark, s, shadows, eps, tol, lit_out, k_out):
     """Multiply every covered pixel's colour by its face's lighting factor (k / 256: lit or in shadow);
     lit_out[v, u] = 1 where the sun reaches the point, 0 in shadow, 2 where nothing is. The point is tested
     exactly against the faces of the shadow-map texels around it that are nearer the sun than it (by more
@@ -549,61 +586,104 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC,
                     continue
                 lit = True
                 if shadows and sh >= 3 and sw >= 3:
-                    iu = IU[u - u0]
-                    iv = IV[u - u0]
-                    lim = SD[u - u0] - tol
-                    q0 = sm[iv, iu]
-                    fl = flags[iv, iu]
-                    if q0 == g and fl & 2:  # no face the 3 x 3 shows can shade the texel's own face
-                        n_c = 0
-                    elif fl & 1:            # the 3 x 3 shows one face (or none): one read decides
-                        n_c = 0
-                        if q0 >= 0 and q0 != g and nearest[iv, iu] < lim:
-                            cand[0] = q0
-                            n_c = 1
-                    else:
-                        P[0] = PX[u - u0]
-                        P[1] = PY[u - u0]
-                        P[2] = PZ[u - u0]
-                        # the texel's own face first (the first candidate): where it shades the point, the
-                        # others need not be gathered
-                        if q0 >= 0 and q0 != g and smd[iv, iu] < lim and _hits(P, s, E, PL, q0, eps) == 1:
-                            lit = False
-                            n_c = 0
-                        else:
-                            n_c = _candidates(sm, smd, iu, iv, g, lim, cand)
-                    if n_c:
-                        P[0] = PX[u - u0]
-                        P[1] = PY[u - u0]
-                        P[2] = PZ[u - u0]
-                        n_near = 0
-                        for m in range(n_c):
-                            h = _hits(P, s, E, PL, cand[m], eps)
-                            if h == 1:
-                                lit = False
-                                break
-                            if h == 2:          # kept at the front of cand for the search below
-                                cand[n_near] = cand[m]
-                                n_near += 1
-                        if lit and n_near:
-                            # a near miss: the occluder may be a sliver of a face the texels did not show (a
-                            # thin wedge at a vertex): the faces round the near-missed faces' corners
-                            for m in range(n_near):
-                                q = cand[m]
-                                for r_ in range(nb_ptr[q], nb_ptr[q + 1]):
-                                    q2 = nbrs[r_]
-                                    if q2 != g and _hits(P, s, E, PL, q2, eps) == 1:
-                                        lit = False
-                                        break
-                                if not lit:
-                                    break
+                    P[0] = PX[u - u0]
+                    P[1] = PY[u - u0]
+                    P[2] = PZ[u - u0]
+                    lit = _reaches(P, g, IU[u - u0], IV[u - u0], SD[u - u0] - tol, sm, smd, flags, nearest, E, PL,
+                                   nb_ptr, nbrs, s, eps, cand)
                 K[u - u0] = k_lit[g] if lit else k_dark[g]
                 lit_out[v, u] = 1 if lit else 0
+            if k_out.shape[0] == H:     # the factors kept, for the soft shadow edges, and applied after them
+                for uu in range(n):
+                    k_out[v, u0 + uu] = K[uu]
+                continue
             for uu in range(n):         # the colours, in a loop without branches but the clamp (it vectorises)
                 k = K[uu]
                 for c in range(3):
                     x = (np.int32(rgb[v, u0 + uu, c]) * k + 128) >> 8
                     rgb[v, u0 + uu, c] = np.uint8(min(x, 255))
+
+
+@nb.njit(parallel=True, cache=True)
+def _soft_edges(k_out, lit, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC, sf, sfy, sx0, sy0, E, PL,
+                nb_ptr, nbrs, N, k_lit, k_dark, s, eps, tol, ns):
+    """Where a shadow's outline passes between a pixel's centre and a 4-neighbour's on its own surface (the
+    two lit states differ, the faces' normals within SOFT_SAME_NORMAL), the pixel's factor becomes the share
+    of ns x ns sub-pixel points on its face's plane that the sun reaches: k_dark + share (k_lit - k_dark)."""
+    H, W = face.shape
+    sh, sw = sm.shape
+    for v in nb.prange(H):
+        P = np.empty(3)
+        cand = np.empty(9, np.int64)
+        for u in range(W):
+            a = lit[v, u]
+            if a > 1:
+                continue
+            g = face[v, u]
+            soft = False
+            for k in range(4):
+                vv = v + (1 if k == 0 else (-1 if k == 1 else 0))
+                uu = u + (1 if k == 2 else (-1 if k == 3 else 0))
+                if vv < 0 or vv >= H or uu < 0 or uu >= W:
+                    continue
+                b = lit[vv, uu]
+                if b > 1 or b == a:
+                    continue
+                q = face[vv, uu]
+                if q == g or N[q, 0] * N[g, 0] + N[q, 1] * N[g, 1] + N[q, 2] * N[g, 2] >= SOFT_SAME_NORMAL:
+                    soft = True
+                    break
+            if not soft:
+                continue
+            # the face's plane n . X = n . v0 (n = e1 x e2)
+            nx = E[g, 4] * E[g, 8] - E[g, 5] * E[g, 7]
+            ny = E[g, 5] * E[g, 6] - E[g, 3] * E[g, 8]
+            nz = E[g, 3] * E[g, 7] - E[g, 4] * E[g, 6]
+            h = nx * (E[g, 0] - C[0]) + ny * (E[g, 1] - C[1]) + nz * (E[g, 2] - C[2])
+            n_lit = 0
+            for j in range(ns):
+                cy = -(v - 0.5 + (j + 0.5) / ns - y0) / fy
+                for i in range(ns):
+                    cx = (u - 0.5 + (i + 0.5) / ns - x0) / f
+                    rx = Rwc[0, 0] * cx + Rwc[0, 1] * cy - Rwc[0, 2]
+                    ry = Rwc[1, 0] * cx + Rwc[1, 1] * cy - Rwc[1, 2]
+                    rz = Rwc[2, 0] * cx + Rwc[2, 1] * cy - Rwc[2, 2]
+                    nr = nx * rx + ny * ry + nz * rz
+                    d = h / nr if nr != 0.0 else 0.0
+                    if not d > 0.0:         # the plane runs along the ray: the centre's state
+                        n_lit += a
+                        continue
+                    P[0] = C[0] + d * rx
+                    P[1] = C[1] + d * ry
+                    P[2] = C[2] + d * rz
+                    sd = sC[2] - P[2]
+                    r = 1.0 / sd
+                    fu = np.floor(sx0 + sf * (P[0] - sC[0]) * r + 0.5)
+                    fv = np.floor(sy0 - sfy * (P[1] - sC[1]) * r + 0.5)
+                    iu = np.int32(min(max(fu, 1.0), sw - 2.0))
+                    iv = np.int32(min(max(fv, 1.0), sh - 2.0))
+                    if _reaches(P, g, iu, iv, sd - tol, sm, smd, flags, nearest, E, PL, nb_ptr, nbrs, s, eps, cand):
+                        n_lit += 1
+            k_out[v, u] = k_dark[g] + np.int32(np.rint((k_lit[g] - k_dark[g]) * (n_lit / np.float64(ns * ns))))
+
+
+@nb.njit(parallel=True, cache=True)
+def _apply_factors(rgb, k_out):
+    """rgb *= k_out / 256, rounded, as :func:`_light` applies them."""
+    H, W = k_out.shape
+    for v in nb.prange(H):
+        for u in range(W):
+            k = k_out[v, u]
+            for c in range(3):
+                x = (np.int32(rgb[v, u, c]) * k + 128) >> 8
+                rgb[v, u, c] = np.uint8(min(x, 255))
+
+
+#: sub-pixel points a side where a shadow's outline crosses a pixel (``apply_lighting(soft=True)``)
+SOFT_SAMPLES = 3
+#: two faces are one surface for the soft shadow edges where their unit normals' dot product is at least this
+#: (a terrain's triangles; not a roof and its wall)
+SOFT_SAME_NORMAL = 0.99
 
 
 #: pixels a side of the blocks the lighting pass walks the frame in
@@ -752,12 +832,14 @@ def _shadow_bufs():
 
 
 def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, texel_m: float | None = None,
-                   shadow: ShadowMap | None = None):
+                   shadow: ShadowMap | None = None, soft: bool = False):
     """Light a rendered frame in place (``rgb`` uint8, ``depth_m`` z-depth, ``face_id`` the faces of
     ``scene`` each pixel sees); returns the (H, W) uint8 map of lit (1), shadowed (0) and empty (2) pixels.
     ``shadow``: a :class:`ShadowMap` of ``scene`` for this sun that covers the view (a strip's,
     :func:`flight_shadow_map`); None, or one that does not cover it: the view's own, its texels
-    ``texel_m`` (None: SHADOW_TEXEL_SHARE times the view's median ground sampling distance)."""
+    ``texel_m`` (None: SHADOW_TEXEL_SHARE times the view's median ground sampling distance). ``soft``: a pixel
+    a shadow's outline crosses takes the share of its area the sun reaches (SOFT_SAMPLES x SOFT_SAMPLES
+    points), and the function returns (lit, k) with k (H, W) int32 each pixel's factor in 1/256 steps."""
     cfg = LightingConfig.of(cfg)
     s = cfg.sun_dir
     lit = np.empty(depth_m.shape, np.uint8)
@@ -781,8 +863,19 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
         scam, sm, smd, flags, nearest = sm_.camera, sm_.face, sm_.depth, sm_.flags, sm_.nearest
         assert np.array_equal(scam.Rwc, np.eye(3))          # as the kernel takes it
     k_lit, k_dark = face_factors(scene, cfg)
+    k_out = np.empty(depth_m.shape if soft else (1, 1), np.int32)
+    E, PL, nbr = face_edges(scene), face_planes(scene, s), face_neighbours(scene)
+    tol = SHADOW_TOL_M * float(s[2])
     _light(rgb, depth_m, face_id, camera.Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
            camera.y0_px, sm, smd, flags, nearest, scam.C_world, scam.f_px,
-           scam.fy_px, scam.x0_px, scam.y0_px, face_edges(scene), face_planes(scene, s), *face_neighbours(scene),
-           k_lit, k_dark, s, sm_ is not None, SHADOW_EPS_M, SHADOW_TOL_M * float(s[2]), lit)
-    return lit
+           scam.fy_px, scam.x0_px, scam.y0_px, E, PL, *nbr, k_lit, k_dark, s, sm_ is not None, SHADOW_EPS_M, tol,
+           lit, k_out)
+    if not soft:
+        return lit
+    if sm_ is not None and sm.shape[0] >= 3 and sm.shape[1] >= 3:
+        _soft_edges(k_out, lit, face_id, np.ascontiguousarray(camera.Rwc), camera.C_world, camera.f_px,
+                    camera.fy_px, camera.x0_px, camera.y0_px, sm, smd, flags, nearest, scam.C_world, scam.f_px,
+                    scam.fy_px, scam.x0_px, scam.y0_px, E, PL, *nbr, face_unit_normals(scene), k_lit, k_dark, s,
+                    SHADOW_EPS_M, tol, SOFT_SAMPLES)
+    _apply_factors(rgb, k_out)
+    return lit, k_out
