@@ -11,12 +11,13 @@ The footprint is integrated over the scene's :class:`TexturePyramid` (made once 
 each material's texture, then for every mip level the 2 x 2 box of that level at its own resolution. One
 bilinear read of a box is 2 x 2 bilinear taps of its level, so a tap integrates a box, not a wider tent. The
 colour is the mean of ``n`` taps along the footprint's long axis (``n`` its length over its width, at most
-MAX_ANISO): anisotropic filtering as a GPU does it. Each tap stands for a cell as wide as the footprint, a box
-over the bilinear texture the reference (``--antialias``) integrates. It reads the coarsest pyramid index
-whose own kernel is not wider than that box (in variance, :func:`_level_var`), at 2 x 2 points (+-d, +-d)
-whose spread makes up the rest of the box's variance (:func:`_spread_level`): one index, no blend between
-two. A trilinear tap is blurrier than the box by up to half a level, which cost 1-6 dB against the box
-integral (docs/performance.md).
+MAX_ANISO): anisotropic filtering as a GPU does it. What the reference (``--antialias``) integrates is the
+pixel's parallelogram over the bilinear texture, a kernel of covariance (a a^T + b b^T) / 12 + I / 6 (a and b
+the footprint's sides in texels). The taps match it (:func:`footprint_plan`): the comb of ``n`` points along
+a gives its share, each tap reads the coarsest pyramid index whose own kernel (:func:`_level_var`) is not
+wider than what is left along its narrowest direction, at four points +-p +-q whose spread makes up the rest
+(p and q along the rest's principal axes). One index, no blend between two: a trilinear tap is blurrier than
+the box by up to half a level, which cost 1-6 dB against the box integral (docs/performance.md).
 
 Charts: an imported atlas holds many charts side by side. At a coarse level a texel would mix the texels of
 charts that meet inside it, so every texel of the pyramid records the chart its average was taken over
@@ -496,24 +497,6 @@ def _level_var(i):
     return q / 8.0 - 1.0 / 12.0
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _spread_level(lod, top):
-    """(index, d): the pyramid index a tap of a cell 2^lod texels wide reads, and the offset (level-0 texels)
-    of its 2 x 2 reads at (+-d, +-d), chosen so that their kernel has the variance of the cell's box over the
-    bilinear texture (4^lod / 12 + 1/6): the coarsest index not blurrier than that, the spread making up the
-    rest. ``lod`` 0 (a cell inside a texel): one read of the texture."""
-    if lod <= 0.0:
-        return np.int64(0), 0.0
-    target = 4.0 ** lod / 12.0 + 1.0 / 6.0
-    i = min(np.int64(lod) + 1, top)
-    while i > 0 and _level_var(i) > target:
-        i -= 1
-    d2 = target - _level_var(i)
-    if d2 <= SPREAD_MIN * _level_var(i):
-        return i, 0.0
-    return i, np.sqrt(d2)
-
-
 #: a tap whose 2 x 2 spread would add less than this fraction of its read's own variance takes one read
 SPREAD_MIN = 0.25
 
@@ -532,31 +515,13 @@ def _chart_read(tex, chart, rect, nlev, m, lvl, s, t, wrap, want):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _tap(tex, chart, rect, nlev, m, lod, s, t, wrap, want):
-    """(r, g, b): the value of a cell 2^lod texels wide centred on (s, t) (:func:`_spread_level`), each read
-    of it chart-aware (:func:`_chart_read`)."""
-    lvl, d = _spread_level(lod, nlev[m] - 1)
-    if d == 0.0:
-        return _chart_read(tex, chart, rect, nlev, m, lvl, s, t, wrap, want)
-    r = 0.0
-    g = 0.0
-    b = 0.0
-    for k in range(4):
-        ox = d if (k & 1) else -d
-        oy = d if (k & 2) else -d
-        r1, g1, b1 = _chart_read(tex, chart, rect, nlev, m, lvl, s + ox, t + oy, wrap, want)
-        r += r1
-        g += g1
-        b += b1
-    return r * 0.25, g * 0.25, b * 0.25
-
-
-@nb.njit(cache=True, error_model="numpy")
-def footprint_params(w0, h0, jux, jvx, juy, jvy):
-    """(lod, n, ax, ay): how a footprint with Jacobian (jux, jvx, juy, jvy) (uv units per pixel) on a
-    material of w0 x h0 texels is read: ``n`` taps along its long axis (ax, ay) (level-0 texels), each at
-    pyramid index ``lod`` (0: the texture; i >= 1: the 2 x 2 box of mip level i - 1, the same as 2 x 2
-    bilinear taps of that level)."""
+def footprint_plan(w0, h0, jux, jvx, juy, jvy, top):
+    """(lod, lvl, n, ax, ay, px, py, qx, qy): how a footprint with Jacobian (jux, jvx, juy, jvy) (uv units per
+    pixel) on a material of w0 x h0 texels (last pyramid index ``top``) is read. ``n`` taps along its long axis
+    (ax, ay) (level-0 texels), each of pyramid index ``lvl`` at the four points +-(px, py) +-(qx, qy) about
+    the tap's centre (one point where p and q are 0): together a kernel with the covariance of the pixel's
+    box over the bilinear texture, (a a^T + b b^T) / 12 + I / 6 for the footprint's sides a and b.
+    ``lod``: log2 of the width each tap covers (0 inside a texel), for the per-face test."""
     ax = jux * w0
     ay = jvx * h0
     bx = juy * w0
@@ -564,40 +529,82 @@ def footprint_params(w0, h0, jux, jvx, juy, jvy):
     la = ax * ax + ay * ay
     lb = bx * bx + by * by
     if lb > la:
-        ax = bx
-        ay = by
-        la = lb
+        ax, bx = bx, ax
+        ay, by = by, ay
+        la, lb = lb, la
     if la <= 1.0:               # the footprint inside a texel: one bilinear read of the texture
-        return 0.0, 1, ax, ay
+        return 0.0, np.int64(0), np.int64(1), ax, ay, 0.0, 0.0, 0.0, 0.0
     lmaj = np.sqrt(la)
-    lmin = abs(jux * jvy - jvx * juy) * (w0 * h0) / lmaj    # the footprint's width across its long axis
+    lmin = abs(ax * by - ay * bx) / lmaj        # the footprint's width across its long axis
     if lmin * MAX_ANISO < lmaj:
-        n = MAX_ANISO
+        n = np.int64(MAX_ANISO)
     else:           # the nearest whole ratio: a footprint 1.4 times as long as wide takes one tap
-        n = max(np.int64(lmaj / lmin + 0.5), 1)
-    # each tap covers a cell ``width`` texels wide
+        n = max(np.int64(lmaj / lmin + 0.5), np.int64(1))
     width = max(lmin, lmaj / n)
-    return (np.log2(width) if width > 1.0 else 0.0), n, ax, ay
+    lod = np.log2(width) if width > 1.0 else 0.0
+    # what the taps' kernel must add to the comb of n points along a
+    c = (1.0 - 1.0 / (n * n)) / 12.0
+    r11 = (ax * ax + bx * bx) / 12.0 + 1.0 / 6.0 - c * ax * ax
+    r12 = (ax * ay + bx * by) / 12.0 - c * ax * ay
+    r22 = (ay * ay + by * by) / 12.0 + 1.0 / 6.0 - c * ay * ay
+    half = 0.5 * (r11 + r22)
+    disc = np.sqrt(max(half * half - (r11 * r22 - r12 * r12), 0.0))
+    l1 = half + disc
+    l2 = half - disc
+    lvl = min(np.int64(max(lod, 0.0)) + 1, np.int64(top))
+    while lvl > 0 and _level_var(lvl) > l2:
+        lvl -= 1
+    k = _level_var(lvl)
+    m1 = max(l1 - k, 0.0)
+    m2 = max(l2 - k, 0.0)
+    if m1 + m2 <= SPREAD_MIN * k:
+        return lod, lvl, n, ax, ay, 0.0, 0.0, 0.0, 0.0
+    if abs(r12) > 1e-12 * (r11 + r22):
+        ex = l1 - r22
+        ey = r12
+        el = np.sqrt(ex * ex + ey * ey)
+        ex /= el
+        ey /= el
+    elif r11 >= r22:
+        ex = 1.0
+        ey = 0.0
+    else:
+        ex = 0.0
+        ey = 1.0
+    s1 = np.sqrt(m1)
+    s2 = np.sqrt(m2)
+    return lod, lvl, n, ax, ay, s1 * ex, s1 * ey, -s2 * ey, s2 * ex
 
 
 @nb.njit(cache=True, error_model="numpy")
-def footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lod, n, ax, ay):
-    """(r, g, b) (float, 0..255): the mean of the ``n`` taps of :func:`footprint_params` centred on (u, v)."""
+def footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lvl, n, ax, ay, px, py, qx, qy):
+    """(r, g, b) (float, 0..255): the mean of the taps of :func:`footprint_plan` centred on (u, v), each read
+    chart-aware (:func:`_chart_read`)."""
     s = u * rect[m, 0, 2]
     t = v * rect[m, 0, 3]
-    if n == 1:
-        r, g, b = _tap(tex, chart, rect, nlev, m, lod, s, t, wrap, want)
-        return r, g, b
     inv = 1.0 / n
+    spread = px != 0.0 or py != 0.0 or qx != 0.0 or qy != 0.0
     r = 0.0
     g = 0.0
     b = 0.0
     for k in range(n):
         o = (k + 0.5) * inv - 0.5
-        r1, g1, b1 = _tap(tex, chart, rect, nlev, m, lod, s + o * ax, t + o * ay, wrap, want)
-        r += r1
-        g += g1
-        b += b1
+        sk = s + o * ax
+        tk = t + o * ay
+        if not spread:
+            r1, g1, b1 = _chart_read(tex, chart, rect, nlev, m, lvl, sk, tk, wrap, want)
+            r += r1
+            g += g1
+            b += b1
+            continue
+        for j in range(4):
+            a1 = 1.0 if (j & 1) else -1.0
+            a2 = 1.0 if (j & 2) else -1.0
+            r1, g1, b1 = _chart_read(tex, chart, rect, nlev, m, lvl, sk + a1 * px + a2 * qx, tk + a1 * py + a2 * qy,
+                                     wrap, want)
+            r += 0.25 * r1
+            g += 0.25 * g1
+            b += 0.25 * b1
     return r * inv, g * inv, b * inv
 
 
@@ -605,8 +612,8 @@ def footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lod, n, ax, ay):
 def footprint_rgb(tex, chart, rect, nlev, m, wrap, want, u, v, jux, jvx, juy, jvy):
     """(r, g, b) (float, 0..255): the mean colour over the pixel footprint centred on (u, v) with Jacobian
     (jux, jvx, juy, jvy) (uv units per pixel) on material ``m``."""
-    lod, n, ax, ay = footprint_params(rect[m, 0, 2], rect[m, 0, 3], jux, jvx, juy, jvy)
-    return footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lod, n, ax, ay)
+    lod, lvl, n, ax, ay, px, py, qx, qy = footprint_plan(rect[m, 0, 2], rect[m, 0, 3], jux, jvx, juy, jvy, nlev[m] - 1)
+    return footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lvl, n, ax, ay, px, py, qx, qy)
 
 
 #: a face whose corners' levels of detail differ from its centre's by more than this is filtered pixel by
@@ -614,9 +621,9 @@ def footprint_rgb(tex, chart, rect, nlev, m, wrap, want, u, v, jux, jvx, juy, jv
 FACE_LOD_SPREAD = 0.25
 
 
-#: columns of the face footprint table (:func:`face_footprints`): the footprint (lod, n, ax, ay), the
-#: per-pixel flag, and the taps' plan read by :func:`_face_taps` (the spread d, the pyramid index, 0, and the
-#: index's scales from level-0 texel units, then two unused columns)
+#: columns of the face footprint table (:func:`face_footprints`): the plan of :func:`footprint_plan` (pyramid
+#: index, n, ax, ay), the per-pixel flag, the spread (px, py, qx, qy), the index's scales from level-0 texel
+#: units (x, y) and the level of detail
 FP_COLS = 12
 
 
@@ -651,21 +658,20 @@ def _face_footprints(faces, V, G, face_material, rect, nlev, R_cw, Rwc, C, f, fy
                 ok = False
                 break
             j = uv_jacobian(G, fc, Rwc, f, fy, x0, y0, x0 + f * xc / d, y0 - fy * yc / d, d)
-            lod, n, ax, ay = footprint_params(w0, h0, j[0], j[1], j[2], j[3])
+            lod, lvl, n, ax, ay, px, py, qx, qy = footprint_plan(w0, h0, j[0], j[1], j[2], j[3], nlev[m] - 1)
             if k == 0:
                 lod_c = lod
-                out[fc, 0] = lod
+                out[fc, 0] = lvl
                 out[fc, 1] = n
                 out[fc, 2] = ax
                 out[fc, 3] = ay
-                la, d = _spread_level(lod, nlev[m] - 1)
-                out[fc, 5] = d
-                out[fc, 6] = la
-                out[fc, 7] = 0.0
-                out[fc, 8] = rect[m, la, 2] / w0
-                out[fc, 9] = rect[m, la, 3] / h0
-                out[fc, 10] = 0.0
-                out[fc, 11] = 0.0
+                out[fc, 5] = px
+                out[fc, 6] = py
+                out[fc, 7] = qx
+                out[fc, 8] = qy
+                out[fc, 9] = rect[m, lvl, 2] / w0
+                out[fc, 10] = rect[m, lvl, 3] / h0
+                out[fc, 11] = lod
             else:
                 spread = max(spread, abs(lod - lod_c))
         if ok and spread <= FACE_LOD_SPREAD:
@@ -673,8 +679,8 @@ def _face_footprints(faces, V, G, face_material, rect, nlev, R_cw, Rwc, C, f, fy
 
 
 def face_footprints(scene, camera, drawn=None) -> np.ndarray:
-    """(F, FP_COLS) float64: per face (lod, n, ax, ay, per-pixel flag, then the taps' plan) for this camera
-    (:func:`footprint_params` at the face's centroid; flag 1 where the face is filtered pixel by pixel: its
+    """(F, FP_COLS) float64: per face the plan of its taps (the columns at FP_COLS) for this camera
+    (:func:`footprint_plan` at the face's centroid; flag 1 where the face is filtered pixel by pixel: its
     corners' levels of detail spread by more than FACE_LOD_SPREAD, a corner is behind the camera, or it is not
     ``drawn``)."""
     p = scene_pyramid(scene)
@@ -697,50 +703,46 @@ def _level_read(tex, rect, m, lvl, s, t, wrap):
     return _mix(tex, x0, x1, y0, y1, w00, w10, w01, w11)
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _plan_tap(tex, rect, FP, fc, m, wrap, s, t):
-    """One tap at (s, t) (level-0 texel units) by face ``fc``'s plan in ``FP``: :func:`_tap` without charts."""
-    la = np.int64(FP[fc, 6])
-    oa = 0.5 if la > 0 else 0.0
-    sx = FP[fc, 8]
-    sy = FP[fc, 9]
-    d = FP[fc, 5]
-    if d == 0.0:
-        return _level_read(tex, rect, m, la, s * sx - oa, t * sy - oa, wrap)
-    r = 0.0
-    g = 0.0
-    b = 0.0
-    for k in range(4):
-        ox = d if (k & 1) else -d
-        oy = d if (k & 2) else -d
-        r1, g1, b1 = _level_read(tex, rect, m, la, (s + ox) * sx - oa, (t + oy) * sy - oa, wrap)
-        r += r1
-        g += g1
-        b += b1
-    return r * 0.25, g * 0.25, b * 0.25
-
-
 @nb.njit(cache=True, error_model="numpy")
 def _face_taps(tex, rect, FP, fc, m, wrap, u, v):
     """(r, g, b): :func:`footprint_taps` of face ``fc``'s own footprint at (u, v) on a material of one chart,
-    from the plan :func:`face_footprints` made for the face (the same taps, without redoing the levels)."""
+    from the plan :func:`face_footprints` made for the face (the same taps, without redoing the plan)."""
     s = u * rect[m, 0, 2]
     t = v * rect[m, 0, 3]
+    la = np.int64(FP[fc, 0])
     n = np.int64(FP[fc, 1])
-    if n == 1:
-        return _plan_tap(tex, rect, FP, fc, m, wrap, s, t)
-    inv = 1.0 / n
     ax = FP[fc, 2]
     ay = FP[fc, 3]
+    px = FP[fc, 5]
+    py = FP[fc, 6]
+    qx = FP[fc, 7]
+    qy = FP[fc, 8]
+    sx = FP[fc, 9]
+    sy = FP[fc, 10]
+    oa = 0.5 if la > 0 else 0.0
+    spread = px != 0.0 or py != 0.0 or qx != 0.0 or qy != 0.0
+    inv = 1.0 / n
     r = 0.0
     g = 0.0
     b = 0.0
     for k in range(n):
         o = (k + 0.5) * inv - 0.5
-        r1, g1, b1 = _plan_tap(tex, rect, FP, fc, m, wrap, s + o * ax, t + o * ay)
-        r += r1
-        g += g1
-        b += b1
+        sk = s + o * ax
+        tk = t + o * ay
+        if not spread:
+            r1, g1, b1 = _level_read(tex, rect, m, la, sk * sx - oa, tk * sy - oa, wrap)
+            r += r1
+            g += g1
+            b += b1
+            continue
+        for j in range(4):
+            a1 = 1.0 if (j & 1) else -1.0
+            a2 = 1.0 if (j & 2) else -1.0
+            r1, g1, b1 = _level_read(tex, rect, m, la, (sk + a1 * px + a2 * qx) * sx - oa,
+                                     (tk + a1 * py + a2 * qy) * sy - oa, wrap)
+            r += 0.25 * r1
+            g += 0.25 * g1
+            b += 0.25 * b1
     return r * inv, g * inv, b * inv
 
 
@@ -749,8 +751,8 @@ def pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nl
     """The filtered colour of face ``fc`` at (u, v) seen from pixel (px, py) at ``depth``: with the face's
     footprint from ``FP`` (:func:`face_footprints`), or the pixel's own where the face is flagged."""
     if FP[fc, 4] == 0.0:
-        return footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, FP[fc, 0], np.int64(FP[fc, 1]),
-                              FP[fc, 2], FP[fc, 3])
+        return footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, np.int64(FP[fc, 0]), np.int64(FP[fc, 1]),
+                              FP[fc, 2], FP[fc, 3], FP[fc, 5], FP[fc, 6], FP[fc, 7], FP[fc, 8])
     j = uv_jacobian(G, fc, Rwc, f, fy, x0, y0, px, py, depth)
     return footprint_rgb(tex, chart, rect, nlev, m, wrap, want, u, v, j[0], j[1], j[2], j[3])
 
