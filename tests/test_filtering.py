@@ -52,6 +52,26 @@ def test_a_texture_at_one_texel_a_pixel_stays_sharp():
     assert np.abs(area - tex.astype(int))[inner].max() <= 1
 
 
+@pytest.mark.parametrize("tilt_deg", [0.0, 45.0])
+def test_a_noise_texture_finer_than_the_pixel_renders_as_its_box_integral(tilt_deg):
+    """Texels of 3.1 cm, random at every scale (a drone-made store's): about 3 x 3 of them under a nadir pixel,
+    3 x 4.5 under a tilted one. Every frequency shows whether the taps' kernel is the pixel's box: a square
+    tap as wide as the footprint's long side gave 30.7 dB tilted, trilinear taps 34.1 dB nadir."""
+    rng = np.random.default_rng(5)
+    sc = plane_scene(0.0, 8.0, rng.integers(0, 256, (512, 512, 3), dtype=np.uint8))
+    if tilt_deg == 0:
+        cam = Camera.nadir([0.05, 0.03, 550.0], 5500.0, 128, 128)
+    else:
+        t = np.radians(tilt_deg)
+        cam = Camera.look_at([0.0, -200.0 * np.sin(t), 200.0 * np.cos(t)], [0.0, 0.0, 0.0], 2000.0, 128, 128)
+    ref = render_frame(sc, cam, antialias=16).rgb.astype(float)
+    inner = (slice(2, -2), slice(2, -2))        # the plane's own edge stays out
+    def psnr(img):
+        return 10 * np.log10(255.0 ** 2 / ((img.astype(float) - ref)[inner] ** 2).mean())
+    assert psnr(render_frame(sc, cam).rgb) >= 35.5
+    assert psnr(render_frame(sc, cam, texture_filter="point").rgb) < 20.0
+
+
 def _rotated_box(angle_rad, half=8.0, height_m=20.0):
     """A green ground plane and a blue-roofed, red-walled box turned by ``angle_rad`` about z."""
     c, s = np.cos(angle_rad), np.sin(angle_rad)

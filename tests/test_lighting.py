@@ -166,6 +166,27 @@ def _assert_box_shadow(sc, cam, cfg, fr):
     assert np.array_equal(fr.rgb[rows[roof], cols[roof]], plain.rgb[rows[roof], cols[roof]])
 
 
+def test_a_shadow_outline_is_mixed_over_the_pixel():
+    """The box's shadow on the ground, against the brute-force box integral (256 lit point samples a pixel):
+    where the outline crosses a pixel, its light is the share of it the sun reaches; point-sampled, the
+    outline keeps the pixel grid's steps."""
+    sc = box_on_plane(BOX, HEIGHT, 300.0)
+    cfg = LightingConfig(sun_azimuth_deg=120.0, sun_elevation_deg=35.0, ambient=0.3)
+    cam = Camera.nadir(np.array([0.3, 0.2, 400.0]), 2000.0, 400, 400)
+    ref = render_frame(sc, cam, lighting=cfg, antialias=16).rgb.astype(int)
+    X, valid = cam.backproject_depth(render_frame(sc, cam, texture_filter="point").depth_m)
+    ground = np.zeros(valid.shape, bool)
+    ground[valid] = np.abs(X[:, 2]) < 1e-3
+    g = ref[..., 1]
+    outline = ground & (g > g[ground].min() + 3) & (g < g[ground].max() - 3)   # neither lit nor dark
+    assert outline.sum() > 300
+    err = np.abs(render_frame(sc, cam, lighting=cfg).rgb.astype(int) - ref).max(2)[outline]
+    # 8 sun tests a pixel: steps of 1/8 of the 115 DN between lit and shadowed ground (14 DN)
+    assert err.mean() <= 6.0 and np.percentile(err, 95) <= 14 and err.max() <= 20
+    point = render_frame(sc, cam, lighting=cfg, texture_filter="point").rgb.astype(int)
+    assert np.abs(point - ref).max(2)[outline].mean() > 25
+
+
 def test_every_view_of_a_point_is_lit_alike():
     sc = box_on_plane(BOX, HEIGHT, 300.0)
     cfg = LightingConfig(sun_azimuth_deg=200.0, sun_elevation_deg=40.0)

@@ -609,7 +609,8 @@ def _soft_edges(k_out, lit, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest
                 nb_ptr, nbrs, N, k_lit, k_dark, s, eps, tol, ns):
     """Where a shadow's outline passes between a pixel's centre and a 4-neighbour's on its own surface (the
     two lit states differ, the faces' normals within SOFT_SAME_NORMAL), the pixel's factor becomes the share
-    of ns x ns sub-pixel points on its face's plane that the sun reaches: k_dark + share (k_lit - k_dark)."""
+    of ``ns`` sub-pixel points (SOFT_STRIDE's lattice) on its face's plane that the sun reaches:
+    k_dark + share (k_lit - k_dark)."""
     H, W = face.shape
     sh, sw = sm.shape
     for v in nb.prange(H):
@@ -641,30 +642,29 @@ def _soft_edges(k_out, lit, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest
             nz = E[g, 3] * E[g, 7] - E[g, 4] * E[g, 6]
             h = nx * (E[g, 0] - C[0]) + ny * (E[g, 1] - C[1]) + nz * (E[g, 2] - C[2])
             n_lit = 0
-            for j in range(ns):
-                cy = -(v - 0.5 + (j + 0.5) / ns - y0) / fy
-                for i in range(ns):
-                    cx = (u - 0.5 + (i + 0.5) / ns - x0) / f
-                    rx = Rwc[0, 0] * cx + Rwc[0, 1] * cy - Rwc[0, 2]
-                    ry = Rwc[1, 0] * cx + Rwc[1, 1] * cy - Rwc[1, 2]
-                    rz = Rwc[2, 0] * cx + Rwc[2, 1] * cy - Rwc[2, 2]
-                    nr = nx * rx + ny * ry + nz * rz
-                    d = h / nr if nr != 0.0 else 0.0
-                    if not d > 0.0:         # the plane runs along the ray: the centre's state
-                        n_lit += a
-                        continue
-                    P[0] = C[0] + d * rx
-                    P[1] = C[1] + d * ry
-                    P[2] = C[2] + d * rz
-                    sd = sC[2] - P[2]
-                    r = 1.0 / sd
-                    fu = np.floor(sx0 + sf * (P[0] - sC[0]) * r + 0.5)
-                    fv = np.floor(sy0 - sfy * (P[1] - sC[1]) * r + 0.5)
-                    iu = np.int32(min(max(fu, 1.0), sw - 2.0))
-                    iv = np.int32(min(max(fv, 1.0), sh - 2.0))
-                    if _reaches(P, g, iu, iv, sd - tol, sm, smd, flags, nearest, E, PL, nb_ptr, nbrs, s, eps, cand):
-                        n_lit += 1
-            k_out[v, u] = k_dark[g] + np.int32(np.rint((k_lit[g] - k_dark[g]) * (n_lit / np.float64(ns * ns))))
+            for j in range(ns):         # sample j of a rank-1 lattice: every row and column of ns holds one
+                cy = -(v - 0.5 + (((j * SOFT_STRIDE) % ns) + 0.5) / ns - y0) / fy
+                cx = (u - 0.5 + (j + 0.5) / ns - x0) / f
+                rx = Rwc[0, 0] * cx + Rwc[0, 1] * cy - Rwc[0, 2]
+                ry = Rwc[1, 0] * cx + Rwc[1, 1] * cy - Rwc[1, 2]
+                rz = Rwc[2, 0] * cx + Rwc[2, 1] * cy - Rwc[2, 2]
+                nr = nx * rx + ny * ry + nz * rz
+                d = h / nr if nr != 0.0 else 0.0
+                if not d > 0.0:         # the plane runs along the ray: the centre's state
+                    n_lit += a
+                    continue
+                P[0] = C[0] + d * rx
+                P[1] = C[1] + d * ry
+                P[2] = C[2] + d * rz
+                sd = sC[2] - P[2]
+                r = 1.0 / sd
+                fu = np.floor(sx0 + sf * (P[0] - sC[0]) * r + 0.5)
+                fv = np.floor(sy0 - sfy * (P[1] - sC[1]) * r + 0.5)
+                iu = np.int32(min(max(fu, 1.0), sw - 2.0))
+                iv = np.int32(min(max(fv, 1.0), sh - 2.0))
+                if _reaches(P, g, iu, iv, sd - tol, sm, smd, flags, nearest, E, PL, nb_ptr, nbrs, s, eps, cand):
+                    n_lit += 1
+            k_out[v, u] = k_dark[g] + np.int32(np.rint((k_lit[g] - k_dark[g]) * (n_lit / np.float64(ns))))
 
 
 @nb.njit(parallel=True, cache=True)
@@ -679,8 +679,11 @@ def _apply_factors(rgb, k_out):
                 rgb[v, u, c] = np.uint8(min(x, 255))
 
 
-#: sub-pixel points a side where a shadow's outline crosses a pixel (``apply_lighting(soft=True)``)
-SOFT_SAMPLES = 3
+#: sub-pixel points where a shadow's outline crosses a pixel (``apply_lighting(soft=True)``): a rank-1 lattice,
+#: point j at ((j + 0.5) / n, ((j SOFT_STRIDE mod n) + 0.5) / n) (the Fibonacci lattice of 8 points: an outline
+#: along the rows or the columns is resolved to 1/8, as at any other angle)
+SOFT_SAMPLES = 8
+SOFT_STRIDE = 3
 #: two faces are one surface for the soft shadow edges where their unit normals' dot product is at least this
 #: (a terrain's triangles; not a roof and its wall)
 SOFT_SAME_NORMAL = 0.99
@@ -838,8 +841,8 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
     ``shadow``: a :class:`ShadowMap` of ``scene`` for this sun that covers the view (a strip's,
     :func:`flight_shadow_map`); None, or one that does not cover it: the view's own, its texels
     ``texel_m`` (None: SHADOW_TEXEL_SHARE times the view's median ground sampling distance). ``soft``: a pixel
-    a shadow's outline crosses takes the share of its area the sun reaches (SOFT_SAMPLES x SOFT_SAMPLES
-    points), and the function returns (lit, k) with k (H, W) int32 each pixel's factor in 1/256 steps."""
+    a shadow's outline crosses takes the share of its area the sun reaches (SOFT_SAMPLES points), and the
+    function returns (lit, k) with k (H, W) int32 each pixel's factor in 1/256 steps."""
     cfg = LightingConfig.of(cfg)
     s = cfg.sun_dir
     lit = np.empty(depth_m.shape, np.uint8)
