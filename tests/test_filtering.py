@@ -360,3 +360,30 @@ def test_the_box_kernel_is_the_numpy_box(wrap):
         _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt)
         assert np.array_equal(out, np.clip(np.rint(box), 0, 255).astype(np.uint8))
         assert np.array_equal(oid, bid) and np.array_equal(ocnt, bcnt)
+
+
+def test_a_folder_rendered_by_another_area_method_is_refused_not_mixed(tmp_path, small_town):
+    """render.json records the area filter's method; a half-rendered folder of an earlier one (whose record
+    has none) is refused on a re-run, its frames kept, not finished with other pixels. Point-sampled sets do
+    not record it: their bytes have not changed."""
+    import json
+    from whugen.flight import FlightConfig, plan_flight
+    from whugen.render.filtering import AREA_FILTER_VERSION
+    from whugen.steps.render import RenderSettings, render_flight
+    plan = plan_flight(FlightConfig(strips=1, images_per_strip=2, width_px=192, height_px=128, gsd_m=0.5),
+                       small_town.bounds_xy, small_town.ground_z_m)
+    out = tmp_path / "area"
+    render_flight(small_town, plan, out)
+    info = json.loads((out / "render.json").read_text())
+    assert info["settings"]["area_filter"] == AREA_FILTER_VERSION
+    del info["settings"]["area_filter"]                 # as the earlier method wrote it
+    (out / "render.json").write_text(json.dumps(info))
+    first = plan.images[0].name
+    (out / "Images" / f"{first}.png").unlink()          # half done
+    kept = (out / "Images" / f"{plan.images[1].name}.png").read_bytes()
+    with pytest.raises(WhugenError, match=r"already holds a render of another settings \(the method of --filter area"):
+        render_flight(small_town, plan, out)
+    assert not (out / "Images" / f"{first}.png").exists()
+    assert (out / "Images" / f"{plan.images[1].name}.png").read_bytes() == kept
+    render_flight(small_town, plan, tmp_path / "point", RenderSettings(texture_filter="point"))
+    assert "area_filter" not in json.loads((tmp_path / "point" / "render.json").read_text())["settings"]

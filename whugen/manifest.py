@@ -366,7 +366,8 @@ OPTION_OF = {"lighting": "--sun", "haze": "--haze", "sensor": "--sensor", "textu
              "tile_h": "--tile-size", "stride_x": "--stride", "stride_y": "--stride", "pairs": "--pairs",
              "depth_range": "--depth-range", "fixed_range_m": "--fixed-range", "split": "--split",
              "margin_intervals": "--margin", "min_overlap": "--min-overlap", "min_share": "--min-share",
-             "n_sources": "--n-sources", "photos": "--photos"}
+             "n_sources": "--n-sources", "photos": "--photos",
+             "area_filter": "the method of --filter area (another whugen version)"}
 
 
 def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str], step: str) -> None:

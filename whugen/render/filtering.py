@@ -41,6 +41,10 @@ from ..settings import OneOf
 #: lookup at the pixel centre: the bytes of whugen before filtering)
 FILTERS = ("area", "point")
 DEFAULT_FILTER = "area"
+#: the method of ``--filter area``, recorded with a render (render.json's settings, ``area_filter``): raised
+#: whenever its bytes change, so that a folder rendered by another one is refused, not mixed. 2: taps that
+#: match the pixel box's covariance, shadow outlines mixed over the pixel (1: trilinear taps, unrecorded)
+AREA_FILTER_VERSION = 2
 #: the most taps along the footprint's long axis (a GPU's 16x anisotropic filtering)
 MAX_ANISO = 16
 #: levels a material's pyramid holds at most (level 0 is the texture itself)

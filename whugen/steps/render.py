@@ -37,7 +37,7 @@ from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
 from ..formats.facelayer import FaceLayer, pack_instances
 from ..formats.png import default_threads, png_level
 from ..render import RENDERERS
-from ..render.filtering import FILTERS
+from ..render.filtering import AREA_FILTER_VERSION, FILTERS
 from ..render.layers import LAYER_FILES, layer_folders, parse_layers
 from ..dataset.fullset import released_frames
 from ..manifest import StepRecord, file_digest, read_json_record, refuse_changed, step_meta
@@ -716,6 +716,8 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     for key in ("layers", "far_m", "float_depth", "sensor", "haze", "lighting"):     # unset: recorded as renders before these settings existed
         if not settings_d[key]:
             settings_d.pop(key)
+    if settings.texture_filter == "area" and settings.renderer != "points" and settings.antialias == 1:
+        settings_d["area_filter"] = AREA_FILTER_VERSION         # the method its pixels were made by
     named = scene_path if scene_path is not None else scene if isinstance(scene, (str, Path)) else None
     info = {"whugen_version": __version__, "scene": str(named) if named is not None else "<memory>",
             "scene_meta": _scene_meta(scene) if scene_meta is None else
