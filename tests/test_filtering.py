@@ -381,7 +381,8 @@ def test_a_folder_rendered_by_another_area_method_is_refused_not_mixed(tmp_path,
     first = plan.images[0].name
     (out / "Images" / f"{first}.png").unlink()          # half done
     kept = (out / "Images" / f"{plan.images[1].name}.png").read_bytes()
-    with pytest.raises(WhugenError, match=r"already holds a render of another settings \(the method of --filter area"):
+    with pytest.raises(WhugenError, match=r"already holds a render of another settings \(--filter area's method, from "
+                       r"another whugen version\)"):
         render_flight(small_town, plan, out)
     assert not (out / "Images" / f"{first}.png").exists()
     assert (out / "Images" / f"{plan.images[1].name}.png").read_bytes() == kept

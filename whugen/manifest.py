@@ -367,7 +367,7 @@ OPTION_OF = {"lighting": "--sun", "haze": "--haze", "sensor": "--sensor", "textu
              "depth_range": "--depth-range", "fixed_range_m": "--fixed-range", "split": "--split",
              "margin_intervals": "--margin", "min_overlap": "--min-overlap", "min_share": "--min-share",
              "n_sources": "--n-sources", "photos": "--photos",
-             "area_filter": "the method of --filter area (another whugen version)"}
+             "area_filter": "--filter area's method, from another whugen version"}
 
 
 def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str], step: str) -> None:
@@ -381,7 +381,9 @@ def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str
         for key in fields:
             a, b = old.get(key), new.get(key)
             if isinstance(a, dict) and isinstance(b, dict) and a != b:
-                named += [OPTION_OF.get(k, k) for k in sorted(set(a) | set(b), key=str) if a.get(k) != b.get(k)]
+                named += [OPTION_OF.get(k, k) for k in sorted(set(a) | set(b), key=str) if a.get(k) != b.get(k)
+                          # the area filter's method is news only where the filter itself is the same
+                          and not (k == "area_filter" and a.get("texture_filter") != b.get("texture_filter"))]
         named = list(dict.fromkeys(named))
         if named:
             changed = [f"{what} ({', '.join(named)})" if what in ("settings", "source or settings") else what
