@@ -388,3 +388,14 @@ def test_a_folder_rendered_by_another_area_method_is_refused_not_mixed(tmp_path,
     assert (out / "Images" / f"{plan.images[1].name}.png").read_bytes() == kept
     render_flight(small_town, plan, tmp_path / "point", RenderSettings(texture_filter="point"))
     assert "area_filter" not in json.loads((tmp_path / "point" / "render.json").read_text())["settings"]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e300])
+def test_a_footprint_of_nan_inf_or_absurd_size_reads_inside_the_texture(bad):
+    """A Jacobian the footprint cannot come from (NaN, inf; or a ray along the face) gives a plan whose reads
+    are finite and inside the material: its coarsest level, one read (or a spread that is finite)."""
+    from whugen.render.filtering import footprint_plan
+    for jac in [(bad, 0.0, 0.0, 1e-3), (1e-3, bad, bad, 1e-3), (bad, bad, bad, bad)]:
+        lod, lvl, n, ax, ay, px, py, qx, qy = footprint_plan(256.0, 256.0, *jac, 8)
+        assert 0 <= lvl <= 8 and 1 <= n <= 16
+        assert np.isfinite([lod, ax, ay, px, py, qx, qy]).all(), (jac, ax, ay, px, py, qx, qy)

@@ -536,6 +536,8 @@ def footprint_plan(w0, h0, jux, jvx, juy, jvy, top):
         ax, bx = bx, ax
         ay, by = by, ay
         la, lb = lb, la
+    if not (la < np.inf and lb < np.inf):       # no footprint to speak of (NaN, inf): the material's mean
+        return 0.0, np.int64(top), np.int64(1), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     if la <= 1.0:               # the footprint inside a texel: one bilinear read of the texture
         return 0.0, np.int64(0), np.int64(1), ax, ay, 0.0, 0.0, 0.0, 0.0
     lmaj = np.sqrt(la)
