@@ -4,7 +4,8 @@ After a renderer has found each pixel centre's face (exact, point-sampled: depth
 :func:`antialias_edges` finds the pixels whose 4-neighbours show a real change of surface: another face with
 another material or tint, another plane, a step in depth, the background, or (lit) another light factor. Faces
 of one surface that merely meet (a terrain's triangles, a mesh's creases) are no edge, nor is one face under
-two light factors. A pixel whose centre face holds its whole square keeps its colour. For each other it takes
+two light factors (a shadow's outline across a surface is mixed before, by the lighting pass's sub-pixel sun
+tests: :func:`whugen.render.lighting.apply_lighting` with ``soft``). A pixel whose centre face holds its whole square keeps its colour. For each other it takes
 the faces its
 neighbourhood shows as the candidates, counts which of them is nearest at each of EDGE_SAMPLES x EDGE_SAMPLES
 sub-pixel positions (exact edge functions and 1/z in the image plane), and sets the pixel's colour to the
