@@ -19,7 +19,7 @@ import numba as nb
 import numpy as np
 
 from .filtering import footprint_colour
-from .shading import face_params_tab
+from .shading import face_params_tab, pixel_ray
 
 #: sub-pixel samples a side of an edge pixel (coverage in steps of 1 / EDGE_SAMPLES^2)
 EDGE_SAMPLES = 8
@@ -34,11 +34,7 @@ COPLANAR_IZ = 1e-9
 @nb.njit(cache=True, inline="always", error_model="numpy")
 def _plane_depth(G, g, Rwc, C, f, fy, x0, y0, px, py):
     """z-depth at pixel (px, py) of face g's plane (inf where the ray runs along it)."""
-    cx = (px - x0) / f
-    cy = -(py - y0) / fy
-    rx = Rwc[0, 0] * cx + Rwc[0, 1] * cy - Rwc[0, 2]
-    ry = Rwc[1, 0] * cx + Rwc[1, 1] * cy - Rwc[1, 2]
-    rz = Rwc[2, 0] * cx + Rwc[2, 1] * cy - Rwc[2, 2]
+    rx, ry, rz = pixel_ray(Rwc, f, fy, x0, y0, px, py)
     nr = G[g, 6] * rx + G[g, 7] * ry + G[g, 8] * rz
     h = G[g, 9] - (G[g, 6] * C[0] + G[g, 7] * C[1] + G[g, 8] * C[2])
     if nr == 0.0:

@@ -36,6 +36,7 @@ import numba as nb
 import numpy as np
 
 from ..settings import OneOf
+from .shading import pixel_ray
 
 #: filter names: "area" (footprint-filtered texture, antialiased edges: the default), "point" (one bilinear
 #: lookup at the pixel centre: the bytes of whugen before filtering)
@@ -387,11 +388,7 @@ def face_uv_gradients(scene) -> np.ndarray:
 def uv_jacobian(G, face, Rwc, f, fy, x0, y0, px, py, depth):
     """(du/dx, dv/dx, du/dy, dv/dy) in uv units per pixel at pixel (px, py) of a pinhole camera whose ray
     there hits ``face`` at z-depth ``depth``."""
-    cx = (px - x0) / f
-    cy = -(py - y0) / fy
-    rx = Rwc[0, 0] * cx + Rwc[0, 1] * cy - Rwc[0, 2]
-    ry = Rwc[1, 0] * cx + Rwc[1, 1] * cy - Rwc[1, 2]
-    rz = Rwc[2, 0] * cx + Rwc[2, 1] * cy - Rwc[2, 2]
+    rx, ry, rz = pixel_ray(Rwc, f, fy, x0, y0, px, py)
     # the rays' steps per pixel along x and y
     xx = Rwc[0, 0] / f
     xy = Rwc[1, 0] / f
@@ -582,6 +579,29 @@ def footprint_plan(w0, h0, jux, jvx, juy, jvy, top):
     return lod, lvl, n, ax, ay, s1 * ex, s1 * ey, -s2 * ey, s2 * ex
 
 
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _tap_points(px, py, qx, qy):
+    """(points, weight): how many points each tap of spread (p, q) reads (4, or 1 without a spread) and the
+    weight of each."""
+    if px != 0.0 or py != 0.0 or qx != 0.0 or qy != 0.0:
+        return 4, 0.25
+    return 1, 1.0
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _tap_point(s, t, k, j, inv, ax, ay, px, py, qx, qy, npts):
+    """(s, t) of point j of tap k of a plan (:func:`footprint_plan`) centred on (s, t), in level-0 texels:
+    the tap at offset ((k + 0.5) / n - 0.5) a along the long axis, the point at +-p +-q about it."""
+    o = (k + 0.5) * inv - 0.5
+    sk = s + o * ax
+    tk = t + o * ay
+    if npts == 1:
+        return sk, tk
+    a1 = 1.0 if (j & 1) else -1.0
+    a2 = 1.0 if (j & 2) else -1.0
+    return sk + a1 * px + a2 * qx, tk + a1 * py + a2 * qy
+
+
 @nb.njit(cache=True, error_model="numpy")
 def footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lvl, n, ax, ay, px, py, qx, qy):
     """(r, g, b) (float, 0..255): the mean of the taps of :func:`footprint_plan` centred on (u, v), each read
@@ -589,28 +609,17 @@ def footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lvl, n, ax, ay, 
     s = u * rect[m, 0, 2]
     t = v * rect[m, 0, 3]
     inv = 1.0 / n
-    spread = px != 0.0 or py != 0.0 or qx != 0.0 or qy != 0.0
+    npts, w = _tap_points(px, py, qx, qy)
     r = 0.0
     g = 0.0
     b = 0.0
     for k in range(n):
-        o = (k + 0.5) * inv - 0.5
-        sk = s + o * ax
-        tk = t + o * ay
-        if not spread:
-            r1, g1, b1 = _chart_read(tex, chart, rect, nlev, m, lvl, sk, tk, wrap, want)
-            r += r1
-            g += g1
-            b += b1
-            continue
-        for j in range(4):
-            a1 = 1.0 if (j & 1) else -1.0
-            a2 = 1.0 if (j & 2) else -1.0
-            r1, g1, b1 = _chart_read(tex, chart, rect, nlev, m, lvl, sk + a1 * px + a2 * qx, tk + a1 * py + a2 * qy,
-                                     wrap, want)
-            r += 0.25 * r1
-            g += 0.25 * g1
-            b += 0.25 * b1
+        for j in range(npts):
+            sj, tj = _tap_point(s, t, k, j, inv, ax, ay, px, py, qx, qy, npts)
+            r1, g1, b1 = _chart_read(tex, chart, rect, nlev, m, lvl, sj, tj, wrap, want)
+            r += w * r1
+            g += w * g1
+            b += w * b1
     return r * inv, g * inv, b * inv
 
 
@@ -726,29 +735,18 @@ def _face_taps(tex, rect, FP, fc, m, wrap, u, v):
     sx = FP[fc, 9]
     sy = FP[fc, 10]
     oa = 0.5 if la > 0 else 0.0
-    spread = px != 0.0 or py != 0.0 or qx != 0.0 or qy != 0.0
+    npts, w = _tap_points(px, py, qx, qy)
     inv = 1.0 / n
     r = 0.0
     g = 0.0
     b = 0.0
     for k in range(n):
-        o = (k + 0.5) * inv - 0.5
-        sk = s + o * ax
-        tk = t + o * ay
-        if not spread:
-            r1, g1, b1 = _level_read(tex, rect, m, la, sk * sx - oa, tk * sy - oa, wrap)
-            r += r1
-            g += g1
-            b += b1
-            continue
-        for j in range(4):
-            a1 = 1.0 if (j & 1) else -1.0
-            a2 = 1.0 if (j & 2) else -1.0
-            r1, g1, b1 = _level_read(tex, rect, m, la, (sk + a1 * px + a2 * qx) * sx - oa,
-                                     (tk + a1 * py + a2 * qy) * sy - oa, wrap)
-            r += 0.25 * r1
-            g += 0.25 * g1
-            b += 0.25 * b1
+        for j in range(npts):
+            sj, tj = _tap_point(s, t, k, j, inv, ax, ay, px, py, qx, qy, npts)
+            r1, g1, b1 = _level_read(tex, rect, m, la, sj * sx - oa, tj * sy - oa, wrap)
+            r += w * r1
+            g += w * g1
+            b += w * b1
     return r * inv, g * inv, b * inv
 
 

@@ -40,6 +40,7 @@ import numpy as np
 
 from .. import WhugenError
 from ..settings import Flag, Num, Text, check_fields, known_keys, setting
+from .shading import pixel_ray
 
 #: hits this close to the point (metres along the ray) are its own surface
 SHADOW_EPS_M = 0.01
@@ -450,6 +451,24 @@ def _reaches(P, g, iu, iv, lim, sm, smd, flags, nearest, E, PL, nb_ptr, nbrs, s,
     return True
 
 
+@nb.njit(cache=True, inline="always")
+def _map_place(px, py, pz, sC, sf, sfy, sx0, sy0, sw, sh):
+    """(iu, iv, sd): the shadow-map texel of world point (px, py, pz), one in from the border so that the 3 x 3
+    around it is inside, and its depth below the sun's pinhole (which has the identity rotation,
+    :func:`shadow_camera`)."""
+    sd = sC[2] - pz
+    r = 1.0 / sd
+    fu = np.floor(sx0 + sf * (px - sC[0]) * r + 0.5)
+    fv = np.floor(sy0 - sfy * (py - sC[1]) * r + 0.5)
+    return np.int32(min(max(fu, 1.0), sw - 2.0)), np.int32(min(max(fv, 1.0), sh - 2.0)), sd
+
+
+@nb.njit(cache=True, inline="always")
+def _times_factor(c, k):
+    """A uint8 colour ``c`` times the light factor k / 256, rounded, at most 255."""
+    return np.uint8(min((np.int32(c) * k + 128) >> 8, 255))
+
+
 @nb.njit(parallel=True, cache=True)
 def _neighbourhoods(sm, smd, E, N, s, eps, flags, nearest):
     """Per texel (j, i): flags bit 0 where its 3 x 3 show one face (or none); bit 1 where no face its 3 x 3
@@ -566,14 +585,7 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC,
                     px = C[0] + d * (bx + u * tx)
                     py = C[1] + d * (by + u * ty)
                     pz = C[2] + d * (bz + u * tz)
-                    # the sun's pinhole has the identity rotation (shadow_camera)
-                    sd = sC[2] - pz
-                    r = 1.0 / sd
-                    fu = np.floor(sx0 + sf * (px - sC[0]) * r + 0.5)
-                    fv = np.floor(sy0 - sfy * (py - sC[1]) * r + 0.5)
-                    # one texel in from the border, so that the 3 x 3 around it is inside
-                    IU[uu] = np.int32(min(max(fu, 1.0), sw - 2.0))
-                    IV[uu] = np.int32(min(max(fv, 1.0), sh - 2.0))
+                    IU[uu], IV[uu], sd = _map_place(px, py, pz, sC, sf, sfy, sx0, sy0, sw, sh)
                     PX[uu] = px
                     PY[uu] = py
                     PZ[uu] = pz
@@ -600,8 +612,7 @@ def _light(rgb, depth, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest, sC,
             for uu in range(n):         # the colours, in a loop without branches but the clamp (it vectorises)
                 k = K[uu]
                 for c in range(3):
-                    x = (np.int32(rgb[v, u0 + uu, c]) * k + 128) >> 8
-                    rgb[v, u0 + uu, c] = np.uint8(min(x, 255))
+                    rgb[v, u0 + uu, c] = _times_factor(rgb[v, u0 + uu, c], k)
 
 
 @nb.njit(parallel=True, cache=True)
@@ -643,11 +654,8 @@ def _soft_edges(k_out, lit, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest
             h = nx * (E[g, 0] - C[0]) + ny * (E[g, 1] - C[1]) + nz * (E[g, 2] - C[2])
             n_lit = 0
             for j in range(ns):         # sample j of a rank-1 lattice: every row and column of ns holds one
-                cy = -(v - 0.5 + (((j * SOFT_STRIDE) % ns) + 0.5) / ns - y0) / fy
-                cx = (u - 0.5 + (j + 0.5) / ns - x0) / f
-                rx = Rwc[0, 0] * cx + Rwc[0, 1] * cy - Rwc[0, 2]
-                ry = Rwc[1, 0] * cx + Rwc[1, 1] * cy - Rwc[1, 2]
-                rz = Rwc[2, 0] * cx + Rwc[2, 1] * cy - Rwc[2, 2]
+                rx, ry, rz = pixel_ray(Rwc, f, fy, x0, y0, u - 0.5 + (j + 0.5) / ns,
+                                       v - 0.5 + (((j * SOFT_STRIDE) % ns) + 0.5) / ns)
                 nr = nx * rx + ny * ry + nz * rz
                 d = h / nr if nr != 0.0 else 0.0
                 if not d > 0.0:         # the plane runs along the ray: the centre's state
@@ -656,12 +664,7 @@ def _soft_edges(k_out, lit, face, Rwc, C, f, fy, x0, y0, sm, smd, flags, nearest
                 P[0] = C[0] + d * rx
                 P[1] = C[1] + d * ry
                 P[2] = C[2] + d * rz
-                sd = sC[2] - P[2]
-                r = 1.0 / sd
-                fu = np.floor(sx0 + sf * (P[0] - sC[0]) * r + 0.5)
-                fv = np.floor(sy0 - sfy * (P[1] - sC[1]) * r + 0.5)
-                iu = np.int32(min(max(fu, 1.0), sw - 2.0))
-                iv = np.int32(min(max(fv, 1.0), sh - 2.0))
+                iu, iv, sd = _map_place(P[0], P[1], P[2], sC, sf, sfy, sx0, sy0, sw, sh)
                 if _reaches(P, g, iu, iv, sd - tol, sm, smd, flags, nearest, E, PL, nb_ptr, nbrs, s, eps, cand):
                     n_lit += 1
             k_out[v, u] = k_dark[g] + np.int32(np.rint((k_lit[g] - k_dark[g]) * (n_lit / np.float64(ns))))
@@ -675,8 +678,7 @@ def _apply_factors(rgb, k_out):
         for u in range(W):
             k = k_out[v, u]
             for c in range(3):
-                x = (np.int32(rgb[v, u, c]) * k + 128) >> 8
-                rgb[v, u, c] = np.uint8(min(x, 255))
+                rgb[v, u, c] = _times_factor(rgb[v, u, c], k)
 
 
 #: sub-pixel points where a shadow's outline crosses a pixel (``apply_lighting(soft=True)``): a rank-1 lattice,

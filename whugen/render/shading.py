@@ -16,6 +16,18 @@ NOISE_TABLE = np.random.default_rng(20200614).random((256, 256)).astype(np.float
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
+def pixel_ray(Rwc, f, fy, x0, y0, px, py):
+    """(rx, ry, rz): the world direction of the ray through image position (px, py) of a pinhole camera
+    (rotation ``Rwc``, focal lengths ``f``, ``fy`` and principal point (x0, y0) in pixels), scaled to z-depth 1:
+    the point at z-depth d is C + d r."""
+    cx = (px - x0) / f
+    cy = -(py - y0) / fy
+    return (Rwc[0, 0] * cx + Rwc[0, 1] * cy - Rwc[0, 2],
+            Rwc[1, 0] * cx + Rwc[1, 1] * cy - Rwc[1, 2],
+            Rwc[2, 0] * cx + Rwc[2, 1] * cy - Rwc[2, 2])
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def value_noise(tab, x, y):
     """Smooth value noise in [0, 1) on a unit lattice, periodic every 256 units."""
     fx = np.floor(x)
