@@ -15,6 +15,7 @@ lighting: {sun_azimuth_deg: 135, sun_elevation_deg: 45}   # sun, sky, cast shado
 check: true
 png_level: 6                                        # zlib level of every PNG (1-9); absent = fast writers
 keep: [mvs, stereo]                                 # what stays (fullsize, mvs, stereo, layers); absent = all
+points: {spacing_m: 0.06, tile_m: 100}              # with render.renderer: points, the grid sampled into OUT/points
 ```
 Without ``fullsize`` in ``keep`` the run streams (:mod:`whugen.steps.stream`): it renders the full-size set a
 block at a time, cuts each block and removes the frames no later unit or pair needs.
@@ -25,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import time
 import types
 import typing
@@ -47,7 +49,7 @@ LOG = logging.getLogger("whugen.recipe")
 TOP_KEYS = {"seed": int, "scene": dict, "flight": dict, "render": dict, "crop": (dict, type(None)),
             "stereo": (dict, type(None)), "split": (dict, type(None)), "check": bool, "jobs": int,
             "rig": (dict, str, type(None)), "sensor": (dict, type(None)), "lighting": (dict, str, type(None)),
-            "png_level": (int, type(None)), "keep": (list, str, type(None))}
+            "png_level": (int, type(None)), "keep": (list, str, type(None)), "points": (dict, type(None))}
 
 
 def _type_ok(value, hint) -> bool:
@@ -99,6 +101,13 @@ def build_dataclass(cls, data, where: str, source: str):
 
 
 @dataclasses.dataclass
+class PointsConfig:
+    """The point grid of a points-renderer run (``whugen sample``'s settings)."""
+    spacing_m: float = 0.06
+    tile_m: float = 100.0
+
+
+@dataclasses.dataclass
 class Recipe:
     seed: int = 0
     scene_path: str | None = None
@@ -116,6 +125,8 @@ class Recipe:
     png_level: int | None = None
     #: what the run keeps (whugen.steps.stream.KEEPABLE); None: everything it makes
     keep: tuple[str, ...] | None = None
+    #: the paper's point grid that ``render.renderer: points`` draws, sampled into OUT/points first
+    points: PointsConfig = dataclasses.field(default_factory=lambda: PointsConfig())
     source: str = "<recipe>"
     #: the recipe as it was read (for manifests)
     data: dict = dataclasses.field(default_factory=dict)
@@ -194,6 +205,15 @@ def parse_recipe(data: dict, source: str = "<recipe>") -> Recipe:
     r.stereo = None if "stereo" in data and data["stereo"] is None else \
         build_dataclass(StereoConfig, {**(data.get("stereo") or {}), **({"split": split} if split else {})},
                         "stereo", source)
+    if data.get("points") is not None:
+        if r.render.renderer != "points":
+            raise WhugenError(f"{source}: points: a point grid is drawn only by render.renderer: points "
+                              f"(this recipe renders with {r.render.renderer})")
+        r.points = build_dataclass(PointsConfig, data["points"], "points", source)
+        for k in ("spacing_m", "tile_m"):
+            v = getattr(r.points, k)
+            if not (math.isfinite(v) and v > 0):
+                raise WhugenError(f"{source}: points.{k}: expected a number > 0, got {v!r}")
     if data.get("keep") is not None:
         apply_keep(r, data["keep"], f"{source}: keep")
     try:            # every setting's one-line error names the recipe it came from
@@ -290,8 +310,20 @@ def estimate_recipe(recipe: Recipe, out, *, overwrite: bool = False, scene=None,
     else:
         bounds, ground = scene.bounds_xy, scene.ground_z_m
     plan = plan or plan_flight(recipe.flight, bounds, ground)
+    if recipe.render.renderer == "points" and scene is not None:
+        _estimate_points(recipe, out, scene, overwrite, est)
     return estimate_flight(plan, recipe.render, scene, recipe.crop, recipe.stereo, out, overwrite, est,
                            streamed=streams(recipe), workers=workers or recipe.jobs)
+
+
+def _estimate_points(recipe: Recipe, out: Path, scene, overwrite: bool, est) -> None:
+    """The point grid's bytes (``whugen sample``'s estimate), where OUT/points is not complete yet."""
+    from .disk import folder_bytes
+    from .steps.sample import DISK_BYTES_PER_POINT, check_spacing
+    _, total = check_spacing(scene, recipe.points.spacing_m, recipe.points.tile_m)
+    have = 0 if overwrite else folder_bytes(out / "points")
+    est.add("points", max(0.0, total * DISK_BYTES_PER_POINT - have),
+            f"about {total:.3g} points at {recipe.points.spacing_m:g} m")
 
 
 def streams(recipe: Recipe) -> bool:
@@ -307,6 +339,7 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
     recipe's folder) only what is not there yet."""
     from .disk import TYPICAL_BYTES_PER_PX, TYPICAL_RIG_BYTES_PER_PX, Estimate, folder_bytes
     from .flight import PlannedSet
+    from .formats.points import PointCloud
     from .steps.crop import estimate_crop
     from .steps.render import check_depth_range, estimate_render, frames_left, probe_bytes, resolve_settings
     from .steps.stereo import estimate_stereo
@@ -318,7 +351,11 @@ def estimate_flight(plan, render_settings, scene=None, crop_cfg=None, stereo_cfg
     if scene is not None:
         if plan.rig is None:        # what the render refuses, refused before the probe meets it
             check_depth_range(plan, float(scene.bounds[0, 2]))
-        bpp = est.probe = probe_bytes(scene, plan, settings, tile)
+        drawn = settings
+        if settings.renderer == "points" and not isinstance(scene, PointCloud):
+            # the point grid is still to sample: its frames' bytes measured on the mesh it is sampled from
+            drawn = dataclasses.replace(settings, renderer="raster", texture_filter="point")
+        bpp = est.probe = probe_bytes(scene, plan, drawn, tile)
         typical = ""
     else:
         bpp = dict(TYPICAL_RIG_BYTES_PER_PX if plan.rig is not None else TYPICAL_BYTES_PER_PX)
@@ -438,15 +475,18 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, 
     hm, ext = height_map(sc, max(1.0, (sc.bounds_xy[2] - sc.bounds_xy[0]) / 600))
     plot_plan(plan, out / "plan.png", hm, ext)
     log(f"plan: {len(plan.images)} images in {plan.n_strips} strips")
-    # render
+    # render (the points renderer draws the paper's point grid, sampled from the scene first)
     tiled = hasattr(sc, "tiles")
+    drawn = scene_dir if executor.parallel or tiled else sc
+    if recipe.render.renderer == "points":
+        drawn = _sample_points(recipe, out, sc, scene_dir, executor, progress, overwrite, summary)
     names = [im.name for im in plan.images]
     picks = [names[0], names[len(names) // 2], names[-1]]
     checks = {}
     if streams(recipe):             # block by block: render, cut, release
-        return _run_streamed(recipe, out, sc, scene_dir, plan, executor, progress, prov, overwrite, picks,
+        return _run_streamed(recipe, out, sc, scene_dir, drawn, plan, executor, progress, prov, overwrite, picks,
                              summary, t0)
-    res = render_flight(scene_dir if executor.parallel or tiled else sc, plan, out / "fullsize", recipe.render,
+    res = render_flight(drawn, plan, out / "fullsize", recipe.render,
                         executor=executor, progress=progress, scene_zmin_m=float(sc.bounds[0, 2]), provenance=prov,
                         overwrite=overwrite, scene_path=scene_dir, force=force, loaded_scene=sc,
                         probe=est.probe)
@@ -497,13 +537,23 @@ def _summarise(out, summary, checks, t0) -> dict:
     return summary
 
 
-def _run_streamed(recipe, out, sc, scene_dir, plan, executor, progress, prov, overwrite, picks, summary, t0):
+def _sample_points(recipe, out, sc, scene_dir, executor, progress, overwrite, summary) -> Path:
+    """OUT/points: the scene sampled into the point grid the points renderer draws (resumes like a sample)."""
+    from .steps.sample import sample_scene
+    pc = recipe.points
+    info = sample_scene(sc, out / "points", pc.spacing_m, pc.tile_m, "npy", progress=progress, executor=executor,
+                        scene_dir=scene_dir, overwrite=overwrite)
+    summary["steps"]["points"] = {"points": info["points"], "spacing_m": pc.spacing_m, "tiles": len(info["tiles"])}
+    LOG.info(f"points: {info['points']} points at {pc.spacing_m:g} m in {len(info['tiles'])} tiles")
+    return out / "points"
+
+
+def _run_streamed(recipe, out, sc, scene_dir, drawn, plan, executor, progress, prov, overwrite, picks, summary, t0):
     """The render, crop and stereo steps of a run that keeps no full-size set (whugen.steps.stream)."""
     from .dataset.check import check
     from .steps.stream import run_streaming
-    tiled = hasattr(sc, "tiles")
-    parallel = executor.parallel or tiled
-    res = run_streaming(scene_dir if parallel else sc, plan, out, recipe.render, recipe.crop, recipe.stereo,
+    parallel = executor.parallel or hasattr(sc, "tiles")
+    res = run_streaming(drawn, plan, out, recipe.render, recipe.crop, recipe.stereo,
                         executor=executor, progress=progress, provenance=prov, overwrite=overwrite,
                         scene_path=scene_dir, scene_zmin_m=float(sc.bounds[0, 2]),
                         loaded_scene=None if parallel else sc, contact=picks, check_fullsize=recipe.check)

@@ -685,8 +685,10 @@ def render_flight(scene, plan: FlightPlan, out, settings: RenderSettings | None 
         space = block_space(Path(out), "render", overwrite)
     else:
         with png_level(executor.png_level):     # the probe encodes as the tasks will
-            space = _fits(loaded_scene if loaded_scene is not None else scene, plan, settings, Path(out),
-                          overwrite, force, probe)
+            # the probe draws what the frames draw: for the points renderer the point folder, never the
+            # mesh the caller has open beside it
+            drawn = scene if loaded_scene is None or settings.renderer == "points" else loaded_scene
+            space = _fits(drawn, plan, settings, Path(out), overwrite, force, probe)
     with step_folder(out, "render", "render", overwrite) as out:
         return _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, provenance,
                               scene_id or scene_identity(scene), progress, scene_path, space, only, again)

@@ -33,6 +33,8 @@ TILE_BYTES_MAX = 3 * 1024 ** 3
 #: bytes a point takes while its tile is sampled: float64 position and barycentrics, int64 face, colour,
 #: normal, and the float32 copy written to disk
 BYTES_PER_POINT = 24 + 24 + 8 + 3 + 3 + 12
+#: bytes a point takes in a .npy tile on disk: float32 position, uint8 colour, int8 normal
+DISK_BYTES_PER_POINT = 12 + 3 + 3
 
 
 @nb.njit(cache=True)
