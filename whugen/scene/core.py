@@ -321,6 +321,10 @@ class TiledScene:
         self.tiles = raw["tiles"]
         self.tile_m = raw.get("tile_m")
         self.meta = _public_meta(raw)
+        if raw.get("import_grid") == "world" and raw.get("ground_z_frame") != "local" and \
+                raw.get("ground_z_m") is not None:      # imported before ground heights were local: CRS heights
+            self.meta["ground_z_m"] = float(raw["ground_z_m"]) - float(raw.get("origin", [0, 0, 0])[2])
+            self.meta["ground_z_frame"] = "local"
         self.bounds = np.array(raw["bounds_local_m"], np.float64)
         self.n_faces = int(raw["n_faces"])
         # a store of imported pieces has no shared atlas: every piece carries its own

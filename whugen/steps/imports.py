@@ -425,7 +425,9 @@ def _close(out: Path, ctx, tiles, settings, recs: dict, failed: list) -> dict:
             meta["class_table"] = settings["class_table"]
     if failed and kind not in PRODUCTIONS:
         meta["failed_tiles"] = failed
-    meta.update(origin=origin.tolist(), ground_z_m=_ground_z([recs[k] for k in order]), whugen_scene=1,
+    # the ground the planner measures flying heights from is a local height, like every height it plans
+    meta.update(origin=origin.tolist(), ground_z_m=_ground_z([recs[k] for k in order]) - float(origin[2]),
+                ground_z_frame="local", whugen_scene=1,
                 n_faces=int(sum(p["n_faces"] for p in pieces)),
                 n_vertices=int(sum(p["n_vertices"] for p in pieces)),
                 bounds_local_m=[(lo - origin).tolist(), (hi - origin).tolist()], tile_m=ctx["tile_m"],
