@@ -326,6 +326,29 @@ def test_a_damaged_journal_does_not_stop_a_resume(tmp_path, town):
     assert (full / "Images" / "001_2.png").is_file()
 
 
+def test_a_frame_whose_journal_line_is_unreadable_is_rendered_again(tmp_path, town):
+    """#40 item 3: the line damaged, then the frame's image: the resume cannot vouch for the frame by its
+    journal, so it renders it again, and the manifest carries the good bytes."""
+    full = tmp_path / "full"
+    assert _run("render", "--scene", town, "-o", full, *FLIGHT, "--sun", "none").returncode == 0
+    good = (full / "Images" / "002_3.png").read_bytes()
+    journal = full / ".journal.jsonl"
+    lines = journal.read_bytes().split(b"\n")
+    hit = [i for i, ln in enumerate(lines) if b'"Images/002_3.png"' in ln]
+    assert len(hit) == 1
+    lines[hit[0]] = b"\xff\xfe" + lines[hit[0]][2:]
+    journal.write_bytes(b"\n".join(lines))
+    raw = bytearray(good)
+    raw[len(raw) // 2] ^= 0x21
+    (full / "Images" / "002_3.png").write_bytes(bytes(raw))
+    res = _run("render", "--scene", town, "-o", full, *FLIGHT, "--sun", "none")
+    assert res.returncode == 0, res.stderr[-1500:]
+    assert "1 frames rendered, 5 already complete" in res.stderr + res.stdout
+    assert (full / "Images" / "002_3.png").read_bytes() == good
+    check = _run("check", "--manifest", full)
+    assert check.returncode == 0, check.stdout[-1500:] + check.stderr[-1500:]
+
+
 @pytest.mark.parametrize("size", [("0", "0"), ("100000", "100000"), ("800", "-5")])
 def test_a_view_of_an_impossible_size_is_one_line(tmp_path, town, size):
     _error(_run("view", town, "--screenshot", tmp_path / "v.png", "--size", *size), r"--size must be an integer in \[16, 8192\]")

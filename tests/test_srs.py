@@ -25,6 +25,12 @@ WKT2 = CRS("EPSG:32650").to_wkt()
 # a CGCS2000 3-degree Gauss-Kruger zone as ESRI's WKT writes it (no authority codes), as Chinese productions carry
 CGCS_ESRI = CRS("EPSG:4547").to_wkt("WKT1_ESRI")
 
+# UTM 50N with its central meridian misspelt and no authority code: pyproj drops the parameter (meridian 0)
+MISSPELT = ('PROJCS["WGS 84 / UTM zone 50N",GEOGCS["WGS 84",DATUM["WGS_1984",SPHEROID["WGS 84",6378137,'
+            '298.257223563]],PRIMEM["Greenwich",0],UNIT["degree",0.0174532925199433]],PROJECTION["Transverse_Mercator"],'
+            'PARAMETER["latitude_of_origin",0],PARAMETER["central_meridan",117],PARAMETER["scale_factor",0.9996],'
+            'PARAMETER["false_easting",500000],PARAMETER["false_northing",0],UNIT["metre",1]]')
+
 FORMS = {
     "compound": ("<SRS>EPSG:32650+5773</SRS>", "EPSG:32650+5773"),
     "wkt1": (f"<SRS>{WKT1}</SRS>", "EPSG:32650"),
@@ -106,6 +112,7 @@ def test_the_dsm_carries_the_scene_crs(twin, tmp_path):
     ("<SRS>missing/zone.prj</SRS>", r"the SRS names .*missing/zone.prj, which cannot be read"),
     ("<SRS><WKT>  </WKT></SRS>", r"no <SRS>"),
     ("<SRS>ENU:95,10</SRS>", r"is not a latitude and longitude"),
+    (f"<SRS>{MISSPELT}</SRS>", r'PARAMETER\["central_meridan"\] is not a parameter of its projection'),
 ])
 def test_bad_srs_is_one_line_and_nothing_written(twin, tmp_path, srs_xml, msg):
     prod = _variant(twin[0], tmp_path, srs_xml)
@@ -139,6 +146,17 @@ def test_crs_option_overrides_metadata_with_a_warning(twin, tmp_path):
     assert json.loads((tmp_path / "other" / "scene.json").read_text())["crs"] == "EPSG:4547"
     with pytest.raises(WhugenError, match="--crs: .*geographic"):
         import_scene([prod0], tmp_path / "geo", crs="EPSG:4326")
+
+
+def test_a_wkt_parameter_pyproj_drops_is_refused_unless_it_changes_nothing():
+    assert CRS.from_wkt(MISSPELT).coordinate_operation.params[1].value != 117     # what pyproj does with it
+    assert parse_srs(MISSPELT.replace("meridan", "meridian"), "metadata.xml").crs == "EPSG:32650"
+    with pytest.raises(WhugenError, match=r'metadata\.xml: .*PARAMETER\["central_meridan"\]'):
+        parse_srs(MISSPELT, "metadata.xml")
+    # WKT 1 of Web Mercator and of many systems, as GDAL and ESRI write them, all read
+    for epsg in (3857, 32650, 2154, 4547, 27700, 3035, 3031):
+        for fmt in ("WKT1_GDAL", "WKT1_ESRI", "WKT2_2019"):
+            parse_srs(CRS.from_epsg(epsg).to_wkt(fmt), "x.prj")
 
 
 def test_parse_srs_forms_agree():

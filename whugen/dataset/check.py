@@ -653,6 +653,7 @@ def check(path, report_json=None, report_png=None) -> Report:
         check_stereo(path, rep)
     jp = Path(report_json) if report_json else path / "check_report.json"
     pp = Path(report_png) if report_png else path / "check.png"
+    verify_every_file(rep, path, skip=(pp, path / "check.png"))
     try:
         atomic_write_text(jp, json.dumps(rep.to_dict(), indent=1) + "\n")
         draw(rep, pp)
@@ -663,6 +664,32 @@ def check(path, report_json=None, report_png=None) -> Report:
         rep.note = (f"the report was not written into {path} ({why}): give --report FILE and --png FILE "
                     "elsewhere to keep it")
     return rep
+
+
+def _verify_file(p: Path) -> str | None:
+    """What is wrong with one image file of a set, or None: a PNG's chunk CRCs and inflated image stream
+    (Adler-32, its rows' byte count), an EXR's CRC-32 (whugen's), else the EXR decoded."""
+    if p.suffix == ".png":
+        return verify_png(p, inflate=True)
+    from ..formats.exr import read_exr, verify_exr
+    try:
+        if not verify_exr(p):
+            read_exr(p)
+    except WhugenError as e:
+        return str(e)
+    return None
+
+
+def verify_every_file(rep: Report, path: Path, skip=()) -> None:
+    """Every PNG and EXR under ``path`` (not the report's own picture, nor temporaries) read whole and its
+    checksums verified, whatever the sampling of the layout's checks decoded."""
+    skip = {Path(s).resolve() for s in skip}
+    files = sorted(p for ext in ("*.png", "*.exr") for p in path.rglob(ext)
+                   if not p.name.startswith(".") and p.resolve() not in skip and p.is_file())
+    bad = [b for b in thread_map(_verify_file, files, default_threads()) if b]
+    rep.add("every file reads whole and its checksums hold (PNG CRC-32 and Adler-32, EXR CRC-32)", not bad,
+            "; ".join(bad[:4]) + (f" and {len(bad) - 4} more" if len(bad) > 4 else "") if bad else
+            f"{len(files)} files")
 
 
 def format_report(rep: Report) -> str:

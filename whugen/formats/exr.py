@@ -386,8 +386,9 @@ def _header_end(data: bytes, path) -> tuple[int, int | None, int]:
         pos = vpos + size
 
 
-def verify_exr(path) -> None:
-    """A one-line error where an EXR file whugen wrote is not the bytes it wrote (its whugenCRC32). The file
+def verify_exr(path) -> bool:
+    """A one-line error where an EXR file whugen wrote is not the bytes it wrote (its whugenCRC32); True when
+    the file had such a CRC to check, False for an EXR of another writer (only decoding it tells). The file
     is mapped, not read: its pages are the ones OpenEXR then reads (about 0.2 % of a 47 MB float map's read
     time, against 16 % for reading it into memory first)."""
     import mmap
@@ -398,7 +399,7 @@ def verify_exr(path) -> None:
             with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
                 start, crc, at = _header_end(data, path)
                 if crc is None:
-                    return
+                    return False
                 mv = memoryview(data)
                 try:
                     got = zlib_ng.crc32(mv[at + 4:], zlib_ng.crc32(b"\0\0\0\0", zlib_ng.crc32(mv[:at])))
@@ -408,6 +409,7 @@ def verify_exr(path) -> None:
         raise WhugenError(f"{path}: cannot read the EXR file ({e.strerror or e})") from None
     if got != crc:
         raise WhugenError(f"{path}: the EXR file is damaged (its CRC-32 does not match its data)")
+    return True
 
 
 #: what OpenEXR prints about a file it cannot read (the error raised says it in one line)

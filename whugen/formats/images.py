@@ -188,11 +188,44 @@ def png_header(path) -> tuple[int, int, int, int]:
     return w, h, head[24], head[25]
 
 
+#: samples a pixel has in each PNG colour type (grey, RGB, palette, grey + alpha, RGBA)
+PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
+#: the compressed bytes fed to the inflater at once, and the most it may give back per call
+_INFLATE_IN, _INFLATE_OUT = 1 << 18, 1 << 24
+
+
+def _inflate_check(path, idat: list, w: int, h: int, bits: int, colour: int, interlaced: bool) -> str | None:
+    """Inflate the IDAT stream (zlib checks its Adler-32) and count the bytes against the rows the IHDR
+    promises; nothing is kept, so memory stays at one input and one output slice."""
+    from zlib_ng import zlib_ng
+    d = zlib_ng.decompressobj()
+    got = 0
+    try:
+        for chunk in idat:
+            for i in range(0, len(chunk), _INFLATE_IN):
+                data = chunk[i:i + _INFLATE_IN]
+                while data:
+                    got += len(d.decompress(data, _INFLATE_OUT))
+                    data = d.unconsumed_tail
+                if d.eof and i + _INFLATE_IN < len(chunk):
+                    return f"{path}: corrupt (data after the end of the image stream)"
+    except zlib_ng.error as e:
+        return f"{path}: corrupt (the image data does not inflate: {e})"
+    if not d.eof:
+        return f"{path}: truncated or corrupt (the image stream ends early)"
+    if not interlaced:
+        want = h * (1 + (w * PNG_CHANNELS.get(colour, 1) * bits + 7) // 8)
+        if got != want:
+            return f"{path}: corrupt (the image stream holds {got} bytes, its {w} x {h} rows {want})"
+    return None
+
+
 def verify_png(path, width: int | None = None, height: int | None = None, bits: int | None = None,
-               colour: int | None = None) -> str | None:
-    """Check a PNG without decoding it: the signature, the IHDR (size, bit depth, colour type as asked), every
-    chunk's CRC (so a truncated file or one flipped byte is found) and an IEND at the end. Returns what is
-    wrong, or None."""
+               colour: int | None = None, inflate: bool = False) -> str | None:
+    """Check a PNG without decoding its pixels: the signature, the IHDR (size, bit depth, colour type as
+    asked), every chunk's CRC (so a truncated file or one flipped byte is found) and an IEND at the end; with
+    ``inflate`` also its image stream, inflated (its Adler-32, and the byte count its rows need). Returns
+    what is wrong, or None."""
     from zlib_ng import zlib_ng
     path = Path(path)
     try:
@@ -202,7 +235,7 @@ def verify_png(path, width: int | None = None, height: int | None = None, bits: 
     if data[:8] != PNG_SIGNATURE:
         return f"{path}: not a PNG file"
     mv = memoryview(data)
-    pos, n, seen_end, ihdr = 8, len(data), False, None
+    pos, n, seen_end, ihdr, idat = 8, len(data), False, None, []
     while pos + 12 <= n:
         length = int.from_bytes(mv[pos:pos + 4], "big")
         if pos + 12 + length > n:
@@ -212,18 +245,26 @@ def verify_png(path, width: int | None = None, height: int | None = None, bits: 
         if zlib_ng.crc32(mv[pos + 8:pos + 8 + length], zlib_ng.crc32(tag)) != crc:
             return f"{path}: corrupt (the CRC of chunk {bytes(tag).decode('latin-1')} does not match)"
         if bytes(tag) == b"IHDR":
-            ihdr = struct.unpack(">IIBB", mv[pos + 8:pos + 18])
+            if length != 13:
+                return f"{path}: corrupt (an IHDR of {length} bytes)"
+            ihdr = struct.unpack(">IIBBBBB", mv[pos + 8:pos + 21])
+        elif bytes(tag) == b"IDAT":
+            idat.append(mv[pos + 8:pos + 8 + length])
         if bytes(tag) == b"IEND":
             seen_end = True
             break
         pos += 12 + length
     if ihdr is None or not seen_end:
         return f"{path}: truncated or corrupt (no IHDR or IEND)"
-    w, h, b, c = ihdr
+    w, h, b, c, _, _, interlace = ihdr
     if (width is not None and w != width) or (height is not None and h != height):
         return f"{path}: {w} x {h}, expected {width} x {height}"
     if (bits is not None and b != bits) or (colour is not None and c != colour):
         return f"{path}: bit depth {b}, colour type {c}, expected {bits} and {colour}"
+    if inflate:
+        if not idat:
+            return f"{path}: corrupt (no image data)"
+        return _inflate_check(path, idat, w, h, b, c, bool(interlace))
     return None
 
 

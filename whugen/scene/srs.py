@@ -62,6 +62,30 @@ def srs_text(element, where) -> str | None:
     return text.strip() if text and text.strip() else None
 
 
+#: a WKT parameter: its name and value (WKT 1 and 2 alike; PARAMETERFILE is not one)
+_WKT_PARAMETER = re.compile(r'\bPARAMETER\[\s*"([^"]*)"\s*,\s*([-+0-9.eE]+)')
+
+
+def _dropped_parameters(definition: str, crs) -> list[str]:
+    """The PARAMETERs of a WKT that the system pyproj made of it does not hold (pyproj leaves a parameter it
+    does not know out without a word, so a misspelled "central_meridan" falls back to 0): matched by value,
+    each value of the made system used once; one whose value is its fallback's (0, or 1 for a scale) changes
+    nothing and is let through (Web Mercator's WKT 1 carries a scale_factor of 1 that pyproj drops)."""
+    given = [(n, float(v)) for n, v in _WKT_PARAMETER.findall(definition)]
+    if not given:
+        return []
+    op = getattr(crs, "coordinate_operation", None)
+    made = [float(p.value) for p in (op.params if op is not None else [])]
+    dropped = []
+    for name, value in given:
+        hit = next((i for i, m in enumerate(made) if abs(m - value) <= 1e-9 * max(1.0, abs(value))), None)
+        if hit is not None:
+            made.pop(hit)
+        elif value != (1.0 if "scale" in name.lower() else 0.0):     # not its fallback either
+            dropped.append(name)
+    return dropped
+
+
 def parse_srs(text: str, where, base: Path | None = None) -> Srs:
     """The :class:`Srs` of a definition in any of the forms above; ``where`` (a file, or ``--crs``) names the
     source in the one-line errors; ``base``: the folder a .prj path is relative to."""
@@ -94,6 +118,12 @@ def parse_srs(text: str, where, base: Path | None = None) -> Srs:
         raise WhugenError(f"{where}: unknown SRS {shown!r}: pyproj cannot read it "
                           f"({str(e).splitlines()[0][:160]})") from None
     horizontal = crs.sub_crs_list[0] if crs.is_compound and crs.sub_crs_list else crs
+    if _WKT_START.match(definition):
+        dropped = _dropped_parameters(definition, horizontal)
+        if dropped:
+            raise WhugenError(f"{where}: the SRS's PARAMETER[\"{dropped[0]}\"] is not a parameter of its projection "
+                              "that pyproj knows (misspelled?); the system would silently fall back to its default "
+                              "value: correct the WKT")
     if horizontal.is_geographic:
         raise WhugenError(f"{where}: the SRS {horizontal.name!r} is geographic (latitude and longitude in "
                           "degrees), which cannot be rendered as metres: export the model in a projected "

@@ -40,7 +40,7 @@ from ..render import RENDERERS
 from ..render.filtering import AREA_FILTER_VERSION, FILTERS
 from ..render.layers import LAYER_FILES, layer_folders, parse_layers
 from ..dataset.fullset import released_frames
-from ..manifest import StepRecord, file_digest, read_json_record, refuse_changed, step_meta
+from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
 from ..parallel import ExecutorConfig, run_tasks
 from ..disk import Estimate, Space, check_writable, folder_bytes
 from ..settings import Flag, Int, Ints, Num, OneOf, check_fields, setting
@@ -386,18 +386,6 @@ def frames_left(out, plan: FlightPlan, settings: RenderSettings, overwrite: bool
     gone = released_frames(out) if streamed else {}
     return [n for n in names if n not in gone and
             not frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth), lens)]
-
-
-def _journal_unrecorded(record, out, plan, settings, names) -> None:
-    """Journal the complete frames among ``names`` that the journal does not know (a worker that finished
-    after its run was killed: a Dask cluster's, which the kill does not reach): their files hashed as they
-    are, so that they are known by content like any other frame and can be released."""
-    known = record.entries()
-    rig, lens = plan.rig is not None, settings.lens == "distorted"
-    for n in names:
-        if n not in known:
-            paths = frame_paths(out, n, settings.layers, rig, bool(settings.float_depth), lens).values()
-            record.done(n, [(str(q), *file_digest(q)) for q in paths], "found complete, not journalled")
 
 
 def release_frames(out, names) -> int:
@@ -752,12 +740,21 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     damaged = set() if overwrite else record.damaged()
     left = set(frames_left(out, plan, settings, overwrite, streamed=only is not None))
     gone = {} if overwrite else released_frames(out)
-    if only is not None:            # a streaming run releases frames by their journal lines
-        _journal_unrecorded(record, out, plan, settings, [n for n in names if n not in left and n not in gone])
+    # complete on disk, but no journal line vouches for the files (a worker that finished after its run was
+    # killed, a line damaged or cut short): nothing tells their bytes are the ones rendered, so they are
+    # rendered again, in a streaming run's block too (the same bytes, then known by content)
+    known = set() if overwrite else set(record.entries())
+    unrecorded = {n for n in names if n not in left and n not in gone and n not in known}
+    if unrecorded:
+        LOG.warning(f"{out}: {len(unrecorded)} frames complete on disk without a readable journal line "
+                    f"({', '.join(sorted(unrecorded)[:4])}{' ...' if len(unrecorded) > 4 else ''}): rendered again")
+        record.log(f"rendering again, no readable journal line: {' '.join(sorted(unrecorded))}")
+        damaged |= unrecorded
     todo = [n for n in names if n in left or n in damaged]
     if only is not None:
         want, back = set(only), set(again)
-        todo = [n for n in names if n in want and (n in left or n in damaged) or n in back and n in gone]
+        todo = [n for n in names if n in want and (n in left or n in damaged) or n in back and n in gone
+                or n in unrecorded]
     todo = shadow_run_order(plan, todo, settings.lighting)
     t0 = time.perf_counter()
     results = []
