@@ -5,7 +5,8 @@ import pytest
 
 from whugen import WhugenError
 from whugen.camera import Camera
-from whugen.formats.camfile import CamFile, depth_range_m, format_camfile, read_camfile, write_camfile
+from whugen.formats.camfile import (CamFile, depth_range_m, format_camfile, read_camfile, stored_depth_range_m,
+                                    write_camfile)
 from whugen.formats.images import (read_depth_png, read_pfm, read_rgb_png, write_depth_png,
                                    write_pfm, write_rgb_png)
 
@@ -110,6 +111,37 @@ def test_depth_range_brackets_with_margin():
     assert lo + 0.1 < 530.04 - 0.1 + 1e-9
     D = round((hi - lo) / 0.1)
     assert 541.77 <= lo + (D - 2) * 0.1
+
+
+def test_the_stored_depth_range_is_the_range_of_the_encoded_png():
+    """Both ways: the range made from metres as the PNG will store them equals the range of the PNG's values,
+    on random maps and on a depth just past an interval whose stored value falls below it."""
+    from whugen.formats.images import depth_m_to_u16
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        d = rng.uniform(1.0, 1000.0, (7, 9)).astype(np.float32)
+        d[rng.random(d.shape) < 0.2] = 0.0
+        assert stored_depth_range_m(d, 0.1) == depth_range_m(depth_m_to_u16(d), 0.1)
+    d = np.full((4, 4), 445.8001, np.float32)       # stored as 28531 / 64 = 445.796875 m
+    lo, hi = stored_depth_range_m(d, 0.1)
+    assert depth_range_m(d, 0.1)[0] == pytest.approx(445.6)         # the float depth's range: 3 mm short
+    assert lo == pytest.approx(445.5) and lo + 2 * 0.1 <= 28531 / 64
+    assert stored_depth_range_m(np.zeros((3, 3)), 0.1) == (0.0, 0.0)
+
+
+def test_a_rendered_frames_depth_line_brackets_its_stored_depths_by_two_intervals(tmp_path):
+    from conftest import plane_scene
+    from whugen.flight import FlightConfig, plan_flight
+    from whugen.steps.render import render_flight
+    sc = plane_scene(0.0, half_m=200.0)
+    cfg = FlightConfig(strips=1, images_per_strip=1, width_px=64, height_px=64, gsd_m=0.1, height_agl_m=445.8001,
+                       ground_z_m=0.0)
+    render_flight(sc, plan_flight(cfg, sc.bounds_xy, 0.0), tmp_path / "fs")
+    cf = read_camfile(tmp_path / "fs" / "Cams" / "001_1.txt")
+    d = read_depth_png(tmp_path / "fs" / "Depths" / "001_1.png")
+    assert d.min() == pytest.approx(445.796875)
+    assert cf.depth_min_m + 2 * cf.depth_interval_m <= d.min() + 1e-9
+    assert d.max() <= cf.depth_max_m - 2 * cf.depth_interval_m + 1e-9
 
 
 def test_depth_rounding_is_half_to_even_like_numpy():

@@ -250,6 +250,20 @@ def _bracket(dmin, dmax, interval_m, margin_intervals):
     return round(max(lo, 0) * interval_m, 9), round(hi * interval_m, 9)
 
 
+def stored_depth_range_m(depth_m: np.ndarray, interval_m: float = 0.1, margin_intervals: int = 2):
+    """:func:`depth_range_m` of the values the depth PNG of ``depth_m`` (metres) stores, round(depth * 64) /
+    64, without encoding it: rounding keeps the order, so the stored extremes are the rounded extremes. The
+    full-size camera file's depth line is made from them, so its margin holds for what the loaders read."""
+    dmin, dmax = valid_min_max(np.ascontiguousarray(depth_m))
+    if dmax < 0:
+        return 0.0, 0.0
+    lo_u = max(1, int(np.rint(dmin * 64.0)))        # the PNG's smallest valid value is 1
+    hi_u = min(65535, int(np.rint(dmax * 64.0)))
+    if hi_u < lo_u:
+        return 0.0, 0.0
+    return range_from_u16_min_max(lo_u, hi_u, interval_m, margin_intervals)
+
+
 def depth_range_m(depth_m: np.ndarray, interval_m: float = 0.1, margin_intervals: int = 2):
     """(DEPTH_MIN, DEPTH_MAX) that bracket every valid (> 0) depth with a margin of whole intervals.
 

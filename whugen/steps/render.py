@@ -32,7 +32,7 @@ from ..buffers import release_freed_memory
 from ..flight import FlightPlan, format_orientations, format_viewpair
 from ..formats.atomic import (atomic_write_bytes, atomic_write_text, copy_task_context, step_folder,
                               sweep_temporaries)
-from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, write_camfile
+from ..formats.camfile import INTERVAL_RANGE_M, CamFile, depth_range_m, stored_depth_range_m, write_camfile
 from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
 from ..formats.facelayer import FaceLayer, pack_instances
 from ..formats.png import default_threads, png_level
@@ -283,7 +283,8 @@ def _render_one(ctx, name):
     rig = plan.rig is not None
     paths = frame_paths(out, name, st.layers, rig, bool(st.float_depth), lens_cam is not None)
     _write_all(*_frame_work(fr, paths, st, rig, ctx.get("buffers")))
-    dmin, dmax = depth_range_m(fr.depth_m, st.depth_interval_m)
+    # a rig's depth is stored as float32 as drawn; a nadir set's as the 16-bit PNG's round(depth * 64)
+    dmin, dmax = (depth_range_m if rig else stored_depth_range_m)(fr.depth_m, st.depth_interval_m)
     if lens_cam is not None:        # the lens beside the camera file, which is written last
         from ..lens import lens_file_dict
         atomic_write_text(paths["lens"], json.dumps(lens_file_dict(lens_cam), indent=1) + "\n")
