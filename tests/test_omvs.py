@@ -263,3 +263,18 @@ def test_validate_on_an_omvs_set_reports_without_a_verdict(rig_sets, capsys):
     code, out, err = run(["validate", root / "omvs", "--max-tiles", 1, "--max-d", 32, "--quiet"], capsys)
     assert code == 0, err
     assert "validate: not judged" in out and (root / "omvs" / "validate_report.json").is_file()
+
+
+def test_a_view_selection_nothing_passes_leaves_nothing_written(rig_sets, tmp_path):
+    """#40 item 6: --min-share 1 is known to leave every area empty only once the crops are scored: the
+    refusal leaves no crop and no crop.json behind, so the folder takes the default next."""
+    from whugen.steps.omvs import OmvsConfig, crop_omvs
+    root, _, _ = rig_sets
+    for out in (tmp_path / "new", tmp_path / "empty"):
+        if out.name == "empty":
+            out.mkdir()
+        with pytest.raises(WhugenError, match=r"over --min-share 1 .* lower --min-share"):
+            crop_omvs(root / "fs", out, OmvsConfig(tile_w=320, tile_h=160, min_share=1.0))
+        assert (not out.exists()) if out.name == "new" else list(out.iterdir()) == []
+        res = crop_omvs(root / "fs", out, OmvsConfig(tile_w=320, tile_h=160))
+        assert res["cropped"] > 0

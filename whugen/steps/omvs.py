@@ -386,10 +386,34 @@ def crop_omvs(fullsize, out, cfg: OmvsConfig | None = None, *, executor: Executo
     if not cfg.predict:
         from ..disk import step_space
         step_space("crop", out, *estimate_omvs(rs.plan, cfg, rig_bytes_per_px(rs)), overwrite, force, "omvs")
-    with step_folder(out, "crop", "omvs", overwrite) as out:
-        if cfg.predict:
-            return _predict_locked(rs, out, cfg, settings, overwrite, provenance, progress)
-        return _omvs_locked(rs, out, cfg, settings, executor or ExecutorConfig(), overwrite, provenance, progress)
+    existed = Path(out).exists()
+    fresh = not existed or not any(Path(out).iterdir())
+    try:
+        with step_folder(out, "crop", "omvs", overwrite) as o:
+            if cfg.predict:
+                return _predict_locked(rs, o, cfg, settings, overwrite, provenance, progress)
+            return _omvs_locked(rs, o, cfg, settings, executor or ExecutorConfig(), overwrite, provenance, progress)
+    except NoViewPairs:
+        # known only once every crop is cut and scored: what this run wrote goes, so nothing is left half
+        # made and the folder takes the next run with other settings
+        if fresh and existed:
+            empty_folder(Path(out))
+        elif fresh:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+class NoViewPairs(WhugenError):
+    """No crop of the set has a source over --min-share: the view selection leaves every area empty."""
+
+
+def empty_folder(folder: Path) -> None:
+    """Remove everything inside ``folder`` (it stays, empty)."""
+    for p in folder.iterdir():
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
 
 
 def _open_record(rs, out, layout, settings, overwrite, provenance) -> StepRecord:
@@ -451,7 +475,7 @@ def _omvs_locked(rs, out, cfg, settings, executor, overwrite, provenance, progre
                 frep = json.loads((out / "reports" / "frames" / f"{f}.json").read_text())
                 totals["skipped_crops"] += [f"{f}:{k['stem']}" for k in frep["skipped"]]
         if not totals["splits"]:
-            raise WhugenError(f"{out}: no crop is seen by another one over --min-share {cfg.min_share:g} of its "
+            raise NoViewPairs(f"{out}: no crop is seen by another one over --min-share {cfg.min_share:g} of its "
                               f"points: every area's viewpair.txt would be empty ({', '.join(sorted({a for a, _ in by_area}))}); "
                               "fly with more overlap, or lower --min-share")
         for s, sp in totals["splits"].items():
