@@ -177,7 +177,7 @@ def check_mvs_split(path: Path, rep: Report, label: str, max_figs=3, stride=MVS_
                 if photo:
                     ok_i, img = _check_rgb(rep, ip, size)
                 else:
-                    bad = verify_png(ip, size[0], size[1], 8, 2)
+                    bad = verify_png(ip, size[0], size[1], 8, 2, inflate=True)
                     ok_i, img = (rep.add("image readable, 8-bit RGB, of its camera file's size", False, bad)
                                  if bad else True), None
                 ok_d, dep = _check_depth(rep, path / "Depths" / unit / str(v) / f"{t}.png", cf, size)
@@ -521,6 +521,7 @@ def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
     lists = sorted(path.glob("*_list.txt"))
     rep.add("list files", bool(lists), f"{len(lists)} comma-style lists")
     photo, control, n_tiles, bad_range = [], [], 0, 0
+    grids: dict = {}
     ltally = lc.LayerTally()
     for lst in lists:
         split = lst.name[:-len("_list.txt")]
@@ -563,13 +564,18 @@ def check_stereo(path: Path, rep: Report, max_tiles_per_pair=12):
                 valid = disp > 0
                 bad_range += int(((disp[valid] <= 0) | (disp[valid] >= 256)).sum())
                 H, W = disp.shape
-                vv, uu = np.mgrid[0:H, 0:W].astype(np.float32)
+                if (H, W) not in grids:         # one pixel grid per tile size, not one per tile
+                    grids[H, W] = tuple(g.astype(np.float32) for g in np.mgrid[0:H, 0:W])
+                vv, uu = grids[H, W]
                 errs = []
                 for du in (0.0, CONTROL_SHIFT_PX):
-                    xs = uu - disp + du
+                    xs = uu - disp
+                    xs += du
                     warped = cv2.remap(right, xs, vv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
                     m = valid & (xs >= 0) & (xs <= W - 1)
-                    errs.append(float(np.abs(warped.astype(np.float32) - left)[m].mean()) if m.sum() > 50 else None)
+                    # the mean |warped - left| over the masked pixels' channels (each channel has the same count)
+                    errs.append(float(np.mean(cv2.mean(cv2.absdiff(warped, left), mask=m.view(np.uint8))[:3]))
+                                if np.count_nonzero(m) > 50 else None)
                 if errs[0] is not None and errs[1] is not None:
                     photo.append(errs[0])
                     control.append(errs[1])

@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import WhugenError
 from .atomic import atomic_write_bytes
-from .png import NotIndexed, decode_png_rows, encode_png_fast
+from .png import NotIndexed, crc_checked, decode_png_rows, encode_png_fast
 
 #: depth PNG encoding: stored value = round(depth_m * DEPTH_SCALE)
 DEPTH_SCALE = 64.0
@@ -195,8 +195,22 @@ _INFLATE_IN, _INFLATE_OUT = 1 << 18, 1 << 24
 
 
 def _inflate_check(path, idat: list, w: int, h: int, bits: int, colour: int, interlaced: bool) -> str | None:
-    """Inflate the IDAT stream (zlib checks its Adler-32) and count the bytes against the rows the IHDR
-    promises; nothing is kept, so memory stays at one input and one output slice."""
+    """Inflate the IDAT stream (its Adler-32 checked) and count the bytes against the rows the IHDR
+    promises. A stream of known size goes to libdeflate (imagecodecs; 1.3x zlib-ng on whugen's tiles),
+    into one buffer of the rows' size; an interlaced one through zlib-ng a slice at a time."""
+    want = h * (1 + (w * PNG_CHANNELS.get(colour, 1) * bits + 7) // 8)
+    if not interlaced:
+        try:
+            import imagecodecs
+        except ImportError:  # pragma: no cover - imagecodecs is a dependency
+            imagecodecs = None
+        if imagecodecs is not None:
+            try:
+                got = len(imagecodecs.deflate_decode(b"".join(idat), out=want))
+            except Exception as e:  # noqa: BLE001 - imagecodecs raises its own error types
+                return f"{path}: corrupt (the image data does not inflate to its {w} x {h} rows: {e})"
+            return None if got == want else \
+                f"{path}: corrupt (the image stream holds {got} bytes, its {w} x {h} rows {want})"
     from zlib_ng import zlib_ng
     d = zlib_ng.decompressobj()
     got = 0
@@ -213,10 +227,6 @@ def _inflate_check(path, idat: list, w: int, h: int, bits: int, colour: int, int
         return f"{path}: corrupt (the image data does not inflate: {e})"
     if not d.eof:
         return f"{path}: truncated or corrupt (the image stream ends early)"
-    if not interlaced:
-        want = h * (1 + (w * PNG_CHANNELS.get(colour, 1) * bits + 7) // 8)
-        if got != want:
-            return f"{path}: corrupt (the image stream holds {got} bytes, its {w} x {h} rows {want})"
     return None
 
 
@@ -228,6 +238,10 @@ def verify_png(path, width: int | None = None, height: int | None = None, bits: 
     what is wrong, or None."""
     from zlib_ng import zlib_ng
     path = Path(path)
+    key = _file_key(path) if inflate else None
+    asked = (width, height, bits, colour)
+    if key is not None and key in _WHOLE_VERIFIED and (_WHOLE_VERIFIED[key] == asked or asked == (None,) * 4):
+        return None         # read whole and intact before (and of this format, where one was asked for)
     try:
         data = path.read_bytes()
     except OSError as e:
@@ -264,7 +278,10 @@ def verify_png(path, width: int | None = None, height: int | None = None, bits: 
     if inflate:
         if not idat:
             return f"{path}: corrupt (no image data)"
-        return _inflate_check(path, idat, w, h, b, c, bool(interlace))
+        bad = _inflate_check(path, idat, w, h, b, c, bool(interlace))
+        if bad is None and key is not None:
+            _remember_verified(key, asked)
+        return bad
     return None
 
 
@@ -325,6 +342,20 @@ OWN_DECODER_MAX_RGB_ROWS = 1024
 _CRC_PASSED: set = set()
 
 
+#: the files (as :func:`_file_key` names them) this process has read whole and found intact: every chunk's
+#: CRC and the image stream's Adler-32 (a whole decode by whugen's decoder or libpng, or
+#: :func:`verify_png` with ``inflate``), with the (width, height, bits, colour) the verification asked for (a
+#: decode: all None); `whugen check` then does not inflate a file twice
+_WHOLE_VERIFIED: dict = {}
+
+
+def _remember_verified(key, asked) -> None:
+    if len(_WHOLE_VERIFIED) >= 1 << 16:
+        _WHOLE_VERIFIED.clear()
+    if _WHOLE_VERIFIED.get(key) in (None, (None,) * 4):       # a format checked stays remembered
+        _WHOLE_VERIFIED[key] = asked
+
+
 def _file_key(path):
     try:
         st = os.stat(path)
@@ -349,12 +380,20 @@ def _read_any(path, data, rows=None, cols=None, out=None):
                 if len(_CRC_PASSED) >= 1 << 16:
                     _CRC_PASSED.clear()
                 _CRC_PASSED.add(key)
+                if rows is None and cols is None:       # every band inflated, its Adler-32 checked
+                    _remember_verified(key, (None, None, None, None))
             return img
         except NotIndexed:
             pass
         except (ValueError, struct.error, zlib_error) as e:
             raise WhugenError(f"{path}: not a readable image (truncated or corrupt: {e})") from None
     img = _decode_whole(path, data)
+    if rows is None and cols is None and (key := _file_key(path)) is not None:
+        try:        # libpng checked the image stream's Adler-32 and the critical chunks' CRCs: the rest too
+            crc_checked(data)
+            _remember_verified(key, (None, None, None, None))
+        except ValueError:
+            pass    # an ancillary chunk libpng passed over: left for verify_png to name
     if rows is not None:
         img = img[rows[0]:rows[1]]
     if cols is not None:
