@@ -108,3 +108,16 @@ def test_view_without_pyvista_names_the_extra(monkeypatch, capsys, small_town_di
     monkeypatch.setitem(sys.modules, "pyvista", None)       # as if the extra were not installed
     code, _, err = run(["view", small_town_dir, "--screenshot", "x.png"], capsys)
     _assert_one_line_error(code, err, "pip install 'whugen[view]'")
+
+
+@pytest.mark.parametrize("missing,extra,args", [("open3d", "pointclouds", []),
+                                                ("rasterio", "raster", ["--dsm-gsd", "1"])])
+def test_fuse_without_its_extra_says_so_before_fusing(monkeypatch, capsys, tmp_path, small_fullsize, missing, extra,
+                                                       args):
+    """#40 item 7: the writer's library is asked for first, by the extra that brings it, and nothing is made."""
+    import sys
+    from test_cli import _assert_one_line_error, run
+    monkeypatch.setitem(sys.modules, missing, None)         # as if the extra were not installed
+    code, _, err = run(["fuse", small_fullsize, "-o", tmp_path / "f", *args], capsys)
+    _assert_one_line_error(code, err, "whugen fuse", f"pip install 'whugen[{extra}]'")
+    assert "--format" not in err and not (tmp_path / "f").exists()

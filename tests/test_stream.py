@@ -284,10 +284,11 @@ def test_a_full_disk_ends_a_streamed_run_in_one_line_and_a_rerun_finishes(whole)
     shutil.rmtree(run, ignore_errors=True)
 
 
-def test_frames_on_disk_the_journal_does_not_know_are_journalled_then_released(whole):
+def test_frames_on_disk_the_journal_does_not_know_are_rendered_again_then_released(whole):
     """A frame whose files are complete but whose journal line is missing (what a Dask worker leaves when it
-    finishes after its run was killed: the kill does not reach the cluster) is hashed into the journal by the
-    next streamed run and released like any other; the sets come out the same."""
+    finishes after its run was killed: the kill does not reach the cluster; or a line damaged) is rendered
+    again by the next streamed run, since nothing vouches for its bytes, and released like any other; the
+    sets come out the same."""
     run = whole["run"]
     shutil.rmtree(run, ignore_errors=True)
     run_recipe(load_recipe(whole["whole"]), run)        # every frame on disk
@@ -299,5 +300,26 @@ def test_frames_on_disk_the_journal_does_not_know_are_journalled_then_released(w
     summ = run_recipe(load_recipe(whole["stream"]), run)
     assert summ["ok"] and summ["steps"]["render"]["rendered"] <= 6       # only the check's frames again
     assert orphan in StepRecord(run / "fullsize", "render").released()
+    assert f"rendering again, no readable journal line: {orphan}" in (run / "fullsize" / "whugen.log").read_text()
     assert not (run / "fullsize" / "Images" / f"{orphan}.png").exists()
     _same_sets(whole)
+
+
+def test_a_streamed_set_made_at_one_png_level_is_repaired_at_another(whole, tmp_path):
+    """#40 item 5: a set streamed with png_level 1, a kept tile deleted, then a run without the level (and
+    one at level 9): the released frame is rendered again at the level it was released with, so it is the
+    frame the units were cut from, and the tile comes back with the same pixels."""
+    from whugen.formats.images import read_png_stored
+    run = tmp_path / "run"
+    at1 = _write(tmp_path, "at1.yaml", {**yaml.safe_load(whole["stream"].read_text()), "png_level": 1})
+    assert run_recipe(load_recipe(at1), run)["ok"]
+    lines = StepRecord(run / "fullsize", "render").last_lines()
+    assert {ln.get("png_level") for ln in lines.values()} == {1}
+    for recipe in (whole["stream"], _write(tmp_path, "at9.yaml", {**yaml.safe_load(at1.read_text()), "png_level": 9})):
+        tile = sorted((run / "mvs").glob("*/Images/*/0/*.png"))[0]
+        pixels = read_png_stored(tile)
+        tile.unlink()
+        summ = run_recipe(load_recipe(recipe), run)
+        assert summ["ok"]
+        assert (read_png_stored(tile) == pixels).all()
+    assert verify_manifest(run / "mvs")["ok"] and verify_manifest(run / "fullsize")["ok"]

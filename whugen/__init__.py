@@ -14,3 +14,15 @@ class WhugenError(Exception):
 
     The message is one line and names the file or parameter at fault; the CLI prints it and exits 2.
     """
+
+
+def require_extra(module: str, purpose: str, extra: str, also: str = ""):
+    """Import the optional ``module`` (e.g. "open3d"), or a one-line error that ``purpose`` needs it and
+    names the extra that brings it (``pip install 'whugen[EXTRA]'``, and ``also``): called before any work,
+    so a missing library is said before minutes are spent."""
+    import importlib
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise WhugenError(f"{purpose} needs {module}: pip install 'whugen[{extra}]'" + (f" ({also})" if also else "")) \
+            from None

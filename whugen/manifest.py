@@ -83,6 +83,9 @@ class StepRecord:
         self.log_path = self.out / LOG
         self._journal = None
         self._logf = None
+        #: more fields for the lines :meth:`done` writes (the render's PNG level: a released frame made
+        #: again must come out as the bytes it was released with)
+        self.line_extra: dict = {}
 
     # ------------------------------------------------------------------ journal
     def _lines(self):
@@ -111,6 +114,10 @@ class StepRecord:
             found[str(e["task"])] = files
         return found
 
+    def last_lines(self) -> dict[str, dict]:
+        """task key -> the last readable journal line of that key, as it was written."""
+        return {str(e["task"]): e for e in self._lines()}
+
     def released(self) -> dict[str, dict]:
         """task key -> {relative path: [size, sha256]} of the files :meth:`release` removed from a task that
         stays done (the last line of a key wins: a task done again after its release holds its files)."""
@@ -134,9 +141,11 @@ class StepRecord:
         rels = [r for r in rels if r in files]
         gone = {**self.released().get(str(key), {}), **{r: files[r] for r in rels}}
         left = {r: v for r, v in files.items() if r not in gone}
+        kept = {k: v for k, v in self.last_lines().get(str(key), {}).items() if k not in ("task", "files", "released")}
         if self._journal is None:
             self._journal = open(self.journal_path, "a", encoding="utf-8")
-        self._journal.write(json.dumps({"task": str(key), "files": left, "released": gone}, sort_keys=True) + "\n")
+        self._journal.write(json.dumps({**kept, "task": str(key), "files": left, "released": gone}, sort_keys=True)
+                            + "\n")
         self._journal.flush()
         os.fsync(self._journal.fileno())
         freed = 0
@@ -181,7 +190,7 @@ class StepRecord:
                 rel[path[len(top):].replace(os.sep, "/")] = [size, sha]
         if self._journal is None:
             self._journal = open(self.journal_path, "a", encoding="utf-8")
-        self._journal.write(json.dumps({"task": str(key), "files": rel}, sort_keys=True) + "\n")
+        self._journal.write(json.dumps({**self.line_extra, "task": str(key), "files": rel}, sort_keys=True) + "\n")
         self._journal.flush()
         os.fsync(self._journal.fileno())
         self.log(f"{key} done" + (f" ({info})" if info else ""))

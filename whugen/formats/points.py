@@ -74,13 +74,10 @@ def write_point_cloud(path, xyz, rgb, nrm=None) -> Path:
     return atomic_write_bytes(path, data)
 
 
-def require_open3d(what: str = "ply"):
-    try:
-        import open3d as o3d
-    except ImportError:
-        raise WhugenError(f"--format {what} needs Open3D: pip install 'whugen[pointclouds]' (and apt-get install "
-                          "libusb-1.0-0)") from None
-    return o3d
+def require_open3d(what: str = "ply", purpose: str | None = None):
+    """Open3D, or a one-line error naming ``purpose`` (default: ``--format WHAT``) and the extra."""
+    from .. import require_extra
+    return require_extra("open3d", purpose or f"--format {what}", "pointclouds", "and apt-get install libusb-1.0-0")
 
 
 def tile_file(name: str, fmt: str) -> str:

@@ -232,7 +232,13 @@ def _scene_geo(set_path: Path):
 def fuse(set_path, out, *, depths=None, dsm_gsd=None, min_views: int = 2, stride: int = 2, progress=None,
          tol_intervals: float = 2.0) -> dict:
     """Fuse a set into OUT/points.ply (and OUT/dsm.tif with ``dsm_gsd``); returns the summary (OUT/fuse.json)."""
+    from ..formats.points import require_open3d
+    from .. import require_extra
     set_path = Path(set_path)
+    # the writers' libraries first: an optional one missing is said before the fusing, not after it
+    require_open3d(purpose="whugen fuse (it writes points.ply through Open3D)")
+    if dsm_gsd is not None:
+        require_extra("rasterio", "whugen fuse --dsm-gsd (it writes dsm.tif through rasterio)", "raster")
     out = ensure_writable_dir(out)
     P, C, summ = fuse_points(set_path, depths=depths, min_views=min_views, stride=stride, progress=progress,
                              tol_intervals=tol_intervals)

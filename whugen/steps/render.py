@@ -22,7 +22,7 @@ import math
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -757,14 +757,24 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
         todo = [n for n in names if n in want and (n in left or n in damaged) or n in back and n in gone
                 or n in unrecorded]
     todo = shadow_run_order(plan, todo, settings.lighting)
+    # a released frame made again is written at the PNG level it was first written at (its journal line
+    # says), whatever this run's --png-level: the units and pairs cut from it name its bytes
+    lines = record.last_lines() if gone else {}
+    level_of = {n: lines[n]["png_level"] if n in gone and "png_level" in lines.get(n, {}) else executor.png_level
+                for n in todo}
+    groups: dict = {}
+    for n in todo:
+        groups.setdefault(level_of[n], []).append(n)
     t0 = time.perf_counter()
     results = []
     scene_ref = str(scene) if isinstance(scene, (str, Path)) else scene
     try:
-        for _, r in run_tasks(_render_one, todo, executor=executor, init=_init,
-                              init_args=(scene_ref, plan.to_dict(), str(out), asdict(settings)),
-                              desc="render", unit="frame", progress=progress, record=record, space=space):
-            results.append(r)
+        for level, names_at in sorted(groups.items(), key=lambda g: g[0] != executor.png_level):
+            record.line_extra = {"png_level": level}
+            for _, r in run_tasks(_render_one, names_at, executor=replace(executor, png_level=level), init=_init,
+                                  init_args=(scene_ref, plan.to_dict(), str(out), asdict(settings)),
+                                  desc="render", unit="frame", progress=progress, record=record, space=space):
+                results.append(r)
         restored = {n: gone[n] for n in todo if n in gone}
         if restored:                # released frames made again: the bytes the later steps were cut from
             made = record.entries()
