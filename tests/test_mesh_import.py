@@ -194,3 +194,36 @@ def test_vertex_colours_blend_across_a_face(tmp_path):
         u, v, _ = cam.project(X[None])
         got = fr.rgb[int(round(v[0])), int(round(u[0]))].astype(float)
         assert np.abs(got - np.asarray(b) @ cols[:, :3].astype(float)).max() <= 3, (b, got)
+
+
+def _glb_with_bin_length(src, dst, delta):
+    """``src`` GLB written again with buffer 0's byteLength off by ``delta`` bytes (the JSON re-padded)."""
+    import json
+    import struct
+    data = src.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n])
+    doc["buffers"][0]["byteLength"] += delta
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    rest = data[20 + n:]
+    body = struct.pack("<I4s", len(js), b"JSON") + js + rest
+    dst.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+
+
+@pytest.mark.parametrize("delta", [64, -64])
+def test_a_glb_whose_buffer_length_is_not_its_bin_chunk_is_refused(tmp_path, delta):
+    """#40 item 8: through the mesh import (trimesh) and the 3D Tiles reader alike."""
+    import trimesh
+    from whugen.formats.glb import read_glb
+    box = trimesh.creation.box((2, 2, 2))
+    box.export(tmp_path / "good.glb")
+    assert read_glb((tmp_path / "good.glb").read_bytes(), "good.glb")[1] is not None
+    bad = tmp_path / "bad.glb"
+    _glb_with_bin_length(tmp_path / "good.glb", bad, delta)
+    with pytest.raises(WhugenError, match=r"bad\.glb: buffer 0's byteLength is \d+, its BIN chunk \d+ bytes") as e:
+        load_meshes([bad], origin=(0, 0, 0))
+    assert "\n" not in str(e.value)
+    with pytest.raises(WhugenError, match="byteLength"):
+        read_glb(bad.read_bytes(), bad)
+    load_meshes([tmp_path / "good.glb"], origin=(0, 0, 0))

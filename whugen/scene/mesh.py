@@ -36,6 +36,9 @@ BAKE_PX = 4096
 def _geometries(path: Path):
     import trimesh
 
+    if path.suffix.lower() == ".glb":       # the container's lengths first: trimesh reads past a wrong one
+        from ..formats.glb import check_glb_file
+        check_glb_file(path)
     try:
         loaded = trimesh.load(str(path), force="scene", process=False)
     except Exception as e:  # noqa: BLE001 - trimesh raises many kinds for a bad file

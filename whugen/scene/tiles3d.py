@@ -31,6 +31,7 @@ from urllib.parse import unquote
 import numpy as np
 
 from .. import WhugenError
+from ..formats.glb import read_glb
 
 #: glTF's y-up frame to the tile's z-up frame (3D Tiles 1.0, "glTF transforms")
 Y_UP_TO_Z_UP = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], np.float64)
@@ -210,33 +211,6 @@ def _b3dm(data: bytes, where) -> tuple[bytes, np.ndarray | None]:
                 raise WhugenError(f"{where}: RTC_CENTER must be three finite numbers, got {c!r}")
             rtc = np.array(c, np.float64)
     return data[28 + ftj + ftb + btj + btb:], rtc
-
-
-def _glb(data: bytes, where) -> tuple[dict, bytes | None]:
-    if len(data) < 20 or data[:4] != b"glTF":
-        raise WhugenError(f"{where}: not a binary glTF (magic {data[:4]!r})")
-    _magic, version, length = struct.unpack_from("<4sII", data)
-    if version != 2:
-        raise WhugenError(f"{where}: glTF version {version} (whugen reads glTF 2.0)")
-    if length > len(data):
-        raise WhugenError(f"{where}: the glTF says it is {length} bytes long, it has {len(data)}")
-    doc, binary, pos = None, None, 12
-    while pos + 8 <= length:
-        n, kind = struct.unpack_from("<I4s", data, pos)
-        if pos + 8 + n > length:
-            raise WhugenError(f"{where}: a glTF chunk runs past the end of the file")
-        chunk = data[pos + 8:pos + 8 + n]
-        if kind == b"JSON":
-            try:
-                doc = json.loads(chunk.decode("utf-8"))
-            except (ValueError, UnicodeDecodeError):
-                raise WhugenError(f"{where}: the glTF's JSON chunk is not JSON") from None
-        elif kind == b"BIN\x00":
-            binary = chunk
-        pos += 8 + n
-    if not isinstance(doc, dict):
-        raise WhugenError(f"{where}: the glTF has no JSON chunk")
-    return doc, binary
 
 
 def _node_matrix(node: dict, where) -> np.ndarray:
@@ -422,7 +396,7 @@ def read_content(path) -> list[tuple]:
     if magic == b"b3dm":
         data, rtc = _b3dm(data, path)
     if data[:4] == b"glTF":
-        doc, binary = _glb(data, path)
+        doc, binary = read_glb(data, path)
     elif path.suffix.lower() == ".gltf":
         try:
             doc, binary = json.loads(data.decode("utf-8")), None
