@@ -342,7 +342,7 @@ def test_lens_distorted_writes_the_photo_grid_and_its_lens(tmp_path, small_town,
     assert not (tmp_path / "planned").exists()
     code, out = run(["render", "--scene", str(small_town_dir), "--cameras", str(tmp_path / "model"),
                      "-o", str(tmp_path / "pin"), "--lens", "distorted", "-q"], capsys)
-    assert code == 2 and "already holds a render of another settings" in out
+    assert code == 2 and "already holds a render made with other settings" in out
     # real photos in the distorted grid are the photos themselves, pixel for pixel
     photos = tmp_path / "photos"
     photos.mkdir()

@@ -90,7 +90,7 @@ def test_dry_run_and_plan_write_nothing(tmp_path):
     assert res.returncode == 0, res.stderr
     for step in ("scene", "render", "crop", "stereo", "total"):
         assert re.search(rf"^\s+{step}\s+[\d.]+ [kMG]?B", res.stdout, re.M), res.stdout
-    assert "free there" in res.stdout
+    assert "free there" in res.stdout and "the run fits" in res.stdout
     assert not out.exists()
 
 
@@ -109,6 +109,9 @@ def test_refused_for_want_of_space_with_nothing_written(tmp_path, tmpfs, small_t
     line = _error_line(_run(["run", recipe, "-o", mnt / "run"]))
     assert "this recipe needs about" in line and "scene" in line, line
     assert list(mnt.iterdir()) == []            # the town was not built either
+    dry = _run(["run", recipe, "-o", mnt / "run", "--dry-run"])     # says what the run would, exit 1
+    assert dry.returncode == 1 and "the run would be refused:" in dry.stdout, dry.stdout + dry.stderr
+    assert "this recipe needs about" in dry.stdout and list(mnt.iterdir()) == []
 
 
 @pytest.mark.parametrize("where", ["--jobs 1", "--jobs 2", "--dask-local 2"])

@@ -381,13 +381,18 @@ def test_a_folder_rendered_by_another_area_method_is_refused_not_mixed(tmp_path,
     first = plan.images[0].name
     (out / "Images" / f"{first}.png").unlink()          # half done
     kept = (out / "Images" / f"{plan.images[1].name}.png").read_bytes()
-    with pytest.raises(WhugenError, match=r"already holds a render of another settings \(--filter area's method, from "
+    with pytest.raises(WhugenError, match=r"already holds a render made with other settings \(--filter area's method, from "
                        r"another whugen version\)"):
         render_flight(small_town, plan, out)
     assert not (out / "Images" / f"{first}.png").exists()
     assert (out / "Images" / f"{plan.images[1].name}.png").read_bytes() == kept
     render_flight(small_town, plan, tmp_path / "point", RenderSettings(texture_filter="point"))
     assert "area_filter" not in json.loads((tmp_path / "point" / "render.json").read_text())["settings"]
+    # a finished default render asked again with --antialias 2: the option changed is named, not the method
+    render_flight(small_town, plan, tmp_path / "default")
+    with pytest.raises(WhugenError, match=r"made with other settings \(--antialias\);") as e:
+        render_flight(small_town, plan, tmp_path / "default", RenderSettings(antialias=2))
+    assert "whugen version" not in str(e.value)
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e300])

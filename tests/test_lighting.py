@@ -322,3 +322,19 @@ def test_a_render_by_date_records_the_sun_it_used(tmp_path, small_town, small_to
                   RenderSettings(lighting={"datetime_utc": "2026-06-21T04:00:00+00:00"}))
     light = json.loads((tmp_path / "o" / "render.json").read_text())["settings"]["lighting"]
     assert 70 < light["sun_elevation_deg"] < 80 and light["datetime_utc"] == "2026-06-21T04:00:00+00:00"
+
+
+@pytest.mark.parametrize("sun,needle", [("135,95", "--sun's elevation must be a number in (0, 90]"),
+                                        ("2026-13-01T00:00:00Z", "--sun's time must be an ISO 8601 time"),
+                                        ("2026-06-21T04:00:00", "--sun's time '2026-06-21T04:00:00' has no time zone"),
+                                        ("2026-06-21T04:00:00Z", "--sun's time needs the scene's latitude"),
+                                        ("0,30,2", "--sun's ambient share must be")])
+def test_sun_option_errors_are_said_as_the_option(tmp_path, capsys, sun, needle):
+    """#40 item 9: what the user typed is --sun; the recipe's keys (lighting.*) are not named."""
+    from conftest import plane_scene
+    from test_cli import _assert_one_line_error, run
+    plane_scene(0.0, half_m=50.0).save(tmp_path / "plane")          # no CRS: no place on the globe
+    code, _, err = run(["render", "--scene", tmp_path / "plane", "--sun", sun, "--strips", 1, "--images-per-strip",
+                        1, "--image-size", 64, 64, "-o", tmp_path / "o"], capsys)
+    _assert_one_line_error(code, err, needle)
+    assert "lighting." not in err and not (tmp_path / "o" / "Images").exists()

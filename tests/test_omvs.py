@@ -278,3 +278,16 @@ def test_a_view_selection_nothing_passes_leaves_nothing_written(rig_sets, tmp_pa
         assert (not out.exists()) if out.name == "new" else list(out.iterdir()) == []
         res = crop_omvs(root / "fs", out, OmvsConfig(tile_w=320, tile_h=160))
         assert res["cropped"] > 0
+
+
+@pytest.mark.parametrize("text,needle", [("", "empty"), ("4\n5\n", "not a view pair list"), ("0\n5\n", "not a view")])
+def test_a_rig_set_with_a_broken_viewpair_names_the_file(rig_sets, tmp_path, text, needle):
+    """#40 item 9: the rig's full-size viewpair.txt emptied or cut: the check names the file."""
+    root, _, _ = rig_sets
+    fs = tmp_path / "fs"
+    shutil.copytree(root / "fs", fs)
+    (fs / "viewpair.txt").write_text(text)
+    rep = check(fs)
+    bad = [f for f in rep.failures() if f["check"] == "viewpair.txt"]
+    assert not rep.ok and bad and str(fs / "viewpair.txt") in bad[0]["detail"] and needle in bad[0]["detail"]
+    assert not any("no point lands" in f["detail"] for f in rep.failures())

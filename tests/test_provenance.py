@@ -114,7 +114,7 @@ def test_a_town_over_an_imported_scene_and_over_another_town(tmp_path):
     imp.mkdir()
     (imp / "import.json").write_text('{"settings": {}}\n')
     (imp / "scene.json").write_text("{}\n")
-    with pytest.raises(WhugenError, match="holds a scene imported by `whugen scene import`"):
+    with pytest.raises(WhugenError, match=r"holds a scene imported by `whugen scene import` \(import.json\), not a built-in town;"):
         build_town(imp, SynthConfig(size_x_m=150, size_y_m=150))
 
 
@@ -406,10 +406,10 @@ def test_check_of_a_read_only_set_reports_without_writing(tmp_path, small_fullsi
 def test_a_refusal_names_the_options_that_changed(tmp_path, town):
     full = tmp_path / "full"
     assert _run("render", "--scene", town, "-o", full, *FLIGHT, "--sun", "none").returncode == 0
-    _error(_run("render", "--scene", town, "-o", full, *FLIGHT, "--filter", "point"), r"another settings \(--sun, --filter\)")
+    _error(_run("render", "--scene", town, "-o", full, *FLIGHT, "--filter", "point"), r"made with other settings \(--sun, --filter\)")
     assert _run("crop", full, "-o", tmp_path / "m", "--views", "3", "--tile-size", "256", "128").returncode == 0
     _error(_run("crop", full, "-o", tmp_path / "m", "--views", "3", "--tile-size", "128", "128", "--pairs", "all"),
-           r"another settings \(--pairs, --tile-size\)")
+           r"made with other settings \(--pairs, --tile-size\)")
 
 
 def test_the_log_says_what_was_done_when_stopped(tmp_path, town):

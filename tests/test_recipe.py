@@ -1,5 +1,6 @@
 """Recipes: the shipped ones parse, bad ones are refused with the key's path, and `whugen run` runs."""
 import json
+import re
 
 import pytest
 import yaml
@@ -59,3 +60,15 @@ def test_run_a_small_recipe_end_to_end_and_resume(tmp_path, capsys):
     summ2 = run_recipe(load_recipe(rp), tmp_path / "out")
     assert summ2["steps"]["render"]["rendered"] == 0 and summ2["steps"]["crop"]["cropped"] == 0
     assert summ2["steps"]["stereo"]["made"] == 0 and summ2["ok"]
+    # an edited recipe on the finished folder: the refusal names the recipe keys edited, not CLI options
+    for section, key, value, named in (("render", "antialias", 2, "render.antialias"),
+                                       ("crop", "tile_w", 384, "crop.tile_w"),
+                                       ("lighting", None, {"sun_azimuth_deg": 90.0}, "lighting")):
+        edited = json.loads(json.dumps(recipe))
+        if key is None:
+            edited[section] = value
+        else:
+            edited.setdefault(section, {})[key] = value
+        with pytest.raises(WhugenError, match=rf"made with other settings \({re.escape(named)}\)") as e:
+            run_recipe(parse_recipe(edited, "edited.yaml"), tmp_path / "out")
+        assert "--" not in str(e.value).split("; ")[0]

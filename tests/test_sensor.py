@@ -95,7 +95,7 @@ def test_a_flight_with_a_sensor_keeps_its_ground_truth_and_is_reproducible(tmp_p
         a = (tmp_path / "a" / "Images" / f"{im.name}.png").read_bytes()
         assert a == (tmp_path / "b" / "Images" / f"{im.name}.png").read_bytes()
         assert a != (tmp_path / "exact" / "Images" / f"{im.name}.png").read_bytes()
-    with pytest.raises(WhugenError, match="already holds a render of another settings"):
+    with pytest.raises(WhugenError, match="already holds a render made with other settings"):
         render_flight(small_town, plan, tmp_path / "a", RenderSettings(sensor={**sensor, "seed": 6}))
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import os
 import shutil
 import signal
@@ -172,7 +173,7 @@ def test_changed_options_on_a_streamed_folder_are_refused(whole, tmp_path):
         run_recipe(load_recipe(whole["stream"]), run)
     data = yaml.safe_load(whole["stream"].read_text())
     data["lighting"] = {"sun_azimuth_deg": 100.0, "sun_elevation_deg": 30.0}
-    with pytest.raises(WhugenError, match=r"render of another settings \(--sun\)"):
+    with pytest.raises(WhugenError, match=r"render made with other settings \(lighting\)"):
         run_recipe(parse_recipe(data, "changed.yaml"), run)
     _same_sets(whole)
 
@@ -275,6 +276,9 @@ def test_a_full_disk_ends_a_streamed_run_in_one_line_and_a_rerun_finishes(whole)
         errs = [ln for ln in res.stderr.splitlines() if ln.startswith("whugen: error:")]
         assert res.returncode != 0 and len(errs) == 1 and "the disk is full" in errs[0], res.stderr
         assert "re-run to resume" in errs[0] and "Traceback" not in res.stderr
+        # said for the whole run, not its block: frames of the plan's 15, and about how much more it needs
+        assert re.search(r"stream \(block \d+ of \d+\): the disk is full .*stopped after \d+ of 15 frames;", errs[0])
+        assert re.search(r"about [\d.]+ [kMG]?B more needed for the other \d+", errs[0]), errs[0]
         mount("remount,size=200m")
         summ = run_recipe(load_recipe(whole["stream"]), run)
         assert summ["ok"]

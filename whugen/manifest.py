@@ -14,6 +14,8 @@ are missing or changed; ``whugen check --manifest`` verifies a folder against it
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import hashlib
 import json
 import os
@@ -379,6 +381,33 @@ OPTION_OF = {"lighting": "--sun", "haze": "--haze", "sensor": "--sensor", "textu
              "area_filter": "--filter area's method, from another whugen version"}
 
 
+#: set while a recipe runs (:func:`recipe_naming`): a refusal then names the recipe's keys the user edited
+#: (render.antialias, crop.tile_w), not the command line's options
+_RECIPE_NAMING: contextvars.ContextVar = contextvars.ContextVar("whugen_recipe_naming", default=False)
+#: a recipe's section for each step's settings, and the recipe's top-level blocks among a render's settings
+_RECIPE_SECTION = {"render": "render", "point sampling": "points", "omvs": "crop"}
+_RECIPE_TOP = {"lighting": "lighting", "sensor": "sensor"}
+
+
+@contextlib.contextmanager
+def recipe_naming():
+    """Refusals inside the block name recipe keys (``render.antialias``), as `whugen run` reads them."""
+    token = _RECIPE_NAMING.set(True)
+    try:
+        yield
+    finally:
+        _RECIPE_NAMING.reset(token)
+
+
+def _setting_name(key: str, step: str) -> str:
+    """What the user changed to change the recorded setting ``key`` of ``step``: an option, or a recipe key."""
+    if key == "area_filter" or not _RECIPE_NAMING.get():
+        return OPTION_OF.get(key, key)
+    if step == "render" and key in _RECIPE_TOP:
+        return _RECIPE_TOP[key]
+    return f"{_RECIPE_SECTION.get(step, step)}.{key}"
+
+
 def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str], step: str) -> None:
     """Refuse a re-run into ``out`` whose inputs differ from what the folder holds (``fields``: record key ->
     what it is, e.g. "plan_sha256" -> "flight")."""
@@ -390,18 +419,22 @@ def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str
         for key in fields:
             a, b = old.get(key), new.get(key)
             if isinstance(a, dict) and isinstance(b, dict) and a != b:
-                named += [OPTION_OF.get(k, k) for k in sorted(set(a) | set(b), key=str) if a.get(k) != b.get(k)
-                          # the area filter's method is news only where the filter itself is the same
-                          and not (k == "area_filter" and a.get("texture_filter") != b.get("texture_filter"))]
+                diff = [k for k in sorted(set(a) | set(b), key=str) if a.get(k) != b.get(k)]
+                # the area filter's method is news only where nothing else changed: it is recorded or not by
+                # the filter, the antialiasing and the renderer, which the user changed instead
+                if len(diff) > 1:
+                    diff = [k for k in diff if k != "area_filter"]
+                named += [_setting_name(k, step) for k in diff]
         named = list(dict.fromkeys(named))
-        if named:
-            changed = [f"{what} ({', '.join(named)})" if what in ("settings", "source or settings") else what
-                       for what in changed]
+        said = {"settings": "made with other settings", "source or settings": "made from another source or with "
+                "other settings"}
+        changed = [said[what] + (f" ({', '.join(named)})" if named else "") if what in said else f"of another {what}"
+                   for what in changed]
         detail = ""
         a, b = old.get("source_files"), new.get("source_files")
         if isinstance(a, dict) and isinstance(b, dict) and a != b:
             diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
             detail = (f" (changed since: {', '.join(diff[:3])}" + (f" and {len(diff) - 3} more" if len(diff) > 3 else "")
                       + ")")
-        raise WhugenError(f"{out}: already holds a {step} of another {' and '.join(changed)}{detail}; use --overwrite "
+        raise WhugenError(f"{out}: already holds a {step} {' and '.join(changed)}{detail}; use --overwrite "
                           "to make it again from these inputs, or another output folder")

@@ -419,7 +419,8 @@ def run_recipe(recipe: Recipe, out, *, jobs: int | None = None, progress=None, e
             est = estimate_recipe(recipe, out, overwrite=overwrite, workers=block_workers(executor))
         _say_estimate(est, out)
         est.check_fits(out, force, "this recipe", folder_bytes(out) if overwrite and Path(out).is_dir() else 0)
-    with step_folder(out, "run", "run", overwrite) as out:
+    from .manifest import recipe_naming
+    with step_folder(out, "run", "run", overwrite) as out, recipe_naming():     # refusals name recipe keys
         return _run_locked(recipe, out, executor, progress, overwrite, force)
 
 

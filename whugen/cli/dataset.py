@@ -7,7 +7,7 @@ import click
 
 from .. import WhugenError
 
-from .options import (bars, ensure_parent, executor, executor_options, force_opt, output_dir, overwrite_opt, quiet_opt, say,
+from .options import (WholeRange, bars, ensure_parent, executor, executor_options, force_opt, output_dir, overwrite_opt, quiet_opt, say,
                       split_option)
 
 
@@ -27,7 +27,7 @@ from .options import (bars, ensure_parent, executor, executor_options, force_opt
 @click.option("--layout", type=click.Choice(["whu", "omvs", "omvs-predict"]), default="whu", show_default=True,
               help="whu: WHU-MVS units (nadir flights); omvs: WHU-OMVS crops of a rig's frames with view pairs; "
                    "omvs-predict: a rig's whole frames in the OMVS predict layout.")
-@click.option("--sources", "n_sources", type=click.IntRange(1, 64), default=8, show_default=True,
+@click.option("--sources", "n_sources", type=WholeRange(1, 64), default=8, show_default=True,
               help="omvs: the most sources viewpair.txt lists per reference.")
 @click.option("--min-share", type=click.FloatRange(0, 1), default=0.25, show_default=True,
               help="omvs: the share of a reference crop a source must see.")
@@ -176,9 +176,9 @@ def preview(path, scene_dir, plan_file, output, quiet):
 @click.option("--depths", type=click.Path(exists=True, file_okay=False), default=None,
               help="Fuse these predicted depths (the folder of `whugen rednet predict`) instead of the ground truth.")
 @click.option("--dsm-gsd", type=float, default=None, help="Also write the fused DSM (dsm.tif) with cells of this size (m).")
-@click.option("--min-views", type=click.IntRange(1, 64), default=2, show_default=True,
+@click.option("--min-views", type=WholeRange(1, 64), default=2, show_default=True,
               help="Views (the reference among them) a point must be consistent in.")
-@click.option("--stride", type=click.IntRange(1, 64), default=2, show_default=True, help="Use every STRIDE-th pixel.")
+@click.option("--stride", type=WholeRange(1, 64), default=2, show_default=True, help="Use every STRIDE-th pixel.")
 @quiet_opt
 def fuse(set_path, output, depths, dsm_gsd, min_views, stride, quiet):
     """Fuse a set's depth maps into a point cloud (consistent across views) and a DSM GeoTIFF."""

@@ -119,6 +119,19 @@ def flight_config(kw):
                         attitude_noise_deg=kw.pop("attitude_noise_deg", 0.0), noise_seed=kw.pop("noise_seed", 0))
 
 
+class WholeRange(click.IntRange):
+    """click's IntRange, whose refusal of a word says it is not a whole number (click says "not a valid
+    integer range", which reads as if a range were asked for)."""
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str):
+            try:
+                int(value.strip())
+            except ValueError:
+                self.fail(f"{value!r} is not a whole number", param, ctx)
+        return super().convert(value, param, ctx)
+
+
 def _remember_png_level(ctx, param, value):
     ctx.meta["whugen_png_level"] = value
     return value
@@ -127,14 +140,14 @@ def _remember_png_level(ctx, param, value):
 def executor_options(fn):
     """--jobs, --scheduler and --dask-local: where a step's tasks run; --png-level: how they write PNGs."""
     opts = [
-        click.option("--jobs", type=click.IntRange(1, 256), default=None,
+        click.option("--jobs", type=WholeRange(1, 256), default=None,
                      help="Local worker processes (default 1, or the recipe's)."),
         click.option("--scheduler", default=None, metavar="ADDRESS",
                      help="Run the tasks on this Dask scheduler (tcp://host:8786); the output folder must be "
                           "on a file system every worker shares."),
-        click.option("--dask-local", type=click.IntRange(1, 256), default=None, metavar="N",
+        click.option("--dask-local", type=WholeRange(1, 256), default=None, metavar="N",
                      help="Start a Dask LocalCluster of N worker processes and run the tasks there."),
-        click.option("--png-level", type=click.IntRange(1, 9), default=None, expose_value=False,
+        click.option("--png-level", type=WholeRange(1, 9), default=None, expose_value=False,
                      callback=_remember_png_level, metavar="1-9",
                      help="zlib level of the PNGs written (9: the smallest files, slowest); default: whugen's "
                           "fast writers (docs/performance.md, \"PNG levels\")."),

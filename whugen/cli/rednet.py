@@ -6,7 +6,7 @@ import sys
 
 import click
 
-from .options import bars, quiet_opt, say
+from .options import WholeRange, bars, quiet_opt, say
 
 
 @click.group()
@@ -20,12 +20,12 @@ def inference_options(fn):
         click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
                      help="Checkpoint (default: the bundled one, trained on whugen's town)."),
         click.option("--split", type=click.Choice(["train", "test"]), default=None, help="Only this split."),
-        click.option("--views", "n_views", type=click.IntRange(2, 5), default=3, show_default=True),
+        click.option("--views", "n_views", type=WholeRange(2, 5), default=3, show_default=True),
         click.option("--interval-scale", type=click.FloatRange(0.01, 100.0), default=2.0, show_default=True,
                      help="Plane spacing as a multiple of the camera file's interval."),
-        click.option("--max-d", type=click.IntRange(8, 100000), default=256, show_default=True,
+        click.option("--max-d", type=WholeRange(8, 100000), default=256, show_default=True,
                      help="Most depth planes; the interval is stretched past it."),
-        click.option("--max-tiles", type=click.IntRange(1, None), default=None,
+        click.option("--max-tiles", type=WholeRange(1, None), default=None,
                      help="Only this many tiles, spread evenly over the set."),
         click.option("--device", default=None, help="torch device (default: cuda when there is one)."),
     ]
@@ -37,20 +37,20 @@ def inference_options(fn):
 @rednet.command("train")
 @click.argument("data", type=click.Path(exists=True, file_okay=False))
 @click.option("-o", "--output", type=click.Path(file_okay=False), required=True, help="Run folder (last.pt, history.json).")
-@click.option("--steps", type=click.IntRange(1, None), default=150_000, show_default=True)
+@click.option("--steps", type=WholeRange(1, None), default=150_000, show_default=True)
 @click.option("--lr", type=click.FloatRange(1e-8, 1.0), default=1e-3, show_default=True)
-@click.option("--decay-steps", type=click.IntRange(1, None), default=5000, show_default=True,
+@click.option("--decay-steps", type=WholeRange(1, None), default=5000, show_default=True,
               help="The learning rate decays by 0.9 every this many steps (smoothly).")
-@click.option("--planes", "n_planes", type=click.IntRange(8, None), default=128, show_default=True,
+@click.option("--planes", "n_planes", type=WholeRange(8, None), default=128, show_default=True,
               help="Depth planes per training sample.")
 @click.option("--interval-scale", type=click.FloatRange(0.01, 100.0), default=2.0, show_default=True)
 @click.option("--placement", type=click.Choice(["camfile", "window"]), default="camfile", show_default=True,
               help="camfile: planes from DEPTH_MIN (the paper); window: around the ground truth.")
 @click.option("--crop", type=(int, int), default=None, metavar="H W", help="Train on random windows of this size.")
-@click.option("--views", "n_views", type=click.IntRange(2, 5), default=3, show_default=True)
+@click.option("--views", "n_views", type=WholeRange(2, 5), default=3, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--no-jitter", is_flag=True, help="No colour jitter.")
-@click.option("--save-every", type=click.IntRange(1, None), default=200, show_default=True)
+@click.option("--save-every", type=WholeRange(1, None), default=200, show_default=True)
 @click.option("--export", "export_path", type=click.Path(dir_okay=False), default=None,
               help="Also write the weights alone here when done (a checkpoint to bundle).")
 @click.option("--device", default=None)

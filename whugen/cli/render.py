@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from .. import WhugenError
-from .options import (FLIGHT_PARAMS, bars, executor, executor_options, explicit, flight_config, flight_options,
+from .options import (WholeRange, FLIGHT_PARAMS, bars, executor, executor_options, explicit, flight_config, flight_options,
                       force_opt, load_scene, output_dir, overwrite_opt, quiet_opt, say)
 
 DEFAULT_SCENE_HELP = ("Scene folder. Without it, the built-in town (0.8 x 0.8 km, seed 0, what `whugen demo` "
@@ -76,7 +76,7 @@ def parse_settings(text: str | None, option: str) -> dict | None:
               help="raster: z-buffer (default); raycast: Embree; points: the paper's point grid (needs --points).")
 @click.option("--points", "points_dir", type=click.Path(exists=True, file_okay=False), default=None,
               help="Point folder from `whugen sample`, for --renderer points.")
-@click.option("--antialias", type=click.IntRange(1, 8), default=1, show_default=True,
+@click.option("--antialias", type=WholeRange(1, 8), default=1, show_default=True,
               help="Brute-force RGB supersampling per axis, box-filtered: the reference for --filter area "
                    "(depth stays point-sampled).")
 @click.option("--filter", "texture_filter", type=click.Choice(["area", "point"]), default="area", show_default=True,
@@ -148,6 +148,9 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
     if scene_dir is None:
         scene_dir = builtin_scene(output, overwrite)
     sc = load_scene(scene_dir)
+    if sun != "auto" and settings.lighting is not None:     # a time the scene cannot place, said as --sun
+        from ..render.lighting import check_sun_option
+        check_sun_option(settings.lighting, sc.meta)
     if sun == "auto" and not photos_dir:    # the built-in town's aerial look is sunlit (real photos are not
         from ..render.lighting import default_lighting      # rendered); every other scene unlit
         settings.lighting = default_lighting(sc.meta, renderer)

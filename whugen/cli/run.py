@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import click
 
+from .. import WhugenError
 from .options import bars, executor, executor_options, force_opt, overwrite_opt, quiet_opt, say
 
 
@@ -37,6 +39,14 @@ def run(recipe, output, jobs, scheduler, dask_local, overwrite, force, dry_run, 
         click.echo(f"{output}: {est.summary(output)}")
         for ln in est.lines():
             click.echo(ln)
+        from ..disk import folder_bytes
+        reclaim = folder_bytes(output) if overwrite and Path(output).is_dir() else 0
+        try:            # what the run itself would say before any work
+            est.check_fits(output, force, "this recipe", reclaim)
+        except WhugenError as e:
+            click.echo(f"the run would be refused: {e}")
+            sys.exit(1)
+        click.echo("the run fits" + (" (with --force it starts whatever the estimate)" if force else ""))
         return
     res = run_recipe(rc, output, executor=executor(jobs, scheduler, dask_local, rc.jobs), progress=bars(quiet),
                      overwrite=overwrite, force=force)

@@ -5,7 +5,7 @@ import json
 
 import click
 
-from .options import _parse_area, bars, executor, executor_options, load_scene, output_dir, overwrite_opt, quiet_opt, say
+from .options import WholeRange, _parse_area, bars, executor, executor_options, load_scene, output_dir, overwrite_opt, quiet_opt, say
 
 
 @click.group()
@@ -62,7 +62,7 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, lo
 @click.option("--crs", default=None, help="The model's CRS, e.g. EPSG:32650 (recorded in scene.json).")
 @click.option("--ortho", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Orthophoto GeoTIFF texturing a DSM source.")
-@click.option("--lod", type=click.IntRange(0, 64), default=None,
+@click.option("--lod", type=WholeRange(0, 64), default=None,
               help="OSGB: take the files this many PagedLOD levels below each tile root; 3D Tiles: the tiles this "
                    "many levels below the root (default: the finest).")
 @click.option("--max-error", "max_error", type=float, default=None, metavar="M",

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from .options import load_scene, say
+from .options import WholeRange, load_scene, say
 
 
 #: the largest window or screenshot side (VTK's off-screen buffers beyond it fail inside the library)
@@ -21,7 +21,7 @@ MAX_WINDOW_PX = 8192
 @click.option("--mvs", type=click.Path(exists=True, file_okay=False), default=None,
               help="A multi-view set: with --unit, that unit's views back-projected, a colour each.")
 @click.option("--unit", default=None, metavar="NAME", help="The unit of --mvs to show.")
-@click.option("--stride", type=click.IntRange(1, 256), default=8, show_default=True,
+@click.option("--stride", type=WholeRange(1, 256), default=8, show_default=True,
               help="Back-project every STRIDE-th pixel.")
 @click.option("--from", "from_name", default=None, metavar="NAME", help="Look through planned camera NAME.")
 @click.option("--screenshot", type=click.Path(dir_okay=False), default=None,

@@ -29,7 +29,7 @@ from .measures import (CONTROL_SHIFT_PX, PHOTO_RATIO_MAX, PHOTO_RATIO_MAX_TURNED
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import loader_window_m, outside_share, read_camfile
 from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_stored, read_u16_png, verify_png
-from ..formats.lists import read_index, read_pairs
+from ..formats.lists import read_index, read_pairs, read_viewpair
 from ..lens import nearest_resample
 from ..formats.png import default_threads
 from ..parallel import thread_map
@@ -418,21 +418,14 @@ def check_fullsize(path: Path, rep: Report, stride=8, max_pairs=6):
     if not (path / "viewpair.txt").is_file():
         rep.add("viewpair.txt", False, f"{path / 'viewpair.txt'} is missing")
         return
-    lines = (path / "viewpair.txt").read_text().split("\n")
     try:
-        n, k = int(lines[0]), int(lines[1])
-        pairs = {}
-        for ln in lines[2:2 + n]:
-            tok = ln.split()
-            if len(tok) != 2 * k:
-                raise ValueError(f"a line has {len(tok)} tokens, expected {2 * k}")
-            pairs[tok[0]] = [tok[2 * j] for j in range(1, k)]
-        unknown = sorted({m for r, srcs in pairs.items() for m in [r, *srcs]} - set(cams))
-        rep.add("viewpair.txt", len(pairs) == n and not unknown, f"{n} references, {k} views"
-                + (f"; names without a camera file: {', '.join(unknown[:5])}" if unknown else ""))
-    except (ValueError, IndexError) as e:
-        rep.add("viewpair.txt", False, f"{path / 'viewpair.txt'}: {e}")
+        k, pairs = read_viewpair(path / "viewpair.txt")
+    except WhugenError as e:
+        rep.add("viewpair.txt", False, str(e))
         return
+    unknown = sorted({m for r, srcs in pairs.items() for m in [r, *srcs]} - set(cams))
+    rep.add("viewpair.txt", not unknown, f"{len(pairs)} references, {k} views"
+            + (f"; names without a camera file: {', '.join(unknown[:5])}" if unknown else ""))
     _check_sources(rep, path, pairs, k)
     _check_orientations(rep, path, cams)
     tally = GeometryTally()

@@ -25,6 +25,7 @@ import numpy as np
 from .. import WhugenError
 from ..formats.exr import read_exr
 from ..formats.images import read_grey8_png, read_png_window
+from ..formats.lists import read_viewpair as read_full_viewpair
 from ..formats.omvscam import read_omvs_camfile
 from . import layercheck as lc
 from .measures import GeometryTally, judge, photometric, reproject
@@ -228,12 +229,12 @@ def check_rig_fullsize(path: Path, rep) -> None:
         return
     tally = GeometryTally()
     ltally = lc.LayerTally()
-    lines = (path / "viewpair.txt").read_text().split("\n")
-    first = {}
-    for ln in lines[2:]:
-        t = ln.split()
-        if len(t) >= 4:
-            first[t[0]] = t[2]
+    try:
+        _, pairs = read_full_viewpair(path / "viewpair.txt")
+    except WhugenError as e:
+        rep.add("viewpair.txt", False, str(e))
+        return
+    first = {ref: srcs[0] for ref, srcs in pairs.items() if srcs}
     for n in names[: 4 * len(plan.rig.cameras)]:
         oc = read_omvs_camfile(path / "Cams" / f"{n}.txt")
         if oc.camera != plan.camera(n):

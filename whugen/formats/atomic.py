@@ -365,7 +365,7 @@ FOLDER_KINDS = {
     "sample": ("sample.json", "point set (`whugen sample`)"),
     "fuse": ("fuse.json", "fused DSM (`whugen fuse`)"),
     "run": ("run_summary.json", "recipe run (`whugen run`)"),
-    "scene": ("scene.json", "scene (`whugen scene synth`)"),
+    "scene": ("scene.json", "built-in town (`whugen scene synth`)"),
 }
 
 

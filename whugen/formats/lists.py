@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import WhugenError
-from .atomic import atomic_write_text
+from .atomic import atomic_write_text, read_text
 
 
 def default_pairs(n_views: int) -> list[tuple[int, list[int]]]:
@@ -125,3 +125,30 @@ def read_index(path) -> list[str]:
         return Path(path).read_text().split()
     except OSError as e:
         raise WhugenError(f"{path}: cannot read: {e.strerror or e}") from None
+
+
+def read_viewpair(path) -> tuple[int, dict[str, list[str]]]:
+    """A full-size set's viewpair.txt (the RED-Net predict layout: the number of references, the views K,
+    then per reference a line of K ``name score`` pairs, the reference first): (K, {reference: [sources in
+    order]}); a one-line error naming the file for one that is missing, empty or malformed."""
+    path = Path(path)
+    text = read_text(path, "view pair list")
+    if not text.strip():
+        raise WhugenError(f"{path}: empty (a view pair list holds the references and their source views)")
+    lines = text.split("\n")
+    try:
+        n, k = int(lines[0]), int(lines[1])
+        if n < 1 or k < 1:
+            raise ValueError(f"{n} references of {k} views")
+        pairs = {}
+        for ln in lines[2:2 + n]:
+            tok = ln.split()
+            if len(tok) != 2 * k:
+                raise ValueError(f"a line has {len(tok)} tokens, expected {2 * k}")
+            pairs[tok[0]] = [tok[2 * j] for j in range(1, k)]
+        if len(pairs) != n:
+            raise ValueError(f"{len(pairs)} references, the header says {n}")
+    except (ValueError, IndexError) as e:
+        raise WhugenError(f"{path}: not a view pair list ({e})") from None
+    return k, pairs
+

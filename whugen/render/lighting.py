@@ -183,6 +183,29 @@ def default_lighting(meta: dict, renderer: str = "raster") -> dict | None:
     return LightingConfig.of(DEFAULT_SUN).to_dict()
 
 
+#: a lighting error's recipe keys, as the --sun option says them
+_SUN_WORDS = (("lighting.sun_azimuth_deg", "--sun's azimuth"), ("lighting.sun_elevation_deg", "--sun's elevation"),
+              ("lighting.ambient", "--sun's ambient share"), ("give lighting.lat_deg and lighting.lon_deg",
+              "give --sun AZIMUTH,ELEVATION instead"), ("lighting.datetime_utc", "--sun's time"), ("lighting:", "--sun:"))
+
+
+def sun_option_error(e: WhugenError) -> WhugenError:
+    """A lighting error said in the words of the ``--sun`` option the user typed, not the recipe's keys."""
+    msg = str(e)
+    for key, words in _SUN_WORDS:
+        msg = msg.replace(key, words)
+    return WhugenError(msg)
+
+
+def check_sun_option(lighting, scene_meta: dict) -> None:
+    """Resolve ``--sun``'s lighting over the scene once, so that a time the scene cannot place or a sun
+    below the horizon is refused in the option's words (the render resolves it again, to the same sun)."""
+    try:
+        resolve_sun(lighting, scene_meta)
+    except WhugenError as e:
+        raise sun_option_error(e) from None
+
+
 def parse_sun(text: str) -> dict:
     """``--sun AZ,EL[,AMBIENT]`` (degrees, degrees, share), or ``--sun 2026-06-21T04:00:00Z`` (the sun of
     that moment over the scene), as a lighting mapping; ``none`` as None."""
@@ -190,7 +213,10 @@ def parse_sun(text: str) -> dict:
         return None
     if "T" in text and ":" in text:
         d = {"datetime_utc": text.strip()}
-        LightingConfig.of(d)
+        try:
+            LightingConfig.of(d)
+        except WhugenError as e:
+            raise sun_option_error(e) from None
         return d
     try:
         vals = [float(v) for v in text.split(",")]
@@ -201,7 +227,10 @@ def parse_sun(text: str) -> dict:
     d = {"sun_azimuth_deg": vals[0], "sun_elevation_deg": vals[1]}
     if len(vals) == 3:
         d["ambient"] = vals[2]
-    LightingConfig.of(d)
+    try:
+        LightingConfig.of(d)
+    except WhugenError as e:
+        raise sun_option_error(e) from None
     return d
 
 

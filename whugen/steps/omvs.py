@@ -39,7 +39,7 @@ import numpy as np
 
 from .. import WhugenError
 from ..flight import FlightPlan
-from ..formats.atomic import atomic_write_text, same_or_nested, step_folder, sweep_temporaries
+from ..formats.atomic import atomic_write_text, empty_folder, same_or_nested, step_folder, sweep_temporaries
 from ..formats.camfile import depth_range_m
 from ..formats.exr import read_exr, write_exr
 from ..formats.images import read_png_window, write_grey8_png, write_rgb_png
@@ -405,15 +405,6 @@ def crop_omvs(fullsize, out, cfg: OmvsConfig | None = None, *, executor: Executo
 
 class NoViewPairs(WhugenError):
     """No crop of the set has a source over --min-share: the view selection leaves every area empty."""
-
-
-def empty_folder(folder: Path) -> None:
-    """Remove everything inside ``folder`` (it stays, empty)."""
-    for p in folder.iterdir():
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p)
-        else:
-            p.unlink()
 
 
 def _open_record(rs, out, layout, settings, overwrite, provenance) -> StepRecord:

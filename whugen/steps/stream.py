@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import WhugenError
+from ..disk import DiskFull, folder_bytes
 from ..dataset.fullset import FullSet
 from ..formats.atomic import atomic_write_bytes
 from ..formats.images import encode_rgb_png, read_rgb_png
@@ -158,8 +159,11 @@ class _Sweep:
         hold = _first_sources(self.plan, blocks[-1], self.settings.n_views) if check_fullsize else set()
         for i, block in enumerate(blocks):
             last = i == len(blocks) - 1
-            self.render(block)
-            pending = self.cut_block()
+            try:
+                self.render(block)
+                pending = self.cut_block()
+            except DiskFull as e:
+                raise self._run_full(e, i, len(blocks)) from None
             if last and pending:
                 raise WhugenError(f"{self.out}: every frame is rendered, but {len(pending)} frames are still wanted "
                                   f"by the cuts ({', '.join(sorted(pending)[:3])}): a bug; run again with --overwrite")
@@ -187,6 +191,18 @@ class _Sweep:
         shutil.rmtree(rows_dir, ignore_errors=True)
         return {"render": self.totals, "crop": self.crop, "stereo": self.stereo, "check": rep,
                 "peak_frames": peak}
+
+
+    def _run_full(self, e: DiskFull, block: int, blocks: int) -> DiskFull:
+        """A full disk in a block, said for the whole run: the frames made of all the plan's, what the run
+        wrote, and about how much more the rest needs (the kept sets' bytes so far a frame, for the frames
+        still to make)."""
+        fs = FullSet.open(self.fsd, verify=False, planned=True)
+        made = [n for n in fs.names if fs.present(n)] + list(released_frames(self.fsd))
+        done, total = len(set(made)), len(self.plan.images)
+        kept = sum(folder_bytes(self.out / d) for d in ("mvs", "stereo"))
+        per_frame = (kept + folder_bytes(self.fsd)) / done if done else None
+        return DiskFull(f"stream (block {block + 1} of {blocks})", "frame", done, total, e.err, self.out, per_frame)
 
 
 def _first_sources(plan, names, n_views: int = 5) -> set[str]:
