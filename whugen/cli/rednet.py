@@ -18,13 +18,16 @@ def inference_options(fn):
     """Options shared by `rednet predict`, `rednet eval` and `validate`."""
     opts = [
         click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
-                     help="Checkpoint (default: the bundled one, trained on whugen's town)."),
+                     help="Checkpoint (default: the bundled one, trained on whugen's town); the authors' own "
+                          "(REDNet-pytorch's model_000005.ckpt) is recognised and run their way."),
         click.option("--split", type=click.Choice(["train", "test"]), default=None, help="Only this split."),
-        click.option("--views", "n_views", type=WholeRange(2, 5), default=3, show_default=True),
-        click.option("--interval-scale", type=click.FloatRange(0.01, 100.0), default=2.0, show_default=True,
-                     help="Plane spacing as a multiple of the camera file's interval."),
-        click.option("--max-d", type=WholeRange(8, 100000), default=256, show_default=True,
-                     help="Most depth planes; the interval is stretched past it."),
+        click.option("--views", "n_views", type=WholeRange(2, 5), default=None,
+                     help="Views a sample (default: the checkpoint's, 3)."),
+        click.option("--interval-scale", type=click.FloatRange(0.01, 100.0), default=None,
+                     help="Plane spacing as a multiple of the camera file's interval (default: the checkpoint's, 2)."),
+        click.option("--max-d", type=WholeRange(8, 100000), default=None,
+                     help="Most depth planes; the interval is stretched past it (default: the checkpoint's: 256 "
+                          "for whugen's, 128 for the authors')."),
         click.option("--max-tiles", type=WholeRange(1, None), default=None,
                      help="Only this many tiles, spread evenly over the set."),
         click.option("--device", default=None, help="torch device (default: cuda when there is one)."),

@@ -78,9 +78,10 @@ class MVSDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, root, split: str | None = None, n_views: int = 3, interval_scale: float = 1.0,
-                 max_d: int | None = None, all_records: bool = False, need_depth: bool = True):
+                 max_d: int | None = None, all_records: bool = False, need_depth: bool = True,
+                 plane_rule: str = "whugen"):
         dirs = split_dirs(root, (split,) if split else ("train", "test"))
-        self.n_views, self.interval_scale, self.max_d = n_views, interval_scale, max_d
+        self.n_views, self.interval_scale, self.max_d, self.plane_rule = n_views, interval_scale, max_d, plane_rule
         self.need_depth = need_depth
         self.samples: list[SampleRef] = []
         for d in dirs:
@@ -123,7 +124,7 @@ class MVSDataset(torch.utils.data.Dataset):
             Ks.append(K), Rs.append(R), Cs.append(C), cams.append(cf)
         ref_cf = cams[0]
         interval, n_planes = plane_count(ref_cf.depth_min_m, ref_cf.depth_max_m, ref_cf.depth_interval_m,
-                                         self.max_d, self.interval_scale)
+                                         self.max_d, self.interval_scale, self.plane_rule)
         out = {
             "name": ref.name,
             "images": torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float() / 255.0,
@@ -132,7 +133,7 @@ class MVSDataset(torch.utils.data.Dataset):
             "depth_min_m": torch.tensor(ref_cf.depth_min_m, dtype=torch.float64),
             "interval_m": torch.tensor(interval, dtype=torch.float64),
             "file_interval_m": float(ref_cf.depth_interval_m),
-            "n_planes": n_planes,
+            "n_planes": n_planes, "plane_rule": self.plane_rule,
         }
         dp = d / "Depths" / ref.unit / str(ref.views[0]) / f"{ref.tile}.png"
         if dp.is_file():
@@ -145,8 +146,11 @@ class MVSDataset(torch.utils.data.Dataset):
         return self.load(self.samples[i])
 
 
-def valid_mask(depth_m, depth_min_m, interval_m, n_planes):
-    """Ground truth the loaders keep: DEPTH_MIN + interval < gt <= DEPTH_MIN + (D - 2) * interval."""
+def valid_mask(depth_m, depth_min_m, interval_m, n_planes, rule: str = "whugen"):
+    """Ground truth the loaders keep: DEPTH_MIN + interval < gt <= DEPTH_MIN + (D - 2) * interval; the
+    authors' loader ("authors"): DEPTH_MIN <= gt <= DEPTH_MIN + D * interval."""
+    if rule == "authors":
+        return (depth_m >= depth_min_m) & (depth_m <= depth_min_m + n_planes * interval_m)
     lo = depth_min_m + interval_m
     hi = depth_min_m + (n_planes - 2) * interval_m
     return (depth_m > lo) & (depth_m <= hi)
@@ -190,8 +194,10 @@ class OMVSDataset(torch.utils.data.Dataset):
     rotations and per-crop principal points; depth is the reference's float32 EXR, masked by its mask."""
 
     def __init__(self, root, split: str | None = None, n_views: int = 3, interval_scale: float = 1.0,
-                 max_d: int | None = None, all_records: bool = True, need_depth: bool = True):
+                 max_d: int | None = None, all_records: bool = True, need_depth: bool = True,
+                 plane_rule: str = "whugen"):
         from ..dataset.omvscheck import read_image_path, read_viewpair
+        self.plane_rule = plane_rule
         root = Path(root)
         if (root / "index.txt").is_file():
             dirs = [root]
@@ -236,14 +242,14 @@ class OMVSDataset(torch.utils.data.Dataset):
             Ks.append(c.K_photo), Rs.append(c.Rwc), Cs.append(c.C_world), ocs.append(oc)
         r = ocs[0]
         interval, n_planes = plane_count(r.depth_min_m, r.depth_max_m, r.depth_interval_m, self.max_d,
-                                         self.interval_scale)
+                                         self.interval_scale, self.plane_rule)
         out = {"name": ref.name,
                "images": torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float() / 255.0,
                "K": torch.from_numpy(np.stack(Ks)), "Rwc": torch.from_numpy(np.stack(Rs)),
                "C": torch.from_numpy(np.stack(Cs)),
                "depth_min_m": torch.tensor(r.depth_min_m, dtype=torch.float64),
                "interval_m": torch.tensor(interval, dtype=torch.float64),
-               "file_interval_m": float(r.depth_interval_m), "n_planes": n_planes}
+               "file_interval_m": float(r.depth_interval_m), "n_planes": n_planes, "plane_rule": self.plane_rule}
         dp = base / "depths" / f"{ref.names[0]}.exr"
         if dp.is_file():
             d = read_exr(dp).astype(np.float32)

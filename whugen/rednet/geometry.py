@@ -27,16 +27,28 @@ F = torch.nn.functional
 CONVENTIONS = {"photo": -1.0, "opencv": 1.0}
 
 
+PLANE_RULES = ("whugen", "authors")
+
+
 def plane_count(depth_min_m: float, depth_max_m: float, interval_m: float, max_d: int | None = None,
-                interval_scale: float = 1.0) -> tuple[float, int]:
+                interval_scale: float = 1.0, rule: str = "whugen") -> tuple[float, int]:
     """(interval_m, D) of the linear planes d_k = DEPTH_MIN + k * interval for a camera file's range.
 
-    The interval is scaled by ``interval_scale``; D covers [min, max] and is rounded up to a multiple of 8;
-    if it exceeds ``max_d`` the interval is stretched so that ``max_d`` planes cover the range.
+    The interval is scaled by ``interval_scale``. ``rule`` "whugen": D covers [min, max] and is rounded up
+    to a multiple of 8; if it exceeds ``max_d`` the interval is stretched so that ``max_d`` planes cover the
+    range. "authors" (their PyTorch loader): D = 32 (int((max - min) / interval / 32) + 1); past ``max_d``
+    the interval is stretched by D / max_d and D becomes ``max_d``.
     """
     if not depth_max_m > depth_min_m or not interval_m > 0:
         raise WhugenError(f"bad depth range {depth_min_m} .. {depth_max_m} with interval {interval_m}")
     interval = interval_m * interval_scale
+    if rule == "authors":
+        d = 32 * (int((depth_max_m - depth_min_m) / interval / 32) + 1)
+        if max_d is not None and d > max_d:
+            interval, d = interval * d / max_d, max_d
+        return float(interval), d
+    if rule != "whugen":
+        raise WhugenError(f"plane rule must be one of {', '.join(PLANE_RULES)}, got {rule!r}")
     d = int(math.ceil((depth_max_m - depth_min_m) / interval - 1e-9)) + 1
     d = 8 * int(math.ceil(d / 8))
     if max_d is not None and d > max_d:

@@ -16,9 +16,9 @@ from .. import WhugenError
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.images import encode_rgb_png, write_pfm
 from . import BUNDLED_CHECKPOINT, require_torch
-from .data import MVSDataset, open_dataset, standardise, valid_mask
+from .data import MVSDataset, open_dataset, valid_mask
 from .metrics import average, format_table, image_metrics
-from .model import RedNet, RunningWinner, count_parameters
+from .model import RedNet, RunningExpectation, RunningWinner, count_parameters
 
 torch = require_torch()
 
@@ -28,8 +28,12 @@ VALIDATE_MIN_ACC = 0.6
 VALIDATE_MAX_MAE_M = 1.0
 
 
-def load_checkpoint(path=None, device="cpu") -> RedNet:
-    """A RedNet with the weights of ``path`` (default: the bundled checkpoint); one-line errors otherwise."""
+def load_checkpoint(path=None, device="cpu"):
+    """The RED-Net of ``path`` (default: the bundled checkpoint) with its weights: whugen's own
+    (:class:`RedNet`, a dict with ``state_dict``) or, recognised by its keys, the authors' (their
+    ``{"epoch", "model", "optimizer"}`` with a DataParallel state dict: :class:`AuthorsRedNet`). One-line
+    errors otherwise."""
+    from .authors import AuthorsRedNet, authors_state, is_authors_state
     path = Path(path) if path else BUNDLED_CHECKPOINT
     if not path.is_file():
         raise WhugenError(f"{path}: no such checkpoint")
@@ -37,10 +41,16 @@ def load_checkpoint(path=None, device="cpu") -> RedNet:
         blob = torch.load(path, map_location=device, weights_only=False)
     except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
         raise WhugenError(f"{path}: not a PyTorch checkpoint ({type(e).__name__}: {e})".splitlines()[0]) from None
-    state = blob.get("state_dict", blob) if isinstance(blob, dict) else None
+    state = None
+    if isinstance(blob, dict):
+        state = blob.get("state_dict", blob.get("model") if isinstance(blob.get("model"), dict) else blob)
     if not isinstance(state, dict):
-        raise WhugenError(f"{path}: expected a whugen RED-Net checkpoint (a dict with 'state_dict')")
-    model = RedNet(convention=blob.get("convention", "photo") if "state_dict" in blob else "photo")
+        raise WhugenError(f"{path}: expected a RED-Net checkpoint (whugen's dict with 'state_dict', or the "
+                          "authors' with 'model')")
+    if is_authors_state(state):
+        state, model = authors_state(state), AuthorsRedNet()
+    else:
+        model = RedNet(convention=blob.get("convention", "photo") if "state_dict" in blob else "photo")
     own = model.state_dict()
     missing = [k for k in own if k not in state]
     extra = [k for k in state if k not in own]
@@ -55,27 +65,32 @@ def load_checkpoint(path=None, device="cpu") -> RedNet:
             k = wrong[0]
             what.append(f"{len(wrong)} of the wrong shape (e.g. {k}: {tuple(state[k].shape)}, "
                         f"expected {tuple(own[k].shape)})")
-        raise WhugenError(f"{path}: does not match RED-Net ({count_parameters(model)} parameters): tensors "
+        which = "the authors' RED-Net" if model.variant == "authors" else "RED-Net"
+        raise WhugenError(f"{path}: does not match {which} ({count_parameters(model)} parameters): tensors "
                           + ", ".join(what))
     model.load_state_dict(state)
     return model.to(device).eval()
 
 
 @torch.no_grad()
-def sweep(model: RedNet, images, K, Rwc, C, depth_min_m, interval_m, n_planes: int):
-    """(depth_m, prob) maps (B, H, W) by the constant-memory loop over D planes."""
+def sweep(model, images, K, Rwc, C, depth_min_m, interval_m, n_planes: int):
+    """(depth_m, prob) maps (B, H, W) by the constant-memory loop over D planes: the most probable plane's
+    depth and probability, or for a model whose inference says "expectation" (the authors') the softmax
+    expectation of the plane depths and the largest probability."""
     feats, plane_sweep = model.prepare(images, K, Rwc, C)
-    state, win = None, RunningWinner()
+    expect = model.inference["depth"] == "expectation"
+    state, acc = None, RunningExpectation() if expect else RunningWinner()
     for k in range(n_planes):
-        logit, state = model.plane(feats, plane_sweep, depth_min_m + k * interval_m, state)
-        win.add(k, logit)
-    return win.result(depth_min_m, interval_m)
+        depth_m = depth_min_m + k * interval_m
+        logit, state = model.plane(feats, plane_sweep, depth_m, state)
+        acc.add(depth_m, logit) if expect else acc.add(k, logit)
+    return acc.result() if expect else acc.result(depth_min_m, interval_m)
 
 
-def _batch(sample, device):
+def _batch(model, sample, device):
     one = lambda k: sample[k].unsqueeze(0).to(device)   # noqa: E731
-    return (standardise(one("images")), one("K"), one("Rwc"), one("C"), one("depth_min_m"), one("interval_m"),
-            sample["n_planes"])
+    return (model.standardise(one("images")), one("K"), one("Rwc"), one("C"), one("depth_min_m"),
+            one("interval_m"), sample["n_planes"])
 
 
 def pick_samples(ds: MVSDataset, max_tiles: int | None) -> list[int]:
@@ -86,25 +101,29 @@ def pick_samples(ds: MVSDataset, max_tiles: int | None) -> list[int]:
     return sorted({int(round(i)) for i in np.linspace(0, n - 1, max_tiles)})
 
 
-def run(data, *, checkpoint=None, split=None, n_views=3, interval_scale=2.0, max_d=256, max_tiles=None,
+def run(data, *, checkpoint=None, split=None, n_views=None, interval_scale=None, max_d=None, max_tiles=None,
         output=None, device=None, progress=None, need_depth=True):
     """Predict every (or ``max_tiles``) sample; yields (sample ref, loaded sample, depth_m, prob) as numpy.
 
-    With ``output``, writes ``<output>/<unit>/<view>/<tile>_depth.pfm``, ``_prob.pfm`` and ``_depth.png``
-    (colour) for each, atomically.
+    ``n_views``, ``interval_scale`` and ``max_d`` left None take the checkpoint's own inference settings
+    (whugen's: 3, 2, 256; the authors': 3, 2, 128 under their plane rule). With ``output``, writes
+    ``<output>/<unit>/<view>/<tile>_depth.pfm``, ``_prob.pfm`` and ``_depth.png`` (colour) for each,
+    atomically.
     """
     from ..report import colour_depth
 
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     model = load_checkpoint(checkpoint, device)
-    ds = open_dataset(data, split, n_views, interval_scale=interval_scale, max_d=max_d, need_depth=need_depth)
+    inf = model.inference
+    ds = open_dataset(data, split, n_views or inf["n_views"], need_depth=need_depth, plane_rule=inf["plane_rule"],
+                      interval_scale=interval_scale or inf["interval_scale"], max_d=max_d or inf["max_d"])
     picked = pick_samples(ds, max_tiles)
     if progress:
         progress("predict", 0, len(picked), "tile")
     for k, i in enumerate(picked):
         ref = ds.samples[i]
         s = ds[i]
-        depth, prob = sweep(model, *_batch(s, device))
+        depth, prob = sweep(model, *_batch(model, s, device))
         depth, prob = depth[0].cpu().numpy(), prob[0].cpu().numpy()
         if output:
             base = Path(output) / ref.unit / str(ref.views[0]) / ref.tile
@@ -123,7 +142,8 @@ def evaluate(data, *, output=None, **kw) -> dict:
     for ref, s, depth, prob in run(data, output=output, **kw):
         gt = s["depth_m"].numpy()
         itv_file = s["file_interval_m"]          # the metrics count the camera file's intervals
-        mask = valid_mask(gt, float(s["depth_min_m"]), float(s["interval_m"]), s["n_planes"]) & (gt > 0)
+        mask = valid_mask(gt, float(s["depth_min_m"]), float(s["interval_m"]), s["n_planes"], s["plane_rule"]) \
+            & (gt > 0)
         m = image_metrics(depth, gt, itv_file, mask)
         m["tile"] = ref.name
         per_tile.append(m)

@@ -120,12 +120,21 @@ class RedNet(nn.Module):
     """
 
     feature_scale = 0.5
+    variant = "whugen"
+    #: how whugen runs it by default: 3 views, planes at twice the file's interval, at most 256, the most
+    #: probable plane's depth
+    inference = {"n_views": 3, "interval_scale": 2.0, "max_d": 256, "plane_rule": "whugen", "depth": "winner"}
 
     def __init__(self, convention: str = "photo"):
         super().__init__()
         self.features = FeatureNet()
         self.regulariser = CostRegulariser()
         self.convention = convention
+
+    @staticmethod
+    def standardise(images):
+        from .data import standardise
+        return standardise(images)
 
     def prepare(self, images, K, Rwc, C):
         b, v, _, h, w = images.shape
@@ -177,6 +186,33 @@ class RunningWinner:
         dmin = torch.as_tensor(depth_min_m, dtype=torch.float64, device=self.best.device).reshape(-1, 1, 1)
         itv = torch.as_tensor(interval_m, dtype=torch.float64, device=self.best.device).reshape(-1, 1, 1)
         return (dmin + self.best_k.double() * itv).float(), torch.exp(self.best - self.lse)
+
+
+class RunningExpectation:
+    """The softmax expectation of the plane depths (soft-argmin) and the largest probability, over planes
+    seen one at a time: a running maximum, the sum of exp(logit - max) and of it times the depth, rescaled
+    when the maximum grows (no bare exp, no stored logits)."""
+
+    def __init__(self):
+        self.best = self.total = self.weighted = None
+
+    def add(self, depth_m, logit):
+        logit = logit.double()
+        d = torch.as_tensor(depth_m, dtype=torch.float64, device=logit.device).reshape(-1, 1, 1)
+        if self.best is None:
+            self.best = logit.clone()
+            self.total = torch.ones_like(logit)
+            self.weighted = d.expand_as(logit).clone()
+            return
+        top = torch.maximum(self.best, logit)
+        old, new = torch.exp(self.best - top), torch.exp(logit - top)
+        self.total = self.total * old + new
+        self.weighted = self.weighted * old + new * d
+        self.best = top
+
+    def result(self):
+        """(depth_m, prob) (B, H, W): the expected depth and the most probable plane's probability."""
+        return (self.weighted / self.total).float(), (1.0 / self.total).float()
 
 
 def count_parameters(model) -> int:
