@@ -119,3 +119,26 @@ def test_the_recipes_state_the_default_sun_and_the_aerial_town():
         assert r.synth.look == "aerial" and r.synth.materials == "varied", name
         assert r.render.lighting == LightingConfig.of(DEFAULT_SUN).to_dict(), name
         assert r.render.texture_filter == "area", name
+
+
+def test_the_two_looks_of_one_seed_plan_the_same_flight(towns, tmp_path):
+    """#42 item 3: the plan's area is the town's layout, not its mesh bounds (which the looks' trees
+    change), so both looks fly the same cameras, tile for tile: through the planner and a recipe's plan."""
+    from whugen.flight import FlightConfig, FlightPlan, plan_flight
+    from whugen.recipe import parse_recipe, run_recipe
+    a, f = towns["aerial"], towns["flat"]
+    assert a.bounds_xy != f.bounds_xy                   # what the plan followed before
+    assert a.area_xy == f.area_xy == (-120.0, -120.0, 120.0, 120.0)
+    cfg = FlightConfig(strips=3, images_per_strip=4, width_px=256, height_px=192, gsd_m=0.5)
+    pa, pf = (plan_flight(cfg, sc.area_xy, sc.ground_z_m) for sc in (a, f))
+    for ca, cf in zip(pa.cameras(), pf.cameras()):
+        assert np.array_equal(ca.C_world, cf.C_world) and np.array_equal(ca.Rwc, cf.Rwc)
+    plans = []
+    for look in ("aerial", "flat"):
+        recipe = {"seed": 5, "scene": {"synth": {**{k: v for k, v in TOWN.items() if k != "seed"}, "detail": 0.1,
+                                                 "look": look}},
+                  "flight": {"strips": 2, "images_per_strip": 2, "width_px": 128, "height_px": 96, "gsd_m": 1.0},
+                  "crop": None, "stereo": None, "check": False}
+        run_recipe(parse_recipe(recipe, f"{look}.yaml"), tmp_path / look)
+        plans.append(FlightPlan.load(tmp_path / look / "plan.yaml"))
+    assert plans[0].sha256() == plans[1].sha256()

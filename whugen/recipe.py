@@ -308,7 +308,7 @@ def estimate_recipe(recipe: Recipe, out, *, overwrite: bool = False, scene=None,
         est.add("scene", SCENE_BYTES_PER_KM2 * sx * sy / 1e6, f"the built-in town, {sx * sy / 1e6:.2f} km2")
         bounds, ground = (-sx / 2, -sy / 2, sx / 2, sy / 2), 0.0
     else:
-        bounds, ground = scene.bounds_xy, scene.ground_z_m
+        bounds, ground = scene.area_xy, scene.ground_z_m
     plan = plan or plan_flight(recipe.flight, bounds, ground)
     if recipe.render.renderer == "points" and scene is not None:
         _estimate_points(recipe, out, scene, overwrite, est)
@@ -464,7 +464,7 @@ def _run_locked(recipe: Recipe, out: Path, executor, progress, overwrite=False, 
             sc = open_scene(scene_dir)
     summary["steps"]["scene"] = {"path": str(scene_dir), "triangles": sc.n_faces}
     # plan, and what the steps will write, measured on the scene
-    plan = plan_flight(recipe.flight, sc.bounds_xy, sc.ground_z_m)
+    plan = plan_flight(recipe.flight, sc.area_xy, sc.ground_z_m)
     from .disk import folder_bytes
     with png_level(executor.png_level):
         est = estimate_recipe(recipe, out, overwrite=overwrite, scene=sc, plan=plan,

@@ -21,7 +21,7 @@ def plan(scene_dir, output, plot, quiet, **kw):
 
     cfg = flight_config(kw)
     sc = load_scene(scene_dir) if scene_dir else None
-    p = plan_flight(cfg, sc.bounds_xy if sc else None, sc.ground_z_m if sc else None)
+    p = plan_flight(cfg, sc.area_xy if sc else None, sc.ground_z_m if sc else None)
     out = ensure_parent(output)
     p.save(out)
     plot = ensure_parent(plot) if plot else out.with_suffix(".png")

@@ -162,7 +162,7 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
         p = plan_from_cameras(cameras_src, sc.bounds_xy, sc.ground_z_m,
                               np.asarray(sc.meta.get("origin", [0.0, 0.0, 0.0]), np.float64))
     else:
-        p = FlightPlan.load(plan_file) if plan_file else plan_flight(cfg, sc.bounds_xy, sc.ground_z_m)
+        p = FlightPlan.load(plan_file) if plan_file else plan_flight(cfg, sc.area_xy, sc.ground_z_m)
     if renderer == "points" and points_dir is None:
         raise WhugenError("--renderer points needs --points FOLDER (made by `whugen sample`)")
     ex = executor(jobs, scheduler, dask_local)

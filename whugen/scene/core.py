@@ -88,6 +88,11 @@ class Scene:
         return xy_of_bounds(self.bounds)
 
     @property
+    def area_xy(self) -> tuple[float, float, float, float]:
+        """The area a flight plans over by default (:func:`flight_area_xy`)."""
+        return flight_area_xy(self.meta, self.bounds)
+
+    @property
     def ground_z_m(self) -> float:
         """The ground height flying heights are measured from (metadata, else the 10th height percentile)."""
         if self.meta.get("ground_z_m") is not None:
@@ -179,6 +184,17 @@ def read_label_atlas(folder: Path):
         return None
     from ..formats.images import read_grey8_png
     return read_grey8_png(p)
+
+
+def flight_area_xy(meta: dict, bounds) -> tuple[float, float, float, float]:
+    """The area a flight over a scene covers unless told otherwise (xmin, ymin, xmax, ymax, local metres):
+    the built-in town's layout, its size centred on the origin, whatever its trees or walls reach beyond
+    it, so that both looks of one seed plan the same cameras; for any other scene its bounds."""
+    cfg = meta.get("synth_config") if meta.get("generator") == "whugen.scene.synth" else None
+    if isinstance(cfg, dict) and cfg.get("size_x_m") and cfg.get("size_y_m"):
+        sx, sy = float(cfg["size_x_m"]), float(cfg["size_y_m"])
+        return (-sx / 2, -sy / 2, sx / 2, sy / 2)
+    return xy_of_bounds(bounds)
 
 
 def xy_of_bounds(b) -> tuple[float, float, float, float]:
@@ -344,6 +360,11 @@ class TiledScene:
     @property
     def bounds_xy(self):
         return xy_of_bounds(self.bounds)
+
+    @property
+    def area_xy(self) -> tuple[float, float, float, float]:
+        """The area a flight plans over by default (:func:`flight_area_xy`)."""
+        return flight_area_xy(self.meta, self.bounds)
 
     def fingerprint(self) -> str:
         if self._fingerprint is None:
