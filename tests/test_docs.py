@@ -22,3 +22,10 @@ def test_every_named_doc_exists():
     assert named, "the README names its docs"
     missing = sorted(n for n in named if not (ROOT / n).is_file())
     assert not missing, missing
+
+
+def test_the_worked_tile_camera_file_is_what_the_demo_writes():
+    """docs/layouts.md's tile camera file, number by number, made by the code that makes the demo's (run
+    `python tests/docs_examples.py` to print the section anew)."""
+    from docs_examples import docs_section, section
+    assert docs_section((ROOT / "docs" / "layouts.md").read_text()) == section()

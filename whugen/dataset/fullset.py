@@ -298,19 +298,27 @@ class FullSet:
         """(region id, split) of image ``name``: the region its principal ray meets at the scene's ground
         height, and that region's split (``split`` maps split names to region ids; default: the regions'
         own split, the paper's; images outside every region go to train)."""
-        reg = self.region_of(name, self.ground_z_m)
+        return self.split_of_regions(self.regions, self.camera(name), self.ground_z_m, split)
+
+    def region_of(self, name, ground_z_m: float) -> dict | None:
+        """The region holding the nadir ground point of image ``name`` (its principal ray at ground height)."""
+        return region_under(self.regions, self.camera(name), ground_z_m)
+
+    @staticmethod
+    def split_of_regions(regions, cam, ground_z_m: float, split: dict | None = None) -> tuple[int | None, str]:
+        """:meth:`split_of` of a camera over a scene's ``regions`` (scene.json's), without a set."""
+        reg = region_under(regions, cam, ground_z_m)
         rid = reg["id"] if reg else None
         if split:
             return rid, next((s for s, ids in split.items() if rid in ids), "train")
         return rid, (reg.get("split", "train") if reg else "train")
 
-    def region_of(self, name, ground_z_m: float) -> dict | None:
-        """The region holding the nadir ground point of image ``name`` (its principal ray at ground height)."""
-        cam = self.camera(name)
-        X = cam.backproject(np.array([cam.x0_px]), np.array([cam.y0_px]),
-                            np.array([cam.C_world[2] - ground_z_m]))[0]
-        for r in self.regions:
-            x0, y0, x1, y1 = r["bounds_xy"]
-            if x0 <= X[0] <= x1 and y0 <= X[1] <= y1:
-                return r
-        return None
+
+def region_under(regions, cam, ground_z_m: float) -> dict | None:
+    """The region holding the nadir ground point of ``cam`` (its principal ray at ground height)."""
+    X = cam.backproject(np.array([cam.x0_px]), np.array([cam.y0_px]), np.array([cam.C_world[2] - ground_z_m]))[0]
+    for r in regions:
+        x0, y0, x1, y1 = r["bounds_xy"]
+        if x0 <= X[0] <= x1 and y0 <= X[1] <= y1:
+            return r
+    return None
