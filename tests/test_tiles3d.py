@@ -88,7 +88,10 @@ def test_broken_content_is_named_and_the_rest_imported(tmp_path):
     ('{"asset": {"version": "1.0"}, "root": {"transform": [1, 2, 3], "boundingVolume": {"sphere": [0,0,0,1]}}}',
      "4 x 4 of 16 finite numbers"),
     ('{"asset": {"version": "1.0"}, "root": {"boundingVolume": {"sphere": [6378137,0,0,1]}, '
-     '"content": {"uri": "missing.b3dm"}}}', "missing.b3dm: the tile's content cannot be read"),
+     '"content": {"uri": "missing.b3dm"}}}', r"tileset.json: 1 of its 1 content files are missing: .*missing\.b3dm"),
+    ('{"asset": {"version": "1.0"}, "root": {"boundingVolume": {"sphere": [6378137,0,0,1]}, '
+     '"content": {"uri": "https://tiles.example/a.b3dm"}}}',
+     r"content https://tiles.example/a.b3dm is remote; .* download the tileset"),
 ])
 def test_bad_tilesets_are_one_line_and_nothing_written(tmp_path, doc, msg):
     ts = tmp_path / "tileset.json"
@@ -188,3 +191,43 @@ def test_absurd_transforms_are_named(made, tmp_path):
     (ts / "absurd.json").write_text(json.dumps(doc))
     res = import_scene([ts / "absurd.json"], tmp_path / "store")
     assert res["tiles"] == 2 and len(res["failed_tiles"]) == 1 and "a.b3dm" in res["failed_tiles"][0]
+
+
+def test_one_missing_content_among_several_is_refused_naming_it(tmp_path):
+    """#41 item 10: a scene silently missing a building is no ground truth: one line naming the file."""
+    build_tileset(tmp_path / "ts", n=6)
+    (tmp_path / "ts" / "b.glb").unlink()
+    with pytest.raises(WhugenError, match=r"1 of its 3 content files are missing: .*b\.glb") as e:
+        import_scene([tmp_path / "ts" / "tileset.json"], tmp_path / "store")
+    assert "\n" not in str(e.value) and not (tmp_path / "store").exists()
+
+
+def test_file_uris_are_read_as_paths(tmp_path):
+    """#41 item 8: content named by a file:// URI (absolute, percent-encoded) imports like a relative one."""
+    import json as _json
+    from pathlib import Path as _P
+    build_tileset(tmp_path / "ts", n=6)
+    (tmp_path / "ts" / "a b.b3dm").write_bytes((tmp_path / "ts" / "a.b3dm").read_bytes())
+    doc = _json.loads((tmp_path / "ts" / "tileset.json").read_text())
+    kid = doc["root"]["children"][0]
+    kid["content"]["uri"] = _P(tmp_path / "ts" / "a b.b3dm").as_uri()
+    (tmp_path / "ts" / "tileset.json").write_text(_json.dumps(doc))
+    plain = import_scene([tmp_path / "ts" / "tileset.json"], tmp_path / "store")
+    assert plain["tiles"] == 3 and not plain["failed_tiles"]
+
+
+def test_a_chain_of_a_thousand_external_tilesets_is_read(tmp_path):
+    """#41 item 9: external tilesets 1000 deep (the last one holding the content) end in one tile, not a
+    RecursionError."""
+    import json as _json
+    from whugen.scene.tiles3d import select_contents
+    build_tileset(tmp_path / "ts", n=4)
+    root = tmp_path / "ts"
+    for i in range(1000):
+        nxt = "tileset.json" if i == 999 else f"chain{i + 1}.json"
+        (root / f"chain{i}.json").write_text(_json.dumps({
+            "asset": {"version": "1.0"}, "geometricError": 1.0,
+            "root": {"boundingVolume": {"sphere": [6378137, 0, 0, 100]}, "geometricError": 1.0,
+                     "content": {"uri": nxt}}}))
+    got = select_contents(root / "chain0.json")
+    assert [c["path"].rsplit("/", 1)[-1] for c in got] == ["a.b3dm", "b.glb", "c.glb"]

@@ -99,18 +99,44 @@ def _open_tileset(path: Path) -> dict:
     return doc
 
 
+def _local_path(uri: str, base: Path, where) -> Path:
+    """The file a content or tileset URI names: relative to the tileset naming it, or a ``file://`` URI; a
+    remote one (http, https) is refused in one line, since whugen reads tilesets from disk."""
+    from urllib.parse import urlparse
+    from urllib.request import url2pathname
+    u = urlparse(uri)
+    scheme = u.scheme.lower()
+    if scheme == "file":
+        return Path(url2pathname(unquote(u.path)))
+    if scheme in ("http", "https", "ftp"):
+        raise WhugenError(f"{where}: content {uri} is remote; whugen reads tilesets from disk and fetches "
+                          "nothing: download the tileset (its tileset.json and every file it names) and import "
+                          "the local tileset.json")
+    if len(scheme) > 1:         # a drive letter ("C:") is not a scheme
+        raise WhugenError(f"{where}: content {uri}: the URI scheme {u.scheme!r} is not one whugen reads")
+    return base / unquote(uri.split("?")[0].split("#")[0])
+
+
 def select_contents(tileset, lod: int | None = None, max_error: float | None = None) -> list[dict]:
     """The contents to import, in tree order: {key, path, transform (16 numbers, row by row: the composed
     tile transforms)}. ``lod``: the level below the root (default: the leaves); ``max_error``: stop at the
-    first tiles whose geometric error is at most this."""
+    first tiles whose geometric error is at most this. The tree is walked with a stack of its own, so a
+    chain of external tilesets or of children as deep as a file system allows is read, not overflowed.
+    Content that is named but missing is refused in one line naming the files (a scene silently missing a
+    building is no ground truth)."""
     root = Path(tileset)
     out: list[dict] = []
-
-    def load(path: Path, T, depth, refine, seen):
-        doc = _open_tileset(path)
-        walk(doc["root"], path.parent, T, depth, refine, path, seen)
-
-    def walk(tile, base: Path, T, depth, refine, where, seen):
+    # the stack holds ("tile", tile, base, T, depth, refine, where, seen) and ("tileset", path, T, depth,
+    # refine, seen), last in first out: pushed in reverse so the tree is read in order
+    stack: list[tuple] = [("tileset", root, np.eye(4), 0, "REPLACE", frozenset({root.resolve()}))]
+    while stack:
+        item = stack.pop()
+        if item[0] == "tileset":
+            _, path, T, depth, refine, seen = item
+            doc = _open_tileset(path)
+            stack.append(("tile", doc["root"], path.parent, T, depth, refine, path, seen))
+            continue
+        _, tile, base, T, depth, refine, where, seen = item
         if not isinstance(tile, dict):
             raise WhugenError(f"{where}: a tile must be a JSON object")
         T = T @ _matrix(tile, where)
@@ -121,24 +147,28 @@ def select_contents(tileset, lod: int | None = None, max_error: float | None = N
         if not isinstance(kids, list):
             raise WhugenError(f"{where}: a tile's children must be a list")
         uris = _content_uris(tile, where)
-        external = [u for u in uris if u.split("?")[0].lower().endswith(".json")]
+        external = [u for u in uris if u.split("?")[0].split("#")[0].lower().endswith(".json")]
         own = [u for u in uris if u not in external]
         ge = tile.get("geometricError")
         finer = bool(kids) and (lod is None or depth < lod) and \
             (max_error is None or not (isinstance(ge, (int, float)) and ge <= max_error))
         if not finer or refine == "ADD":
             for u in own:
-                out.append({"path": str(base / unquote(u.split("?")[0])), "transform": T.reshape(-1).tolist()})
+                out.append({"path": str(_local_path(u, base, where)), "transform": T.reshape(-1).tolist()})
+        later = []
         for u in external:          # an external tileset's root stands for this tile's content, at its level
-            p = (base / unquote(u.split("?")[0])).resolve()
+            p = _local_path(u, base, where).resolve()
             if p in seen:
                 raise WhugenError(f"{where}: external tilesets name each other in a circle ({p})")
-            load(p, T, depth, refine, seen | {p})
+            later.append(("tileset", p, T, depth, refine, seen | {p}))
         if finer:
-            for k in kids:
-                walk(k, base, T, depth + 1, refine, where, seen)
-
-    load(root, np.eye(4), 0, "REPLACE", {root.resolve()})
+            later += [("tile", k, base, T, depth + 1, refine, where, seen) for k in kids]
+        stack.extend(reversed(later))
+    missing = [c["path"] for c in out if not Path(c["path"]).is_file()]
+    if missing:
+        raise WhugenError(f"{root}: {len(missing)} of its {len(out)} content files are missing: "
+                          + ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+                          + " (a scene without them would lack what they hold)")
     seen_keys: dict[str, int] = {}
     for c in out:
         rel = Path(c["path"]).resolve()
