@@ -16,8 +16,7 @@ keys start with ``module.``) is recognised by its keys: :func:`is_authors_state`
 from __future__ import annotations
 
 from . import require_torch
-from .geometry import PlaneSweep, sweep_cameras
-from .model import plane_cost
+from .model import PlaneSweepNet
 
 torch = require_torch()
 nn = torch.nn
@@ -128,10 +127,9 @@ class CostRegularization(nn.Module):
         return self.upconv2d(s1)[:, 0], (h1, h2, h3, h4)
 
 
-class AuthorsRedNet(nn.Module):
+class AuthorsRedNet(PlaneSweepNet):
     """The authors' RED-Net with whugen's RedNet interface (``prepare``, ``plane``), for their checkpoint."""
 
-    feature_scale = 0.5
     variant = "authors"
     inference = INFERENCE
     #: their loader standardises each image as read (0-255) with the population std and this epsilon
@@ -149,22 +147,13 @@ class AuthorsRedNet(nn.Module):
         std = x.std(dim=(-2, -1), keepdim=True, unbiased=False)
         return (x - mean) / (std + self.std_eps)
 
-    def prepare(self, images, K, Rwc, C):
-        from .. import WhugenError
-        b, v, _, h, w = images.shape
-        if h % 16 or w % 16:
-            raise WhugenError(f"RED-Net needs image sizes divisible by 16, got {w} x {h}")
-        feats = self.feature(images.reshape(b * v, *images.shape[2:]))
-        feats = feats.reshape(b, v, *feats.shape[1:])
-        sweep = PlaneSweep(*sweep_cameras(K, Rwc, C, self.convention, self.feature_scale),
-                           feats.shape[-2], feats.shape[-1])
-        return feats, sweep
+    @property
+    def feature_net(self):
+        return self.feature
 
-    def plane(self, feats, sweep, depth_m, state):
-        cost = plane_cost(feats, sweep, depth_m)
-        if state is None:
-            state = self.cost_regularization.initial_state(cost)
-        return self.cost_regularization(cost, state)
+    @property
+    def cost_net(self):
+        return self.cost_regularization
 
 
 def is_authors_state(state: dict) -> bool:

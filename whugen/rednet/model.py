@@ -111,7 +111,41 @@ def plane_cost(feats, sweep, depth_m):
     return variance_cost(feats[:, 0], [warp(feats[:, i + 1], g) for i, g in enumerate(sweep.grids(depth_m))])
 
 
-class RedNet(nn.Module):
+class PlaneSweepNet(nn.Module):
+    """What every RED-Net variant shares: features of all views at half resolution, a plane-sweep warp of
+    them, and a cost regulariser stepped plane by plane. A variant names its feature net and regulariser
+    (``feature_net``, ``cost_net``: its own attribute names make its checkpoint's keys)."""
+
+    feature_scale = 0.5
+    convention = "photo"
+
+    @property
+    def feature_net(self):
+        raise NotImplementedError
+
+    @property
+    def cost_net(self):
+        raise NotImplementedError
+
+    def prepare(self, images, K, Rwc, C):
+        b, v, _, h, w = images.shape
+        if h % 16 or w % 16:
+            raise WhugenError(f"RED-Net needs image sizes divisible by 16, got {w} x {h}")
+        feats = self.feature_net(images.reshape(b * v, *images.shape[2:]))
+        feats = feats.reshape(b, v, *feats.shape[1:])
+        sweep = PlaneSweep(*sweep_cameras(K, Rwc, C, self.convention, self.feature_scale),
+                           feats.shape[-2], feats.shape[-1])
+        return feats, sweep
+
+    def plane(self, feats, sweep, depth_m, state):
+        """One plane: the cost at ``depth_m`` ((B,) tensor), regularised; returns (logit map, state)."""
+        cost = plane_cost(feats, sweep, depth_m)
+        if state is None:
+            state = self.cost_net.initial_state(cost)
+        return self.cost_net(cost, state)
+
+
+class RedNet(PlaneSweepNet):
     """Images (B, V, 3, H, W) (view 0 the reference, standardised RGB), cameras (photo K at full
     resolution, Rwc, C) and depth planes -> one logit map per plane at full resolution.
 
@@ -119,7 +153,6 @@ class RedNet(nn.Module):
     The inference loop that keeps only the running statistics is :func:`whugen.rednet.infer.sweep`.
     """
 
-    feature_scale = 0.5
     variant = "whugen"
     #: how whugen runs it by default: 3 views, planes at twice the file's interval, at most 256, the most
     #: probable plane's depth
@@ -131,27 +164,18 @@ class RedNet(nn.Module):
         self.regulariser = CostRegulariser()
         self.convention = convention
 
+    @property
+    def feature_net(self):
+        return self.features
+
+    @property
+    def cost_net(self):
+        return self.regulariser
+
     @staticmethod
     def standardise(images):
         from .data import standardise
         return standardise(images)
-
-    def prepare(self, images, K, Rwc, C):
-        b, v, _, h, w = images.shape
-        if h % 16 or w % 16:
-            raise WhugenError(f"RED-Net needs image sizes divisible by 16, got {w} x {h}")
-        feats = self.features(images.reshape(b * v, *images.shape[2:]))
-        feats = feats.reshape(b, v, *feats.shape[1:])
-        sweep = PlaneSweep(*sweep_cameras(K, Rwc, C, self.convention, self.feature_scale),
-                           feats.shape[-2], feats.shape[-1])
-        return feats, sweep
-
-    def plane(self, feats, sweep, depth_m, state):
-        """One plane: the cost at ``depth_m`` ((B,) tensor), regularised; returns (logit map, state)."""
-        cost = plane_cost(feats, sweep, depth_m)
-        if state is None:
-            state = self.regulariser.initial_state(cost)
-        return self.regulariser(cost, state)
 
     def forward(self, images, K, Rwc, C, depth_min_m, interval_m, n_planes: int):
         feats, sweep = self.prepare(images, K, Rwc, C)
