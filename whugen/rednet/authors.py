@@ -16,7 +16,7 @@ keys start with ``module.``) is recognised by its keys: :func:`is_authors_state`
 from __future__ import annotations
 
 from . import require_torch
-from .model import PlaneSweepNet
+from .model import CostRegulariser, PlaneSweepNet
 
 torch = require_torch()
 nn = torch.nn
@@ -106,10 +106,7 @@ class CostRegularization(nn.Module):
         self.conv_gru3, self.conv_gru4 = ConvGRUCell(32, 32), ConvGRUCell(64, 64)
         self.upconv2d = nn.ConvTranspose2d(8, 1, 3, 2, padding=1, output_padding=1)
 
-    def initial_state(self, cost):
-        b, _, h, w = cost.shape
-        z = lambda c, s: cost.new_zeros(b, c, h // s, w // s)   # noqa: E731
-        return (z(8, 1), z(16, 2), z(32, 4), z(64, 8))
+    initial_state = staticmethod(CostRegulariser.initial_state)
 
     def forward(self, neg_cost, state):
         """``neg_cost``: minus the variance (what whugen's :func:`plane_cost` gives): the network's input."""

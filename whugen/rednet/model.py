@@ -74,7 +74,10 @@ class CostRegulariser(nn.Module):
         self.dec3, self.dec2, self.dec1 = _deconv(64, 32), _deconv(32, 16), _deconv(16, 8)
         self.out = _deconv(8, 1)
 
-    def initial_state(self, cost):
+    @staticmethod
+    def initial_state(cost):
+        """The four GRU states at the first plane: zeros of 8, 16, 32, 64 channels at 1, 1/2, 1/4, 1/8 of
+        the cost map (the same for every RED-Net variant)."""
         b, _, h, w = cost.shape
         z = lambda c, s: cost.new_zeros(b, c, h // s, w // s)   # noqa: E731
         return (z(8, 1), z(16, 2), z(32, 4), z(64, 8))
