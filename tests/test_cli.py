@@ -115,3 +115,13 @@ def test_export_and_preview_errors_are_one_line(tmp_path, capsys, small_fullsize
     _assert_one_line_error(code, err, "not a whugen dataset")
     code, _, err = run(["export", small_fullsize, "--format", "colmap", "-o", tmp_path / "c", "--quiet"], capsys)
     assert code == 0 and (tmp_path / "c" / "sparse" / "images.txt").exists()
+
+
+@pytest.mark.parametrize("args,needle", [(["render", "--png-level", "abc"], "'abc' is not a whole number"),
+                                         (["render", "--jobs", "1.5"], "'1.5' is not a whole number"),
+                                         (["render", "--png-level", "12"], "12 is not in the range 1<=x<=9")])
+def test_a_word_for_a_whole_number_is_said_so(tmp_path, capsys, args, needle):
+    """#40 item 9: click's "not a valid integer range" read as if a range were asked for."""
+    code, _, err = run([*args, "-o", tmp_path / "o"], capsys)
+    assert code == 2 and needle in err and "integer range" not in err
+    assert not (tmp_path / "o").exists()
