@@ -161,12 +161,13 @@ def test_one_process_cannot_hold_a_folder_twice(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ remembered inputs
-@pytest.mark.parametrize("change,what", [(["--height", 400], "flight"), (["--interval", 0.2], "settings")])
+@pytest.mark.parametrize("change,what", [(["--height", 400], "of another flight"),
+                                         (["--interval", 0.2], r"made with other settings \(--interval\)")])
 def test_another_flight_or_setting_on_a_finished_folder_is_refused(tmp_path, rendered, small_town_dir, change, what):
     out = _copy(rendered, tmp_path / "fs")
     before = _snapshot(out)
     res = _run(["render", "--scene", small_town_dir, "-o", out, *FLIGHT, *change])
-    _one_line_error(res, f"already holds a render of another {what}", "--overwrite")
+    _one_line_error(res, f"already holds a render {what}", "--overwrite")
     assert _snapshot(out) == before
 
 

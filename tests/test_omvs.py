@@ -275,7 +275,8 @@ def test_a_view_selection_nothing_passes_leaves_nothing_written(rig_sets, tmp_pa
             out.mkdir()
         with pytest.raises(WhugenError, match=r"over --min-share 1 .* lower --min-share"):
             crop_omvs(root / "fs", out, OmvsConfig(tile_w=320, tile_h=160, min_share=1.0))
-        assert (not out.exists()) if out.name == "new" else list(out.iterdir()) == []
+        left = sorted(p.name for p in out.iterdir() if p.name != ".whugen.lock") if out.exists() else None
+        assert left is None if out.name == "new" else left == [], left      # the lock file stays, by design
         res = crop_omvs(root / "fs", out, OmvsConfig(tile_w=320, tile_h=160))
         assert res["cropped"] > 0
 
