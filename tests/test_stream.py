@@ -288,11 +288,11 @@ def test_a_full_disk_ends_a_streamed_run_in_one_line_and_a_rerun_finishes(whole)
     shutil.rmtree(run, ignore_errors=True)
 
 
-def test_frames_on_disk_the_journal_does_not_know_are_rendered_again_then_released(whole):
+def test_frames_on_disk_the_journal_does_not_know_are_verified_journalled_then_released(whole):
     """A frame whose files are complete but whose journal line is missing (what a Dask worker leaves when it
-    finishes after its run was killed: the kill does not reach the cluster; or a line damaged) is rendered
-    again by the next streamed run, since nothing vouches for its bytes, and released like any other; the
-    sets come out the same."""
+    finishes after its run was killed: the kill does not reach the cluster; or a line damaged) is verified
+    whole by the next streamed run (every PNG's checksums, its camera file made again from the plan and the
+    depth), journalled and released like any other; the sets come out the same."""
     run = whole["run"]
     shutil.rmtree(run, ignore_errors=True)
     run_recipe(load_recipe(whole["whole"]), run)        # every frame on disk
@@ -304,7 +304,8 @@ def test_frames_on_disk_the_journal_does_not_know_are_rendered_again_then_releas
     summ = run_recipe(load_recipe(whole["stream"]), run)
     assert summ["ok"] and summ["steps"]["render"]["rendered"] <= 6       # only the check's frames again
     assert orphan in StepRecord(run / "fullsize", "render").released()
-    assert f"rendering again, no readable journal line: {orphan}" in (run / "fullsize" / "whugen.log").read_text()
+    log = (run / "fullsize" / "whugen.log").read_text()
+    assert f"render: {orphan} done (found complete, not journalled: every file verified)" in log
     assert not (run / "fullsize" / "Images" / f"{orphan}.png").exists()
     _same_sets(whole)
 

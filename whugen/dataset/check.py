@@ -28,7 +28,8 @@ from .measures import (CONTROL_SHIFT_PX, PHOTO_RATIO_MAX, PHOTO_RATIO_MAX_TURNED
                        photometric, reproject, reproject_lens)
 from ..formats.atomic import atomic_write_bytes, atomic_write_text
 from ..formats.camfile import loader_window_m, outside_share, read_camfile
-from ..formats.images import depth_u16_to_m, encode_rgb_png, png_header, read_png_stored, read_u16_png, verify_png
+from ..formats.images import (depth_u16_to_m, encode_rgb_png, png_header, read_png_stored, read_u16_png,
+                              verify_image_file, verify_png)
 from ..formats.lists import read_index, read_pairs, read_viewpair
 from ..lens import nearest_resample
 from ..formats.png import default_threads
@@ -665,27 +666,13 @@ def check(path, report_json=None, report_png=None) -> Report:
     return rep
 
 
-def _verify_file(p: Path) -> str | None:
-    """What is wrong with one image file of a set, or None: a PNG's chunk CRCs and inflated image stream
-    (Adler-32, its rows' byte count), an EXR's CRC-32 (whugen's), else the EXR decoded."""
-    if p.suffix == ".png":
-        return verify_png(p, inflate=True)
-    from ..formats.exr import read_exr, verify_exr
-    try:
-        if not verify_exr(p):
-            read_exr(p)
-    except WhugenError as e:
-        return str(e)
-    return None
-
-
 def verify_every_file(rep: Report, path: Path, skip=()) -> None:
     """Every PNG and EXR under ``path`` (not the report's own picture, nor temporaries) read whole and its
     checksums verified, whatever the sampling of the layout's checks decoded."""
     skip = {Path(s).resolve() for s in skip}
     files = sorted(p for ext in ("*.png", "*.exr") for p in path.rglob(ext)
                    if not p.name.startswith(".") and p.resolve() not in skip and p.is_file())
-    bad = [b for b in thread_map(_verify_file, files, default_threads()) if b]
+    bad = [b for b in thread_map(verify_image_file, files, default_threads()) if b]
     rep.add("every file reads whole and its checksums hold (PNG CRC-32 and Adler-32, EXR CRC-32)", not bad,
             "; ".join(bad[:4]) + (f" and {len(bad) - 4} more" if len(bad) > 4 else "") if bad else
             f"{len(files)} files")

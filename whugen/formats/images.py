@@ -285,6 +285,21 @@ def verify_png(path, width: int | None = None, height: int | None = None, bits: 
     return None
 
 
+def verify_image_file(path) -> str | None:
+    """What is wrong with one PNG or EXR, or None: a PNG's chunk CRCs and inflated image stream (its
+    Adler-32, its rows' byte count), an EXR's CRC-32 (whugen's; another writer's EXR is decoded)."""
+    path = Path(path)
+    if path.suffix.lower() == ".png":
+        return verify_png(path, inflate=True)
+    from .exr import read_exr, verify_exr
+    try:
+        if not verify_exr(path):
+            read_exr(path)
+    except WhugenError as e:
+        return str(e)
+    return None
+
+
 #: files from this size on are mapped rather than read: the pages come straight from the page cache,
 #: without a copy into a freshly zeroed array (a frame's PNG, read once per crop or stereo task)
 MAP_FROM_BYTES = 1 << 22

@@ -389,6 +389,31 @@ def frames_left(out, plan: FlightPlan, settings: RenderSettings, overwrite: bool
             not frame_complete(Path(out), n, settings.layers, rig, bool(settings.float_depth), lens)]
 
 
+def vouch_frame(out: Path, plan: FlightPlan, settings: RenderSettings, name: str) -> list | None:
+    """The files of frame ``name`` as a journal line names them ((path, size, SHA-256)), where the frame,
+    complete on disk but unknown to the journal, proves to be what this render writes: every PNG and EXR read
+    whole with its checksums, and its camera file the very text the render writes for the plan's camera and
+    the depth its PNG stores. None where it does not, and for frames whose camera file cannot be made again
+    from the plan and the depth (a rig's, a distorted lens'): those are rendered again."""
+    from ..formats.camfile import format_camfile
+    from ..formats.images import read_u16_png, verify_image_file
+    from ..manifest import file_digest
+    if plan.rig is not None or settings.lens == "distorted":
+        return None
+    paths = frame_paths(out, name, settings.layers, False, bool(settings.float_depth), False)
+    if any(q.suffix in (".png", ".exr") and verify_image_file(q) for q in paths.values()):
+        return None
+    try:
+        dmin, dmax = depth_range_m(read_u16_png(paths["depth"]), settings.depth_interval_m)
+        text = paths["cam"].read_text(encoding="utf-8")
+    except (WhugenError, OSError, UnicodeDecodeError):
+        return None
+    want = format_camfile(CamFile(plan.camera(name), dmin, dmax, settings.depth_interval_m, plan.image_index(name)))
+    if text != want:
+        return None
+    return [(str(q), *file_digest(q)) for q in paths.values()]
+
+
 def release_frames(out, names) -> int:
     """Remove the pixels of the rendered frames ``names`` of ``out`` (images, depths, float depths, layers;
     the camera files stay), their sizes and SHA-256 kept in the render's journal: what a streaming run does
@@ -741,16 +766,24 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     damaged = set() if overwrite else record.damaged()
     left = set(frames_left(out, plan, settings, overwrite, streamed=only is not None))
     gone = {} if overwrite else released_frames(out)
-    # complete on disk, but no journal line vouches for the files (a worker that finished after its run was
-    # killed, a line damaged or cut short): nothing tells their bytes are the ones rendered, so they are
-    # rendered again, in a streaming run's block too (the same bytes, then known by content)
+    # complete on disk, but no journal line vouches for the files (a worker that finished just before or
+    # after its run was killed, a line damaged or cut short): journalled where they prove whole and right
+    # (:func:`vouch_frame`), else rendered again, in a streaming run's block too
     known = set() if overwrite else set(record.entries())
     unrecorded = {n for n in names if n not in left and n not in gone and n not in known}
-    if unrecorded:
-        LOG.warning(f"{out}: {len(unrecorded)} frames complete on disk without a readable journal line "
-                    f"({', '.join(sorted(unrecorded)[:4])}{' ...' if len(unrecorded) > 4 else ''}): rendered again")
-        record.log(f"rendering again, no readable journal line: {' '.join(sorted(unrecorded))}")
-        damaged |= unrecorded
+    redo = set()
+    for n in sorted(unrecorded):
+        files = vouch_frame(out, plan, settings, n)
+        if files is None:
+            redo.add(n)
+        else:
+            record.done(n, files, "found complete, not journalled: every file verified")
+    if redo:
+        LOG.warning(f"{out}: {len(redo)} frames complete on disk without a readable journal line fail their "
+                    f"verification ({', '.join(sorted(redo)[:4])}{' ...' if len(redo) > 4 else ''}): rendered again")
+        record.log(f"rendering again, no readable journal line and not verified: {' '.join(sorted(redo))}")
+        damaged |= redo
+    unrecorded = redo
     todo = [n for n in names if n in left or n in damaged]
     if only is not None:
         want, back = set(only), set(again)
