@@ -192,14 +192,18 @@ def png_header(path) -> tuple[int, int, int, int]:
 PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
 #: the compressed bytes fed to the inflater at once, and the most it may give back per call
 _INFLATE_IN, _INFLATE_OUT = 1 << 18, 1 << 24
+#: streams up to this many bytes inflated go to libdeflate in one buffer (1.3x zlib-ng on the demo's 768 x
+#: 384 tiles); larger ones to zlib-ng a slice at a time (a whole 5376 x 5376 frame's 87 MB buffer costs
+#: libdeflate more in fresh pages than it saves: 0.8x, bench/check.py)
+LIBDEFLATE_MAX_BYTES = 8 << 20
 
 
 def _inflate_check(path, idat: list, w: int, h: int, bits: int, colour: int, interlaced: bool) -> str | None:
     """Inflate the IDAT stream (its Adler-32 checked) and count the bytes against the rows the IHDR
-    promises. A stream of known size goes to libdeflate (imagecodecs; 1.3x zlib-ng on whugen's tiles),
-    into one buffer of the rows' size; an interlaced one through zlib-ng a slice at a time."""
+    promises. A small stream goes to libdeflate (imagecodecs), into one buffer of the rows' size; a large
+    or interlaced one through zlib-ng a slice at a time (:data:`LIBDEFLATE_MAX_BYTES`)."""
     want = h * (1 + (w * PNG_CHANNELS.get(colour, 1) * bits + 7) // 8)
-    if not interlaced:
+    if not interlaced and want <= LIBDEFLATE_MAX_BYTES:
         try:
             import imagecodecs
         except ImportError:  # pragma: no cover - imagecodecs is a dependency
