@@ -62,7 +62,7 @@ def test_render_command_uses_the_tiles(tmp_path, capsys, tiled, small_town):
         main(["render", "--scene", str(tiled), "-o", str(tmp_path / "t"), "--quiet"] + args)
     assert e.value.code == 0
     plan = plan_flight(FlightConfig(strips=1, images_per_strip=2, width_px=400, height_px=300, gsd_m=0.5),
-                       small_town.bounds_xy, small_town.ground_z_m)
+                       small_town.area_xy, small_town.ground_z_m)
     render_flight(small_town, plan, tmp_path / "w")
     for nm in ("001_1", "001_2"):
         assert np.array_equal(read_depth_png(tmp_path / "t" / "Depths" / f"{nm}.png"),
