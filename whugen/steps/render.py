@@ -783,12 +783,11 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
                     f"verification ({', '.join(sorted(redo)[:4])}{' ...' if len(redo) > 4 else ''}): rendered again")
         record.log(f"rendering again, no readable journal line and not verified: {' '.join(sorted(redo))}")
         damaged |= redo
-    unrecorded = redo
     todo = [n for n in names if n in left or n in damaged]
     if only is not None:
         want, back = set(only), set(again)
         todo = [n for n in names if n in want and (n in left or n in damaged) or n in back and n in gone
-                or n in unrecorded]
+                or n in redo]
     todo = shadow_run_order(plan, todo, settings.lighting)
     # a released frame made again is written at the PNG level it was first written at (its journal line
     # says), whatever this run's --png-level: the units and pairs cut from it name its bytes
