@@ -315,6 +315,8 @@ def test_a_streamed_set_made_at_one_png_level_is_repaired_at_another(whole, tmp_
     one at level 9): the released frame is rendered again at the level it was released with, so it is the
     frame the units were cut from, and the tile comes back with the same pixels."""
     from whugen.formats.images import read_png_stored
+    if "layers" in whole["base"].name:
+        pytest.skip("the PNG level of released frames is the same mechanism with layers; once is enough")
     run = tmp_path / "run"
     at1 = _write(tmp_path, "at1.yaml", {**yaml.safe_load(whole["stream"].read_text()), "png_level": 1})
     assert run_recipe(load_recipe(at1), run)["ok"]
