@@ -384,8 +384,9 @@ OPTION_OF = {"lighting": "--sun", "haze": "--haze", "sensor": "--sensor", "textu
 #: set while a recipe runs (:func:`recipe_naming`): a refusal then names the recipe's keys the user edited
 #: (render.antialias, crop.tile_w), not the command line's options
 _RECIPE_NAMING: contextvars.ContextVar = contextvars.ContextVar("whugen_recipe_naming", default=False)
-#: a recipe's section for each step's settings, and the recipe's top-level blocks among a render's settings
-_RECIPE_SECTION = {"render": "render", "point sampling": "points", "omvs": "crop"}
+#: a recipe's section for the steps whose section is not named after them, and the recipe's top-level
+#: blocks among a render's settings
+_RECIPE_SECTION = {"point sampling": "points", "omvs": "crop"}
 _RECIPE_TOP = {"lighting": "lighting", "sensor": "sensor"}
 
 

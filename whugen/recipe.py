@@ -126,7 +126,7 @@ class Recipe:
     #: what the run keeps (whugen.steps.stream.KEEPABLE); None: everything it makes
     keep: tuple[str, ...] | None = None
     #: the paper's point grid that ``render.renderer: points`` draws, sampled into OUT/points first
-    points: PointsConfig = dataclasses.field(default_factory=lambda: PointsConfig())
+    points: PointsConfig = dataclasses.field(default_factory=PointsConfig)
     source: str = "<recipe>"
     #: the recipe as it was read (for manifests)
     data: dict = dataclasses.field(default_factory=dict)

@@ -213,11 +213,21 @@ def parse_sun(text: str) -> dict:
         return None
     if "T" in text and ":" in text:
         d = {"datetime_utc": text.strip()}
+    else:
         try:
-            LightingConfig.of(d)
-        except WhugenError as e:
-            raise sun_option_error(e) from None
-        return d
+            vals = [float(v) for v in text.split(",")]
+        except ValueError:
+            raise WhugenError(f"--sun must be AZIMUTH,ELEVATION[,AMBIENT] in degrees, got {text!r}") from None
+        if len(vals) not in (2, 3):
+            raise WhugenError(f"--sun must be AZIMUTH,ELEVATION[,AMBIENT] in degrees, got {text!r}")
+        d = {"sun_azimuth_deg": vals[0], "sun_elevation_deg": vals[1]}
+        if len(vals) == 3:
+            d["ambient"] = vals[2]
+    try:
+        LightingConfig.of(d)
+    except WhugenError as e:
+        raise sun_option_error(e) from None
+    return d
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
