@@ -149,12 +149,15 @@ def test_a_3d_tiles_1_1_tileset_with_contents_and_add_refinement(made, tmp_path)
     assert (np.abs(a.depth_m - b.depth_m)[a.valid & b.valid] <= 1 / 64).mean() >= 0.999
 
 
-def test_gltf_with_files_beside_it_and_ktx2_named(made, tmp_path):
-    """A .gltf whose buffer and texture are files beside it reads as its glb does; a KTX2 texture (no
-    decoder) is named, not skipped silently."""
+def test_gltf_with_files_beside_it_and_a_ktx2_texture(made, tmp_path):
+    """A .gltf whose buffer and texture are files beside it reads as its glb does; the same texture as KTX2
+    (KHR_texture_basisu, UASTC, encoded by Basis Universal) decodes to it within 3 DN (#41 item 6)."""
     import struct as st
 
-    from whugen.scene.tiles3d import Unrenderable, read_content
+    import alktx2
+    import cv2
+
+    from whugen.scene.tiles3d import read_content
     root, _ = made
     data = (root / "ts" / "b.glb").read_bytes()
     n = st.unpack_from("<I", data, 12)[0]
@@ -172,10 +175,19 @@ def test_gltf_with_files_beside_it_and_ktx2_named(made, tmp_path):
     for a, b in zip(ref[0][:3], got[0][:3]):
         assert np.array_equal(a, b)
     assert np.array_equal(ref[0][3], got[0][3])
+    smooth = cv2.GaussianBlur(ref[0].img, (0, 0), 3.0)       # a block codec keeps a smooth texture to ~1 DN
+    rgba = cv2.cvtColor(smooth, cv2.COLOR_RGB2RGBA)
+    (tmp_path / "b.ktx2").write_bytes(alktx2.encode_raw_rgba_to_ktx2(
+        rgba.tobytes(), rgba.shape[1], rgba.shape[0], has_alpha=False, codec="uastc"))
     doc["textures"][0] = {"extensions": {"KHR_texture_basisu": {"source": 0}}}
     doc["images"][0] = {"uri": "b.ktx2", "mimeType": "image/ktx2"}
+    doc["extensionsUsed"] = doc["extensionsRequired"] = ["KHR_texture_basisu"]
     (tmp_path / "k.gltf").write_text(json.dumps(doc))
-    with pytest.raises(Unrenderable, match=r"k.gltf: its texture is KTX2"):
+    k = read_content(tmp_path / "k.gltf")[0]
+    assert k.img.shape == smooth.shape and np.array_equal(k.V, ref[0].V)
+    assert np.abs(k.img.astype(int) - smooth).mean() < 3.0
+    (tmp_path / "b.ktx2").write_bytes(b"\xabKTX 20\xbb\r\n\x1a\n" + b"\0" * 40)
+    with pytest.raises(WhugenError, match=r"k.gltf: a KTX2 texture \(KHR_texture_basisu\) does not decode"):
         read_content(tmp_path / "k.gltf")
 
 

@@ -213,3 +213,103 @@ def build_grid_tileset(root: Path, nx: int, ny: int, tile_m: float = 100.0, quad
     ts = {"asset": {"version": "1.0"}, "geometricError": 50.0,
           "root": {"boundingVolume": {"box": box}, "geometricError": 10.0, "refine": "REPLACE", "children": kids}}
     (root / "tileset.json").write_text(json.dumps(ts))
+
+
+# ------------------------------------------------------------------- what real tilers write (gltfpack)
+#: the linear base colour of the source's boxes (glTF factors are linear: it is about sRGB (122, 173, 158))
+BOX_FACTOR = (0.195, 0.42, 0.343)
+#: where the boxes stand (local east, north of the tile's ENU frame), one mesh instanced four times
+BOX_AT = ((-20.0, 12.0), (-8.0, 12.0), (4.0, 12.0), (16.0, 12.0))
+
+
+def box(sx, sy, sz):
+    """(V, F) of an axis-aligned box over [0, sx] x [0, sy] x [0, sz], z up, faces outward."""
+    V = np.array([[x, y, z] for z in (0, sz) for y in (0, sy) for x in (0, sx)], np.float64)
+    F = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]], np.int64)
+    return V, F
+
+
+def source_parts():
+    """The source scene of the gltfpack fixtures, in a local ENU frame (z up, metres): a textured height
+    field (a smooth texture, so that a block codec keeps it within a DN or two), a flat square coloured by
+    its vertices (linear COLOR_0, a smooth field) and four instances of one box with a linear base colour
+    factor. [(kind, V, F, UV or None, img or None, factor, vcol (linear) or None, placements)]."""
+    V, F, UV, img = height_field(-30.0, -30.0, 60.0, 36.0, 16, 5, 128)
+    img = cv2.GaussianBlur(img, (0, 0), 4.0)
+    out = [("field", V, F.astype(np.int64), UV, img, (1.0, 1.0, 1.0), None, [(0.0, 0.0)])]
+    g = np.linspace(0.0, 1.0, 9)
+    gx, gy = np.meshgrid(g, g)
+    Vq = np.column_stack([-30.0 + 24.0 * gx.ravel(), 20.0 + 10.0 * gy.ravel(), np.full(gx.size, 3.0)])
+    idx = np.arange(81).reshape(9, 9)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    Fq = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+    vcol = np.column_stack([0.05 + 0.9 * gx.ravel(), 0.2 + 0.6 * gy.ravel(), np.full(gx.size, 0.3)])
+    out.append(("square", Vq, Fq, None, None, (1.0, 1.0, 1.0), vcol, [(0.0, 0.0)]))
+    Vb, Fb = box(6.0, 5.0, 8.0)
+    out.append(("box", Vb + [0.0, 0.0, 6.0], Fb, None, None, BOX_FACTOR, None, list(BOX_AT)))
+    return out
+
+
+def multi_glb(parts) -> bytes:
+    """A binary glTF of ``parts`` (as :func:`source_parts` gives them, positions z up: written y up), one
+    mesh per part and a node per placement (a translation), no extensions: what a tiler packs."""
+    views, accessors, blob, images, textures, materials, meshes, nodes = [], [], b"", [], [], [], [], []
+
+    def add(data: bytes, target=None):
+        nonlocal blob
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data),
+                      **({"target": target} if target else {})})
+        blob += _pad(data)
+        return len(views) - 1
+
+    def acc(arr, ctype, kind, target=34962):
+        a = {"bufferView": add(arr.tobytes(), target), "componentType": ctype, "count": len(arr), "type": kind}
+        if kind == "VEC3" and ctype == 5126:
+            a.update(min=arr.min(0).tolist(), max=arr.max(0).tolist())
+        accessors.append(a)
+        return len(accessors) - 1
+
+    for name, V, F, UV, img, factor, vcol, at in parts:
+        prim = {"attributes": {"POSITION": acc(np.asarray(_yup(V), np.float32), 5126, "VEC3")},
+                "indices": acc(np.asarray(F, np.uint32).reshape(-1), 5125, "SCALAR", 34963), "mode": 4}
+        pbr = {"baseColorFactor": [*map(float, factor), 1.0], "metallicFactor": 0.0}
+        if img is not None:
+            prim["attributes"]["TEXCOORD_0"] = acc(np.asarray(UV, np.float32), 5126, "VEC2")
+            images.append({"bufferView": add(cv2.imencode(".png", img[..., ::-1])[1].tobytes()),
+                           "mimeType": "image/png"})
+            textures.append({"source": len(images) - 1})
+            pbr["baseColorTexture"] = {"index": len(textures) - 1}
+        if vcol is not None:
+            prim["attributes"]["COLOR_0"] = acc(np.asarray(vcol, np.float32), 5126, "VEC3")
+        materials.append({"name": name, "pbrMetallicRoughness": pbr})
+        prim["material"] = len(materials) - 1
+        meshes.append({"name": name, "primitives": [prim]})
+        for x, y in at:
+            nodes.append({"name": f"{name}{len(nodes)}", "mesh": len(meshes) - 1, "translation": [x, 0.0, -y]})
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": list(range(len(nodes)))}],
+           "nodes": nodes, "meshes": meshes, "accessors": accessors, "bufferViews": views,
+           "buffers": [{"byteLength": len(blob)}], "images": images, "textures": textures,
+           "samplers": [], "materials": materials}
+    js = _pad(json.dumps(doc).encode(), b" ")
+    body = struct.pack("<I4s", len(js), b"JSON") + js + struct.pack("<I4s", len(blob), b"BIN\x00") + blob
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+def enu_tileset(root: Path, content: str, version: str = "1.1"):
+    """A one-tile tileset whose content ``content`` sits in the ENU frame at ORIGIN_UTM's local origin."""
+    T = enu_frame(to_ecef(np.zeros((1, 3)))[0])
+    doc = {"asset": {"version": version}, "geometricError": 10.0,
+           "root": {"boundingVolume": {"box": [0, 0, 0, 60, 0, 0, 0, 60, 0, 0, 0, 30]}, "geometricError": 0.0,
+                    "refine": "REPLACE", "transform": T.T.reshape(-1).tolist(), "content": {"uri": content}}}
+    (root / "tileset.json").write_text(json.dumps(doc))
+    return root / "tileset.json"
+
+
+def source_in_utm(V_enu):
+    """Vertices of the ENU frame at ORIGIN_UTM's local origin in local UTM metres (through ECEF: pyproj)."""
+    from pyproj import CRS, Transformer
+    T = enu_frame(to_ecef(np.zeros((1, 3)))[0])
+    E = V_enu @ T[:3, :3].T + T[:3, 3]
+    tr = Transformer.from_crs(CRS("EPSG:4978"), CRS("EPSG:32650").to_3d(), always_xy=True)
+    return np.column_stack(tr.transform(E[:, 0], E[:, 1], E[:, 2])) - np.asarray(ORIGIN_UTM)

@@ -39,6 +39,10 @@ def read_glb(data: bytes, where) -> tuple[dict, bytes | None]:
     return doc, binary
 
 
+#: the extensions that compress bufferViews with meshoptimizer (their fallback buffers hold no data)
+MESHOPT_EXTENSIONS = ("EXT_meshopt_compression", "KHR_meshopt_compression")
+
+
 def _check_bin_buffer(doc: dict, binary: bytes | None, where) -> None:
     """The buffer that refers to the BIN chunk (the first, without a uri) has the chunk's length, padded."""
     buffers = doc.get("buffers", [])
@@ -47,6 +51,9 @@ def _check_bin_buffer(doc: dict, binary: bytes | None, where) -> None:
     for i, b in enumerate(buffers):
         if not isinstance(b, dict) or "uri" in b:
             continue
+        ext = b.get("extensions") or {}
+        if any(isinstance(ext.get(m), dict) and ext[m].get("fallback") for m in MESHOPT_EXTENSIONS):
+            continue            # a meshopt fallback buffer: no data, its views are decoded from another buffer
         n = b.get("byteLength")
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
             raise WhugenError(f"{where}: buffer {i}'s byteLength is {n!r}, not a whole number of bytes")

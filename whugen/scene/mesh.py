@@ -96,24 +96,37 @@ def _texture_of(geom, path: Path):
 BAKE_FACES = (BAKE_PX // 2) ** 2
 
 
-def bake_vertex_colours(V: np.ndarray, F: np.ndarray, vcol: np.ndarray):
-    """(image, V', F', uv') for faces coloured by their vertices: face i owns the 2 x 2 texel block at
-    (2 (i mod c), 2 (i div c)) holding c0 c1 / c2 c1+c2-c0 (clamped to 0-255), and its three corners (vertices
-    of their own) sit at the centres of the first three texels, so the bilinear filter gives
-    c0 + u (c1 - c0) + v (c2 - c0) on the triangle (exactly, unless the fourth texel was clamped)."""
+def bake_faces(k: int = 1, margin: int = 0) -> int:
+    """Faces per baked texture of (k + 1 + 2 margin) texels a side a face."""
+    return (BAKE_PX // (k + 1 + 2 * margin)) ** 2
+
+
+def bake_vertex_colours(V: np.ndarray, F: np.ndarray, vcol: np.ndarray, k: int = 1, to_bytes=None,
+                        margin: int = 0):
+    """(image, V', F', uv') for faces coloured by their vertices: face i owns a block of n = k + 1 + 2 margin
+    texels a side whose texel (margin + a, margin + b) holds c0 + (a / k) (c1 - c0) + (b / k) (c2 - c0)
+    (a, b from -margin to k + margin: the margin carries the same field on, so a filter that reaches past
+    the triangle's texels reads its colours, not the next face's), and its three corners (vertices of their
+    own) sit at the centres of texels (0, 0), (k, 0) and (0, k) of that lattice, so the bilinear filter gives
+    the colours' linear blend on the triangle: exactly with k = 1 (unless a clamped texel enters), and with
+    k > 1 a blend made in another space (``to_bytes``: float colours to uint8, say linear light to sRGB;
+    default: rounded and clamped to 0-255) is followed to within the bilinear filter's error between texels."""
     nf = len(F)
+    n = k + 1 + 2 * margin
     cols = int(math.ceil(math.sqrt(nf)))
     rows = int(math.ceil(nf / cols))
-    W, H = 2 * cols, 2 * rows
-    img = np.zeros((H, W, 3), np.uint8)
+    W, H = n * cols, n * rows
     i = np.arange(nf)
-    bx, by = 2 * (i % cols), 2 * (i // cols)
-    c0, c1, c2 = (vcol[F[:, k]].astype(np.int64) for k in range(3))
-    img[by, bx], img[by, bx + 1], img[by + 1, bx] = c0, c1, c2
-    img[by + 1, bx + 1] = np.clip(c1 + c2 - c0, 0, 255)
+    bx, by = n * (i % cols), n * (i // cols)
+    c0, c1, c2 = (vcol[F[:, j]].astype(np.float64) for j in range(3))
+    to_bytes = to_bytes or (lambda c: np.clip(np.round(c), 0, 255).astype(np.uint8))
+    img = np.zeros((H, W, 3), np.uint8)
+    for a in range(-margin, k + 1 + margin):
+        for b in range(-margin, k + 1 + margin):
+            img[by + margin + b, bx + margin + a] = to_bytes(c0 + (a / k) * (c1 - c0) + (b / k) * (c2 - c0))
     uv = np.empty((nf, 3, 2))
-    uv[:, :, 0] = (bx[:, None] + np.array([0.5, 1.5, 0.5])) / W
-    uv[:, :, 1] = (by[:, None] + np.array([0.5, 0.5, 1.5])) / H
+    uv[:, :, 0] = (bx[:, None] + margin + np.array([0.5, k + 0.5, 0.5])) / W
+    uv[:, :, 1] = (by[:, None] + margin + np.array([0.5, 0.5, k + 0.5])) / H
     return img, V[F].reshape(-1, 3), np.arange(3 * nf).reshape(nf, 3), uv.reshape(-1, 2)
 
 
@@ -211,6 +224,18 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
             elif fcol is not None:
                 tint = np.clip(np.round(fcol * (128.0 / 255.0)), 0, 255).astype(np.uint8)
             parts.append((V, F, uv, tex, tint, cls))
+    meta = {"generator": "whugen.scene.mesh", "sources": [str(f) for f in files], "crs": crs, "up": up,
+            "scale": scale}
+    if class_table:
+        meta["class_table"] = [[pat, cid] for pat, cid in class_table]
+    return assemble_scene(parts, textures, clamped, origin, meta)
+
+
+def assemble_scene(parts, textures, clamped, origin, meta) -> Scene:
+    """One Scene of parts [(V float64 world (n, 3), F (m, 3), uv (n, 2), v down, or None, texture index or -1,
+    face tint (m, 3) uint8 (128 = 1.0), face class)] and their textures (RGB uint8; ``clamped``: the indices
+    of those sampled without wrapping), vertices less ``origin`` (None: the parts' rounded centre, at their
+    lowest point's metre), packed into one atlas with a white (tinted) and a grey material."""
     allV = np.concatenate([p[0] for p in parts])
     if origin is None:
         lo, hi = allV.min(0), allV.max(0)
@@ -241,10 +266,7 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
         M_out.append(np.full(len(F), mat, np.int32))
         T_out.append(tint)
         nv += len(V)
-    meta = {"generator": "whugen.scene.mesh", "sources": [str(f) for f in files], "crs": crs,
-            "origin": origin.tolist(), "up": up, "scale": scale}
-    if class_table:
-        meta["class_table"] = [[pat, cid] for pat, cid in class_table]
+    meta = {**meta, "origin": origin.tolist()}
     return Scene(np.concatenate(V_out).astype(np.float32), np.concatenate(F_out), np.concatenate(UV_out),
                  np.concatenate(M_out), np.concatenate(T_out), atlas, materials, meta,
                  face_class=np.concatenate(C_out))

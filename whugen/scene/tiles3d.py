@@ -26,11 +26,13 @@ import math
 import re
 import struct
 from pathlib import Path
+from typing import NamedTuple
 from urllib.parse import unquote
 
 import numpy as np
 
 from .. import WhugenError
+from ..formats.glb import MESHOPT_EXTENSIONS as _MESHOPT
 from ..formats.glb import read_glb
 
 #: glTF's y-up frame to the tile's z-up frame (3D Tiles 1.0, "glTF transforms")
@@ -243,6 +245,56 @@ def _b3dm(data: bytes, where) -> tuple[bytes, np.ndarray | None]:
     return data[28 + ftj + ftb + btj + btb:], rtc
 
 
+def _json_head(path: Path):
+    """The glTF JSON of a content file, read from its head only (the b3dm header, the GLB header and JSON
+    chunk), or None for what is not glTF (point clouds and the like, named when they are read)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(28)
+            base = 0
+            if head[:4] == b"b3dm" and len(head) == 28:
+                _m, _v, _n, ftj, ftb, btj, btb = struct.unpack_from("<4s6I", head)
+                base = 28 + ftj + ftb + btj + btb
+                f.seek(base)
+                head = f.read(20)
+            if head[:4] == b"glTF" and len(head) >= 20:
+                n, kind = struct.unpack_from("<I4s", head, 12)
+                if kind != b"JSON":
+                    return None
+                f.seek(base + 20)
+                return json.loads(f.read(n).decode("utf-8"))
+            if path.suffix.lower() == ".gltf":
+                f.seek(0)
+                return json.loads(f.read().decode("utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError, struct.error):
+        return None             # unreadable or damaged: named when the content is read
+    return None
+
+
+def check_contents_required(paths) -> None:
+    """Refuse, before anything is written, content that requires a glTF extension whugen does not read:
+    one line naming the first such file, the extension and how many files need it."""
+    bad: dict[str, list[str]] = {}
+    for p in paths:
+        doc = _json_head(Path(p))
+        if isinstance(doc, dict):
+            try:
+                check_required(doc, p)
+            except WhugenError as e:
+                bad.setdefault(str(e).split(": requires ", 1)[-1], []).append(str(p))
+    if bad:
+        what, files = next(iter(bad.items()))
+        more = f" (and {len(files) - 1} more files)" if len(files) > 1 else ""
+        raise WhugenError(f"{files[0]}{more}: requires {what}")
+
+
+def _quaternion_matrix(q) -> np.ndarray:
+    x, y, z, w = (float(v) for v in q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
 def _node_matrix(node: dict, where) -> np.ndarray:
     if "matrix" in node:
         if not _finite_numbers(node["matrix"], 16):
@@ -251,15 +303,61 @@ def _node_matrix(node: dict, where) -> np.ndarray:
     M = np.eye(4)
     t, r, s = node.get("translation"), node.get("rotation"), node.get("scale")
     if r is not None:
-        x, y, z, w = (float(v) for v in r)
-        M[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+        M[:3, :3] = _quaternion_matrix(r)
     if s is not None:
         M[:3, :3] = M[:3, :3] * np.asarray(s, np.float64)[None, :]
     if t is not None:
         M[:3, 3] = np.asarray(t, np.float64)
     return M
+
+
+class Prim(NamedTuple):
+    """One triangle primitive of a content: vertices (n, 3) float64, faces (m, 3), uv (n, 2), glTF's (v down,
+    its texture transform applied) or None, the base colour texture (RGB uint8, sRGB) or None, the base
+    colour factor (3,) and the vertex colours (n, 3) or None, both linear as glTF has them; the material's
+    name."""
+    V: np.ndarray
+    F: np.ndarray
+    uv: np.ndarray | None
+    img: np.ndarray | None
+    rgb: np.ndarray
+    vcol: np.ndarray | None
+    material: str = ""
+
+
+#: extensions whugen reads (or may pass over: metadata that changes no surface); a content that requires
+#: any other is refused
+READ_EXTENSIONS = frozenset({
+    "KHR_draco_mesh_compression", "KHR_mesh_quantization", "KHR_texture_transform", "KHR_texture_basisu",
+    "EXT_texture_webp", "EXT_meshopt_compression", "KHR_meshopt_compression", "EXT_mesh_gpu_instancing",
+    "CESIUM_RTC", "KHR_materials_unlit", "EXT_mesh_features", "EXT_structural_metadata",
+    "EXT_instance_features"})
+
+
+def check_required(doc: dict, where) -> None:
+    """Refuse, in one line, a glTF that requires an extension whugen does not read."""
+    req = doc.get("extensionsRequired") or []
+    if not isinstance(req, list):
+        raise WhugenError(f"{where}: extensionsRequired must be a list")
+    missing = [str(e) for e in req if e not in READ_EXTENSIONS]
+    if missing:
+        raise WhugenError(f"{where}: requires the glTF extension{'s' if len(missing) > 1 else ''} "
+                          f"{', '.join(missing)}, which whugen does not read (it reads "
+                          f"{', '.join(sorted(READ_EXTENSIONS - {'EXT_mesh_features', 'EXT_structural_metadata', 'EXT_instance_features'}))})")
+
+
+def _texture_transform(uv: np.ndarray, tt: dict, where) -> np.ndarray:
+    """KHR_texture_transform: uv' = translation(offset) rotation(rotation) scale(scale) uv, as the extension
+    defines them (its rotation turns counter-clockwise in uv, whose v runs down)."""
+    off = tt.get("offset", [0.0, 0.0])
+    sc = tt.get("scale", [1.0, 1.0])
+    rot = tt.get("rotation", 0.0)
+    if not (_finite_numbers(off, 2) and _finite_numbers(sc, 2) and isinstance(rot, (int, float))
+            and math.isfinite(rot)):
+        raise WhugenError(f"{where}: KHR_texture_transform needs a finite offset, rotation and scale")
+    c, s = math.cos(rot), math.sin(rot)
+    M = np.array([[c, s], [-s, c]]) @ np.diag(sc)
+    return uv @ M.T + np.asarray(off, np.float64)
 
 
 class _Gltf:
@@ -268,11 +366,12 @@ class _Gltf:
     def __init__(self, doc: dict, binary: bytes | None, base: Path, where):
         self.doc, self.binary, self.base, self.where = doc, binary, base, where
         self._buffers: dict[int, bytes] = {}
+        self._views: dict[int, bytes] = {}
 
     def _uri_bytes(self, uri: str) -> bytes:
         if uri.startswith("data:"):
             return base64.b64decode(uri.split(",", 1)[1])
-        p = self.base / unquote(uri)
+        p = _local_path(uri, self.base, self.where)
         try:
             return p.read_bytes()
         except OSError as e:
@@ -283,36 +382,81 @@ class _Gltf:
             b = self.doc.get("buffers", [])[i]
             if "uri" in b:
                 self._buffers[i] = self._uri_bytes(b["uri"])
+            elif any((b.get("extensions") or {}).get(m, {}).get("fallback") for m in _MESHOPT):
+                raise WhugenError(f"{self.where}: buffer {i} is a meshopt fallback buffer with no data, read "
+                                  "directly (a bufferView without its compression extension)")
             elif self.binary is None:
                 raise WhugenError(f"{self.where}: buffer {i} has no uri and the file no binary chunk")
             else:
                 self._buffers[i] = self.binary
         return self._buffers[i]
 
+    def _slice(self, spec: dict, what: str) -> bytes:
+        buf = self.buffer(int(spec["buffer"]))
+        off, n = int(spec.get("byteOffset", 0)), int(spec["byteLength"])
+        if off < 0 or n < 0 or off + n > len(buf):
+            raise WhugenError(f"{self.where}: {what} runs past the end of its buffer")
+        return buf[off:off + n]
+
     def view(self, i: int) -> tuple[bytes, int, int | None]:
+        """(bytes, offset into them, byteStride) of bufferView ``i``; meshopt-compressed views decoded."""
         v = self.doc["bufferViews"][i]
-        buf = self.buffer(int(v["buffer"]))
-        off, n = int(v.get("byteOffset", 0)), int(v["byteLength"])
-        if off + n > len(buf):
-            raise WhugenError(f"{self.where}: bufferView {i} runs past the end of its buffer")
-        return buf, off, v.get("byteStride")
+        ext = v.get("extensions") or {}
+        mo = next((ext[m] for m in _MESHOPT if m in ext), None)
+        if mo is None:
+            buf = self.buffer(int(v["buffer"]))
+            off, n = int(v.get("byteOffset", 0)), int(v["byteLength"])
+            if off + n > len(buf):
+                raise WhugenError(f"{self.where}: bufferView {i} runs past the end of its buffer")
+            return buf, off, v.get("byteStride")
+        if i not in self._views:
+            import meshopt
+            count, size = int(mo["count"]), int(mo["byteStride"])
+            mode, filt = str(mo.get("mode", "ATTRIBUTES")), str(mo.get("filter", "NONE"))
+            data = self._slice(mo, f"the meshopt data of bufferView {i}")
+            try:
+                out = np.asarray(meshopt.decode_gltf_buffer(data, count, size, mode, filt))
+            except Exception as e:  # noqa: BLE001 - the decoder's own error kinds
+                raise WhugenError(f"{self.where}: bufferView {i} (meshopt, {mode}, {filt}) does not decode "
+                                  f"({e})") from None
+            if mode != "ATTRIBUTES":        # indices come back as integers; the accessor reads `size` bytes each
+                out = out.astype({1: np.uint8, 2: np.uint16, 4: np.uint32}[size])
+            self._views[i] = np.ascontiguousarray(out).tobytes()
+        return self._views[i], 0, mo.get("byteStride") if mo.get("mode", "ATTRIBUTES") == "ATTRIBUTES" else None
+
+    def _read(self, view: int, offset: int, dtype, k: int, count: int, what: str) -> np.ndarray:
+        buf, off, stride = self.view(view)
+        off += offset
+        item = dtype.itemsize * k
+        stride = stride or item
+        if count and off + stride * (count - 1) + item > len(buf):
+            raise WhugenError(f"{self.where}: {what} runs past the end of its buffer")
+        if not count:
+            return np.zeros((0, k), dtype)
+        raw = np.lib.stride_tricks.as_strided(np.frombuffer(buf, np.uint8, offset=off), (count, item), (stride, 1))
+        return np.ascontiguousarray(raw).view(dtype).reshape(count, k)
 
     def accessor(self, i: int) -> np.ndarray:
         a = self.doc["accessors"][i]
-        dtype = np.dtype(_COMPONENTS[int(a["componentType"])])
+        dtype = np.dtype(_COMPONENTS[int(a["componentType"])]).newbyteorder("<")
         k = _SIZES[a["type"]]
         count = int(a["count"])
-        if "bufferView" not in a:
-            return np.zeros((count, k), np.float64)
-        buf, off, stride = self.view(int(a["bufferView"]))
-        off += int(a.get("byteOffset", 0))
-        item = dtype.itemsize * k
-        stride = stride or item
-        if off + stride * (count - 1) + item > len(buf):
-            raise WhugenError(f"{self.where}: accessor {i} runs past the end of its buffer")
-        raw = np.lib.stride_tricks.as_strided(np.frombuffer(buf, np.uint8, offset=off),
-                                              (count, item), (stride, 1)) if count else np.zeros((0, item), np.uint8)
-        out = np.ascontiguousarray(raw).view(dtype).reshape(count, k).astype(np.float64)
+        what = f"accessor {i}"
+        out = (self._read(int(a["bufferView"]), int(a.get("byteOffset", 0)), dtype, k, count, what)
+               if "bufferView" in a else np.zeros((count, k), dtype))
+        sp = a.get("sparse")
+        if sp is not None:          # the values at the listed indices replace the base's (zeros without one)
+            n = int(sp["count"])
+            ix, vals = sp["indices"], sp["values"]
+            idx = self._read(int(ix["bufferView"]), int(ix.get("byteOffset", 0)),
+                             np.dtype(_COMPONENTS[int(ix["componentType"])]).newbyteorder("<"), 1, n,
+                             f"{what}'s sparse indices")[:, 0].astype(np.int64)
+            if n and (idx.min() < 0 or idx.max() >= count):
+                raise WhugenError(f"{self.where}: {what}'s sparse indices point past its {count} elements")
+            out = out.copy()
+            out[idx] = self._read(int(vals["bufferView"]), int(vals.get("byteOffset", 0)), dtype, k, n,
+                                  f"{what}'s sparse values")
+        out = out.astype(np.float64)
         if a.get("normalized") and dtype.kind in "iu":
             out /= float(np.iinfo(dtype).max)
             if dtype.kind == "i":
@@ -321,13 +465,10 @@ class _Gltf:
 
     def image(self, texture_index: int):
         tex = self.doc.get("textures", [])[texture_index]
-        src = tex.get("source")
         ext = tex.get("extensions") or {}
+        src = next((e.get("source") for e in ext.values() if isinstance(e, dict) and "source" in e), None)
         if src is None:
-            if "KHR_texture_basisu" in ext:
-                raise Unrenderable(f"{self.where}: its texture is KTX2 (KHR_texture_basisu), which whugen has no "
-                                   "decoder for")
-            src = next((e.get("source") for e in ext.values() if isinstance(e, dict) and "source" in e), None)
+            src = tex.get("source")
         if src is None:
             return None
         im = self.doc["images"][src]
@@ -338,17 +479,45 @@ class _Gltf:
             data = self._uri_bytes(im["uri"])
         else:
             return None
-        if im.get("mimeType") == "image/ktx2" or data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n":
-            raise Unrenderable(f"{self.where}: its texture is KTX2, which whugen has no decoder for")
         import cv2
+        if im.get("mimeType") == "image/ktx2" or data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n":
+            import alktx2
+            try:
+                data, _ = alktx2.decode_ktx2_to_bytes(bytes(data), format="png", lossless=True)
+            except Exception as e:  # noqa: BLE001 - Basis Universal's own error kinds
+                raise WhugenError(f"{self.where}: a KTX2 texture (KHR_texture_basisu) does not decode ({e})") from None
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if img is None:
             raise WhugenError(f"{self.where}: a texture image does not decode")
         return img[..., ::-1].copy()
 
-    def primitives(self):
-        """(vertices (n, 3) in the glTF frame with the node transforms, faces (m, 3), uv (n, 2) or None,
-        image or None, rgb colour) of every triangle primitive of the default scene."""
+    def _instances(self, node: dict) -> list[np.ndarray]:
+        """EXT_mesh_gpu_instancing: the instances' matrices (TRS per instance), or [identity]."""
+        inst = (node.get("extensions") or {}).get("EXT_mesh_gpu_instancing")
+        if inst is None:
+            return [np.eye(4)]
+        attrs = inst.get("attributes") or {}
+        got = {k: self.accessor(int(attrs[k])) for k in ("TRANSLATION", "ROTATION", "SCALE") if k in attrs}
+        if not got:
+            raise WhugenError(f"{self.where}: EXT_mesh_gpu_instancing without TRANSLATION, ROTATION or SCALE")
+        n = {len(v) for v in got.values()}
+        if len(n) != 1:
+            raise WhugenError(f"{self.where}: EXT_mesh_gpu_instancing's attributes differ in count")
+        out = []
+        for j in range(n.pop()):
+            M = np.eye(4)
+            if "ROTATION" in got:
+                M[:3, :3] = _quaternion_matrix(got["ROTATION"][j])
+            if "SCALE" in got:
+                M[:3, :3] = M[:3, :3] * got["SCALE"][j][None, :]
+            if "TRANSLATION" in got:
+                M[:3, 3] = got["TRANSLATION"][j]
+            out.append(M)
+        return out
+
+    def primitives(self) -> list[Prim]:
+        """Every triangle primitive of the default scene, its vertices through the node transforms (and each
+        instance's, for EXT_mesh_gpu_instancing), in the glTF frame."""
         doc = self.doc
         nodes = doc.get("nodes", [])
         scenes = doc.get("scenes")
@@ -364,18 +533,17 @@ class _Gltf:
             node = nodes[i]
             M = M @ _node_matrix(node, self.where)
             if "mesh" in node:
-                for prim in doc["meshes"][node["mesh"]].get("primitives", []):
-                    got = self._primitive(prim)
-                    if got is not None:
-                        V, F, uv, img, rgb = got
-                        V = V @ M[:3, :3].T + M[:3, 3]
-                        if np.linalg.det(M[:3, :3]) < 0:
-                            F = F[:, ::-1]
-                        out.append((V, F, uv, img, rgb))
+                prims = [p for p in (self._primitive(q) for q in doc["meshes"][node["mesh"]].get("primitives", []))
+                         if p is not None]
+                for I in self._instances(node):
+                    MI = M @ I
+                    for p in prims:
+                        F = p.F[:, ::-1] if np.linalg.det(MI[:3, :3]) < 0 else p.F
+                        out.append(p._replace(V=p.V @ MI[:3, :3].T + MI[:3, 3], F=F))
             stack += [(c, M) for c in node.get("children", [])]
         return out
 
-    def _primitive(self, prim):
+    def _primitive(self, prim) -> Prim | None:
         mode = prim.get("mode", 4)
         if mode != 4:
             raise Unrenderable(f"{self.where}: a primitive of mode {mode} (points, lines or strips), not triangles")
@@ -383,9 +551,12 @@ class _Gltf:
         pbr = mat.get("pbrMetallicRoughness", {})
         rgb = np.asarray(pbr.get("baseColorFactor", [1, 1, 1, 1])[:3], np.float64)
         tex = pbr.get("baseColorTexture")
-        uv_set = f"TEXCOORD_{int(tex.get('texCoord', 0))}" if tex else "TEXCOORD_0"
+        tt = ((tex or {}).get("extensions") or {}).get("KHR_texture_transform")
+        tc = (tt or {}).get("texCoord", (tex or {}).get("texCoord", 0))
+        uv_set = f"TEXCOORD_{int(tc)}"
         draco = (prim.get("extensions") or {}).get("KHR_draco_mesh_compression")
         attrs = prim.get("attributes", {})
+        vcol = None
         if draco is not None:
             import DracoPy
             buf, off, _ = self.view(int(draco["bufferView"]))
@@ -398,6 +569,10 @@ class _Gltf:
             F = np.asarray(m.faces, np.int64).reshape(-1, 3)
             uv = getattr(m, "tex_coord", None)
             uv = np.asarray(uv, np.float64).reshape(-1, 2) if uv is not None and len(uv) else None
+            col = getattr(m, "colors", None)
+            if col is not None and len(col) == len(V):
+                col = np.asarray(col, np.float64).reshape(len(V), -1)
+                vcol = col[:, :3] / (255.0 if col.max() > 1.0 else 1.0)
         else:
             if "POSITION" not in attrs:
                 return None
@@ -405,15 +580,22 @@ class _Gltf:
             F = (self.accessor(prim["indices"]).astype(np.int64).reshape(-1, 3) if "indices" in prim
                  else np.arange(len(V), dtype=np.int64).reshape(-1, 3))
             uv = self.accessor(attrs[uv_set]) if uv_set in attrs else None
+            if "COLOR_0" in attrs:
+                vcol = self.accessor(attrs["COLOR_0"])[:, :3]
+                if len(vcol) != len(V):
+                    raise WhugenError(f"{self.where}: COLOR_0 has {len(vcol)} colours for {len(V)} vertices")
         if len(F) and (F.min() < 0 or F.max() >= len(V)):
             raise WhugenError(f"{self.where}: a primitive's indices point past its vertices")
+        if vcol is not None and not np.isfinite(vcol).all():
+            raise WhugenError(f"{self.where}: NaN or infinite vertex colours (COLOR_0)")
         img = self.image(int(tex["index"])) if tex else None
-        return V, F, uv if img is not None else None, img, rgb
+        if img is not None and uv is not None and tt is not None:
+            uv = _texture_transform(uv, tt, self.where)
+        return Prim(V, F, uv if img is not None else None, img, rgb, vcol, str(mat.get("name") or ""))
 
 
-def read_content(path) -> list[tuple]:
-    """The triangles of one content file in its tile's frame before the tile transform (z up, the RTC
-    centre added): [(vertices (n, 3) float64, faces, uv or None (glTF's, v down), image or None, rgb)]."""
+def read_gltf_doc(path) -> tuple[bytes, dict, bytes | None, np.ndarray | None]:
+    """(the file's bytes, its glTF JSON, the GLB binary chunk or None, the b3dm RTC centre or None)."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -434,6 +616,17 @@ def read_content(path) -> list[tuple]:
             raise WhugenError(f"{path}: not a glTF (not JSON)") from None
     else:
         raise WhugenError(f"{path}: not tile content whugen reads (magic {magic!r}; b3dm, glb or gltf)")
+    if not isinstance(doc, dict):
+        raise WhugenError(f"{path}: not a glTF (its JSON is not an object)")
+    return data, doc, binary, rtc
+
+
+def read_content(path) -> list[Prim]:
+    """The triangles of one content file in its tile's frame before the tile transform (z up, the RTC
+    centre added)."""
+    path = Path(path)
+    _, doc, binary, rtc = read_gltf_doc(path)
+    check_required(doc, path)
     g = _Gltf(doc, binary, path.parent, path)
     ext_rtc = (doc.get("extensions") or {}).get("CESIUM_RTC", {}).get("center")
     if rtc is None and ext_rtc is not None:
@@ -441,13 +634,13 @@ def read_content(path) -> list[tuple]:
             raise WhugenError(f"{path}: CESIUM_RTC's center must be three finite numbers")
         rtc = np.array(ext_rtc, np.float64)
     out = []
-    for V, F, uv, img, rgb in g.primitives():
-        V = V @ Y_UP_TO_Z_UP[:3, :3].T
+    for p in g.primitives():
+        V = p.V @ Y_UP_TO_Z_UP[:3, :3].T
         if rtc is not None:
             V = V + rtc
         if not np.isfinite(V).all():
             raise WhugenError(f"{path}: NaN or infinite vertices")
-        out.append((V, F, uv, img, rgb))
+        out.append(p._replace(V=V))
     if not out:
         raise WhugenError(f"{path}: no triangles")
     return out
@@ -473,31 +666,46 @@ def ecef_transformer(crs_wkt: str):
     return Transformer.from_crs(CRS("EPSG:4978"), target, always_xy=True)
 
 
-def write_obj(path: Path, parts, offset) -> Path:
-    """The parts (vertices in CRS metres, faces, uv, image, rgb) as one textured OBJ (vertices less
-    ``offset``), for :func:`whugen.scene.mesh.load_meshes`."""
-    import cv2
-    path = Path(path)
-    lines, mtl = [f"mtllib {path.stem}.mtl"], []
-    nv = nt = 0
-    for k, (V, F, uv, img, rgb) in enumerate(parts):
-        name = f"m{k}"
-        if img is not None:
-            cv2.imwrite(str(path.parent / f"{path.stem}_{k}.png"), img[..., ::-1])
-            mtl.append(f"newmtl {name}\nKd 1 1 1\nmap_Kd {path.stem}_{k}.png\n")
+#: a face of vertex colours is baked at (k + 1) x (k + 1) texels: blended in light, encoded to sRGB bytes per
+#: texel, the bilinear filter between them is within a DN of the blend in light
+VCOL_BAKE_K = 7
+#: and a margin of 2 texels that carries each face's colours on past its edges, for the area filter
+VCOL_BAKE_MARGIN = 2
+
+
+def scene_of(prims: list[Prim], origin, meta: dict, names=(), class_table=None):
+    """The primitives (vertices in the scene's CRS metres) as one Scene about ``origin``, their colours in the
+    sRGB values whugen's textures hold (glTF's factors and vertex colours are linear light):
+
+    * a texture times its base colour factor, multiplied in light and encoded again;
+    * vertex colours (times the factor) encoded and baked (:func:`whugen.scene.mesh.bake_vertex_colours`);
+      over a texture, each face's mean vertex colour as its tint (exact where a face's colour is constant);
+    * a factor alone as the tint of a white material.
+
+    ``names``: further names (the content file's) a class table may match after a primitive's material."""
+    from ..radiometry import scale_srgb8, srgb8_from_linear, srgb_from_linear
+    from .labels import class_of_names
+    from .mesh import assemble_scene, bake_faces, bake_vertex_colours
+    parts, textures, clamped = [], [], set()
+    for p in prims:
+        cls = class_of_names(class_table, [n for n in (p.material, *names) if n])
+        nf = len(p.F)
+        if p.img is not None:
+            textures.append(p.img if np.all(p.rgb == 1.0) else scale_srgb8(p.img, p.rgb))
+            tint = np.full((nf, 3), 128, np.uint8)
+            if p.vcol is not None:
+                tint = np.clip(np.round(srgb_from_linear(p.vcol[p.F].mean(axis=1)) * 128), 0, 255).astype(np.uint8)
+            parts.append((p.V, p.F, p.uv, len(textures) - 1, tint, cls))
+        elif p.vcol is not None:        # blended in light, encoded at 8 x 8 texels a face
+            vc = p.vcol * p.rgb
+            step = bake_faces(VCOL_BAKE_K, VCOL_BAKE_MARGIN)
+            for k in range(0, nf, step):
+                bimg, bV, bF, buv = bake_vertex_colours(p.V, p.F[k:k + step], vc, VCOL_BAKE_K, srgb8_from_linear,
+                                                        VCOL_BAKE_MARGIN)
+                textures.append(bimg)
+                clamped.add(len(textures) - 1)
+                parts.append((bV, bF, buv, len(textures) - 1, np.full((len(bF), 3), 128, np.uint8), cls))
         else:
-            mtl.append(f"newmtl {name}\nKd {rgb[0]:.4f} {rgb[1]:.4f} {rgb[2]:.4f}\n")
-        lines.append(f"usemtl {name}")
-        W = V - offset
-        lines += [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in W]
-        if uv is not None:
-            lines += [f"vt {u:.6f} {1.0 - v:.6f}" for u, v in uv]
-            lines += [f"f {a}/{a + nt - nv} {b}/{b + nt - nv} {c}/{c + nt - nv}"
-                      for a, b, c in (F + 1 + nv).tolist()]
-            nt += len(uv)
-        else:
-            lines += [f"f {a} {b} {c}" for a, b, c in (F + 1 + nv).tolist()]
-        nv += len(V)
-    path.with_suffix(".mtl").write_text("\n".join(mtl))
-    path.write_text("\n".join(lines) + "\n")
-    return path
+            tint = np.clip(np.round(srgb_from_linear(p.rgb) * 128), 0, 255).astype(np.uint8)
+            parts.append((p.V, p.F, None, -1, np.tile(tint, (nf, 1)), cls))
+    return assemble_scene(parts, textures, clamped, origin, meta)

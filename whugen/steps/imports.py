@@ -97,10 +97,11 @@ def source_tiles(kind: str, sources, ortho=None, lod=None, max_error=None) -> li
                  "ident": _identity(sorted(str(p) for p in t.parent.rglob("*") if p.is_file()))}
                 for t in (tile_roots if kind == "osgb" else obj_tiles)(Path(sources[0]))]
     if kind == "3dtiles":
-        from ..scene.tiles3d import select_contents
+        from ..scene.tiles3d import check_contents_required, select_contents
+        contents = select_contents(sources[0], lod, max_error)
+        check_contents_required([c["path"] for c in contents])
         return [{"key": c["key"], "files": [c["path"]], "window": None, "transform": c["transform"],
-                 "ident": _identity([c["path"]], json.dumps(c["transform"]))}
-                for c in select_contents(sources[0], lod, max_error)]
+                 "ident": _identity([c["path"]], json.dumps(c["transform"]))} for c in contents]
     if kind == "dsm":
         from ..scene.dsm import dsm_windows
         files = [str(sources[0])] + ([str(ortho)] if ortho else [])
@@ -146,26 +147,24 @@ def _read_tile(ctx, tile) -> tuple:
 
 def _read_3dtiles_content(ctx, tile) -> tuple:
     """A 3D Tiles content in the scene's CRS: its glTF's triangles through the tile's composed transform, from
-    ECEF to the CRS in float64, written as a textured OBJ about their rounded centre and read as a mesh."""
-    from ..scene.mesh import load_meshes
-    from ..scene.tiles3d import ecef_transformer, read_content, to_crs, write_obj
+    ECEF to the CRS in float64, about their rounded centre (:func:`whugen.scene.tiles3d.scene_of`)."""
+    from ..scene.mesh import MAX_COORD_M
+    from ..scene.tiles3d import ecef_transformer, read_content, scene_of, to_crs
     T = np.asarray(tile["transform"], np.float64).reshape(4, 4)
     if ctx.get("ecef") and "_to_crs" not in ctx:
         ctx["_to_crs"] = ecef_transformer(ctx["srs"].wkt)
-    parts = []
-    for V, F, uv, img, rgb in read_content(tile["files"][0]):
-        W = to_crs(V @ T[:3, :3].T + T[:3, 3], ctx.get("_to_crs"))
-        parts.append((W, F[:, ::-1] if np.linalg.det(T[:3, :3]) < 0 else F, uv, img, rgb))
-    allV = np.concatenate([p[0] for p in parts])
-    from ..scene.mesh import MAX_COORD_M
+    flip = np.linalg.det(T[:3, :3]) < 0
+    prims = [p._replace(V=to_crs(p.V @ T[:3, :3].T + T[:3, 3], ctx.get("_to_crs")), F=p.F[:, ::-1] if flip else p.F)
+             for p in read_content(tile["files"][0])]
+    allV = np.concatenate([p.V for p in prims])
     if not np.isfinite(allV).all() or np.abs(allV).max() > MAX_COORD_M:
         raise WhugenError(f"{tile['files'][0]}: its vertices reach {np.abs(allV).max():.3g} m in the scene's CRS, more "
                           f"than any coordinate system holds ({MAX_COORD_M:.0e} m): a damaged tile or transform")
     offset = np.round(allV.mean(axis=0))
-    with tempfile.TemporaryDirectory(prefix="whugen-3dtiles-") as tmp:
-        sc = load_meshes([write_obj(Path(tmp) / "content.obj", parts, offset)], class_table=ctx["class_table"])
-    sc.meta.pop("crs", None)
-    return sc, offset + np.asarray(sc.meta["origin"], np.float64)
+    sc = scene_of([p._replace(V=p.V - offset) for p in prims], np.zeros(3),
+                  {"generator": "whugen.scene.tiles3d", "sources": [tile["files"][0]]},
+                  [Path(tile["files"][0]).stem], ctx["class_table"])
+    return sc, offset
 
 
 def _init(ctx):
