@@ -243,3 +243,55 @@ def test_a_chain_of_a_thousand_external_tilesets_is_read(tmp_path):
                      "content": {"uri": nxt}}}))
     got = select_contents(root / "chain0.json")
     assert [c["path"].rsplit("/", 1)[-1] for c in got] == ["a.b3dm", "b.glb", "c.glb"]
+
+
+@pytest.mark.parametrize("octree", [False, True], ids=["quadtree", "octree"])
+def test_implicit_tiling_renders_like_its_leaves(octree, tmp_path):
+    """#41 item 5: a 3D Tiles 1.1 implicit quadtree / octree (binary subtrees with bitstreams and constants,
+    child subtrees, content templates) imports its seven leaves, and renders with their depth and colours;
+    --lod 1 takes level 1's four tiles."""
+    import cv2
+
+    from tilesets import build_implicit_tileset, source_in_utm
+    made = build_implicit_tileset(tmp_path / "ts", octree=octree)
+    leaves = [(1, 1, 0), (1, 0, 1), (1, 1, 1)] + [(2, x, y) for y in (0, 1) for x in (0, 1)]
+    lines, mtl, nv = ["mtllib ref.mtl"], [], 0
+    (tmp_path / "ref").mkdir()
+    for k, key in enumerate(leaves):
+        V, F, UV, img = made[key]
+        W = source_in_utm(V) + np.asarray(ORIGIN_UTM)
+        cv2.imwrite(str(tmp_path / "ref" / f"t{k}.png"), img[..., ::-1])
+        mtl.append(f"newmtl m{k}\nKd 1 1 1\nmap_Kd t{k}.png\n")
+        lines.append(f"usemtl m{k}")
+        lines += [f"v {a:.6f} {b:.6f} {c:.6f}" for a, b, c in W]
+        lines += [f"vt {u:.7f} {1.0 - v:.7f}" for u, v in UV]
+        lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in (F.astype(np.int64) + 1 + nv).tolist()]
+        nv += len(W)
+    (tmp_path / "ref" / "ref.mtl").write_text("\n".join(mtl))
+    (tmp_path / "ref" / "ref.obj").write_text("\n".join(lines) + "\n")
+    import_scene([tmp_path / "ref" / "ref.obj"], tmp_path / "refstore", origin=list(ORIGIN_UTM))
+    res = import_scene([tmp_path / "ts" / "tileset.json"], tmp_path / "store", crs="EPSG:32650")
+    assert res["tiles"] == 7 and res["failed_tiles"] == []
+    C = np.array(ORIGIN_UTM) + [0.0, 0.0, 300.0]
+    a, b = _render(tmp_path / "store", C), _render(tmp_path / "refstore", C)
+    both = a.valid & b.valid
+    assert b.valid.mean() > 0.3 and (a.valid == b.valid).mean() > 0.999
+    assert (np.abs(a.depth_m - b.depth_m)[both] <= 1 / 64).mean() >= 0.999
+    assert (np.abs(a.rgb.astype(int) - b.rgb)[both].max(axis=-1) <= 3).mean() > 0.99
+    one = import_scene([tmp_path / "ts" / "tileset.json"], tmp_path / "lod1", crs="EPSG:32650", lod=1)
+    assert one["tiles"] == 4
+
+
+def test_implicit_tiling_errors_are_one_line(tmp_path):
+    """A missing subtree file and an unknown subdivision scheme: one line naming the file, nothing written."""
+    from tilesets import build_implicit_tileset
+    build_implicit_tileset(tmp_path / "ts")
+    (tmp_path / "ts" / "subtrees" / "2_1_1.subtree").unlink()
+    with pytest.raises(WhugenError, match=r"subtree .*2_1_1\.subtree cannot be read") as e:
+        import_scene([tmp_path / "ts" / "tileset.json"], tmp_path / "store", crs="EPSG:32650")
+    assert "\n" not in str(e.value) and not (tmp_path / "store").exists()
+    doc = json.loads((tmp_path / "ts" / "tileset.json").read_text())
+    doc["root"]["implicitTiling"]["subdivisionScheme"] = "HEXTREE"
+    (tmp_path / "ts" / "hex.json").write_text(json.dumps(doc))
+    with pytest.raises(WhugenError, match=r"hex.json: implicitTiling's subdivisionScheme must be QUADTREE or OCTREE"):
+        import_scene([tmp_path / "ts" / "hex.json"], tmp_path / "store", crs="EPSG:32650")

@@ -313,3 +313,90 @@ def source_in_utm(V_enu):
     E = V_enu @ T[:3, :3].T + T[:3, 3]
     tr = Transformer.from_crs(CRS("EPSG:4978"), CRS("EPSG:32650").to_3d(), always_xy=True)
     return np.column_stack(tr.transform(E[:, 0], E[:, 1], E[:, 2])) - np.asarray(ORIGIN_UTM)
+
+
+# ------------------------------------------------------------------------- implicit tiling (3D Tiles 1.1)
+def _subtree_bytes(tile_bits, content_bits, child_bits) -> bytes:
+    """A binary subtree (``subt``) of availability bitstreams (lists of 0/1 in Morton order), or constants
+    where a list is all one value."""
+    blob, views, doc = b"", [], {"buffers": [], "bufferViews": []}
+
+    def spec(bits):
+        nonlocal blob
+        if len(set(bits)) == 1:
+            return {"constant": int(bits[0])}
+        packed = np.packbits(np.asarray(bits, np.uint8), bitorder="little").tobytes()
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(packed)})
+        blob += packed + b"\0" * ((8 - len(packed) % 8) % 8)
+        return {"bitstream": len(views) - 1, "availableCount": int(sum(bits))}
+    doc["tileAvailability"] = spec(tile_bits)
+    doc["contentAvailability"] = [spec(content_bits)]
+    doc["childSubtreeAvailability"] = spec(child_bits)
+    if views:
+        doc["buffers"] = [{"byteLength": len(blob)}]
+        doc["bufferViews"] = views
+    else:
+        del doc["buffers"], doc["bufferViews"]
+    js = json.dumps(doc).encode()
+    js += b" " * ((8 - len(js) % 8) % 8)
+    return struct.pack("<4sIQQ", b"subt", 1, len(js), len(blob)) + js + blob
+
+
+def _morton2(x, y):
+    return sum((((x >> i) & 1) << (2 * i)) | (((y >> i) & 1) << (2 * i + 1)) for i in range(8))
+
+
+def build_implicit_tileset(root: Path, octree: bool = False, half_m: float = 40.0, n: int = 8):
+    """A 3D Tiles 1.1 implicit quadtree (or octree, its tiles all in the lower half) over an 80 x 80 m square
+    in the ENU frame at ORIGIN_UTM's local origin, subtreeLevels 2, availableLevels 3: the root (a coarse
+    content 5 m up), its four children with content, and below the first of them (level 1, x 0, y 0) four
+    tiles in four child subtrees. REPLACE: the leaves are level 1's tiles (1,1,0), (1,0,1), (1,1,1) and level
+    2's (2,0..1,0..1). Returns {(level, x, y): (V local ENU, F, UV, img)} of every content written."""
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "content").mkdir(exist_ok=True)
+    (root / "subtrees").mkdir(exist_ok=True)
+    made = {}
+
+    def content(level, x, y, lift=0.0):
+        side = 2 * half_m / 2 ** level
+        x0, y0 = -half_m + x * side, -half_m + y * side
+        V, F, UV, img = height_field(x0, y0, side, side, n, 11 + 7 * level + 3 * x + y, 64, lift)
+        made[(level, x, y)] = (V, F, UV, img)
+        z = "_0" if octree else ""
+        (root / "content" / f"{level}_{x}_{y}{z}.glb").write_bytes(glb(_yup(V), F, UV, img))
+    content(0, 0, 0, lift=5.0)
+    for y in (0, 1):
+        for x in (0, 1):
+            content(1, x, y)
+            if (x, y) == (0, 0):
+                for cy in (0, 1):
+                    for cx in (0, 1):
+                        content(2, cx, cy)
+    per = 8 if octree else 4
+    # the root subtree: levels 0 and 1 (octree: only z = 0 children)
+    tiles = [0] * (1 + per)
+    tiles[0] = 1
+    for y in (0, 1):
+        for x in (0, 1):
+            tiles[1 + (_morton2(x, y) if not octree else (x | (y << 1)))] = 1
+    child = [0] * (per * per)
+    for cy in (0, 1):
+        for cx in (0, 1):
+            child[_morton2(cx, cy) if not octree else (cx | (cy << 1) | 0)] = 1
+    z = "_0" if octree else ""
+    (root / "subtrees" / f"0_0_0{z}.subtree").write_bytes(_subtree_bytes(tiles, tiles, child))
+    for cy in (0, 1):
+        for cx in (0, 1):
+            one = [1] + [0] * per
+            (root / "subtrees" / f"2_{cx}_{cy}{z}.subtree").write_bytes(_subtree_bytes(one, one, [0] * (per * per)))
+    T = enu_frame(to_ecef(np.zeros((1, 3)))[0])
+    tpl = "{level}_{x}_{y}_{z}" if octree else "{level}_{x}_{y}"
+    doc = {"asset": {"version": "1.1"}, "geometricError": 20.0,
+           "root": {"boundingVolume": {"box": [0, 0, 10, half_m, 0, 0, 0, half_m, 0, 0, 0, 20]},
+                    "geometricError": 8.0, "refine": "REPLACE", "transform": T.T.reshape(-1).tolist(),
+                    "content": {"uri": f"content/{tpl}.glb"},
+                    "implicitTiling": {"subdivisionScheme": "OCTREE" if octree else "QUADTREE",
+                                       "subtreeLevels": 2, "availableLevels": 3,
+                                       "subtrees": {"uri": f"subtrees/{tpl}.subtree"}}}}
+    (root / "tileset.json").write_text(json.dumps(doc))
+    return made

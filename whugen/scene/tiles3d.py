@@ -119,6 +119,202 @@ def _local_path(uri: str, base: Path, where) -> Path:
     return base / unquote(uri.split("?")[0].split("#")[0])
 
 
+# ------------------------------------------------------------------------------------- implicit tiling
+def _morton(x: int, y: int, z: int | None) -> int:
+    """The Morton (Z-order) index of a tile's coordinates within its level: x's bits, then y's (then z's),
+    interleaved from the lowest."""
+    out, bit = 0, 0
+    for i in range(32):
+        out |= ((x >> i) & 1) << bit
+        out |= ((y >> i) & 1) << (bit + 1)
+        if z is None:
+            bit += 2
+        else:
+            out |= ((z >> i) & 1) << (bit + 2)
+            bit += 3
+    return out
+
+
+class _Availability:
+    """One availability of a subtree (tiles, a content, child subtrees): a constant or a bitstream."""
+
+    def __init__(self, spec, bits: bytes | None, where, what: str):
+        self.constant, self.bits = None, bits
+        if not isinstance(spec, dict):
+            raise WhugenError(f"{where}: the subtree's {what} availability must be an object")
+        if "constant" in spec:
+            self.constant = bool(spec["constant"])
+        elif bits is None:
+            raise WhugenError(f"{where}: the subtree's {what} availability has neither a constant nor a bitstream")
+
+    def __call__(self, i: int) -> bool:
+        if self.constant is not None:
+            return self.constant
+        if i // 8 >= len(self.bits):
+            return False
+        return bool((self.bits[i // 8] >> (i % 8)) & 1)
+
+
+class _Subtree:
+    """A subtree file (binary ``subt`` or JSON): its tile, content and child subtree availabilities."""
+
+    def __init__(self, path: Path, where):
+        self.path = path
+        try:
+            data = path.read_bytes()
+        except OSError as e:
+            raise WhugenError(f"{where}: its subtree {path} cannot be read ({e.strerror or e})") from None
+        binary = None
+        if data[:4] == b"subt":
+            if len(data) < 24:
+                raise WhugenError(f"{path}: a subtree shorter than its 24-byte header")
+            _m, version, nj, nb = struct.unpack_from("<4sIQQ", data)
+            if version != 1:
+                raise WhugenError(f"{path}: subtree version {version} (whugen reads version 1)")
+            if 24 + nj + nb > len(data):
+                raise WhugenError(f"{path}: the subtree's JSON and binary run past its end")
+            text, binary = data[24:24 + nj], data[24 + nj:24 + nj + nb]
+        else:
+            text = data
+        try:
+            doc = json.loads(text.decode("utf-8").rstrip(" \x00"))
+        except (ValueError, UnicodeDecodeError):
+            raise WhugenError(f"{path}: not a subtree (neither a binary subtree nor JSON)") from None
+        if not isinstance(doc, dict):
+            raise WhugenError(f"{path}: not a subtree (its JSON is not an object)")
+        self.doc, self.binary, self._buffers = doc, binary, {}
+
+        def avail(spec, what):
+            if not isinstance(spec, dict):
+                raise WhugenError(f"{path}: the subtree has no {what} availability")
+            bv = spec.get("bitstream", spec.get("bufferView"))
+            return _Availability(spec, None if bv is None else self._view(int(bv)), path, what)
+        self.tiles = avail(doc.get("tileAvailability"), "tile")
+        content = doc.get("contentAvailability") or []
+        if isinstance(content, dict):           # the 1.0 extension's single object
+            content = [content]
+        self.contents = [avail(c, "content") for c in content]
+        self.children = avail(doc.get("childSubtreeAvailability"), "child subtree")
+
+    def _view(self, i: int) -> bytes:
+        try:
+            v = self.doc["bufferViews"][i]
+            b = int(v["buffer"])
+            spec = self.doc["buffers"][b]
+        except (KeyError, IndexError, TypeError, ValueError):
+            raise WhugenError(f"{self.path}: the subtree names bufferView {i}, which it does not hold") from None
+        if b not in self._buffers:
+            if "uri" in spec:
+                self._buffers[b] = _local_path(spec["uri"], self.path.parent, self.path).read_bytes()
+            elif self.binary is None:
+                raise WhugenError(f"{self.path}: buffer {b} has no uri and the subtree no binary body")
+            else:
+                self._buffers[b] = self.binary
+        buf = self._buffers[b]
+        off, n = int(v.get("byteOffset", 0)), int(v["byteLength"])
+        if off + n > len(buf):
+            raise WhugenError(f"{self.path}: bufferView {i} runs past the end of its buffer")
+        return buf[off:off + n]
+
+
+def _fill(template: str, level: int, x: int, y: int, z: int) -> str:
+    return template.replace("{level}", str(level)).replace("{x}", str(x)).replace("{y}", str(y)).replace("{z}", str(z))
+
+
+class _Implicit:
+    """A tile with ``implicitTiling`` (3D Tiles 1.1): a quadtree or octree whose tiles, contents and bounding
+    volumes follow from its subtrees' availability, its URI templates and its root's volume halved per level."""
+
+    def __init__(self, tile: dict, base: Path, where):
+        it = tile["implicitTiling"]
+        self.where, self.base = where, base
+        scheme = str(it.get("subdivisionScheme", "")).upper()
+        if scheme not in ("QUADTREE", "OCTREE"):
+            raise WhugenError(f"{where}: implicitTiling's subdivisionScheme must be QUADTREE or OCTREE, got "
+                              f"{it.get('subdivisionScheme')!r}")
+        self.octree = scheme == "OCTREE"
+        try:
+            self.sub_levels, self.levels = int(it["subtreeLevels"]), int(it["availableLevels"])
+            self.sub_uri = str((it.get("subtrees") or {})["uri"])
+        except (KeyError, TypeError, ValueError):
+            raise WhugenError(f"{where}: implicitTiling needs subtreeLevels, availableLevels and subtrees.uri") from None
+        if self.sub_levels < 1 or self.levels < 1:
+            raise WhugenError(f"{where}: implicitTiling's subtreeLevels and availableLevels must be at least 1")
+        self.templates = _content_uris(tile, where)
+        self.bv = tile.get("boundingVolume") or {}
+        self.ge = tile.get("geometricError")
+        self._subtrees: dict[tuple, _Subtree] = {}
+
+    def subtree(self, level, x, y, z) -> _Subtree:
+        key = (level, x, y, z)
+        if key not in self._subtrees:
+            self._subtrees[key] = _Subtree(_local_path(_fill(self.sub_uri, *key), self.base, self.where), self.where)
+        return self._subtrees[key]
+
+    def _locate(self, level, x, y, z):
+        """(the subtree holding a tile, the tile's bit index in it)."""
+        root_level = (level // self.sub_levels) * self.sub_levels
+        d = level - root_level
+        sub = self.subtree(root_level, x >> d, y >> d, (z >> d) if self.octree else 0)
+        lx, ly, lz = x - ((x >> d) << d), y - ((y >> d) << d), z - ((z >> d) << d)
+        per = 8 if self.octree else 4
+        return sub, (per ** d - 1) // (per - 1) + _morton(lx, ly, lz if self.octree else None)
+
+    def available(self, level, x, y, z) -> bool:
+        if level >= self.levels:
+            return False
+        if level % self.sub_levels == 0 and level > 0:     # a child subtree's root: its parent subtree says
+            parent_root = level - self.sub_levels
+            d = self.sub_levels
+            psub = self.subtree(parent_root, x >> d, y >> d, (z >> d) if self.octree else 0)
+            lx, ly, lz = x - ((x >> d) << d), y - ((y >> d) << d), z - ((z >> d) << d)
+            if not psub.children(_morton(lx, ly, lz if self.octree else None)):
+                return False
+        sub, i = self._locate(level, x, y, z)
+        return sub.tiles(i)
+
+    def tile(self, level, x, y, z) -> dict:
+        """The tile at (level, x, y, z) as an explicit tile: its volume, error, the contents available."""
+        sub, i = self._locate(level, x, y, z)
+        uris = [_fill(t, level, x, y, z) for k, t in enumerate(self.templates)
+                if (sub.contents[k](i) if k < len(sub.contents) else False)]
+        t = {"boundingVolume": self._volume(level, x, y, z), "_implicit": (self, level, x, y, z)}
+        if isinstance(self.ge, (int, float)):
+            t["geometricError"] = self.ge / 2 ** level
+        if uris:
+            t["contents"] = [{"uri": u} for u in uris]
+        return t
+
+    def children(self, level, x, y, z) -> list[dict]:
+        out = []
+        for dz in ((0, 1) if self.octree else (0,)):
+            for dy in (0, 1):
+                for dx in (0, 1):
+                    c = (level + 1, 2 * x + dx, 2 * y + dy, 2 * z + dz)
+                    if self.available(*c):
+                        out.append(self.tile(*c))
+        return out
+
+    def _volume(self, level, x, y, z) -> dict:
+        n = 2 ** level
+        if _finite_numbers(self.bv.get("box"), 12):
+            b = np.asarray(self.bv["box"], np.float64)
+            c, axes = b[:3].copy(), b[3:].reshape(3, 3).copy()
+            for k, idx in enumerate((x, y, z) if self.octree else (x, y)):
+                c += axes[k] * (-1.0 + (2 * idx + 1) / n)
+                axes[k] /= n
+            return {"box": c.tolist() + axes.reshape(-1).tolist()}
+        if _finite_numbers(self.bv.get("region"), 6):
+            w, s, e, nn, lo, hi = self.bv["region"]
+            dl, dp = (e - w) / n, (nn - s) / n
+            r = [w + x * dl, s + y * dp, w + (x + 1) * dl, s + (y + 1) * dp, lo, hi]
+            if self.octree:
+                dh = (hi - lo) / n
+                r[4], r[5] = lo + z * dh, lo + (z + 1) * dh
+            return {"region": r}
+        return dict(self.bv)
+
+
 def select_contents(tileset, lod: int | None = None, max_error: float | None = None) -> list[dict]:
     """The contents to import, in tree order: {key, path, transform (16 numbers, row by row: the composed
     tile transforms)}. ``lod``: the level below the root (default: the leaves); ``max_error``: stop at the
@@ -145,7 +341,17 @@ def select_contents(tileset, lod: int | None = None, max_error: float | None = N
         refine = str(tile.get("refine", refine)).upper()
         if refine not in ("ADD", "REPLACE"):
             raise WhugenError(f"{where}: refine must be ADD or REPLACE, got {tile.get('refine')!r}")
-        kids = tile.get("children") or []
+        imp = tile.get("_implicit")
+        if imp is None and "implicitTiling" in tile:          # the root of an implicit tree stands for it
+            root_imp = _Implicit(tile, base, where)
+            if not root_imp.available(0, 0, 0, 0):
+                continue
+            tile = {**root_imp.tile(0, 0, 0, 0), "refine": refine}
+            imp = tile["_implicit"]
+        if imp is not None:
+            kids = imp[0].children(*imp[1:])
+        else:
+            kids = tile.get("children") or []
         if not isinstance(kids, list):
             raise WhugenError(f"{where}: a tile's children must be a list")
         uris = _content_uris(tile, where)
