@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -295,3 +296,61 @@ def test_implicit_tiling_errors_are_one_line(tmp_path):
     (tmp_path / "ts" / "hex.json").write_text(json.dumps(doc))
     with pytest.raises(WhugenError, match=r"hex.json: implicitTiling's subdivisionScheme must be QUADTREE or OCTREE"):
         import_scene([tmp_path / "ts" / "hex.json"], tmp_path / "store", crs="EPSG:32650")
+
+
+def test_a_region_reads_only_the_tiles_that_meet_it(tmp_path):
+    """#41 item 11: --region (the scene's CRS) takes the leaves whose volumes meet it, and nothing else is
+    read: every other content file is deleted first; the report counts the files, bytes and tiles cut off."""
+    from tilesets import build_quadtree_tileset
+    made = build_quadtree_tileset(tmp_path / "ts", size_m=800.0, levels=3)
+    E0, N0 = ORIGIN_UTM[:2]
+    box = (E0 - 190.0, N0 - 90.0, E0 + 15.0, N0 + 30.0)           # local x -190..15, y -90..30
+    want = {k for k, (x0, y0, side) in made.items() if k[0] == 3 and x0 <= 15.0 + 0.5 and x0 + side >= -190.0 - 0.5
+            and y0 <= 30.0 + 0.5 and y0 + side >= -90.0 - 0.5}
+    assert len(want) == 3 * 2
+    for (lv, i, j) in made:
+        if (lv, i, j) not in want:
+            (tmp_path / "ts" / "t" / f"{lv}_{i}_{j}.glb").unlink()
+    res = import_scene([tmp_path / "ts" / "tileset.json"], tmp_path / "store", region=box)
+    assert res["tiles"] == len(want) and res["failed_tiles"] == []
+    r = res["region"]
+    assert r["contents"] == len(want) and r["pruned_tiles"] > 0
+    assert r["bytes"] == sum((tmp_path / "ts" / "t" / f"{lv}_{i}_{j}.glb").stat().st_size for lv, i, j in want)
+    meta = json.loads((tmp_path / "store" / "scene.json").read_text())
+    assert sorted(Path(p).name for p in meta["sources"]) == sorted(f"{lv}_{i}_{j}.glb" for lv, i, j in want)
+    lonlat = import_scene([tmp_path / "ts" / "tileset.json"], tmp_path / "ll", region_lonlat=_lonlat_box(box))
+    assert lonlat["tiles"] >= len(want)
+
+
+def _lonlat_box(box):
+    from pyproj import Transformer
+    tr = Transformer.from_crs("EPSG:32650", "EPSG:4326", always_xy=True)
+    lon, lat = tr.transform([box[0], box[2]], [box[1], box[3]])
+    return (lon[0] + 1e-6, lat[0] + 1e-6, lon[1] - 1e-6, lat[1] - 1e-6)
+
+
+def test_a_plan_picks_its_footprint_and_its_level(tmp_path):
+    """--plan: a flight planned in the frame of --origin takes the tiles under its footprints plus the margin,
+    at the level its GSD can show (the leaves here: geometric error 0 <= 0.1 m); without --origin, one line."""
+    import subprocess
+    import sys
+
+    from tilesets import build_quadtree_tileset
+    made = build_quadtree_tileset(tmp_path / "ts", size_m=800.0, levels=3)
+    plan = tmp_path / "plan.yaml"
+    r = subprocess.run([sys.executable, "-m", "whugen", "plan", "--area", "-150,-60,-20,40", "--height", "150",
+                        "--gsd", "0.1", "--strips", "1", "--ground-z", "0", "-o", str(plan)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    from whugen.flight import FlightPlan
+    from whugen.steps.dsm import plan_area
+    x0, y0, x1, y1 = plan_area(FlightPlan.load(plan))
+    m = 20.0
+    want = {k for k, (a, b, side) in made.items() if k[0] == 3 and a <= x1 + m and a + side >= x0 - m
+            and b <= y1 + m and b + side >= y0 - m}
+    res = import_scene([tmp_path / "ts" / "tileset.json"], tmp_path / "store", plan=plan, origin=list(ORIGIN_UTM),
+                       margin_m=m)
+    assert res["tiles"] == len(want) and 0 < len(want) < 64
+    r = subprocess.run([sys.executable, "-m", "whugen", "scene", "import", str(tmp_path / "ts" / "tileset.json"),
+                        "--plan", str(plan), "-o", str(tmp_path / "no")], capture_output=True, text=True)
+    assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1 and "--origin" in r.stderr
+    assert not (tmp_path / "no").exists()

@@ -400,3 +400,34 @@ def build_implicit_tileset(root: Path, octree: bool = False, half_m: float = 40.
                                        "subtrees": {"uri": f"subtrees/{tpl}.subtree"}}}}
     (root / "tileset.json").write_text(json.dumps(doc))
     return made
+
+
+# ----------------------------------------------------------------- a quadtree of explicit tiles (a city)
+def build_quadtree_tileset(root: Path, size_m: float = 800.0, levels: int = 3, quads: int = 6, tex_px: int = 32):
+    """An explicit quadtree tileset over a size_m square centred on ORIGIN_UTM's local origin (ENU frame), as
+    photogrammetry tilers write one: every tile has content (inner tiles a coarse grid 3 m higher; REPLACE),
+    box volumes in the ENU frame, geometric errors halving from 2^levels m down to 0 at the leaves
+    (level ``levels``: 4^levels leaves). Returns {(level, i, j): (x0, y0, side)} of every content."""
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "t").mkdir(exist_ok=True)
+    made = {}
+
+    def tile(level, i, j):
+        side = size_m / 2 ** level
+        x0, y0 = -size_m / 2 + i * side, -size_m / 2 + j * side
+        leaf = level == levels
+        V, F, UV, img = height_field(x0, y0, side, side, quads, 100 + level * 1000 + j * 2 ** level + i, tex_px,
+                                     0.0 if leaf else 3.0)
+        name = f"t/{level}_{i}_{j}.glb"
+        (root / name).write_bytes(glb(_yup(V), F, UV, img))
+        made[(level, i, j)] = (x0, y0, side)
+        t = {"boundingVolume": {"box": [x0 + side / 2, y0 + side / 2, 10.0, side / 2, 0, 0, 0, side / 2, 0, 0, 0, 30.0]},
+             "geometricError": 0.0 if leaf else float(2 ** (levels - level)), "content": {"uri": name}}
+        if not leaf:
+            t["children"] = [tile(level + 1, 2 * i + di, 2 * j + dj) for dj in (0, 1) for di in (0, 1)]
+        return t
+    r = tile(0, 0, 0)
+    T = enu_frame(to_ecef(np.zeros((1, 3)))[0])
+    r.update(refine="REPLACE", transform=T.T.reshape(-1).tolist())
+    (root / "tileset.json").write_text(json.dumps({"asset": {"version": "1.0"}, "geometricError": 64.0, "root": r}))
+    return made

@@ -67,6 +67,15 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, lo
                    "many levels below the root (default: the finest).")
 @click.option("--max-error", "max_error", type=float, default=None, metavar="M",
               help="3D Tiles: take the coarsest tiles whose geometric error is at most M metres (match the GSD).")
+@click.option("--region", callback=_parse_area, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+              help="3D Tiles: read only the tiles whose bounding volumes meet this box (the scene's CRS, metres).")
+@click.option("--region-lonlat", "region_lonlat", callback=_parse_area, default=None, metavar="W,S,E,N",
+              help="3D Tiles: the region as longitudes and latitudes (degrees, WGS 84).")
+@click.option("--plan", "plan_file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="3D Tiles: the region a flight plan sees (its footprints, in the frame whose origin --origin "
+                   "gives, plus --margin), at the level its GSD can show (unless --lod or --max-error).")
+@click.option("--margin", "margin_m", type=float, default=None, metavar="M",
+              help="Widen the region by M metres (default: 50 with --plan, 0 otherwise).")
 @click.option("--tile", "tile_m", type=float, default=None,
               help="Store cell size, metres (default 100): pieces of a world grid, each with its own textures; "
                    "renders load only what a camera sees.")
@@ -75,8 +84,8 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, lo
 @executor_options
 @overwrite_opt
 @quiet_opt
-def scene_import(sources, output, up, scale, origin, crs, ortho, lod, max_error, tile_m, class_table, jobs,
-                 scheduler, dask_local, overwrite, quiet):
+def scene_import(sources, output, up, scale, origin, crs, ortho, lod, max_error, region, region_lonlat, plan_file,
+                 margin_m, tile_m, class_table, jobs, scheduler, dask_local, overwrite, quiet):
     """Import an OSGB production (a folder with metadata.xml and Data/; or its tiled OBJ export), a Cesium 3D
     Tiles tileset (tileset.json), OBJ (with MTL and textures), PLY, GLB/glTF, OFF meshes (files or folders of
     tiles), or a DSM GeoTIFF (with --ortho).
@@ -87,7 +96,12 @@ def scene_import(sources, output, up, scale, origin, crs, ortho, lod, max_error,
 
     res = import_scene(sources, output, up=up, scale=scale, origin=origin, crs=crs, ortho=ortho, lod=lod,
                        tile_m=tile_m, class_table=class_table, executor=executor(jobs, scheduler, dask_local),
-                       overwrite=overwrite, progress=bars(quiet), max_error=max_error)
+                       overwrite=overwrite, progress=bars(quiet), max_error=max_error, region=region,
+                       region_lonlat=region_lonlat, plan=plan_file, margin_m=margin_m)
+    if res.get("region"):
+        r = res["region"]
+        say(f"region {', '.join(f'{v:.1f}' for v in r['box_xy'])}: read {r['contents']} content files "
+            f"({r['bytes'] / 2**20:.1f} MiB); {r['pruned_tiles']} tiles outside it not walked (nor anything below them)")
     if res["failed_tiles"]:
         say(f"{len(res['failed_tiles'])} tiles skipped: " + "; ".join(res["failed_tiles"]))
     head = f"{output}: up to date" if res["up_to_date"] else f"wrote {output}"

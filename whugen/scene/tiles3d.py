@@ -315,10 +315,71 @@ class _Implicit:
         return dict(self.bv)
 
 
-def select_contents(tileset, lod: int | None = None, max_error: float | None = None) -> list[dict]:
+# ----------------------------------------------------------------------------------- region of interest
+#: a bounding volume wider than this (metres) is walked into without a test: its corners cannot be taken to a
+#: projected CRS faithfully (a root around the planet)
+REGION_TEST_MAX_M = 200e3
+
+
+class Region:
+    """An XY box in the scene's CRS (``box_xy``: xmin, ymin, xmax, ymax metres) whose tiles an import takes: a
+    tile whose bounding volume, taken to the CRS, misses it is not walked (nor its content, children,
+    external tilesets or subtrees read). ``to_crs``: the tileset frame (ECEF) to the CRS (None: the tileset
+    is in the CRS already); regions (lon, lat in radians) go to the CRS by ``lonlat_to_crs``."""
+
+    def __init__(self, box_xy, to_crs=None, lonlat_to_crs=None):
+        self.box = tuple(float(v) for v in box_xy)
+        self.to_crs, self.lonlat_to_crs = to_crs, lonlat_to_crs
+        self.pruned = 0
+
+    def _xy(self, P) -> np.ndarray | None:
+        if self.to_crs is None:
+            return P[:, :2]
+        x, y, _ = self.to_crs.transform(P[:, 0], P[:, 1], P[:, 2])
+        return np.column_stack([x, y])
+
+    def meets(self, bv, T) -> bool:
+        if not isinstance(bv, dict):
+            return True
+        if _finite_numbers(bv.get("box"), 12):
+            b = np.asarray(bv["box"], np.float64)
+            c, A = b[:3], b[3:].reshape(3, 3)
+            signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], np.float64)
+            P = c + signs @ A
+            P = P @ T[:3, :3].T + T[:3, 3]
+        elif _finite_numbers(bv.get("sphere"), 4):
+            c = T[:3, :3] @ np.asarray(bv["sphere"][:3], np.float64) + T[:3, 3]
+            r = float(bv["sphere"][3]) * float(np.abs(np.linalg.svd(T[:3, :3], compute_uv=False)).max())
+            signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], np.float64)
+            P = c + r * signs
+        elif _finite_numbers(bv.get("region"), 6) and self.lonlat_to_crs is not None:
+            w, s_, e, n, lo, hi = bv["region"]
+            if (e - w) * 6.4e6 > REGION_TEST_MAX_M or (n - s_) * 6.4e6 > REGION_TEST_MAX_M:
+                return True
+            lon = np.degrees(np.array([w, (w + e) / 2, e] * 3 * 2))
+            lat = np.degrees(np.repeat([s_, (s_ + n) / 2, n], 3).tolist() * 2)
+            h = np.repeat([lo, hi], 9)
+            x, y, _ = self.lonlat_to_crs.transform(lon, lat, h)
+            return self._overlaps(np.column_stack([x, y]))
+        else:
+            return True
+        if np.ptp(P, axis=0).max() > REGION_TEST_MAX_M:
+            return True
+        return self._overlaps(self._xy(P))
+
+    def _overlaps(self, xy) -> bool:
+        if xy is None or not np.isfinite(xy).all():
+            return True
+        x0, y0, x1, y1 = self.box
+        return bool(xy[:, 0].min() <= x1 and xy[:, 0].max() >= x0 and xy[:, 1].min() <= y1 and xy[:, 1].max() >= y0)
+
+
+def select_contents(tileset, lod: int | None = None, max_error: float | None = None,
+                    region: Region | None = None) -> list[dict]:
     """The contents to import, in tree order: {key, path, transform (16 numbers, row by row: the composed
     tile transforms)}. ``lod``: the level below the root (default: the leaves); ``max_error``: stop at the
-    first tiles whose geometric error is at most this. The tree is walked with a stack of its own, so a
+    first tiles whose geometric error is at most this; ``region``: only the tiles whose bounding volume
+    meets it (:class:`Region`; it counts those it cut off with everything below them). The tree is walked with a stack of its own, so a
     chain of external tilesets or of children as deep as a file system allows is read, not overflowed.
     Content that is named but missing is refused in one line naming the files (a scene silently missing a
     building is no ground truth)."""
@@ -338,6 +399,9 @@ def select_contents(tileset, lod: int | None = None, max_error: float | None = N
         if not isinstance(tile, dict):
             raise WhugenError(f"{where}: a tile must be a JSON object")
         T = T @ _matrix(tile, where)
+        if region is not None and not region.meets(tile.get("boundingVolume"), T):
+            region.pruned += 1
+            continue
         refine = str(tile.get("refine", refine)).upper()
         if refine not in ("ADD", "REPLACE"):
             raise WhugenError(f"{where}: refine must be ADD or REPLACE, got {tile.get('refine')!r}")

@@ -88,7 +88,7 @@ def _identity(files, extra="") -> str:
     return h.hexdigest()[:16]
 
 
-def source_tiles(kind: str, sources, ortho=None, lod=None, max_error=None) -> list[dict]:
+def source_tiles(kind: str, sources, ortho=None, lod=None, max_error=None, region=None) -> list[dict]:
     """The tasks of an import: {key, files, window, ident} (and a 3D Tiles content's composed transform),
     in a fixed order."""
     if kind in PRODUCTIONS:         # a tile's root file; what tells it changed: everything in its folder
@@ -98,7 +98,7 @@ def source_tiles(kind: str, sources, ortho=None, lod=None, max_error=None) -> li
                 for t in (tile_roots if kind == "osgb" else obj_tiles)(Path(sources[0]))]
     if kind == "3dtiles":
         from ..scene.tiles3d import check_contents_required, select_contents
-        contents = select_contents(sources[0], lod, max_error)
+        contents = select_contents(sources[0], lod, max_error, region)
         check_contents_required([c["path"] for c in contents])
         return [{"key": c["key"], "files": [c["path"]], "window": None, "transform": c["transform"],
                  "ident": _identity([c["path"]], json.dumps(c["transform"]))} for c in contents]
@@ -204,16 +204,78 @@ def _import_tile(ctx, tile) -> dict:
     return rec
 
 
+def _box_of(value, what: str) -> tuple:
+    try:
+        box = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise WhugenError(f"{what} must be four numbers, got {value!r}") from None
+    if len(box) != 4 or not all(math.isfinite(v) for v in box) or not (box[0] < box[2] and box[1] < box[3]):
+        raise WhugenError(f"{what} must be four finite numbers with min < max, got {', '.join(map(str, value))}")
+    return box
+
+
+def _region_of(ctx, region, region_lonlat, plan, origin, margin_m):
+    """The :class:`whugen.scene.tiles3d.Region` of a tileset import, in the scene's CRS."""
+    from pyproj import CRS, Transformer
+
+    from ..scene.tiles3d import Region, ecef_transformer
+    target = CRS.from_wkt(ctx["srs"].wkt)
+    if margin_m is not None and not (math.isfinite(margin_m) and 0 <= margin_m <= 1e6):
+        raise WhugenError(f"--margin must be 0 to 1e6 metres, got {margin_m}")
+    if plan is not None:
+        from .dsm import plan_area
+        x0, y0, x1, y1 = plan_area(plan)
+        box = (x0 + origin[0], y0 + origin[1], x1 + origin[0], y1 + origin[1])
+        margin = 50.0 if margin_m is None else margin_m
+    elif region_lonlat is not None:
+        w, s_, e, n = _box_of(region_lonlat, "--region-lonlat")
+        if not (-180 <= w and e <= 180 and -90 <= s_ and n <= 90):
+            raise WhugenError(f"--region-lonlat takes degrees (west, south, east, north), got {w}, {s_}, {e}, {n}")
+        lon, lat = np.meshgrid(np.linspace(w, e, 9), np.linspace(s_, n, 9))
+        x, y = Transformer.from_crs("EPSG:4326", target, always_xy=True).transform(lon.ravel(), lat.ravel())
+        box = (float(np.min(x)), float(np.min(y)), float(np.max(x)), float(np.max(y)))
+        margin = margin_m or 0.0
+    else:
+        box = _box_of(region, "--region")
+        margin = margin_m or 0.0
+    box = (box[0] - margin, box[1] - margin, box[2] + margin, box[3] + margin)
+    to_crs = ecef_transformer(ctx["srs"].wkt) if ctx["ecef"] else None
+    t3d = target if target.is_compound else target.to_3d()
+    return Region(box, to_crs, Transformer.from_crs("EPSG:4979", t3d, always_xy=True))
+
+
 # ---------------------------------------------------------------------------------------------- the step
 def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
                  ortho=None, lod: int | None = None, tile_m: float | None = None, class_table=None,
                  executor: ExecutorConfig | None = None, overwrite: bool = False, progress=None,
-                 max_error: float | None = None) -> dict:
+                 max_error: float | None = None, region=None, region_lonlat=None, plan=None,
+                 margin_m: float | None = None) -> dict:
     """Import ``sources`` into a tiled scene store at ``out``; returns {kind, triangles, files, tiles, pieces,
     origin, bounds_xy, failed_tiles, out, up_to_date}. ``class_table``: a YAML file mapping material (or
-    geometry, or file) names or glob patterns to classes (:mod:`whugen.scene.labels`), for mesh imports."""
+    geometry, or file) names or glob patterns to classes (:mod:`whugen.scene.labels`), for mesh imports.
+
+    A tileset's region of interest (only the tiles whose bounding volumes meet it are read): ``region``
+    (xmin, ymin, xmax, ymax in the scene's CRS), ``region_lonlat`` (west, south, east, north degrees) or
+    ``plan`` (a flight plan file: its footprints in the frame whose origin is ``origin``, which it then
+    needs; its GSD picks the level unless ``lod`` or ``max_error`` does), widened by ``margin_m`` (default:
+    50 m for a plan, 0 for a box)."""
     sources = [Path(s) for s in sources]
     kind = source_kind(sources)
+    asked = [n for n, v in (("--region", region), ("--region-lonlat", region_lonlat), ("--plan", plan)) if v is not None]
+    if asked and kind != "3dtiles":
+        raise WhugenError(f"{asked[0]} picks the tiles of a 3D Tiles tileset, not of {kind} sources")
+    if len(asked) > 1:
+        raise WhugenError(f"{asked[0]} and {asked[1]} both name a region of interest: give one")
+    if margin_m is not None and not asked:
+        raise WhugenError("--margin widens a region of interest (--region, --region-lonlat or --plan)")
+    if plan is not None:
+        if origin is None:
+            raise WhugenError(f"--plan {plan}: a plan's cameras are in a local frame; give --origin E N H, the CRS "
+                              "coordinates of its origin (the store then keeps that origin, so the plan flies it)")
+        from ..flight import FlightPlan
+        plan = FlightPlan.load(plan)
+        if lod is None and max_error is None:
+            max_error = float(plan.config.gsd_m)           # the detail its pixels can show
     if ortho is not None and kind != "dsm":
         raise WhugenError("--ortho goes with a DSM GeoTIFF source")
     from ..scene.mesh import check_mesh_options
@@ -267,6 +329,8 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
                               f"{np.linalg.norm(centre) / 1e3:.0f} km from the Earth's centre): give --crs for the "
                               "system they are in")
         ctx["srs"] = given or parse_srs(utm_of(centre), f"{sources[0]}: the UTM zone of its centre")
+        if asked:
+            ctx["region"] = _region_of(ctx, region, region_lonlat, plan, origin, margin_m)
     elif kind == "dsm":
         from ..scene.dsm import _open, check_ortho, dsm_crs, ortho_scale
         ctx["dsm_crs"] = dsm_crs(sources[0])
@@ -274,12 +338,22 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
             check_ortho(ortho, ctx["dsm_crs"])
             with _open(Path(ortho)) as o:
                 ctx["ortho_scale"] = ortho_scale(o)
-    tiles = source_tiles(kind, sources, ortho, lod, max_error)
+    roi = ctx.pop("region", None)
+    tiles = source_tiles(kind, sources, ortho, lod, max_error, roi)
+    if not tiles and roi is not None:
+        raise WhugenError(f"{sources[0]}: no tile at this level meets the region "
+                          f"{', '.join(f'{v:.1f}' for v in roi.box)} (xmin, ymin, xmax, ymax in {ctx['srs'].crs})")
     if not tiles:
         raise WhugenError(f"{sources[0]}: no content to import at this level")
+    if roi is not None:
+        ctx["region_report"] = {"box_xy": [round(v, 3) for v in roi.box], "contents": len(tiles),
+                                "bytes": int(sum(os.path.getsize(t["files"][0]) for t in tiles)),
+                                "pruned_tiles": roi.pruned}
     settings = {k: ctx[k] for k in ("kind", "sources", "up", "scale", "lod", "tile_m", "ortho")}
     if max_error is not None:
         settings["max_error"] = float(max_error)
+    if roi is not None:
+        settings["region_xy"] = [round(v, 6) for v in roi.box]
     settings.update(origin=origin, crs=crs, class_table=[list(r) for r in table] if table else None)
     out = Path(out)
     existed = out.exists()
@@ -362,7 +436,8 @@ def _run_import(out, ctx, tiles, settings, executor, record, progress) -> dict:
     return {"kind": ctx["kind"], "out": str(out), "triangles": info["n_faces"], "files": len(info["sources"]),
             "tiles": len(recs), "pieces": len(info["tiles"]), "origin": info["origin"],
             "bounds_xy": [round(v, 1) for v in (info["bounds_local_m"][0][:2] + info["bounds_local_m"][1][:2])],
-            "failed_tiles": info.get("failed_tiles", []), "up_to_date": made is not None}
+            "failed_tiles": info.get("failed_tiles", []), "up_to_date": made is not None,
+            "region": ctx.get("region_report")}
 
 
 def _ground_z(recs) -> float:
