@@ -7,16 +7,22 @@ and Metashape export) read for ``whugen scene import tileset.json``.
   of the tile that names them (their root stands for that tile's content, at its level). The level: the leaves by default; ``lod`` N levels below the root; or
   ``max_error``: the coarsest tiles whose ``geometricError`` is at most that (so a user can match the GSD).
   Below a REPLACE tile only its children's content is kept; an ADD tile keeps its own beside its children's.
+* Implicit tiling (1.1 ``implicitTiling``): quadtrees and octrees, binary or JSON subtrees, availability as
+  bitstreams (Morton order) or constants, child subtrees, URI templates; volumes and errors halved a level.
 * The content: ``b3dm`` (its feature table's ``RTC_CENTER`` and the binary glTF inside), ``glb`` and ``gltf``
   (with buffers and images in files or data URIs); node matrices and TRS; ``CESIUM_RTC``;
-  ``KHR_draco_mesh_compression`` (DracoPy); ``KHR_mesh_quantization``'s integer attributes. glTF is y-up: its
-  positions go to the tile's z-up frame by (x, y, z) -> (x, -z, y), as the 3D Tiles spec states, then the RTC
-  centre is added and the tile's transform applied.
+  ``KHR_draco_mesh_compression`` (DracoPy); ``EXT_``/``KHR_meshopt_compression`` (meshopt);
+  ``KHR_mesh_quantization``; ``KHR_texture_transform``; ``KHR_texture_basisu`` (KTX2, alktx2);
+  ``EXT_mesh_gpu_instancing``; sparse accessors; ``COLOR_0``. A content requiring any other extension is
+  refused. glTF is y-up: its positions go to the tile's z-up frame by (x, y, z) -> (x, -z, y), as the 3D
+  Tiles spec states, then the RTC centre is added and the tile's transform applied. glTF's colour factors
+  and vertex colours are linear light (:func:`scene_of` encodes them; images are sRGB).
 * The frame: tilesets are in ECEF (EPSG:4978) metres; vertices go, in float64, to the CRS the user names or
   else to the UTM zone of the tileset's centre (easting, northing, ellipsoidal height). A tileset whose
   coordinates are not ECEF needs ``--crs``: they are then taken as that system's metres, z up.
-* What cannot be rendered (point clouds, instanced models, composite tiles, KTX2 textures, primitives that
-  are not triangles) fails that content with one line naming it; the import names it and goes on.
+* A :class:`Region` prunes the walk to the tiles whose bounding volumes meet it.
+* What cannot be rendered (point clouds, i3dm instanced models, composite tiles, primitives that are not
+  triangles) fails that content with one line naming it; the import names it and goes on.
 """
 from __future__ import annotations
 
