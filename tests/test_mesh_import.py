@@ -76,9 +76,11 @@ def test_glb_and_vertex_coloured_ply(tmp_path):
     V, F, UV = write_obj(tmp_path)
     tex = Image.fromarray(checker())
     uv_gl = np.column_stack([UV[:, 0], 1 - UV[:, 1]])
-    m = trimesh.Trimesh(V, F, visual=trimesh.visual.TextureVisuals(uv=uv_gl, image=tex), process=False)
-    m.export(tmp_path / "m.glb")
-    glb = load_meshes([tmp_path / "m.glb"], origin=(0, 0, 0))
+    # (a SimpleMaterial would be written with baseColorFactor 0.4, which glTF multiplies the texture by)
+    mat = trimesh.visual.material.PBRMaterial(baseColorTexture=tex, baseColorFactor=[1.0, 1.0, 1.0, 1.0])
+    m = trimesh.Trimesh(V, F, visual=trimesh.visual.TextureVisuals(uv=uv_gl, material=mat), process=False)
+    m.export(tmp_path / "m.glb")           # trimesh writes the coordinates as they are: a z-up glTF
+    glb = load_meshes([tmp_path / "m.glb"], origin=(0, 0, 0), up="z")
     obj = load_meshes([tmp_path / "m.obj"], origin=(0, 0, 0))
     cam = Camera.nadir([0.0, 0.0, 500.0], 5000.0, 300, 300)
     a, b = render_frame(glb, cam), render_frame(obj, cam)
@@ -175,8 +177,10 @@ def test_obj_material_colours_and_face_coloured_ply(tmp_path):
     assert np.abs(fr.rgb[12, 12].astype(int) - [10, 250, 10]).max() <= 2
     mat = trimesh.visual.material.PBRMaterial(baseColorFactor=[0.2, 0.6, 0.3, 1.0])
     trimesh.Trimesh(V, F, visual=trimesh.visual.TextureVisuals(material=mat), process=False).export(tmp_path / "g.glb")
-    fr = render_frame(load_meshes([tmp_path / "g.glb"], origin=(0, 0, 0)), Camera.nadir([0.5, 0.5, 10], 200, 40, 40))
-    assert np.abs(fr.rgb[20, 20].astype(int) - [51, 153, 77]).max() <= 2
+    fr = render_frame(load_meshes([tmp_path / "g.glb"], origin=(0, 0, 0), up="z"),
+                      Camera.nadir([0.5, 0.5, 10], 200, 40, 40))
+    # glTF's baseColorFactor is linear light: (0.2, 0.6, 0.3) is sRGB (124, 203, 149), not (51, 153, 77)
+    assert np.abs(fr.rgb[20, 20].astype(int) - [124, 203, 149]).max() <= 2
 
 
 def test_vertex_colours_blend_across_a_face(tmp_path):

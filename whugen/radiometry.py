@@ -18,15 +18,16 @@ _LIN_KNEE = 0.0031308
 _SRGB_KNEE = 0.04045
 
 
-def srgb_from_linear(lin) -> np.ndarray:
-    """Encoded sRGB (0-1) of linear light (0-1; clipped to that range)."""
-    x = np.clip(np.asarray(lin, np.float64), 0.0, 1.0)
+def srgb_from_linear(lin, extended: bool = False) -> np.ndarray:
+    """Encoded sRGB (0-1) of linear light (0-1; clipped to that range). ``extended``: values above 1 follow
+    the same curve on (a multiplier that brightens: 2 in light is about 1.35 encoded), not clipped."""
+    x = np.clip(np.asarray(lin, np.float64), 0.0, None if extended else 1.0)
     return np.where(x <= _LIN_KNEE, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
 
 
-def linear_from_srgb(srgb) -> np.ndarray:
-    """Linear light (0-1) of encoded sRGB values (0-1; clipped to that range)."""
-    x = np.clip(np.asarray(srgb, np.float64), 0.0, 1.0)
+def linear_from_srgb(srgb, extended: bool = False) -> np.ndarray:
+    """Linear light (0-1) of encoded sRGB values (0-1; clipped to that range; ``extended``: above 1 too)."""
+    x = np.clip(np.asarray(srgb, np.float64), 0.0, None if extended else 1.0)
     return np.where(x <= _SRGB_KNEE, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
 
 

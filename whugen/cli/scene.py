@@ -55,7 +55,8 @@ def scene_synth(output, preset, size_m, size_x, size_y, seed, detail, tile_m, lo
 @scene.command("import")
 @click.argument("sources", nargs=-1, required=True, type=click.Path(exists=True))
 @output_dir("Scene folder to write.")
-@click.option("--up", type=click.Choice(["z", "y"]), default="z", show_default=True, help="The model's up axis.")
+@click.option("--up", type=click.Choice(["z", "y"]), default=None,
+              help="The model's up axis (default: z; glTF: y, as its spec states).")
 @click.option("--scale", type=float, default=1.0, show_default=True, help="Metres per model unit.")
 @click.option("--origin", type=(float, float, float), default=None, metavar="E N H",
               help="CRS coordinates of the local origin (default: the model's centre, rounded).")

@@ -364,7 +364,8 @@ def clip_near(scene, sz):
     from ..scene.core import Scene
     V = scene.vertices.astype(np.float64)
     UV = scene.uvs.astype(np.float64)
-    newV, newUV, newF, src = [], [], [], []
+    S = getattr(scene, "vertex_shade", None)
+    newV, newUV, newS, newF, src = [], [], [], [], []
     nv = len(V)
     for f in np.flatnonzero(cross):
         idx = scene.faces[f]
@@ -378,6 +379,8 @@ def clip_near(scene, sz):
                 t = (CLIP_NEAR_M - di) / (dj - di)
                 newV.append(V[i] + t * (V[j] - V[i]))
                 newUV.append(UV[i] + t * (UV[j] - UV[i]))
+                if S is not None:
+                    newS.append(S[i] + t * (S[j] - S[i]))
                 poly.append(("v", nv))
                 nv += 1
         ids = [p[1] for p in poly]
@@ -396,7 +399,8 @@ def clip_near(scene, sz):
                  np.concatenate([scene.uvs, np.array(newUV, scene.uvs.dtype).reshape(-1, 2)]),
                  per_face(scene.face_material), per_face(scene.face_tint), scene.atlas, scene.materials,
                  scene.meta, face_class=per_face(scene.face_class), face_instance=per_face(scene.face_instance),
-                 label_atlas=scene.label_atlas)
+                 label_atlas=scene.label_atlas,
+                 vertex_shade=None if S is None else np.concatenate([S, np.array(newS, np.float32)]))
 
 
 def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX,

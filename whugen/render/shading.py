@@ -196,11 +196,15 @@ def _vertex_gain(vertices, faces, face_material, materials, noise_tab, out):
 
 
 def vertex_gain(scene) -> np.ndarray:
-    """Per-vertex brightness gain of the scene (cached on it): 1 + noise_pct% x world-space value noise."""
+    """Per-vertex brightness gain of the scene (cached on it): 1 + noise_pct% x world-space value noise, times
+    the scene's own ``vertex_shade`` where it has one."""
     g = scene._cache.get("vertex_gain")
     if g is None:
         g = np.empty(len(scene.vertices))
         _vertex_gain(scene.vertices, scene.faces, scene.face_material, scene.materials, NOISE_TABLE, g)
+        shade = getattr(scene, "vertex_shade", None)
+        if shade is not None:
+            g *= shade
         scene._cache["vertex_gain"] = g
     return g
 

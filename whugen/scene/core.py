@@ -10,6 +10,9 @@ in the CRS), so every coordinate is small enough for float32. Texturing is a mat
   and 1 to repeat the texture or 0 to clamp it at its border. uv = (0, 0) is the rectangle's top-left
   corner, u to the right and v downwards, as in the image.
 * ``face_tint`` multiplies the texture per face (value / 128, so 128 = unchanged).
+* ``vertex_shade`` (optional, float32 per vertex, None = 1 everywhere) multiplies it per vertex,
+  interpolated across each face (an imported glTF's vertex colours over a texture: their brightness per
+  vertex, their hue in the face tint); it multiplies the materials' brightness noise.
 
 Store layout (byte-identical for the same content: plain .npy files, sorted JSON, PNG):
 ``SCENE/scene.json``, ``SCENE/mesh/{vertices,faces,uvs,face_material,face_tint,materials}.npy``,
@@ -33,8 +36,13 @@ from .atlas import pack_images
 ARRAYS = ("vertices", "faces", "uvs", "face_material", "face_tint", "materials")
 #: per-face labels (scene/labels.py); a store without them reads as class unknown, instance 0
 LABEL_ARRAYS = ("face_class", "face_instance")
+#: optional per-vertex arrays (a store without them reads as None: 1 everywhere)
+VERTEX_ARRAYS = ("vertex_shade",)
+#: every array a store piece may hold
+STORE_ARRAYS = ARRAYS + LABEL_ARRAYS + VERTEX_ARRAYS
 DTYPES = {"vertices": np.float32, "faces": np.int32, "uvs": np.float32, "face_material": np.int32,
-          "face_tint": np.uint8, "materials": np.int32, "face_class": np.uint8, "face_instance": np.uint32}
+          "face_tint": np.uint8, "materials": np.int32, "face_class": np.uint8, "face_instance": np.uint32,
+          "vertex_shade": np.float32}
 
 
 @dataclass
@@ -51,6 +59,7 @@ class Scene:
     face_class: np.ndarray | None = None        # (M,) uint8 class id (scene/labels.py); None: all unknown
     face_instance: np.ndarray | None = None     # (M,) uint32 instance id, 0 = none
     label_atlas: np.ndarray | None = None       # (H, W) uint8 class of each atlas texel, 0 = the face's class
+    vertex_shade: np.ndarray | None = None      # (N,) float32 brightness per vertex; None = 1
 
     def __post_init__(self):
         for nm in ARRAYS:
@@ -62,6 +71,11 @@ class Scene:
             if len(getattr(self, nm)) != m:
                 raise WhugenError(f"scene {nm} has {len(getattr(self, nm))} entries for {m} faces")
         self.atlas = np.ascontiguousarray(self.atlas, dtype=np.uint8)
+        if self.vertex_shade is not None:
+            self.vertex_shade = np.ascontiguousarray(self.vertex_shade, dtype=np.float32).reshape(-1)
+            if len(self.vertex_shade) != len(self.vertices):
+                raise WhugenError(f"scene vertex_shade has {len(self.vertex_shade)} entries for {len(self.vertices)} "
+                                  "vertices")
         if self.label_atlas is not None:
             self.label_atlas = np.ascontiguousarray(self.label_atlas, dtype=np.uint8)
             if self.label_atlas.shape != self.atlas.shape[:2]:
@@ -116,7 +130,7 @@ class Scene:
         meta = dict(self.meta)
         meta.update(whugen_scene=1, n_vertices=int(len(self.vertices)), n_faces=self.n_faces,
                     bounds_local_m=self.bounds.tolist())
-        _write_arrays(folder / "mesh", {nm: getattr(self, nm) for nm in ARRAYS + LABEL_ARRAYS})
+        _write_arrays(folder / "mesh", store_arrays(self))
         write_rgb_png(folder / "atlas.png", self.atlas)
         if self.label_atlas is not None:
             write_grey8_png(folder / "labels.png", self.label_atlas)
@@ -133,7 +147,7 @@ class Scene:
             sc = TiledScene(folder).load_all()
         else:
             arrays = _read_arrays(folder / "mesh", ARRAYS)
-            arrays.update(_read_arrays(folder / "mesh", LABEL_ARRAYS, optional=True))
+            arrays.update(_read_arrays(folder / "mesh", LABEL_ARRAYS + VERTEX_ARRAYS, optional=True))
             sc = cls(atlas=read_rgb_png(folder / "atlas.png"), meta=_public_meta(meta),
                      label_atlas=read_label_atlas(folder), **arrays)
         sc._cache["fingerprint"] = store_fingerprint(folder)
@@ -146,7 +160,7 @@ class Scene:
         if fp is None:
             import hashlib
             h = hashlib.sha256()
-            for nm in ARRAYS + LABEL_ARRAYS:
+            for nm in ARRAYS + LABEL_ARRAYS + tuple(n for n in VERTEX_ARRAYS if getattr(self, n) is not None):
                 a = getattr(self, nm)
                 h.update(f"{nm}{a.dtype.str}{a.shape}".encode())
                 h.update(memoryview(np.ascontiguousarray(a)).cast("B"))
@@ -219,6 +233,11 @@ def read_scene_meta(folder: Path) -> dict:
         raise WhugenError(f"{mfile}: cannot read scene metadata: {e}") from None
 
 
+def store_arrays(scene: Scene, skip=()) -> dict:
+    """The arrays of a scene a store holds (its optional per-vertex ones only where it has them)."""
+    return {nm: getattr(scene, nm) for nm in STORE_ARRAYS if nm not in skip and getattr(scene, nm) is not None}
+
+
 def _write_arrays(folder: Path, arrays: dict):
     import io
     folder.mkdir(parents=True, exist_ok=True)
@@ -273,7 +292,8 @@ def split_tiles(scene: Scene, tile_m: float, anchor_xy=None):
         part = Scene(v[used], inv.reshape(-1, 3), scene.uvs[used], scene.face_material[faces_idx],
                      scene.face_tint[faces_idx], scene.atlas, scene.materials, {},
                      face_class=scene.face_class[faces_idx], face_instance=scene.face_instance[faces_idx],
-                     label_atlas=scene.label_atlas)
+                     label_atlas=scene.label_atlas,
+                     vertex_shade=None if scene.vertex_shade is None else scene.vertex_shade[used])
         yield f"{i:03d}_{j:03d}", part
 
 
@@ -298,8 +318,7 @@ class TiledStoreWriter:
     def add(self, scene: Scene, suffix: str = ""):
         for name, part in split_tiles(scene, self.tile_m, self.anchor):
             pname = f"{name}-{suffix}" if suffix else name
-            _write_arrays(self.folder / "tiles" / pname,
-                          {nm: getattr(part, nm) for nm in ARRAYS + LABEL_ARRAYS if nm != "materials"})
+            _write_arrays(self.folder / "tiles" / pname, store_arrays(part, skip=("materials",)))
             b = part.bounds
             self.tiles.append({"name": pname, "n_faces": part.n_faces, "bounds_local_m": b.tolist()})
             self.n_faces += part.n_faces
@@ -406,7 +425,7 @@ class TiledScene:
         folder = self.folder / "tiles" / t["name"]
         own = "offset_world" in t
         arr = _read_arrays(folder, [nm for nm in ARRAYS if own or nm != "materials"])
-        arr.update(_read_arrays(folder, LABEL_ARRAYS, optional=True))
+        arr.update(_read_arrays(folder, LABEL_ARRAYS + VERTEX_ARRAYS, optional=True))
         if own:
             shift = np.asarray(t["offset_world"], np.float64) - self.origin
             arr["vertices"] = (arr["vertices"].astype(np.float64) + shift).astype(np.float32)
@@ -496,7 +515,9 @@ def _merged(parts: list[Scene], meta: dict | None, stack: bool = False):
         meta=dict(parts[0].meta if meta is None else meta),
         face_class=np.concatenate([p.face_class for p in parts]),
         face_instance=np.concatenate([p.face_instance for p in parts]),
-        label_atlas=label_atlas), place
+        label_atlas=label_atlas,
+        vertex_shade=None if all(p.vertex_shade is None for p in parts) else np.concatenate(
+            [np.ones(len(p.vertices), np.float32) if p.vertex_shade is None else p.vertex_shade for p in parts])), place
 
 
 def _stack_atlases(parts: list[Scene]):

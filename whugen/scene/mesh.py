@@ -151,9 +151,28 @@ def _names_of(geom, node_name: str | None, path: Path) -> list[str]:
     return [str(n) for n in names if n]
 
 
-def check_mesh_options(up: str, scale: float) -> None:
+#: glTF files: read by whugen's own glTF reader (whugen.scene.tiles3d), y up as the glTF spec states
+GLTF_SUFFIXES = (".glb", ".gltf")
+
+
+def up_of(path: Path, up: str | None) -> str:
+    """The up axis a mesh file is read with: ``up`` where given, else y for glTF (its spec) and z otherwise."""
+    if up in ("y", "z"):
+        return up
+    return "y" if Path(path).suffix.lower() in GLTF_SUFFIXES else "z"
+
+
+def recorded_up(files, up: str | None) -> str:
+    """``up`` as a record names it: y or z as given; unset, z for files without glTF (as before glTF was read
+    y up) and "auto" (z, glTF y) with them."""
+    if up in ("y", "z"):
+        return up
+    return "auto" if any(Path(f).suffix.lower() in GLTF_SUFFIXES for f in files) else "z"
+
+
+def check_mesh_options(up: str | None, scale: float) -> None:
     """One-line errors for an up axis other than y or z and a scale that is not a positive number."""
-    if up not in ("y", "z"):
+    if up not in ("y", "z", None, "auto"):
         raise WhugenError(f"--up must be y or z, got {up!r}")
     if not (scale > 0) or not math.isfinite(scale):
         raise WhugenError(f"--scale must be > 0, got {scale}")
@@ -179,9 +198,32 @@ def mesh_files(paths) -> list[Path]:
 MAX_COORD_M = 1e8
 
 
-def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
+def _gltf_parts(f: Path, up: str, scale: float, class_table, textures, clamped) -> list[tuple]:
+    """A glTF file's parts (:func:`whugen.scene.tiles3d.prim_parts`): its node transforms, extensions and
+    linear colours as the 3D Tiles reader reads them, y up unless ``up`` is z."""
+    from .tiles3d import Y_UP_TO_Z_UP, prim_parts, read_content
+    prims = read_content(f)                         # z up: (x, y, z) -> (x, -z, y) applied
+    out = []
+    for p in prims:
+        V = p.V if up == "y" else p.V @ Y_UP_TO_Z_UP[:3, :3]       # undone: the file's own z is up
+        V = V * scale
+        _check_coords(V, f)
+        out.append(p._replace(V=V))
+    return prim_parts(out, [f.stem], class_table, textures, clamped)
+
+
+def _check_coords(V, f):
+    if not np.isfinite(V).all():
+        raise WhugenError(f"{f}: the mesh has NaN or infinite vertices")
+    if len(V) and np.abs(V).max() > MAX_COORD_M:
+        raise WhugenError(f"{f}: vertex coordinates reach {np.abs(V).max():.3g} m, more than any coordinate "
+                          f"system holds ({MAX_COORD_M:.0e} m): a damaged mesh, or --scale in the wrong units")
+
+
+def load_meshes(paths, up: str | None = None, scale: float = 1.0, origin=None, crs: str | None = None,
                 class_table=None) -> Scene:
-    """One Scene from mesh files (a folder stands for the mesh files in it). ``class_table``
+    """One Scene from mesh files (a folder stands for the mesh files in it). ``up``: the files' up axis (y or
+    z; None: z, and y for glTF as its spec states). ``class_table``
     (:func:`whugen.scene.labels.load_class_table`) gives each face the class of its material (or geometry, or
     file) name; without one, every face is ``unknown``."""
     from .labels import class_of_names
@@ -191,20 +233,19 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
     textures = []
     clamped = set()     # textures sampled without wrapping (baked vertex colours)
     for f in files:
+        if f.suffix.lower() in GLTF_SUFFIXES:
+            parts += _gltf_parts(f, up_of(f, up), scale, class_table, textures, clamped)
+            continue
         geoms = _geometries(f)
         if not geoms:
             raise WhugenError(f"{f}: the mesh is empty (no triangles)")
         for geom, T, node in geoms:
             V = np.asarray(geom.vertices, np.float64)
             V = V @ T[:3, :3].T + T[:3, 3]
-            if up == "y":
+            if up_of(f, up) == "y":
                 V = np.column_stack([V[:, 0], -V[:, 2], V[:, 1]])
             V = V * scale
-            if not np.isfinite(V).all():
-                raise WhugenError(f"{f}: the mesh has NaN or infinite vertices")
-            if len(V) and np.abs(V).max() > MAX_COORD_M:
-                raise WhugenError(f"{f}: vertex coordinates reach {np.abs(V).max():.3g} m, more than any coordinate "
-                                  f"system holds ({MAX_COORD_M:.0e} m): a damaged mesh, or --scale in the wrong units")
+            _check_coords(V, f)
             F = np.asarray(geom.faces, np.int64)
             img, uv, fcol, vcol = _texture_of(geom, f)
             cls = class_of_names(class_table, _names_of(geom, node, f))
@@ -224,7 +265,8 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
             elif fcol is not None:
                 tint = np.clip(np.round(fcol * (128.0 / 255.0)), 0, 255).astype(np.uint8)
             parts.append((V, F, uv, tex, tint, cls))
-    meta = {"generator": "whugen.scene.mesh", "sources": [str(f) for f in files], "crs": crs, "up": up,
+    meta = {"generator": "whugen.scene.mesh", "sources": [str(f) for f in files], "crs": crs,
+            "up": recorded_up(files, up),
             "scale": scale}
     if class_table:
         meta["class_table"] = [[pat, cid] for pat, cid in class_table]
@@ -233,9 +275,10 @@ def load_meshes(paths, up: str = "z", scale: float = 1.0, origin=None, crs: str 
 
 def assemble_scene(parts, textures, clamped, origin, meta) -> Scene:
     """One Scene of parts [(V float64 world (n, 3), F (m, 3), uv (n, 2), v down, or None, texture index or -1,
-    face tint (m, 3) uint8 (128 = 1.0), face class)] and their textures (RGB uint8; ``clamped``: the indices
-    of those sampled without wrapping), vertices less ``origin`` (None: the parts' rounded centre, at their
-    lowest point's metre), packed into one atlas with a white (tinted) and a grey material."""
+    face tint (m, 3) uint8 (128 = 1.0), face class[, vertex shade (n,) or None])] and their textures (RGB
+    uint8; ``clamped``: the indices of those sampled without wrapping), vertices less ``origin`` (None: the
+    parts' rounded centre, at their lowest point's metre), packed into one atlas with a white (tinted) and a
+    grey material."""
     allV = np.concatenate([p[0] for p in parts])
     if origin is None:
         lo, hi = allV.min(0), allV.max(0)
@@ -249,10 +292,14 @@ def assemble_scene(parts, textures, clamped, origin, meta) -> Scene:
     materials = np.array([[x, y, w, h, 0, 0 if k in clamped else 1] for k, (x, y, w, h) in enumerate(rects)],
                          np.int32)
     n_tex = len(textures)
-    V_out, F_out, UV_out, M_out, T_out = [], [], [], [], []
+    V_out, F_out, UV_out, M_out, T_out, S_out = [], [], [], [], [], []
     nv = 0
     C_out = []
-    for V, F, uv, tex, tint, cls in parts:
+    shaded = any(len(p) > 6 and p[6] is not None for p in parts)
+    for part in parts:
+        V, F, uv, tex, tint, cls = part[:6]
+        if shaded:
+            S_out.append(part[6] if len(part) > 6 and part[6] is not None else np.ones(len(V), np.float32))
         C_out.append(np.full(len(F), cls, np.uint8))
         V_out.append(V - origin)
         F_out.append(F + nv)
@@ -269,4 +316,4 @@ def assemble_scene(parts, textures, clamped, origin, meta) -> Scene:
     meta = {**meta, "origin": origin.tolist()}
     return Scene(np.concatenate(V_out).astype(np.float32), np.concatenate(F_out), np.concatenate(UV_out),
                  np.concatenate(M_out), np.concatenate(T_out), atlas, materials, meta,
-                 face_class=np.concatenate(C_out))
+                 face_class=np.concatenate(C_out), vertex_shade=np.concatenate(S_out) if shaded else None)

@@ -172,7 +172,8 @@ def _piece(scene, faces_idx, face_chart, local, charts, su, sv, img, lab, mats) 
     v2 = np.where(whole, v, (v * mh - ch[:, 2]) / ch[:, 4])
     return Scene(scene.vertices[vid], inv.reshape(-1, 3), np.column_stack([u2, v2]), local[face_chart],
                  scene.face_tint[faces_idx], img, mats, {}, face_class=scene.face_class[faces_idx],
-                 face_instance=scene.face_instance[faces_idx], label_atlas=lab)
+                 face_instance=scene.face_instance[faces_idx], label_atlas=lab,
+                 vertex_shade=None if scene.vertex_shade is None else scene.vertex_shade[vid])
 
 
 def split_to_cells(scene: Scene, offset_world, tile_m: float, max_px: int = MAX_ATLAS_PX):

@@ -949,29 +949,42 @@ VCOL_BAKE_K = 7
 VCOL_BAKE_MARGIN = 2
 
 
-def scene_of(prims: list[Prim], origin, meta: dict, names=(), class_table=None):
-    """The primitives (vertices in the scene's CRS metres) as one Scene about ``origin``, their colours in the
-    sRGB values whugen's textures hold (glTF's factors and vertex colours are linear light):
+def prim_parts(prims: list[Prim], names=(), class_table=None, textures=None, clamped=None) -> list[tuple]:
+    """The primitives as parts for :func:`whugen.scene.mesh.assemble_scene` (textures appended to
+    ``textures``, the baked ones' indices to ``clamped``), their colours in the sRGB values whugen's textures
+    hold (glTF's factors and vertex colours are linear light):
 
     * a texture times its base colour factor, multiplied in light and encoded again;
-    * vertex colours (times the factor) encoded and baked (:func:`whugen.scene.mesh.bake_vertex_colours`);
-      over a texture, each face's mean vertex colour as its tint (exact where a face's colour is constant);
+    * vertex colours over a texture: each vertex's colour encoded (as a multiplier: values above 1
+      brighten, on the sRGB curve carried on past 1), split into a brightness per vertex (the encoded
+      colour's largest channel: ``vertex_shade``) and a hue per face (the mean of its vertices' colours over
+      their brightness: the tint). Exact where a face's vertex colours differ only in brightness (whugen's
+      own exports), the face's mean hue otherwise; a face's vertices get vertices of their own;
+    * vertex colours alone (times the factor) blended in light and baked
+      (:func:`whugen.scene.mesh.bake_vertex_colours`);
     * a factor alone as the tint of a white material.
 
     ``names``: further names (the content file's) a class table may match after a primitive's material."""
     from ..radiometry import scale_srgb8, srgb8_from_linear, srgb_from_linear
     from .labels import class_of_names
-    from .mesh import assemble_scene, bake_faces, bake_vertex_colours
-    parts, textures, clamped = [], [], set()
+    from .mesh import bake_faces, bake_vertex_colours
+    textures = [] if textures is None else textures
+    clamped = set() if clamped is None else clamped
+    parts = []
     for p in prims:
         cls = class_of_names(class_table, [n for n in (p.material, *names) if n])
         nf = len(p.F)
         if p.img is not None:
             textures.append(p.img if np.all(p.rgb == 1.0) else scale_srgb8(p.img, p.rgb))
-            tint = np.full((nf, 3), 128, np.uint8)
-            if p.vcol is not None:
-                tint = np.clip(np.round(srgb_from_linear(p.vcol[p.F].mean(axis=1)) * 128), 0, 255).astype(np.uint8)
-            parts.append((p.V, p.F, p.uv, len(textures) - 1, tint, cls))
+            if p.vcol is None:
+                parts.append((p.V, p.F, p.uv, len(textures) - 1, np.full((nf, 3), 128, np.uint8), cls))
+                continue
+            m = srgb_from_linear(p.vcol[p.F].reshape(-1, 3), extended=True)     # (3 nf, 3) encoded multipliers
+            shade = np.maximum(m.max(axis=1), 1e-6)
+            hue = (m / shade[:, None]).reshape(nf, 3, 3).mean(axis=1)
+            tint = np.clip(np.round(hue * 128), 0, 255).astype(np.uint8)
+            parts.append((p.V[p.F].reshape(-1, 3), np.arange(3 * nf).reshape(nf, 3), p.uv[p.F].reshape(-1, 2),
+                          len(textures) - 1, tint, cls, shade.astype(np.float32)))
         elif p.vcol is not None:        # blended in light, encoded at 8 x 8 texels a face
             vc = p.vcol * p.rgb
             step = bake_faces(VCOL_BAKE_K, VCOL_BAKE_MARGIN)
@@ -984,4 +997,13 @@ def scene_of(prims: list[Prim], origin, meta: dict, names=(), class_table=None):
         else:
             tint = np.clip(np.round(srgb_from_linear(p.rgb) * 128), 0, 255).astype(np.uint8)
             parts.append((p.V, p.F, None, -1, np.tile(tint, (nf, 1)), cls))
+    return parts
+
+
+def scene_of(prims: list[Prim], origin, meta: dict, names=(), class_table=None):
+    """The primitives (vertices in the scene's CRS metres) as one Scene about ``origin``
+    (:func:`prim_parts`)."""
+    from .mesh import assemble_scene
+    textures, clamped = [], set()
+    parts = prim_parts(prims, names, class_table, textures, clamped)
     return assemble_scene(parts, textures, clamped, origin, meta)

@@ -178,7 +178,7 @@ Z_QUANTILES = 101
 def _import_tile(ctx, tile) -> dict:
     """Read one source tile and write its store pieces; returns (and writes) its record."""
     from ..formats.images import write_grey8_png, write_rgb_png
-    from ..scene.core import ARRAYS, LABEL_ARRAYS, _write_arrays
+    from ..scene.core import _write_arrays, store_arrays
     from ..scene.pieces import split_to_cells
     out = Path(ctx["out"])
     sc, offset = _read_tile(ctx, tile)
@@ -186,7 +186,7 @@ def _import_tile(ctx, tile) -> dict:
     for cell, part in split_to_cells(sc, offset, ctx["tile_m"]):
         name = f"{cell}-{tile['key']}"
         folder = out / "tiles" / name
-        _write_arrays(folder, {nm: getattr(part, nm) for nm in ARRAYS + LABEL_ARRAYS})
+        _write_arrays(folder, store_arrays(part))
         write_rgb_png(folder / "atlas.png", part.atlas)
         if part.label_atlas is not None:
             write_grey8_png(folder / "labels.png", part.label_atlas)
@@ -245,7 +245,7 @@ def _region_of(ctx, region, region_lonlat, plan, origin, margin_m):
 
 
 # ---------------------------------------------------------------------------------------------- the step
-def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None, crs: str | None = None,
+def import_scene(sources, out, *, up: str | None = None, scale: float = 1.0, origin=None, crs: str | None = None,
                  ortho=None, lod: int | None = None, tile_m: float | None = None, class_table=None,
                  executor: ExecutorConfig | None = None, overwrite: bool = False, progress=None,
                  max_error: float | None = None, region=None, region_lonlat=None, plan=None,
@@ -300,6 +300,11 @@ def import_scene(sources, out, *, up: str = "z", scale: float = 1.0, origin=None
                               "(their faces are 'unknown')")
         from ..scene.labels import load_class_table
         table = load_class_table(class_table)
+    if kind == "mesh":
+        from ..scene.mesh import mesh_files, recorded_up
+        up = recorded_up(mesh_files(sources), up)
+    else:
+        up = up or "z"
     ctx = {"kind": kind, "sources": [str(s.resolve()) for s in sources], "up": up, "scale": float(scale),
            "lod": lod, "tile_m": tile, "class_table": table, "ortho": str(Path(ortho).resolve()) if ortho else None,
            "ortho_scale": None, "srs_origin": [0.0, 0.0, 0.0]}
