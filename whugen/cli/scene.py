@@ -110,6 +110,27 @@ def scene_import(sources, output, up, scale, origin, crs, ortho, lod, max_error,
         f"origin {res['origin']}, bounds {res['bounds_xy']}")
 
 
+@scene.command("export")
+@click.argument("scene_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
+              help="The mesh to write: .glb (textured, vertex colours, classes), .obj (+ .mtl and PNGs) or .ply.")
+@click.option("--frame", type=click.Choice(["local", "crs"]), default="local", show_default=True,
+              help="local: the scene's metres, the origin and CRS recorded; crs: the CRS's coordinates.")
+@click.option("--area", callback=_parse_area, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+              help="Only the faces whose centroids lie in this box (local metres).")
+@click.option("--level", type=WholeRange(0, 12), default=0, show_default=True,
+              help="Textures halved this many times (for stores too big to write whole).")
+@overwrite_opt
+@quiet_opt
+def scene_export(scene_dir, output, frame, area, level, overwrite, quiet):
+    """Export a scene (the built-in town or an imported store) as a textured mesh for other tools."""
+    from ..scene.export import export_scene
+    res = export_scene(scene_dir, output, frame=frame, area_xy=area, level=level, overwrite=overwrite)
+    say(f"wrote {res['out']}: {res['faces']:,} faces, {res['vertices']:,} vertices, {res['materials']} materials, "
+        f"{res['bytes'] / 2**20:.1f} MiB in {len(res['files'])} files; {res['frame']} frame, origin {res['origin']} "
+        f"({res['crs']})")
+
+
 @scene.command("info")
 @click.argument("scene_dir", type=click.Path(exists=True, file_okay=False))
 def scene_info(scene_dir):

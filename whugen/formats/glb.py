@@ -75,3 +75,18 @@ def check_glb_file(path) -> None:
     except OSError as e:
         raise WhugenError(f"{path}: cannot read: {e.strerror or e}") from None
     read_glb(data, path)
+
+
+def _pad4(b: bytes, fill: bytes) -> bytes:
+    return b + fill * ((4 - len(b) % 4) % 4)
+
+
+def write_glb_bytes(doc: dict, binary: bytes) -> bytes:
+    """A GLB of a glTF document and its BIN chunk (buffer 0, its byteLength set to the chunk's unpadded length):
+    the JSON padded with spaces and the chunk with zeros to 4 bytes, as the container's spec asks."""
+    doc = dict(doc)
+    doc["buffers"] = [{"byteLength": len(binary)}] + list(doc.get("buffers", [])[1:])
+    js = _pad4(json.dumps(doc, separators=(",", ":")).encode("utf-8"), b" ")
+    bn = _pad4(bytes(binary), b"\x00")
+    body = struct.pack("<I4s", len(js), b"JSON") + js + struct.pack("<I4s", len(bn), b"BIN\x00") + bn
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body

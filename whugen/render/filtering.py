@@ -194,7 +194,7 @@ def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarra
         chart[y0:y0 + h, 0:w] = cid
         img = np.ascontiguousarray(src)
         cnt = np.ones((h, w))
-        wrap = bool(materials[k, 5])
+        wrap = materials[k, 5] == 1          # (2: clamped, one chart: a piece of a repeating texture)
         for idx in range(1, n):
             rx, ry, rw, rh = rect[k, idx]
             q = np.empty((rh, rw, 3), np.uint8)

@@ -79,7 +79,7 @@ def face_params(face, vertex_gain, faces, uvs, face_material, face_tint, materia
     m = face_material[face]
     return (uvs[i0, 0], uvs[i1, 0], uvs[i2, 0], uvs[i0, 1], uvs[i1, 1], uvs[i2, 1],
             vertex_gain[i0], vertex_gain[i1], vertex_gain[i2],
-            materials[m, 0], materials[m, 1], materials[m, 2], materials[m, 3], materials[m, 5] != 0,
+            materials[m, 0], materials[m, 1], materials[m, 2], materials[m, 3], materials[m, 5] == 1,
             face_tint[face, 0], face_tint[face, 1], face_tint[face, 2])
 
 
@@ -89,7 +89,7 @@ def face_params_tab(face, ftab, itab):
     instead of gathers from six arrays, for a renderer that changes face every few pixels."""
     return (ftab[face, 0], ftab[face, 1], ftab[face, 2], ftab[face, 3], ftab[face, 4], ftab[face, 5],
             ftab[face, 6], ftab[face, 7], ftab[face, 8],
-            itab[face, 0], itab[face, 1], itab[face, 2], itab[face, 3], itab[face, 4] != 0,
+            itab[face, 0], itab[face, 1], itab[face, 2], itab[face, 3], itab[face, 4] == 1,
             ftab[face, 9], ftab[face, 10], ftab[face, 11])
 
 

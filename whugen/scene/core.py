@@ -7,7 +7,8 @@ in the CRS), so every coordinate is small enough for float32. Texturing is a mat
   long with a 12 m material has u running from 0 to 3.33.
 * ``materials[k] = (x, y, w, h, noise_pct, wrap)``: the material's rectangle in ``atlas`` (pixels), the
   amplitude (percent) of the world-space brightness noise that breaks up repeats (0 for real textures),
-  and 1 to repeat the texture or 0 to clamp it at its border. uv = (0, 0) is the rectangle's top-left
+  and 1 to repeat the texture or 0 to clamp it at its border (2: clamped, and one continuous chart: a
+  store piece's cut of a repeating texture, which the area filter does not split by its faces). uv = (0, 0) is the rectangle's top-left
   corner, u to the right and v downwards, as in the image.
 * ``face_tint`` multiplies the texture per face (value / 128, so 128 = unchanged).
 * ``vertex_shade`` (optional, float32 per vertex, None = 1 everywhere) multiplies it per vertex,
@@ -448,6 +449,15 @@ class TiledScene:
             if b[1][0] >= x0 and b[0][0] <= x1 and b[1][1] >= y0 and b[0][1] <= y1:
                 out.append(t)
         return out
+
+    def for_area(self, area_xy) -> Scene:
+        """The merged Scene of the tiles whose bounds meet ``area_xy`` (xmin, ymin, xmax, ymax, local metres)."""
+        x0, y0, x1, y1 = area_xy
+        picked = [t for t in self.tiles if t["bounds_local_m"][1][0] >= x0 and t["bounds_local_m"][0][0] <= x1
+                  and t["bounds_local_m"][1][1] >= y0 and t["bounds_local_m"][0][1] <= y1]
+        if not picked:
+            return empty_scene(self.atlas, self.materials, dict(self.meta), self.label_atlas)
+        return merge_scenes([self._tile(t) for t in picked], dict(self.meta))
 
     def for_camera(self, camera, margin_m: float = 1.0) -> Scene:
         """The merged Scene of the tiles the camera can see. In a store whose pieces have atlases of their

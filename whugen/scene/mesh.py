@@ -130,6 +130,21 @@ def bake_vertex_colours(V: np.ndarray, F: np.ndarray, vcol: np.ndarray, k: int =
     return img, V[F].reshape(-1, 3), np.arange(3 * nf).reshape(nf, 3), uv.reshape(-1, 2)
 
 
+def split_multipliers(V, F, uv, m):
+    """Faces whose vertices carry colour multipliers ``m`` (n, 3: sRGB values, 1 = none) over a texture, as
+    the Scene holds them: (V', F', uv', tint per face (uint8, 128 = 1), vertex_shade (float32)) with each face's
+    vertices its own: a vertex's brightness (its multiplier's largest channel) as its shade, the face's mean
+    hue (multiplier over brightness) as its tint. Exact where a face's multipliers differ only in brightness
+    (whugen's exports: a face tint times a brightness per vertex)."""
+    nf = len(F)
+    mc = np.asarray(m, np.float64)[F].reshape(-1, 3)
+    shade = np.maximum(mc.max(axis=1), 1e-6)
+    hue = (mc / shade[:, None]).reshape(nf, 3, 3).mean(axis=1)
+    tint = np.clip(np.round(hue * 128), 0, 255).astype(np.uint8)
+    return (V[F].reshape(-1, 3), np.arange(3 * nf).reshape(nf, 3), uv[F].reshape(-1, 2), tint,
+            shade.astype(np.float32))
+
+
 def _pack(images: list[np.ndarray]):
     """Shelf-pack images (:func:`whugen.scene.atlas.pack_images`) into one atlas: (atlas, [(x, y, w, h)])."""
     import cv2
@@ -201,12 +216,16 @@ MAX_COORD_M = 1e8
 def _gltf_parts(f: Path, up: str, scale: float, class_table, textures, clamped) -> list[tuple]:
     """A glTF file's parts (:func:`whugen.scene.tiles3d.prim_parts`): its node transforms, extensions and
     linear colours as the 3D Tiles reader reads them, y up unless ``up`` is z."""
+    from .export import export_info
     from .tiles3d import Y_UP_TO_Z_UP, prim_parts, read_content
     prims = read_content(f)                         # z up: (x, y, z) -> (x, -z, y) applied
+    info = export_info(f)
+    # a whugen export in its local frame: the origin it records makes its vertices CRS coordinates again
+    shift = np.asarray(info["origin"], np.float64) if info and info.get("frame") == "local" else 0.0
     out = []
     for p in prims:
         V = p.V if up == "y" else p.V @ Y_UP_TO_Z_UP[:3, :3]       # undone: the file's own z is up
-        V = V * scale
+        V = V * scale + shift
         _check_coords(V, f)
         out.append(p._replace(V=V))
     return prim_parts(out, [f.stem], class_table, textures, clamped)
@@ -239,12 +258,15 @@ def load_meshes(paths, up: str | None = None, scale: float = 1.0, origin=None, c
         geoms = _geometries(f)
         if not geoms:
             raise WhugenError(f"{f}: the mesh is empty (no triangles)")
+        from .export import export_info
+        info = export_info(f)       # a whugen export in its local frame: its origin makes CRS coordinates
+        shift = np.asarray(info["origin"], np.float64) if info and info.get("frame") == "local" else 0.0
         for geom, T, node in geoms:
             V = np.asarray(geom.vertices, np.float64)
             V = V @ T[:3, :3].T + T[:3, 3]
             if up_of(f, up) == "y":
                 V = np.column_stack([V[:, 0], -V[:, 2], V[:, 1]])
-            V = V * scale
+            V = V * scale + shift
             _check_coords(V, f)
             F = np.asarray(geom.faces, np.int64)
             img, uv, fcol, vcol = _texture_of(geom, f)
@@ -262,6 +284,11 @@ def load_meshes(paths, up: str | None = None, scale: float = 1.0, origin=None, c
                 textures.append(img)
                 tex = len(textures) - 1
                 uv = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
+                col = geom.vertex_attributes.get("color") if info else None
+                if col is not None and len(col) == len(V):      # a whugen OBJ's tint x brightness per vertex
+                    V2, F2, uv2, tint2, shade = split_multipliers(V, F, uv, np.asarray(col, np.float64)[:, :3])
+                    parts.append((V2, F2, uv2, tex, tint2, cls, shade))
+                    continue
             elif fcol is not None:
                 tint = np.clip(np.round(fcol * (128.0 / 255.0)), 0, 255).astype(np.uint8)
             parts.append((V, F, uv, tex, tint, cls))
@@ -300,7 +327,7 @@ def assemble_scene(parts, textures, clamped, origin, meta) -> Scene:
         V, F, uv, tex, tint, cls = part[:6]
         if shaded:
             S_out.append(part[6] if len(part) > 6 and part[6] is not None else np.ones(len(V), np.float32))
-        C_out.append(np.full(len(F), cls, np.uint8))
+        C_out.append(np.broadcast_to(np.asarray(cls, np.uint8), (len(F),)).copy())   # a class, or one a face
         V_out.append(V - origin)
         F_out.append(F + nv)
         UV_out.append(uv if uv is not None else np.zeros((len(V), 2)))

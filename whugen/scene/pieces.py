@@ -43,7 +43,7 @@ def _face_rects(scene: Scene, fidx: np.ndarray):
     mats = scene.materials[scene.face_material[fidx]]
     w = mats[:, 2].astype(np.float64)
     h = mats[:, 3].astype(np.float64)
-    wrap = mats[:, 5] != 0
+    wrap = mats[:, 5] == 1
     uv = scene.uvs[scene.faces[fidx]].astype(np.float64)          # (k, 3, 2)
     umin, umax = uv[:, :, 0].min(1), uv[:, :, 0].max(1)
     vmin, vmax = uv[:, :, 1].min(1), uv[:, :, 1].max(1)
@@ -97,6 +97,23 @@ def _charts(x0, x1, y0, y1, w: int, h: int, pad: int):
     return comp, cx0, cx1, cy0, cy1
 
 
+#: the wrap flag of a chart cut from a repeating texture: sampled clamped, and a single chart for the area
+#: filter (its pyramid mixes all its texels, as the repeating texture's did), not split by its faces
+ONE_CHART = 2
+#: charts start and end on multiples of this many texels of their texture (where it allows), so that the
+#: first log2(CHART_ALIGN) levels of a chart's pyramid average the same texel blocks as the source's: a store
+#: renders with the area filter as its source does
+CHART_ALIGN = 16
+
+
+def _aligned(c0, c1, n: int, wrap: bool):
+    """Chart bounds [c0, c1] (inclusive texels) widened to whole CHART_ALIGN blocks, within the texture
+    (a repeating one: within one block past either border, wrapped round)."""
+    a = CHART_ALIGN
+    lo, hi = (-a, n - 1 + a) if wrap else (0, n - 1)
+    return np.maximum(c0 // a * a, lo), np.minimum((c1 // a + 1) * a - 1, hi)
+
+
 def cut_pieces(scene: Scene, fidx: np.ndarray, max_px: int = MAX_ATLAS_PX) -> list[Scene]:
     """The faces ``fidx`` of ``scene`` as one or more Scenes with atlases of only the texels they use."""
     fidx = np.asarray(fidx, np.int64)
@@ -111,6 +128,8 @@ def cut_pieces(scene: Scene, fidx: np.ndarray, max_px: int = MAX_ATLAS_PX) -> li
         if len(sel):
             comp, cx0, cx1, cy0, cy1 = _charts(x0[sel], x1[sel], y0[sel], y1[sel], mw, mh,
                                                WRAP_PAD if mwrap else 0)
+            cx0, cx1 = _aligned(cx0, cx1, mw, mwrap)
+            cy0, cy1 = _aligned(cy0, cy1, mh, mwrap)
             chart[sel] = len(charts) + comp
             charts += [(m, int(a), int(b), int(c) - int(a) + 1, int(d) - int(b) + 1, 0)
                        for a, c, b, d in zip(cx0, cx1, cy0, cy1)]
@@ -145,7 +164,9 @@ def cut_pieces(scene: Scene, fidx: np.ndarray, max_px: int = MAX_ATLAS_PX) -> li
             img[py:py + h, px:px + w] = scene.atlas[ri, ci]
             if lab is not None:
                 lab[py:py + h, px:px + w] = scene.label_atlas[ri, ci]
-            rows.append([px, py, w, h, int(scene.materials[m, 4]), wrap])
+            # a chart of a repeating texture is sampled clamped, but is one continuous image: one chart
+            rows.append([px, py, w, h, int(scene.materials[m, 4]),
+                         ONE_CHART if (not wrap and scene.materials[m, 5] == 1) else wrap])
             local[cid] = k
         fsel = np.flatnonzero(np.isin(chart, cids))
         out.append(_piece(scene, fidx[fsel], chart[fsel], local, charts, su[fsel], sv[fsel], img, lab,

@@ -599,6 +599,7 @@ class Prim(NamedTuple):
     rgb: np.ndarray
     vcol: np.ndarray | None
     material: str = ""
+    vclass: np.ndarray | None = None        # a whugen export's _CLASS per vertex (uint8), or None
 
 
 #: extensions whugen reads (or may pass over: metadata that changes no surface); a content that requires
@@ -867,7 +868,12 @@ class _Gltf:
         img = self.image(int(tex["index"])) if tex else None
         if img is not None and uv is not None and tt is not None:
             uv = _texture_transform(uv, tt, self.where)
-        return Prim(V, F, uv if img is not None else None, img, rgb, vcol, str(mat.get("name") or ""))
+        vclass = None
+        if "_CLASS" in attrs and draco is None:     # whugen's exports: each face's class on its vertices
+            vclass = np.clip(np.round(self.accessor(attrs["_CLASS"])[:, 0]), 0, 255).astype(np.uint8)
+            if len(vclass) != len(V):
+                vclass = None
+        return Prim(V, F, uv if img is not None else None, img, rgb, vcol, str(mat.get("name") or ""), vclass)
 
 
 def read_gltf_doc(path) -> tuple[bytes, dict, bytes | None, np.ndarray | None]:
@@ -967,24 +973,22 @@ def prim_parts(prims: list[Prim], names=(), class_table=None, textures=None, cla
     ``names``: further names (the content file's) a class table may match after a primitive's material."""
     from ..radiometry import scale_srgb8, srgb8_from_linear, srgb_from_linear
     from .labels import class_of_names
-    from .mesh import bake_faces, bake_vertex_colours
+    from .mesh import bake_faces, bake_vertex_colours, split_multipliers
     textures = [] if textures is None else textures
     clamped = set() if clamped is None else clamped
     parts = []
     for p in prims:
         cls = class_of_names(class_table, [n for n in (p.material, *names) if n])
+        if p.vclass is not None and class_table is None:
+            cls = p.vclass[p.F[:, 0]]               # a class a face
         nf = len(p.F)
         if p.img is not None:
             textures.append(p.img if np.all(p.rgb == 1.0) else scale_srgb8(p.img, p.rgb))
             if p.vcol is None:
                 parts.append((p.V, p.F, p.uv, len(textures) - 1, np.full((nf, 3), 128, np.uint8), cls))
                 continue
-            m = srgb_from_linear(p.vcol[p.F].reshape(-1, 3), extended=True)     # (3 nf, 3) encoded multipliers
-            shade = np.maximum(m.max(axis=1), 1e-6)
-            hue = (m / shade[:, None]).reshape(nf, 3, 3).mean(axis=1)
-            tint = np.clip(np.round(hue * 128), 0, 255).astype(np.uint8)
-            parts.append((p.V[p.F].reshape(-1, 3), np.arange(3 * nf).reshape(nf, 3), p.uv[p.F].reshape(-1, 2),
-                          len(textures) - 1, tint, cls, shade.astype(np.float32)))
+            V2, F2, uv2, tint, shade = split_multipliers(p.V, p.F, p.uv, srgb_from_linear(p.vcol, extended=True))
+            parts.append((V2, F2, uv2, len(textures) - 1, tint, cls, shade))
         elif p.vcol is not None:        # blended in light, encoded at 8 x 8 texels a face
             vc = p.vcol * p.rgb
             step = bake_faces(VCOL_BAKE_K, VCOL_BAKE_MARGIN)
@@ -993,7 +997,8 @@ def prim_parts(prims: list[Prim], names=(), class_table=None, textures=None, cla
                                                         VCOL_BAKE_MARGIN)
                 textures.append(bimg)
                 clamped.add(len(textures) - 1)
-                parts.append((bV, bF, buv, len(textures) - 1, np.full((len(bF), 3), 128, np.uint8), cls))
+                parts.append((bV, bF, buv, len(textures) - 1, np.full((len(bF), 3), 128, np.uint8),
+                              cls if np.ndim(cls) == 0 else cls[k:k + step]))
         else:
             tint = np.clip(np.round(srgb_from_linear(p.rgb) * 128), 0, 255).astype(np.uint8)
             parts.append((p.V, p.F, None, -1, np.tile(tint, (nf, 1)), cls))

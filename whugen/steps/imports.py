@@ -302,7 +302,14 @@ def import_scene(sources, out, *, up: str | None = None, scale: float = 1.0, ori
         table = load_class_table(class_table)
     if kind == "mesh":
         from ..scene.mesh import mesh_files, recorded_up
-        up = recorded_up(mesh_files(sources), up)
+        files = mesh_files(sources)
+        up = recorded_up(files, up)
+        if len(files) == 1:
+            from ..scene.export import export_info
+            info = export_info(files[0])            # a whugen export: its origin and CRS unless given
+            if info is not None:
+                origin = origin if origin is not None else [float(v) for v in info["origin"]]
+                crs = crs if crs is not None else info.get("crs")
     else:
         up = up or "z"
     ctx = {"kind": kind, "sources": [str(s.resolve()) for s in sources], "up": up, "scale": float(scale),
