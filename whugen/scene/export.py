@@ -13,7 +13,7 @@ evaluation wants.
   where it brightens; whugen reads it back exactly, viewers clip it or show the texture alone), PLY
   per-vertex ``red green blue`` (the texture's mean colour times the multiplier: PLY holds one texture at most).
 * **The labels**: glTF a ``_CLASS`` vertex attribute (unsigned byte; each face's vertices its own where
-  classes meet), OBJ a group per material and class (``g m3_c5``), PLY face properties ``class`` and
+  classes meet), OBJ a group and a material per texture and class (``g m3_c5``, ``usemtl m3_c5``), PLY face properties ``class`` and
   ``instance``. Texel labels (a label atlas) are not exported.
 * **Only part**: ``area_xy`` (local metres: the faces whose centroids lie in it, loading only the store
   pieces that meet it) and ``level`` (textures halved that many times).
@@ -225,13 +225,13 @@ def _obj(sc, groups, level, info, out: Path) -> list[Path]:
         name = f"m{g.material}"
         tex = f"{out.stem}_{name}.png"
         files.append(atomic_write_bytes(out.with_name(tex), _png(_texture(sc, g.material, level))))
-        mtl.append(f"newmtl {name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {tex}\n")
         W = g.V + shift
         np.savetxt(body, np.column_stack([W, g.mult]), fmt=["v " + fmt, fmt, fmt, "%.5f", "%.5f", "%.5f"])
         np.savetxt(body, np.column_stack([g.uv[:, 0], 1.0 - g.uv[:, 1]]), fmt=["vt %.7f", "%.7f"])
         for c in np.unique(g.cls):
             sel = g.F[g.cls[g.F[:, 0]] == c].astype(np.int64) + 1 + nv
-            body.write(f"g {name}_c{int(c)}\nusemtl {name}\n")
+            mtl.append(f"newmtl {name}_c{int(c)}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {tex}\n")
+            body.write(f"g {name}_c{int(c)}\nusemtl {name}_c{int(c)}\n")
             np.savetxt(body, np.column_stack([sel[:, 0], sel[:, 0], sel[:, 1], sel[:, 1], sel[:, 2], sel[:, 2]]),
                        fmt="f %d/%d %d/%d %d/%d")
         nv += len(g.V)

@@ -271,6 +271,10 @@ def load_meshes(paths, up: str | None = None, scale: float = 1.0, origin=None, c
             F = np.asarray(geom.faces, np.int64)
             img, uv, fcol, vcol = _texture_of(geom, f)
             cls = class_of_names(class_table, _names_of(geom, node, f))
+            if info and class_table is None:        # a whugen OBJ: the class in its material's name (m3_c5)
+                import re
+                hit = re.search(r"_c(\d+)$", str(getattr(getattr(geom.visual, "material", None), "name", "") or ""))
+                cls = int(hit.group(1)) if hit and int(hit.group(1)) < 256 else cls
             if vcol is not None:        # baked, a texture per BAKE_FACES faces
                 for k in range(0, len(F), BAKE_FACES):
                     bimg, bV, bF, buv = bake_vertex_colours(V, F[k:k + BAKE_FACES], vcol)
