@@ -16,7 +16,7 @@ from whugen import WhugenError
 from whugen.camera import Camera
 from whugen.render import render_frame
 from whugen.scene.core import open_scene
-from whugen.scene.export import export_scene
+from whugen.steps.scene_export import export_scene
 from whugen.steps.imports import import_scene
 
 

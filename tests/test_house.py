@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1] / "whugen"
 #: the floors, from the ground up: a module may import its own package and the floors below its own
 FLOORS = [
     {"whugen"},                                     # whugen/__init__.py: the error every module raises
-    {"camera", "depthgeom", "buffers", "settings"},
+    {"camera", "depthgeom", "buffers", "settings", "radiometry"},
     {"lens", "rig", "rectify"},
     {"formats"},
     {"disk"},

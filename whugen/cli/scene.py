@@ -124,7 +124,7 @@ def scene_import(sources, output, up, scale, origin, crs, ortho, lod, max_error,
 @quiet_opt
 def scene_export(scene_dir, output, frame, area, level, overwrite, quiet):
     """Export a scene (the built-in town or an imported store) as a textured mesh for other tools."""
-    from ..scene.export import export_scene
+    from ..steps.scene_export import export_scene
     res = export_scene(scene_dir, output, frame=frame, area_xy=area, level=level, overwrite=overwrite)
     say(f"wrote {res['out']}: {res['faces']:,} faces, {res['vertices']:,} vertices, {res['materials']} materials, "
         f"{res['bytes'] / 2**20:.1f} MiB in {len(res['files'])} files; {res['frame']} frame, origin {res['origin']} "

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import struct
+from pathlib import Path
 
 from .. import WhugenError
 
@@ -90,3 +91,29 @@ def write_glb_bytes(doc: dict, binary: bytes) -> bytes:
     bn = _pad4(bytes(binary), b"\x00")
     body = struct.pack("<I4s", len(js), b"JSON") + js + struct.pack("<I4s", len(bn), b"BIN\x00") + bn
     return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+def gltf_json_head(path: Path):
+    """The glTF JSON of a content file, read from its head only (the b3dm header, the GLB header and JSON
+    chunk), or None for what is not glTF (point clouds and the like, named when they are read)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(28)
+            base = 0
+            if head[:4] == b"b3dm" and len(head) == 28:
+                _m, _v, _n, ftj, ftb, btj, btb = struct.unpack_from("<4s6I", head)
+                base = 28 + ftj + ftb + btj + btb
+                f.seek(base)
+                head = f.read(20)
+            if head[:4] == b"glTF" and len(head) >= 20:
+                n, kind = struct.unpack_from("<I4s", head, 12)
+                if kind != b"JSON":
+                    return None
+                f.seek(base + 20)
+                return json.loads(f.read(n).decode("utf-8"))
+            if path.suffix.lower() == ".gltf":
+                f.seek(0)
+                return json.loads(f.read().decode("utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError, struct.error):
+        return None             # unreadable or damaged: named when the content is read
+    return None

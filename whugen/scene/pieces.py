@@ -100,10 +100,11 @@ def _charts(x0, x1, y0, y1, w: int, h: int, pad: int):
 #: the wrap flag of a chart cut from a repeating texture: sampled clamped, and a single chart for the area
 #: filter (its pyramid mixes all its texels, as the repeating texture's did), not split by its faces
 ONE_CHART = 2
-#: charts start and end on multiples of this many texels of their texture (where it allows), so that the
-#: first log2(CHART_ALIGN) levels of a chart's pyramid average the same texel blocks as the source's: a store
-#: renders with the area filter as its source does
-CHART_ALIGN = 16
+#: charts of a repeating texture start and end on multiples of this many texels of it, so that the first
+#: log2(CHART_ALIGN) levels of a chart's pyramid average the same texel blocks as the repeating texture's
+#: pyramid: a store renders with the area filter as its source does. (An atlas's charts are not widened: the
+#: source's pyramid keeps each chart to its own texels already, and padding them would store more texels.)
+CHART_ALIGN = 8
 
 
 def _aligned(c0, c1, n: int, wrap: bool):
@@ -128,8 +129,9 @@ def cut_pieces(scene: Scene, fidx: np.ndarray, max_px: int = MAX_ATLAS_PX) -> li
         if len(sel):
             comp, cx0, cx1, cy0, cy1 = _charts(x0[sel], x1[sel], y0[sel], y1[sel], mw, mh,
                                                WRAP_PAD if mwrap else 0)
-            cx0, cx1 = _aligned(cx0, cx1, mw, mwrap)
-            cy0, cy1 = _aligned(cy0, cy1, mh, mwrap)
+            if mwrap:       # a repeating texture's chart: its pyramid's first levels as the source's
+                cx0, cx1 = _aligned(cx0, cx1, mw, True)
+                cy0, cy1 = _aligned(cy0, cy1, mh, True)
             chart[sel] = len(charts) + comp
             charts += [(m, int(a), int(b), int(c) - int(a) + 1, int(d) - int(b) + 1, 0)
                        for a, c, b, d in zip(cx0, cx1, cy0, cy1)]

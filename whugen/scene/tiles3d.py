@@ -38,6 +38,7 @@ from urllib.parse import unquote
 import numpy as np
 
 from .. import WhugenError
+from ..formats.glb import gltf_json_head
 from ..formats.glb import MESHOPT_EXTENSIONS as _MESHOPT
 from ..formats.glb import read_glb
 
@@ -521,38 +522,12 @@ def _b3dm(data: bytes, where) -> tuple[bytes, np.ndarray | None]:
     return data[28 + ftj + ftb + btj + btb:], rtc
 
 
-def _json_head(path: Path):
-    """The glTF JSON of a content file, read from its head only (the b3dm header, the GLB header and JSON
-    chunk), or None for what is not glTF (point clouds and the like, named when they are read)."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(28)
-            base = 0
-            if head[:4] == b"b3dm" and len(head) == 28:
-                _m, _v, _n, ftj, ftb, btj, btb = struct.unpack_from("<4s6I", head)
-                base = 28 + ftj + ftb + btj + btb
-                f.seek(base)
-                head = f.read(20)
-            if head[:4] == b"glTF" and len(head) >= 20:
-                n, kind = struct.unpack_from("<I4s", head, 12)
-                if kind != b"JSON":
-                    return None
-                f.seek(base + 20)
-                return json.loads(f.read(n).decode("utf-8"))
-            if path.suffix.lower() == ".gltf":
-                f.seek(0)
-                return json.loads(f.read().decode("utf-8"))
-    except (OSError, ValueError, UnicodeDecodeError, struct.error):
-        return None             # unreadable or damaged: named when the content is read
-    return None
-
-
 def check_contents_required(paths) -> None:
     """Refuse, before anything is written, content that requires a glTF extension whugen does not read:
     one line naming the first such file, the extension and how many files need it."""
     bad: dict[str, list[str]] = {}
     for p in paths:
-        doc = _json_head(Path(p))
+        doc = gltf_json_head(Path(p))
         if isinstance(doc, dict):
             try:
                 check_required(doc, p)
@@ -956,7 +931,7 @@ VCOL_BAKE_MARGIN = 2
 
 
 def prim_parts(prims: list[Prim], names=(), class_table=None, textures=None, clamped=None) -> list[tuple]:
-    """The primitives as parts for :func:`whugen.scene.mesh.assemble_scene` (textures appended to
+    """The primitives as parts for :func:`whugen.scene.parts.assemble_scene` (textures appended to
     ``textures``, the baked ones' indices to ``clamped``), their colours in the sRGB values whugen's textures
     hold (glTF's factors and vertex colours are linear light):
 
@@ -967,13 +942,13 @@ def prim_parts(prims: list[Prim], names=(), class_table=None, textures=None, cla
       their brightness: the tint). Exact where a face's vertex colours differ only in brightness (whugen's
       own exports), the face's mean hue otherwise; a face's vertices get vertices of their own;
     * vertex colours alone (times the factor) blended in light and baked
-      (:func:`whugen.scene.mesh.bake_vertex_colours`);
+      (:func:`whugen.scene.parts.bake_vertex_colours`);
     * a factor alone as the tint of a white material.
 
     ``names``: further names (the content file's) a class table may match after a primitive's material."""
     from ..radiometry import scale_srgb8, srgb8_from_linear, srgb_from_linear
     from .labels import class_of_names
-    from .mesh import bake_faces, bake_vertex_colours, split_multipliers
+    from .parts import bake_faces, bake_vertex_colours, split_multipliers
     textures = [] if textures is None else textures
     clamped = set() if clamped is None else clamped
     parts = []
@@ -1008,7 +983,7 @@ def prim_parts(prims: list[Prim], names=(), class_table=None, textures=None, cla
 def scene_of(prims: list[Prim], origin, meta: dict, names=(), class_table=None):
     """The primitives (vertices in the scene's CRS metres) as one Scene about ``origin``
     (:func:`prim_parts`)."""
-    from .mesh import assemble_scene
+    from .parts import assemble_scene
     textures, clamped = [], set()
     parts = prim_parts(prims, names, class_table, textures, clamped)
     return assemble_scene(parts, textures, clamped, origin, meta)

@@ -305,7 +305,7 @@ def import_scene(sources, out, *, up: str | None = None, scale: float = 1.0, ori
         files = mesh_files(sources)
         up = recorded_up(files, up)
         if len(files) == 1:
-            from ..scene.export import export_info
+            from ..scene.mesh import export_info
             info = export_info(files[0])            # a whugen export: its origin and CRS unless given
             if info is not None:
                 origin = origin if origin is not None else [float(v) for v in info["origin"]]

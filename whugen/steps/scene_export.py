@@ -39,7 +39,7 @@ _REPEAT, _CLAMP = 10497, 33071
 
 
 def _load(scene_dir, area_xy):
-    from .core import TiledScene, open_scene
+    from ..scene.core import TiledScene, open_scene
     sc = open_scene(scene_dir)
     if isinstance(sc, TiledScene):
         sc = sc.for_area(area_xy) if area_xy is not None else sc.load_all()
@@ -52,7 +52,7 @@ def _load(scene_dir, area_xy):
 
 
 def _subset(sc, keep):
-    from .core import Scene
+    from ..scene.core import Scene
     used, inv = np.unique(sc.faces[keep].ravel(), return_inverse=True)
     return Scene(sc.vertices[used], inv.reshape(-1, 3), sc.uvs[used], sc.face_material[keep], sc.face_tint[keep],
                  sc.atlas, sc.materials, sc.meta, face_class=sc.face_class[keep],
@@ -271,24 +271,3 @@ def _ply(sc, groups, level, info) -> bytes:
     fa = np.empty(len(F), fdt)
     fa["n"], fa["i"], fa["c"], fa["k"] = 3, F, K, I
     return ("\n".join(head) + "\n").encode("ascii") + va.tobytes() + fa.tobytes()
-
-
-def export_info(path) -> dict | None:
-    """What a whugen export recorded (frame, origin, crs): a glTF's asset extras, or the JSON beside an OBJ or
-    PLY (``town.obj.json``); None for a file no whugen export wrote."""
-    path = Path(path)
-    if path.suffix.lower() in (".glb", ".gltf"):
-        from .tiles3d import _json_head
-        doc = _json_head(path)
-        info = (((doc or {}).get("asset") or {}).get("extras") or {}).get("whugen") if isinstance(doc, dict) else None
-    else:
-        side = path.with_name(path.name + ".json")
-        try:
-            info = json.loads(side.read_text()) if side.is_file() else None
-        except (OSError, ValueError):
-            info = None
-    ok = (isinstance(info, dict) and info.get("whugen_export") == 1 and isinstance(info.get("origin"), list)
-          and len(info["origin"]) == 3 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in info["origin"]))
-    return info if ok else None
-
-
