@@ -85,8 +85,12 @@ def roi(args, measured):
               f"x{rows['ratio_peak']:.2f} peak memory (target <= 1.2)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
+    _save(args.json, rows)
+
+
+def _save(path, rows) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(rows, indent=1) + "\n")
 
 
 def main():
@@ -131,8 +135,7 @@ def main():
                   f"{j2['max_process_mib']:6.0f} MiB, all {j2['sum_mib']:6.0f} MiB")
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
+    _save(args.json, rows)
 
 
 if __name__ == "__main__":

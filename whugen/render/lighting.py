@@ -228,20 +228,6 @@ def parse_sun(text: str) -> dict:
     except WhugenError as e:
         raise sun_option_error(e) from None
     return d
-    try:
-        vals = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise WhugenError(f"--sun must be AZIMUTH,ELEVATION[,AMBIENT] in degrees, got {text!r}") from None
-    if len(vals) not in (2, 3):
-        raise WhugenError(f"--sun must be AZIMUTH,ELEVATION[,AMBIENT] in degrees, got {text!r}")
-    d = {"sun_azimuth_deg": vals[0], "sun_elevation_deg": vals[1]}
-    if len(vals) == 3:
-        d["ambient"] = vals[2]
-    try:
-        LightingConfig.of(d)
-    except WhugenError as e:
-        raise sun_option_error(e) from None
-    return d
 
 
 def face_unit_normals(scene) -> np.ndarray:
