@@ -91,10 +91,10 @@ def test_the_crs_frame_places_the_scene_in_its_crs(town, tmp_path):
     E, N, H = sc.meta["origin"]
     for fmt in ("glb", "obj", "ply"):
         export_scene(town, tmp_path / f"c.{fmt}", frame="crs")
-    g = trimesh.load(tmp_path / "c.glb", force="scene", process=False).dump(concatenate=True)
+    g = trimesh.load(tmp_path / "c.glb", force="scene", process=False).to_geometry()
     lo = g.vertices.min(axis=0)
     assert abs(lo[0] - (E + sc.bounds[0, 0])) < 0.01 and abs(lo[1] - (H + sc.bounds[0, 2])) < 0.01
-    o = trimesh.load(tmp_path / "c.obj", force="scene", process=False).dump(concatenate=True)
+    o = trimesh.load(tmp_path / "c.obj", force="scene", process=False).to_geometry()
     assert abs(o.vertices[:, 1].min() - (N + sc.bounds[0, 1])) < 0.01
     p = trimesh.load(tmp_path / "c.ply", process=False)
     assert abs(p.vertices[:, 0].max() - (E + sc.bounds[1, 0])) < 0.01
