@@ -155,13 +155,21 @@ def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
             ocnt[i, j] = tot
 
 
-def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarray | None = None,
-                  face_chart: np.ndarray | None = None, multi: np.ndarray | None = None) -> TexturePyramid:
-    """The pyramid of every material of ``atlas`` (materials rows: x, y, w, h, noise, wrap): index 0 the
-    texture itself, index l + 1 the 2 x 2 box of mip level l (:func:`_box2_kernel`, level l + 1 being every other
-    texel of it), down to 1 x 1. ``chart_map`` (atlas-sized int32, -1 = no chart): the chart of each level-0
-    texel, None: one chart per material (its index). Materials are stacked top to bottom, each with its
-    texture and its level 0 box side by side and the coarser boxes in a column to their right."""
+#: the chart map's type: chart ids are numbered within each material (0, 1, ... in the order of the faces
+#: that first hold them), so a material of fewer than 32,767 charts fits 16 bits; int32 only where one
+#: holds more
+CHART_DTYPE = np.int16
+
+
+def chart_dtype(n_max: int):
+    """The chart map's type for local chart ids up to ``n_max``."""
+    return CHART_DTYPE if n_max < np.iinfo(CHART_DTYPE).max else np.int32
+
+
+def pyramid_layout(materials: np.ndarray):
+    """(rect, nlev, blocks, height, width): where :func:`build_pyramid` puts each material's levels (see
+    there), made from the materials' sizes alone, so that a pyramid can be made straight into a window of a
+    larger one. ``blocks``: per material (k, x, y, w, h, levels, its first row)."""
     K = len(materials)
     rect = np.zeros((K, MAX_LEVELS, 4), np.int32)
     nlev = np.zeros(K, np.int32)
@@ -184,82 +192,138 @@ def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarra
         blocks.append((k, x, y, w, h, n, y_cur))
         y_cur += max(h, col_y - y_cur)
         width = max(width, 2 * w + (sizes[1][0] if len(sizes) > 1 else 0))
-    tex = np.zeros((max(y_cur, 1), width, 3), np.uint8)
-    chart = np.full((max(y_cur, 1), width), -1, np.int32)
+    return rect, nlev, blocks, max(y_cur, 1), width
+
+
+def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarray | None = None,
+                  face_chart: np.ndarray | None = None, multi: np.ndarray | None = None,
+                  out: tuple[np.ndarray, np.ndarray] | None = None) -> TexturePyramid:
+    """The pyramid of every material of ``atlas`` (materials rows: x, y, w, h, noise, wrap): index 0 the
+    texture itself, index l + 1 the 2 x 2 box of mip level l (:func:`_box2_kernel`, level l + 1 being every other
+    texel of it), down to 1 x 1. ``chart_map`` (atlas-sized, -1 = no chart): the chart of each level-0
+    texel, numbered within its material (:func:`face_charts`), None: one chart per material. Materials are
+    stacked top to bottom, each with its texture and its level 0 box side by side and the coarser boxes in
+    a column to their right (:func:`pyramid_layout`). ``out``: (texels, charts) arrays of the layout's size
+    to make it in (windows of a larger pyramid), instead of new ones."""
+    rect, nlev, blocks, height, width = pyramid_layout(materials)
+    K = len(materials)
+    cdt = CHART_DTYPE if chart_map is None else chart_map.dtype
+    if out is None:
+        tex = np.zeros((height, width, 3), np.uint8)
+        chart = np.full((height, width), -1, cdt)
+    else:
+        tex, chart = out
+        tex[:] = 0
+        chart[:] = -1
     mflag = np.zeros(K, np.uint8) if multi is None else np.asarray(multi, np.uint8)
     for k, x, y, w, h, n, y0 in blocks:
         src = atlas[y:y + h, x:x + w]
         tex[y0:y0 + h, 0:w] = src
-        cid = (np.full((h, w), k, np.int32) if chart_map is None else chart_map[y:y + h, x:x + w].astype(np.int32))
+        cid = (np.zeros((h, w), cdt) if chart_map is None else chart_map[y:y + h, x:x + w])
         chart[y0:y0 + h, 0:w] = cid
         img = np.ascontiguousarray(src)
+        cid = np.ascontiguousarray(cid)
         cnt = np.ones((h, w))
         wrap = materials[k, 5] == 1          # (2: clamped, one chart: a piece of a repeating texture)
         for idx in range(1, n):
             rx, ry, rw, rh = rect[k, idx]
             q = np.empty((rh, rw, 3), np.uint8)
-            bid = np.empty((rh, rw), np.int32)
+            bid = np.empty((rh, rw), cdt)
             bcnt = np.empty((rh, rw))
-            _box2_kernel(img, np.ascontiguousarray(cid), cnt, wrap, q, bid, bcnt)
+            _box2_kernel(img, cid, cnt, wrap, q, bid, bcnt)
             tex[ry:ry + rh, rx:rx + rw] = q
             chart[ry:ry + rh, rx:rx + rw] = bid
             # the next mip level: every other texel of the box (its stored, rounded colour)
             img = np.ascontiguousarray(q[0::2, 0::2])
-            cid = bid[0::2, 0::2]
+            cid = np.ascontiguousarray(bid[0::2, 0::2])
             cnt = np.ascontiguousarray(bcnt[0::2, 0::2])
     fc = np.zeros(0, np.int32) if face_chart is None else np.asarray(face_chart, np.int32)
     return TexturePyramid(tex, rect, nlev, chart, mflag, fc)
 
 
+def _own_pyramid(scene) -> TexturePyramid:
+    mats = np.asarray(scene.materials)
+    clamp = mats[:, 5] == 0 if len(mats) else np.zeros(0, bool)
+    if clamp.any() and scene.n_faces:
+        fchart, cmap, multi = face_charts(scene)
+        return build_pyramid(scene.atlas, mats, cmap, fchart, multi)
+    return build_pyramid(scene.atlas, mats, None, np.asarray(scene.face_material, np.int32), None)
+
+
 def scene_pyramid(scene) -> TexturePyramid:
     """The scene's pyramid (cached on it). Materials that do not wrap (imported textures, which hold charts)
-    get their charts from the faces' texture coordinates (:func:`face_charts`)."""
+    get their charts from the faces' texture coordinates (:func:`face_charts`). A store's merged view
+    (``pyramid_parts`` in its cache) stacks its pieces' pyramids (:func:`stack_parts`)."""
     p = scene._cache.get("texture_pyramid")
     if p is None and scene._cache.get("pyramid_parts") is not None:
-        # a store's merged view: each piece's pyramid is made once, when it loads, and kept with it
-        p = stack_pyramids([scene_pyramid(q) for q in scene._cache["pyramid_parts"]])
+        p = stack_parts(scene._cache["pyramid_parts"])
         scene._cache["texture_pyramid"] = p
     if p is None:
-        mats = np.asarray(scene.materials)
-        clamp = mats[:, 5] == 0 if len(mats) else np.zeros(0, bool)
-        if clamp.any() and scene.n_faces:
-            fchart, cmap, multi = face_charts(scene)
-            p = build_pyramid(scene.atlas, mats, cmap, fchart, multi)
-        else:
-            p = build_pyramid(scene.atlas, mats, None, np.asarray(scene.face_material, np.int32), None)
+        p = _own_pyramid(scene)
         scene._cache["texture_pyramid"] = p
     return p
 
 
-def stack_pyramids(pyrs: list[TexturePyramid]) -> TexturePyramid:
+def stack_parts(parts) -> TexturePyramid:
     """The pyramid of scenes merged with their atlases stacked (:func:`whugen.scene.core._merged`): their
-    materials and faces in order, each part's levels stacked below the last, its charts renumbered after
-    the last part's (a chart never spans two atlases). The same texels and choices as the merged scene's
-    own pyramid, made without redoing any part's."""
-    width = max(p.tex.shape[1] for p in pyrs)
-    height = sum(p.tex.shape[0] for p in pyrs)
+    materials and faces in order, each part's levels stacked below the last (chart ids are numbered within
+    each material, so they stand as they are). The same texels and choices as the merged scene's own
+    pyramid, made without redoing any part's: a part's pyramid is made once, straight into its window of
+    the stack, and from then on is that window (its cached pyramid points there, so the next stack copies
+    it from here and no part keeps a second copy of its texels)."""
+    lays, charts = [], []
+    for q in parts:
+        have = q._cache.get("texture_pyramid")
+        rect, nlev, _, h, w = pyramid_layout(np.asarray(q.materials))
+        lays.append((rect, nlev, h, w))
+        mats = np.asarray(q.materials)
+        if have is not None:
+            charts.append(None)
+            cdt = have.chart.dtype
+        elif len(mats) and (mats[:, 5] == 0).any() and q.n_faces:
+            charts.append(face_charts(q))
+            cdt = charts[-1][1].dtype
+        else:
+            charts.append(False)
+            cdt = CHART_DTYPE
+        lays[-1] += (cdt,)
+    width = max(x[3] for x in lays)
+    height = sum(x[2] for x in lays)
+    cdt = np.result_type(*[x[4] for x in lays])
     tex = np.zeros((height, width, 3), np.uint8)
-    chart = np.full((height, width), -1, np.int32)
-    rects, fcs = [], []
+    chart = np.full((height, width), -1, cdt)
+    rects, fcs, nlevs, multis = [], [], [], []
     y = 0
-    c0 = 0
-    for p in pyrs:
-        h, w = p.tex.shape[:2]
-        tex[y:y + h, :w] = p.tex
-        np.add(p.chart, c0, out=chart[y:y + h, :w], where=p.chart >= 0)
-        r = p.rect.copy()
+    for q, (rect, nlev, h, w, _), ch in zip(parts, lays, charts):
+        wt, wc = tex[y:y + h, :w], chart[y:y + h, :w]
+        have = q._cache.get("texture_pyramid")
+        if have is not None:
+            wt[:] = have.tex
+            wc[:] = have.chart
+            have.tex, have.chart = wt, wc
+            own = have
+        else:
+            if ch is False:
+                own = build_pyramid(q.atlas, np.asarray(q.materials), None,
+                                    np.asarray(q.face_material, np.int32), None, out=(wt, wc))
+            else:
+                fchart, cmap, multi = ch
+                own = build_pyramid(q.atlas, np.asarray(q.materials), cmap, fchart, multi, out=(wt, wc))
+            q._cache["texture_pyramid"] = own
+        r = own.rect.copy()
         r[..., 1] += y
         rects.append(r)
-        fcs.append(p.face_chart + c0)
-        n_charts = max(int(p.chart.max(initial=-1)), int(p.face_chart.max(initial=-1))) + 1
-        c0 += n_charts
+        fcs.append(own.face_chart)
+        nlevs.append(own.nlev)
+        multis.append(own.multi)
         y += h
-    return TexturePyramid(tex, np.concatenate(rects), np.concatenate([p.nlev for p in pyrs]), chart,
-                          np.concatenate([p.multi for p in pyrs]), np.concatenate(fcs).astype(np.int32))
+    return TexturePyramid(tex, np.concatenate(rects), np.concatenate(nlevs), chart, np.concatenate(multis),
+                          np.concatenate(fcs).astype(np.int32))
 
 
 def face_charts(scene):
     """(face chart ids (F,), the atlas's chart map (-1 where no chart), per-material multi-chart flags).
+    Chart ids are numbered within each material (0, 1, ...), of type :func:`chart_dtype`.
 
     A chart is a set of faces of one material joined through shared vertices (a mesh's texture seams split
     its vertices, so faces that share a vertex share its texture coordinate). Every texel whose centre lies in
@@ -282,8 +346,14 @@ def face_charts(scene):
     wrap = mats[fm, 5] != 0
     # a wrapped material is one chart: its faces take the material's first face's component
     _, chart = np.unique(np.where(wrap, -1 - fm, fl), return_inverse=True)
-    chart = chart.astype(np.int32)
-    cmap = np.full(scene.atlas.shape[:2], -1, np.int32)
+    # numbered within each material, in the same order (a tap reads only its own material's texels)
+    key = fm * (int(chart.max(initial=0)) + 1) + chart
+    uk, rank = np.unique(key, return_inverse=True)
+    first = np.searchsorted(uk, fm * (int(chart.max(initial=0)) + 1))
+    local = rank - first
+    cdt = chart_dtype(int(local.max(initial=0)))
+    chart = local.astype(cdt)
+    cmap = np.full(scene.atlas.shape[:2], -1, cdt)
     uv = np.asarray(scene.uvs, np.float64)
     _paint_charts(F, uv, fm, mats, chart, wrap, cmap, False)     # texels inside a face first,
     _paint_charts(F, uv, fm, mats, chart, wrap, cmap, True)      # then the texel round them no chart holds

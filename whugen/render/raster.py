@@ -19,7 +19,7 @@ import numpy as np
 
 from ..buffers import FrameBuffers  # noqa: F401 - the render's callers import it from here
 from .layers import FaceLayer, LayerInputs, materialized
-from .filtering import face_footprints, face_uv_gradients, scene_pyramid, shade_footprint
+from .filtering import CHART_DTYPE, face_footprints, face_uv_gradients, scene_pyramid, shade_footprint
 from .shading import face_params_tab, face_tables, shade_params, texel_label
 
 TILE_PX = 64
@@ -331,7 +331,7 @@ def _filter_args(scene, filt: bool, camera, bbox):
         p = scene_pyramid(scene)
         return (face_uv_gradients(scene), face_footprints(scene, camera, bbox[:, 0] <= bbox[:, 1]), p.tex, p.chart,
                 p.rect, p.nlev, p.multi, p.face_chart)
-    return (np.zeros((1, 10)), np.zeros((1, 5)), np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1), np.int32),
+    return (np.zeros((1, 10)), np.zeros((1, 5)), np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1), CHART_DTYPE),
             np.zeros((1, 1, 4), np.int32), np.ones(1, np.int32), np.zeros(1, np.uint8), np.zeros(1, np.int32))
 
 
