@@ -41,8 +41,8 @@ def _plan(store):
 
 
 def child_frames(store, out, kind):
-    from render import peak_rss_mib
     from whugen.steps.render import RenderSettings, render_flight
+    from render import peak_rss_mib     # (after whugen: bench/render.py puts this checkout on the path)
     ts, plan = _plan(store)
     st = RenderSettings(texture_filter="point" if kind == "point" else "area",
                         lighting={} if kind == "area-lit" else None)
@@ -55,8 +55,8 @@ def child_frames(store, out, kind):
 
 
 def child_first(store):
-    from render import peak_rss_mib
     from whugen.render import render_frame
+    from render import peak_rss_mib
     ts, plan = _plan(store)
     cam = plan.camera(plan.images[1])
     times = []
@@ -68,10 +68,10 @@ def child_first(store):
 
 
 def _child(root: Path, *args) -> dict:
-    code = (f"import sys; sys.path.insert(0, {str(root)!r}); sys.path.insert(0, {str(ROOT / 'bench')!r}); "
-            f"sys.argv = ['x', '--child'] + {list(map(str, args))!r}; "
-            f"exec(open({str(ROOT / 'bench' / 'store_frames.py')!r}).read())")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    import os
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run([sys.executable, __file__, "--child", *map(str, args)], capture_output=True, text=True,
+                       env=env)
     if r.returncode:
         raise SystemExit(f"{root}: {' '.join(map(str, args))} failed:\n{r.stderr[-3000:]}")
     return json.loads(r.stdout.strip().splitlines()[-1])

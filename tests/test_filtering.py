@@ -212,6 +212,47 @@ def test_bad_filter_settings_are_one_line():
         RenderSettings(texture_filter="bilinear").validate()
 
 
+def _islands(n, seed=0):
+    """``n`` separate triangles (each its own chart) on one clamped 256 x 256 texture of noise."""
+    rng = np.random.default_rng(seed)
+    tex = rng.integers(0, 256, (256, 256, 3), np.uint8)
+    c = rng.uniform(0.05, 0.95, (n, 2))
+    uv = np.concatenate([c, c + [0.01, 0.0], c + [0.0, 0.01]], axis=1).reshape(-1, 2)
+    xy = rng.uniform(-50, 50, (n, 2))
+    V = np.concatenate([xy, xy + [0.5, 0.0], xy + [0.0, 0.5]], axis=1).reshape(-1, 2)
+    V = np.column_stack([V, np.zeros(len(V))])
+    from whugen.scene.core import single_texture_scene
+    return single_texture_scene(V, np.arange(3 * n).reshape(-1, 3), uv, tex)
+
+
+def test_chart_ids_are_numbered_within_each_material_and_never_truncated():
+    """Chart ids count from 0 in each material, in the order of the faces that first hold them, in 16 bits;
+    a material of more charts than 16 bits hold gets 32-bit ids, and a stack of both keeps every id."""
+    from whugen.render.filtering import CHART_DTYPE, stack_parts
+    from whugen.scene.core import merge_scenes
+    two = merge_scenes([_two_charts(), _two_charts()])
+    fchart, cmap, multi = face_charts(two)
+    assert fchart.tolist() == [0, 0, 1, 1, 0, 0, 1, 1] and multi.tolist() == [1, 1]
+    assert cmap.dtype == CHART_DTYPE == np.int16
+    many = _islands(40_000)
+    fc, cm, mu = face_charts(many)
+    assert cm.dtype == np.int32 and np.array_equal(fc, np.arange(40_000)) and mu[0] == 1
+    # the chart map holds ids above 32,767 (a 16-bit map would have wrapped them negative)
+    assert cm.max() > 32_767 and set(np.unique(cm[cm >= 0])) <= set(range(40_000))
+    own = build_pyramid(many.atlas, many.materials, cm, fc, mu)
+    small = _two_charts()
+    st = stack_parts([small, many])
+    assert st.chart.dtype == np.int32
+    for q in (small, many):       # each part's pyramid is now its window of the stack, ids as they were
+        p = q._cache["texture_pyramid"]
+        assert p.chart.base is st.chart or p.chart.base is st.chart.base
+    h = own.tex.shape[0]
+    y0 = st.tex.shape[0] - h
+    assert np.array_equal(st.chart[y0:, :own.chart.shape[1]], own.chart)
+    assert np.array_equal(st.tex[y0:, :own.tex.shape[1]], own.tex)
+    assert np.array_equal(st.face_chart, np.concatenate([[0, 0, 1, 1], np.arange(40_000)]))
+
+
 def test_a_store_view_stacks_its_pieces_pyramids_with_the_same_bytes(tmp_path):
     """An imported store's view of a camera reads each piece's pyramid (made once when the piece loads and
     kept with it): the same pyramid and the same image as the merged scene's own, and a second camera over

@@ -24,7 +24,9 @@ charts that meet inside it, so every texel of the pyramid records the chart its 
 (``chart``: the chart that holds most of its level-0 texels, and only that chart's texels averaged), and a tap
 reads only texels of its face's chart, falling back to finer levels where none of the four is: a chart's
 neighbours never bleed into it, at any level. A material with one chart (a wrapped tile of the built-in town)
-skips the test.
+skips the test. Chart ids are numbered within each material (a tap reads only its own material's texels), so
+the chart map takes 16 bits a texel, and a store's pieces keep them as they are when their pyramids are
+stacked into a view's.
 
 Depth, labels, normals and visibility stay point-sampled at the pixel centre: filtering acts on colour only.
 """
@@ -62,9 +64,10 @@ class TexturePyramid:
 
     ``tex`` (Hp, Wp, 3) uint8: the levels; ``rect`` (K, MAX_LEVELS, 4) int32: level l of material k is
     tex[y:y+h, x:x+w] for (x, y, w, h) = rect[k, l] (levels past a material's last repeat its 1 x 1 one);
-    ``nlev`` (K,) int32: its level count; ``chart`` (Hp, Wp) int32: the chart a texel's average is over (-1:
-    no chart's); ``multi`` (K,) uint8: 1 where the material holds several charts (taps test ``chart``);
-    ``face_chart`` (F,) int32: each face's chart.
+    ``nlev`` (K,) int32: its level count; ``chart`` (Hp, Wp) int16 (:data:`CHART_DTYPE`; int32 where a
+    material holds more charts): the chart a texel's average is over, numbered within its material (-1: no
+    chart's); ``multi`` (K,) uint8: 1 where the material holds several charts (taps test ``chart``);
+    ``face_chart`` (F,) int32: each face's chart, numbered within its material.
     """
 
     def __init__(self, tex, rect, nlev, chart, multi, face_chart):
