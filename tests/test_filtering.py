@@ -282,8 +282,9 @@ def test_a_store_view_stacks_its_pieces_pyramids_with_the_same_bytes(tmp_path):
             xs, ys, ws, hs = stacked.rect[k, lv]
             assert (w, h) == (ws, hs)
             assert np.array_equal(whole.tex[y:y + h, x:x + w], stacked.tex[ys:ys + h, xs:xs + w])
-            assert np.array_equal(whole.chart[y:y + h, x:x + w] >= 0, stacked.chart[ys:ys + h, xs:xs + w] >= 0)
+            assert np.array_equal(whole.chart[y:y + h, x:x + w], stacked.chart[ys:ys + h, xs:xs + w])
     assert np.array_equal(whole.nlev, stacked.nlev) and np.array_equal(whole.multi, stacked.multi)
+    assert np.array_equal(whole.face_chart, stacked.face_chart)
     assert np.array_equal(render_frame(view, cam).rgb, render_frame(alone, cam).rgb)
     # a second camera over the same pieces: their pyramids are reused, not made again
     made = [id(q._cache["texture_pyramid"]) for q in parts]

@@ -250,7 +250,7 @@ def _own_pyramid(scene) -> TexturePyramid:
     if clamp.any() and scene.n_faces:
         fchart, cmap, multi = face_charts(scene)
         return build_pyramid(scene.atlas, mats, cmap, fchart, multi)
-    return build_pyramid(scene.atlas, mats, None, np.asarray(scene.face_material, np.int32), None)
+    return build_pyramid(scene.atlas, mats, None, np.zeros(scene.n_faces, np.int32), None)   # one chart each
 
 
 def scene_pyramid(scene) -> TexturePyramid:
@@ -307,8 +307,8 @@ def stack_parts(parts) -> TexturePyramid:
             own = have
         else:
             if ch is False:
-                own = build_pyramid(q.atlas, np.asarray(q.materials), None,
-                                    np.asarray(q.face_material, np.int32), None, out=(wt, wc))
+                own = build_pyramid(q.atlas, np.asarray(q.materials), None, np.zeros(q.n_faces, np.int32), None,
+                                    out=(wt, wc))
             else:
                 fchart, cmap, multi = ch
                 own = build_pyramid(q.atlas, np.asarray(q.materials), cmap, fchart, multi, out=(wt, wc))
