@@ -244,13 +244,22 @@ def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarra
     return TexturePyramid(tex, rect, nlev, chart, mflag, fc)
 
 
-def _own_pyramid(scene) -> TexturePyramid:
+def _charts(scene):
+    """:func:`face_charts` of a scene whose materials hold charts (some do not wrap), else None: one chart a
+    material."""
     mats = np.asarray(scene.materials)
-    clamp = mats[:, 5] == 0 if len(mats) else np.zeros(0, bool)
-    if clamp.any() and scene.n_faces:
-        fchart, cmap, multi = face_charts(scene)
-        return build_pyramid(scene.atlas, mats, cmap, fchart, multi)
-    return build_pyramid(scene.atlas, mats, None, np.zeros(scene.n_faces, np.int32), None)   # one chart each
+    if len(mats) and (mats[:, 5] == 0).any() and scene.n_faces:
+        return face_charts(scene)
+    return None
+
+
+def _build(scene, charts, out=None) -> TexturePyramid:
+    """:func:`build_pyramid` of ``scene`` with its charts (:func:`_charts`), into ``out`` where given."""
+    if charts is None:
+        return build_pyramid(scene.atlas, np.asarray(scene.materials), None, np.zeros(scene.n_faces, np.int32),
+                             None, out=out)
+    fchart, cmap, multi = charts
+    return build_pyramid(scene.atlas, np.asarray(scene.materials), cmap, fchart, multi, out=out)
 
 
 def scene_pyramid(scene) -> TexturePyramid:
@@ -262,7 +271,7 @@ def scene_pyramid(scene) -> TexturePyramid:
         p = stack_parts(scene._cache["pyramid_parts"])
         scene._cache["texture_pyramid"] = p
     if p is None:
-        p = _own_pyramid(scene)
+        p = _build(scene, _charts(scene))
         scene._cache["texture_pyramid"] = p
     return p
 
@@ -277,28 +286,22 @@ def stack_parts(parts) -> TexturePyramid:
     lays, charts = [], []
     for q in parts:
         have = q._cache.get("texture_pyramid")
-        rect, nlev, _, h, w = pyramid_layout(np.asarray(q.materials))
-        lays.append((rect, nlev, h, w))
-        mats = np.asarray(q.materials)
-        if have is not None:
-            charts.append(None)
-            cdt = have.chart.dtype
-        elif len(mats) and (mats[:, 5] == 0).any() and q.n_faces:
-            charts.append(face_charts(q))
-            cdt = charts[-1][1].dtype
-        else:
-            charts.append(False)
-            cdt = CHART_DTYPE
-        lays[-1] += (cdt,)
-    width = max(x[3] for x in lays)
-    height = sum(x[2] for x in lays)
-    cdt = np.result_type(*[x[4] for x in lays])
-    tex = np.zeros((height, width, 3), np.uint8)
-    chart = np.full((height, width), -1, cdt)
+        ch = None if have is not None else _charts(q)
+        cdt = have.chart.dtype if have is not None else CHART_DTYPE if ch is None else ch[1].dtype
+        _, _, _, h, w = pyramid_layout(np.asarray(q.materials))
+        lays.append((h, w, cdt))
+        charts.append(ch)
+    width = max(x[1] for x in lays)
+    height = sum(x[0] for x in lays)
+    # every texel is written once: each window by its part (made there, or copied), the rest of its rows here
+    tex = np.empty((height, width, 3), np.uint8)
+    chart = np.empty((height, width), np.result_type(*[x[2] for x in lays]))
     rects, fcs, nlevs, multis = [], [], [], []
     y = 0
-    for q, (rect, nlev, h, w, _), ch in zip(parts, lays, charts):
+    for q, (h, w, _), ch in zip(parts, lays, charts):
         wt, wc = tex[y:y + h, :w], chart[y:y + h, :w]
+        tex[y:y + h, w:] = 0
+        chart[y:y + h, w:] = -1
         have = q._cache.get("texture_pyramid")
         if have is not None:
             wt[:] = have.tex
@@ -306,12 +309,7 @@ def stack_parts(parts) -> TexturePyramid:
             have.tex, have.chart = wt, wc
             own = have
         else:
-            if ch is False:
-                own = build_pyramid(q.atlas, np.asarray(q.materials), None, np.zeros(q.n_faces, np.int32), None,
-                                    out=(wt, wc))
-            else:
-                fchart, cmap, multi = ch
-                own = build_pyramid(q.atlas, np.asarray(q.materials), cmap, fchart, multi, out=(wt, wc))
+            own = _build(q, ch, out=(wt, wc))
             q._cache["texture_pyramid"] = own
         r = own.rect.copy()
         r[..., 1] += y
@@ -350,9 +348,9 @@ def face_charts(scene):
     # a wrapped material is one chart: its faces take the material's first face's component
     _, chart = np.unique(np.where(wrap, -1 - fm, fl), return_inverse=True)
     # numbered within each material, in the same order (a tap reads only its own material's texels)
-    key = fm * (int(chart.max(initial=0)) + 1) + chart
-    uk, rank = np.unique(key, return_inverse=True)
-    first = np.searchsorted(uk, fm * (int(chart.max(initial=0)) + 1))
+    n_ids = int(chart.max(initial=0)) + 1
+    uk, rank = np.unique(fm * n_ids + chart, return_inverse=True)
+    first = np.searchsorted(uk, fm * n_ids)
     local = rank - first
     cdt = chart_dtype(int(local.max(initial=0)))
     chart = local.astype(cdt)
