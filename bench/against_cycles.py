@@ -163,7 +163,8 @@ def _scenes():
     from conftest import plane_scene
     out = []
     half = 20.0
-    for name, tex in _textures().items():
+    t = _textures()
+    for name, tex in t.items():
         sc = plane_scene(0.0, half, tex, uv_repeat=2 * half / (tex.shape[1] * TEXEL_M))
         sc.materials[0, 5] = 1                       # a repeating texture
         out.append((f"plane, {name}", sc))
@@ -188,7 +189,6 @@ def _scenes():
     out.append(("plane, atlas of charts in a magenta gutter",
                 single_texture_scene(np.array(V, float), np.array(F), np.array(UV, float), atlas)))
     # a textured box (8 x 8 x 6 m: noise walls, a two-texel checker roof) on noise ground
-    t = _textures()
     tiles = [t["random noise"], rng.integers(0, 256, (256, 256, 3), np.uint8), t["two-texel checker"]]
     atlas = np.concatenate(tiles, axis=0)
     mats = np.array([[0, 256 * k, 256, 256, 0, 1] for k in range(3)], np.int32)
@@ -270,6 +270,7 @@ def _run(a, tmp: Path) -> None:
     from whugen.formats.camfile import CamFile, write_camfile
     from whugen.radiometry import srgb8_from_linear
     from whugen.render import render_frame
+    from filtering import psnr      # bench/filtering.py's, the same measure as its PSNR figures
     renders, cases = [], []
     for sname, scene in _scenes():
         if a.only and a.only not in sname:
@@ -298,10 +299,6 @@ def _run(a, tmp: Path) -> None:
     r = subprocess.run([sys.executable, __file__, "--blender-child", str(job)], env=env, capture_output=True, text=True)
     if r.returncode:
         raise SystemExit(f"the Cycles child failed:\n{r.stdout[-2000:]}\n{r.stderr[-3000:]}")
-
-    def psnr(x, y):
-        mse = float(((x.astype(np.float64) - y.astype(np.float64)) ** 2).mean())
-        return float("inf") if mse == 0 else 10 * np.log10(255.0 ** 2 / mse)
 
     res = {}
     print(f"{'scene':46s} {'view':10s} {'cycles noise':>12s} | {'whugen (area) vs linear':>24s} | "
