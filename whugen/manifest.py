@@ -378,7 +378,12 @@ OPTION_OF = {"lighting": "--sun", "haze": "--haze", "sensor": "--sensor", "textu
              "depth_range": "--depth-range", "fixed_range_m": "--fixed-range", "split": "--split",
              "margin_intervals": "--margin", "min_overlap": "--min-overlap", "min_share": "--min-share",
              "n_sources": "--n-sources", "photos": "--photos",
-             "area_filter": "--filter area's method, from another whugen version"}
+             "area_filter": "--filter area's method, from another whugen version",
+             "radiometry": "the radiometry (linear light), from another whugen version",
+             "response": "--response", "response_sha256": "--response (the table's content)",
+             "exposure_stops": "--exposure"}
+#: recorded methods, not options: news only where nothing else changed
+_METHOD_KEYS = ("area_filter", "radiometry")
 
 
 #: set while a recipe runs (:func:`recipe_naming`): a refusal then names the recipe's keys the user edited
@@ -402,7 +407,7 @@ def recipe_naming():
 
 def _setting_name(key: str, step: str) -> str:
     """What the user changed to change the recorded setting ``key`` of ``step``: an option, or a recipe key."""
-    if key == "area_filter" or not _RECIPE_NAMING.get():
+    if key in _METHOD_KEYS or not _RECIPE_NAMING.get():
         return OPTION_OF.get(key, key)
     if step == "render" and key in _RECIPE_TOP:
         return _RECIPE_TOP[key]
@@ -423,8 +428,8 @@ def refuse_changed(out: Path, old: dict | None, new: dict, fields: dict[str, str
                 diff = [k for k in sorted(set(a) | set(b), key=str) if a.get(k) != b.get(k)]
                 # the area filter's method is news only where nothing else changed: it is recorded or not by
                 # the filter, the antialiasing and the renderer, which the user changed instead
-                if len(diff) > 1:
-                    diff = [k for k in diff if k != "area_filter"]
+                if any(k not in _METHOD_KEYS for k in diff):
+                    diff = [k for k in diff if k not in _METHOD_KEYS]
                 named += [_setting_name(k, step) for k in diff]
         named = list(dict.fromkeys(named))
         said = {"settings": "made with other settings", "source or settings": "made from another source or with "

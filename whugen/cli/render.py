@@ -83,6 +83,11 @@ def parse_settings(text: str | None, option: str) -> dict | None:
               help="area: textures integrated over each pixel's footprint and edges mixed from their coverage, "
                    "as a camera records them; point: one texture lookup at each pixel centre (whugen's images "
                    "before filtering). Depth and layers are exact either way.")
+@click.option("--response", "response", default="srgb", show_default=True, metavar="srgb | gamma:G | TABLE.csv",
+              help="The camera's response from linear light to the stored bytes: sRGB, a gamma (encoded = "
+                   "linear^(1/G)) or a CSV table of linear,encoded rows (docs/conventions.md, \"Light\").")
+@click.option("--exposure", "exposure_stops", type=float, default=0.0, show_default=True, metavar="STOPS",
+              help="One exposure for the whole flight, in stops (light times 2^STOPS before the response).")
 @click.option("--interval", "depth_interval_m", type=float, default=0.1, show_default=True,
               help="DEPTH_INTERVAL written to camera files, metres.")
 @click.option("--layers", default=None, metavar="LIST",
@@ -115,7 +120,7 @@ def parse_settings(text: str | None, option: str) -> dict | None:
 @quiet_opt
 @click.pass_context
 def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer, points_dir, antialias, texture_filter,
-           depth_interval_m,
+           response, exposure_stops, depth_interval_m,
            layers, lens, sensor, haze_per_km, sun, float_depth, far_m, jobs, scheduler, dask_local, overwrite, force,
            quiet, **kw):
     """Render RGB, 16-bit depth and camera files for every planned image (resumes by default).
@@ -130,7 +135,8 @@ def render(ctx, scene_dir, plan_file, cameras_src, photos_dir, output, renderer,
                               photos=str(Path(photos_dir).resolve()) if photos_dir else None,
                               float_depth=float_depth, lens=lens, sensor=parse_settings(sensor, "--sensor"),
                               haze=None if haze_per_km is None else {"beta_per_km": haze_per_km},
-                              lighting=None if sun == "auto" else parse_sun(sun), texture_filter=texture_filter)
+                              lighting=None if sun == "auto" else parse_sun(sun), texture_filter=texture_filter,
+                              response=response, exposure_stops=exposure_stops)
     settings.validate()
     if plan_file and cameras_src:
         raise WhugenError("--plan and --cameras both give the cameras: use one")

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .filtering import footprint_colour
+from .filtering import footprint_colour, to_light16
 from .shading import face_params_tab, pixel_ray
 
 #: sub-pixel samples a side of an edge pixel (coverage in steps of 1 / EDGE_SAMPLES^2)
@@ -195,7 +195,8 @@ def _coverage(E, nc, ns, mask, cnt, sa, sb):
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def _resolve(eu, ev, face, kpix, lit, faces, su, sv, sz, ftab, itab, face_material, G, FP, Rwc, f, fy, x0, y0,
              ptex, pchart, prect, pnlev, pmulti, pface_chart, bg, ns, rgb):
-    """Recolour the edge pixels (eu[i], ev[i]) of ``rgb`` from their sub-pixel coverage."""
+    """Recolour the edge pixels (eu[i], ev[i]) of ``rgb`` (uint16 linear light, whugen.radiometry.LIGHT16_SCALE)
+    from their sub-pixel coverage, the background being ``bg`` (linear, 0-1)."""
     H, W = face.shape
     n = eu.shape[0]
     nchunk = min(n, 64)
@@ -300,18 +301,19 @@ def _resolve(eu, ev, face, kpix, lit, faces, su, sv, sz, ftab, itab, face_materi
                 r += wk * col[0]
                 g_ += wk * col[1]
                 b_ += wk * col[2]
-            rgb[v, u, 0] = np.uint8(min(r / tot, 255.0) + 0.5)
-            rgb[v, u, 1] = np.uint8(min(g_ / tot, 255.0) + 0.5)
-            rgb[v, u, 2] = np.uint8(min(b_ / tot, 255.0) + 0.5)
+            rgb[v, u, 0] = to_light16(r / tot)
+            rgb[v, u, 1] = to_light16(g_ / tot)
+            rgb[v, u, 2] = to_light16(b_ / tot)
 
 
 def antialias_edges(scene, camera, rgb, depth_m, face_id, background_rgb=(0, 0, 0), kpix=None,
                     samples: int = EDGE_SAMPLES, footprints=None) -> int:
-    """Recolour, in place, the pixels of ``rgb`` on edges (module docstring); returns how many there were.
+    """Recolour, in place, the pixels of ``rgb`` (uint16 linear light, as the area filter renders it) on
+    edges (module docstring); returns how many there were.
     ``kpix``: the light factor (1/256 steps) of each pixel's face where the frame is lit (None: unlit);
     ``footprints``: the frame's :func:`whugen.render.filtering.face_footprints` (None: made here)."""
     from .filtering import face_footprints, face_uv_gradients, scene_pyramid
-    from .raster import project_vertices
+    from .raster import background_linear, project_vertices
     from .shading import face_tables
     if scene.n_faces == 0:
         return 0
@@ -329,14 +331,14 @@ def antialias_edges(scene, camera, rgb, depth_m, face_id, background_rgb=(0, 0, 
         return 0
     su, sv, sz = project_vertices(scene.vertices, np.ascontiguousarray(Rwc.T), camera.C_world, camera.f_px,
                                   camera.x0_px, camera.y0_px, camera.fy_px)
-    ftab, itab = face_tables(scene)
+    ftab, itab = face_tables(scene, linear=True)
     p = scene_pyramid(scene)
     FP = face_footprints(scene, camera) if footprints is None else footprints
     if not 1 <= samples <= 8:
         raise ValueError(f"edge samples a side must be in [1, 8] (a 64-bit mask a pixel), got {samples}")
     _resolve(eu.astype(np.int64), ev.astype(np.int64), face_id, kpix, lit, scene.faces, su, sv, sz, ftab, itab,
              scene.face_material, G, FP, Rwc, camera.f_px, camera.fy_px, camera.x0_px, camera.y0_px,
-             p.tex, p.chart, p.rect, p.nlev, p.multi, p.face_chart, np.asarray(background_rgb, np.uint8),
+             p.kernel_tex(scene.atlas), p.chart, p.rect, p.nlev, p.multi, p.face_chart, background_linear(background_rgb),
              int(samples), rgb)
     return len(eu)
 

@@ -7,7 +7,13 @@ hit of the rays through neighbouring image positions moves as d (r_x - (n.r_x / 
 face and frame at the face's centroid (:func:`face_footprints`), or pixel by pixel for a face whose corners'
 levels of detail spread more than FACE_LOD_SPREAD; both renderers read the same table, so they agree.
 
-The footprint is integrated over the scene's :class:`TexturePyramid` (made once per scene and cached on it):
+Everything here is linear light (docs/conventions.md, "Light"): the texture's sRGB texels are decoded through a
+table at each read, the pyramid's boxes average light and keep it in 16 bits.
+
+A small footprint whose sides run along the texel axes (:func:`aligned_box`) is integrated exactly over the
+texture itself (:func:`_box_exact`: each texel weighs its bilinear tent's integral over the box), which keeps
+texel-scale detail as the pixel's box does. Any other footprint is integrated over the scene's
+:class:`TexturePyramid` (made once per scene and cached on it):
 each material's texture, then for every mip level the 2 x 2 box of that level at its own resolution. One
 bilinear read of a box is 2 x 2 bilinear taps of its level, so a tap integrates a box, not a wider tent. The
 colour is the mean of ``n`` taps along the footprint's long axis (``n`` its length over its width, at most
@@ -37,6 +43,7 @@ import math
 import numba as nb
 import numpy as np
 
+from ..radiometry import LIGHT16_SCALE
 from ..settings import OneOf
 from .shading import pixel_ray
 
@@ -46,8 +53,14 @@ FILTERS = ("area", "point")
 DEFAULT_FILTER = "area"
 #: the method of ``--filter area``, recorded with a render (render.json's settings, ``area_filter``): raised
 #: whenever its bytes change, so that a folder rendered by another one is refused, not mixed. 2: taps that
-#: match the pixel box's covariance, shadow outlines mixed over the pixel (1: trilinear taps, unrecorded)
-AREA_FILTER_VERSION = 2
+#: match the pixel box's covariance, shadow outlines mixed over the pixel; 3: in linear light, 16-bit levels
+#: (1: trilinear taps, unrecorded)
+AREA_FILTER_VERSION = 3
+#: the radiometry of a render made in light (the area filter, ``--antialias``), recorded with it (render.json's
+#: settings, ``radiometry``): 1, textures decoded from sRGB and integrated, lit, mixed and filtered in linear
+#: light, then the camera's response (unrecorded: encoded values throughout). A folder made otherwise is
+#: refused, not mixed.
+RADIOMETRY_VERSION = 1
 #: the most taps along the footprint's long axis (a GPU's 16x anisotropic filtering)
 MAX_ANISO = 16
 #: levels a material's pyramid holds at most (level 0 is the texture itself)
@@ -60,18 +73,29 @@ def check_filter(name) -> str:
 
 # ----------------------------------------------------------------------------------------- the pyramid
 class TexturePyramid:
-    """Every material's mip levels in one atlas.
+    """Every material's mip levels, in linear light.
 
-    ``tex`` (Hp, Wp, 3) uint8: the levels; ``rect`` (K, MAX_LEVELS, 4) int32: level l of material k is
-    tex[y:y+h, x:x+w] for (x, y, w, h) = rect[k, l] (levels past a material's last repeat its 1 x 1 one);
-    ``nlev`` (K,) int32: its level count; ``chart`` (Hp, Wp) int16 (:data:`CHART_DTYPE`; int32 where a
-    material holds more charts): the chart a texel's average is over, numbered within its material (-1: no
-    chart's); ``multi`` (K,) uint8: 1 where the material holds several charts (taps test ``chart``);
-    ``face_chart`` (F,) int32: each face's chart, numbered within its material.
+    Index 0 of a material is its texture itself, read from the scene's atlas (sRGB bytes, decoded through
+    :data:`whugen.radiometry.SRGB8_TO_LINEAR` at each read: exact, and no second copy of the texels); the
+    boxes above it are ``tex`` (Hp, Wp, 3) uint16, linear light in steps of 1/65535 (rounded to nearest: a
+    bias below 0.01 DN). ``rect`` (K, MAX_LEVELS, 4) int32: index l of material k is (x, y, w, h) = rect[k, l]
+    of the atlas (l = 0) or of ``tex`` (levels past a material's last repeat its 1 x 1 one); ``crect``
+    (K, MAX_LEVELS, 2) int32: where the same index's chart ids start in ``chart`` (Hc, Wc) int16
+    (:data:`CHART_DTYPE`; int32 where a material holds more charts): the chart a texel's average is over,
+    numbered within its material (-1: no chart's); ``nlev`` (K,) int32: the level count; ``multi`` (K,)
+    uint8: 1 where the material holds several charts (taps test ``chart``); ``face_chart`` (F,) int32: each
+    face's chart, numbered within its material. :meth:`kernel_tex` is what the kernels read.
     """
 
-    def __init__(self, tex, rect, nlev, chart, multi, face_chart):
+    def __init__(self, tex, rect, nlev, chart, multi, face_chart, crect):
         self.tex, self.rect, self.nlev, self.chart, self.multi, self.face_chart = tex, rect, nlev, chart, multi, face_chart
+        self.crect = crect
+
+    def kernel_tex(self, atlas: np.ndarray):
+        """The texel sources the kernels take as ``tex``: (levels, the scene's atlas, its decoding table,
+        the charts' origins)."""
+        from ..radiometry import SRGB8_TO_LINEAR
+        return (self.tex, np.ascontiguousarray(atlas), SRGB8_TO_LINEAR, self.crect)
 
 
 def _level_sizes(w: int, h: int) -> list[tuple[int, int]]:
@@ -84,10 +108,11 @@ def _level_sizes(w: int, h: int) -> list[tuple[int, int]]:
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
-    """The 2 x 2 box of every texel of a uint8 level ``img`` (h, w, 3) and its right and lower neighbours
+    """The 2 x 2 box of every texel of a level ``img`` (h, w, 3; linear light in 1/65535 steps, float32 or
+    uint16) and its right and lower neighbours
     (they wrap round, or the edge repeats and stands for no texels), over the texels of the box's main chart
     only (the chart holding most level-0 texels; ties: the lowest id), weighted by the level-0 texels each
-    stands for (``cnt``), ``cid`` being each texel's chart (-1: none). Writes the box rounded to uint8 into
+    stands for (``cnt``), ``cid`` being each texel's chart (-1: none). Writes the box rounded to uint16 into
     ``out``, its chart into ``oid`` and its count into ``ocnt``: texel (i, j) is centred on the corner its
     four texels share. Where none of the four is a chart's texel, the plain mean."""
     h, w = cid.shape
@@ -153,7 +178,7 @@ def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
                     for k in range(4):
                         acc += np.float64(img[ys[k], xs[k], c])
                     v = acc / 4.0
-                out[i, j, c] = np.uint8(min(max(np.rint(v), 0.0), 255.0))
+                out[i, j, c] = np.uint16(min(max(np.rint(v), 0.0), 65535.0))
             oid[i, j] = best
             ocnt[i, j] = tot
 
@@ -170,78 +195,88 @@ def chart_dtype(n_max: int):
 
 
 def pyramid_layout(materials: np.ndarray):
-    """(rect, nlev, blocks, height, width): where :func:`build_pyramid` puts each material's levels (see
-    there), made from the materials' sizes alone, so that a pyramid can be made straight into a window of a
-    larger one. ``blocks``: per material (k, x, y, w, h, levels, its first row)."""
+    """(rect, crect, nlev, blocks, height, width, chart_width): where :func:`build_pyramid` puts each
+    material's levels (see there), made from the materials' sizes alone, so that a pyramid can be made
+    straight into a window of a larger one. ``blocks``: per material (k, x, y, w, h, levels, its first row);
+    ``width``: the levels' (``tex``), ``chart_width``: the charts' (index 0's beside them)."""
     K = len(materials)
     rect = np.zeros((K, MAX_LEVELS, 4), np.int32)
+    crect = np.zeros((K, MAX_LEVELS, 2), np.int32)
     nlev = np.zeros(K, np.int32)
     blocks = []
     y_cur = 0
-    width = 1
+    width = cwidth = 1
     for k in range(K):
         x, y, w, h = (int(v) for v in materials[k, :4])
         w, h = max(w, 1), max(h, 1)
         sizes = _level_sizes(w, h)[:MAX_LEVELS - 1]
-        rect[k, 0] = (0, y_cur, w, h)
-        rect[k, 1] = (w, y_cur, w, h)
+        rect[k, 0] = (x, y, w, h)
+        crect[k, 0] = (0, y_cur)
+        rect[k, 1] = (0, y_cur, w, h)
+        crect[k, 1] = (w, y_cur)
         col_y = y_cur
         for lvl, (lw, lh) in enumerate(sizes[1:], start=2):
-            rect[k, lvl] = (2 * w, col_y, lw, lh)
+            rect[k, lvl] = (w, col_y, lw, lh)
+            crect[k, lvl] = (2 * w, col_y)
             col_y += lh
         n = len(sizes) + 1
         nlev[k] = n
         rect[k, n:] = rect[k, n - 1]
+        crect[k, n:] = crect[k, n - 1]
         blocks.append((k, x, y, w, h, n, y_cur))
         y_cur += max(h, col_y - y_cur)
-        width = max(width, 2 * w + (sizes[1][0] if len(sizes) > 1 else 0))
-    return rect, nlev, blocks, max(y_cur, 1), width
+        side = sizes[1][0] if len(sizes) > 1 else 0
+        width = max(width, w + side)
+        cwidth = max(cwidth, 2 * w + side)
+    return rect, crect, nlev, blocks, max(y_cur, 1), width, cwidth
 
 
 def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarray | None = None,
                   face_chart: np.ndarray | None = None, multi: np.ndarray | None = None,
                   out: tuple[np.ndarray, np.ndarray] | None = None) -> TexturePyramid:
-    """The pyramid of every material of ``atlas`` (materials rows: x, y, w, h, noise, wrap): index 0 the
-    texture itself, index l + 1 the 2 x 2 box of mip level l (:func:`_box2_kernel`, level l + 1 being every other
-    texel of it), down to 1 x 1. ``chart_map`` (atlas-sized, -1 = no chart): the chart of each level-0
-    texel, numbered within its material (:func:`face_charts`), None: one chart per material. Materials are
-    stacked top to bottom, each with its texture and its level 0 box side by side and the coarser boxes in
-    a column to their right (:func:`pyramid_layout`). ``out``: (texels, charts) arrays of the layout's size
-    to make it in (windows of a larger pyramid), instead of new ones."""
-    rect, nlev, blocks, height, width = pyramid_layout(materials)
+    """The pyramid of every material of ``atlas`` (materials rows: x, y, w, h, noise, wrap), in linear light:
+    index 0 the texture itself (read from the atlas), index l + 1 the 2 x 2 box of mip level l
+    (:func:`_box2_kernel`, level l + 1 being every other texel of it), down to 1 x 1; level 0 is decoded from
+    sRGB once, here. ``chart_map`` (atlas-sized, -1 = no chart): the chart of each level-0 texel, numbered
+    within its material (:func:`face_charts`), None: one chart per material. Materials are stacked top to
+    bottom, each with its level 0 box and the coarser boxes in a column to its right (:func:`pyramid_layout`;
+    the charts hold index 0's ids to the left of those). ``out``: (texels, charts) arrays of the layout's
+    sizes to make it in (windows of a larger pyramid), instead of new ones."""
+    from ..radiometry import SRGB8_TO_LINEAR
+    rect, crect, nlev, blocks, height, width, cwidth = pyramid_layout(materials)
     K = len(materials)
     cdt = CHART_DTYPE if chart_map is None else chart_map.dtype
     if out is None:
-        tex = np.zeros((height, width, 3), np.uint8)
-        chart = np.full((height, width), -1, cdt)
+        tex = np.zeros((height, width, 3), np.uint16)
+        chart = np.full((height, cwidth), -1, cdt)
     else:
         tex, chart = out
         tex[:] = 0
         chart[:] = -1
+    lut = SRGB8_TO_LINEAR * np.float32(65535.0)
     mflag = np.zeros(K, np.uint8) if multi is None else np.asarray(multi, np.uint8)
     for k, x, y, w, h, n, y0 in blocks:
-        src = atlas[y:y + h, x:x + w]
-        tex[y0:y0 + h, 0:w] = src
+        img = lut[atlas[y:y + h, x:x + w]]      # linear light, in the levels' 1/65535 steps (not rounded)
         cid = (np.zeros((h, w), cdt) if chart_map is None else chart_map[y:y + h, x:x + w])
         chart[y0:y0 + h, 0:w] = cid
-        img = np.ascontiguousarray(src)
         cid = np.ascontiguousarray(cid)
         cnt = np.ones((h, w))
         wrap = materials[k, 5] == 1          # (2: clamped, one chart: a piece of a repeating texture)
         for idx in range(1, n):
             rx, ry, rw, rh = rect[k, idx]
-            q = np.empty((rh, rw, 3), np.uint8)
+            cx, cy = crect[k, idx]
+            q = np.empty((rh, rw, 3), np.uint16)
             bid = np.empty((rh, rw), cdt)
             bcnt = np.empty((rh, rw))
             _box2_kernel(img, cid, cnt, wrap, q, bid, bcnt)
             tex[ry:ry + rh, rx:rx + rw] = q
-            chart[ry:ry + rh, rx:rx + rw] = bid
-            # the next mip level: every other texel of the box (its stored, rounded colour)
+            chart[cy:cy + rh, cx:cx + rw] = bid
+            # the next mip level: every other texel of the box (its stored, rounded value)
             img = np.ascontiguousarray(q[0::2, 0::2])
             cid = np.ascontiguousarray(bid[0::2, 0::2])
             cnt = np.ascontiguousarray(bcnt[0::2, 0::2])
     fc = np.zeros(0, np.int32) if face_chart is None else np.asarray(face_chart, np.int32)
-    return TexturePyramid(tex, rect, nlev, chart, mflag, fc)
+    return TexturePyramid(tex, rect, nlev, chart, mflag, fc, crect)
 
 
 def _charts(scene):
@@ -268,7 +303,7 @@ def scene_pyramid(scene) -> TexturePyramid:
     (``pyramid_parts`` in its cache) stacks its pieces' pyramids (:func:`stack_parts`)."""
     p = scene._cache.get("texture_pyramid")
     if p is None and scene._cache.get("pyramid_parts") is not None:
-        p = stack_parts(scene._cache["pyramid_parts"])
+        p = stack_parts(scene._cache["pyramid_parts"], scene.materials)
         scene._cache["texture_pyramid"] = p
     if p is None:
         p = _build(scene, _charts(scene))
@@ -276,32 +311,34 @@ def scene_pyramid(scene) -> TexturePyramid:
     return p
 
 
-def stack_parts(parts) -> TexturePyramid:
+def stack_parts(parts, materials=None) -> TexturePyramid:
     """The pyramid of scenes merged with their atlases stacked (:func:`whugen.scene.core._merged`): their
     materials and faces in order, each part's levels stacked below the last (chart ids are numbered within
-    each material, so they stand as they are). The same texels and choices as the merged scene's own
-    pyramid, made without redoing any part's: a part's pyramid is made once, straight into its window of
-    the stack, and from then on is that window (its cached pyramid points there, so the next stack copies
-    it from here and no part keeps a second copy of its texels)."""
+    each material, so they stand as they are), index 0 in the merged atlas at ``materials`` (the merged
+    scene's; None: the parts' own places). The same texels and choices as the merged scene's own pyramid,
+    made without redoing any part's: a part's pyramid is made once, straight into its window of the stack,
+    and from then on is that window (its cached pyramid points there, so the next stack copies it from here
+    and no part keeps a second copy of its texels)."""
     lays, charts = [], []
     for q in parts:
         have = q._cache.get("texture_pyramid")
         ch = None if have is not None else _charts(q)
         cdt = have.chart.dtype if have is not None else CHART_DTYPE if ch is None else ch[1].dtype
-        _, _, _, h, w = pyramid_layout(np.asarray(q.materials))
-        lays.append((h, w, cdt))
+        _, _, _, _, h, w, cw = pyramid_layout(np.asarray(q.materials))
+        lays.append((h, w, cw, cdt))
         charts.append(ch)
     width = max(x[1] for x in lays)
+    cwidth = max(x[2] for x in lays)
     height = sum(x[0] for x in lays)
     # every texel is written once: each window by its part (made there, or copied), the rest of its rows here
-    tex = np.empty((height, width, 3), np.uint8)
-    chart = np.empty((height, width), np.result_type(*[x[2] for x in lays]))
-    rects, fcs, nlevs, multis = [], [], [], []
+    tex = np.empty((height, width, 3), np.uint16)
+    chart = np.empty((height, cwidth), np.result_type(*[x[3] for x in lays]))
+    rects, crects, fcs, nlevs, multis = [], [], [], [], []
     y = 0
-    for q, (h, w, _), ch in zip(parts, lays, charts):
-        wt, wc = tex[y:y + h, :w], chart[y:y + h, :w]
+    for q, (h, w, cw, _), ch in zip(parts, lays, charts):
+        wt, wc = tex[y:y + h, :w], chart[y:y + h, :cw]
         tex[y:y + h, w:] = 0
-        chart[y:y + h, w:] = -1
+        chart[y:y + h, cw:] = -1
         have = q._cache.get("texture_pyramid")
         if have is not None:
             wt[:] = have.tex
@@ -312,14 +349,21 @@ def stack_parts(parts) -> TexturePyramid:
             own = _build(q, ch, out=(wt, wc))
             q._cache["texture_pyramid"] = own
         r = own.rect.copy()
-        r[..., 1] += y
+        r[:, 1:, 1] += y
+        cr = own.crect.copy()
+        cr[..., 1] += y
         rects.append(r)
+        crects.append(cr)
         fcs.append(own.face_chart)
         nlevs.append(own.nlev)
         multis.append(own.multi)
         y += h
-    return TexturePyramid(tex, np.concatenate(rects), np.concatenate(nlevs), chart, np.concatenate(multis),
-                          np.concatenate(fcs).astype(np.int32))
+    rect = np.concatenate(rects)
+    if materials is not None:           # index 0: where the parts' textures are in the merged atlas
+        m = np.asarray(materials)
+        rect[:, 0, :2] = m[:, :2]
+    return TexturePyramid(tex, rect, np.concatenate(nlevs), chart, np.concatenate(multis),
+                          np.concatenate(fcs).astype(np.int32), np.concatenate(crects))
 
 
 def face_charts(scene):
@@ -328,8 +372,8 @@ def face_charts(scene):
 
     A chart is a set of faces of one material joined through shared vertices (a mesh's texture seams split
     its vertices, so faces that share a vertex share its texture coordinate). Every texel whose centre lies in
-    one of a chart's faces, or within a texel of one (bilinear reads), takes the chart's id; a wrapped
-    material is one chart."""
+    one of a chart's faces takes the chart's id (its gutter none: a read near a chart's border renormalises
+    over the chart's own texels); a wrapped material is one chart."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     F = scene.faces.astype(np.int64)
@@ -356,8 +400,12 @@ def face_charts(scene):
     chart = local.astype(cdt)
     cmap = np.full(scene.atlas.shape[:2], -1, cdt)
     uv = np.asarray(scene.uvs, np.float64)
-    _paint_charts(F, uv, fm, mats, chart, wrap, cmap, False)     # texels inside a face first,
-    _paint_charts(F, uv, fm, mats, chart, wrap, cmap, True)      # then the texel round them no chart holds
+    # the texels whose centres are inside a face are the chart's; those whose squares reach into one (its rim:
+    # texels a tiler paints with the face's colours, which a bilinear read inside the face takes in) are marked
+    # as its rim, -2 - id: read at the texture itself, never averaged into a box. A gutter texel beyond them,
+    # which an atlas may paint any colour, is no chart's and never read with one
+    _paint_charts(F, uv, fm, mats, chart, wrap, cmap, False)
+    _paint_charts(F, uv, fm, mats, chart, wrap, cmap, True)
     multi = np.zeros(len(mats), np.uint8)
     if nF:              # several charts: the material's faces' lowest and highest chart ids differ
         lo = np.full(len(mats), np.iinfo(np.int64).max)
@@ -375,7 +423,7 @@ def face_charts(scene):
 
 
 @nb.njit(cache=True)
-def _paint_charts(F, uv, fm, mats, chart, wrap, cmap, dilate):
+def _paint_charts(F, uv, fm, mats, chart, wrap, cmap, rim):
     for f in range(F.shape[0]):
         if wrap[f]:
             continue
@@ -399,10 +447,15 @@ def _paint_charts(F, uv, fm, mats, chart, wrap, cmap, dilate):
         if not math.isfinite(area):
             continue
         s = 1.0 if area >= 0 else -1.0
-        # distance (texels) beyond which a texel is not read by a bilinear lookup inside the face
-        ea = math.hypot(bx - ax, by - ay)
-        eb = math.hypot(cx - bx, cy - by)
-        ec = math.hypot(ax - cx, ay - cy)
+        # how far outside an edge's line a texel's centre may lie while its square still reaches the line (the
+        # square's half-width across the edge, times the edge's length: the edge values are not normalised)
+        ea = 0.5 * (abs(bx - ax) + abs(by - ay))
+        eb = 0.5 * (abs(cx - bx) + abs(cy - by))
+        ec = 0.5 * (abs(ax - cx) + abs(ay - cy))
+        umin = min(ax, bx, cx)
+        umax = max(ax, bx, cx)
+        vmin = min(ay, by, cy)
+        vmax = max(ay, by, cy)
         for j in range(j0, j1 + 1):
             py = j + 0.5
             for i in range(i0, i1 + 1):
@@ -410,12 +463,12 @@ def _paint_charts(F, uv, fm, mats, chart, wrap, cmap, dilate):
                 d0 = s * ((bx - ax) * (py - ay) - (by - ay) * (px - ax))
                 d1 = s * ((cx - bx) * (py - by) - (cy - by) * (px - bx))
                 d2 = s * ((ax - cx) * (py - cy) - (ay - cy) * (px - cx))
-                # inside (the centre), or within one texel of every edge's line (signed distance >= -1)
-                if dilate:
-                    ok = d0 >= -ea and d1 >= -eb and d2 >= -ec
-                else:
-                    ok = d0 >= 0.0 and d1 >= 0.0 and d2 >= 0.0
-                if ok and cmap[y0 + j, x0 + i] < 0:
+                if rim:         # its square overlaps the face (no separating axis: the edges' normals and the
+                    # texel axes, the face's box), and no chart's yet
+                    if (d0 > -ea and d1 > -eb and d2 > -ec and i + 1.0 > umin and i < umax and j + 1.0 > vmin
+                            and j < vmax and cmap[y0 + j, x0 + i] == -1):
+                        cmap[y0 + j, x0 + i] = -2 - chart[f]
+                elif d0 >= 0.0 and d1 >= 0.0 and d2 >= 0.0 and cmap[y0 + j, x0 + i] < 0:
                     cmap[y0 + j, x0 + i] = chart[f]
 
 
@@ -511,41 +564,67 @@ def _axis(t, n, wrap):
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
 def _corners(rect, m, lvl, s, t, wrap):
-    """(x0, x1, y0, y1, w00, w10, w01, w11): the four texels (atlas indices) a bilinear read of pyramid index
-    ``lvl`` of material ``m`` at (s, t) takes, in that index's own texel units, and their weights."""
-    x = rect[m, lvl, 0]
-    y = rect[m, lvl, 1]
+    """(i0, i1, j0, j1, w00, w10, w01, w11): the four texels (indices within pyramid index ``lvl`` of material
+    ``m``) a bilinear read at (s, t) takes, in that index's own texel units, and their weights."""
     i0, i1, wx = _axis(s, rect[m, lvl, 2], wrap)
     j0, j1, wy = _axis(t, rect[m, lvl, 3], wrap)
-    return (x + i0, x + i1, y + j0, y + j1, (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy)
+    return (i0, i1, j0, j1, (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy)
+
+
+#: a 16-bit level's step of linear light
+INV_65535 = 1.0 / 65535.0
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
-def _mix(tex, x0, x1, y0, y1, w00, w10, w01, w11):
-    """(r, g, b): the weighted sum of four texels of ``tex``."""
-    r = (w00 * tex[y0, x0, 0] + w10 * tex[y0, x1, 0] + w01 * tex[y1, x0, 0] + w11 * tex[y1, x1, 0])
-    g = (w00 * tex[y0, x0, 1] + w10 * tex[y0, x1, 1] + w01 * tex[y1, x0, 1] + w11 * tex[y1, x1, 1])
-    b = (w00 * tex[y0, x0, 2] + w10 * tex[y0, x1, 2] + w01 * tex[y1, x0, 2] + w11 * tex[y1, x1, 2])
-    return r, g, b
+def _mix(tex, rect, m, lvl, i0, i1, j0, j1, w00, w10, w01, w11):
+    """(r, g, b) linear light (0-1): the weighted sum of four texels of pyramid index ``lvl`` of material
+    ``m``: index 0 the atlas's sRGB bytes through their decoding table, the boxes their 16-bit values
+    (``tex``: :meth:`TexturePyramid.kernel_tex`)."""
+    x = rect[m, lvl, 0]
+    y = rect[m, lvl, 1]
+    x0 = x + i0
+    x1 = x + i1
+    y0 = y + j0
+    y1 = y + j1
+    if lvl == 0:
+        a = tex[1]
+        lut = tex[2]
+        r = (w00 * lut[a[y0, x0, 0]] + w10 * lut[a[y0, x1, 0]] + w01 * lut[a[y1, x0, 0]] + w11 * lut[a[y1, x1, 0]])
+        g = (w00 * lut[a[y0, x0, 1]] + w10 * lut[a[y0, x1, 1]] + w01 * lut[a[y1, x0, 1]] + w11 * lut[a[y1, x1, 1]])
+        b = (w00 * lut[a[y0, x0, 2]] + w10 * lut[a[y0, x1, 2]] + w01 * lut[a[y1, x0, 2]] + w11 * lut[a[y1, x1, 2]])
+        return r, g, b
+    q = tex[0]
+    r = (w00 * q[y0, x0, 0] + w10 * q[y0, x1, 0] + w01 * q[y1, x0, 0] + w11 * q[y1, x1, 0])
+    g = (w00 * q[y0, x0, 1] + w10 * q[y0, x1, 1] + w01 * q[y1, x0, 1] + w11 * q[y1, x1, 1])
+    b = (w00 * q[y0, x0, 2] + w10 * q[y0, x1, 2] + w01 * q[y1, x0, 2] + w11 * q[y1, x1, 2])
+    return r * INV_65535, g * INV_65535, b * INV_65535
 
 
 @nb.njit(cache=True, error_model="numpy")
 def _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want):
-    """(r, g, b, ok): the bilinear value at (s, t) (level-0 texel units) of level ``lvl`` of material ``m``;
-    with ``want`` >= 0 only texels of chart ``want`` count (renormalised), ok = False where none of the four
-    is of it."""
+    """(r, g, b, ok): the bilinear value (linear light) at (s, t) (level-0 texel units) of level ``lvl`` of
+    material ``m``; with ``want`` >= 0 only texels of chart ``want`` count (renormalised; at level 0 its rim
+    too, as a bilinear read inside the chart's faces takes it in), ok = False where none of the four is of it."""
     if lvl > 0:             # a box level: its texel i is centred on its level's coordinate i + 1
         s = s * (rect[m, lvl, 2] / rect[m, 0, 2]) - 0.5
         t = t * (rect[m, lvl, 3] / rect[m, 0, 3]) - 0.5
-    x0, x1, y0, y1, w00, w10, w01, w11 = _corners(rect, m, lvl, s, t, wrap)
+    i0, i1, j0, j1, w00, w10, w01, w11 = _corners(rect, m, lvl, s, t, wrap)
     if want >= 0:
-        if chart[y0, x0] != want:
+        crect = tex[3]
+        cx = crect[m, lvl, 0]
+        cy = crect[m, lvl, 1]
+        rim = -2 - want if lvl == 0 else want        # the texture itself: the chart's rim counts too
+        c = chart[cy + j0, cx + i0]
+        if c != want and c != rim:
             w00 = 0.0
-        if chart[y0, x1] != want:
+        c = chart[cy + j0, cx + i1]
+        if c != want and c != rim:
             w10 = 0.0
-        if chart[y1, x0] != want:
+        c = chart[cy + j1, cx + i0]
+        if c != want and c != rim:
             w01 = 0.0
-        if chart[y1, x1] != want:
+        c = chart[cy + j1, cx + i1]
+        if c != want and c != rim:
             w11 = 0.0
         tot = w00 + w10 + w01 + w11
         if tot <= 0.0:
@@ -555,7 +634,7 @@ def _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want):
         w10 *= k
         w01 *= k
         w11 *= k
-    r, g, b = _mix(tex, x0, x1, y0, y1, w00, w10, w01, w11)
+    r, g, b = _mix(tex, rect, m, lvl, i0, i1, j0, j1, w00, w10, w01, w11)
     return r, g, b, True
 
 
@@ -575,15 +654,14 @@ SPREAD_MIN = 0.25
 
 @nb.njit(cache=True, error_model="numpy")
 def _chart_read(tex, chart, rect, nlev, m, lvl, s, t, wrap, want):
-    """(r, g, b): the bilinear value of index ``lvl`` at (s, t) (level-0 texels); a level where the chart has no
-    texel among the four falls back to the next finer one."""
+    """(r, g, b, ok): the bilinear value of index ``lvl`` at (s, t) (level-0 texels); a level where the chart
+    has no texel among the four falls back to the next finer one; ok = False where not even level 0 has one
+    (the tap lies off its chart: a grazing footprint reaching past its face)."""
     r, g, b, ok = _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want)
     while not ok and lvl > 0:
         lvl -= 1
         r, g, b, ok = _bilinear(tex, chart, rect, m, lvl, s, t, wrap, want)
-    if not ok:
-        r, g, b, ok = _bilinear(tex, chart, rect, m, 0, s, t, wrap, -1)
-    return r, g, b
+    return r, g, b, ok
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -675,8 +753,8 @@ def _tap_point(s, t, k, j, inv, ax, ay, px, py, qx, qy, npts):
 
 @nb.njit(cache=True, error_model="numpy")
 def footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lvl, n, ax, ay, px, py, qx, qy):
-    """(r, g, b) (float, 0..255): the mean of the taps of :func:`footprint_plan` centred on (u, v), each read
-    chart-aware (:func:`_chart_read`)."""
+    """(r, g, b) (linear light): the mean of the taps of :func:`footprint_plan` centred on (u, v), each read
+    chart-aware (:func:`_chart_read`), over the taps that reach the chart."""
     s = u * rect[m, 0, 2]
     t = v * rect[m, 0, 3]
     inv = 1.0 / n
@@ -684,21 +762,151 @@ def footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lvl, n, ax, ay, 
     r = 0.0
     g = 0.0
     b = 0.0
+    got = 0.0
     for k in range(n):
         for j in range(npts):
             sj, tj = _tap_point(s, t, k, j, inv, ax, ay, px, py, qx, qy, npts)
-            r1, g1, b1 = _chart_read(tex, chart, rect, nlev, m, lvl, sj, tj, wrap, want)
-            r += w * r1
-            g += w * g1
-            b += w * b1
-    return r * inv, g * inv, b * inv
+            r1, g1, b1, ok = _chart_read(tex, chart, rect, nlev, m, lvl, sj, tj, wrap, want)
+            if ok:              # a tap off its chart is left out: the others stand for the footprint
+                r += w * r1
+                g += w * g1
+                b += w * b1
+                got += w
+    if got > 0.0:
+        return r / got, g / got, b / got
+    # no tap on the chart: the centre's own read, of the finest level whose four texels hold some of its chart
+    # (coarser texels reach farther), and only where none does the four texels of level 0 as they are
+    for q in range(nlev[m]):
+        r1, g1, b1, ok = _bilinear(tex, chart, rect, m, q, s, t, wrap, want)
+        if ok:
+            return r1, g1, b1
+    r1, g1, b1, ok = _bilinear(tex, chart, rect, m, 0, s, t, wrap, -1)
+    return r1, g1, b1
+
+
+#: a footprint whose sides run along the texel axes (each side's cross-axis part at most this share of its
+#: length) and whose box is at most EXACT_MAX_TEXELS a side is integrated exactly (:func:`_box_exact`)
+ALIGN_TOL = 0.01
+EXACT_MAX_TEXELS = 6.0
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def aligned_box(w0, h0, jux, jvx, juy, jvy):
+    """(ok, a, b): whether the footprint with Jacobian (jux, jvx, juy, jvy) on a w0 x h0 texture is a box along
+    the texel axes of at most EXACT_MAX_TEXELS a side, and its sides along s and t (level-0 texels)."""
+    a1 = abs(jux * w0)
+    a2 = abs(jvx * h0)
+    b1 = abs(juy * w0)
+    b2 = abs(jvy * h0)
+    if not (a1 + a2 + b1 + b2 < np.inf):
+        return False, 0.0, 0.0
+    if a2 <= ALIGN_TOL * a1 and b1 <= ALIGN_TOL * b2:          # x along s, y along t
+        sa = a1 + b1
+        sb = a2 + b2
+    elif a1 <= ALIGN_TOL * a2 and b2 <= ALIGN_TOL * b1:        # x along t, y along s
+        sa = a1 + b1
+        sb = a2 + b2
+    else:
+        return False, 0.0, 0.0
+    if sa > EXACT_MAX_TEXELS or sb > EXACT_MAX_TEXELS:
+        return False, 0.0, 0.0
+    return True, max(sa, 1e-9), max(sb, 1e-9)
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _hat_cdf(x):
+    """The integral of the unit tent (1 - |x| on [-1, 1]) from -inf to x."""
+    if x <= -1.0:
+        return 0.0
+    if x < 0.0:
+        return 0.5 * (x + 1.0) * (x + 1.0)
+    if x < 1.0:
+        return 1.0 - 0.5 * (1.0 - x) * (1.0 - x)
+    return 1.0
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _tent_over(i, x0, x1):
+    """The integral over [x0, x1] (texels) of texel i's bilinear tent (centred on i + 0.5)."""
+    return _hat_cdf(x1 - (i + 0.5)) - _hat_cdf(x0 - (i + 0.5))
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _texel_index(i, n, wrap):
+    """Texel i of a row (or column) of n: wrapped round, or the edge repeated (as a bilinear read takes them)."""
+    return i % n if wrap else min(max(i, 0), n - 1)
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _row_integral(tex, chart, rect, m, jj, x0, x1, wrap, want):
+    """(r, g, b, weight): the integral along s from x0 to x1 (level-0 texels) of row ``jj`` of material ``m``'s
+    texture, in light: each texel weighs its tent's integral over the run; with ``want`` >= 0 only that
+    chart's texels and its rim count (the weight is what counted)."""
+    w = rect[m, 0, 2]
+    X = rect[m, 0, 0]
+    Y = rect[m, 0, 1]
+    a_ = tex[1]
+    lut = tex[2]
+    cx = tex[3][m, 0, 0]
+    cy = tex[3][m, 0, 1]
+    r = g = b = tot = 0.0
+    for i in range(np.int64(np.floor(x0 - 0.5)), np.int64(np.floor(x1 + 0.5)) + 1):
+        wx = _tent_over(i, x0, x1)
+        if wx <= 0.0:
+            continue
+        ii = _texel_index(i, w, wrap)
+        if want >= 0:
+            q = chart[cy + jj, cx + ii]
+            if q != want and q != -2 - want:
+                continue
+        r += wx * lut[a_[Y + jj, X + ii, 0]]
+        g += wx * lut[a_[Y + jj, X + ii, 1]]
+        b += wx * lut[a_[Y + jj, X + ii, 2]]
+        tot += wx
+    return r, g, b, tot
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _box_exact(tex, chart, rect, m, s, t, a, b, wrap, want):
+    """(r, g, b, ok): the mean, exactly, of the texture itself (index 0: the bilinear interpolant of its texels,
+    in light) over the box of a x b level-0 texels centred on (s, t): each texel weighs its tent's integral
+    over the box, a product of one such integral along each axis (edges clamped or wrapped as a bilinear read
+    takes them). With ``want`` >= 0 only that chart's texels and its rim count (renormalised); ok = False where
+    none does.
+    It keeps texel-scale detail as the pixel's box keeps it (one-texel stripes' beat), which no sum of box
+    levels does."""
+    h = rect[m, 0, 3]
+    x0 = s - 0.5 * a
+    x1 = s + 0.5 * a
+    y0 = t - 0.5 * b
+    y1 = t + 0.5 * b
+    r = 0.0
+    g = 0.0
+    bb = 0.0
+    tot = 0.0
+    for j in range(np.int64(np.floor(y0 - 0.5)), np.int64(np.floor(y1 + 0.5)) + 1):
+        wy = _tent_over(j, y0, y1)
+        if wy > 0.0:
+            r1, g1, b1, w1 = _row_integral(tex, chart, rect, m, _texel_index(j, h, wrap), x0, x1, wrap, want)
+            r, g, bb, tot = r + wy * r1, g + wy * g1, bb + wy * b1, tot + wy * w1
+    if tot <= 0.0:
+        return 0.0, 0.0, 0.0, False
+    return r / tot, g / tot, bb / tot, True
 
 
 @nb.njit(cache=True, error_model="numpy")
 def footprint_rgb(tex, chart, rect, nlev, m, wrap, want, u, v, jux, jvx, juy, jvy):
-    """(r, g, b) (float, 0..255): the mean colour over the pixel footprint centred on (u, v) with Jacobian
-    (jux, jvx, juy, jvy) (uv units per pixel) on material ``m``."""
-    lod, lvl, n, ax, ay, px, py, qx, qy = footprint_plan(rect[m, 0, 2], rect[m, 0, 3], jux, jvx, juy, jvy, nlev[m] - 1)
+    """(r, g, b) (linear light): the mean colour over the pixel footprint centred on (u, v) with Jacobian
+    (jux, jvx, juy, jvy) (uv units per pixel) on material ``m``: a small box along the texel axes exactly
+    (:func:`_box_exact`), any other footprint by its taps."""
+    w0 = rect[m, 0, 2]
+    h0 = rect[m, 0, 3]
+    ok, a, b = aligned_box(w0, h0, jux, jvx, juy, jvy)
+    if ok:
+        r, g, bb, got = _box_exact(tex, chart, rect, m, u * w0, v * h0, a, b, wrap, want)
+        if got:
+            return r, g, bb
+    lod, lvl, n, ax, ay, px, py, qx, qy = footprint_plan(w0, h0, jux, jvx, juy, jvy, nlev[m] - 1)
     return footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, lvl, n, ax, ay, px, py, qx, qy)
 
 
@@ -709,8 +917,8 @@ FACE_LOD_SPREAD = 0.25
 
 #: columns of the face footprint table (:func:`face_footprints`): the plan of :func:`footprint_plan` (pyramid
 #: index, n, ax, ay), the per-pixel flag, the spread (px, py, qx, qy), the index's scales from level-0 texel
-#: units (x, y) and the level of detail
-FP_COLS = 12
+#: units (x, y), the level of detail, and the exact box's flag and sides (:func:`aligned_box`: 1, a, b)
+FP_COLS = 15
 
 
 @nb.njit(parallel=True, cache=True, error_model="numpy")
@@ -758,6 +966,10 @@ def _face_footprints(faces, V, G, face_material, rect, nlev, R_cw, Rwc, C, f, fy
                 out[fc, 9] = rect[m, lvl, 2] / w0
                 out[fc, 10] = rect[m, lvl, 3] / h0
                 out[fc, 11] = lod
+                ex, ea, eb = aligned_box(w0, h0, j[0], j[1], j[2], j[3])
+                out[fc, 12] = 1.0 if ex else 0.0
+                out[fc, 13] = ea
+                out[fc, 14] = eb
             else:
                 spread = max(spread, abs(lod - lod_c))
         if ok and spread <= FACE_LOD_SPREAD:
@@ -781,20 +993,36 @@ def face_footprints(scene, camera, drawn=None) -> np.ndarray:
     return out
 
 
+def point_footprints(n_faces: int) -> np.ndarray:
+    """A footprint table (:func:`face_footprints`'s columns) of one bilinear read of level 0 at each pixel
+    centre for every face: point sampling, in linear light (what ``--antialias N`` samples N x N times a
+    pixel); a material of several charts reads only its face's chart's texels."""
+    out = np.zeros((max(n_faces, 1), FP_COLS))
+    out[:, 1] = 1.0
+    out[:, 9] = 1.0
+    out[:, 10] = 1.0
+    return out
+
+
 @nb.njit(cache=True, inline="always", error_model="numpy")
 def _level_read(tex, rect, m, lvl, s, t, wrap):
     """(r, g, b): the bilinear value of pyramid index ``lvl`` of material ``m`` at (s, t) in that index's own
     texel units (centres at i + 0.5), all four texels counted: :func:`_bilinear` without a chart."""
-    x0, x1, y0, y1, w00, w10, w01, w11 = _corners(rect, m, lvl, s, t, wrap)
-    return _mix(tex, x0, x1, y0, y1, w00, w10, w01, w11)
+    i0, i1, j0, j1, w00, w10, w01, w11 = _corners(rect, m, lvl, s, t, wrap)
+    return _mix(tex, rect, m, lvl, i0, i1, j0, j1, w00, w10, w01, w11)
 
 
 @nb.njit(cache=True, error_model="numpy")
 def _face_taps(tex, rect, FP, fc, m, wrap, u, v):
     """(r, g, b): :func:`footprint_taps` of face ``fc``'s own footprint at (u, v) on a material of one chart,
-    from the plan :func:`face_footprints` made for the face (the same taps, without redoing the plan)."""
+    from the plan :func:`face_footprints` made for the face (the same taps, without redoing the plan), or its
+    exact box (:func:`_box_exact`)."""
     s = u * rect[m, 0, 2]
     t = v * rect[m, 0, 3]
+    if FP[fc, 12] == 1.0:
+        # (one chart: no chart map is read, the charts' origins stand in for it)
+        r, g, b, ok = _box_exact(tex, tex[3][0], rect, m, s, t, FP[fc, 13], FP[fc, 14], wrap, -1)
+        return r, g, b
     la = np.int64(FP[fc, 0])
     n = np.int64(FP[fc, 1])
     ax = FP[fc, 2]
@@ -826,6 +1054,11 @@ def pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nl
     """The filtered colour of face ``fc`` at (u, v) seen from pixel (px, py) at ``depth``: with the face's
     footprint from ``FP`` (:func:`face_footprints`), or the pixel's own where the face is flagged."""
     if FP[fc, 4] == 0.0:
+        if FP[fc, 12] == 1.0:
+            r, g, b, ok = _box_exact(tex, chart, rect, m, u * rect[m, 0, 2], v * rect[m, 0, 3], FP[fc, 13], FP[fc, 14],
+                                     wrap, want)
+            if ok:
+                return r, g, b
         return footprint_taps(tex, chart, rect, nlev, m, wrap, want, u, v, np.int64(FP[fc, 0]), np.int64(FP[fc, 1]),
                               FP[fc, 2], FP[fc, 3], FP[fc, 5], FP[fc, 6], FP[fc, 7], FP[fc, 8])
     j = uv_jacobian(G, fc, Rwc, f, fy, x0, y0, px, py, depth)
@@ -834,9 +1067,12 @@ def pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nl
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
 def footprint_colour(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart, rect, nlev):
-    """(r, g, b) floats in [0, 255]: :func:`whugen.render.shading.shade_params`'s colour of face ``fc`` (its
-    params ``P``) at barycentrics (b0, b1, b2), with the texture integrated over the footprint seen from pixel
-    (px, py) at ``depth`` (:func:`pixel_rgb`) instead of sampled at its centre: the same tint and gain."""
+    """(r, g, b) linear light: the colour of face ``fc`` (its params ``P`` from the scene's linear face table,
+    :func:`whugen.render.shading.face_tables` with ``linear``) at barycentrics (b0, b1, b2), with the texture
+    integrated over the footprint seen from pixel (px, py) at ``depth`` (:func:`pixel_rgb`): the decoded
+    texture times the face's tint and the vertices' gain, each in light (the factors the point renderer applies
+    to encoded values, decoded: :func:`whugen.render.shading.factor_in_light`). Not clipped: the camera's
+    response clips at the end."""
     u = b0 * P[0] + b1 * P[1] + b2 * P[2]
     v = b0 * P[3] + b1 * P[4] + b2 * P[5]
     wrap = P[13]
@@ -847,16 +1083,24 @@ def footprint_colour(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth
         acc = _face_taps(tex, rect, FP, fc, mat, wrap, u, v)
     else:
         acc = pixel_rgb(FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, tex, chart, rect, nlev, mat, wrap, want, u, v)
-    gain = (b0 * P[6] + b1 * P[7] + b2 * P[8]) * (1.0 / 128.0)
-    return (min(acc[0] * (P[14] * gain), 255.0), min(acc[1] * (P[15] * gain), 255.0),
-            min(acc[2] * (P[16] * gain), 255.0))
+    gain = b0 * P[6] + b1 * P[7] + b2 * P[8]
+    return acc[0] * (P[14] * gain), acc[1] * (P[15] * gain), acc[2] * (P[16] * gain)
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
 def shade_footprint(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart, rect, nlev,
                     out, o):
-    """Write :func:`footprint_colour` into out[o, 0:3] (uint8, rounded)."""
+    """Write :func:`footprint_colour` into out[o, 0:3] (uint16 light, :func:`to_light16`)."""
     col = footprint_colour(P, b0, b1, b2, FP, fc, G, Rwc, f, fy, x0, y0, px, py, depth, mat, want, tex, chart,
                            rect, nlev)
     for c in range(3):
-        out[o, c] = np.uint8(col[c] + 0.5)
+        out[o, c] = to_light16(col[c])
+
+
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def to_light16(x):
+    """uint16 light of linear light x (:func:`whugen.radiometry.light16` in a kernel): x * LIGHT16_SCALE rounded
+    to nearest, clipped to 0-65535."""
+    return np.uint16(min(max(x * LIGHT16_SCALE + 0.5, 0.0), 65535.0))

@@ -706,6 +706,18 @@ def _apply_factors(rgb, k_out):
                 rgb[v, u, c] = _times_factor(rgb[v, u, c], k)
 
 
+@nb.njit(parallel=True, cache=True)
+def _apply_factors_linear(rgb, k_out):
+    """rgb *= k_out / 256 on a uint16 frame of linear light (whugen.radiometry.LIGHT16_SCALE), rounded to
+    nearest, at most 65535 (4x full scale; the camera's response clips at full scale)."""
+    H, W = k_out.shape
+    for v in nb.prange(H):
+        for u in range(W):
+            k = np.int64(k_out[v, u])
+            for c in range(3):
+                rgb[v, u, c] = np.uint16(min((np.int64(rgb[v, u, c]) * k + 128) >> 8, 65535))
+
+
 #: sub-pixel points where a shadow's outline crosses a pixel (``apply_lighting(soft=True)``): a rank-1 lattice,
 #: point j at ((j + 0.5) / n, ((j SOFT_STRIDE mod n) + 0.5) / n) (the Fibonacci lattice of 8 points: an outline
 #: along the rows or the columns is resolved to 1/8, as at any other angle)
@@ -863,7 +875,8 @@ def _shadow_bufs():
 
 def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, texel_m: float | None = None,
                    shadow: ShadowMap | None = None, soft: bool = False):
-    """Light a rendered frame in place (``rgb`` uint8, ``depth_m`` z-depth, ``face_id`` the faces of
+    """Light a rendered frame in place (``rgb`` uint8 sRGB bytes, or uint16 linear light
+    (whugen.radiometry.LIGHT16_SCALE), the factor multiplying it; ``depth_m`` z-depth, ``face_id`` the faces of
     ``scene`` each pixel sees); returns the (H, W) uint8 map of lit (1), shadowed (0) and empty (2) pixels.
     ``shadow``: a :class:`ShadowMap` of ``scene`` for this sun that covers the view (a strip's,
     :func:`flight_shadow_map`); None, or one that does not cover it: the view's own, its texels
@@ -893,7 +906,8 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
         scam, sm, smd, flags, nearest = sm_.camera, sm_.face, sm_.depth, sm_.flags, sm_.nearest
         assert np.array_equal(scam.Rwc, np.eye(3))          # as the kernel takes it
     k_lit, k_dark = face_factors(scene, cfg)
-    k_out = np.empty(depth_m.shape if soft else (1, 1), np.int32)
+    linear = rgb.dtype == np.uint16         # a frame in light: the factors multiply the light
+    k_out = np.empty(depth_m.shape if soft or linear else (1, 1), np.int32)
     E, PL, nbr = face_edges(scene), face_planes(scene, s), face_neighbours(scene)
     tol = SHADOW_TOL_M * float(s[2])
     _light(rgb, depth_m, face_id, camera.Rwc, camera.C_world, camera.f_px, camera.fy_px, camera.x0_px,
@@ -901,11 +915,13 @@ def apply_lighting(scene, camera, rgb, depth_m, face_id, cfg: LightingConfig, te
            scam.fy_px, scam.x0_px, scam.y0_px, E, PL, *nbr, k_lit, k_dark, s, sm_ is not None, SHADOW_EPS_M, tol,
            lit, k_out)
     if not soft:
+        if linear:
+            _apply_factors_linear(rgb, k_out)
         return lit
     if sm_ is not None and sm.shape[0] >= 3 and sm.shape[1] >= 3:
         _soft_edges(k_out, lit, face_id, np.ascontiguousarray(camera.Rwc), camera.C_world, camera.f_px,
                     camera.fy_px, camera.x0_px, camera.y0_px, sm, smd, flags, nearest, scam.C_world, scam.f_px,
                     scam.fy_px, scam.x0_px, scam.y0_px, E, PL, *nbr, face_unit_normals(scene), k_lit, k_dark, s,
                     SHADOW_EPS_M, tol, SOFT_SAMPLES)
-    _apply_factors(rgb, k_out)
+    (_apply_factors_linear if linear else _apply_factors)(rgb, k_out)
     return lit, k_out

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..buffers import FrameBuffers  # noqa: F401 - the render's callers import it from here
 from .layers import FaceLayer, LayerInputs, materialized
-from .filtering import CHART_DTYPE, face_footprints, face_uv_gradients, scene_pyramid, shade_footprint
+from .filtering import CHART_DTYPE, face_footprints, face_uv_gradients, point_footprints, scene_pyramid, shade_footprint
 from .shading import face_params_tab, face_tables, shade_params, texel_label
 
 TILE_PX = 64
@@ -324,15 +324,33 @@ def raster_tiles(faces, su, sv, sz, bbox, offsets, items, width, height, tile, d
         covered[t] = n_cov
 
 
-def _filter_args(scene, filt: bool, camera, bbox):
-    """(uv gradients, face footprints, pyramid texels, charts, rects, level counts, multi-chart flags, face
-    charts) for the kernels, or small placeholders they do not read."""
+def _filter_args(scene, filt: bool, camera, bbox, point: bool = False):
+    """(uv gradients, face footprints, pyramid texel sources, charts, rects, level counts, multi-chart flags,
+    face charts) for the kernels, or small placeholders of the same types that they do not read. ``point``:
+    the footprints of one bilinear read of level 0 (:func:`point_footprints`)."""
     if filt:
         p = scene_pyramid(scene)
-        return (face_uv_gradients(scene), face_footprints(scene, camera, bbox[:, 0] <= bbox[:, 1]), p.tex, p.chart,
-                p.rect, p.nlev, p.multi, p.face_chart)
-    return (np.zeros((1, 10)), np.zeros((1, 5)), np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1), CHART_DTYPE),
-            np.zeros((1, 1, 4), np.int32), np.ones(1, np.int32), np.zeros(1, np.uint8), np.zeros(1, np.int32))
+        fp = point_footprints(scene.n_faces) if point else face_footprints(scene, camera, bbox[:, 0] <= bbox[:, 1])
+        return (face_uv_gradients(scene), fp,
+                p.kernel_tex(scene.atlas), p.chart, p.rect, p.nlev, p.multi, p.face_chart)
+    from ..radiometry import SRGB8_TO_LINEAR
+    from .filtering import MAX_LEVELS
+    tex = (np.zeros((1, 1, 3), np.uint16), np.zeros((1, 1, 3), np.uint8), SRGB8_TO_LINEAR,
+           np.zeros((1, MAX_LEVELS, 2), np.int32))
+    return (np.zeros((1, 10)), np.zeros((1, 5)), tex, np.zeros((1, 1), CHART_DTYPE),
+            np.zeros((1, MAX_LEVELS, 4), np.int32), np.ones(1, np.int32), np.zeros(1, np.uint8), np.zeros(1, np.int32))
+
+
+def background_linear(background_rgb) -> np.ndarray:
+    """The background colour (sRGB bytes) as the linear light a renderer in light fills empty pixels with."""
+    from ..radiometry import SRGB8_TO_LINEAR
+    return SRGB8_TO_LINEAR[np.asarray(background_rgb, np.uint8)].astype(np.float64)
+
+
+def background_light16(background_rgb) -> np.ndarray:
+    """:func:`background_linear` as the uint16 light of a frame (whugen.radiometry.LIGHT16_SCALE)."""
+    from ..radiometry import light16
+    return light16(background_linear(background_rgb))
 
 
 #: where triangles that reach behind the camera are cut (m of z-depth): well in front of NEAR_M, and close
@@ -405,7 +423,8 @@ def clip_near(scene, sz):
 
 def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), tile: int = TILE_PX,
               want_face_id: bool = False, out=None, layers=(), face_layers: bool = False, texture_filter: str = "point"):
-    """Render one camera: (rgb uint8 (H, W, 3) or None, depth float32 m (0 = nothing),
+    """Render one camera: (rgb uint8 (H, W, 3), or with ``texture_filter`` "area" or "point_linear" uint16
+    linear light (:data:`whugen.radiometry.LIGHT16_SCALE`), or None, depth float32 m (0 = nothing),
     face id int32 (-1 = nothing; None unless ``want_face_id``), stats with the covered share, the requested
     ``layers`` as a dict (see :mod:`whugen.render.layers`): arrays, or with ``face_layers`` the instance
     and normal layers as :class:`FaceLayer` s of the frame's face ids (the face ids of ``scene``, or of the
@@ -428,30 +447,34 @@ def rasterize(scene, camera, shade_rgb: bool = True, background_rgb=(0, 0, 0), t
     want_layers = bool(layers)
     want_face = want_face_id or want_layers
     face_id = bufs.get("face", (H, W) if want_face else (1, 1), np.int32)
-    rgb = bufs.get("rgb", (H, W, 3) if shade_rgb else (1, 1, 3), np.uint8)
+    filt = shade_rgb and texture_filter in ("area", "point_linear")
+    # filtered: the frame in linear light (uint16, whugen.radiometry.LIGHT16_SCALE), which the lighting and
+    # edge passes work on before the camera's response encodes it; point-sampled: sRGB bytes, as whugen has
+    # always made them
+    rgb = (bufs.get("light", (H, W, 3), np.uint16) if filt else
+           bufs.get("rgb", (H, W, 3) if shade_rgb else (1, 1, 3), np.uint8))
+    bg = background_light16(background_rgb) if filt else np.asarray(background_rgb, np.uint8)
     sem = bufs.get("semantic", (H, W) if want_layers else (1, 1), np.uint16)
     li = LayerInputs.of(scene, camera) if want_layers else LayerInputs.none(scene)
-    filt = shade_rgb and texture_filter == "area" and scene.n_faces > 0
     if scene.n_faces == 0:      # nothing to draw (face_params needs a face to exist)
         depth[:] = 0
         face_id[:] = -1
-        rgb[:] = np.asarray(background_rgb, np.uint8)
+        rgb[:] = bg
         sem[:] = 0
         stats = {"skipped_near_triangles": 0, "coverage": 0.0}
     else:
         ntiles = ((W + tile - 1) // tile) * ((H + tile - 1) // tile)
         covered = np.zeros(ntiles, np.int64)
-        ftab, itab = face_tables(scene)
-        pa = _filter_args(scene, filt, camera, bbox)
+        ftab, itab = face_tables(scene, linear=filt)
+        pa = _filter_args(scene, filt, camera, bbox, texture_filter == "point_linear")
         raster_tiles(scene.faces, su, sv, sz, bbox, offsets, items, W, H, tile, depth, face_id, want_face,
-                     covered, shade_rgb, ftab, itab, scene.face_material, scene.atlas,
-                     np.asarray(background_rgb, np.uint8), rgb.reshape(-1, 3),
+                     covered, shade_rgb, ftab, itab, scene.face_material, scene.atlas, bg, rgb.reshape(-1, 3),
                      want_layers, li.face_class, li.label_atlas, li.mat_labelled, sem,
                      filt, pa[0], pa[1], np.ascontiguousarray(camera.Rwc), camera.f_px, camera.fy_px, camera.x0_px,
                      camera.y0_px, *pa[2:])
         stats = {"skipped_near_triangles": int(skipped), "coverage": float(covered.sum()) / (W * H)}
     stats["scene"] = scene          # the scene the face ids index (the near-clipped copy where one was needed)
-    if filt:
+    if filt and scene.n_faces:
         stats["footprints"] = pa[1]     # its faces' footprints, for the edge pass
     got = {"semantic": sem, "instance": FaceLayer(face_id, li.face_instance),
            "normals": FaceLayer(face_id, li.face_normal16.view(np.float16))}

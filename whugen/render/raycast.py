@@ -182,21 +182,28 @@ class RayCaster:
     def render(self, camera, background_rgb=(0, 0, 0), texture_filter: str = "point", footprints=None):
         """(rgb uint8 (H, W, 3), depth float32 m (0 = nothing), face id int32 (-1 = nothing)); with
         ``texture_filter="area"`` each texture integrated over its pixel's footprint (``footprints``: the
-        frame's :func:`whugen.render.filtering.face_footprints`, None: made here)."""
+        frame's :func:`whugen.render.filtering.face_footprints`, None: made here) and rgb uint16 linear
+        light (whugen.radiometry.LIGHT16_SCALE), as the rasteriser makes it."""
         W, H = camera.width, camera.height
         depth = np.zeros((H, W), np.float32)
         face = np.full((H, W), -1, np.int32)
-        rgb = np.empty((H, W, 3), np.uint8)
+        area = texture_filter == "area"
+        dt = np.uint16 if area else np.uint8
+        rgb = np.empty((H, W, 3), dt)
         self.last_bary = np.zeros((H, W, 3))
         rows = max(1, RAYS_PER_CHUNK // W)
         sc = self.scene
-        bg = np.asarray(background_rgb, np.uint8)
+        if area:
+            from .raster import background_light16
+            bg = background_light16(background_rgb)
+        else:
+            bg = np.asarray(background_rgb, np.uint8)
         us = np.arange(W, dtype=np.float64)
         if texture_filter == "area":
             from .filtering import face_footprints, face_uv_gradients, scene_pyramid
             from .shading import face_tables
             pyr = scene_pyramid(sc)
-            ftab, itab = face_tables(sc)
+            ftab, itab = face_tables(sc, linear=True)
             G = face_uv_gradients(sc)
             FP = face_footprints(sc, camera) if footprints is None else footprints
         for r0 in range(0, H, rows):
@@ -210,11 +217,11 @@ class RayCaster:
             depth[r0:r1] = np.where(hit, t, 0.0).reshape(r1 - r0, W)
             face[r0:r1] = prim.reshape(r1 - r0, W)
             self.last_bary[r0:r1] = bary.reshape(r1 - r0, W, 3)
-            out = np.empty((len(prim), 3), np.uint8)
+            out = np.empty((len(prim), 3), dt)
             if texture_filter == "area":
                 shade_hits_footprint(prim, bary, t, r0, W, ftab, itab, sc.face_material, G, FP,
                                      np.ascontiguousarray(camera.Rwc), camera.f_px, camera.fy_px, camera.x0_px,
-                                     camera.y0_px, pyr.tex, pyr.chart, pyr.rect, pyr.nlev, pyr.multi,
+                                     camera.y0_px, pyr.kernel_tex(sc.atlas), pyr.chart, pyr.rect, pyr.nlev, pyr.multi,
                                      pyr.face_chart, bg, out)
             else:
                 shade_hits(prim, bary, vertex_gain(sc), sc.faces, sc.uvs, sc.face_material, sc.face_tint,

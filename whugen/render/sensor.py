@@ -1,20 +1,24 @@
-"""A camera's sensor and the air in front of it, applied to a rendered RGB frame (off by default).
+"""A camera's sensor and the air in front of it, applied to a rendered frame in linear light (off by default).
 
 The ground truth (depth, cameras, layers) is never touched: these model what a real aerial camera does to
-the light that reaches it, in this order (docs/conventions.md, "Sensor and haze"):
+the light that reaches it, in this order (docs/conventions.md, "Light"), all on linear light (a frame's
+``Frame.linear``; a point-sampled frame's sRGB bytes decoded first), in units of the 8-bit full scale where a
+setting is in DN (1 DN = 1/255 of full-scale light):
 
-1. **haze** (``HazeConfig``): the surface's colour c seen through ``d`` metres of air (the ray's slant length,
-   from the z-depth and the pixel's ray) becomes ``c t + haze_rgb (1 - t)``, ``t = exp(-beta_per_km d / 1000)``;
+1. **haze** (``HazeConfig``): the surface's light c seen through ``d`` metres of air (the ray's slant length,
+   from the z-depth and the pixel's ray) becomes ``c t + haze (1 - t)``, ``t = exp(-beta_per_km d / 1000)``,
+   ``haze`` the sRGB colour ``rgb`` decoded to light;
 2. **exposure**: one gain per strip, ``2 ** N(0, exposure_sigma_stops)``;
 3. **vignetting**: gain ``1 - vignetting (r / r_corner)^2`` (r from the principal point), so a corner keeps
    ``1 - vignetting`` of its light;
 4. **lens blur**: a Gaussian point-spread function of ``psf_sigma_px``;
 5. **motion blur**: a box of ``speed_mps * exposure_s / GSD`` pixels along the image rows (the flight
    direction of whugen's strips), GSD from the median depth of every eighth pixel;
-6. **noise**: shot noise of variance ``shot_noise * value`` and read noise of std ``read_noise_dn`` (DN),
-   Gaussian, each sample's draw a function of its index and the frame's key (splitmix64 into a table of
-   65,536 normal quantiles);
-7. rounding to 8 bits, then **JPEG** at ``jpeg_quality`` (encoded and decoded; the set still stores PNG).
+6. **noise**: shot noise of variance ``shot_noise * value`` and read noise of std ``read_noise_dn`` (both in
+   linear DN), Gaussian, each sample's draw a function of its index and the frame's key (splitmix64 into a
+   table of 65,536 normal quantiles);
+7. the camera's response (:class:`whugen.radiometry.Response`: sRGB unless asked otherwise, and the flight's
+   exposure) to 8 bits, then **JPEG** at ``jpeg_quality`` (encoded and decoded; the set still stores PNG).
 
 Every random draw is seeded by ``seed`` and the frame's (strip, index) from its name, so a frame gets the same
 pixels whatever executor renders it, and every frame of a strip the same exposure.
@@ -91,7 +95,7 @@ def slant_m(depth_m: np.ndarray, cam) -> np.ndarray:
 
 
 @nb.njit(parallel=True, cache=True)
-def _haze(rgb, depth, x0, y0, fx, fy, beta_per_m, hr, hg, hb, out):
+def _haze(lin, depth, x0, y0, fx, fy, beta_per_m, hr, hg, hb, out):
     H, W = depth.shape
     for i in nb.prange(H):
         y = (i - y0) / fy
@@ -101,20 +105,34 @@ def _haze(rgb, depth, x0, y0, fx, fy, beta_per_m, hr, hg, hb, out):
                 x = (j - x0) / fx
                 t = np.exp(-beta_per_m * d * np.sqrt(1.0 + x * x + y * y))
                 for c, h in ((0, hr), (1, hg), (2, hb)):
-                    v = np.rint(rgb[i, j, c] * t + h * (1.0 - t))
-                    out[i, j, c] = np.uint8(min(max(v, 0.0), 255.0))
+                    out[i, j, c] = np.float32(lin[i, j, c] * t + h * (1.0 - t))
             else:
                 for c in range(3):
-                    out[i, j, c] = rgb[i, j, c]
+                    out[i, j, c] = lin[i, j, c]
 
 
-def apply_haze(rgb: np.ndarray, depth_m: np.ndarray, cam, haze: HazeConfig) -> np.ndarray:
-    """Haze by distance on the pixels that see a surface (the background stays); :func:`slant_m`'s distance."""
+def linear_frame(img) -> np.ndarray:
+    """float32 linear light of a frame: as it is where already float32, from 16-bit light
+    (whugen.radiometry.LIGHT16_SCALE), or decoded from sRGB bytes."""
+    from ..radiometry import LIGHT16_SCALE, SRGB8_TO_LINEAR
+    img = np.asarray(img)
+    if img.dtype == np.float32:
+        return np.ascontiguousarray(img)
+    if img.dtype == np.uint16:
+        return img.astype(np.float32) * np.float32(1.0 / LIGHT16_SCALE)
+    return SRGB8_TO_LINEAR[img]
+
+
+def apply_haze(lin: np.ndarray, depth_m: np.ndarray, cam, haze: HazeConfig) -> np.ndarray:
+    """Haze by distance, in light, on the pixels that see a surface (the background stays); :func:`slant_m`'s
+    distance. ``lin``: float32 linear light (or sRGB bytes, decoded); returns float32 linear light."""
+    from ..radiometry import SRGB8_TO_LINEAR
+    lin = linear_frame(lin)
     if haze.beta_per_km == 0.0:
-        return rgb
-    out = np.empty_like(rgb)
-    r, g, b = (float(c) for c in haze.rgb)
-    _haze(np.ascontiguousarray(rgb), np.ascontiguousarray(depth_m), cam.x0_px, cam.y0_px, cam.f_px, cam.fy_px,
+        return lin
+    out = np.empty_like(lin)
+    r, g, b = (float(SRGB8_TO_LINEAR[c]) for c in haze.rgb)
+    _haze(lin, np.ascontiguousarray(depth_m), cam.x0_px, cam.y0_px, cam.f_px, cam.fy_px,
           haze.beta_per_km / 1000.0, r, g, b, out)
     return out
 
@@ -155,27 +173,27 @@ def normal_table() -> np.ndarray:
 
 
 @nb.njit(parallel=True, cache=True)
-def _noise_round(img, key, noisy, read_var, shot, table, out):
-    """out = round(img + z sqrt(read_var + shot max(img, 0))) clipped to 0-255, z a standard normal drawn
+def _noise(img, key, read_var, shot, table):
+    """img += z sqrt(read_var + shot max(img, 0)) in place (img in linear DN), z a standard normal drawn
     from the sample's own index and ``key`` (counter-based: the same value whatever the thread or order)."""
     H, W = img.shape[0], img.shape[1]
     for i in nb.prange(H):
         for j in range(W):
             for c in range(3):
                 v = img[i, j, c]
-                if noisy:
-                    k = np.uint64(((i * W + j) * 3 + c)) * np.uint64(0x9E3779B97F4A7C15) + key
-                    z = table[np.int64(_mix64(k) >> np.uint64(48))]
-                    v = v + z * np.sqrt(np.float32(read_var) + np.float32(shot) * max(v, np.float32(0.0)))
-                v = np.float32(np.rint(v))
-                out[i, j, c] = np.uint8(min(max(v, np.float32(0.0)), np.float32(255.0)))
+                k = np.uint64(((i * W + j) * 3 + c)) * np.uint64(0x9E3779B97F4A7C15) + key
+                z = table[np.int64(_mix64(k) >> np.uint64(48))]
+                img[i, j, c] = v + z * np.sqrt(np.float32(read_var) + np.float32(shot) * max(v, np.float32(0.0)))
 
 
-def apply_sensor(rgb: np.ndarray, depth_m: np.ndarray, cam, name: str, cfg: SensorConfig) -> np.ndarray:
-    """The frame as the modelled camera records it (module docstring); uint8 RGB of the same size."""
+def apply_sensor(lin: np.ndarray, depth_m: np.ndarray, cam, name: str, cfg: SensorConfig, response=None) -> np.ndarray:
+    """The frame as the modelled camera records it (module docstring): ``lin`` float32 linear light (or sRGB
+    bytes, decoded), the result uint8 through ``response`` (a :class:`whugen.radiometry.Response`; None:
+    sRGB)."""
     import cv2
+    from ..radiometry import Response
     strip, index = frame_key(name)
-    img = rgb.astype(np.float32)
+    img = linear_frame(lin) * np.float32(255.0)          # linear DN: the noise's units
     gain = 1.0
     if cfg.exposure_sigma_stops > 0:
         gain = 2.0 ** np.random.default_rng([cfg.seed, 1, strip]).normal(0.0, cfg.exposure_sigma_stops)
@@ -196,11 +214,12 @@ def apply_sensor(rgb: np.ndarray, depth_m: np.ndarray, cam, name: str, cfg: Sens
             k[0] = k[-1] = np.float32((length - (n - 2)) / 2) if n > 1 else np.float32(length)
             k /= k.sum()
             img = cv2.filter2D(img, -1, k[None, :], borderType=cv2.BORDER_REFLECT)
-    noisy = cfg.shot_noise > 0 or cfg.read_noise_dn > 0
-    key = np.random.default_rng([cfg.seed, 2, strip, index]).integers(0, 2 ** 63, dtype=np.uint64)
-    out = np.empty(img.shape, np.uint8)
-    _noise_round(np.ascontiguousarray(img), np.uint64(key), noisy, cfg.read_noise_dn ** 2, cfg.shot_noise,
-                 normal_table(), out)
+    img = np.ascontiguousarray(img, np.float32)
+    if cfg.shot_noise > 0 or cfg.read_noise_dn > 0:
+        key = np.random.default_rng([cfg.seed, 2, strip, index]).integers(0, 2 ** 63, dtype=np.uint64)
+        _noise(img, np.uint64(key), cfg.read_noise_dn ** 2, cfg.shot_noise, normal_table())
+    img *= np.float32(1.0 / 255.0)
+    out = (response or Response()).encode8(img)
     if cfg.jpeg_quality is not None:
         ok, buf = cv2.imencode(".jpg", out[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
         out = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[:, :, ::-1])

@@ -116,19 +116,39 @@ def _face_tables(vertex_gain, faces, uvs, face_material, face_tint, materials, f
         itab[f, 4] = materials[m, 5]
 
 
-def face_tables(scene) -> tuple[np.ndarray, np.ndarray]:
+#: how a face tint and the vertex gain act in light: the point renderer multiplies encoded values by a
+#: factor m (tint / 128 times the gain; its bytes unchanged since before filtering); a renderer in linear
+#: light multiplies by the light of m's encoded value, sRGB-decoded (and the curve continued above 1): exact for
+#: a white texel (a material's colour, an imported mesh's vertex or face colour) and within 2 % of the
+#: encoded product's light for mid-grey ones
+def factor_in_light(m):
+    from ..radiometry import linear_from_srgb
+    return linear_from_srgb(np.maximum(m, 0.0), extended=True)
+
+
+def face_tables(scene, linear: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(ftab (F, 12) float64: the three vertices' u, v and gain and the face tint; itab (F, 5) int32: the
     material's atlas window and wrap flag), cached on the scene. The values are exactly those
-    :func:`face_params` gathers (float32 uvs and uint8 tints are exact in float64)."""
-    t = scene._cache.get("face_tables")
+    :func:`face_params` gathers (float32 uvs and uint8 tints are exact in float64). ``linear``: the table a
+    renderer in linear light reads: the gains and the tints' factors (tint / 128) in light
+    (:func:`factor_in_light`)."""
+    key = "face_tables_linear" if linear else "face_tables"
+    t = scene._cache.get(key)
     if t is None:
+        if linear:
+            ftab, itab = face_tables(scene)
+            ftab = ftab.copy()
+            ftab[:, 6:9] = factor_in_light(ftab[:, 6:9])
+            ftab[:, 9:12] = factor_in_light(ftab[:, 9:12] / 128.0)
+            t = scene._cache[key] = (ftab, itab)
+            return t
         F = len(scene.faces)
         ftab = np.empty((F, 12), np.float64)
         itab = np.empty((F, 5), np.int32)
         if F:
             _face_tables(vertex_gain(scene), scene.faces, scene.uvs, scene.face_material, scene.face_tint,
                          scene.materials, ftab, itab)
-        t = scene._cache["face_tables"] = (ftab, itab)
+        t = scene._cache[key] = (ftab, itab)
     return t
 
 

@@ -16,6 +16,7 @@ re-run renders only the frames that are missing.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -37,7 +38,7 @@ from ..formats.images import DEPTH_MAX_M, encode_depth_png, encode_rgb_png
 from ..formats.facelayer import FaceLayer, pack_instances
 from ..formats.png import default_threads, png_level
 from ..render import RENDERERS
-from ..render.filtering import AREA_FILTER_VERSION, FILTERS
+from ..render.filtering import AREA_FILTER_VERSION, FILTERS, RADIOMETRY_VERSION
 from ..render.layers import LAYER_FILES, layer_folders, parse_layers
 from ..dataset.fullset import released_frames
 from ..manifest import StepRecord, read_json_record, refuse_changed, step_meta
@@ -49,9 +50,9 @@ from ..settings import Flag, Int, Ints, Num, OneOf, check_fields, setting
 LOG = logging.getLogger("whugen.render")
 LENS_MODES = ("pinhole", "distorted")
 
-#: bytes a frame pixel takes while it is rendered and written (RGB, depth, face ids, z-buffer tiles, PNG
-#: buffers)
-BYTES_PER_PIXEL = 28
+#: bytes a frame pixel takes while it is rendered and written (the 16-bit linear light, RGB, depth, face
+#: ids, z-buffer tiles, PNG buffers)
+BYTES_PER_PIXEL = 34
 
 
 @dataclass
@@ -84,12 +85,22 @@ class RenderSettings:
     #: coverage (what a camera records); "point": one lookup at each pixel centre (whugen's images before
     #: filtering). The points renderer always point-samples; depth and layers are exact either way.
     texture_filter: str = setting("area", OneOf(*FILTERS), "the texture filter")
+    #: the camera's response from linear light to the stored bytes: "srgb", "gamma:G" or a CSV table file of
+    #: linear,encoded rows (whugen.radiometry.Response), and one exposure for the whole flight (stops)
+    response: str = "srgb"
+    exposure_stops: float = setting(0.0, Num(-10.0, 10.0, unit="(stops)"), "the exposure")
 
     def validate(self) -> None:
         self.layers = parse_layers(self.layers)
         if self.layers and self.renderer == "points":
             raise WhugenError("layers need a mesh renderer (--renderer raster or raycast): points carry no faces")
         check_fields(self)
+        from ..radiometry import Response
+        if not isinstance(self.response, str) or not self.response:
+            raise WhugenError(f"the response must be srgb, gamma:G or a CSV table file, got {self.response!r}")
+        if self.response != "srgb" and not self.response.startswith("gamma:"):
+            self.response = str(Path(self.response).resolve())
+        Response(self.response, self.exposure_stops)
         from ..render.sensor import HazeConfig, SensorConfig
         SensorConfig.of(self.sensor)
         HazeConfig.of(self.haze)
@@ -313,10 +324,11 @@ def _draw(ctx, name, window: tuple[int, int, int, int] | None = None):
     scene = ctx["scene"]
     if isinstance(scene, TiledScene):          # only the tiles this camera can see (and what can shade them)
         scene = scene.for_camera(cam, shadow_margin_m(scene, st.lighting))
+    response = _response(ctx)
     fr = render_frame(scene, cam, st.renderer, st.antialias, st.background_rgb, out=ctx.get("buffers"),
                       layers=st.layers, lighting=st.lighting, face_layers=True,
                       shadow_map=None if window is not None else run_shadow_map(ctx, name),
-                      texture_filter=st.texture_filter, want_face=lens_cam is not None)
+                      texture_filter=st.texture_filter, want_face=lens_cam is not None, response=response)
     drawn, fr.drawn = fr.drawn, None
     if lens_cam is not None:
         to_distorted_grid(fr, lens_cam, cam, drawn)
@@ -327,17 +339,35 @@ def _draw(ctx, name, window: tuple[int, int, int, int] | None = None):
         release_freed_memory()
     if st.far_m is not None:
         _cut_far(fr, st.far_m, st.background_rgb)
-    if st.haze is not None or st.sensor is not None:     # the ground truth stays exact
-        from ..render.sensor import HazeConfig, SensorConfig, apply_haze, apply_sensor
+    if st.haze is not None or st.sensor is not None:     # in light; the ground truth stays exact
+        from ..render.sensor import HazeConfig, SensorConfig, apply_haze, apply_sensor, linear_frame
+        lin = fr.linear if fr.light16 is not None else linear_frame(fr.rgb)
         if st.haze is not None:
-            fr.rgb = apply_haze(fr.rgb, fr.depth_m, cam, HazeConfig.of(st.haze))
+            lin = apply_haze(lin, fr.depth_m, cam, HazeConfig.of(st.haze))
         if st.sensor is not None:
-            fr.rgb = apply_sensor(fr.rgb, fr.depth_m, cam, name, SensorConfig.of(st.sensor))
+            fr.rgb = apply_sensor(lin, fr.depth_m, cam, name, SensorConfig.of(st.sensor), response)
+        else:
+            fr.rgb = response.encode8(lin)
+    elif fr.light16 is not None and (lens_cam is not None or st.far_m is not None):
+        fr.encode(response)         # the resampled or cut light, encoded again
+    elif fr.light16 is None and not response.is_default and st.photos is None:
+        from ..render.sensor import linear_frame        # a point-sampled frame's sRGB bytes, through the response
+        fr.rgb = response.encode8(linear_frame(fr.rgb))
     if st.photos is not None and window is None:    # the real photo, undistorted to the pinhole the depth was
         from ..camsource import match_photos, read_photo, undistorted_photo        # rendered for
         photos = ctx.get("photos") or ctx.setdefault("photos", match_photos(plan, st.photos))
         fr.rgb = undistorted_photo(plan, name, photos[name]) if lens_cam is None else read_photo(photos[name])
     return fr, cam, lens_cam
+
+
+def _response(ctx):
+    """The camera's response of a render's settings (made once a context)."""
+    r = ctx.get("response")
+    if r is None:
+        from ..radiometry import Response
+        st = ctx["settings"]
+        r = ctx["response"] = Response(st.response, st.exposure_stops)
+    return r
 
 
 def _frame_work(fr, paths, st, rig, bufs):
@@ -588,6 +618,9 @@ def to_distorted_grid(fr, lens_cam, pinhole, drawn=None) -> None:
     from ..lens import exact_depth_resample, nearest_resample
     mu, mv = lens_cam.from_pinhole_maps(pinhole)
     fr.rgb = cv2.remap(np.ascontiguousarray(fr.rgb), mu, mv, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    if fr.light16 is not None:      # the light too (the caller encodes it again)
+        fr.light16 = cv2.remap(np.ascontiguousarray(fr.light16), mu, mv, cv2.INTER_CUBIC,
+                               borderMode=cv2.BORDER_REPLICATE)
     face_d = None
     if drawn is not None and fr.face_id is not None:
         fr.depth_m, face_d = exact_depth_resample(fr.depth_m, fr.face_id, mu, mv, pinhole, drawn.vertices,
@@ -619,6 +652,9 @@ def _cut_far(fr, far_m: float, background_rgb) -> None:
     if far.any():
         fr.depth_m[far] = 0.0
         fr.rgb[far] = np.asarray(background_rgb, np.uint8)
+        if fr.light16 is not None:
+            from ..render.raster import background_light16
+            fr.light16[far] = background_light16(background_rgb)
         for a in fr.layers.values():
             if isinstance(a, FaceLayer):
                 a.face_id[far] = -1
@@ -729,11 +765,17 @@ def _render_locked(scene, plan, out, settings, executor, overwrite, scene_meta, 
     settings_d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()}
     if settings_d.get("lens") == "pinhole":
         settings_d.pop("lens")
-    for key in ("layers", "far_m", "float_depth", "sensor", "haze", "lighting"):     # unset: recorded as renders before these settings existed
+    for key in ("layers", "far_m", "float_depth", "sensor", "haze", "lighting", "exposure_stops"):     # unset: recorded as renders before these settings existed
         if not settings_d[key]:
             settings_d.pop(key)
+    if settings_d["response"] == "srgb":
+        settings_d.pop("response")
+    elif not settings.response.startswith("gamma:"):     # a table: named by its content
+        settings_d["response_sha256"] = hashlib.sha256(Path(settings.response).read_bytes()).hexdigest()
     if settings.texture_filter == "area" and settings.renderer != "points" and settings.antialias == 1:
         settings_d["area_filter"] = AREA_FILTER_VERSION         # the method its pixels were made by
+    if settings.renderer != "points" and (settings.texture_filter == "area" or settings.antialias > 1):
+        settings_d["radiometry"] = RADIOMETRY_VERSION           # made in linear light
     named = scene_path if scene_path is not None else scene if isinstance(scene, (str, Path)) else None
     info = {"whugen_version": __version__, "scene": str(named) if named is not None else "<memory>",
             "scene_meta": _scene_meta(scene) if scene_meta is None else
