@@ -28,28 +28,41 @@ def _checker(n=256):
 
 @pytest.mark.parametrize("tilt_deg", [0.0, 60.0])
 def test_a_checkerboard_finer_than_the_pixel_renders_to_its_mean_grey(tilt_deg):
-    # 5 mm squares under a 0.1 m pixel (20 texels across it); the mean of black and white is 127.5
+    # 5 mm squares under a 0.1 m pixel (20 texels across it): half the light of white, which sRGB encodes as
+    # 188 (a camera integrates light; the mean of the encoded values, 127.5, is what whugen made before #39)
     sc = _wrapped_plane(_checker(), 1.28)
     if tilt_deg == 0:           # a GSD that the squares do not divide (0.1038 m)
         cam = Camera.nadir([0.3, 0.2, 550.0], 5300.0, 320, 240)
     else:
         t = np.radians(tilt_deg)
         cam = Camera.look_at([0.0, -300.0 * np.sin(t), 300.0 * np.cos(t)], [0.0, 0.0, 0.0], 3000.0, 320, 240)
-    area = render_frame(sc, cam).rgb.astype(float)
-    assert np.abs(area - 127.5).max() <= 2.0
+    fr = render_frame(sc, cam)
+    assert np.abs(fr.rgb.astype(float) - 188.0).max() <= 2.0
+    assert np.abs(fr.linear - 0.5).max() < 0.01
     point = render_frame(sc, cam, texture_filter="point").rgb.astype(float)
     assert np.abs(point - 127.5).max() > 100        # point samples alias: black or white
 
 
-def test_a_texture_at_one_texel_a_pixel_stays_sharp():
-    # a random texture, one 0.1 m texel a pixel, texel centres on pixel centres: nothing to blur
+def test_a_texture_at_one_texel_a_pixel_is_its_box_over_the_bilinear_texture():
+    """A random texture, one 0.1 m texel a pixel, texel centres on pixel centres. The surface is the bilinear
+    interpolant of its texels (as in the reference and in Cycles), so the pixel's box weighs each texel's
+    tent: 3/4 for its own texel and 1/8 for each neighbour along each axis, in light. The frame is that
+    convolution of the decoded texels, encoded, computed here by numpy."""
+    from whugen.radiometry import SRGB8_TO_LINEAR, srgb8_from_linear
     rng = np.random.default_rng(3)
     tex = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
     sc = plane_scene(0.0, 3.2, tex)                 # 6.4 m across, 64 texels
     cam = Camera.nadir([0.0, 0.0, 550.0], 5500.0, 64, 64)
     area = render_frame(sc, cam).rgb.astype(int)
+    lin = SRGB8_TO_LINEAR[tex].astype(float)
+    k = np.array([1 / 8, 3 / 4, 1 / 8])
+    rows = k[0] * lin[:-2] + k[1] * lin[1:-1] + k[2] * lin[2:]
+    box = k[0] * rows[:, :-2] + k[1] * rows[:, 1:-1] + k[2] * rows[:, 2:]
+    want = srgb8_from_linear(box).astype(int)
     inner = (slice(1, -1), slice(1, -1))            # the border pixels are on the plane's edge
-    assert np.abs(area - tex.astype(int))[inner].max() <= 1
+    assert np.abs(area[inner] - want).max() <= 1
+    ref = render_frame(sc, cam, antialias=16).rgb.astype(int)   # the brute-force box agrees
+    assert np.abs(ref[inner] - want).mean() < 0.5
 
 
 @pytest.mark.parametrize("tilt_deg", [0.0, 45.0])
@@ -140,12 +153,15 @@ def test_charts_never_bleed_into_each_other_at_any_level():
     assert multi[0] == 1 and len(set(fchart[:2])) == 1 and fchart[0] != fchart[2]
     p = build_pyramid(sc.atlas, sc.materials, cmap, fchart, multi)
     red = fchart[0]
-    for lvl in range(p.nlev[0]):
+    from whugen.radiometry import SRGB8_TO_LINEAR
+    in_light = {c: np.rint(SRGB8_TO_LINEAR[c] * np.float32(65535)) for c in (220, 30)}
+    for lvl in range(1, p.nlev[0]):     # (index 0 is the atlas itself)
         x, y, w, h = p.rect[0, lvl]
-        tex, ch = p.tex[y:y + h, x:x + w], p.chart[y:y + h, x:x + w]
-        # every texel averaged over one chart holds that chart's colour alone
-        assert (tex[ch == red] == (220, 30, 30)).all()
-        assert (tex[(ch >= 0) & (ch != red)] == (30, 30, 220)).all()
+        cx, cy = p.crect[0, lvl]
+        tex, ch = p.tex[y:y + h, x:x + w].astype(float), p.chart[cy:cy + h, cx:cx + w]
+        # every texel averaged over one chart holds that chart's colour alone, in light
+        assert (tex[ch == red] == (in_light[220], in_light[30], in_light[30])).all()
+        assert (tex[(ch >= 0) & (ch != red)] == (in_light[30], in_light[30], in_light[220])).all()
     # rendered from ever farther (footprints of 1 to 64 texels), the red quad's pixels stay red
     for f_px in [5500.0, 1500.0, 400.0, 100.0]:
         cam = Camera.nadir([0.0, 0.0, 550.0], f_px, 64, 64)
@@ -281,8 +297,13 @@ def test_a_store_view_stacks_its_pieces_pyramids_with_the_same_bytes(tmp_path):
             x, y, w, h = whole.rect[k, lv]
             xs, ys, ws, hs = stacked.rect[k, lv]
             assert (w, h) == (ws, hs)
-            assert np.array_equal(whole.tex[y:y + h, x:x + w], stacked.tex[ys:ys + h, xs:xs + w])
-            assert np.array_equal(whole.chart[y:y + h, x:x + w], stacked.chart[ys:ys + h, xs:xs + w])
+            if lv == 0:         # the texture itself, read from the scene's atlas
+                assert (x, y) == (xs, ys) and tuple(view.materials[k, :2]) == (x, y)
+                assert np.array_equal(alone.atlas[y:y + h, x:x + w], view.atlas[ys:ys + h, xs:xs + w])
+            else:
+                assert np.array_equal(whole.tex[y:y + h, x:x + w], stacked.tex[ys:ys + h, xs:xs + w])
+            (cx, cy), (cxs, cys) = whole.crect[k, lv], stacked.crect[k, lv]
+            assert np.array_equal(whole.chart[cy:cy + h, cx:cx + w], stacked.chart[cys:cys + h, cxs:cxs + w])
     assert np.array_equal(whole.nlev, stacked.nlev) and np.array_equal(whole.multi, stacked.multi)
     assert np.array_equal(whole.face_chart, stacked.face_chart)
     assert np.array_equal(render_frame(view, cam).rgb, render_frame(alone, cam).rgb)
@@ -347,10 +368,14 @@ def test_an_edge_pixel_the_boundary_passes_by_keeps_its_colour():
     assert fr.stats["edge_share"] * 80 * 40 >= 2 * 40          # two columns flagged
     assert len(crossed) == 1                            # only the pixel the boundary crosses is a mix
     u = crossed[0]
-    # the boundary at image x = x0 - C_x / gsd = 39.25: three quarters of pixel 39 ([38.5, 39.5]) are red
-    assert u == 39 and abs(col[u] - (0.75 * 200 + 0.25 * 40)) <= 2
-    for side in (u - 1, u + 1):                         # flagged, but not crossed: as the centre rendered
-        assert np.array_equal(fr.rgb[20, side], pt.rgb[20, side])
+    # the boundary at image x = x0 - C_x / gsd = 39.25: three quarters of pixel 39 ([38.5, 39.5]) are red,
+    # mixed in light (the far side's tint 127/128 in light too)
+    from whugen.radiometry import SRGB8_TO_LINEAR, linear_from_srgb, srgb8_from_linear
+    mix = 0.75 * SRGB8_TO_LINEAR[200] + 0.25 * SRGB8_TO_LINEAR[40] * linear_from_srgb(127 / 128)
+    assert u == 39 and abs(col[u] - int(srgb8_from_linear(mix))) <= 1
+    for side, inner in ((u - 1, u - 5), (u + 1, u + 5)):    # flagged, but not crossed: as the centre rendered
+        assert np.array_equal(fr.rgb[20, side], fr.rgb[20, inner])
+        assert np.abs(fr.rgb[20, side].astype(int) - pt.rgb[20, side]).max() <= 1
 
 
 def _box2_reference(img, cid, cnt, wrap: bool):
@@ -394,14 +419,15 @@ def test_the_box_kernel_is_the_numpy_box(wrap):
     from whugen.render.filtering import _box2_kernel
     rng = np.random.default_rng(4)
     for h, w in ((1, 1), (2, 9), (7, 5), (64, 33)):
-        img = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
-        cid = rng.integers(-1, 3, (h, w)).astype(np.int32)
-        cnt = rng.choice([0.0, 1.0, 2.0, 3.0], (h, w))
-        box, bid, bcnt = _box2_reference(img.astype(np.float64), cid, cnt, wrap)
-        out, oid, ocnt = np.empty_like(img), np.empty((h, w), np.int32), np.empty((h, w))
-        _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt)
-        assert np.array_equal(out, np.clip(np.rint(box), 0, 255).astype(np.uint8))
-        assert np.array_equal(oid, bid) and np.array_equal(ocnt, bcnt)
+        for img in (rng.random((h, w, 3)).astype(np.float32) * np.float32(65535),   # level 0, decoded
+                    rng.integers(0, 65536, (h, w, 3)).astype(np.uint16)):           # a 16-bit level
+            cid = rng.integers(-1, 3, (h, w)).astype(np.int32)
+            cnt = rng.choice([0.0, 1.0, 2.0, 3.0], (h, w))
+            box, bid, bcnt = _box2_reference(img.astype(np.float64), cid, cnt, wrap)
+            out, oid, ocnt = np.empty((h, w, 3), np.uint16), np.empty((h, w), np.int32), np.empty((h, w))
+            _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt)
+            assert np.array_equal(out, np.clip(np.rint(box), 0, 65535).astype(np.uint16))
+            assert np.array_equal(oid, bid) and np.array_equal(ocnt, bcnt)
 
 
 def test_a_folder_rendered_by_another_area_method_is_refused_not_mixed(tmp_path, small_town):

@@ -5,6 +5,7 @@ import pytest
 
 from whugen import WhugenError
 from whugen.camera import Camera
+from whugen.radiometry import linear_from_srgb, srgb8_from_linear
 from whugen.render import render_frame
 from whugen.scene.core import single_texture_scene
 from whugen.scene.mesh import load_meshes
@@ -197,7 +198,9 @@ def test_vertex_colours_blend_across_a_face(tmp_path):
         X = np.asarray(b) @ V
         u, v, _ = cam.project(X[None])
         got = fr.rgb[int(round(v[0])), int(round(u[0]))].astype(float)
-        assert np.abs(got - np.asarray(b) @ cols[:, :3].astype(float)).max() <= 3, (b, got)
+        # blended in light, as a camera sees a surface whose colour runs from vertex to vertex
+        want = srgb8_from_linear(np.asarray(b) @ linear_from_srgb(cols[:, :3] / 255.0)).astype(float)
+        assert np.abs(got - want).max() <= 4, (b, got, want)
 
 
 def _glb_with_bin_length(src, dst, delta):

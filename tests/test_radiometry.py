@@ -25,3 +25,14 @@ def test_the_issue_s_factor_and_a_texture_scaled_in_light():
     assert np.array_equal(half[0, 0], srgb8_from_linear(linear_from_srgb(img[0, 0] / 255.0) * 0.5))
     assert half[0, 0, 0] == 188           # half the light of white is 188, not 128
     assert np.array_equal(scale_srgb8(img, [1, 1, 1]), img)
+
+
+def test_the_response_encodes_16_bit_light_as_it_encodes_float_light():
+    """A frame's light is held in 16 bits (LIGHT16_SCALE a unit of full scale): its bytes are those of the
+    same light as float32, for every one of the 65,536 values, and every byte's own light comes back to it."""
+    from whugen.radiometry import LIGHT16_SCALE, SRGB8_TO_LINEAR, Response, light16
+    q = np.arange(65536, dtype=np.uint16)
+    for r in (Response(), Response("gamma:1.8", exposure_stops=-0.5)):
+        assert np.array_equal(r.encode8(q), r.encode8(q.astype(np.float64) / LIGHT16_SCALE))
+    assert np.array_equal(Response().encode8(light16(SRGB8_TO_LINEAR)), np.arange(256))
+    assert light16([np.nan, -1.0, 0.5, 10.0]).tolist() == [0, 0, 8192, 65535]

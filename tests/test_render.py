@@ -200,9 +200,14 @@ def test_antialias_changes_rgb_only():
     sc = plane_scene(0.0, 100.0, tex)
     cam = Camera.nadir([0.3, 0.2, 550.0], 5500.0, 200, 150)
     a, b = render_frame(sc, cam), render_frame(sc, cam, antialias=3)
-    assert np.array_equal(a.depth_m, b.depth_m)
-    assert not np.array_equal(a.rgb, b.rgb)
-    assert abs(float(b.rgb.mean()) - 127.5) < 10   # the stripes average out
+    p = render_frame(sc, cam, texture_filter="point")
+    assert np.array_equal(a.depth_m, b.depth_m) and np.array_equal(p.depth_m, b.depth_m)
+    assert not np.array_equal(p.rgb, b.rgb)                 # in light, not the encoded texels' ramps
+    assert np.abs(a.rgb.astype(int) - b.rgb).max() <= 1     # the area filter: the box exactly
+    # both in light: the brute-force box agrees with the area filter's mean (the stripes' bilinear ramps
+    # average in light, brighter than the encoded values' mean, 127.5)
+    assert abs(float(b.rgb.mean()) - float(a.rgb.mean())) < 2
+    assert abs(float(b.linear.mean()) - float(a.linear.mean())) < 0.005
 
 
 def test_rasteriser_is_deterministic_across_thread_counts(small_town):

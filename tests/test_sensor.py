@@ -7,6 +7,7 @@ from whugen import WhugenError
 from whugen.camera import Camera
 from whugen.flight import FlightConfig, plan_flight
 from whugen.render import render_frame
+from whugen.radiometry import SRGB8_TO_LINEAR
 from whugen.render.sensor import HazeConfig, SensorConfig, apply_haze, apply_sensor, slant_m
 from whugen.steps.render import RenderSettings, render_flight
 
@@ -19,25 +20,39 @@ def _grey_frame(z=0.0):
     return sc, cam, render_frame(sc, cam)
 
 
+def _dn(img8):
+    """Linear DN (1/255 of full-scale light) of an sRGB frame."""
+    return SRGB8_TO_LINEAR[img8].astype(float) * 255.0
+
+
 def test_vignetting_exposure_and_noise_follow_their_formulas():
+    """Each effect acts on linear light (the frame's ``linear``), then the sRGB response encodes it: the
+    formulas hold on the decoded result, to the 8-bit step (about 0.9 linear DN at this grey)."""
     _, cam, fr = _grey_frame()
-    base = fr.rgb.astype(float)
-    assert np.ptp(base) == 0                                    # a flat grey plane: one value everywhere
-    v = apply_sensor(fr.rgb, fr.depth_m, cam, "002_3", SensorConfig(vignetting=0.4)).astype(float)
+    assert np.ptp(fr.rgb) == 0                                    # a flat grey plane: one value everywhere
+    lin = fr.linear
+    base = lin.astype(float) * 255.0
+    assert base[0, 0, 0] == pytest.approx(SRGB8_TO_LINEAR[128] * 255.0, abs=0.01)     # (16-bit light)
+    v = _dn(apply_sensor(lin, fr.depth_m, cam, "002_3", SensorConfig(vignetting=0.4)))
     assert v[100, 150, 0] == pytest.approx(base[100, 150, 0], abs=1)             # the principal point keeps it
-    assert v[0, 0, 0] == pytest.approx(base[0, 0, 0] * 0.6, abs=1.5)             # a corner keeps 1 - 0.4
-    e1 = apply_sensor(fr.rgb, fr.depth_m, cam, "002_3", SensorConfig(exposure_sigma_stops=0.5, seed=3))
-    e2 = apply_sensor(fr.rgb, fr.depth_m, cam, "002_5", SensorConfig(exposure_sigma_stops=0.5, seed=3))
-    e3 = apply_sensor(fr.rgb, fr.depth_m, cam, "003_3", SensorConfig(exposure_sigma_stops=0.5, seed=3))
+    assert v[0, 0, 0] == pytest.approx(base[0, 0, 0] * 0.6, abs=1)               # a corner keeps 1 - 0.4 of its light
+    e1 = apply_sensor(lin, fr.depth_m, cam, "002_3", SensorConfig(exposure_sigma_stops=0.5, seed=3))
+    e2 = apply_sensor(lin, fr.depth_m, cam, "002_5", SensorConfig(exposure_sigma_stops=0.5, seed=3))
+    e3 = apply_sensor(lin, fr.depth_m, cam, "003_3", SensorConfig(exposure_sigma_stops=0.5, seed=3))
     assert np.array_equal(e1, e2) and not np.array_equal(e1, e3)      # one gain per strip
-    n = apply_sensor(fr.rgb, fr.depth_m, cam, "002_3", SensorConfig(read_noise_dn=4.0, seed=1)).astype(float)
-    assert np.std(n - base) == pytest.approx(4.0, rel=0.05) and abs(np.mean(n - base)) < 0.1
-    s = apply_sensor(fr.rgb, fr.depth_m, cam, "002_3", SensorConfig(shot_noise=2.0, seed=1)).astype(float)
-    assert np.var(s - base) == pytest.approx(2.0 * 128 + 1 / 12, rel=0.06)       # variance = k x signal
-    again = apply_sensor(fr.rgb, fr.depth_m, cam, "002_3", SensorConfig(read_noise_dn=4.0, seed=1))
-    assert np.array_equal(again, n.astype(np.uint8))
-    other = apply_sensor(fr.rgb, fr.depth_m, cam, "002_3", SensorConfig(read_noise_dn=4.0, seed=2))
+    n8 = apply_sensor(lin, fr.depth_m, cam, "002_3", SensorConfig(read_noise_dn=4.0, seed=1))
+    n = _dn(n8)
+    assert np.std(n - base) == pytest.approx(4.0, rel=0.05) and abs(np.mean(n - base)) < 0.15
+    s = _dn(apply_sensor(lin, fr.depth_m, cam, "002_3", SensorConfig(shot_noise=2.0, seed=1)))
+    assert np.var(s - base) == pytest.approx(2.0 * base[0, 0, 0], rel=0.06)       # variance = k x signal
+    again = apply_sensor(lin, fr.depth_m, cam, "002_3", SensorConfig(read_noise_dn=4.0, seed=1))
+    assert np.array_equal(again, n8)
+    other = apply_sensor(lin, fr.depth_m, cam, "002_3", SensorConfig(read_noise_dn=4.0, seed=2))
     assert not np.array_equal(other, again)
+    # a point-sampled frame's sRGB bytes are decoded first: the same light (to the 16-bit light's step), the
+    # same draws, so the same bytes but where a value sits on a byte's edge
+    d = apply_sensor(fr.rgb, fr.depth_m, cam, "002_3", SensorConfig(read_noise_dn=4.0, seed=1)).astype(int) - n8
+    assert np.abs(d).max() <= 1 and (d != 0).mean() < 0.01
 
 
 def test_blurs_spread_an_edge_as_far_as_they_should():
@@ -54,29 +69,31 @@ def test_blurs_spread_an_edge_as_far_as_they_should():
     row = fr.rgb[100, :, 0].astype(float)
     assert row[140] == 0 and row[160] == 255
     gsd = 500.0 / 2000.0
-    m = apply_sensor(fr.rgb, fr.depth_m, cam, "001_1", SensorConfig(speed_mps=60.0, exposure_s=1 / 24))
+    m = apply_sensor(fr.linear, fr.depth_m, cam, "001_1", SensorConfig(speed_mps=60.0, exposure_s=1 / 24))
     ramp = m[100, :, 0].astype(float)                           # 60 m/s x 1/24 s = 2.5 m = 10 px of smear
     width = int(((ramp > 5) & (ramp < 250)).sum())
     assert 8 <= width <= 11, width
     col = m[:, 145, 0]
     assert np.ptp(col) <= 1                                     # along the columns nothing moves
-    g = apply_sensor(fr.rgb, fr.depth_m, cam, "001_1", SensorConfig(psf_sigma_px=2.0))[100, :, 0].astype(float)
-    # a Gaussian edge: the 16 % and 84 % points lie one sigma either side of the edge
-    lo, hi = np.interp([0.16 * 255, 0.84 * 255], g[130:170], np.arange(130, 170))
+    g = apply_sensor(fr.linear, fr.depth_m, cam, "001_1", SensorConfig(psf_sigma_px=2.0))[100, :, 0]
+    g = _dn(g) / 255.0
+    # a Gaussian edge of light: the 16 % and 84 % points lie one sigma either side of the edge
+    lo, hi = np.interp([0.16, 0.84], g[130:170], np.arange(130, 170))
     assert hi - lo == pytest.approx(4.0, abs=0.6)
-    j = apply_sensor(fr.rgb, fr.depth_m, cam, "001_1", SensorConfig(jpeg_quality=60))
+    j = apply_sensor(fr.linear, fr.depth_m, cam, "001_1", SensorConfig(jpeg_quality=60))
     assert not np.array_equal(j, fr.rgb) and np.abs(j.astype(float) - fr.rgb).mean() < 6
 
 
 def test_haze_by_slant_distance():
     _, cam, fr = _grey_frame(z=-1500.0)                         # 2 km below the camera
     h = HazeConfig.of({"beta_per_km": 0.3, "rgb": [220, 230, 240]})
-    out = apply_haze(fr.rgb, fr.depth_m, cam, h).astype(float)
+    out = apply_haze(fr.linear, fr.depth_m, cam, h).astype(float)
     d = slant_m(fr.depth_m.astype(float), cam)
     assert d[100, 150] == pytest.approx(2000.0, abs=1) and d[0, 0] > d[100, 150]
-    for i, j in ((100, 150), (0, 0)):
+    for i, j in ((100, 150), (0, 0)):           # in light: the haze's colour decoded, mixed with the surface's
         t = np.exp(-0.3 * d[i, j] / 1000.0)
-        assert out[i, j] == pytest.approx(128 * t + np.array([220, 230, 240]) * (1 - t), abs=0.51)
+        want = SRGB8_TO_LINEAR[128] * t + SRGB8_TO_LINEAR[[220, 230, 240]] * (1 - t)
+        assert out[i, j] == pytest.approx(want, abs=1e-4)       # (the frame's light is 16-bit)
 
 
 def test_a_flight_with_a_sensor_keeps_its_ground_truth_and_is_reproducible(tmp_path, small_town):
