@@ -131,6 +131,23 @@ def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
             pad_col = j1 >= w
             if pad_col:
                 j1 = 0 if wrap else w - 1
+            # the common case, inside a chart: all four of one chart and standing for texels (the same sums,
+            # in the same order, as the general case below makes of them)
+            q0 = cid[i, j]
+            n0 = cnt[i, j]
+            n1 = cnt[i, j1]
+            n2 = cnt[i1, j]
+            n3 = cnt[i1, j1]
+            if (q0 >= 0 and cid[i, j1] == q0 and cid[i1, j] == q0 and cid[i1, j1] == q0 and n0 > 0 and n1 > 0
+                    and n2 > 0 and n3 > 0 and (wrap or not (pad_row or pad_col))):
+                tot = n0 + n1 + n2 + n3
+                for c in range(3):
+                    acc = (np.float64(img[i, j, c]) * n0 + np.float64(img[i, j1, c]) * n1
+                           + np.float64(img[i1, j, c]) * n2 + np.float64(img[i1, j1, c]) * n3)
+                    out[i, j, c] = np.uint16(min(max(np.rint(acc / tot), 0.0), 65535.0))
+                oid[i, j] = q0
+                ocnt[i, j] = tot
+                continue
             ys[0] = i
             xs[0] = j
             ys[1] = i
