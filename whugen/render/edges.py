@@ -93,18 +93,13 @@ def edge_pixels(face, depth, faces, G, face_material, face_tint, kpix, lit, Rwc,
     for v in nb.prange(H):
         for u in range(W):
             e = 0
-            if u > 0 and _differs(face, depth, faces, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0, y0,
-                                  v, u, v, u - 1):
-                e = 1
-            elif u + 1 < W and _differs(face, depth, faces, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0,
-                                        y0, v, u, v, u + 1):
-                e = 1
-            elif v > 0 and _differs(face, depth, faces, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0, y0,
-                                    v, u, v - 1, u):
-                e = 1
-            elif v + 1 < H and _differs(face, depth, faces, G, face_material, face_tint, kpix, lit, Rwc, C, f, fy, x0,
-                                        y0, v, u, v + 1, u):
-                e = 1
+            for k in range(4):      # left, right, up, down: one call site (compiled once, not four times)
+                vv = v + (k == 3) - (k == 2)
+                uu = u + (k == 1) - (k == 0)
+                if 0 <= vv < H and 0 <= uu < W and _differs(face, depth, faces, G, face_material, face_tint, kpix,
+                                                            lit, Rwc, C, f, fy, x0, y0, v, u, vv, uu):
+                    e = 1
+                    break
             out[v, u] = e
 
 
