@@ -11,7 +11,8 @@ The baseline revision is checked out into a temporary git worktree; both revisio
 warms numba's cache and is not counted. The frames of the two revisions are compared byte for byte.
 
 A second child opens the store and renders the middle frame twice in one process (`render_frame` of the
-camera's view): the first frame of a freshly opened scene against the next.
+camera's view): the first frame of a freshly opened scene against the next; ``--first-runs`` such processes
+(the revisions in turn, after one warm-up each) give the median ratio. ``--kinds point,area`` times only those kinds (none: ``--kinds ,``).
 """
 from __future__ import annotations
 
@@ -81,6 +82,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--baseline-rev", default=None, help="git revision to compare with (default: none)")
     ap.add_argument("--runs", type=int, default=2)
+    ap.add_argument("--first-runs", type=int, default=3, help="fresh processes for the first frame (median)")
+    ap.add_argument("--kinds", default=",".join(KINDS), help="the frame kinds to time (default: all)")
     ap.add_argument("--json", default=str(ROOT / "bench" / "out" / "store_frames.json"))
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -101,7 +104,8 @@ def main():
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(roots["baseline"]),
                             a.baseline_rev], check=True, capture_output=True)
         res = {}
-        for kind in KINDS:
+        kinds = [k for k in a.kinds.split(",") if k]
+        for kind in kinds:
             for name, root in roots.items():
                 runs = []
                 for i in range(a.runs + 1):
@@ -115,11 +119,20 @@ def main():
                 res[name, kind] = {"s": statistics.median(x["s"] for x in runs),
                                    "vmhwm_mib": max(x["vmhwm_mib"] for x in runs),
                                    "images_sha1": runs[-1]["images_sha1"]}
-        for name, root in roots.items():
-            res[name, "first"] = r = _child(root, "first", tmp / "store")
-            print(f"{name:8s} first frame of a fresh process {r['first_s']:.2f} s, the next {r['next_s']:.2f} s "
-                  f"({r['first_s'] / r['next_s']:.2f}x)", flush=True)
-        for kind in KINDS:
+        for i in range(a.first_runs + 1):       # the revisions in turn, each run a fresh process
+            for name, root in roots.items():
+                r = _child(root, "first", tmp / "store")
+                if i == 0:                      # a warm-up: numba's cache made where no frames run made it
+                    continue
+                r["ratio"] = r["first_s"] / r["next_s"]
+                res.setdefault((name, "first"), {"runs": []})["runs"].append(r)
+                print(f"{name:8s} first frame of a fresh process {r['first_s']:.2f} s, the next {r['next_s']:.2f} s "
+                      f"({r['ratio']:.2f}x)", flush=True)
+        for name in roots:
+            f = res[name, "first"]
+            f["median_ratio"] = statistics.median(x["ratio"] for x in f["runs"])
+            print(f"{name:8s} first frame against the next, median of {a.first_runs}: {f['median_ratio']:.2f}x")
+        for kind in kinds:
             t = res["this", kind]
             line = f"{kind:8s} this {t['s']:.2f} s, {t['vmhwm_mib']:.0f} MiB"
             if "baseline" in roots:
@@ -128,7 +141,7 @@ def main():
                          f"peak {t['vmhwm_mib'] / b['vmhwm_mib']:.2f}x, images "
                          + ("identical" if t["images_sha1"] == b["images_sha1"] else "DIFFER"))
             print(line)
-        for kind in ("area", "area-lit"):
+        for kind in [k for k in ("area", "area-lit") if k in kinds and "point" in kinds]:
             print(f"{kind} against point, this revision: {res['this', kind]['s'] / res['this', 'point']['s']:.2f}x")
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps({f"{k[0]}/{k[1]}": v for k, v in res.items()}, indent=1) + "\n")
