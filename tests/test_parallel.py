@@ -91,6 +91,36 @@ def test_a_task_failing_three_times_is_reported_and_the_rest_finish(tmp_path, ex
     assert "4 of 5 tasks" in log and "1 failed" in log
 
 
+def _stopped_inside_compiled_code(out, x):
+    """Task 2 ends as SIGTERM inside a compiled call ends: the handler's Terminated raised while the call
+    returns, which CPython turns into a SystemError caused by it."""
+    from whugen.cli import Terminated
+    if x == 2:
+        try:
+            raise Terminated
+        except Terminated as stop:
+            raise SystemError("CPUDispatcher(<function k>) returned a result with an exception set") from stop
+    return _square(out, x)
+
+
+def test_sigterm_inside_a_compiled_call_stops_the_run_and_is_not_retried(tmp_path):
+    """In-process tasks (one job): a stop that surfaces as a SystemError is the stop, not a failed attempt
+    (before, the task was retried and the run went on to the end, the SIGTERM lost)."""
+    from whugen.cli import Terminated
+    rec = StepRecord(tmp_path, "test")
+    done = {}
+    with pytest.raises(Terminated):
+        for t, r in run_tasks(_stopped_inside_compiled_code, range(5), executor=ExecutorConfig(jobs=1),
+                              init=_init, init_args=(str(tmp_path),), record=rec):
+            done[t] = r
+    rec.close()
+    assert done == {0: 0, 1: 1}
+    assert not (tmp_path / "3.txt").exists()
+    log = (tmp_path / LOG).read_text()
+    assert "failed (attempt" not in log
+    assert "2 of 5 tasks done" in log and "3 not run (stopped)" in log
+
+
 def _plan(small_town):
     from whugen.flight import FlightConfig, plan_flight
     return plan_flight(FlightConfig(**{**SMALL_FLIGHT, "strips": 2, "images_per_strip": 3}), small_town.bounds_xy,

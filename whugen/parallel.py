@@ -199,6 +199,20 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
+def _interruption(e: BaseException) -> KeyboardInterrupt | None:
+    """The Ctrl-C or SIGTERM (a KeyboardInterrupt: :class:`whugen.cli.Terminated`) in an exception's chain, or
+    None. A signal's handler that raises while compiled code returns to Python turns into a SystemError
+    ("returned a result with an exception set") whose cause is the interrupt: a stop asked for, not a failed
+    task to retry."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
 def _error_text(e: BaseException) -> str:
     if isinstance(e, OSError) and getattr(e, "filename", None) and e.strerror:
         return f"{e.filename}: {e.strerror}"
@@ -289,6 +303,9 @@ def run_tasks(fn: Callable, tasks: Iterable, *, jobs: int = 1, executor: Executo
                     except (KeyboardInterrupt, SystemExit):
                         raise
                     except Exception as e:  # noqa: BLE001 - reported, retried
+                        stop = _interruption(e)
+                        if stop is not None:        # SIGTERM or Ctrl-C inside a compiled call: stop
+                            raise stop from None
                         if failed(t, e, attempt, isinstance(e, WhugenError) or attempt == ex.attempts):
                             break
                         continue
