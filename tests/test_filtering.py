@@ -416,18 +416,25 @@ def _box2_reference(img, cid, cnt, wrap: bool):
 def test_the_box_kernel_is_the_numpy_box(wrap):
     """The pyramid's levels come from one numba pass; on random texels, charts (some none) and counts (some
     empty) it gives the numpy statement's boxes to the bit, its charts and its counts."""
+    from whugen.radiometry import SRGB8_TO_LINEAR
     from whugen.render.filtering import _box2_kernel
     rng = np.random.default_rng(4)
+    lut = SRGB8_TO_LINEAR * np.float32(65535.0)
+    no_lut = np.zeros(0, np.float32)
     for h, w in ((1, 1), (2, 9), (7, 5), (64, 33)):
-        for img in (rng.random((h, w, 3)).astype(np.float32) * np.float32(65535),   # level 0, decoded
-                    rng.integers(0, 65536, (h, w, 3)).astype(np.uint16)):           # a 16-bit level
+        srgb = rng.integers(0, 256, (h + 3, w + 4, 3)).astype(np.uint8)
+        level0 = srgb[1:h + 1, 2:w + 2]                 # a window of an atlas, as a material's texture is
+        for img, tab, light in ((rng.integers(0, 65536, (h, w, 3)).astype(np.uint16), no_lut, None),  # 16-bit
+                                (level0, lut, lut[level0])):        # sRGB bytes decoded as they are read
+            light = img if light is None else light
             cid = rng.integers(-1, 3, (h, w)).astype(np.int32)
-            cnt = rng.choice([0.0, 1.0, 2.0, 3.0], (h, w))
-            box, bid, bcnt = _box2_reference(img.astype(np.float64), cid, cnt, wrap)
-            out, oid, ocnt = np.empty((h, w, 3), np.uint16), np.empty((h, w), np.int32), np.empty((h, w))
-            _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt)
-            assert np.array_equal(out, np.clip(np.rint(box), 0, 65535).astype(np.uint16))
-            assert np.array_equal(oid, bid) and np.array_equal(ocnt, bcnt)
+            for cnt in (rng.choice([0.0, 1.0, 2.0, 3.0], (h, w)), None):    # None: level 0, one texel each
+                box, bid, bcnt = _box2_reference(light.astype(np.float64), cid,
+                                                 np.ones((h, w)) if cnt is None else cnt, wrap)
+                out, oid, ocnt = np.empty((h, w, 3), np.uint16), np.empty((h, w), np.int32), np.empty((h, w))
+                _box2_kernel(img, tab, cid, np.zeros((0, 0)) if cnt is None else cnt, wrap, out, oid, ocnt)
+                assert np.array_equal(out, np.clip(np.rint(box), 0, 65535).astype(np.uint16))
+                assert np.array_equal(oid, bid) and np.array_equal(ocnt, bcnt)
 
 
 def test_a_folder_rendered_by_another_area_method_is_refused_not_mixed(tmp_path, small_town):

@@ -106,15 +106,33 @@ def _level_sizes(w: int, h: int) -> list[tuple[int, int]]:
     return sizes
 
 
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _texel(img, lut, i, j, c):
+    """Channel c of texel (i, j) of a level as light in 1/65535 steps: ``img`` itself, or where ``lut`` has
+    entries, ``img``'s sRGB bytes through it."""
+    if lut.shape[0]:
+        return np.float64(lut[img[i, j, c]])
+    return np.float64(img[i, j, c])
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _count(cnt, i, j):
+    """The level-0 texels texel (i, j) stands for: ``cnt``'s, or 1 where ``cnt`` is empty (level 0 itself)."""
+    if cnt.shape[0]:
+        return cnt[i, j]
+    return 1.0
+
+
 @nb.njit(parallel=True, cache=True, error_model="numpy")
-def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
-    """The 2 x 2 box of every texel of a level ``img`` (h, w, 3; linear light in 1/65535 steps, float32 or
-    uint16) and its right and lower neighbours
-    (they wrap round, or the edge repeats and stands for no texels), over the texels of the box's main chart
-    only (the chart holding most level-0 texels; ties: the lowest id), weighted by the level-0 texels each
-    stands for (``cnt``), ``cid`` being each texel's chart (-1: none). Writes the box rounded to uint16 into
-    ``out``, its chart into ``oid`` and its count into ``ocnt``: texel (i, j) is centred on the corner its
-    four texels share. Where none of the four is a chart's texel, the plain mean."""
+def _box2_kernel(img, lut, cid, cnt, wrap, out, oid, ocnt):
+    """The 2 x 2 box of every texel of a level ``img`` (h, w, 3; uint16 linear light in 1/65535 steps, or
+    with a ``lut`` (256,) of such light, the texture's own sRGB bytes, decoded through it as they are read)
+    and its right and lower neighbours (they wrap round, or the edge repeats and stands for no texels), over
+    the texels of the box's main chart only (the chart holding most level-0 texels; ties: the lowest id),
+    weighted by the level-0 texels each stands for (``cnt``; empty: one each), ``cid`` being each texel's
+    chart (-1: none). Writes the box rounded to uint16 into ``out``, its chart into ``oid`` and its count
+    into ``ocnt``: texel (i, j) is centred on the corner its four texels share. Where none of the four is a
+    chart's texel, the plain mean."""
     h, w = cid.shape
     for i in nb.prange(h):
         ys = np.empty(4, np.int64)
@@ -134,16 +152,16 @@ def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
             # the common case, inside a chart: all four of one chart and standing for texels (the same sums,
             # in the same order, as the general case below makes of them)
             q0 = cid[i, j]
-            n0 = cnt[i, j]
-            n1 = cnt[i, j1]
-            n2 = cnt[i1, j]
-            n3 = cnt[i1, j1]
+            n0 = _count(cnt, i, j)
+            n1 = _count(cnt, i, j1)
+            n2 = _count(cnt, i1, j)
+            n3 = _count(cnt, i1, j1)
             if (q0 >= 0 and cid[i, j1] == q0 and cid[i1, j] == q0 and cid[i1, j1] == q0 and n0 > 0 and n1 > 0
                     and n2 > 0 and n3 > 0 and (wrap or not (pad_row or pad_col))):
                 tot = n0 + n1 + n2 + n3
                 for c in range(3):
-                    acc = (np.float64(img[i, j, c]) * n0 + np.float64(img[i, j1, c]) * n1
-                           + np.float64(img[i1, j, c]) * n2 + np.float64(img[i1, j1, c]) * n3)
+                    acc = (_texel(img, lut, i, j, c) * n0 + _texel(img, lut, i, j1, c) * n1
+                           + _texel(img, lut, i1, j, c) * n2 + _texel(img, lut, i1, j1, c) * n3)
                     out[i, j, c] = np.uint16(min(max(np.rint(acc / tot), 0.0), 65535.0))
                 oid[i, j] = q0
                 ocnt[i, j] = tot
@@ -159,7 +177,7 @@ def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
             any_ok = False
             for k in range(4):
                 ids[k] = cid[ys[k], xs[k]]
-                c = cnt[ys[k], xs[k]]
+                c = _count(cnt, ys[k], xs[k])
                 if not wrap and ((pad_row and k >= 2) or (pad_col and (k == 1 or k == 3))):
                     c = 0.0         # the repeated edge stands for no texels
                 cn[k] = c
@@ -189,11 +207,11 @@ def _box2_kernel(img, cid, cnt, wrap, out, oid, ocnt):
                 if tot > 0.0:
                     for k in range(4):
                         if ok[k] and ids[k] == best:
-                            acc += np.float64(img[ys[k], xs[k], c]) * cn[k]
+                            acc += _texel(img, lut, ys[k], xs[k], c) * cn[k]
                     v = acc / tot
                 else:           # no chart's texel: the plain mean
                     for k in range(4):
-                        acc += np.float64(img[ys[k], xs[k], c])
+                        acc += _texel(img, lut, ys[k], xs[k], c)
                     v = acc / 4.0
                 out[i, j, c] = np.uint16(min(max(np.rint(v), 0.0), 65535.0))
             oid[i, j] = best
@@ -270,14 +288,17 @@ def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarra
         tex, chart = out
         tex[:] = 0
         chart[:] = -1
-    lut = SRGB8_TO_LINEAR * np.float32(65535.0)
+    lut = SRGB8_TO_LINEAR * np.float32(65535.0)         # linear light, in the levels' 1/65535 steps
+    no_lut = np.zeros(0, np.float32)
+    unit = np.zeros((0, 0))
     mflag = np.zeros(K, np.uint8) if multi is None else np.asarray(multi, np.uint8)
     for k, x, y, w, h, n, y0 in blocks:
-        img = lut[atlas[y:y + h, x:x + w]]      # linear light, in the levels' 1/65535 steps (not rounded)
+        img = atlas[y:y + h, x:x + w]           # level 0: the sRGB bytes, decoded (not rounded) as they are read
+        lev_lut = lut
         cid = (np.zeros((h, w), cdt) if chart_map is None else chart_map[y:y + h, x:x + w])
         chart[y0:y0 + h, 0:w] = cid
         cid = np.ascontiguousarray(cid)
-        cnt = np.ones((h, w))
+        cnt = unit                              # each level-0 texel stands for itself
         wrap = materials[k, 5] == 1          # (2: clamped, one chart: a piece of a repeating texture)
         for idx in range(1, n):
             rx, ry, rw, rh = rect[k, idx]
@@ -285,11 +306,12 @@ def build_pyramid(atlas: np.ndarray, materials: np.ndarray, chart_map: np.ndarra
             q = np.empty((rh, rw, 3), np.uint16)
             bid = np.empty((rh, rw), cdt)
             bcnt = np.empty((rh, rw))
-            _box2_kernel(img, cid, cnt, wrap, q, bid, bcnt)
+            _box2_kernel(img, lev_lut, cid, cnt, wrap, q, bid, bcnt)
             tex[ry:ry + rh, rx:rx + rw] = q
             chart[cy:cy + rh, cx:cx + rw] = bid
             # the next mip level: every other texel of the box (its stored, rounded value)
             img = np.ascontiguousarray(q[0::2, 0::2])
+            lev_lut = no_lut
             cid = np.ascontiguousarray(bid[0::2, 0::2])
             cnt = np.ascontiguousarray(bcnt[0::2, 0::2])
     fc = np.zeros(0, np.int32) if face_chart is None else np.asarray(face_chart, np.int32)
