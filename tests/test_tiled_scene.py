@@ -109,3 +109,36 @@ def test_town_streamed_into_a_store_equals_the_town_in_memory(tmp_path):
     cam = Camera.nadir([10.0, 5.0, z], 5500.0, 600, 600)
     a, b = render_frame(whole, cam), render_frame(ts.for_camera(cam), cam)
     assert np.array_equal(a.depth_m, b.depth_m) and (a.rgb == b.rgb).all(axis=-1).mean() > 0.9999
+
+
+def test_a_store_reads_a_cameras_pieces_side_by_side_and_names_a_damaged_one(tmp_path):
+    """The pieces a camera needs are read on several threads: the merged view is the one the pieces read one
+    after another make, and a damaged piece among them is one line naming its file, leaving nothing of it
+    cached; once it is whole again the view reads."""
+    from productions import build_production
+
+    from whugen.scene.core import merge_scenes
+    from whugen.steps.imports import import_scene
+
+    build_production(tmp_path / "prod", tmp_path / "src", 2, 2, tile_m=60.0, quads=8, tex_px=128)
+    import_scene([tmp_path / "prod"], tmp_path / "store")
+    store = open_scene(tmp_path / "store")
+    b = store.bounds_xy
+    cam = Camera.nadir([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2, store.ground_z_m + 400.0], 2000.0, 320, 320)
+    picked = store.tiles_for(cam, 1.0)
+    assert len(picked) >= 3
+    one_by_one = merge_scenes([store._read_tile(t) for t in picked], {})
+    view = store.for_camera(cam)
+    for nm in ("vertices", "faces", "uvs", "face_material", "atlas", "materials"):
+        assert np.array_equal(getattr(view, nm), getattr(one_by_one, nm)), nm
+    fresh = open_scene(tmp_path / "store")
+    victim = tmp_path / "store" / "tiles" / picked[-1]["name"] / "atlas.png"
+    good = victim.read_bytes()
+    victim.write_bytes(good[:len(good) // 2])
+    with pytest.raises(WhugenError) as e:
+        fresh.for_camera(cam)
+    assert str(victim) in str(e.value) and "\n" not in str(e.value)
+    assert picked[-1]["name"] not in fresh._tiles
+    victim.write_bytes(good)
+    again = fresh.for_camera(cam)
+    assert np.array_equal(again.atlas, view.atlas) and np.array_equal(again.vertices, view.vertices)

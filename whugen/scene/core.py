@@ -408,10 +408,10 @@ class TiledScene:
         with self._lock:
             return self._tile_locked(t)
 
-    def _tile_locked(self, t) -> Scene:
+    def _tile_locked(self, t, read: dict | None = None) -> Scene:
         name = t["name"]
         if name not in self._tiles:
-            self._tiles[name] = self._read_tile(t)
+            self._tiles[name] = read.pop(name) if read and name in read else self._read_tile(t)
             while len(self._lru) > 0 and (
                     sum(s.n_faces for s in self._tiles.values()) > self.cache_faces
                     or sum(s.atlas.size // 3 for n, s in self._tiles.items() if s.atlas is not self.atlas)
@@ -470,8 +470,20 @@ class TiledScene:
         with self._lock:
             return self._for_picked(picked)
 
+    def _read_missing(self, picked) -> dict:
+        """{name: Scene} of the picked pieces the cache lacks, read on one thread a core (their PNGs decode
+        and their arrays load outside the GIL): a freshly opened store's first camera reads dozens."""
+        need = [t for t in picked if t["name"] not in self._tiles]
+        if len(need) < 2:
+            return {}
+        from concurrent.futures import ThreadPoolExecutor
+        from ..formats.png import default_threads
+        with ThreadPoolExecutor(min(default_threads(), len(need))) as ex:
+            return {t["name"]: sc for t, sc in zip(need, ex.map(self._read_tile, need))}
+
     def _for_picked(self, picked) -> Scene:
-        parts = [self._tile_locked(t) for t in picked]
+        read = self._read_missing(picked)
+        parts = [self._tile_locked(t, read) for t in picked]
         sc, place = _merged(parts, dict(self.meta), stack=self.atlas is None)
         if place is not None:
             sc._cache["pyramid_parts"] = parts     # texture pyramids: each piece's, made once, kept with it
