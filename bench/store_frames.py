@@ -12,7 +12,11 @@ warms numba's cache and is not counted. The frames of the two revisions are comp
 
 A second child opens the store and renders the middle frame twice in one process (`render_frame` of the
 camera's view): the first frame of a freshly opened scene against the next; ``--first-runs`` such processes
-(the revisions in turn, after one warm-up each) give the median ratio. ``--kinds point,area`` times only those kinds (none: ``--kinds ,``).
+(the revisions in turn, after one warm-up each) give the median ratio. It is measured twice: in a fresh
+process (the first frame also loads the render kernels from numba's cache), and in a process that has
+loaded them first, by a small frame of a corner of the store opened as another instance (whose pieces and
+pyramids are its own): what opening the store itself costs.
+``--kinds point,area`` times only those kinds (none: ``--kinds ,``).
 """
 from __future__ import annotations
 
@@ -55,9 +59,17 @@ def child_frames(store, out, kind):
                       "code": str(Path(whugen.__file__).parents[1])}))
 
 
-def child_first(store):
+def child_first(store, loaded="fresh"):
     from whugen.render import render_frame
     from render import peak_rss_mib
+    if loaded == "loaded":      # the kernels loaded first: a small frame of the store opened by another instance
+        from whugen.camera import Camera
+        from whugen.scene.core import open_scene
+        other = open_scene(store)
+        b = other.bounds_xy
+        cam0 = Camera.nadir([b[0] + 30.0, b[1] + 30.0, other.ground_z_m + 300.0], 3000.0, 256, 256)
+        render_frame(other.for_camera(cam0), cam0)
+        del other
     ts, plan = _plan(store)
     cam = plan.camera(plan.images[1])
     times = []
@@ -119,19 +131,24 @@ def main():
                 res[name, kind] = {"s": statistics.median(x["s"] for x in runs),
                                    "vmhwm_mib": max(x["vmhwm_mib"] for x in runs),
                                    "images_sha1": runs[-1]["images_sha1"]}
+        firsts = (("first", "fresh", "a fresh process"),
+                  ("first-loaded", "loaded", "a process with its kernels loaded"))
         for i in range(a.first_runs + 1):       # the revisions in turn, each run a fresh process
-            for name, root in roots.items():
-                r = _child(root, "first", tmp / "store")
-                if i == 0:                      # a warm-up: numba's cache made where no frames run made it
-                    continue
-                r["ratio"] = r["first_s"] / r["next_s"]
-                res.setdefault((name, "first"), {"runs": []})["runs"].append(r)
-                print(f"{name:8s} first frame of a fresh process {r['first_s']:.2f} s, the next {r['next_s']:.2f} s "
-                      f"({r['ratio']:.2f}x)", flush=True)
-        for name in roots:
-            f = res[name, "first"]
-            f["median_ratio"] = statistics.median(x["ratio"] for x in f["runs"])
-            print(f"{name:8s} first frame against the next, median of {a.first_runs}: {f['median_ratio']:.2f}x")
+            for key, loaded, what in firsts:
+                for name, root in roots.items():
+                    r = _child(root, "first", tmp / "store", loaded)
+                    if i == 0:                  # a warm-up: numba's cache made where no frames run made it
+                        continue
+                    r["ratio"] = r["first_s"] / r["next_s"]
+                    res.setdefault((name, key), {"runs": []})["runs"].append(r)
+                    print(f"{name:8s} first frame of the store in {what} {r['first_s']:.2f} s, the next "
+                          f"{r['next_s']:.2f} s ({r['ratio']:.2f}x)", flush=True)
+        for key, _, what in firsts:
+            for name in roots:
+                f = res[name, key]
+                f["median_ratio"] = statistics.median(x["ratio"] for x in f["runs"])
+                print(f"{name:8s} first frame against the next in {what}, median of {a.first_runs}: "
+                      f"{f['median_ratio']:.2f}x")
         for kind in kinds:
             t = res["this", kind]
             line = f"{kind:8s} this {t['s']:.2f} s, {t['vmhwm_mib']:.0f} MiB"
